@@ -1,0 +1,159 @@
+"""Per-mode affine models, derived by ``casadi.jacobian`` from the plant's equations (never typed by hand).
+
+.. math::
+
+    \\dot x = A_i x + B_i u + F_i d, \\qquad y = C_i x
+
+in two coordinate sets (DESIGN §3):
+
+``paper``
+    ``x = [T_m, omega_m, omega_w, theta_d, theta_b, T_hs]``, ``u = [T_m_ref, T_hb]``, ``d = [T_load]``,
+    ``y = [T_m, omega_m, omega_w]`` — the paper's Eq. (10). The half-shaft torque is a state; in contact its rate
+    is the derivative of the shaft law along the flow, in the gap it is 0.
+``observer``
+    ``x = [T_m, omega_m, omega_w, T_hs, T_load]`` with the unknown tyre/road torque ``T_load = r F_x`` as a slowly
+    varying state driven by ``d = [dT_load/dt]``; same ``u`` and ``y``.
+
+Each model is also available as a continuous ``control.StateSpace`` and ZOH-sampled at the sensor sample time
+(inputs ``[u, d]``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import control
+import numpy as np
+
+from models import equations as eq
+from models.automaton import MODES, Mode, contact_side
+from models.parameters import PowertrainParams
+
+COORDINATES = ("paper", "observer")
+
+_NAMES = {
+    "paper": {
+        "states": ("T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "theta_d_rad", "theta_b_rad", "T_hs_N_m"),
+        "disturbances": ("T_load_N_m",),
+    },
+    "observer": {
+        "states": ("T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "T_hs_N_m", "T_load_N_m"),
+        "disturbances": ("T_load_rate_N_m_per_s",),
+    },
+}
+INPUT_NAMES = ("T_m_ref_N_m", "T_hb_N_m")
+OUTPUT_NAMES = ("T_m_N_m", "omega_m_rad_s", "omega_w_rad_s")
+
+
+@dataclass(frozen=True)
+class ModeModel:
+    """One mode's affine model in one coordinate set."""
+
+    mode: Mode
+    coordinates: str
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    disturbance_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    F: np.ndarray
+
+    @property
+    def n_x(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def n_u(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def n_y(self) -> int:
+        return self.C.shape[0]
+
+    def state_space(self) -> control.StateSpace:
+        """Continuous ``control.StateSpace`` with inputs ``[u, d]``."""
+        BF = np.hstack([self.B, self.F])
+        return control.ss(
+            self.A, BF, self.C, np.zeros((self.n_y, BF.shape[1])),
+            states=list(self.state_names), inputs=list(self.input_names + self.disturbance_names),
+            outputs=list(self.output_names), name=f"{self.mode.label}_{self.coordinates}",
+        )
+
+    def sampled(self, sample_time_s: float) -> control.StateSpace:
+        """ZOH discretisation at ``sample_time_s`` (inputs ``[u, d]`` held over each sample)."""
+        return control.sample_system(self.state_space(), sample_time_s, method="zoh")
+
+    def matrices(self) -> dict[str, list[list[float]]]:
+        """``A, B, C, F`` as nested lists, for printing and result files."""
+        return {k: getattr(self, k).tolist() for k in ("A", "B", "C", "F")}
+
+
+def _rates(mode: Mode, T_m, om, ow, thd, thb, T_hs, T_ref, T_hb, T_load, K: eq.Constants) -> dict:
+    """Time derivatives of the powertrain signals in ``mode``, from the shared equations."""
+    side = contact_side(mode)
+    T_hs_eff = T_hs if side != 0 else 0.0
+    om_dot = eq.motor_acceleration(T_m, om, T_hs_eff, K)
+    ow_dot = eq.wheel_acceleration(T_hs_eff, ow, T_hb, T_load, K)
+    thd_dot = eq.twist_rate(om, ow, K)
+    if side != 0:
+        thb_dot = ca.SX(0.0)
+        # T_hs' = d/dt of the contact shaft law along the flow (chain rule by CasADi)
+        law = eq.contact_shaft_torque(thd, om, ow, side, K)
+        z = ca.vertcat(thd, om, ow)
+        T_hs_dot = ca.mtimes(ca.jacobian(law, z), ca.vertcat(thd_dot, om_dot, ow_dot))
+    else:
+        thb_dot = eq.traverse_backlash_rate(thd, thb, om, ow, K)
+        T_hs_dot = ca.SX(0.0)
+    return {
+        "T_m": eq.motor_torque_rate(T_m, T_ref, K),
+        "omega_m": om_dot,
+        "omega_w": ow_dot,
+        "theta_d": thd_dot,
+        "theta_b": thb_dot,
+        "T_hs": T_hs_dot,
+    }
+
+
+def _affine_model(mode: Mode, coordinates: str, K: eq.Constants) -> ModeModel:
+    u = ca.SX.sym("u", 2)
+    T_ref, T_hb = u[0], u[1]
+    if coordinates == "paper":
+        x = ca.SX.sym("x", 6)
+        d = ca.SX.sym("d", 1)
+        T_m, om, ow, thd, thb, T_hs = (x[j] for j in range(6))
+        r = _rates(mode, T_m, om, ow, thd, thb, T_hs, T_ref, T_hb, d[0], K)
+        f = ca.vertcat(r["T_m"], r["omega_m"], r["omega_w"], r["theta_d"], r["theta_b"], r["T_hs"])
+    elif coordinates == "observer":
+        x = ca.SX.sym("x", 5)
+        d = ca.SX.sym("d", 1)
+        T_m, om, ow, T_hs, T_load = (x[j] for j in range(5))
+        thd = ca.SX.sym("theta_d")  # does not enter the observer-coordinate rates of T_m, omega, T_hs
+        r = _rates(mode, T_m, om, ow, thd, thd, T_hs, T_ref, T_hb, T_load, K)
+        f = ca.vertcat(r["T_m"], r["omega_m"], r["omega_w"], r["T_hs"], d[0])
+        if ca.depends_on(f, thd):
+            raise AssertionError("observer-coordinate rates must not depend on theta_d")
+    else:
+        raise ValueError(f"unknown coordinates '{coordinates}' (known: {', '.join(COORDINATES)})")
+    y = x[0:3]
+    fn = ca.Function(
+        "affine", [x, u, d],
+        [ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(y, x), ca.jacobian(f, d), f],
+    )
+    zeros = (np.zeros(x.shape[0]), np.zeros(2), np.zeros(1))
+    A, B, C, F, f0 = (np.array(m, dtype=float) for m in fn(*zeros))
+    if np.any(f0 != 0.0):
+        raise AssertionError(f"{mode.label}: the mode model is not linear (f(0) = {f0.ravel()})")
+    names = _NAMES[coordinates]
+    return ModeModel(
+        mode=mode, coordinates=coordinates, state_names=names["states"], input_names=INPUT_NAMES,
+        disturbance_names=names["disturbances"], output_names=OUTPUT_NAMES, A=A, B=B, C=C, F=F,
+    )
+
+
+def mode_models(params: PowertrainParams, coordinates: str = "paper") -> dict[Mode, ModeModel]:
+    """The affine model of every mode of ``params`` in ``coordinates`` (``paper`` or ``observer``)."""
+    K = eq.Constants.from_params(params)
+    return {mode: _affine_model(mode, coordinates, K) for mode in MODES}

@@ -1,0 +1,196 @@
+"""Validated powertrain parameters (DESIGN §2). Every key carries its unit; the YAML keys are the contract.
+
+A user's parameter file may be partial: it is merged onto the bundled default key by key, then validated as a whole.
+Validation errors become one :class:`~models.errors.ParameterError` line that names the file and the field path.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from models.errors import ParameterError
+
+DEFAULT_PARAMS_RESOURCE = "params/ev_powertrain.yaml"
+GRAVITY_M_PER_S2 = 9.81
+
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+
+
+class _Group(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class MotorParams(_Group):
+    time_constant_s: Positive
+    inertia_kg_m2: Positive
+    viscous_friction_N_m_s_per_rad: NonNegative
+    max_torque_N_m: Positive
+    peak_power_W: Positive
+
+
+class DrivelineParams(_Group):
+    gear_ratio: Positive
+    efficiency: Annotated[float, Field(gt=0, le=1)]
+    backlash_half_gap_rad: NonNegative
+    half_shaft_count: Annotated[int, Field(ge=1, strict=True)]
+    half_shaft_stiffness_N_m_per_rad: Positive
+    half_shaft_damping_N_m_s_per_rad: NonNegative
+
+
+class WheelParams(_Group):
+    inertia_kg_m2: Positive
+    viscous_friction_N_m_s_per_rad: NonNegative
+    radius_m: Positive
+
+
+class VehicleParams(_Group):
+    mass_kg: Positive
+    wheelbase_m: Positive
+    drag_coefficient: NonNegative
+    frontal_area_m2: NonNegative
+    rolling_resistance_coefficient: NonNegative
+    air_density_kg_per_m3: NonNegative
+    front_axle_load_fraction: Annotated[float, Field(gt=0, le=1)]
+
+
+class TyreParams(_Group):
+    B: Positive
+    C: Positive
+    D: Positive
+    E: Annotated[float, Field(le=1)]
+    slip_speed_floor_m_s: Positive
+
+
+class BrakeParams(_Group):
+    pad_friction_coefficient: NonNegative
+    piston_radius_m: Positive
+    effective_radius_m: Positive
+    wheel_cylinder_stiffness_N_per_m: Positive
+    valve_flow_coefficient: Positive
+    valve_area_m2: Positive
+    fluid_density_kg_per_m3: Positive
+    pressure_regularisation_Pa: Positive
+
+
+class SensorParams(_Group):
+    sample_time_s: Positive
+    T_m_noise_std_N_m: NonNegative
+    omega_m_noise_std_rad_s: NonNegative
+    omega_w_noise_std_rad_s: NonNegative
+    p_FW_noise_std_Pa: NonNegative
+    T_m_quantum_N_m: NonNegative
+    omega_m_quantum_rad_s: NonNegative
+    omega_w_quantum_rad_s: NonNegative
+    p_FW_quantum_Pa: NonNegative
+
+
+class PowertrainParams(_Group):
+    """The whole parameter file: groups motor, driveline, wheel, vehicle, tyre, brake, sensors."""
+
+    motor: MotorParams
+    driveline: DrivelineParams
+    wheel: WheelParams
+    vehicle: VehicleParams
+    tyre: TyreParams
+    brake: BrakeParams
+    sensors: SensorParams
+
+    def to_dict(self) -> dict[str, dict[str, float | int]]:
+        """Nested plain dictionary with the YAML key names."""
+        return self.model_dump()
+
+    def content_hash(self) -> str:
+        """SHA-256 of the resolved parameters (canonical JSON): identifies what a result was made for."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":")).encode()
+        return hashlib.sha256(blob).hexdigest()
+
+    def with_overrides(self, overrides: dict[str, Any], source: str = "overrides") -> PowertrainParams:
+        """A new parameter set with ``overrides`` (nested, partial) merged key by key, validated."""
+        return _validate(_deep_merge(self.to_dict(), overrides, source, ()), source)
+
+
+def _deep_merge(base: dict[str, Any], override: dict[str, Any], source: str, path: tuple[str, ...]) -> dict:
+    merged = dict(base)
+    for key, value in override.items():
+        where = ".".join((*path, str(key)))
+        if key not in base:
+            raise ParameterError(f"{source}: unknown key '{where}'")
+        if isinstance(base[key], dict):
+            if not isinstance(value, dict):
+                raise ParameterError(f"{source}: '{where}' must be a mapping of parameters")
+            merged[key] = _deep_merge(base[key], value, source, (*path, str(key)))
+        else:
+            merged[key] = value
+    return merged
+
+
+def _format_validation_error(err: ValidationError, source: str) -> str:
+    first = err.errors()[0]
+    where = ".".join(str(p) for p in first["loc"])
+    value = first.get("input")
+    got = ""
+    if not isinstance(value, dict):
+        got = f" (got {value!r})"
+    if first["type"] == "extra_forbidden":
+        return f"{source}: unknown key '{where}'"
+    msg = first["msg"]
+    if isinstance(value, float) and not math.isfinite(value):
+        msg = "must be a finite number"
+    more = f" (+{len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
+    return f"{source}: {where}: {msg}{got}{more}"
+
+
+def _validate(data: dict[str, Any], source: str) -> PowertrainParams:
+    try:
+        return PowertrainParams.model_validate(data)
+    except ValidationError as err:
+        raise ParameterError(_format_validation_error(err, source)) from None
+
+
+def _read_yaml_mapping(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ParameterError(f"{path}: parameter file not found") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ParameterError(f"{path}: cannot read parameter file ({err.__class__.__name__})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ParameterError(f"{path}: not valid YAML{where}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ParameterError(f"{path}: top level must be a mapping of parameter groups")
+    return data
+
+
+def default_params() -> PowertrainParams:
+    """The bundled default EV powertrain (Table I plus documented assumptions)."""
+    text = resources.files("models").joinpath(DEFAULT_PARAMS_RESOURCE).read_text(encoding="utf-8")
+    return _validate(yaml.safe_load(text), "default parameters")
+
+
+def load_params(path: str | Path | None = None) -> PowertrainParams:
+    """Resolve a parameter file: the default merged with the (possibly partial) file at ``path``."""
+    base = default_params()
+    if path is None:
+        return base
+    path = Path(path)
+    return base.with_overrides(_read_yaml_mapping(path), source=str(path))
+
+
+def params_json_schema() -> dict[str, Any]:
+    """JSON Schema of a complete parameter file (a user's file may omit any key)."""
+    return PowertrainParams.model_json_schema()
