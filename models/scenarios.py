@@ -49,8 +49,8 @@ class TipOut(Scenario):
     summary: ClassVar[str] = "40 km/h, 60 N m drive, brake + regenerative torque at 3 s (paper Fig. 10)"
     drive_torque_N_m: float = 60.0
     tip_out_time_s: float = 3.0
-    regen_torque_N_m: float = -40.0
-    torque_rate_N_m_per_s: float = 1000.0
+    regen_torque_N_m: float = -25.0
+    torque_rate_N_m_per_s: float = 1500.0
     brake_pressure_Pa: float = 3.0e6
     brake_rise_time_s: float = 0.3
 
@@ -70,8 +70,8 @@ class Sine(Scenario):
     name: ClassVar[str] = "sine"
     summary: ClassVar[str] = "sinusoidal torque command crossing zero, drive -> regen near 4 s (paper Fig. 6)"
     duration_s: float = 6.0
-    amplitude_N_m: float = 50.0
-    period_s: float = 10.0
+    amplitude_N_m: float = 35.0
+    period_s: float = 16.0
     crossing_time_s: float = 4.0
 
     def inputs(self, t_s):

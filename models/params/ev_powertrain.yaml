@@ -13,7 +13,7 @@ driveline:
   backlash_half_gap_rad: 0.02               # assumption: total lash 2*alpha = 2.3 deg at the wheel side (typ. 1-4 deg)
   half_shaft_count: 2                       # paper, Eq. (2): two half-shafts
   half_shaft_stiffness_N_m_per_rad: 8000    # assumption: passenger-car half-shaft, 5-15 kN m/rad
-  half_shaft_damping_N_m_s_per_rad: 30      # assumption: damping ratio ~0.1 of the first torsional mode
+  half_shaft_damping_N_m_s_per_rad: 30      # assumption: damping ratio ~0.2 of the 18 Hz first torsional mode
 wheel:
   inertia_kg_m2: 1.0                        # assumption: 16" wheel + tyre + hub, per driven wheel
   viscous_friction_N_m_s_per_rad: 0.1       # assumption: bearing/drag torque, ~4 N m at 40 km/h
