@@ -46,7 +46,8 @@ def test_undamped_dead_zone_is_k_times_dz():
     dz = np.where(th_d > alpha, th_d - alpha, np.where(th_d < -alpha, th_d + alpha, 0.0))
     assert_allclose(r.signal("T_hs"), k * dz, rtol=1e-9, atol=k * 1e-9)
     gap = r.mode == int(Mode.TRAVERSE)
-    assert_allclose(r.state("theta_b")[gap], th_d[gap], rtol=0, atol=1e-12)
+    # equal up to the twist left at the located switching instant (|T_hs| < 1e-5 N m there)
+    assert_allclose(r.state("theta_b")[gap], th_d[gap], rtol=0, atol=1e-9)
 
 
 def test_tip_out_calibration_matches_the_paper():
