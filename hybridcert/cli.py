@@ -1,0 +1,399 @@
+"""The ``hybridcert`` command line (DESIGN §6): thin wiring of the packages, Typer for arguments, Rich for output.
+
+Bad input (a missing or malformed file, an unknown key or scenario, an out-of-range value, bad option syntax) ends
+the program with exactly one line ``error: <message>`` on stderr and exit code 2, and leaves no output file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from importlib import metadata
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+import yaml
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from models.automaton import MODES, describe_automaton
+from models.errors import HybridcertInputError, ScenarioError, SimulationError
+from models.parameters import PowertrainParams, load_params, params_json_schema
+from models.plant import build_plant
+from models.scenarios import SCENARIOS, get_scenario
+from models.sensors import measure
+from models.simulate import SimulationResult, simulate
+from models.trajectory_io import write_measurements_csv, write_trajectory_csv
+
+if TYPE_CHECKING:
+    from models.mode_models import ModeModel
+
+EXIT_BAD_INPUT = 2
+"""Exit code for bad user input (as for Typer's own usage errors)."""
+EXIT_FAILURE = 1
+"""Exit code for a run that failed on valid input (e.g. the simulator could not continue)."""
+PROGRESS_AFTER_S = 0.5
+"""Wall time after which a running simulation shows a progress bar (on a terminal only)."""
+
+TIMELINE_MAX_ROWS = 40
+"""Mode stays printed by ``simulate`` before the table elides the middle."""
+
+FORMATS = ("json", "yaml")
+COORDINATE_CHOICES = ("paper", "observer", "both")
+"""``--coordinates``: one of :data:`models.mode_models.COORDINATES`, or both."""
+
+app = typer.Typer(
+    name="hybridcert",
+    help="Certified hybrid-state observers for EV powertrains with gear backlash and flexible half-shafts.",
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_show_locals=False,
+)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# errors
+
+
+def _fail(message: str, code: int) -> typer.Exit:
+    """Print ``error: <message>`` as one line on stderr and return the exit to raise."""
+    one_line = " ".join(str(message).split())
+    typer.echo(f"error: {one_line}", err=True)
+    return typer.Exit(code)
+
+
+@contextlib.contextmanager
+def _user_errors() -> Iterator[None]:
+    """Turn domain errors into one stderr line and an exit code (no traceback)."""
+    try:
+        yield
+    except HybridcertInputError as err:
+        raise _fail(str(err), EXIT_BAD_INPUT) from None
+    except SimulationError as err:
+        raise _fail(f"simulation failed: {err}", EXIT_FAILURE) from None
+
+
+def _choice(value: str, choices: Sequence[str], option: str) -> str:
+    """``value`` if it is one of ``choices`` (case-insensitive), else a one-line input error."""
+    normalised = value.strip().lower()
+    if normalised not in choices:
+        raise HybridcertInputError(f"{option}: unknown value '{value}' (known: {', '.join(choices)})")
+    return normalised
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# output formats
+
+
+class _Dumper(yaml.SafeDumper):
+    """YAML dumper that writes matrix rows and name lists on one line each."""
+
+
+def _represent_list(dumper: yaml.SafeDumper, data: list[Any]) -> yaml.Node:
+    numbers = all(isinstance(v, int | float) and not isinstance(v, bool) for v in data)
+    words = all(isinstance(v, str) and v and not any(c.isspace() for c in v) for v in data)
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=bool(data) and (numbers or words))
+
+
+_Dumper.add_representer(list, _represent_list)
+_Dumper.add_representer(tuple, lambda dumper, data: _represent_list(dumper, list(data)))
+
+
+def render_document(document: dict[str, Any], fmt: str) -> str:
+    """``document`` as JSON (strict: no NaN) or YAML text."""
+    if fmt == "json":
+        return json.dumps(document, indent=2, allow_nan=False) + "\n"
+    return yaml.dump(document, Dumper=_Dumper, sort_keys=False, width=4096, allow_unicode=True)
+
+
+def _mode_model_dict(model: ModeModel) -> dict[str, Any]:
+    return {
+        **model.matrices(),
+        "state_names": list(model.state_names),
+        "input_names": list(model.input_names),
+        "disturbance_names": list(model.disturbance_names),
+        "output_names": list(model.output_names),
+    }
+
+
+def model_document(params: PowertrainParams, coordinates: Sequence[str]) -> dict[str, Any]:
+    """Resolved parameters, the automaton and every mode's matrices in ``coordinates``, as plain data.
+
+    Parameters
+    ----------
+    params
+        The resolved parameter set.
+    coordinates
+        Any of :data:`models.mode_models.COORDINATES`, in the order to print them.
+
+    Returns
+    -------
+    dict
+        Keys ``parameters``, ``parameters_sha256``, ``automaton`` and ``modes``
+        (``modes[<mode label>][<coordinates>]`` holds ``A, B, C, F`` and the state, input, disturbance and output
+        names). Further sections (e.g. a structural analysis) are added as new top-level keys.
+    """
+    from models.mode_models import mode_models  # python-control: imported only for this command
+
+    models = {c: mode_models(params, c) for c in coordinates}
+    return {
+        "parameters": params.to_dict(),
+        "parameters_sha256": params.content_hash(),
+        "automaton": describe_automaton(),
+        "modes": {mode.label: {c: _mode_model_dict(models[c][mode]) for c in coordinates} for mode in MODES},
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# simulate helpers
+
+
+def parse_settings(items: Sequence[str]) -> dict[str, float]:
+    """``key=value`` strings (``--set``) as a mapping of float scenario settings."""
+    settings: dict[str, float] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ScenarioError(f"--set '{item}': expected key=value (e.g. tip_in_time_s=1.2)")
+        try:
+            settings[key] = float(value)
+        except ValueError:
+            raise ScenarioError(f"--set {key}: value must be a number (got '{value.strip()}')") from None
+    return settings
+
+
+class SimulationProgress:
+    """``progress`` callback of :func:`models.simulate.simulate`: a transient Rich bar for long runs.
+
+    The bar appears only on a terminal and only once the run has taken ``show_after_s`` of wall time, so short
+    runs and redirected output show nothing.
+    """
+
+    def __init__(self, console: Console, total_s: float, show_after_s: float = PROGRESS_AFTER_S) -> None:
+        self.console = console
+        self.total_s = total_s
+        self.show_after_s = show_after_s
+        self._started = time.perf_counter()
+        self._progress: Progress | None = None
+        self._task: Any = None
+
+    def __call__(self, t_sim_s: float) -> None:
+        if not self.console.is_terminal:
+            return
+        if self._progress is None:
+            if time.perf_counter() - self._started < self.show_after_s:
+                return
+            self._progress = Progress(
+                TextColumn("simulating"), BarColumn(), TextColumn("{task.completed:.2f} / {task.total:.2f} s"),
+                TimeElapsedColumn(), console=self.console, transient=True,
+            )
+            self._progress.start()
+            self._task = self._progress.add_task("simulate", total=self.total_s)
+        self._progress.update(self._task, completed=float(t_sim_s))
+
+    def __enter__(self) -> SimulationProgress:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+
+
+def _default_file_mode() -> int:
+    """Permissions of a newly created ordinary file under the current umask."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+@contextlib.contextmanager
+def staged_outputs(out_dir: Path) -> Iterator[Any]:
+    """All-or-nothing output files in ``out_dir``.
+
+    Yields ``stage(name) -> Path``: a temporary path in ``out_dir`` to write ``name`` to. When the block ends
+    without error every staged file is renamed to its name; on any error the temporaries are removed, and so are
+    the folders this created, so nothing is left that was not there before.
+    """
+    created: list[Path] = []
+    staged: dict[str, Path] = {}
+    done = False
+    try:
+        for folder in (out_dir, *out_dir.parents):
+            if folder.exists():
+                break
+            created.append(folder)
+        out_dir.mkdir(parents=True, exist_ok=True)
+
+        def stage(name: str) -> Path:
+            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".staged", dir=out_dir)
+            os.close(fd)
+            staged[name] = Path(tmp)
+            return staged[name]
+
+        yield stage
+        mode = _default_file_mode()
+        for tmp in staged.values():
+            os.chmod(tmp, mode)  # temporaries are created 0600; results are ordinary files
+        for name, tmp in staged.items():
+            os.replace(tmp, out_dir / name)
+        done = True
+    except OSError as err:
+        raise HybridcertInputError(f"{out_dir}: cannot write output ({err.strerror or err})") from None
+    finally:
+        if not done:
+            for tmp in staged.values():
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
+            for folder in created:  # deepest first
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
+
+
+def timeline_table(result: SimulationResult, max_rows: int = TIMELINE_MAX_ROWS) -> Table:
+    """The plant's mode timeline as a Rich table (start, end, duration in ms, mode).
+
+    With more than ``max_rows`` stays, the first and last ``max_rows // 2`` are shown around one row that says how
+    many are left out (trajectory.csv has them all).
+    """
+    table = Table(title="mode timeline")
+    table.add_column(escape("start [s]"), justify="right")
+    table.add_column(escape("end [s]"), justify="right")
+    table.add_column(escape("duration [ms]"), justify="right")
+    table.add_column("mode")
+    stays = result.mode_timeline()
+    head, tail = (stays, []) if len(stays) <= max_rows else (stays[: max_rows // 2], stays[-(max_rows // 2):])
+    for start_s, end_s, mode in head:
+        table.add_row(f"{start_s:.6f}", f"{end_s:.6f}", f"{1e3 * (end_s - start_s):.3f}", mode.label)
+    if tail:
+        table.add_row("…", "…", "…", f"({len(stays) - len(head) - len(tail)} stays not shown)")
+    for start_s, end_s, mode in tail:
+        table.add_row(f"{start_s:.6f}", f"{end_s:.6f}", f"{1e3 * (end_s - start_s):.3f}", mode.label)
+    return table
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# commands
+
+
+ParamsOption = Annotated[
+    Path | None,
+    typer.Option("--params", metavar="FILE", help="Parameter YAML (partial files are merged onto the defaults)."),
+]
+
+
+def _version(value: bool) -> None:
+    if value:
+        # read from the installed metadata, not hybridcert.__version__: an editable install made before
+        # hybridcert/__init__.py existed maps the package as a namespace, which never runs __init__.py
+        try:
+            version = metadata.version("hybridcert")
+        except metadata.PackageNotFoundError:
+            version = "0+unknown"
+        typer.echo(f"hybridcert {version}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
+    ] = False,
+) -> None:
+    """Certified hybrid-state observers for EV powertrains with gear backlash and flexible half-shafts."""
+
+
+@app.command()
+def model(
+    params_file: ParamsOption = None,
+    fmt: Annotated[str, typer.Option("--format", metavar="json|yaml", help="Output format.")] = "yaml",
+    schema: Annotated[bool, typer.Option("--schema", help="Print the JSON Schema of the parameter file.")] = False,
+    coordinates: Annotated[
+        str, typer.Option("--coordinates", metavar="paper|observer|both", help="Coordinate sets to print.")
+    ] = "both",
+) -> None:
+    """Print the resolved parameters, the automaton and every mode's matrices (A, B, C, F)."""
+    with _user_errors():
+        if schema:
+            typer.echo(json.dumps(params_json_schema(), indent=2))
+            return
+        fmt = _choice(fmt, FORMATS, "--format")
+        chosen = _choice(coordinates, COORDINATE_CHOICES, "--coordinates")
+        coords = ("paper", "observer") if chosen == "both" else (chosen,)
+        params = load_params(params_file)
+        text = render_document(model_document(params, coords), fmt)
+    typer.echo(text, nl=False)
+
+
+@app.command(name="simulate")
+def simulate_command(
+    scenario_name: Annotated[
+        str, typer.Option("--scenario", metavar="NAME", help=f"One of: {', '.join(sorted(SCENARIOS))}.")
+    ],
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Folder for the output files.")],
+    params_file: ParamsOption = None,
+    duration_s: Annotated[
+        float | None, typer.Option("--duration-s", metavar="S", help="Simulated time (default: the scenario's).")
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the sensor noise.")] = 0,
+    noise: Annotated[bool, typer.Option("--noise/--no-noise", help="Sensor noise and quantisation.")] = True,
+    settings: Annotated[
+        list[str] | None,
+        typer.Option("--set", metavar="KEY=VALUE", help="Override a scenario setting (repeatable)."),
+    ] = None,
+) -> None:
+    """Simulate a scenario: write trajectory.csv, measurements.csv and trajectory.png to DIR."""
+    stdout = Console(highlight=False)
+    with _user_errors():
+        overrides = parse_settings(settings or [])
+        if duration_s is not None:
+            if not (math.isfinite(duration_s) and duration_s > 0):
+                raise HybridcertInputError(f"--duration-s must be a finite number > 0 (got {duration_s})")
+            overrides["duration_s"] = duration_s
+        if seed < 0:
+            raise HybridcertInputError(f"--seed must be a non-negative integer (got {seed})")
+        params = load_params(params_file)
+        scenario = get_scenario(scenario_name, **overrides)
+        if out.exists() and not out.is_dir():
+            raise HybridcertInputError(f"{out}: --out must be a folder")
+
+        plant = build_plant(params)
+        started = time.perf_counter()
+        with SimulationProgress(Console(stderr=True), scenario.duration_s) as progress:
+            result = simulate(plant, scenario, progress=progress)
+        wall_s = time.perf_counter() - started
+        measurements = measure(result, params.sensors, seed=seed, noise=noise)
+
+        from hybridcert.plots import figure_png_bytes, trajectory_figure  # matplotlib only when needed
+
+        figure = trajectory_figure(result, params.driveline.backlash_half_gap_rad, params.driveline.gear_ratio,
+                                   title=scenario.name)
+        png = figure_png_bytes(figure)
+
+        with staged_outputs(out) as stage:
+            write_trajectory_csv(stage("trajectory.csv"), result, params.sensors.sample_time_s)
+            write_measurements_csv(stage("measurements.csv"), measurements)
+            stage("trajectory.png").write_bytes(png)
+
+    stdout.print(timeline_table(result))
+    noise_text = f"noise seed {seed}" if noise else "no noise"
+    stdout.print(
+        f"{scenario.name}: simulated {float(result.t_s[-1]):.3f} s in {wall_s:.2f} s wall time "
+        f"({len(result.switches)} switches, {noise_text}); wrote {out}",
+        markup=False, soft_wrap=True,
+    )
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
