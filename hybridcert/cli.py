@@ -28,14 +28,14 @@ from rich.table import Table
 from models.automaton import MODES, describe_automaton
 from models.errors import HybridcertInputError, ScenarioError, SimulationError
 from models.parameters import PowertrainParams, load_params, params_json_schema
-from models.plant import build_plant
 from models.scenarios import SCENARIOS, get_scenario
-from models.sensors import measure
-from models.simulate import SimulationResult, simulate
-from models.trajectory_io import write_measurements_csv, write_trajectory_csv
 
 if TYPE_CHECKING:
     from models.mode_models import ModeModel
+    from models.simulate import SimulationResult
+
+# CasADi (models.plant, models.simulate), cvxpy (synthesis) and matplotlib are imported inside the commands that
+# need them: `hybridcert check` must run on numpy/scipy alone.
 
 EXIT_BAD_INPUT = 2
 """Exit code for bad user input (as for Typer's own usage errors)."""
@@ -367,6 +367,11 @@ def simulate_command(
         if out.exists() and not out.is_dir():
             raise HybridcertInputError(f"{out}: --out must be a folder")
 
+        from models.plant import build_plant
+        from models.sensors import measure
+        from models.simulate import simulate
+        from models.trajectory_io import write_measurements_csv, write_trajectory_csv
+
         plant = build_plant(params)
         started = time.perf_counter()
         with SimulationProgress(Console(stderr=True), scenario.duration_s) as progress:
@@ -392,6 +397,93 @@ def simulate_command(
         f"({len(result.switches)} switches, {noise_text}); wrote {out}",
         markup=False, soft_wrap=True,
     )
+
+
+def certificate_table(rows: Sequence[dict[str, Any]], title: str) -> Table:
+    """Certificates with lhs, rhs, margin and verdict (rows: id, lhs, rhs, margin, holds)."""
+    table = Table(title=title, show_lines=False)
+    for column, justify in (("certificate", "left"), ("lhs", "right"), ("rhs", "right"), ("margin", "right"),
+                            ("holds", "center")):
+        table.add_column(column, justify=justify)  # type: ignore[arg-type]
+    for r in rows:
+        verdict = "[green]yes[/green]" if r["holds"] else "[red]NO[/red]"
+        table.add_row(escape(str(r["id"])), f"{r['lhs']:.6g}", f"{r['rhs']:.6g}", f"{r['margin']:.4g}", verdict)
+    return table
+
+
+SpecOption = Annotated[
+    Path | None, typer.Option("--spec", metavar="FILE", help="Design spec YAML (partial; overrides the default).")
+]
+
+
+@app.command()
+def synthesize(
+    out: Annotated[Path, typer.Option("-o", "--out", metavar="FILE", help="The gain file to write (YAML).")],
+    params_file: ParamsOption = None,
+    spec_file: SpecOption = None,
+    delta_s: Annotated[
+        float | None, typer.Option("--delta-s", metavar="S", help="Detection delay Delta (overrides the spec).")
+    ] = None,
+    dwell_s: Annotated[
+        float | None, typer.Option("--dwell-s", metavar="S", help="Minimum dwell time D (overrides the spec).")
+    ] = None,
+    sample_time_s: Annotated[
+        float | None, typer.Option("--sample-time-s", metavar="S", help="Observer sample time (overrides the spec).")
+    ] = None,
+) -> None:
+    """Design detection and estimation gains (continuous and discrete), certify them, write the gain file."""
+    stdout = Console(highlight=False)
+    with _user_errors():
+        for name, value in (("--delta-s", delta_s), ("--dwell-s", dwell_s), ("--sample-time-s", sample_time_s)):
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise HybridcertInputError(f"{name} must be a finite number > 0 (got {value})")
+        params = load_params(params_file)
+        from synthesis.gainfile import synthesize as run_synthesis
+        from synthesis.gainfile import write_gain_file
+        from synthesis.spec import load_spec
+
+        spec = load_spec(spec_file, detection_delay_s=delta_s, min_dwell_s=dwell_s, sample_time_s=sample_time_s)
+        if out.exists() and out.is_dir():
+            raise HybridcertInputError(f"{out}: -o must be a file, not a folder")
+        result = run_synthesis(params, spec, params_file=params_file, spec_file=spec_file)
+        if result.failures:
+            raise HybridcertInputError("spec infeasible: " + " | ".join(result.failures))
+        write_gain_file(out, result.document)
+    rows = [{k: c[k] for k in ("id", "lhs", "rhs", "margin", "holds")} for c in result.document["certificates"]]
+    stdout.print(certificate_table(rows, f"certificates in {out}"))
+    stdout.print(f"synthesized {len(rows)} certificates in {result.wall_time_s:.2f} s; wrote {out}",
+                 markup=False, soft_wrap=True)
+
+
+@app.command()
+def check(
+    gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
+    params_file: Annotated[
+        Path | None, typer.Option("--params", metavar="FILE",
+                                  help="Check against this parameter file instead of the one stored in the gain file.")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the results as JSON.")] = False,
+) -> None:
+    """Recheck every certificate from its stored matrices (numpy only). Exit 0 if all hold, 1 if any fails."""
+    from certificates.check import check_gain_file
+    from certificates.gain_io import read_gain_file
+
+    with _user_errors():
+        doc = read_gain_file(gain_file)
+        override = load_params(params_file).to_dict() if params_file is not None else None
+        results = check_gain_file(doc, override)
+    rows = [r.to_dict() for r in results]
+    failed = [r for r in results if not r.holds]
+    if as_json:
+        typer.echo(json.dumps({"gain_file": str(gain_file), "all_hold": not failed, "results": rows}, indent=2))
+    else:
+        stdout = Console(highlight=False)
+        stdout.print(certificate_table(rows, f"check {gain_file}"))
+        for r in failed:
+            stdout.print(f"FAILED {r.id}: {r.note}", markup=False, soft_wrap=True)
+        stdout.print(f"{len(results) - len(failed)} of {len(results)} hold", markup=False)
+    if failed:
+        raise typer.Exit(EXIT_FAILURE)
 
 
 def main() -> None:

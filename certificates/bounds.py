@@ -1,0 +1,283 @@
+"""The bound formulas of the certificates (DESIGN §5), as pure numpy functions of stored matrices.
+
+Synthesis evaluates them to build certificate records; ``hybridcert check`` evaluates them again from the
+matrices stored in the records, with no solver. Norms are Euclidean in the declared scaled coordinates;
+``||v||_P = sqrt(v^T P v)``.
+
+Error dynamics of a generator (or of the continuous-state observer) in mode ``i`` while the plant is in mode ``j``:
+
+.. math::
+
+    \\dot e = (A_i - L_i C) e + M_{ij} x + N_{ij} u - L_i n + F_i d
+
+with ``M_ij, N_ij`` the model mismatch (zero when ``i = j``), ``n`` the sensor noise and ``d`` the load rate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+# ---------------------------------------------------------------------------------------------- matrix helpers
+
+
+def sym(M: np.ndarray) -> np.ndarray:
+    return 0.5 * (M + M.T)
+
+
+def sqrtm_psd(P: np.ndarray) -> np.ndarray:
+    """Symmetric square root of a positive-definite matrix (eigendecomposition)."""
+    w, V = np.linalg.eigh(sym(P))
+    if np.min(w) <= 0:
+        raise ValueError("P is not positive definite")
+    return (V * np.sqrt(w)) @ V.T
+
+
+def inv_sqrtm_psd(P: np.ndarray) -> np.ndarray:
+    w, V = np.linalg.eigh(sym(P))
+    if np.min(w) <= 0:
+        raise ValueError("P is not positive definite")
+    return (V / np.sqrt(w)) @ V.T
+
+
+def spectral_norm(M: np.ndarray) -> float:
+    return float(np.linalg.norm(M, 2)) if M.size else 0.0
+
+
+def condition_number(P: np.ndarray) -> float:
+    w = np.linalg.eigvalsh(sym(P))
+    return float(w[-1] / w[0])
+
+
+# ---------------------------------------------------------------------------------------------- decay
+
+
+def continuous_decay_lmi_max_eig(A, C, L, P, rate_per_s) -> float:
+    """lambda_max of (A - LC)^T P + P (A - LC) + 2 beta P (the decay certificate holds when <= 0)."""
+    Acl = A - L @ C
+    return float(np.max(np.linalg.eigvalsh(sym(Acl.T @ P + P @ Acl + 2.0 * rate_per_s * P))))
+
+
+def discrete_contraction_lmi_max_eig(A, C, L, P, contraction) -> float:
+    """lambda_max of (A - LC)^T P (A - LC) - r^2 P (the contraction certificate holds when <= 0)."""
+    Acl = A - L @ C
+    return float(np.max(np.linalg.eigvalsh(sym(Acl.T @ P @ Acl - contraction**2 * P))))
+
+
+def certified_rate_continuous(A, C, L, P) -> float:
+    """The best beta that P certifies for A - LC: -lambda_max(P^-1/2 ((A-LC)^T P + P(A-LC)) P^-1/2) / 2."""
+    Acl = A - L @ C
+    R = inv_sqrtm_psd(P)
+    return float(-0.5 * np.max(np.linalg.eigvalsh(sym(R @ (Acl.T @ P + P @ Acl) @ R))))
+
+
+def certified_contraction_discrete(A, C, L, P) -> float:
+    """The best r that P certifies for A - LC: ||P^1/2 (A - LC) P^-1/2||."""
+    S, R = sqrtm_psd(P), inv_sqrtm_psd(P)
+    return spectral_norm(S @ (A - L @ C) @ R)
+
+
+def overshoot_constant(C: np.ndarray, P: np.ndarray) -> float:
+    """DESIGN's M = ||C P^-1/2|| ||P^1/2||: ||C e(t)|| <= M e^(-beta t) ||e(0)||."""
+    return spectral_norm(C @ inv_sqrtm_psd(P)) * spectral_norm(sqrtm_psd(P))
+
+
+def output_gain(C: np.ndarray, P: np.ndarray) -> float:
+    """||C P^-1/2||: ||C e|| <= ||C P^-1/2|| ||e||_P."""
+    return spectral_norm(C @ inv_sqrtm_psd(P))
+
+
+# ---------------------------------------------------------------------------------------------- forcing bounds
+
+
+def box_forcing_P_norm(P: np.ndarray, M: np.ndarray, box: np.ndarray) -> float:
+    """sup of ||M z||_P over |z_k| <= box_k, bounded by the triangle inequality over columns."""
+    if M.size == 0:
+        return 0.0
+    S = sqrtm_psd(P)
+    cols = np.linalg.norm(S @ M, axis=0)
+    return float(np.sum(cols * np.asarray(box, dtype=float)))
+
+
+def ball_forcing_P_norm(P: np.ndarray, M: np.ndarray, radius: float) -> float:
+    """sup of ||M z||_P over ||z|| <= radius."""
+    if M.size == 0:
+        return 0.0
+    return spectral_norm(sqrtm_psd(P) @ M) * float(radius)
+
+
+def noise_forcing_P_norm(P, L, noise_radius, F, load_rate_bound) -> float:
+    """W_P = ||P^1/2 L|| n_bar + ||P^1/2 F|| d_bar: the persistent forcing of an error by noise and load rate."""
+    return ball_forcing_P_norm(P, L, noise_radius) + ball_forcing_P_norm(P, F, load_rate_bound)
+
+
+def mismatch_forcing_P_norm(P, mismatches: list[dict]) -> float:
+    """max over the other modes j of sup ||M_ij x + N_ij u||_P over the envelope boxes of mode j.
+
+    Each item holds ``M`` (n x n_env, already mapped to the envelope coordinates), ``x_box``, ``N``, ``u_box``.
+    """
+    worst = 0.0
+    for m in mismatches:
+        v = box_forcing_P_norm(P, np.asarray(m["M"]), np.asarray(m["x_box"])) + box_forcing_P_norm(
+            P, np.asarray(m["N"]), np.asarray(m["u_box"])
+        )
+        worst = max(worst, v)
+    return worst
+
+
+# ---------------------------------------------------------------------------------------------- Prop. 1
+
+
+def ultimate_factor(time: str, rate_or_contraction: float) -> float:
+    """1 / beta (continuous) or 1 / (1 - r) (discrete): ultimate P-norm bound per unit of forcing."""
+    if time == "continuous":
+        return 1.0 / rate_or_contraction
+    return 1.0 / (1.0 - rate_or_contraction)
+
+
+def decay_factor(time: str, rate_or_contraction: float, delay_s: float, sample_time_s: float | None) -> float:
+    """e^(-beta Delta) (continuous) or r^ceil(Delta / T_s) (discrete)."""
+    if time == "continuous":
+        return math.exp(-rate_or_contraction * delay_s)
+    steps = math.ceil(delay_s / sample_time_s - 1e-9)
+    return rate_or_contraction**steps
+
+
+def peak_gain(time: str, A_cl, C, X, P, rate, *, tail_fraction: float = 1e-9, max_terms: int = 100_000) -> float:
+    """Bound on sup_t ||C e(t)|| per unit of a forcing X w with ||w(t)|| <= 1, e' = A_cl e + X w (e(0) = 0).
+
+    Discrete time: the l1 norm of the impulse response, sum_m ||C A_cl^m X||, truncated where the Lyapunov tail
+    ||C P^-1/2|| ||P^1/2 A_cl^K X|| / (1 - r) falls below ``tail_fraction`` of the sum, and the tail added: an
+    exact peak-to-peak bound up to that tail. Continuous time: the Lyapunov form ||C P^-1/2|| ||P^1/2 X|| / beta.
+    """
+    if X.size == 0 or not np.any(X):
+        return 0.0
+    g = output_gain(C, P)
+    S = sqrtm_psd(P)
+    if time == "continuous":
+        return g * spectral_norm(S @ X) / rate
+    total, M = 0.0, np.array(X, dtype=float)
+    for _ in range(max_terms):
+        total += spectral_norm(C @ M)
+        M = A_cl @ M
+        tail = g * spectral_norm(S @ M) / (1.0 - rate)
+        if tail <= tail_fraction * total:
+            return total + tail
+    return total + tail
+
+
+def residual_noise_floor(time, A_cl, C, L, F, P, rate, noise_radius, load_rate_bound) -> float:
+    """Bound on ||delta|| = ||C e + n|| in the right mode under noise and load rate alone:
+
+    n_bar (1 + peak(L)) + d_bar peak(F), with :func:`peak_gain`.
+    """
+    return (noise_radius * (1.0 + peak_gain(time, A_cl, C, L, P, rate))
+            + load_rate_bound * peak_gain(time, A_cl, C, F, P, rate))
+
+
+def detection_delay_lhs(C, P, Z0_P, floor, time, rate, delay_s, sample_time_s) -> float:
+    """Bound on ||delta_i(t)|| for t >= t0 + Delta after the plant enters mode i (superposition):
+
+    ||C P^-1/2|| decay(Delta) Z0_P + noise floor, Z0_P bounding ||e(t0)||_P.
+    """
+    return output_gain(C, P) * decay_factor(time, rate, delay_s, sample_time_s) * Z0_P + floor
+
+
+def shortest_certified_delay(C, P, Z0_P, floor, time, rate, sigma, sample_time_s) -> float:
+    """Smallest Delta for which :func:`detection_delay_lhs` <= sigma (inf if none)."""
+    room = (sigma - floor) / output_gain(C, P)
+    if room <= 0:
+        return math.inf
+    if Z0_P <= room:
+        return 0.0
+    if time == "continuous":
+        return math.log(Z0_P / room) / rate
+    if rate <= 0:
+        return sample_time_s
+    return math.ceil(math.log(room / Z0_P) / math.log(rate) - 1e-12) * sample_time_s
+
+
+# ---------------------------------------------------------------------------------------------- the paper's form
+
+
+def paper_bound_constant(A_cl: np.ndarray, *, defective_cond: float = 1e10) -> float | None:
+    """n k(A_cl) of Eq. (18), with k the condition number of the eigenvector basis; None if defective."""
+    _, V = np.linalg.eig(A_cl)
+    k = np.linalg.cond(V)
+    if not np.isfinite(k) or k > defective_cond:
+        return None
+    return float(A_cl.shape[0] * k)
+
+
+def paper_shortest_delay(A_cl, C, Z0, sigma) -> float | None:
+    """Eq. (14) solved for Delta: log(n ||C|| k(A_cl) Z0 / sigma) / (-alpha(A_cl))."""
+    nk = paper_bound_constant(A_cl)
+    alpha = float(np.max(np.linalg.eigvals(A_cl).real))
+    if nk is None or alpha >= 0:
+        return None
+    return max(0.0, math.log(nk * spectral_norm(C) * Z0 / sigma) / (-alpha))
+
+
+# ---------------------------------------------------------------------------------------------- dwell time
+
+
+def switching_gain_mu(Ps: list[np.ndarray], resets: list[tuple[int, int, np.ndarray]]) -> float:
+    """mu = max over switches (j -> i, reset R) of lambda_max(P_j^-1/2 R^T P_i R P_j^-1/2); >= 1 for R = I, i = j.
+
+    ``resets`` lists (i, j, R): the observer switches from mode j (Lyapunov matrix P_j) to i with e+ = R e.
+    """
+    mu = 1.0
+    for i, j, R in resets:
+        Rj = inv_sqrtm_psd(Ps[j])
+        mu = max(mu, float(np.max(np.linalg.eigvalsh(sym(Rj @ R.T @ Ps[i] @ R @ Rj)))))
+    return mu
+
+
+def log_norm_P(A_cl: np.ndarray, P: np.ndarray) -> float:
+    """gamma = lambda_max(P^-1/2 (A^T P + P A) P^-1/2) / 2: d/dt ||e||_P <= gamma ||e||_P for e' = A e."""
+    R = inv_sqrtm_psd(P)
+    return float(0.5 * np.max(np.linalg.eigvalsh(sym(R @ (A_cl.T @ P + P @ A_cl) @ R))))
+
+
+def induced_norm_P(A_cl: np.ndarray, P: np.ndarray) -> float:
+    """||P^1/2 A P^-1/2||: ||A e||_P <= this ||e||_P."""
+    return spectral_norm(sqrtm_psd(P) @ A_cl @ inv_sqrtm_psd(P))
+
+
+def dwell_time_bound(*, time: str, rate: float, window_growth: float, mu: float, dwell_s: float, delay_s: float,
+                     sample_time_s: float, V_P: float, W_P: float, J_P: float, P_inv_sqrt_norm: float
+                     ) -> tuple[float, float]:
+    """(rho, Z) of the dwell-time ultimate bound (DESIGN §5, the rigorous form of Eqs. 30-35).
+
+    Over one cycle between identified switches the P-norm of the error contracts by ``decay(D - Delta)`` while the
+    mode is right, may grow by ``window_growth`` per unit of time (continuous: e^(gamma Delta) with gamma the
+    P-log-norm of the observer in the window; discrete: g^N per step) while it is wrong, jumps by ``J_P`` at the
+    plant's switch (the impact), is forced by the mismatch ``V_P`` in the window and by noise ``W_P`` always, and is
+    multiplied by sqrt(mu) at the observer's switch:
+
+    .. math::
+
+        \\|\\zeta_{k+1}\\|_P \\le \\rho \\|\\zeta_k\\|_P + \\sqrt\\mu (J_P + (V_P + W_P) \\Delta_g + W_P u),
+        \\quad \\rho = \\sqrt\\mu\\, d(D - \\Delta)\\, g(\\Delta)
+
+    so ``Z = ||P^-1/2|| sqrt(mu) (J_P + (V_P + W_P) Delta_g + W_P u) / (1 - rho)`` when rho < 1.
+    """
+    if time == "continuous":
+        contract = math.exp(-rate * (dwell_s - delay_s))
+        grow = math.exp(max(window_growth, 0.0) * delay_s)
+        window_sum = delay_s * grow  # integral of the forcing over the window, with growth
+        ultimate = 1.0 / rate
+    else:
+        n_dwell = math.floor(dwell_s / sample_time_s + 1e-9)
+        n_delay = math.ceil(delay_s / sample_time_s - 1e-9)
+        contract = rate ** max(n_dwell - n_delay, 0)
+        g = max(window_growth, 1.0)
+        grow = g**n_delay
+        window_sum = sum(g**k for k in range(n_delay))
+        ultimate = 1.0 / (1.0 - rate)
+    rho = math.sqrt(mu) * contract * grow
+    if rho >= 1.0:
+        return rho, math.inf
+    per_cycle = math.sqrt(mu) * (J_P + (V_P + W_P) * window_sum + W_P * ultimate)
+    return rho, P_inv_sqrt_norm * per_cycle / (1.0 - rho)

@@ -1,0 +1,129 @@
+"""Certificate records from the designs: each with its statement, lhs/rhs and the data to recheck it.
+
+The numbers are evaluated with the same formulas (:mod:`certificates.bounds`) that ``hybridcert check`` uses on
+the stored data, so a record's ``holds`` is what the checker will find.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from certificates import bounds
+from certificates.records import Record
+from models.automaton import MODES
+from synthesis.design import DetectionDesign, EstimationDesign
+
+CHECK_TOLERANCE = 1e-9
+
+
+def _rate_fields(time: str, rate: float) -> dict:
+    return {"rate_per_s": rate} if time == "continuous" else {"contraction": rate}
+
+
+def _mismatch_data(items) -> list[dict]:
+    return [{"plant_mode": m["plant_mode"], "M": m["M"], "x_box": m["x_box"], "N": m["N"], "u_box": m["u_box"]}
+            for m in items]
+
+
+def detection_records(designs: dict, spec, n_bar: float) -> list[Record]:
+    out: list[Record] = []
+    for mode in MODES:
+        d: DetectionDesign = designs[mode]
+        t = d.time
+        base = {"A": d.A, "C": d.C, "gain": d.L, "P": d.P, "W": d.W, **_rate_fields(t, d.rate)}
+        rate_txt = "(A - L C)^T P + P (A - L C) <= -2 beta P" if t == "continuous" else \
+            "(A - L C)^T P (A - L C) <= r^2 P"
+        if t == "continuous":
+            lhs, rhs = d.rate, bounds.certified_rate_continuous(d.A, d.C, d.L, d.P)
+        else:
+            lhs, rhs = bounds.certified_contraction_discrete(d.A, d.C, d.L, d.P), d.rate
+        out.append(Record(
+            id=f"decay/detection/{t}/{mode.label}", kind="decay", time=t, mode=mode.label,
+            statement=f"deviation generator of {mode.label}: {rate_txt}, on the mode's observable subspace",
+            lhs=lhs, rhs=rhs, tolerance=CHECK_TOLERANCE * max(1.0, abs(rhs)),
+            assumptions={"coordinates": "observer coordinates scaled by error_scale, observable subspace W"},
+            data={**base, "cond_P": bounds.condition_number(d.P), "overshoot_M": bounds.overshoot_constant(d.C, d.P),
+                  "lmi_solves": d.lmi.solves, "non_optimal_statuses": list(d.lmi.non_optimal_statuses)},
+        ))
+        noise = {"F": d.F, "noise_radius": n_bar, "load_rate_bound": spec.load_rate_bound_N_m_per_s}
+        if spec.threshold is None:
+            out.append(Record(
+                id=f"threshold/{t}/{mode.label}", kind="threshold", time=t, mode=mode.label,
+                statement=(f"sigma of {mode.label} is {spec.threshold_factor:g} x the certified residual noise "
+                           "floor n_bar (1 + peak(L)) + d_bar peak(F) (discrete: l1 norm of the impulse response; "
+                           "continuous: Lyapunov form)"),
+                lhs=spec.threshold_factor * d.noise_floor, rhs=d.sigma * (1 + 1e-12),
+                tolerance=0.0,
+                assumptions={"noise": f"|n| <= n_bar = {n_bar:.6g} (scaled), {spec.noise_sigmas:g} std + q/2",
+                             "load_rate": f"|dT_load/dt| <= {spec.load_rate_bound_N_m_per_s:g} N m/s"},
+                data={**base, **noise, "threshold_factor": spec.threshold_factor, "sigma": d.sigma * (1 + 1e-12)},
+            ))
+        delay_txt = "e^(-beta Delta)" if t == "continuous" else "r^ceil(Delta / T_s)"
+        out.append(Record(
+            id=f"detection_delay/{t}/{mode.label}", kind="detection_delay", time=t, mode=mode.label,
+            statement=(f"Prop. 1: after the plant enters {mode.label}, ||delta|| <= ||C P^-1/2|| "
+                       f"{delay_txt} Z0_P + noise floor <= sigma for t >= Delta (Z0_P from the envelope)"),
+            lhs=d.lhs, rhs=d.sigma, tolerance=CHECK_TOLERANCE * d.sigma,
+            assumptions={
+                "delta_s": spec.detection_delay_s, "sigma": d.sigma, "z0_source": "envelope",
+                "envelope": spec.envelope.model_dump(), "noise_radius": n_bar,
+                "load_rate_bound_N_m_per_s": spec.load_rate_bound_N_m_per_s,
+            },
+            data={**base, **noise, "mismatches": _mismatch_data(d.mismatches), "delay_s": spec.detection_delay_s,
+                  "sample_time_s": spec.sample_time_s, "sigma": d.sigma, "Z0_P": d.Z0_P,
+                  "shortest_certified_delay_s": d.shortest_delay_s,
+                  "paper_form_shortest_delay_s": d.paper_shortest_delay_s,
+                  "overshoot_M": bounds.overshoot_constant(d.C, d.P)},
+        ))
+    return out
+
+
+def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float) -> list[Record]:
+    t = est.time
+    out: list[Record] = []
+    blocks = []
+    for mode in MODES:
+        sm = modes[mode]
+        A, _, _, C = sm.restricted(t)
+        G = sm.W.T @ est.gains[mode]
+        Po = sm.W.T @ est.P @ sm.W
+        if t == "continuous":
+            lhs, rhs = est.rate, bounds.certified_rate_continuous(A, C, G, Po)
+        else:
+            lhs, rhs = bounds.certified_contraction_discrete(A, C, G, Po), est.rate
+        out.append(Record(
+            id=f"decay/estimation/{t}/{mode.label}", kind="decay", time=t, mode=mode.label,
+            statement=f"continuous-state observer in {mode.label}: common P compressed to the mode's subspace",
+            lhs=lhs, rhs=rhs, tolerance=CHECK_TOLERANCE * max(1.0, abs(rhs)),
+            assumptions={"coordinates": "observer coordinates scaled by error_scale, observable subspace W"},
+            data={"A": A, "C": C, "gain": G, "P": Po, "W": sm.W, **_rate_fields(t, est.rate),
+                  "cond_P": bounds.condition_number(Po)},
+        ))
+        blocks.append({"mode": mode.label, "A": A, "C": C, "gain": G, "W": sm.W})
+    i_hs = scaling.state_names.index("T_hs_N_m")
+    jump_dir = np.eye(est.P.shape[0])[:, [i_hs]]
+    F = modes[MODES[0]].full(t)[2]
+    out.append(Record(
+        id=f"dwell_time/{t}", kind="dwell_time", time=t, mode=None,
+        statement=("transitions at least D apart, each identified within Delta: rho = sqrt(mu) decay(D - Delta) "
+                   "growth(Delta) <= e^(-lambda_req D), so ||zeta|| converges at lambda_req to "
+                   "Z = ||P^-1/2|| sqrt(mu) (J_P + (V_P + W_P) Delta_g + W_P u) / (1 - rho)"),
+        lhs=est.rho, rhs=est.rho_required, tolerance=CHECK_TOLERANCE,
+        assumptions={"dwell_s": spec.min_dwell_s, "delta_s": spec.detection_delay_s,
+                     "convergence_rate_per_s": spec.convergence_rate_per_s, "envelope": spec.envelope.model_dump(),
+                     "noise_radius": n_bar, "load_rate_bound_N_m_per_s": spec.load_rate_bound_N_m_per_s,
+                     "common_P": True},
+        data={"P": est.P, **_rate_fields(t, est.rate), "blocks": blocks,
+              "closed_loops": [{"mode": m.label, "A_cl": est.closed_loops[m], "gain": est.gains[m]} for m in MODES],
+              "resets": [{"to": i, "from": j, "R": R} for i, j, R in est.resets],
+              "mismatches": [_mismatch_data(est.mismatches[m]) for m in MODES],
+              "noise_radius": n_bar, "F": F, "load_rate_bound": spec.load_rate_bound_N_m_per_s,
+              "jump_direction": jump_dir, "jump_magnitude": spec.envelope.T_hs_jump_N_m / scaling.S_x[i_hs, i_hs],
+              "dwell_s": spec.min_dwell_s, "delay_s": spec.detection_delay_s, "sample_time_s": spec.sample_time_s,
+              "rho_required": est.rho_required, "mu": est.mu, "window_growth": est.window_growth,
+              "ultimate_bound": est.Z * (1 + 1e-9) if math.isfinite(est.Z) else math.inf,
+              "V_P": est.V_P, "W_P": est.W_P, "J_P": est.J_P},
+    ))
+    return out

@@ -1,0 +1,29 @@
+# Default design spec (units in the names). Reasons for each value: synthesis/spec.py.
+sample_time_s: 0.001
+detection_delay_s: 0.010          # Delta
+min_dwell_s: 0.020                # D
+convergence_rate_per_s: 50.0      # lambda_req
+noise_sigmas: 5.0                 # n_bar = 5 std + half a quantum per channel
+threshold_factor: 2.0             # sigma = 2 x the certified residual noise floor
+threshold: null                   # or a declared sigma (scaled residual units)
+load_rate_bound_N_m_per_s: 20000.0  # |dT_load/dt|: tyre torque changes by 20 N m per ms at most
+envelope:
+  T_m_N_m: 144.0                  # the motor's torque limit (Table I)
+  omega_m_rad_s: 1150.0           # 150 km/h on a 0.295 m tyre through 7.881
+  twist_rate_rad_s: 5.0           # |omega_m / i - omega_w|: relative speed across the lash
+  T_hs_N_m: 600.0                 # eta i T_max / n = 545 N m, plus 10 %
+  T_load_N_m: 1200.0              # r F_z D: the tyre's adhesion limit per driven wheel
+  T_m_ref_N_m: 144.0
+  T_hb_N_m: 1800.0                # 10 MPa wheel pressure
+  T_hs_jump_N_m: 150.0            # c x twist rate at an impact
+error_scale:
+  T_m_N_m: 0.5                    # the torque signal's noise level
+  omega_m_rad_s: 0.05             # the resolver speed's noise level
+  omega_w_rad_s: 0.1              # the wheel-speed noise level
+  T_hs_N_m: 5.0                   # ~1 % of the nominal shaft torque
+  T_load_N_m: 5.0
+lmi:
+  detection_cond_max: 300.0
+  estimation_cond_max: 100.0
+  detection_gain_norm_max: null
+  estimation_gain_norm_max: null

@@ -1,0 +1,350 @@
+"""Gain design that meets the certificates' inequalities: detection gains L_i (Prop. 1) and estimation gains G_i
+(the dwell-time bound), in continuous time (the paper) and discrete time on the ZOH model (what an ECU runs).
+
+Everything here is stated in the observer coordinates ``x = [T_m, omega_m, omega_w, T_hs, T_load]`` scaled by the
+spec's ``error_scale`` (``x = S x~``), restricted per mode to its observable subspace (Kalman decomposition): in the
+traverse T_hs is unobservable and supplied by the automaton (T_hs = 0, DESIGN §4.1).
+
+The two contact modes share (A, B, C): they get one gain, and the automaton tells them apart (DESIGN §4.2).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from certificates import bounds
+from models.automaton import MODES, Mode, contact_side
+from models.mode_models import ModeModel, mode_models
+from models.parameters import PowertrainParams
+from synthesis.errors import SynthesisError
+from synthesis.lmi import CommonDecayDesign, LmiOptions, ModeBlock, common_decay_design
+from synthesis.spec import DesignSpec
+from synthesis.structure import kalman_observable_decomposition
+
+TIMES = ("continuous", "discrete")
+ENVELOPE_COORDINATES = ("T_m_N_m", "omega_m_rad_s", "twist_rate_rad_s", "T_hs_N_m", "T_load_N_m")
+
+
+@dataclass(frozen=True)
+class ScaledMode:
+    """One mode in scaled observer coordinates: full model and its observable subspace basis W."""
+
+    mode: Mode
+    A: np.ndarray  # continuous, full (5 x 5), scaled
+    B: np.ndarray
+    F: np.ndarray
+    Ad: np.ndarray  # ZOH at the sample time, full, scaled
+    Bd: np.ndarray
+    Fd: np.ndarray
+    C: np.ndarray
+    W: np.ndarray  # observable-subspace basis (n x n_o), orthonormal
+
+    def restricted(self, time: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A_o, B_o, F_o, C_o) on the observable subspace."""
+        A, B, F = (self.A, self.B, self.F) if time == "continuous" else (self.Ad, self.Bd, self.Fd)
+        W = self.W
+        return W.T @ A @ W, W.T @ B, W.T @ F, self.C @ W
+
+    def full(self, time: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return (self.A, self.B, self.F) if time == "continuous" else (self.Ad, self.Bd, self.Fd)
+
+
+@dataclass(frozen=True)
+class Scaling:
+    """x = S_x x~, y = S_y y~, u = S_u u~ (u~ in physical units: S_u = I), d = S_d d~ (S_d = I)."""
+
+    state_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+    S_x: np.ndarray
+    S_y: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {
+            "convention": "x = S_x x~, y = S_y y~; inputs and the load rate stay in SI units",
+            "states": dict(zip(self.state_names, np.diag(self.S_x).tolist(), strict=True)),
+            "outputs": dict(zip(self.output_names, np.diag(self.S_y).tolist(), strict=True)),
+        }
+
+
+def error_scaling(spec: DesignSpec, model: ModeModel) -> Scaling:
+    s = spec.error_scale.model_dump()
+    S_x = np.diag([s[name] for name in model.state_names])
+    S_y = np.diag([s[name] for name in model.output_names])
+    return Scaling(model.state_names, model.output_names, S_x, S_y)
+
+
+def scaled_modes(params: PowertrainParams, spec: DesignSpec) -> tuple[dict[Mode, ScaledMode], Scaling,
+                                                                       dict[Mode, ModeModel]]:
+    models = mode_models(params, "observer")
+    scaling = error_scaling(spec, models[Mode.POSITIVE_CONTACT])
+    Sx, Sy = scaling.S_x, scaling.S_y
+    Sx_inv = np.diag(1.0 / np.diag(Sx))
+    out = {}
+    for mode, m in models.items():
+        sysd = m.sampled(spec.sample_time_s)
+        n_u = m.n_u
+        A = Sx_inv @ m.A @ Sx
+        C = np.linalg.solve(Sy, m.C @ Sx)
+        Ad = Sx_inv @ np.asarray(sysd.A) @ Sx
+        BFd = Sx_inv @ np.asarray(sysd.B)
+        decomposition = kalman_observable_decomposition(A, C)
+        W = _axis_aligned(decomposition.W_o)
+        out[mode] = ScaledMode(mode, A, Sx_inv @ m.B, Sx_inv @ m.F, Ad, BFd[:, :n_u], BFd[:, n_u:], C, W)
+    return out, scaling, models
+
+
+def _axis_aligned(W: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Replace an orthonormal basis by coordinate axes when it spans a coordinate subspace (runtime-friendly)."""
+    weights = np.sum(W**2, axis=1)
+    keep = np.flatnonzero(weights > 1 - tol)
+    if keep.size == W.shape[1] and np.all((weights < tol) | (weights > 1 - tol)):
+        return np.eye(W.shape[0])[:, keep]
+    return W
+
+
+def envelope_map(params: PowertrainParams, spec: DesignSpec, scaling: Scaling) -> tuple[np.ndarray, np.ndarray]:
+    """(E, box): scaled observer state x~ = E xi for xi in the envelope coordinates, and |xi| <= box.
+
+    The envelope coordinates are [T_m, omega_m, omega_m / i - omega_w, T_hs, T_load]: the mismatch between modes
+    acts on the shaft law through the relative speed across the lash, which is small, not through the speeds.
+    """
+    i = params.driveline.gear_ratio
+    E_phys = np.array([
+        [1, 0, 0, 0, 0],
+        [0, 1, 0, 0, 0],
+        [0, 1 / i, -1, 0, 0],
+        [0, 0, 0, 1, 0],
+        [0, 0, 0, 0, 1],
+    ], dtype=float)
+    env = spec.envelope
+    box = np.array([env.T_m_N_m, env.omega_m_rad_s, env.twist_rate_rad_s, env.T_hs_N_m, env.T_load_N_m])
+    return np.linalg.solve(scaling.S_x, E_phys), box
+
+
+def input_box(spec: DesignSpec) -> np.ndarray:
+    return np.array([spec.envelope.T_m_ref_N_m, spec.envelope.T_hb_N_m])
+
+
+def noise_radius(params: PowertrainParams, spec: DesignSpec, scaling: Scaling) -> float:
+    """n_bar: Euclidean bound of the scaled measurement noise, noise_sigmas std + half a quantum per channel."""
+    s = params.sensors
+    per_channel = {
+        "T_m_N_m": spec.noise_sigmas * s.T_m_noise_std_N_m + 0.5 * s.T_m_quantum_N_m,
+        "omega_m_rad_s": spec.noise_sigmas * s.omega_m_noise_std_rad_s + 0.5 * s.omega_m_quantum_rad_s,
+        "omega_w_rad_s": spec.noise_sigmas * s.omega_w_noise_std_rad_s + 0.5 * s.omega_w_quantum_rad_s,
+    }
+    scaled = [per_channel[name] / S for name, S in zip(scaling.output_names, np.diag(scaling.S_y), strict=True)]
+    return float(np.linalg.norm(scaled))
+
+
+def _distinct_models(modes: dict[Mode, ScaledMode], tol: float = 1e-12) -> dict[Mode, Mode]:
+    """Each mode mapped to the first mode with the same (A, B, C) (q1 and q3 share one)."""
+    rep: dict[Mode, Mode] = {}
+    for mode in MODES:
+        m = modes[mode]
+        for other in rep.values():
+            o = modes[other]
+            if all(np.allclose(getattr(m, k), getattr(o, k), rtol=tol, atol=0) for k in ("A", "B", "C")):
+                rep[mode] = other
+                break
+        else:
+            rep[mode] = mode
+    return rep
+
+
+def mismatch_items(modes: dict[Mode, ScaledMode], observer_mode: Mode, W: np.ndarray, time: str,
+                   E: np.ndarray, box: np.ndarray, u_box: np.ndarray) -> list[dict]:
+    """The forcing W^T (A_j - A_i) x + W^T (B_j - B_i) u of an error in ``observer_mode`` by a plant in mode j,
+    for every j whose model differs, with x in mode j's envelope (T_hs = 0 in the traverse)."""
+    Ai, Bi, _ = modes[observer_mode].full(time)
+    items = []
+    for j in MODES:
+        Aj, Bj, _ = modes[j].full(time)
+        M = W.T @ (Aj - Ai) @ E
+        N = W.T @ (Bj - Bi)
+        if not (np.any(M) or np.any(N)):
+            continue
+        x_box = box.copy()
+        if contact_side(j) == 0:
+            x_box[ENVELOPE_COORDINATES.index("T_hs_N_m")] = 0.0
+        items.append({"plant_mode": j.label, "M": M, "x_box": x_box, "N": N, "u_box": u_box.copy()})
+    return items
+
+
+# -------------------------------------------------------------------------------------------- detection (Prop. 1)
+
+
+@dataclass(frozen=True)
+class DetectionDesign:
+    """A deviation generator's gain on its mode's observable subspace and what it certifies."""
+
+    mode: Mode
+    time: str
+    W: np.ndarray
+    A: np.ndarray  # restricted
+    B: np.ndarray
+    C: np.ndarray
+    F: np.ndarray
+    L: np.ndarray
+    P: np.ndarray
+    rate: float  # beta (continuous) or r (discrete)
+    noise_forcing_P: float  # W_P
+    mismatches: tuple[dict, ...]
+    Z0_P: float
+    noise_floor: float
+    sigma: float
+    lhs: float  # Prop. 1 bound at Delta
+    shortest_delay_s: float
+    paper_shortest_delay_s: float | None
+    lmi: CommonDecayDesign
+
+
+def design_detection(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
+                     time: str) -> dict[Mode, DetectionDesign]:
+    """Detection gains for every mode: the largest decay rate under cond(P) <= detection_cond_max."""
+    opts = LmiOptions(cond_max=spec.lmi.detection_cond_max, gain_norm_max=spec.lmi.detection_gain_norm_max)
+    E, box = envelope_map(params, spec, scaling)
+    u_box = input_box(spec)
+    n_bar = noise_radius(params, spec, scaling)
+    rep = _distinct_models(modes)
+    designs: dict[Mode, DetectionDesign] = {}
+    for mode in MODES:
+        if rep[mode] != mode:
+            designs[mode] = _replace_mode(designs[rep[mode]], mode)
+            continue
+        sm = modes[mode]
+        A, B, F, C = sm.restricted(time)
+        try:
+            lmi = common_decay_design([ModeBlock(A, C)], time, opts)
+        except SynthesisError as err:
+            raise SynthesisError(f"{mode.label} ({time}) detection gain: {err}") from None
+        L, P = lmi.gains[0], lmi.P
+        rate = lmi.rate_per_s if time == "continuous" else lmi.contraction
+        d_bar = spec.load_rate_bound_N_m_per_s
+        W_P = bounds.noise_forcing_P_norm(P, L, n_bar, F, d_bar)
+        mism = mismatch_items(modes, mode, sm.W, time, E, box, u_box)
+        Z0_P = (bounds.mismatch_forcing_P_norm(P, mism) + W_P) * bounds.ultimate_factor(time, rate)
+        floor = bounds.residual_noise_floor(time, A - L @ C, C, L, F, P, rate, n_bar, d_bar)
+        sigma = spec.threshold if spec.threshold is not None else spec.threshold_factor * floor
+        lhs = bounds.detection_delay_lhs(C, P, Z0_P, floor, time, rate, spec.detection_delay_s, spec.sample_time_s)
+        shortest = bounds.shortest_certified_delay(C, P, Z0_P, floor, time, rate, sigma, spec.sample_time_s)
+        paper = None
+        if time == "continuous":
+            Z0_euclid = Z0_P * bounds.spectral_norm(bounds.inv_sqrtm_psd(P))
+            paper = bounds.paper_shortest_delay(A - L @ C, C, Z0_euclid, sigma - floor) if sigma > floor else None
+        designs[mode] = DetectionDesign(mode, time, sm.W, A, B, C, F, L, P, rate, W_P, tuple(mism), Z0_P, floor,
+                                        sigma, lhs, shortest, paper, lmi)
+    return designs
+
+
+def _replace_mode(d: DetectionDesign, mode: Mode) -> DetectionDesign:
+    from dataclasses import replace
+
+    return replace(d, mode=mode)
+
+
+def explain_detection_failure(designs: dict[Mode, DetectionDesign], spec: DesignSpec, time: str) -> str | None:
+    """One line naming the mode, the inequality, the best achievable value and what would make it feasible."""
+    failing = [d for d in designs.values() if d.lhs > d.sigma]
+    for d in sorted(failing, key=lambda d: -d.shortest_delay_s)[:1]:
+        mode = d.mode
+        rate_txt = (f"beta_max = {d.rate:.4g} 1/s" if time == "continuous"
+                    else f"r_min = {d.rate:.4g} ({-math.log(d.rate) / spec.sample_time_s:.4g} 1/s)")
+        need = ("no Delta works at this sigma (the noise floor exceeds it): raise the threshold or lower the noise"
+                if not math.isfinite(d.shortest_delay_s)
+                else f"Prop. 1 needs Delta >= {d.shortest_delay_s * 1e3:.3g} ms at sigma = {d.sigma:.4g}")
+        return (f"{mode.label} ({time}): {rate_txt} under cond(P) <= {spec.lmi.detection_cond_max:g}; "
+                f"Prop. 1 bound {d.lhs:.4g} > sigma {d.sigma:.4g} at Delta = {spec.detection_delay_s * 1e3:g} ms; "
+                f"{need}; a larger lmi.detection_cond_max or a smaller envelope shortens it")
+    return None
+
+
+# -------------------------------------------------------------------------------------------- estimation (dwell)
+
+
+@dataclass(frozen=True)
+class EstimationDesign:
+    """The continuous-state observer: one gain per mode on its subspace, a common Lyapunov matrix P."""
+
+    time: str
+    P: np.ndarray
+    gains: dict[Mode, np.ndarray]  # (n x p) in the full scaled coordinates (zero rows off the subspace)
+    closed_loops: dict[Mode, np.ndarray]  # full-space closed loop A - G C (zero T_hs rows in the traverse)
+    rate: float
+    mu: float
+    window_growth: float
+    V_P: float
+    W_P: float
+    J_P: float
+    rho: float
+    Z: float
+    rho_required: float
+    resets: tuple[tuple[int, int, np.ndarray], ...]
+    mismatches: dict[Mode, tuple[dict, ...]]
+    lmi: CommonDecayDesign
+
+
+def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
+                      time: str) -> EstimationDesign:
+    """Estimation gains G_i with a common P (mu from the resets only) and the dwell-time ultimate bound."""
+    opts = LmiOptions(cond_max=spec.lmi.estimation_cond_max, gain_norm_max=spec.lmi.estimation_gain_norm_max)
+    rep = _distinct_models(modes)
+    distinct = [m for m in MODES if rep[m] == m]
+    blocks = []
+    for mode in distinct:
+        A, _, _, C = modes[mode].restricted(time)
+        blocks.append(ModeBlock(A, C, modes[mode].W))
+    try:
+        lmi = common_decay_design(blocks, time, opts)
+    except SynthesisError as err:
+        raise SynthesisError(f"estimation gains ({time}, common P): {err}") from None
+    P = lmi.P
+    gains: dict[Mode, np.ndarray] = {}
+    closed: dict[Mode, np.ndarray] = {}
+    for mode in MODES:
+        k = distinct.index(rep[mode])
+        sm = modes[mode]
+        G_full = sm.W @ lmi.gains[k]
+        Afull, _, _ = sm.full(time)
+        W = sm.W
+        A_restricted_full = W @ (W.T @ Afull @ W) @ W.T  # the observer's model: nothing off the subspace
+        gains[mode] = G_full
+        closed[mode] = A_restricted_full - G_full @ sm.C
+    rate = lmi.rate_per_s if time == "continuous" else lmi.contraction
+    # switching gain: the observer resets T_hs^ := 0 when it enters a mode whose subspace excludes it
+    n = P.shape[0]
+    resets = []
+    for a, i in enumerate(MODES):
+        for b, j in enumerate(MODES):
+            if i == j:
+                continue
+            R = modes[i].W @ modes[i].W.T if modes[i].W.shape[1] < n else np.eye(n)
+            resets.append((a, b, R))
+    mu = bounds.switching_gain_mu([P, P, P], resets)
+    if time == "continuous":
+        growth = max(bounds.log_norm_P(closed[m], P) for m in MODES)
+    else:
+        growth = max(bounds.induced_norm_P(closed[m], P) for m in MODES)
+    E, box = envelope_map(params, spec, scaling)
+    u_box = input_box(spec)
+    eye = np.eye(n)
+    mism = {m: tuple(mismatch_items(modes, m, eye, time, E, box, u_box)) for m in MODES}
+    V_P = max(bounds.mismatch_forcing_P_norm(P, list(v)) for v in mism.values())
+    n_bar = noise_radius(params, spec, scaling)
+    F = modes[Mode.POSITIVE_CONTACT].full(time)[2]
+    W_P = max(bounds.noise_forcing_P_norm(P, gains[m], n_bar, F, spec.load_rate_bound_N_m_per_s) for m in MODES)
+    i_hs = scaling.state_names.index("T_hs_N_m")
+    J_P = bounds.ball_forcing_P_norm(P, eye[:, [i_hs]], spec.envelope.T_hs_jump_N_m / scaling.S_x[i_hs, i_hs])
+    if time == "discrete":
+        V_P *= 1.0  # the ZOH mismatch matrices are per-step already
+    rho, Z = bounds.dwell_time_bound(
+        time=time, rate=rate, window_growth=growth, mu=mu, dwell_s=spec.min_dwell_s,
+        delay_s=spec.detection_delay_s, sample_time_s=spec.sample_time_s, V_P=V_P, W_P=W_P, J_P=J_P,
+        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)),
+    )
+    rho_required = math.exp(-spec.convergence_rate_per_s * spec.min_dwell_s)
+    return EstimationDesign(time, P, gains, closed, rate, mu, growth, V_P, W_P, J_P, rho, Z, rho_required,
+                            tuple(resets), mism, lmi)

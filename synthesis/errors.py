@@ -1,0 +1,9 @@
+"""Synthesis errors: an infeasible or inconsistent design spec, explained in one line."""
+
+from __future__ import annotations
+
+from models.errors import HybridcertInputError
+
+
+class SynthesisError(HybridcertInputError):
+    """No gain meets the spec (which mode, which inequality, the best value, what would make it feasible)."""

@@ -1,0 +1,146 @@
+"""The design spec: what the gains must guarantee, with units in the names (YAML, validated by pydantic).
+
+A spec file may be partial; it overrides :data:`DEFAULT_SPEC` key by key. Defaults and their reasons:
+
+- ``sample_time_s = 0.001``: the ECU task rate and the sensor rate.
+- ``detection_delay_s = 0.010`` (Delta): a traverse lasts 40-190 ms (tip-out, sine), so 10 ms is a small part of it
+  and of the paper's 15 ms convergence claim.
+- ``min_dwell_s = 0.020`` (D): the shortest stay the simulator shows in the bundled scenarios is a 48 ms contact
+  rebound; D = 20 ms > Delta with a margin of 2.
+- ``convergence_rate_per_s = 50`` (lambda_req): the continuous-state error falls by e^-1 in 20 ms between switches.
+- ``noise_sigmas = 5``: the sensor-noise bound n_bar is 5 standard deviations per channel (plus half a quantum);
+  a Gaussian channel exceeds it with probability 6e-7 per sample.
+- ``threshold_factor = 2``: sigma is twice the certified residual noise floor.
+- ``envelope``: what the plant does, declared. Torques within the motor limit reflected to a shaft, motor speed up to
+  the top speed, and the relative speed across the lash (omega_m / i - omega_w) within ``twist_rate_rad_s``: the
+  mismatch between modes acts on the shaft law through that speed, which is a few rad/s in a traverse.
+- ``error_scale``: the scaled coordinates. Each state error is divided by the magnitude at which it matters: the
+  measured ones by their sensor-noise level, T_hs and T_load by 1 % of the nominal shaft torque.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from models.errors import HybridcertInputError
+
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+
+
+class SpecError(HybridcertInputError):
+    """A spec file that is unreadable or invalid."""
+
+
+class _Group(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class Envelope(_Group):
+    """Declared bounds ||x||_inf <= X, ||u||_inf <= U of the plant while it is observed."""
+
+    T_m_N_m: Positive
+    omega_m_rad_s: Positive
+    twist_rate_rad_s: Positive
+    T_hs_N_m: Positive
+    T_load_N_m: Positive
+    T_m_ref_N_m: Positive
+    T_hb_N_m: Positive
+    T_hs_jump_N_m: NonNegative  # the shaft torque's jump at an impact, c * (relative speed)
+
+
+class ErrorScale(_Group):
+    """Magnitudes that make the error coordinates dimensionless (x = S x~)."""
+
+    T_m_N_m: Positive
+    omega_m_rad_s: Positive
+    omega_w_rad_s: Positive
+    T_hs_N_m: Positive
+    T_load_N_m: Positive
+
+
+class LmiBounds(_Group):
+    detection_cond_max: Annotated[float, Field(ge=1)]
+    estimation_cond_max: Annotated[float, Field(ge=1)]
+    detection_gain_norm_max: Positive | None = None
+    estimation_gain_norm_max: Positive | None = None
+
+
+class DesignSpec(_Group):
+    sample_time_s: Positive
+    detection_delay_s: Positive
+    min_dwell_s: Positive
+    convergence_rate_per_s: Positive
+    noise_sigmas: Positive
+    threshold_factor: Annotated[float, Field(gt=1)]
+    threshold: Positive | None = None  # a declared sigma instead of the derived one
+    load_rate_bound_N_m_per_s: NonNegative
+    envelope: Envelope
+    error_scale: ErrorScale
+    lmi: LmiBounds
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.model_dump()
+
+
+def _merge(base: dict, over: dict, source: str, path: tuple[str, ...] = ()) -> dict:
+    out = dict(base)
+    for key, value in over.items():
+        where = ".".join((*path, str(key)))
+        if key not in base:
+            raise SpecError(f"{source}: unknown key '{where}'")
+        if isinstance(base[key], dict):
+            if not isinstance(value, dict):
+                raise SpecError(f"{source}: '{where}' must be a mapping")
+            out[key] = _merge(base[key], value, source, (*path, str(key)))
+        else:
+            out[key] = value
+    return out
+
+
+def _validate(data: dict, source: str) -> DesignSpec:
+    try:
+        return DesignSpec.model_validate(data)
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        if first["type"] == "extra_forbidden":
+            raise SpecError(f"{source}: unknown key '{where}'") from None
+        raise SpecError(f"{source}: {where}: {first['msg']} (got {first.get('input')!r})") from None
+
+
+def default_spec() -> DesignSpec:
+    text = resources.files("synthesis").joinpath("default_spec.yaml").read_text(encoding="utf-8")
+    return _validate(yaml.safe_load(text), "default spec")
+
+
+def load_spec(path: str | Path | None = None, **overrides: Any) -> DesignSpec:
+    """The default spec, merged with the file at ``path`` and then with top-level ``overrides`` (None skipped)."""
+    data = default_spec().to_dict()
+    if path is not None:
+        path = Path(path)
+        try:
+            loaded = yaml.safe_load(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise SpecError(f"{path}: spec file not found") from None
+        except (OSError, UnicodeDecodeError) as err:
+            raise SpecError(f"{path}: cannot read spec file ({err.__class__.__name__})") from None
+        except yaml.YAMLError:
+            raise SpecError(f"{path}: not valid YAML") from None
+        if loaded is not None and not isinstance(loaded, dict):
+            raise SpecError(f"{path}: top level must be a mapping")
+        data = _merge(data, loaded or {}, str(path))
+    given = {k: v for k, v in overrides.items() if v is not None}
+    data = _merge(data, given, "command line")
+    spec = _validate(data, str(path) if path is not None else "spec")
+    if spec.min_dwell_s <= spec.detection_delay_s:
+        raise SpecError(
+            f"min_dwell_s ({spec.min_dwell_s:g} s) must exceed detection_delay_s ({spec.detection_delay_s:g} s): "
+            "a transition must be identified before the next one"
+        )
+    return spec
