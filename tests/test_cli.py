@@ -315,7 +315,9 @@ def test_failure_while_writing_leaves_the_folder_as_it_was(tmp_path, monkeypatch
         Path(path).write_text("partial")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(cli, "write_measurements_csv", broken_writer)
+    import models.trajectory_io
+
+    monkeypatch.setattr(models.trajectory_io, "write_measurements_csv", broken_writer)
     args = ("simulate", "--scenario", "tip-in", "--duration-s", "0.05")
     assert_one_error_line(invoke(*args, "--out", str(out)), "existing", "No space left")
     assert files_in(out) == ["trajectory.csv"]
