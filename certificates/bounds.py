@@ -245,39 +245,67 @@ def induced_norm_P(A_cl: np.ndarray, P: np.ndarray) -> float:
     return spectral_norm(sqrtm_psd(P) @ A_cl @ inv_sqrtm_psd(P))
 
 
-def dwell_time_bound(*, time: str, rate: float, window_growth: float, mu: float, dwell_s: float, delay_s: float,
-                     sample_time_s: float, V_P: float, W_P: float, J_P: float, P_inv_sqrt_norm: float
-                     ) -> tuple[float, float]:
-    """(rho, Z) of the dwell-time ultimate bound (DESIGN §5, the rigorous form of Eqs. 30-35).
+def window_propagation(time: str, A_cl: np.ndarray, P: np.ndarray, delay_s: float, sample_time_s: float,
+                       *, cells: int = 200) -> tuple[float, float]:
+    """(growth, forcing): bounds on ||Phi(Delta)||_P and on the integral (sum) of ||Phi(s)||_P over [0, Delta],
+    Phi the error propagator of an observer in the wrong mode, ||.||_P the induced P-norm.
+
+    Discrete: exact, sup_{k <= N} ||P^1/2 A^k P^-1/2|| and sum_{k < N} of it. Continuous: ||e^(A s)||_P on a grid
+    of ``cells`` cells, each cell's sup bounded by its left end times e^(gamma+ h), gamma the P-log-norm (which
+    bounds the growth within a cell), so both numbers are upper bounds.
+    """
+    S, R = sqrtm_psd(P), inv_sqrtm_psd(P)
+    if time == "discrete":
+        n_delay = math.ceil(delay_s / sample_time_s - 1e-9)
+        M = np.eye(A_cl.shape[0])
+        norms = []
+        for _ in range(n_delay + 1):
+            norms.append(spectral_norm(S @ M @ R))
+            M = A_cl @ M
+        return max(norms), float(sum(norms[:n_delay]))
+    from scipy.linalg import expm
+
+    h = delay_s / cells
+    step = S @ expm(A_cl * h) @ R  # the propagator over one cell, in the P-frame
+    within = math.exp(max(log_norm_P(A_cl, P), 0.0) * h)
+    M = np.eye(A_cl.shape[0])
+    total, peak = 0.0, 0.0
+    for _ in range(cells):
+        left = spectral_norm(M)
+        peak = max(peak, left * within)
+        total += left * within * h
+        M = step @ M
+    return max(peak, spectral_norm(M)), total
+
+
+def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_forcing: float, mu: float,
+                     dwell_s: float, delay_s: float, sample_time_s: float, V_P: float, W_P: float, J_P: float,
+                     P_inv_sqrt_norm: float) -> tuple[float, float]:
+    r"""(rho, Z) of the dwell-time ultimate bound (DESIGN §5, the rigorous form of Eqs. 30-35).
 
     Over one cycle between identified switches the P-norm of the error contracts by ``decay(D - Delta)`` while the
-    mode is right, may grow by ``window_growth`` per unit of time (continuous: e^(gamma Delta) with gamma the
-    P-log-norm of the observer in the window; discrete: g^N per step) while it is wrong, jumps by ``J_P`` at the
-    plant's switch (the impact), is forced by the mismatch ``V_P`` in the window and by noise ``W_P`` always, and is
+    mode is right, is propagated by the wrong observer for at most Delta (``window_growth`` bounds that
+    propagator, ``window_forcing`` its integral: :func:`window_propagation`), jumps by ``J_P`` at the plant's
+    switch (the impact), is forced by the mismatch ``V_P`` in the window and by noise ``W_P`` always, and is
     multiplied by sqrt(mu) at the observer's switch:
 
     .. math::
 
-        \\|\\zeta_{k+1}\\|_P \\le \\rho \\|\\zeta_k\\|_P + \\sqrt\\mu (J_P + (V_P + W_P) \\Delta_g + W_P u),
-        \\quad \\rho = \\sqrt\\mu\\, d(D - \\Delta)\\, g(\\Delta)
+        \|\zeta_{k+1}\|_P \le \rho \|\zeta_k\|_P + \sqrt\mu (g J_P + (V_P + W_P) f + W_P u),
+        \quad \rho = \sqrt\mu\, d(D - \Delta)\, g
 
-    so ``Z = ||P^-1/2|| sqrt(mu) (J_P + (V_P + W_P) Delta_g + W_P u) / (1 - rho)`` when rho < 1.
+    so ``Z = ||P^-1/2|| sqrt(mu) (g J_P + (V_P + W_P) f + W_P u) / (1 - rho)`` when rho < 1.
     """
     if time == "continuous":
         contract = math.exp(-rate * (dwell_s - delay_s))
-        grow = math.exp(max(window_growth, 0.0) * delay_s)
-        window_sum = delay_s * grow  # integral of the forcing over the window, with growth
         ultimate = 1.0 / rate
     else:
         n_dwell = math.floor(dwell_s / sample_time_s + 1e-9)
         n_delay = math.ceil(delay_s / sample_time_s - 1e-9)
         contract = rate ** max(n_dwell - n_delay, 0)
-        g = max(window_growth, 1.0)
-        grow = g**n_delay
-        window_sum = sum(g**k for k in range(n_delay))
         ultimate = 1.0 / (1.0 - rate)
-    rho = math.sqrt(mu) * contract * grow
+    rho = math.sqrt(mu) * contract * window_growth
     if rho >= 1.0:
         return rho, math.inf
-    per_cycle = math.sqrt(mu) * (J_P + (V_P + W_P) * window_sum + W_P * ultimate)
+    per_cycle = math.sqrt(mu) * (window_growth * J_P + (V_P + W_P) * window_forcing + W_P * ultimate)
     return rho, P_inv_sqrt_norm * per_cycle / (1.0 - rho)

@@ -118,7 +118,9 @@ def check_dwell_time(data: dict, tol: float) -> tuple[float, float, str]:
         # the observer's closed loop on the whole space: nothing moves off the mode's subspace
         closed.append(W @ (A_o - G_o @ C_o) @ W.T)
         gains.append(W @ G_o)
-    growth = max((bounds.log_norm_P if time == "continuous" else bounds.induced_norm_P)(Acl, P) for Acl in closed)
+    windows = [bounds.window_propagation(time, Acl, P, float(data["delay_s"]), float(data["sample_time_s"]))
+               for Acl in closed]
+    growth, forcing = max(w[0] for w in windows), max(w[1] for w in windows)
     resets = [(int(r["to"]), int(r["from"]), matrix(r, "R")) for r in data["resets"]]
     mu = bounds.switching_gain_mu([P] * 3, resets)
     V_P = max(bounds.mismatch_forcing_P_norm(
@@ -128,7 +130,7 @@ def check_dwell_time(data: dict, tol: float) -> tuple[float, float, str]:
     W_P = max(bounds.noise_forcing_P_norm(P, G, n_bar, F, float(data["load_rate_bound"])) for G in gains)
     J_P = bounds.ball_forcing_P_norm(P, matrix(data, "jump_direction"), float(data["jump_magnitude"]))
     rho, Z = bounds.dwell_time_bound(
-        time=time, rate=rate, window_growth=growth, mu=mu, dwell_s=float(data["dwell_s"]),
+        time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=float(data["dwell_s"]),
         delay_s=float(data["delay_s"]), sample_time_s=float(data["sample_time_s"]), V_P=V_P, W_P=W_P, J_P=J_P,
         P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)),
     )

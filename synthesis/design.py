@@ -285,11 +285,27 @@ class EstimationDesign:
     resets: tuple[tuple[int, int, np.ndarray], ...]
     mismatches: dict[Mode, tuple[dict, ...]]
     lmi: CommonDecayDesign
+    decoupled: tuple[int, ...]
 
 
 def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
                       time: str) -> EstimationDesign:
-    """Estimation gains G_i with a common P (mu from the resets only) and the dwell-time ultimate bound."""
+    """Estimation gains G_i with a common P and the dwell-time ultimate bound: the better (smaller rho) of a P with
+    the reset coordinates decoupled (mu = 1, no growth while T_hs is held) and an unstructured common P."""
+    candidates = []
+    errors = []
+    for decouple in (True, False):
+        try:
+            candidates.append(_design_estimation(params, spec, modes, scaling, time, decouple))
+        except SynthesisError as err:
+            errors.append(str(err))
+    if not candidates:
+        raise SynthesisError(errors[0])
+    return min(candidates, key=lambda e: e.rho)
+
+
+def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
+                       time: str, decouple: bool) -> EstimationDesign:
     opts = LmiOptions(cond_max=spec.lmi.estimation_cond_max, gain_norm_max=spec.lmi.estimation_gain_norm_max)
     rep = _distinct_models(modes)
     distinct = [m for m in MODES if rep[m] == m]
@@ -297,8 +313,12 @@ def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mo
     for mode in distinct:
         A, _, _, C = modes[mode].restricted(time)
         blocks.append(ModeBlock(A, C, modes[mode].W))
+    # coordinates outside some mode's subspace (T_hs: reset to 0 in the traverse) are decoupled in P, so that the
+    # reset is non-expansive (mu = 1) and the T_hs error neither grows nor shrinks while it is held
+    covered = np.min([np.sum(modes[m].W**2, axis=1) for m in MODES], axis=0)
+    decoupled = tuple(int(j) for j in np.flatnonzero(covered < 0.5)) if decouple else ()
     try:
-        lmi = common_decay_design(blocks, time, opts)
+        lmi = common_decay_design(blocks, time, opts, decoupled=decoupled)
     except SynthesisError as err:
         raise SynthesisError(f"estimation gains ({time}, common P): {err}") from None
     P = lmi.P
@@ -324,10 +344,10 @@ def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mo
             R = modes[i].W @ modes[i].W.T if modes[i].W.shape[1] < n else np.eye(n)
             resets.append((a, b, R))
     mu = bounds.switching_gain_mu([P, P, P], resets)
-    if time == "continuous":
-        growth = max(bounds.log_norm_P(closed[m], P) for m in MODES)
-    else:
-        growth = max(bounds.induced_norm_P(closed[m], P) for m in MODES)
+    windows = [bounds.window_propagation(time, closed[m], P, spec.detection_delay_s, spec.sample_time_s)
+               for m in MODES]
+    growth = max(w[0] for w in windows)
+    forcing = max(w[1] for w in windows)
     E, box = envelope_map(params, spec, scaling)
     u_box = input_box(spec)
     eye = np.eye(n)
@@ -338,13 +358,11 @@ def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mo
     W_P = max(bounds.noise_forcing_P_norm(P, gains[m], n_bar, F, spec.load_rate_bound_N_m_per_s) for m in MODES)
     i_hs = scaling.state_names.index("T_hs_N_m")
     J_P = bounds.ball_forcing_P_norm(P, eye[:, [i_hs]], spec.envelope.T_hs_jump_N_m / scaling.S_x[i_hs, i_hs])
-    if time == "discrete":
-        V_P *= 1.0  # the ZOH mismatch matrices are per-step already
     rho, Z = bounds.dwell_time_bound(
-        time=time, rate=rate, window_growth=growth, mu=mu, dwell_s=spec.min_dwell_s,
+        time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=spec.min_dwell_s,
         delay_s=spec.detection_delay_s, sample_time_s=spec.sample_time_s, V_P=V_P, W_P=W_P, J_P=J_P,
         P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)),
     )
     rho_required = math.exp(-spec.convergence_rate_per_s * spec.min_dwell_s)
     return EstimationDesign(time, P, gains, closed, rate, mu, growth, V_P, W_P, J_P, rho, Z, rho_required,
-                            tuple(resets), mism, lmi)
+                            tuple(resets), mism, lmi, decoupled)

@@ -110,7 +110,8 @@ class _DecayProblem:
     Lyapunov function for all blocks (a common P, mu = 1 between them).
     """
 
-    def __init__(self, blocks: list[ModeBlock], time_kind: str, opts: LmiOptions, objective: bool = False):
+    def __init__(self, blocks: list[ModeBlock], time_kind: str, opts: LmiOptions, objective: bool = False,
+                 decoupled: tuple[int, ...] = ()):
         n = blocks[0].A.shape[0] if blocks[0].W is None else blocks[0].W.shape[0]
         self.P = cp.Variable((n, n), symmetric=True)
         self.param = cp.Parameter(nonneg=True)
@@ -120,6 +121,8 @@ class _DecayProblem:
         P = self.P
         # normalised I / cond_max <= P <= I keeps the LMI entries of order beta, whatever cond_max is
         cons = [P >> np.eye(n) / opts.cond_max, P << np.eye(n)]
+        others = [j for j in range(n) if j not in decoupled]
+        cons += [P[i, j] == 0 for i in decoupled for j in others]
         for block in blocks:
             A, C = block.A, block.C
             n_o, p = A.shape[0], C.shape[0]
@@ -232,17 +235,19 @@ def _blocks_text(opts: LmiOptions) -> str:
         f", ||L|| <= {opts.gain_norm_max:g}" if opts.gain_norm_max is not None else "")
 
 
-def common_decay_design(blocks: list[ModeBlock], time_kind: str, options: LmiOptions | None = None
-                        ) -> CommonDecayDesign:
+def common_decay_design(blocks: list[ModeBlock], time_kind: str, options: LmiOptions | None = None,
+                        decoupled: tuple[int, ...] = ()) -> CommonDecayDesign:
     """The fastest rate that one P certifies for every block, with each block's gain.
 
     Continuous: the largest beta. Discrete: the smallest contraction r, found by bisection on the per-step log
     rate q = -ln r, so that tolerance and backoff are relative to the decay rate. The best value is backed off
-    (:class:`LmiOptions`), re-solved as optimal, and re-checked in numpy for every block.
+    (:class:`LmiOptions`), re-solved as optimal, and re-checked in numpy for every block. ``decoupled``
+    coordinates get no cross terms in P (``P[i, j] = 0`` for i decoupled, j not): a reset that zeroes them is
+    then non-expansive in the P-norm.
     """
     opts = options or LmiOptions()
     t0 = time.perf_counter()
-    prob = _DecayProblem(blocks, time_kind, opts)
+    prob = _DecayProblem(blocks, time_kind, opts, decoupled=decoupled)
     as_param = (lambda q: q) if time_kind == "continuous" else (lambda q: float(np.exp(-2.0 * q)))
     if not prob.feasible(as_param(0.0)):
         raise SynthesisError(
@@ -257,14 +262,21 @@ def common_decay_design(blocks: list[ModeBlock], time_kind: str, options: LmiOpt
         raise SynthesisError(f"decay rate unbounded within {_blocks_text(opts)}: add a gain bound")
     view = _Reparametrised(prob, as_param)
     best = _bisect(view, 0.0, hi, True, opts.bisection_rel_tol, opts.max_iterations) or 0.0
-    final = _DecayProblem(blocks, time_kind, opts, objective=True)
-    # retry with a larger backoff when the re-solve is not reported optimal
+    # re-solve at the backed-off rate for the least gain; when that is not reported optimal, retry as a pure
+    # feasibility problem, then with a larger backoff (never taking a non-optimal status)
+    smallest_gain = _DecayProblem(blocks, time_kind, opts, objective=True, decoupled=decoupled)
+    final = None
     for backoff in (opts.backoff, 2 * opts.backoff, 5 * opts.backoff, 10 * opts.backoff):
-        if final.feasible(as_param(best * (1.0 - 0.5 * backoff))):
+        target = as_param(best * (1.0 - 0.5 * backoff))
+        for candidate in (smallest_gain, prob):
+            if candidate.feasible(target):
+                final = candidate
+                break
+        if final is not None:
             break
-    else:
+    if final is None:
         raise SynthesisError(
-            f"the backed-off rate was not re-solved as optimal (statuses {', '.join(final.statuses)})")
+            f"the backed-off rate was not re-solved as optimal (statuses {', '.join(smallest_gain.statuses)})")
     q_cert = best * (1.0 - backoff)
     P, gains = final.solution()
     for block, G in zip(blocks, gains, strict=True):
@@ -277,7 +289,7 @@ def common_decay_design(blocks: list[ModeBlock], time_kind: str, options: LmiOpt
     contraction = None if time_kind == "continuous" else float(np.exp(-q_cert))
     best_value = best if time_kind == "continuous" else float(np.exp(-best))
     return CommonDecayDesign(time_kind, P, tuple(gains), rate, contraction, best_value,
-                             len(prob.statuses) + len(final.statuses), _non_optimal(prob, final),
+                             len(prob.statuses) + len(smallest_gain.statuses), _non_optimal(prob, smallest_gain),
                              time.perf_counter() - t0, opts)
 
 
