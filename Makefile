@@ -23,6 +23,8 @@ test-all: PYTEST_ARGS =
 test-all: test
 
 demo: $(STAMP)
+	$(BIN)/hybridcert synthesize -o out/demo/gains.yaml
+	$(BIN)/hybridcert check out/demo/gains.yaml
 	$(BIN)/hybridcert simulate --scenario tip-out --out out/demo/tip-out
 
 lint: $(STAMP)
@@ -30,6 +32,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python scripts/bench_simulate.py
+	$(BIN)/python scripts/bench_synthesis.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

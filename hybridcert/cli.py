@@ -321,6 +321,9 @@ def model(
     coordinates: Annotated[
         str, typer.Option("--coordinates", metavar="paper|observer|both", help="Coordinate sets to print.")
     ] = "both",
+    analysis: Annotated[
+        bool, typer.Option("--analysis", help="Add the structural analysis (PBH, Kalman, mode pairs, scaling).")
+    ] = False,
 ) -> None:
     """Print the resolved parameters, the automaton and every mode's matrices (A, B, C, F)."""
     with _user_errors():
@@ -331,7 +334,20 @@ def model(
         chosen = _choice(coordinates, COORDINATE_CHOICES, "--coordinates")
         coords = ("paper", "observer") if chosen == "both" else (chosen,)
         params = load_params(params_file)
-        text = render_document(model_document(params, coords), fmt)
+        document = model_document(params, coords)
+        if analysis:
+            from synthesis.structure import analyse
+
+            result = analyse(params, coordinates=coords)
+            document["analysis"] = result.to_dict()
+            summary = Table(title="structural analysis (PBH per mode)")
+            for column in ("mode", "coordinates", "rank", "observable", "detectable", "unobservable"):
+                summary.add_column(column)
+            for row in result.summary_rows():
+                summary.add_row(*(escape(str(row[c])) for c in ("mode", "coordinates", "rank", "observable",
+                                                                 "detectable", "unobservable")))
+            Console(stderr=True, highlight=False, width=140).print(summary)
+        text = render_document(document, fmt)
     typer.echo(text, nl=False)
 
 

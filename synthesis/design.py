@@ -205,39 +205,46 @@ class DetectionDesign:
 def design_detection(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
                      time: str) -> dict[Mode, DetectionDesign]:
     """Detection gains for every mode: the largest decay rate under cond(P) <= detection_cond_max."""
-    opts = LmiOptions(cond_max=spec.lmi.detection_cond_max, gain_norm_max=spec.lmi.detection_gain_norm_max)
-    E, box = envelope_map(params, spec, scaling)
-    u_box = input_box(spec)
-    n_bar = noise_radius(params, spec, scaling)
     rep = _distinct_models(modes)
     designs: dict[Mode, DetectionDesign] = {}
     for mode in MODES:
         if rep[mode] != mode:
             designs[mode] = _replace_mode(designs[rep[mode]], mode)
             continue
-        sm = modes[mode]
-        A, B, F, C = sm.restricted(time)
-        try:
-            lmi = common_decay_design([ModeBlock(A, C)], time, opts)
-        except SynthesisError as err:
-            raise SynthesisError(f"{mode.label} ({time}) detection gain: {err}") from None
-        L, P = lmi.gains[0], lmi.P
-        rate = lmi.rate_per_s if time == "continuous" else lmi.contraction
-        d_bar = spec.load_rate_bound_N_m_per_s
-        W_P = bounds.noise_forcing_P_norm(P, L, n_bar, F, d_bar)
-        mism = mismatch_items(modes, mode, sm.W, time, E, box, u_box)
-        Z0_P = (bounds.mismatch_forcing_P_norm(P, mism) + W_P) * bounds.ultimate_factor(time, rate)
-        floor = bounds.residual_noise_floor(time, A - L @ C, C, L, F, P, rate, n_bar, d_bar)
-        sigma = spec.threshold if spec.threshold is not None else spec.threshold_factor * floor
-        lhs = bounds.detection_delay_lhs(C, P, Z0_P, floor, time, rate, spec.detection_delay_s, spec.sample_time_s)
-        shortest = bounds.shortest_certified_delay(C, P, Z0_P, floor, time, rate, sigma, spec.sample_time_s)
-        paper = None
-        if time == "continuous":
-            Z0_euclid = Z0_P * bounds.spectral_norm(bounds.inv_sqrtm_psd(P))
-            paper = bounds.paper_shortest_delay(A - L @ C, C, Z0_euclid, sigma - floor) if sigma > floor else None
-        designs[mode] = DetectionDesign(mode, time, sm.W, A, B, C, F, L, P, rate, W_P, tuple(mism), Z0_P, floor,
-                                        sigma, lhs, shortest, paper, lmi)
+        designs[mode] = certify_detection_gain(params, spec, modes, scaling, time, mode, None)
     return designs
+
+
+def certify_detection_gain(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode],
+                           scaling: Scaling, time: str, mode: Mode, gain: np.ndarray | None) -> DetectionDesign:
+    """Design (``gain=None``) or certify a given gain (an analysis LMI in P only) for ``mode``'s generator, and
+    evaluate Prop. 1 for it: Z0 from the envelope, the noise floor, sigma and the shortest certified Delta."""
+    opts = LmiOptions(cond_max=spec.lmi.detection_cond_max, gain_norm_max=spec.lmi.detection_gain_norm_max)
+    E, box = envelope_map(params, spec, scaling)
+    u_box = input_box(spec)
+    n_bar = noise_radius(params, spec, scaling)
+    sm = modes[mode]
+    A, B, F, C = sm.restricted(time)
+    try:
+        lmi = common_decay_design([ModeBlock(A, C, gain=gain)], time, opts)
+    except SynthesisError as err:
+        raise SynthesisError(f"{mode.label} ({time}) detection gain: {err}") from None
+    L, P = lmi.gains[0], lmi.P
+    rate = lmi.rate_per_s if time == "continuous" else lmi.contraction
+    d_bar = spec.load_rate_bound_N_m_per_s
+    W_P = bounds.noise_forcing_P_norm(P, L, n_bar, F, d_bar)
+    mism = mismatch_items(modes, mode, sm.W, time, E, box, u_box)
+    Z0_P = (bounds.mismatch_forcing_P_norm(P, mism) + W_P) * bounds.ultimate_factor(time, rate)
+    floor = bounds.residual_noise_floor(time, A - L @ C, C, L, F, P, rate, n_bar, d_bar)
+    sigma = spec.threshold if spec.threshold is not None else spec.threshold_factor * floor
+    lhs = bounds.detection_delay_lhs(C, P, Z0_P, floor, time, rate, spec.detection_delay_s, spec.sample_time_s)
+    shortest = bounds.shortest_certified_delay(C, P, Z0_P, floor, time, rate, sigma, spec.sample_time_s)
+    paper = None
+    if time == "continuous" and sigma > floor:
+        Z0_euclid = Z0_P * bounds.spectral_norm(bounds.inv_sqrtm_psd(P))
+        paper = bounds.paper_shortest_delay(A - L @ C, C, Z0_euclid, sigma - floor)
+    return DetectionDesign(mode, time, sm.W, A, B, C, F, L, P, rate, W_P, tuple(mism), Z0_P, floor, sigma, lhs,
+                           shortest, paper, lmi)
 
 
 def _replace_mode(d: DetectionDesign, mode: Mode) -> DetectionDesign:

@@ -101,6 +101,7 @@ class ModeBlock:
     A: np.ndarray
     C: np.ndarray
     W: np.ndarray | None = None
+    gain: np.ndarray | None = None  # a fixed gain to certify (analysis LMI in P only) instead of designing one
 
 
 class _DecayProblem:
@@ -127,7 +128,7 @@ class _DecayProblem:
             A, C = block.A, block.C
             n_o, p = A.shape[0], C.shape[0]
             Po = P if block.W is None else block.W.T @ P @ block.W
-            Y = cp.Variable((n_o, p))
+            Y = cp.Variable((n_o, p)) if block.gain is None else Po @ block.gain
             self.Ys.append(Y)
             if time_kind == "continuous":
                 M = A.T @ Po + Po @ A - C.T @ Y.T - Y @ C + 2 * self.param * Po
@@ -136,11 +137,12 @@ class _DecayProblem:
                 PAcl = Po @ A - Y @ C
                 M = cp.bmat([[self.param * Po, PAcl.T], [PAcl, Po]])
                 cons.append(_sym(M) >> eps * np.eye(2 * n_o))
-            if opts.gain_norm_max is not None:
+            if opts.gain_norm_max is not None and block.gain is None:
                 # ||Y|| <= g / cond_max and P >= I / cond_max give ||L|| = ||P^-1 Y|| <= g
                 g = opts.gain_norm_max / opts.cond_max
                 cons.append(cp.bmat([[g * np.eye(n_o), Y], [Y.T, g * np.eye(p)]]) >> 0)
-        goal = cp.Minimize(sum(cp.sum_squares(Y) for Y in self.Ys)) if objective else cp.Minimize(0)
+        free = [Y for Y, b in zip(self.Ys, blocks, strict=True) if b.gain is None]
+        goal = cp.Minimize(sum(cp.sum_squares(Y) for Y in free)) if objective and free else cp.Minimize(0)
         self.problem = cp.Problem(goal, cons)
         self.opts = opts
         self.statuses: list[str] = []
@@ -164,6 +166,9 @@ class _DecayProblem:
         P = _sym(np.array(self.P.value))
         gains = []
         for block, Y in zip(self.blocks, self.Ys, strict=True):
+            if block.gain is not None:
+                gains.append(np.array(block.gain, dtype=float))
+                continue
             Po = P if block.W is None else block.W.T @ P @ block.W
             gains.append(np.linalg.solve(Po, np.array(Y.value)))
         return P, gains

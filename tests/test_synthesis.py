@@ -228,3 +228,16 @@ def test_cli_synthesize_then_check_and_tamper(tmp_path):
     res = subprocess.run([sys.executable, "-m", "hybridcert", "check", str(tmp_path / "none.yaml")],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and res.stderr.count("\n") == 1 and "not found" in res.stderr
+
+
+def test_model_analysis_is_printed_and_structured():
+    res = subprocess.run([sys.executable, "-m", "hybridcert", "model", "--analysis", "--format", "json"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(res.stdout)
+    traverse = doc["analysis"]["coordinates"]["observer"]["traverse"]
+    assert traverse["pbh"]["observability_rank"] == 4
+    zero = [e for e in traverse["pbh"]["eigenvalues"] if not e["observable"]]
+    assert len(zero) == 1 and zero[0]["eigenvalue"] == {"re": 0.0, "im": 0.0} and zero[0]["states"] == {"T_hs_N_m": 1.0}
+    assert "positive_contact" in json.dumps(doc["analysis"]["indistinguishable_pairs"])
+    assert "structural analysis" in res.stderr

@@ -1,0 +1,176 @@
+"""Synthesis and check times, and the LMI detection gains against control.place / control.lqe baselines.
+
+For each mode's deviation generator (continuous and discrete), the baselines get poles (place) or a noise
+intensity (lqe) that gives the same decay rate as ours; every gain is then certified the same way — the analysis
+LMI for P under the same cond(P) bound, the same envelope, noise and threshold rule — and the table shows the
+certified rate, the overshoot constant M = ||C P^-1/2|| ||P^1/2||, sigma and the shortest Delta each can certify.
+
+    .venv/bin/python scripts/bench_synthesis.py [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import math
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import control
+import numpy as np
+
+from certificates import bounds
+from certificates.check import check_gain_file
+from certificates.gain_io import read_gain_file
+from models.automaton import Mode
+from models.parameters import load_params
+from synthesis import design as dz
+from synthesis.errors import SynthesisError
+from synthesis.gainfile import synthesize, write_gain_file
+from synthesis.spec import load_spec
+
+
+def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), times
+
+
+def _place_gain(A, C, time_kind, rate, Ts):
+    n = A.shape[0]
+    factors = np.linspace(1.0, 1.6, n)
+    poles = -rate * factors if time_kind == "continuous" else np.exp(-rate * factors * Ts)
+    return np.asarray(control.place(A.T, C.T, poles)).T
+
+
+def _lqe_gain(A, C, time_kind, rate):
+    """Kalman gain with process noise q I and unit measurement noise, q chosen so the decay rate matches."""
+    n = A.shape[0]
+
+    def gain(log_q):
+        q = 10.0**log_q
+        fn = control.lqe if time_kind == "continuous" else control.dlqe
+        L, _, E = fn(A, np.eye(n), C, q * np.eye(n), np.eye(C.shape[0]))
+        return np.asarray(L), np.asarray(E)
+
+    def achieved(log_q):
+        _, E = gain(log_q)
+        if time_kind == "continuous":
+            return -float(np.max(E.real))
+        return float(np.max(np.abs(E)))
+
+    lo, hi = -6.0, 16.0
+    best = achieved(hi)
+    reachable = best >= rate if time_kind == "continuous" else best <= rate
+    if not reachable:  # the Kalman poles stop at the transmission zeros: take 99 % of the fastest reachable
+        rate = 0.99 * best if time_kind == "continuous" else best ** 0.99
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        a = achieved(mid)
+        faster = a >= rate if time_kind == "continuous" else a <= rate
+        lo, hi = (lo, mid) if faster else (mid, hi)
+    return gain(hi)[0]
+
+
+def baseline_table(params, spec) -> list[dict]:
+    modes, scaling, _ = dz.scaled_modes(params, spec)
+    rows = []
+    for time_kind in dz.TIMES:
+        for mode in (Mode.POSITIVE_CONTACT, Mode.TRAVERSE):
+            ours = dz.certify_detection_gain(params, spec, modes, scaling, time_kind, mode, None)
+            A, _, _, C = modes[mode].restricted(time_kind)
+            rate_per_s = ours.rate if time_kind == "continuous" else -math.log(ours.rate) / spec.sample_time_s
+            target = ours.rate
+            candidates = {"LMI (ours)": None,
+                          "control.place": _place_gain(A, C, time_kind, rate_per_s, spec.sample_time_s),
+                          "control.lqe" if time_kind == "continuous" else "control.dlqe":
+                              _lqe_gain(A, C, time_kind, target)}
+            common = spec.model_copy(update={"threshold": ours.sigma})  # every gain judged at our sigma too
+            for name, L in candidates.items():
+                t0 = time.perf_counter()
+                try:
+                    d = ours if L is None else dz.certify_detection_gain(params, spec, modes, scaling, time_kind,
+                                                                         mode, L)
+                    at_ours = dz.certify_detection_gain(params, common, modes, scaling, time_kind, mode, d.L)
+                except SynthesisError as err:
+                    rows.append({"time": time_kind, "mode": mode.label, "gain": name, "error": str(err)})
+                    continue
+                Acl = d.A - d.L @ d.C
+                spectral = (-float(np.max(np.linalg.eigvals(Acl).real)) if time_kind == "continuous"
+                            else -math.log(float(np.max(np.abs(np.linalg.eigvals(Acl))))) / spec.sample_time_s)
+                certified = d.rate if time_kind == "continuous" else -math.log(d.rate) / spec.sample_time_s
+                rows.append({
+                    "time": time_kind, "mode": mode.label, "gain": name, "spectral_rate": spectral,
+                    "certified_rate": certified, "M": bounds.overshoot_constant(d.C, d.P),
+                    "gain_norm": float(np.linalg.norm(d.L, 2)), "sigma": d.sigma,
+                    "shortest_delay_ms": d.shortest_delay_s * 1e3, "holds_at_spec": d.lhs <= d.sigma,
+                    "shortest_delay_at_our_sigma_ms": at_ours.shortest_delay_s * 1e3,
+                    "certify_s": time.perf_counter() - t0 if L is not None else d.lmi.solve_time_s,
+                })
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    params, spec = load_params(), load_spec()
+
+    synthesize(params, spec)  # warm-up: cvxpy's first canonicalisation, lazy imports
+    t_syn, all_syn = _median_time(lambda: synthesize(params, spec), args.repeats)
+    result = synthesize(params, spec)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "gains.yaml"
+        write_gain_file(path, result.document)
+        t_check, _ = _median_time(lambda: check_gain_file(read_gain_file(path)), args.repeats)
+        t_check_only, _ = _median_time(lambda: check_gain_file(copy.deepcopy(result.document)), args.repeats)
+        cli = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "hybridcert", "check", str(path)], capture_output=True, check=True)
+            cli.append(time.perf_counter() - t0)
+    n_records = len(result.document["certificates"])
+    print("Synthesis and check (default EV powertrain, default spec; medians)")
+    print(f"  synthesize, all modes, L and G, continuous + discrete, {n_records} records: {t_syn:.3f} s "
+          f"(runs: {', '.join(f'{t:.3f}' for t in all_syn)}; target < 2 s)")
+    print(f"  check in process (read YAML + recheck): {t_check:.3f} s; recheck alone {t_check_only:.3f} s "
+          f"(target < 0.5 s)")
+    print(f"  `hybridcert check` as a command, including interpreter start-up and imports: "
+          f"{statistics.median(cli):.3f} s")
+    print()
+    rows = baseline_table(params, spec)
+    header = (f"{'time':10s} {'mode':17s} {'gain':14s} {'spectral':>9s} {'certified':>9s} {'M':>8s} {'||L||':>10s} "
+              f"{'own sigma':>9s} {'Delta_min':>10s} {'at spec':>7s} {'Delta_min @ our sigma':>22s}")
+    print("Detection gains at comparable decay rates (rates in 1/s; Delta_min in ms; same cond(P) <= "
+          f"{spec.lmi.detection_cond_max:g}, envelope, noise and threshold rule)")
+    print(header)
+    for r in rows:
+        if "error" in r:
+            print(f"{r['time']:10s} {r['mode']:17s} {r['gain']:14s} not certifiable: {r['error']}")
+            continue
+        print(f"{r['time']:10s} {r['mode']:17s} {r['gain']:14s} {r['spectral_rate']:9.1f} {r['certified_rate']:9.1f} "
+              f"{r['M']:8.2f} {r['gain_norm']:10.4g} {r['sigma']:9.4g} {r['shortest_delay_ms']:10.3g} "
+              f"{'yes' if r['holds_at_spec'] else 'no':>7s} {r['shortest_delay_at_our_sigma_ms']:22.3g}")
+    by = {}
+    for r in rows:
+        if "error" not in r:
+            by.setdefault((r["time"], r["mode"]), {})[r["gain"]] = r["shortest_delay_at_our_sigma_ms"]
+    print()
+    print("Shortest Delta each gain certifies at the same sigma (ours), relative to ours (inf: its noise floor alone")
+    print("exceeds that sigma, so no Delta can be certified):")
+    for (t, m), d in by.items():
+        ours = d.pop("LMI (ours)")
+        others = ", ".join(f"{k} {v / ours:.2f}x" if ours > 0 and math.isfinite(v) else f"{k} {v:.3g} ms"
+                           for k, v in d.items())
+        print(f"  {t:10s} {m:17s}: ours {ours:.3g} ms; {others}")
+
+
+if __name__ == "__main__":
+    main()
