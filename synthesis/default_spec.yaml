@@ -3,6 +3,7 @@ sample_time_s: 0.001
 detection_delay_s: 0.010          # Delta
 min_dwell_s: 0.020                # D
 convergence_rate_per_s: 50.0      # lambda_req
+estimation_rate_per_s: 150.0      # the continuous-state observer's design rate (least gain at this rate)
 noise_sigmas: 5.0                 # n_bar = 5 std + half a quantum per channel
 threshold_factor: 2.0             # sigma = 2 x the certified residual noise floor
 threshold: null                   # or a declared sigma (scaled residual units)

@@ -20,7 +20,7 @@ from models.automaton import MODES, Mode, contact_side
 from models.mode_models import ModeModel, mode_models
 from models.parameters import PowertrainParams
 from synthesis.errors import SynthesisError
-from synthesis.lmi import CommonDecayDesign, LmiOptions, ModeBlock, common_decay_design
+from synthesis.lmi import CommonDecayDesign, LmiOptions, ModeBlock, common_decay_design, decay_design_at
 from synthesis.spec import DesignSpec
 from synthesis.structure import kalman_observable_decomposition
 
@@ -297,22 +297,32 @@ class EstimationDesign:
 
 def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
                       time: str) -> EstimationDesign:
-    """Estimation gains G_i with a common P and the dwell-time ultimate bound: the better (smaller rho) of a P with
-    the reset coordinates decoupled (mu = 1, no growth while T_hs is held) and an unstructured common P."""
+    """Estimation gains G_i with a common P and the dwell-time ultimate bound.
+
+    Candidates: P with the reset coordinates decoupled (mu = 1, no growth while T_hs is held) or unstructured; the
+    least gain at ``estimation_rate_per_s``, then (only if none certifies) the fastest rate. Among those meeting
+    rho <= e^(-lambda_req D) the one with the least noise forcing is kept; if none, the smallest rho.
+    """
     candidates = []
     errors = []
-    for decouple in (True, False):
-        try:
-            candidates.append(_design_estimation(params, spec, modes, scaling, time, decouple))
-        except SynthesisError as err:
-            errors.append(str(err))
+    # first the least gain at the design rate (smooth estimates); only if no such P meets the dwell-time
+    # requirement, the fastest rate the cond bound allows
+    for fastest in (False, True):
+        for decouple in (True, False):
+            try:
+                candidates.append(_design_estimation(params, spec, modes, scaling, time, decouple, fastest))
+            except SynthesisError as err:
+                errors.append(str(err))
+        meeting = [e for e in candidates if e.rho <= e.rho_required]
+        if meeting:
+            return min(meeting, key=lambda e: e.W_P)  # the least noise among those that certify
     if not candidates:
         raise SynthesisError(errors[0])
     return min(candidates, key=lambda e: e.rho)
 
 
 def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
-                       time: str, decouple: bool) -> EstimationDesign:
+                       time: str, decouple: bool, fastest: bool) -> EstimationDesign:
     opts = LmiOptions(cond_max=spec.lmi.estimation_cond_max, gain_norm_max=spec.lmi.estimation_gain_norm_max)
     rep = _distinct_models(modes)
     distinct = [m for m in MODES if rep[m] == m]
@@ -324,8 +334,13 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
     # reset is non-expansive (mu = 1) and the T_hs error neither grows nor shrinks while it is held
     covered = np.min([np.sum(modes[m].W**2, axis=1) for m in MODES], axis=0)
     decoupled = tuple(int(j) for j in np.flatnonzero(covered < 0.5)) if decouple else ()
+    # a fixed design rate with the least gain (noise), not the fastest rate: the estimate must be smooth
+    q = spec.estimation_rate_per_s * (1.0 if time == "continuous" else spec.sample_time_s)
     try:
-        lmi = common_decay_design(blocks, time, opts, decoupled=decoupled)
+        if fastest:
+            lmi = common_decay_design(blocks, time, opts, decoupled=decoupled)
+        else:
+            lmi = decay_design_at(blocks, time, q, opts, decoupled=decoupled)
     except SynthesisError as err:
         raise SynthesisError(f"estimation gains ({time}, common P): {err}") from None
     P = lmi.P

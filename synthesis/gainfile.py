@@ -8,6 +8,7 @@ the runtime observer reads exactly these.
 from __future__ import annotations
 
 import hashlib
+import math
 import importlib.metadata
 import platform
 import subprocess
@@ -152,6 +153,15 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         },
         "sample_time_s": spec.sample_time_s,
+        "runtime": {
+            "note": "what the runtime observer needs beyond the matrices (SI units)",
+            "T_hb_N_m_per_Pa": 2.0 * params.brake.pad_friction_coefficient * math.pi
+            * params.brake.piston_radius_m**2 * params.brake.effective_radius_m,
+            "gear_ratio": params.driveline.gear_ratio,
+            "backlash_half_gap_rad": params.driveline.backlash_half_gap_rad,
+            "half_shaft_stiffness_N_m_per_rad": params.driveline.half_shaft_stiffness_N_m_per_rad,
+            "half_shaft_damping_N_m_s_per_rad": params.driveline.half_shaft_damping_N_m_s_per_rad,
+        },
         "coordinates": {
             "states": list(scaling.state_names), "outputs": list(scaling.output_names),
             "inputs": list(models[MODES[0]].input_names), "disturbances": list(models[MODES[0]].disturbance_names),

@@ -298,6 +298,31 @@ def common_decay_design(blocks: list[ModeBlock], time_kind: str, options: LmiOpt
                              time.perf_counter() - t0, opts)
 
 
+def decay_design_at(blocks: list[ModeBlock], time_kind: str, rate: float, options: LmiOptions | None = None,
+                    decoupled: tuple[int, ...] = ()) -> CommonDecayDesign:
+    """The least-gain solution that certifies a given rate (continuous beta, or discrete per-step log rate
+    -ln r = beta T_s passed as ``rate``): one solve, no bisection, then the numpy re-check."""
+    opts = options or LmiOptions()
+    t0 = time.perf_counter()
+    as_param = (lambda q: q) if time_kind == "continuous" else (lambda q: float(np.exp(-2.0 * q)))
+    prob = _DecayProblem(blocks, time_kind, opts, objective=True, decoupled=decoupled)
+    solve_at = rate * (1.0 + 0.5 * opts.backoff)  # solve a little faster than certified: room for the re-check
+    if not (prob.feasible(as_param(solve_at)) or prob.feasible(as_param(rate * (1.0 + 0.1 * opts.backoff)))):
+        raise SynthesisError(
+            f"rate {rate:g} not achievable within {_blocks_text(opts)} (solver status: {prob.statuses[-1]})")
+    P, gains = prob.solution()
+    for block, G in zip(blocks, gains, strict=True):
+        Po = P if block.W is None else block.W.T @ P @ block.W
+        if time_kind == "continuous":
+            _check_decay(block.A, block.C, G, Po, rate, opts)
+        else:
+            _check_contraction(block.A, block.C, G, Po, float(np.exp(-rate)), opts)
+    return CommonDecayDesign(time_kind, P, tuple(gains), rate if time_kind == "continuous" else None,
+                             None if time_kind == "continuous" else float(np.exp(-rate)),
+                             rate if time_kind == "continuous" else float(np.exp(-rate)), len(prob.statuses),
+                             _non_optimal(prob), time.perf_counter() - t0, opts)
+
+
 class _Reparametrised:
     """The problem seen as a function of the rate q (feasible for small q)."""
 

@@ -8,6 +8,8 @@ A spec file may be partial; it overrides :data:`DEFAULT_SPEC` key by key. Defaul
 - ``min_dwell_s = 0.020`` (D): the shortest stay the simulator shows in the bundled scenarios is a 48 ms contact
   rebound; D = 20 ms > Delta with a margin of 2.
 - ``convergence_rate_per_s = 50`` (lambda_req): the continuous-state error falls by e^-1 in 20 ms between switches.
+- ``estimation_rate_per_s = 150``: the continuous-state observer's design decay rate (least gain at that rate).
+  The dwell-time certificate needs about ``lambda_req D / (D - Delta)`` = 100 1/s; faster would pass more noise.
 - ``noise_sigmas = 5``: the sensor-noise bound n_bar is 5 standard deviations per channel (plus half a quantum);
   a Gaussian channel exceeds it with probability 6e-7 per sample.
 - ``threshold_factor = 2``: sigma is twice the certified residual noise floor.
@@ -76,6 +78,7 @@ class DesignSpec(_Group):
     detection_delay_s: Positive
     min_dwell_s: Positive
     convergence_rate_per_s: Positive
+    estimation_rate_per_s: Positive
     noise_sigmas: Positive
     threshold_factor: Annotated[float, Field(gt=1)]
     threshold: Positive | None = None  # a declared sigma instead of the derived one

@@ -14,7 +14,9 @@ def test_noise_free_measurements_are_the_sampled_truth(tip_out):
     m = measure(tip_out, p.sensors, noise=False)
     assert tuple(m.columns) == MEASUREMENT_COLUMNS
     assert_allclose(np.diff(m.t_s), p.sensors.sample_time_s, rtol=1e-9)
-    assert_allclose(m.columns["omega_w_rad_s"], tip_out.state("omega_w")[tip_out.on_grid][::10], rtol=0, atol=0)
+    rows = np.flatnonzero(np.isin(tip_out.t_s, m.t_s) & tip_out.on_grid)
+    assert_allclose(tip_out.t_s[rows], m.t_s, rtol=0, atol=0)
+    assert_allclose(m.columns["omega_w_rad_s"], tip_out.state("omega_w")[rows], rtol=0, atol=0)
     assert m.t_s.size == round(tip_out.scenario.duration_s / p.sensors.sample_time_s) + 1
 
 

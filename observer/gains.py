@@ -1,0 +1,136 @@
+"""The runtime's view of a gain file: the discrete-time matrices it runs, as frozen numpy data.
+
+Depends on nothing of hybridcert's but the gain-file format (DESIGN §1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+MODE_LABELS = ("negative_contact", "traverse", "positive_contact")
+SIDE = {"negative_contact": -1, "traverse": 0, "positive_contact": +1}
+
+
+class ObserverConfigError(ValueError):
+    """A gain file the runtime cannot use (one line naming the file and the field)."""
+
+
+@dataclass(frozen=True)
+class Generator:
+    """A deviation generator z+ = A z + B u + L (y~ - C z), residual delta = C z - y~ (scaled units)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    L: np.ndarray
+    W: np.ndarray  # observable-subspace basis in the scaled state
+    sigma: float
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """The continuous-state observer in one mode: x~+ = A x~ + B u + G (y~ - C x~)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    G: np.ndarray
+
+
+@dataclass(frozen=True)
+class ObserverGains:
+    sample_time_s: float
+    state_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+    S_x: np.ndarray  # diagonal scaling: x = S_x x~
+    S_y: np.ndarray
+    generators: dict[str, Generator]
+    estimators: dict[str, Estimator]
+    T_hb_N_m_per_Pa: float
+    gear_ratio: float
+    backlash_half_gap_rad: float
+    source: str
+
+    @property
+    def i_T_hs(self) -> int:
+        return self.state_names.index("T_hs_N_m")
+
+
+def _arr(doc: dict, key: str, where: str, source: str) -> np.ndarray:
+    try:
+        value = np.asarray(doc[key], dtype=float)
+    except KeyError:
+        raise ObserverConfigError(f"{source}: missing '{where}.{key}'") from None
+    except (TypeError, ValueError):
+        raise ObserverConfigError(f"{source}: '{where}.{key}' is not a numeric matrix") from None
+    if value.ndim == 1:
+        value = value.reshape(-1, 1)
+    if not np.all(np.isfinite(value)):
+        raise ObserverConfigError(f"{source}: '{where}.{key}' has non-finite entries")
+    return value
+
+
+def gains_from_document(doc: dict[str, Any], source: str = "gain file") -> ObserverGains:
+    """Build the runtime configuration from a loaded gain file (the discrete-time families)."""
+    try:
+        names = tuple(doc["coordinates"]["states"])
+        outs = tuple(doc["coordinates"]["outputs"])
+        S_x = np.diag([float(doc["scaling"]["states"][n]) for n in names])
+        S_y = np.diag([float(doc["scaling"]["outputs"][n]) for n in outs])
+        runtime = doc["runtime"]
+        modes = doc["modes"]
+        Ts = float(doc["sample_time_s"])
+    except (KeyError, TypeError) as err:
+        raise ObserverConfigError(f"{source}: not a gain file the observer can run (missing {err})") from None
+    generators, estimators = {}, {}
+    for label in MODE_LABELS:
+        if label not in modes:
+            raise ObserverConfigError(f"{source}: missing 'modes.{label}'")
+        det = modes[label].get("detection_discrete", {})
+        est = modes[label].get("estimation_discrete", {})
+        where = f"modes.{label}"
+        generators[label] = Generator(
+            A=_arr(det, "A", f"{where}.detection_discrete", source),
+            B=_arr(det, "B", f"{where}.detection_discrete", source),
+            C=_arr(det, "C", f"{where}.detection_discrete", source),
+            L=_arr(det, "L", f"{where}.detection_discrete", source),
+            W=_arr(modes[label], "observable_basis", where, source),
+            sigma=float(det.get("sigma", np.nan)),
+        )
+        estimators[label] = Estimator(
+            A=_arr(est, "A", f"{where}.estimation_discrete", source),
+            B=_arr(est, "B", f"{where}.estimation_discrete", source),
+            C=_arr(est, "C", f"{where}.estimation_discrete", source),
+            G=_arr(est, "G", f"{where}.estimation_discrete", source),
+        )
+        if not np.isfinite(generators[label].sigma) or generators[label].sigma <= 0:
+            raise ObserverConfigError(f"{source}: '{where}.detection_discrete.sigma' must be a positive number")
+    return ObserverGains(
+        sample_time_s=Ts, state_names=names, output_names=outs, S_x=S_x, S_y=S_y, generators=generators,
+        estimators=estimators, T_hb_N_m_per_Pa=float(runtime["T_hb_N_m_per_Pa"]),
+        gear_ratio=float(runtime["gear_ratio"]), backlash_half_gap_rad=float(runtime["backlash_half_gap_rad"]),
+        source=source,
+    )
+
+
+def load_observer_gains(path: str | Path) -> ObserverGains:
+    """Read a gain file for the runtime (YAML), with one-line errors."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ObserverConfigError(f"{path}: gain file not found") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ObserverConfigError(f"{path}: cannot read gain file ({err.__class__.__name__})") from None
+    try:
+        doc = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    except yaml.YAMLError:
+        raise ObserverConfigError(f"{path}: not valid YAML") from None
+    if not isinstance(doc, dict):
+        raise ObserverConfigError(f"{path}: not a gain file")
+    return gains_from_document(doc, str(path))
