@@ -8,8 +8,8 @@ the runtime observer reads exactly these.
 from __future__ import annotations
 
 import hashlib
-import math
 import importlib.metadata
+import math
 import platform
 import subprocess
 import time
