@@ -505,3 +505,7 @@ def check(
 def main() -> None:
     """Console-script entry point."""
     app()
+
+
+# Commands kept in their own modules register themselves on ``app`` when imported.
+from hybridcert import cmd_replay, cmd_verify  # noqa: E402, F401
