@@ -15,7 +15,8 @@ Per sample k, with the measurements ``y = [T_m, omega_m, omega_w]`` and the inpu
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -48,33 +49,46 @@ class Estimate:
     x_hat: np.ndarray  # physical observer-coordinate state [T_m, omega_m, omega_w, T_hs, T_load]
 
 
-@dataclass
-class _GeneratorRun:
-    Z: np.ndarray  # packed update [A - L C, B, L]
-    C: np.ndarray
-    W: np.ndarray
-    sigma: float
-    z: np.ndarray = field(default_factory=lambda: np.zeros(0))
-
-
 class HybridStateObserver:
-    """The observer of one gain file. Holds its state; :meth:`reset` starts it again."""
+    """The observer of one gain file. Holds its state; :meth:`reset` starts it again.
+
+    Implementation: the two generators (contact, shared by both flanks, and traverse) are stacked into one
+    recursion ``z+ = [A - L C | B | L] [z; u; y~]`` and the estimator of each mode is packed the same way, so a
+    sample costs three small matrix products; :meth:`step` and :meth:`run` share that code.
+    """
 
     def __init__(self, gains: ObserverGains, options: ObserverOptions | None = None):
         self.gains = gains
         self.options = options or ObserverOptions()
         self._Sx = np.diag(gains.S_x).copy()
         self._Sy_inv = 1.0 / np.diag(gains.S_y)
-        # the two contact modes share (A, B, C) and their generator; the automaton tells them apart
-        self._gen = {}
-        for key, label in ((CONTACT, "positive_contact"), (TRAVERSE, "traverse")):
-            g = gains.generators[label]
-            self._gen[key] = _GeneratorRun(np.hstack([g.A - g.L @ g.C, g.B, g.L]), g.C, g.W, g.sigma)
-        self._est = {}
+        self._sy = tuple(float(v) for v in self._Sy_inv)
+        gc, gt = gains.generators["positive_contact"], gains.generators["traverse"]
+        self._nc, nt = gc.A.shape[0], gt.A.shape[0]
+        ng = self._nc + nt
+        Phi = np.zeros((ng, ng))
+        Phi[: self._nc, : self._nc] = gc.A - gc.L @ gc.C
+        Phi[self._nc :, self._nc :] = gt.A - gt.L @ gt.C
+        self._Mg = np.hstack([Phi, np.vstack([gc.B, gt.B]), np.vstack([gc.L, gt.L])])
+        Cg = np.zeros((6, ng))
+        Cg[:3, : self._nc] = gc.C
+        Cg[3:, self._nc :] = gt.C
+        self._Cg = Cg
+        self._Wc, self._Wt = gc.W, gt.W
+        self._sigma = {CONTACT: gc.sigma, TRAVERSE: gt.sigma}
+        self._Me = {}
         for label in MODE_LABELS:
             e = gains.estimators[label]
-            self._est[label] = np.hstack([e.A - e.G @ e.C, e.B, e.G])
-        self._C_est = gains.estimators["positive_contact"].C
+            self._Me[label] = np.hstack([e.A - e.G @ e.C, e.B, e.G])
+        self._ng = ng
+        self._nx = len(self._Sx)
+        self._i_hs = gains.i_T_hs
+        self._S_hs = float(self._Sx[self._i_hs])
+        self._alpha = gains.backlash_half_gap_rad
+        self._kb = gains.T_hb_N_m_per_Pa
+        self._Ts = gains.sample_time_s
+        self._sx1_over_i = float(self._Sx[1]) / gains.gear_ratio
+        self._sx2 = float(self._Sx[2])
         self.reset()
 
     # ------------------------------------------------------------------------------------------------ state
@@ -82,9 +96,8 @@ class HybridStateObserver:
     def reset(self, mode: str | None = None, y: np.ndarray | None = None) -> None:
         """Start again in ``mode`` (default: chosen from the first sample's torque sign) at measurement ``y``."""
         self.mode = mode
-        self.x = np.zeros(len(self._Sx))  # scaled estimate
-        for g in self._gen.values():
-            g.z = np.zeros(g.W.shape[1])
+        self._vg = np.zeros(self._ng + 5)  # [z_contact, z_traverse, u, y~]
+        self._ve = np.zeros(self._nx + 5)  # [x~, u, y~]
         self.theta_b = 0.0
         self._pending: str | None = None
         self._pending_count = 0
@@ -92,72 +105,93 @@ class HybridStateObserver:
         if y is not None:
             self._start(np.asarray(y, dtype=float), mode)
 
+    @property
+    def x(self) -> np.ndarray:
+        """The continuous-state estimate in scaled coordinates."""
+        return self._ve[: self._nx]
+
     def _start(self, y: np.ndarray, mode: str | None) -> None:
-        y_s = y * self._Sy_inv
-        self.x[:3] = y_s
-        for g in self._gen.values():
-            g.z = g.W.T @ self.x
+        x0 = np.zeros(self._nx)
+        x0[:3] = y * self._Sy_inv
+        self._ve[: self._nx] = x0
+        self._vg[: self._nc] = self._Wc.T @ x0
+        self._vg[self._nc : self._ng] = self._Wt.T @ x0
         if mode is None:
             mode = "positive_contact" if y[0] >= 0 else "negative_contact"
         self.mode = mode
-        self.theta_b = SIDE[mode] * self.gains.backlash_half_gap_rad
+        self.theta_b = SIDE[mode] * self._alpha
         self._started = True
 
     # ------------------------------------------------------------------------------------------------ step
 
+    def _advance(self, T_m_ref: float, T_m: float, omega_m: float, omega_w: float, p_FW: float
+                 ) -> tuple[float, float]:
+        """One sample; returns the residual norms (contact, traverse) at this sample."""
+        if not self._started:
+            self._start(np.array([T_m, omega_m, omega_w]), self.mode)
+        ng, nx = self._ng, self._nx
+        vg, ve = self._vg, self._ve
+        s0, s1, s2 = self._sy
+        y0, y1, y2 = T_m * s0, omega_m * s1, omega_w * s2
+        u1 = self._kb * p_FW
+        vg[ng] = ve[nx] = T_m_ref
+        vg[ng + 1] = ve[nx + 1] = u1
+        vg[ng + 2] = ve[nx + 2] = y0
+        vg[ng + 3] = ve[nx + 3] = y1
+        vg[ng + 4] = ve[nx + 4] = y2
+        d0, d1, d2, d3, d4, d5 = (self._Cg @ vg[:ng]).tolist()
+        d0, d1, d2, d3, d4, d5 = d0 - y0, d1 - y1, d2 - y2, d3 - y0, d4 - y1, d5 - y2
+        r_c = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        r_t = math.sqrt(d3 * d3 + d4 * d4 + d5 * d5)
+        vg[:ng] = self._Mg @ vg
+        self._decide(r_c, r_t)
+        return r_c, r_t
+
+    def _finish(self) -> None:
+        """The continuous-state update over the coming sample, then theta_b^ integration."""
+        nx, ve = self._nx, self._ve
+        ve[:nx] = self._Me[self.mode] @ ve
+        if self.mode == "traverse":
+            rate = float(ve[1]) * self._sx1_over_i - float(ve[2]) * self._sx2
+            theta = self.theta_b + rate * self._Ts
+            self.theta_b = -self._alpha if theta < -self._alpha else self._alpha if theta > self._alpha else theta
+
     def step(self, T_m_ref_N_m: float, T_m_N_m: float, omega_m_rad_s: float, omega_w_rad_s: float,
              p_FW_Pa: float) -> Estimate:
         """One sample: residuals, mode decision, continuous-state update. Returns the estimate at this sample."""
-        y = np.array([T_m_N_m, omega_m_rad_s, omega_w_rad_s])
-        if not self._started:
-            self._start(y, self.mode)
-        u = np.array([T_m_ref_N_m, self.gains.T_hb_N_m_per_Pa * p_FW_Pa])
-        y_s = y * self._Sy_inv
-        residuals = {}
-        for key, g in self._gen.items():
-            residuals[key] = float(np.linalg.norm(g.C @ g.z - y_s))
-            g.z = g.Z @ np.concatenate([g.z, u, y_s])
-        self._decide(residuals)
-        estimate = self._estimate(residuals)
-        # continuous-state observer, then theta_b^ integration over the coming sample
-        self.x = self._est[self.mode] @ np.concatenate([self.x, u, y_s])
-        if self.mode == "traverse":
-            x_phys = self.x * self._Sx
-            rate = x_phys[1] / self.gains.gear_ratio - x_phys[2]
-            alpha = self.gains.backlash_half_gap_rad
-            self.theta_b = float(np.clip(self.theta_b + rate * self.gains.sample_time_s, -alpha, alpha))
+        r_c, r_t = self._advance(T_m_ref_N_m, T_m_N_m, omega_m_rad_s, omega_w_rad_s, p_FW_Pa)
+        x_phys = self.x * self._Sx
+        T_hs = 0.0 if self.mode == "traverse" else float(x_phys[self._i_hs])
+        estimate = Estimate(self.mode, T_hs, self.theta_b, {CONTACT: r_c, TRAVERSE: r_t}, x_phys)
+        self._finish()
         return estimate
 
-    def _estimate(self, residuals: dict[str, float]) -> Estimate:
-        x_phys = self.x * self._Sx
-        T_hs = 0.0 if self.mode == "traverse" else float(x_phys[self.gains.i_T_hs])
-        return Estimate(self.mode, T_hs, self.theta_b, dict(residuals), x_phys)
-
-    def _decide(self, residuals: dict[str, float]) -> None:
+    def _decide(self, r_c: float, r_t: float) -> None:
         """The automaton: residual indicators, the integrated backlash position, and the sign of T_hs^.
 
         Contact is left continuously at T_hs = 0, so the contact generator's residual hardly rises in the gap
         (DESIGN §4.6); the guard of the automaton, T_hs^ crossing zero against the flank, detects it instead.
         Entering contact is an impact: the traverse generator's residual jumps above its sigma at once.
         """
-        phi_c = residuals[CONTACT] <= self._gen[CONTACT].sigma
-        phi_t = residuals[TRAVERSE] <= self._gen[TRAVERSE].sigma
-        alpha = self.gains.backlash_half_gap_rad
+        phi_c = r_c <= self._sigma[CONTACT]
+        phi_t = r_t <= self._sigma[TRAVERSE]
+        alpha = self._alpha
         target = None
+        at_flank = False
         if self.mode == "traverse":
             if abs(self.theta_b) >= alpha * (1 - 1e-9):
                 target = "positive_contact" if self.theta_b > 0 else "negative_contact"
+                at_flank = True
             elif phi_c and not phi_t:
                 target = "positive_contact" if self.theta_b >= 0 else "negative_contact"
         else:
-            side = SIDE[self.mode]
-            T_hs = float(self.x[self.gains.i_T_hs] * self._Sx[self.gains.i_T_hs])
-            if side * T_hs < -self.options.guard_margin_N_m or (phi_t and not phi_c):
+            T_hs = float(self._ve[self._i_hs]) * self._S_hs
+            if SIDE[self.mode] * T_hs < -self.options.guard_margin_N_m or (phi_t and not phi_c):
                 target = "traverse"
         if target is None:
             self._pending, self._pending_count = None, 0
             return
-        if self.mode == "traverse" and abs(self.theta_b) >= alpha * (1 - 1e-9):
+        if at_flank:
             self._switch(target)  # the integrated position reached a flank: no confirmation needed
             return
         if target != self._pending:
@@ -168,10 +202,10 @@ class HybridStateObserver:
 
     def _switch(self, target: str) -> None:
         if target == "traverse":
-            self.theta_b = SIDE[self.mode] * self.gains.backlash_half_gap_rad
-            self.x[self.gains.i_T_hs] = 0.0  # reset map: no torque in the gap
+            self.theta_b = SIDE[self.mode] * self._alpha
+            self._ve[self._i_hs] = 0.0  # reset map: no torque in the gap
         else:
-            self.theta_b = SIDE[target] * self.gains.backlash_half_gap_rad
+            self.theta_b = SIDE[target] * self._alpha
         self.mode = target
         self._pending, self._pending_count = None, 0
 
@@ -180,31 +214,36 @@ class HybridStateObserver:
     def run(self, columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Run over a whole log (measurement columns of the simulator's measurements.csv).
 
-        Missing samples (NaN) are held at the last valid value and flagged in ``held``.
+        Missing samples (NaN) are held at the last valid value and flagged in ``held``. Same arithmetic as
+        :meth:`step`, without building an :class:`Estimate` per sample.
         """
         names = ("T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa")
         data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
         held = ~np.all(np.isfinite(data), axis=1)
-        last = None
+        if held.any():
+            data = data.copy()
+            last = np.zeros(data.shape[1])
+            for k in range(data.shape[0]):  # hold the last valid value of each signal
+                bad = ~np.isfinite(data[k])
+                if bad.any():
+                    data[k, bad] = last[bad]
+                last = data[k]
         n = data.shape[0]
         mode = np.empty(n, dtype=object)
         T_hs = np.empty(n)
         theta_b = np.empty(n)
         r_c = np.empty(n)
         r_t = np.empty(n)
+        advance, finish = self._advance, self._finish
+        i_hs, S_hs = self._i_hs, self._S_hs
+        ve = self._ve
+        rows = data.tolist()
         for k in range(n):
-            row = data[k]
-            if held[k]:
-                if last is None:
-                    row = np.nan_to_num(row)
-                else:
-                    row = np.where(np.isfinite(row), row, last)
-            last = row
-            est = self.step(*row)
-            mode[k] = est.mode
-            T_hs[k] = est.T_hs_N_m
-            theta_b[k] = est.theta_b_rad
-            r_c[k] = est.residuals[CONTACT]
-            r_t[k] = est.residuals[TRAVERSE]
+            r_c[k], r_t[k] = advance(*rows[k])
+            m = self.mode
+            mode[k] = m
+            T_hs[k] = 0.0 if m == "traverse" else ve[i_hs] * S_hs
+            theta_b[k] = self.theta_b
+            finish()
         return {"t_s": np.asarray(columns["t_s"], dtype=float), "mode_hat": mode, "T_hs_hat_N_m": T_hs,
                 "theta_b_hat_rad": theta_b, "residual_contact": r_c, "residual_traverse": r_t, "held": held}

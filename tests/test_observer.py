@@ -81,3 +81,18 @@ def test_missing_samples_are_held_and_flagged():
     out = HybridStateObserver(_gains()).run(cols)
     assert out["held"][1000:1005].all() and out["held"].sum() == 5
     assert np.all(np.isfinite(out["T_hs_hat_N_m"]))
+
+
+def test_batch_run_equals_streaming_steps():
+    _, m, out = _tip_out_run(True)
+    obs = HybridStateObserver(_gains())
+    cols = m.columns
+    n = 3500  # through the tip-out's transitions
+    T_hs, modes = [], []
+    for k in range(n):
+        est = obs.step(cols["T_m_ref_N_m"][k], cols["T_m_N_m"][k], cols["omega_m_rad_s"][k],
+                       cols["omega_w_rad_s"][k], cols["p_FW_Pa"][k])
+        T_hs.append(est.T_hs_N_m)
+        modes.append(est.mode)
+    assert modes == list(out["mode_hat"][:n])
+    assert_allclose(T_hs, out["T_hs_hat_N_m"][:n], rtol=0, atol=0)
