@@ -1,3 +1,156 @@
-"""Commands of the observer pipeline that register themselves on the `hybridcert` app (see hybridcert/cli.py)."""
+"""``hybridcert verify``: simulate a scenario, run the gain file's observer on its sensor stream, and judge every
+certificate by what it promises (:mod:`certificates.verify`).
+
+Exit codes: 0 when no certificate is ``violated`` (``assumption not met`` is shown but is not a failure, and the
+measured-only distinguishability never fails a run), 1 when one is, 2 for bad input (one ``error:`` line).
+"""
 
 from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from hybridcert.cli import EXIT_FAILURE, _user_errors, app
+from models.errors import HybridcertInputError
+from models.parameters import load_params
+from models.scenarios import SCENARIOS, get_scenario
+
+VERDICT_STYLE = {"holds": "green", "violated": "bold red", "assumption not met": "yellow"}
+TABLE_WIDTH = 160
+"""Console width when the output is not a terminal (certificate ids must not be cut)."""
+
+
+def _fmt(value: Any, digits: int = 4) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int | float):
+        return f"{value:.{digits}g}" if math.isfinite(value) else str(value)
+    return str(value)
+
+
+def verdict_table(result: Any, title: str) -> Table:
+    """One row per verified entry: id, verdict, measured, bound, and the assumptions that were not met."""
+    table = Table(title=title)
+    for column, justify in (("certificate", "left"), ("verdict", "left"), ("measured", "right"),
+                            ("bound", "right"), ("assumptions not met", "left")):
+        table.add_column(column, justify=justify)  # type: ignore[arg-type]
+    for c in result.certificates:
+        style = VERDICT_STYLE.get(c.verdict, "") if c.certified else "dim"  # measured only: never fails a run
+        name = c.id if c.certified else f"{c.id} (measured)"
+        failed = "; ".join(f"{a.name} {_fmt(a.measured)} vs {_fmt(a.bound)}" if a.measured is not None
+                           else f"{a.name}: {a.how}" for a in c.failed_assumptions)
+        table.add_row(escape(name), f"[{style}]{escape(c.verdict)}[/{style}]", _fmt(c.measured), _fmt(c.bound),
+                      escape(failed))
+    return table
+
+
+def _ms(value: float | None) -> str:
+    return "never" if value is None else f"{1e3 * value:.3f} ms"
+
+
+def _delay(transition: dict[str, Any]) -> str:
+    text = f"{transition['target']} {_ms(transition['identification_delay_s'])}"
+    if transition.get("carried_over"):
+        text += " (the estimate was already there: the previous stay was missed)"
+    elif transition.get("early"):
+        text += " (early)"
+    return text
+
+
+def metrics_lines(result: Any) -> list[str]:
+    """The headline metrics as short lines of text."""
+    m = result.metrics
+    frac = m["T_hs_max_error_fraction_of_peak"]
+    return [
+        f"modes (true):      {' -> '.join(m['mode_sequence_true'])}",
+        f"modes (estimated): {' -> '.join(m['mode_sequence_estimated'])}",
+        "identification delays: " + (", ".join(_delay(t) for t in result.transitions) or "no transitions"),
+        f"T_hs max error {_fmt(m['T_hs_max_error_N_m'])} N m = "
+        f"{'-' if frac is None else f'{100 * frac:.3g} %'} of peak {_fmt(m['T_hs_peak_N_m'])} N m "
+        f"(at {_fmt(m['T_hs_max_error_time_s'], 6)} s), rms {_fmt(m['T_hs_rms_error_N_m'])} N m; "
+        f"theta_b max error {_fmt(m['theta_b_max_error_rad'])} rad "
+        f"(outside the first {_fmt(result.options.startup_s)} s and {_fmt(1e3 * result.options.settle_s)} ms after "
+        "each true transition)",
+        "T_hs convergence to 2 % of peak: " + (_ms(m["convergence_time_s"]) if m["convergence_time_s"] is not None
+                                               else "not within every stay")
+        + " (per transition: " + (", ".join(_ms(c) for c in m["convergence_times_s"]) or "-") + ")",
+    ]
+
+
+@app.command(name="verify")
+def verify_command(
+    gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
+    scenario_name: Annotated[
+        str, typer.Option("--scenario", metavar="NAME", help=f"One of: {', '.join(sorted(SCENARIOS))}.")
+    ],
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Folder for verification.json, estimates.csv.")],
+    params_file: Annotated[
+        Path | None,
+        typer.Option("--params", metavar="FILE",
+                     help="Plant parameters to simulate (partial files merge onto the defaults); default: the gain "
+                          "file's own."),
+    ] = None,
+    noise: Annotated[bool, typer.Option("--noise/--no-noise", help="Sensor noise and quantisation.")] = True,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the sensor noise.")] = 0,
+    duration_s: Annotated[
+        float | None, typer.Option("--duration-s", metavar="S", help="Simulated time (default: the scenario's).")
+    ] = None,
+    settle_s: Annotated[
+        float, typer.Option("--settle-s", metavar="S", help="Excluded from the T_hs metrics after each transition.")
+    ] = 0.015,
+) -> None:
+    """Simulate a scenario with the gain file's observer; print and write a verdict for every certificate."""
+    from certificates.gain_io import read_gain_file
+    from certificates.verify import verify, write_verification
+
+    stdout = Console(highlight=False)
+    if not stdout.is_terminal:
+        stdout = Console(highlight=False, width=TABLE_WIDTH)
+    with _user_errors():
+        overrides: dict[str, float] = {}
+        if duration_s is not None:
+            if not (math.isfinite(duration_s) and duration_s > 0):
+                raise HybridcertInputError(f"--duration-s must be a finite number > 0 (got {duration_s})")
+            overrides["duration_s"] = duration_s
+        if seed < 0:
+            raise HybridcertInputError(f"--seed must be a non-negative integer (got {seed})")
+        if not (math.isfinite(settle_s) and settle_s >= 0):
+            raise HybridcertInputError(f"--settle-s must be a finite number >= 0 (got {settle_s})")
+        if out.exists() and not out.is_dir():
+            raise HybridcertInputError(f"{out}: --out must be a folder")
+        scenario = get_scenario(scenario_name, **overrides)
+        doc = read_gain_file(gain_file)
+        if params_file is not None:
+            params = load_params(params_file)
+        else:
+            stored = doc.get("parameters")
+            if not isinstance(stored, dict):
+                raise HybridcertInputError(f"{gain_file}: no 'parameters' mapping (give --params)")
+            params = load_params().with_overrides(stored, source=f"{gain_file}: parameters")
+        result = verify(doc, params, scenario, noise=noise, seed=seed, settle_s=settle_s)
+        write_verification(out, result)
+
+    noise_text = f"noise seed {seed}" if noise else "no noise"
+    stdout.print(verdict_table(result, f"verify {gain_file} on {scenario.name} ({noise_text})"))
+    for line in metrics_lines(result):
+        stdout.print(line, markup=False, soft_wrap=True)
+    if not result.parameters_match:
+        stdout.print("note: the simulated plant's parameters differ from the gain file's", markup=False)
+    counts = {v: sum(1 for c in result.certificates if c.certified and c.verdict == v)
+              for v in ("holds", "violated", "assumption not met")}
+    stdout.print(f"{counts['holds']} hold, {counts['violated']} violated, {counts['assumption not met']} with an "
+                 f"assumption not met; {len(result.not_verified)} records not simulated (see not_verified); "
+                 f"wrote {out}",
+                 markup=False, soft_wrap=True)
+    for c in result.violated:
+        stdout.print(f"VIOLATED {c.id}: {c.note}", markup=False, soft_wrap=True)
+    if result.violated:
+        raise typer.Exit(EXIT_FAILURE)

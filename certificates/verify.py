@@ -1,0 +1,1042 @@
+"""Simulation-based verification (DESIGN §6 ``verify``): run the plant, the sensors and the runtime observer, and
+measure, for every certificate of a gain file, what it promises.
+
+Each certificate gets a verdict:
+
+``holds``
+    every assumption it states was met in the run, and the promise was kept;
+``violated``
+    every assumption was met and the promise was broken (the measured value is given);
+``assumption not met``
+    an assumption failed (which one, measured how, is given); whether the promise was kept anyway is in the note.
+
+What is measured (samples are the observer's, at the sensor sample time ``T_s``; "after Delta" means from
+``ceil(Delta / T_s)`` samples after the first sample at the entry, up to the next true transition):
+
+``detection_delay`` (Prop. 1, per mode)
+    the residual of the mode's generator after Delta of every entry into the mode (the start at t = 0 counts as
+    an entry when the generator's initial error is within the certified ``Z0_P``) against its sigma, which is what
+    Prop. 1 promises; and, reported beside it, the identification delay of each true transition into the mode by
+    the estimated mode sequence. Assumptions: the declared envelope, the noise radius, the load-rate bound, the
+    minimum dwell time, and that the runtime runs the record's generator (same A, C, L, sigma).
+``decay`` / ``threshold`` (per generator)
+    nothing to simulate beyond the residual floor the inequality implies: the 95th percentile and the maximum of
+    the generator's residual in its own mode after Delta, against sigma. For the continuous-state observer's decay
+    records: its error norm in the mode (after start-up) against the dwell-time bound Z, with decay-rate fits.
+``dwell_time``
+    the continuous-state estimation error ``||S^-1 (x - x^)||`` (observer coordinates
+    ``[T_m, omega_m, omega_w, T_hs, T_load]``, ``T_load`` the plant's tyre torque per wheel) after start-up against
+    the ultimate bound Z; the decay rate after each transition (a fit of ``log ||error||``) is reported against the
+    requested rate. Assumptions: transitions at least D apart, each identified within Delta (and no wrong mode
+    outside those windows), the envelope including the impact jump, the noise radius, the load-rate bound.
+``distinguishability`` (measured, not certified; DESIGN §4.6)
+    in each true mode after Delta, whether the wrong generator's residual is above its sigma (the fraction of
+    samples where it is). It never makes the run fail.
+
+Records of the continuous-time design are listed as not verified: the runtime runs the discrete-time family.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from certificates import metrics as mx
+from certificates.gain_io import GainFileError
+from certificates.records import plain
+from models.atomic_io import atomic_write
+from models.automaton import Mode, contact_side
+from models.errors import HybridcertInputError
+from models.parameters import PowertrainParams
+from observer.gains import Generator, ObserverConfigError, ObserverGains, gains_from_document
+
+if TYPE_CHECKING:
+    from models.plant import Plant
+    from models.scenarios import Scenario
+    from models.simulate import SimulationResult
+
+HOLDS, VIOLATED, ASSUMPTION_NOT_MET = "holds", "violated", "assumption not met"
+VERDICTS = (HOLDS, VIOLATED, ASSUMPTION_NOT_MET)
+VERIFIED_TIME = "discrete"
+"""The certificate family the runtime observer runs (DESIGN §4.8)."""
+
+ESTIMATE_COLUMNS = ("t_s", "mode", "mode_hat", "T_hs_N_m", "T_hs_hat_N_m", "theta_b_rad", "theta_b_hat_rad",
+                    "residual_contact", "residual_traverse")
+GENERATOR_OF = {"negative_contact": "contact", "positive_contact": "contact", "traverse": "traverse"}
+"""Runtime residual of each mode's generator (the two contact modes share one, DESIGN §4.2)."""
+WRONG_GENERATOR_OF = {"negative_contact": "traverse", "positive_contact": "traverse", "traverse": "contact"}
+GENERATOR_LABEL = {"contact": "positive_contact", "traverse": "traverse"}
+"""The gain file's mode whose generator stands for each runtime generator."""
+
+
+@dataclass(frozen=True)
+class VerifyOptions:
+    """Settings and tolerances of the verifier (recorded with the result).
+
+    Attributes
+    ----------
+    settle_s
+        Metrics of ``T_hs`` and ``theta_b`` exclude ``[t_j, t_j + settle_s)`` after every true transition ``t_j``.
+    startup_s
+        ...and the start-up ``[0, startup_s)``; the dwell-time error is measured after it too.
+    convergence_fraction_of_peak
+        ``convergence_time_s``: until ``|T_hs^ - T_hs|`` stays below this fraction of the peak ``|T_hs|``.
+    early_tolerance_samples
+        An estimated switch up to this many samples before the true one is not counted as a wrong mode (the
+        runtime's backlash integration looks one sample ahead).
+    decay_fit_fall_factor
+        A decay-rate fit runs from the error's peak until it has fallen by this factor.
+    residual_percentile
+        Percentile reported as the residual floor (beside the maximum).
+    runtime_match_rtol
+        Relative tolerance for "the runtime runs the record's generator" (A, C, L, sigma) and for the agreement of
+        the runtime's residuals with the recomputed generator recursion.
+    """
+
+    settle_s: float = 0.015
+    startup_s: float = 0.5
+    convergence_fraction_of_peak: float = 0.02
+    early_tolerance_samples: int = 1
+    decay_fit_fall_factor: float = math.e**2
+    residual_percentile: float = 95.0
+    runtime_match_rtol: float = 1e-9
+
+    def __post_init__(self) -> None:
+        for name in ("settle_s", "startup_s", "convergence_fraction_of_peak"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise HybridcertInputError(f"{name} must be a finite number >= 0 (got {value})")
+        if not self.decay_fit_fall_factor > 1:
+            raise HybridcertInputError(f"decay_fit_fall_factor must be > 1 (got {self.decay_fit_fall_factor})")
+        if self.early_tolerance_samples < 0:
+            raise HybridcertInputError(f"early_tolerance_samples must be >= 0 (got {self.early_tolerance_samples})")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Assumption:
+    """One assumption of a certificate as measured in the run: ``holds`` iff the measured value is within bound."""
+
+    name: str
+    holds: bool
+    measured: Any
+    bound: Any
+    how: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "holds": self.holds, "measured": self.measured, "bound": self.bound,
+                "how": self.how}
+
+
+@dataclass(frozen=True)
+class CertificateVerdict:
+    """The verdict on one certificate (or on one measured, uncertified property: ``certified=False``)."""
+
+    id: str
+    kind: str
+    time: str
+    mode: str | None
+    certified: bool
+    verdict: str
+    measured: float | None
+    bound: float | None
+    assumptions: tuple[Assumption, ...]
+    note: str
+    details: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def failed_assumptions(self) -> tuple[Assumption, ...]:
+        return tuple(a for a in self.assumptions if not a.holds)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"id": self.id, "kind": self.kind, "time": self.time, "mode": self.mode, "certified": self.certified,
+                "verdict": self.verdict, "measured": self.measured, "bound": self.bound,
+                "assumptions": [a.to_dict() for a in self.assumptions], "note": self.note, "details": self.details}
+
+
+@dataclass(frozen=True)
+class VerificationResult:
+    """Everything ``verify`` measured; :func:`write_verification` writes it."""
+
+    scenario: str
+    scenario_settings: dict[str, float]
+    noise: bool
+    seed: int
+    options: VerifyOptions
+    certificates: tuple[CertificateVerdict, ...]
+    not_verified: tuple[dict[str, str], ...]
+    transitions: tuple[dict[str, Any], ...]
+    metrics: dict[str, Any]
+    gain_parameters_sha256: str | None
+    plant_parameters_sha256: str
+    parameters_match: bool
+    observer: dict[str, Any]
+    series: dict[str, np.ndarray] = field(repr=False, default_factory=dict)
+
+    @property
+    def violated(self) -> tuple[CertificateVerdict, ...]:
+        """Certified entries whose verdict is ``violated`` (distinguishability never counts)."""
+        return tuple(c for c in self.certificates if c.certified and c.verdict == VIOLATED)
+
+    @property
+    def passed(self) -> bool:
+        return not self.violated
+
+    def verdict(self, certificate_id: str) -> CertificateVerdict:
+        for c in self.certificates:
+            if c.id == certificate_id:
+                return c
+        raise KeyError(certificate_id)
+
+    def to_dict(self) -> dict[str, Any]:
+        return json_safe({
+            "scenario": {"name": self.scenario, "settings": self.scenario_settings},
+            "noise": self.noise,
+            "seed": self.seed,
+            "passed": self.passed,
+            "gain_file": {"parameters_sha256": self.gain_parameters_sha256,
+                          "plant_parameters_sha256": self.plant_parameters_sha256,
+                          "plant_parameters_equal_gain_file": self.parameters_match},
+            "options": self.options.to_dict(),
+            "observer": self.observer,
+            "certificates": [c.to_dict() for c in self.certificates],
+            "not_verified": list(self.not_verified),
+            "transitions": list(self.transitions),
+            "metrics": self.metrics,
+        })
+
+
+def json_safe(value: Any) -> Any:
+    """Plain data with every non-finite float replaced by ``None`` (strict JSON)."""
+    value = plain(value)
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [json_safe(v) for v in value]
+    return value
+
+
+def _num(value: Any) -> float | None:
+    """A float, or None for None/NaN/inf."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the gain file
+
+
+def _get(doc: dict[str, Any], *path: str) -> Any:
+    node: Any = doc
+    for key in path:
+        if not isinstance(node, dict) or key not in node:
+            raise GainFileError(f"gain file: missing '{'.'.join(path)}'")
+        node = node[key]
+    return node
+
+
+@dataclass(frozen=True)
+class _Spec:
+    delta_s: float
+    dwell_s: float
+    load_rate_bound: float
+    convergence_rate_per_s: float
+    envelope: dict[str, float]
+    noise_radius: float
+
+
+def _spec(doc: dict[str, Any]) -> _Spec:
+    try:
+        return _Spec(
+            delta_s=float(_get(doc, "spec", "detection_delay_s")),
+            dwell_s=float(_get(doc, "spec", "min_dwell_s")),
+            load_rate_bound=float(_get(doc, "spec", "load_rate_bound_N_m_per_s")),
+            convergence_rate_per_s=float(_get(doc, "spec", "convergence_rate_per_s")),
+            envelope={str(k): float(v) for k, v in _get(doc, "spec", "envelope").items()},
+            noise_radius=float(_get(doc, "noise_radius")),
+        )
+    except (TypeError, ValueError, AttributeError):
+        raise GainFileError("gain file: 'spec' or 'noise_radius' is not numeric") from None
+
+
+def _gain_parameters_match(doc: dict[str, Any], params: PowertrainParams) -> bool:
+    try:
+        stored = PowertrainParams.model_validate(doc.get("parameters"))
+    except ValueError:
+        return False
+    return stored.content_hash() == params.content_hash()
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the run: truth, measurements and observer at the samples
+
+
+@dataclass(frozen=True)
+class SampledRun:
+    """One simulated run at the observer's samples (arrays of length N), plus what the envelope needs.
+
+    ``x_true`` and ``x_hat`` are in the gain file's physical observer coordinates (``state_names``); ``y_true`` and
+    ``y_meas`` are the measured outputs; ``u`` the input the observer sees, ``[T_m_ref, T_hb_N_m_per_Pa p_FW]``.
+    """
+
+    t_s: np.ndarray
+    mode_true: np.ndarray  # labels
+    mode_hat: np.ndarray  # labels
+    x_true: np.ndarray  # (N, n_x)
+    x_hat: np.ndarray  # (N, n_x)
+    y_true: np.ndarray  # (N, n_y)
+    y_meas: np.ndarray  # (N, n_y)
+    u: np.ndarray  # (N, 2)
+    theta_b: np.ndarray
+    theta_b_hat: np.ndarray
+    T_hs_hat: np.ndarray
+    residuals: dict[str, np.ndarray]  # runtime: "contact", "traverse"
+    switch_times_s: tuple[float, ...]
+    switch_sources: tuple[str, ...]
+    switch_targets: tuple[str, ...]
+    envelope_measured: dict[str, float]
+    end_s: float
+
+
+TRUTH_OF_STATE = {
+    "T_m_N_m": ("state", "T_m"),
+    "omega_m_rad_s": ("state", "omega_m"),
+    "omega_w_rad_s": ("state", "omega_w"),
+    "T_hs_N_m": ("signal", "T_hs"),
+    "T_load_N_m": ("signal", "T_load"),
+}
+"""Where each observer-coordinate state is found in the simulated truth (T_load: r F_x per driven wheel)."""
+
+
+def envelope_measurements(result: SimulationResult, params: PowertrainParams) -> dict[str, float]:
+    """Maxima over every simulated row of the quantities the spec's envelope bounds (same keys).
+
+    ``twist_rate_rad_s`` is ``|omega_m / i - omega_w|``; ``T_m_ref_N_m`` the command after the motor's torque limit
+    (the observer's input); ``T_hb_N_m`` the brake torque applied to the wheel; ``T_hs_jump_N_m`` the shaft
+    torque's jump at each impact, ``c |omega_m / i - omega_w|`` at the switching instant into contact.
+    """
+    i = params.driveline.gear_ratio
+    twist = result.state("omega_m") / i - result.state("omega_w")
+    c = params.driveline.half_shaft_damping_N_m_s_per_rad
+    jumps = [0.0]
+    for s in result.switches:
+        if contact_side(s.target) != 0:
+            row = int(np.argmin(np.abs(result.t_s - s.time_s)))
+            jumps.append(c * abs(float(twist[row])))
+    return {
+        "T_m_N_m": float(np.max(np.abs(result.state("T_m")))),
+        "omega_m_rad_s": float(np.max(np.abs(result.state("omega_m")))),
+        "twist_rate_rad_s": float(np.max(np.abs(twist))),
+        "T_hs_N_m": float(np.max(np.abs(result.signal("T_hs")))),
+        "T_load_N_m": float(np.max(np.abs(result.signal("T_load")))),
+        "T_m_ref_N_m": float(np.max(np.abs(result.signal("T_m_ref_limited")))),
+        "T_hb_N_m": float(np.max(np.abs(result.signal("T_hb")))),
+        "T_hs_jump_N_m": float(max(jumps)),
+    }
+
+
+def run_observer(gains: ObserverGains, columns: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray,
+                                                                                  dict[str, Any]]:
+    """The runtime observer over a whole log: its ``run`` outputs, the full estimate ``x^`` per sample, its options.
+
+    ``x^`` (physical observer coordinates) is taken from ``run``'s output ``x_hat`` when it has one, else from a
+    second pass of ``step`` on a fresh observer; the agreement of that pass's ``T_hs^`` with ``run``'s is recorded.
+    """
+    from observer.runtime import HybridStateObserver
+
+    observer = HybridStateObserver(gains)
+    out = observer.run(columns)
+    info: dict[str, Any] = {"options": asdict(observer.options)}
+    x_hat = out.get("x_hat")
+    if x_hat is None:
+        second = HybridStateObserver(gains, observer.options)
+        names = ("T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa")
+        data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
+        estimates = [second.step(*row) for row in data]
+        x_hat = np.array([e.x_hat for e in estimates])
+        T_hs_step = np.array([e.T_hs_N_m for e in estimates])
+        info["x_hat_source"] = "second pass of step()"
+        info["step_vs_run_T_hs_max_abs_diff_N_m"] = float(np.max(np.abs(T_hs_step - out["T_hs_hat_N_m"])))
+    else:
+        info["x_hat_source"] = "run()"
+    return out, np.asarray(x_hat, dtype=float), info
+
+
+def sample_run(result: SimulationResult, measurements: Any, params: PowertrainParams, gains: ObserverGains,
+               observed: dict[str, np.ndarray], x_hat: np.ndarray) -> SampledRun:
+    """Collect truth, measurements and estimates at the observer's samples."""
+    from models.sensors import sample_indices
+
+    rows = sample_indices(result, gains.sample_time_s)
+    cols = measurements.columns
+    t_s = np.asarray(cols["t_s"], dtype=float)
+    if rows.size != t_s.size or not np.allclose(result.t_s[rows], t_s, rtol=0, atol=1e-12):
+        raise ValueError("measurements are not at the simulation's sample rows")
+    truth = []
+    for name in gains.state_names:
+        if name not in TRUTH_OF_STATE:
+            raise GainFileError(f"gain file: observer state '{name}' has no counterpart in the simulated truth")
+        kind, key = TRUTH_OF_STATE[name]
+        truth.append(result.state(key)[rows] if kind == "state" else result.signal(key)[rows])
+    x_true = np.column_stack(truth)
+    out_index = [gains.state_names.index(n) for n in gains.output_names]
+    y_meas = np.column_stack([np.asarray(cols[n], dtype=float) for n in gains.output_names])
+    u = np.column_stack([np.asarray(cols["T_m_ref_N_m"], dtype=float),
+                         gains.T_hb_N_m_per_Pa * np.asarray(cols["p_FW_Pa"], dtype=float)])
+    switches = result.switches
+    return SampledRun(
+        t_s=t_s,
+        mode_true=np.array([Mode(int(m)).label for m in result.mode[rows]], dtype=object),
+        mode_hat=np.asarray(observed["mode_hat"], dtype=object),
+        x_true=x_true, x_hat=np.asarray(x_hat, dtype=float), y_true=x_true[:, out_index], y_meas=y_meas, u=u,
+        theta_b=result.state("theta_b")[rows], theta_b_hat=np.asarray(observed["theta_b_hat_rad"], dtype=float),
+        T_hs_hat=np.asarray(observed["T_hs_hat_N_m"], dtype=float),
+        residuals={"contact": np.asarray(observed["residual_contact"], dtype=float),
+                   "traverse": np.asarray(observed["residual_traverse"], dtype=float)},
+        switch_times_s=tuple(float(s.time_s) for s in switches),
+        switch_sources=tuple(s.source.label for s in switches),
+        switch_targets=tuple(s.target.label for s in switches),
+        envelope_measured=envelope_measurements(result, params),
+        end_s=float(t_s[-1]) + gains.sample_time_s,
+    )
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# pure measurements
+
+
+def generator_recursion(gen: Generator, u: np.ndarray, y_scaled: np.ndarray, z0: np.ndarray) -> tuple[np.ndarray,
+                                                                                                    np.ndarray]:
+    """The certified discrete update of one deviation generator, recomputed: residuals and states per sample.
+
+    .. math::
+
+        \\delta_k = C z_k - \\tilde y_k, \\qquad z_{k+1} = A z_k + B u_k + L(\\tilde y_k - C z_k)
+
+    Returns
+    -------
+    residual_norm : (N,) array
+        ``||delta_k||``.
+    z : (N, n_o) array
+        ``z_k``, the state the residual at ``k`` is computed from.
+    """
+    n = y_scaled.shape[0]
+    z = np.empty((n, gen.A.shape[0]))
+    res = np.empty(n)
+    zk = np.asarray(z0, dtype=float).copy()
+    Acl = gen.A - gen.L @ gen.C
+    for k in range(n):
+        z[k] = zk
+        delta = gen.C @ zk - y_scaled[k]
+        res[k] = float(np.linalg.norm(delta))
+        zk = Acl @ zk + gen.B @ u[k] + gen.L @ y_scaled[k]
+    return res, z
+
+
+def scaled_noise_norm(y_meas: np.ndarray, y_true: np.ndarray, S_y: np.ndarray) -> np.ndarray:
+    """``||S_y^-1 (y_meas - y_true)||`` per sample: the measurement noise in the certificates' scaled units."""
+    return np.linalg.norm((y_meas - y_true) / np.diag(S_y), axis=1)
+
+
+def sampled_rate(values: np.ndarray, sample_time_s: float) -> float:
+    """``max |v[k+1] - v[k]| / T_s``: the rate the discrete-time model's held disturbance must cover."""
+    if values.size < 2:
+        return 0.0
+    return float(np.max(np.abs(np.diff(values))) / sample_time_s)
+
+
+@dataclass(frozen=True)
+class _Entry:
+    """An entry of the plant into a mode: the start (t = 0) or a true transition."""
+
+    time_s: float
+    mode: str
+    end_s: float
+    start: bool
+    index: int | None  # transition number (None for the start)
+
+
+def _entries(run: SampledRun) -> list[_Entry]:
+    times = (0.0, *run.switch_times_s)
+    modes = (str(run.mode_true[0]), *run.switch_targets)
+    ends = (*run.switch_times_s, run.end_s)
+    return [_Entry(float(t), m, float(e), j == 0, None if j == 0 else j - 1)
+            for j, (t, m, e) in enumerate(zip(times, modes, ends, strict=True))]
+
+
+def _assume(name: str, measured: float | None, bound: float, how: str, *, at_least: bool = False) -> Assumption:
+    """``measured <= bound`` (``at_least``: ``>=``); a missing measurement does not hold."""
+    m = _num(measured)
+    ok = m is not None and (m >= bound if at_least else m <= bound)
+    if measured is not None and math.isinf(float(measured)) and at_least:
+        ok, m = True, None  # e.g. fewer than two transitions: no dwell to bound
+    return Assumption(name, bool(ok), m, float(bound), how)
+
+
+def _verdict(promise_kept: bool, assumptions: Sequence[Assumption]) -> str:
+    if any(not a.holds for a in assumptions):
+        return ASSUMPTION_NOT_MET
+    return HOLDS if promise_kept else VIOLATED
+
+
+def _assumption_note(promise_kept: bool, assumptions: Sequence[Assumption], promise: str) -> str:
+    failed = [a for a in assumptions if not a.holds]
+    if not failed:
+        return promise
+    names = ", ".join(a.name for a in failed)
+    kept = "was kept all the same" if promise_kept else "was not kept (not a violation: an assumption failed)"
+    return f"assumption not met: {names}; the promise {kept}: {promise}"
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# verification
+
+
+class _Evaluation:
+    """Shared measurements of one run, from which each record's verdict is made."""
+
+    def __init__(self, doc: dict[str, Any], gains: ObserverGains, run: SampledRun, options: VerifyOptions):
+        self.doc, self.gains, self.run, self.options = doc, gains, run, options
+        self.spec = _spec(doc)
+        self.Ts = gains.sample_time_s
+        self.entries = _entries(run)
+        S_x = np.diag(gains.S_x)
+        self.zeta = (run.x_true - run.x_hat) / S_x
+        self.zeta_norm = np.linalg.norm(self.zeta, axis=1)
+        y_s = run.y_meas / np.diag(gains.S_y)
+        self.noise_norm = scaled_noise_norm(run.y_meas, run.y_true, gains.S_y)
+        i_load = gains.state_names.index("T_load_N_m")
+        self.load_rate = sampled_rate(run.x_true[:, i_load], self.Ts)
+        gaps = np.diff(run.switch_times_s)
+        self.min_dwell = float(np.min(gaps)) if gaps.size else math.inf
+        self.identification = mx.identify_transitions(run.t_s, run.mode_hat, run.switch_times_s,
+                                                      run.switch_targets, run.end_s)
+        # the generators, recomputed from the runtime's matrices (start: measured states at the first
+        # measurement, the others at zero, as the runtime starts them)
+        self.recomputed: dict[str, np.ndarray] = {}
+        self.generator_state: dict[str, np.ndarray] = {}
+        self.recursion_diff: dict[str, float] = {}
+        x0 = np.zeros(len(gains.state_names))
+        for j, name in enumerate(gains.output_names):
+            x0[gains.state_names.index(name)] = run.y_meas[0, j] / S_x[gains.state_names.index(name)]
+        for key, label in GENERATOR_LABEL.items():
+            g = gains.generators[label]
+            res, z = generator_recursion(g, run.u, y_s, g.W.T @ x0)
+            self.recomputed[key], self.generator_state[key] = res, z
+            runtime = run.residuals[key]
+            self.recursion_diff[key] = float(np.max(np.abs(res - runtime)) / max(1.0, float(np.max(runtime))))
+        self.xi = {key: (run.x_true / S_x) @ gains.generators[label].W for key, label in GENERATOR_LABEL.items()}
+
+    # -- common assumptions ---------------------------------------------------------------------------------------
+
+    def envelope(self, keys: Sequence[str]) -> list[Assumption]:
+        out = []
+        for key in keys:
+            if key not in self.spec.envelope:
+                continue
+            how = {"twist_rate_rad_s": "max |omega_m / i - omega_w| over the simulated truth",
+                   "T_hs_jump_N_m": "max of c |omega_m / i - omega_w| at the impacts (entries into contact)",
+                   "T_m_ref_N_m": "max |T_m_ref| after the motor's torque limit (the observer's input)",
+                   "T_hb_N_m": "max |T_hb| applied to the wheel"}.get(key, f"max |{key}| over the simulated truth")
+            out.append(_assume(f"envelope.{key}", self.run.envelope_measured[key], self.spec.envelope[key], how))
+        return out
+
+    def noise(self) -> Assumption:
+        return _assume("noise_radius", float(np.max(self.noise_norm)), self.spec.noise_radius,
+                       "max over samples of ||S_y^-1 (y_measured - y_true)|| (T_m, omega_m, omega_w; brake-pressure "
+                       "noise enters the input and is not covered)")
+
+    def load_rate_assumption(self) -> Assumption:
+        return _assume("load_rate_bound_N_m_per_s", self.load_rate, self.spec.load_rate_bound,
+                       "max |T_load[k+1] - T_load[k]| / T_s over the samples (the held disturbance of the ZOH model)")
+
+    def dwell(self) -> Assumption:
+        return _assume("min_dwell_s", self.min_dwell, self.spec.dwell_s,
+                       "shortest time between consecutive true transitions", at_least=True)
+
+    def runtime_matches(self, record: dict[str, Any], label: str) -> Assumption:
+        """The runtime runs the record's generator: same A, C, gain L and sigma (scaled, observable subspace)."""
+        g = self.gains.generators[label]
+        data = record.get("data", {})
+        worst = 0.0
+        for key, mine in (("A", g.A), ("C", g.C), ("gain", g.L)):
+            try:
+                stored = np.asarray(data[key], dtype=float).reshape(mine.shape)
+            except (KeyError, TypeError, ValueError):
+                return Assumption("runtime_runs_record", False, None, 0.0,
+                                  f"the record has no usable '{key}' to compare with the runtime's generator")
+            worst = max(worst, float(np.max(np.abs(stored - mine))) / max(1.0, float(np.max(np.abs(mine)))))
+        compared = "A, C, L"
+        if "sigma" in data:  # detection_delay and threshold records state sigma; decay records do not
+            sigma_rec = _num(data["sigma"])
+            worst = max(worst, abs(sigma_rec - g.sigma) / g.sigma if sigma_rec is not None else math.inf)
+            compared = f"A, C, L, sigma (record {sigma_rec:.6g}, runtime {g.sigma:.6g})"
+        return Assumption("runtime_runs_record", bool(worst <= self.options.runtime_match_rtol), _num(worst),
+                          self.options.runtime_match_rtol,
+                          f"largest relative difference of the record's {compared} from the generator the runtime runs")
+
+    # -- windows --------------------------------------------------------------------------------------------------
+
+    def window(self, entry: _Entry) -> np.ndarray:
+        return mx.samples_after(self.run.t_s, entry.time_s, self.spec.delta_s, entry.end_s, self.Ts)
+
+    def entry_error_P(self, entry: _Entry, key: str, P: np.ndarray) -> float:
+        k0 = min(mx.first_sample_at(self.run.t_s, entry.time_s), self.run.t_s.size - 1)
+        e = self.xi[key][k0] - self.generator_state[key][k0]
+        return float(np.sqrt(max(e @ P @ e, 0.0)))
+
+    # -- records --------------------------------------------------------------------------------------------------
+
+    def detection_delay(self, record: dict[str, Any]) -> CertificateVerdict:
+        mode = str(record.get("mode"))
+        key = GENERATOR_OF[mode]
+        sigma = self.gains.generators[mode].sigma
+        data = record.get("data", {})
+        P = np.asarray(data.get("P"), dtype=float) if "P" in data else None
+        Z0 = _num(data.get("Z0_P"))
+        residual = self.run.residuals[key]
+        entries, worst = [], None
+        for entry in (e for e in self.entries if e.mode == mode):
+            idx = self.window(entry)
+            e0 = self.entry_error_P(entry, key, P) if P is not None else None
+            use = not entry.start or (e0 is not None and Z0 is not None and e0 <= Z0)
+            r_max = float(np.max(residual[idx])) if idx.size else None
+            item = {"time_s": entry.time_s, "entry": "start" if entry.start else "transition",
+                    "entry_error_P": e0, "Z0_P": Z0, "window_samples": int(idx.size),
+                    "residual_max_after_delta": r_max, "counted": bool(use and idx.size > 0)}
+            if entry.index is not None:
+                ident = self.identification[entry.index]
+                item.update(identified_at_s=ident.identified_at_s, identification_delay_s=ident.delay_s,
+                            carried_over=ident.carried_over, wrong_side_samples=ident.wrong_side_samples)
+            if not use:
+                item["why_not_counted"] = "the start's generator error exceeds Z0_P: Prop. 1 does not apply"
+            entries.append(item)
+            if item["counted"]:
+                worst = r_max if worst is None else max(worst, r_max)
+        assumptions = [*self.envelope(("T_m_N_m", "omega_m_rad_s", "twist_rate_rad_s", "T_hs_N_m", "T_load_N_m",
+                                       "T_m_ref_N_m", "T_hb_N_m")),
+                       self.noise(), self.load_rate_assumption(), self.dwell(), self.runtime_matches(record, mode)]
+        counted = sum(1 for e in entries if e["counted"])
+        assumptions.append(Assumption("entries", counted > 0, counted, 1,
+                                      "entries into the mode with samples after Delta (transitions, and the start "
+                                      "when its generator error is within Z0_P)"))
+        kept = worst is not None and worst <= sigma
+        delays = [e.get("identification_delay_s") for e in entries if e["entry"] == "transition"]
+        delay_txt = ", ".join("never" if d is None else f"{1e3 * d:.3f} ms" for d in delays) or "no transitions"
+        promise = (f"max residual after Delta = {self.spec.delta_s * 1e3:g} ms: "
+                   f"{'n/a' if worst is None else f'{worst:.4g}'} vs sigma {sigma:.4g}; identification delays "
+                   f"(estimated mode, not part of Prop. 1): {delay_txt}")
+        return CertificateVerdict(
+            id=str(record["id"]), kind="detection_delay", time=VERIFIED_TIME, mode=mode, certified=True,
+            verdict=_verdict(kept, assumptions), measured=_num(worst), bound=sigma, assumptions=tuple(assumptions),
+            note=_assumption_note(kept, assumptions, promise),
+            details={"delta_s": self.spec.delta_s, "entries": entries, "identification_delays_s": delays,
+                     "generator": key, "runtime_residual_recursion_rel_diff": self.recursion_diff[key]},
+        )
+
+    def residual_floor(self, record: dict[str, Any]) -> CertificateVerdict:
+        """decay/detection and threshold records: the generator's residual floor in its own mode after Delta."""
+        mode = str(record.get("mode"))
+        key = GENERATOR_OF[mode]
+        sigma = self.gains.generators[mode].sigma
+        idx = [self.window(e) for e in self.entries if e.mode == mode]
+        idx = np.concatenate(idx) if idx else np.zeros(0, dtype=int)
+        p, worst = mx.percentile_and_max(self.run.residuals[key][idx], self.options.residual_percentile)
+        floor = _num(self.doc.get("modes", {}).get(mode, {}).get("detection_discrete", {}).get("noise_floor"))
+        assumptions = [self.noise(), self.load_rate_assumption(), self.runtime_matches(record, mode),
+                       Assumption("entries", idx.size > 0, int(idx.size), 1,
+                                  "samples in the mode after Delta of an entry")]
+        kept = worst is not None and worst <= sigma
+        details: dict[str, Any] = {"residual_percentile": self.options.residual_percentile,
+                                   "residual_p": p, "residual_max": worst, "certified_noise_floor": floor,
+                                   "samples": int(idx.size), "generator": key}
+        if record.get("kind") == "decay":
+            contraction = _num(record.get("data", {}).get("contraction"))
+            certified_rate = -math.log(contraction) / self.Ts if contraction and 0 < contraction < 1 else None
+            fits = []
+            for e in (e for e in self.entries if e.mode == mode and not e.start):
+                fit = mx.fit_decay_rate(self.run.t_s, self.run.residuals[key], e.time_s, e.end_s,
+                                        self.options.decay_fit_fall_factor)
+                fits.append(None if fit is None else {"entry_s": e.time_s, **asdict(fit)})
+            details.update(certified_rate_per_s=certified_rate, residual_decay_fits=fits)
+        what = "decay inequality (a matrix property: hybridcert check)" if record.get("kind") == "decay" else \
+            "threshold: sigma above the certified noise floor"
+        promise = (f"{what}; residual in its own mode after Delta: p{self.options.residual_percentile:g} "
+                   f"{'n/a' if p is None else f'{p:.4g}'}, max {'n/a' if worst is None else f'{worst:.4g}'} "
+                   f"vs sigma {sigma:.4g} (certified floor {'n/a' if floor is None else f'{floor:.4g}'})")
+        return CertificateVerdict(
+            id=str(record["id"]), kind=str(record.get("kind")), time=VERIFIED_TIME, mode=mode, certified=True,
+            verdict=_verdict(kept, assumptions), measured=worst, bound=sigma, assumptions=tuple(assumptions),
+            note=_assumption_note(kept, assumptions, promise), details=details,
+        )
+
+    def identified_within_delta(self) -> list[Assumption]:
+        """Each true transition identified within Delta, and no wrong estimated mode outside those windows."""
+        delays = [i.delay_s for i in self.identification]
+        missed = sum(1 for d in delays if d is None)
+        worst = None if missed else max((d for d in delays if d is not None), default=0.0)
+        ident = Assumption(
+            "identified_within_delta", bool(missed == 0 and (worst is None or worst <= self.spec.delta_s)),
+            _num(worst), self.spec.delta_s,
+            f"largest identification delay of the {len(delays)} true transitions"
+            + (f" ({missed} never identified)" if missed else ""))
+        allowed = np.zeros(self.run.t_s.size, dtype=bool)
+        steps = math.ceil(self.spec.delta_s / self.Ts - 1e-9)
+        early = self.options.early_tolerance_samples
+        for e in self.entries:
+            k0 = mx.first_sample_at(self.run.t_s, e.time_s)
+            allowed[max(0, k0 - early):k0 + steps] = True
+        wrong = (self.run.mode_hat != self.run.mode_true) & ~allowed
+        wrong_s = float(np.sum(wrong)) * self.Ts
+        longest = mx.longest_run(wrong) * self.Ts
+        spurious = Assumption("estimated_mode_right_outside_delta", bool(wrong_s == 0), wrong_s, 0.0,
+                              f"time with a wrong estimated mode outside [t_j - {early} T_s, t_j + Delta) of the "
+                              f"entries (longest stretch {longest * 1e3:.3f} ms)")
+        return [ident, spurious]
+
+    def estimation_fits(self, mode: str | None = None) -> list[dict[str, Any]]:
+        fits = []
+        for e in self.entries:
+            if e.start or (mode is not None and e.mode != mode):
+                continue
+            fit = mx.fit_decay_rate(self.run.t_s, self.zeta_norm, e.time_s, e.end_s,
+                                    self.options.decay_fit_fall_factor)
+            fits.append({"entry_s": e.time_s, "mode": e.mode, **(asdict(fit) if fit is not None else {})})
+        return fits
+
+    def dwell_time(self, record: dict[str, Any]) -> CertificateVerdict:
+        data = record.get("data", {})
+        Z = _num(data.get("ultimate_bound", self.doc.get("estimation", {}).get(VERIFIED_TIME, {})
+                          .get("ultimate_bound")))
+        after = self.run.t_s >= self.options.startup_s
+        p, worst = mx.percentile_and_max(self.zeta_norm[after], self.options.residual_percentile)
+        assumptions = [self.dwell(), *self.identified_within_delta(), *self.envelope(tuple(self.spec.envelope)),
+                       self.noise(), self.load_rate_assumption()]
+        kept = worst is not None and Z is not None and worst <= Z
+        fits = self.estimation_fits()
+        rates = [f.get("rate_per_s") for f in fits]
+        contraction = _num(data.get("contraction"))
+        promise = (f"max ||S^-1 (x - x^)|| after {self.options.startup_s:g} s start-up: "
+                   f"{'n/a' if worst is None else f'{worst:.4g}'} vs Z {'n/a' if Z is None else f'{Z:.4g}'}; "
+                   f"decay after transitions "
+                   + (", ".join("n/a" if r is None else f"{r:.4g}/s" for r in rates) or "n/a")
+                   + f" (requested {self.spec.convergence_rate_per_s:g}/s, report only)")
+        return CertificateVerdict(
+            id=str(record["id"]), kind="dwell_time", time=VERIFIED_TIME, mode=None, certified=True,
+            verdict=_verdict(kept, assumptions), measured=worst, bound=Z, assumptions=tuple(assumptions),
+            note=_assumption_note(kept, assumptions, promise),
+            details={"error_norm_p": p, "error_norm_max": worst,
+                     "residual_percentile": self.options.residual_percentile,
+                     "error_component_max": dict(zip(self.gains.state_names,
+                                                     np.max(np.abs(self.zeta[after]), axis=0).tolist(), strict=True))
+                     if np.any(after) else {},
+                     "convergence_rate_per_s": self.spec.convergence_rate_per_s,
+                     "certified_observer_rate_per_s": (-math.log(contraction) / self.Ts
+                                                       if contraction and 0 < contraction < 1 else None),
+                     "rho": _num(data.get("rho", self.doc.get("estimation", {}).get(VERIFIED_TIME, {}).get("rho"))),
+                     "decay_fits": fits},
+        )
+
+    def estimation_decay(self, record: dict[str, Any]) -> CertificateVerdict:
+        mode = str(record.get("mode"))
+        Z = _num(self.doc.get("estimation", {}).get(VERIFIED_TIME, {}).get("ultimate_bound"))
+        sel = (self.run.t_s >= self.options.startup_s) & (self.run.mode_true == mode)
+        p, worst = mx.percentile_and_max(self.zeta_norm[sel], self.options.residual_percentile)
+        assumptions = [self.noise(), self.load_rate_assumption(),
+                       Assumption("entries", bool(np.any(sel)), int(np.sum(sel)), 1,
+                                  f"samples in the mode after the {self.options.startup_s:g} s start-up")]
+        kept = worst is not None and Z is not None and worst <= Z
+        data = record.get("data", {})
+        contraction = _num(data.get("contraction"))
+        certified = -math.log(contraction) / self.Ts if contraction and 0 < contraction < 1 else None
+        fits = self.estimation_fits(mode)
+        promise = (f"decay inequality (a matrix property: hybridcert check); estimation error in the mode after "
+                   f"start-up: p{self.options.residual_percentile:g} {'n/a' if p is None else f'{p:.4g}'}, max "
+                   f"{'n/a' if worst is None else f'{worst:.4g}'} vs Z {'n/a' if Z is None else f'{Z:.4g}'}; "
+                   f"certified rate {'n/a' if certified is None else f'{certified:.4g}'}/s, measured after entries "
+                   + (", ".join("n/a" if f.get("rate_per_s") is None else f"{f['rate_per_s']:.4g}/s" for f in fits)
+                      or "n/a"))
+        return CertificateVerdict(
+            id=str(record["id"]), kind="decay", time=VERIFIED_TIME, mode=mode, certified=True,
+            verdict=_verdict(kept, assumptions), measured=worst, bound=Z, assumptions=tuple(assumptions),
+            note=_assumption_note(kept, assumptions, promise),
+            details={"error_norm_p": p, "error_norm_max": worst, "certified_rate_per_s": certified,
+                     "decay_fits": fits},
+        )
+
+    def distinguishability(self, mode: str) -> CertificateVerdict:
+        wrong_key = WRONG_GENERATOR_OF[mode]
+        sigma = self.gains.generators[GENERATOR_LABEL[wrong_key]].sigma
+        residual = self.run.residuals[wrong_key]
+        per_entry, above_total, n_total = [], 0, 0
+        for e in (e for e in self.entries if e.mode == mode):
+            idx = self.window(e)
+            above = residual[idx] > sigma
+            first = float(self.run.t_s[idx[np.argmax(above)]] - e.time_s) if np.any(above) else None
+            per_entry.append({"time_s": e.time_s, "samples": int(idx.size),
+                              "fraction_above": float(np.mean(above)) if idx.size else None,
+                              "first_above_after_entry_s": first,
+                              "wrong_residual_min": float(np.min(residual[idx])) if idx.size else None,
+                              "wrong_residual_max": float(np.max(residual[idx])) if idx.size else None})
+            above_total += int(np.sum(above))
+            n_total += int(idx.size)
+        fraction = above_total / n_total if n_total else None
+        kept = fraction is not None and fraction == 1.0
+        verdict = (HOLDS if kept else VIOLATED) if n_total else ASSUMPTION_NOT_MET
+        assumptions = (Assumption("entries", n_total > 0, n_total, 1, "samples in the mode after Delta"),)
+        side = (" The two contact modes share one generator: residuals cannot tell them apart, the automaton "
+                "chooses the side (DESIGN §4.2).") if mode != "traverse" else ""
+        note = (f"not certified (DESIGN §4.6): the {wrong_key} generator's residual is above its sigma {sigma:.4g} "
+                f"on {'n/a' if fraction is None else f'{100 * fraction:.1f} %'} of the samples after Delta.{side}")
+        return CertificateVerdict(
+            id=f"distinguishability/{VERIFIED_TIME}/{mode}", kind="distinguishability", time=VERIFIED_TIME,
+            mode=mode, certified=False, verdict=verdict, measured=_num(fraction), bound=1.0,
+            assumptions=assumptions, note=note,
+            details={"wrong_generator": wrong_key, "sigma": sigma, "entries": per_entry},
+        )
+
+    # -- metrics --------------------------------------------------------------------------------------------------
+
+    def metrics(self) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+        run, o = self.run, self.options
+        i_hs = self.gains.state_names.index("T_hs_N_m")
+        T_hs = run.x_true[:, i_hs]
+        err = run.T_hs_hat - T_hs
+        peak = float(np.max(np.abs(T_hs)))
+        excluded = mx.excluded_mask(run.t_s, o.startup_s, run.switch_times_s, o.settle_s)
+        kept = ~excluded
+        if np.any(kept):
+            k_max = int(np.flatnonzero(kept)[np.argmax(np.abs(err[kept]))])
+            max_err = float(abs(err[k_max]))
+            rms = float(np.sqrt(np.mean(err[kept] ** 2)))
+            theta_err = float(np.max(np.abs(run.theta_b_hat[kept] - run.theta_b[kept])))
+        else:
+            k_max, max_err, rms, theta_err = None, None, None, None
+        threshold = o.convergence_fraction_of_peak * peak
+        transitions, conv = [], []
+        for j, ident in enumerate(self.identification):
+            c = mx.convergence_time(run.t_s, err, ident.true_time_s, ident.stay_end_s, threshold)
+            conv.append(c)
+            fit = mx.fit_decay_rate(run.t_s, self.zeta_norm, ident.true_time_s, ident.stay_end_s,
+                                    o.decay_fit_fall_factor)
+            transitions.append({
+                "time_s": ident.true_time_s, "source": run.switch_sources[j], "target": ident.target,
+                "stay_end_s": ident.stay_end_s, "identified_at_s": ident.identified_at_s,
+                "identification_delay_s": ident.delay_s, "early": ident.early, "carried_over": ident.carried_over,
+                "wrong_side_samples": ident.wrong_side_samples, "T_hs_convergence_time_s": c,
+                "estimation_error_decay_rate_per_s": None if fit is None else fit.rate_per_s,
+            })
+        worst_conv = None if any(c is None for c in conv) else max(conv, default=None)
+        after = run.t_s >= o.startup_s
+        metrics = {
+            "T_hs_max_error_fraction_of_peak": None if max_err is None or peak == 0 else max_err / peak,
+            "T_hs_max_error_N_m": max_err,
+            "T_hs_max_error_time_s": None if k_max is None else float(run.t_s[k_max]),
+            "T_hs_peak_N_m": peak,
+            "T_hs_rms_error_N_m": rms,
+            "theta_b_max_error_rad": theta_err,
+            "convergence_time_s": worst_conv,
+            "convergence_times_s": conv,
+            "convergence_threshold_N_m": threshold,
+            "detection_delays_s": [i.delay_s for i in self.identification],
+            "mode_sequence_true": mx.collapse(run.mode_true),
+            "mode_sequence_estimated": mx.collapse(run.mode_hat),
+            "estimation_error_max_scaled": float(np.max(self.zeta_norm[after])) if np.any(after) else None,
+            "noise_norm_max_scaled": float(np.max(self.noise_norm)),
+            "load_rate_max_N_m_per_s": self.load_rate,
+            "min_dwell_s": self.min_dwell if math.isfinite(self.min_dwell) else None,
+            "envelope_measured": dict(run.envelope_measured),
+            "excluded_windows": {
+                "startup_s": [0.0, o.startup_s],
+                "after_each_true_transition_s": o.settle_s,
+                "note": ("T_hs and theta_b errors exclude [0, startup_s) and [t_j, t_j + settle_s) after every true "
+                         "transition t_j; convergence_time_s is the worst over transitions (None if any stay ended "
+                         "before |T_hs error| settled below the threshold)"),
+                "excluded_samples": int(np.sum(excluded)),
+            },
+        }
+        return metrics, transitions
+
+
+def evaluate(doc: dict[str, Any], gains: ObserverGains, run: SampledRun,
+             options: VerifyOptions | None = None) -> tuple[tuple[CertificateVerdict, ...], tuple[dict[str, str], ...],
+                                                            tuple[dict[str, Any], ...], dict[str, Any],
+                                                            dict[str, float]]:
+    """The verdicts on every record of ``doc`` for one sampled run (no simulation here).
+
+    Returns
+    -------
+    certificates, not_verified, transitions, metrics, recursion_diff
+        The verdicts (records of the discrete-time family, then one ``distinguishability`` entry per mode), the
+        records not verified with the reason, the per-transition table, the metrics, and the relative difference
+        between the runtime's residuals and the recomputed generator recursion.
+    """
+    options = options or VerifyOptions()
+    ev = _Evaluation(doc, gains, run, options)
+    verdicts: list[CertificateVerdict] = []
+    skipped: list[dict[str, str]] = []
+    records = _get(doc, "certificates")
+    if not isinstance(records, list):
+        raise GainFileError("gain file: 'certificates' is not a list")
+    for record in records:
+        if not isinstance(record, dict) or "id" not in record:
+            raise GainFileError("gain file: a certificate record has no 'id'")
+        rid, kind, time = str(record["id"]), record.get("kind"), record.get("time")
+        mode = record.get("mode")
+        if time != VERIFIED_TIME:
+            skipped.append({"id": rid, "reason": f"{time}-time design: the runtime observer runs the "
+                                                 f"{VERIFIED_TIME}-time family"})
+        elif mode is not None and mode not in GENERATOR_OF:
+            skipped.append({"id": rid, "reason": f"unknown mode '{mode}'"})
+        elif kind == "detection_delay":
+            verdicts.append(ev.detection_delay(record))
+        elif kind == "threshold" or (kind == "decay" and rid.startswith("decay/detection/")):
+            verdicts.append(ev.residual_floor(record))
+        elif kind == "decay" and rid.startswith("decay/estimation/"):
+            verdicts.append(ev.estimation_decay(record))
+        elif kind == "dwell_time":
+            verdicts.append(ev.dwell_time(record))
+        else:
+            skipped.append({"id": rid, "reason": f"kind '{kind}' has nothing to simulate"})
+    for label in ("negative_contact", "traverse", "positive_contact"):
+        verdicts.append(ev.distinguishability(label))
+    metrics, transitions = ev.metrics()
+    return tuple(verdicts), tuple(skipped), tuple(transitions), metrics, dict(ev.recursion_diff)
+
+
+def verify(gain_doc: dict[str, Any], params: PowertrainParams, scenario: Scenario, *, noise: bool, seed: int,
+           settle_s: float = 0.015, options: VerifyOptions | None = None,
+           plant: Plant | None = None) -> VerificationResult:
+    """Simulate ``scenario`` on ``params``, measure it, run the gain file's observer, and judge every certificate.
+
+    Parameters
+    ----------
+    gain_doc
+        A gain file as read by :func:`certificates.gain_io.read_gain_file`.
+    params
+        The plant to simulate (the gain file's own parameters, or a changed plant to test the guarantees on).
+    scenario
+        The input program (its ``duration_s`` is the simulated time).
+    noise, seed
+        Sensor noise on or off, and its seed.
+    settle_s
+        Window after each true transition excluded from the ``T_hs``/``theta_b`` metrics
+        (overrides ``options.settle_s``).
+    options
+        Further settings (:class:`VerifyOptions`).
+    plant
+        A plant built from ``params`` to reuse (default: built here).
+
+    Returns
+    -------
+    VerificationResult
+
+    Raises
+    ------
+    GainFileError
+        The gain file is not one the runtime can run, or lacks what a record needs.
+    HybridcertInputError
+        The gain file's sample time differs from the sensors', or an option is out of range.
+    """
+    from dataclasses import replace
+
+    from models.plant import build_plant
+    from models.sensors import measure
+    from models.simulate import simulate
+
+    options = replace(options or VerifyOptions(), settle_s=settle_s)
+    if seed < 0:
+        raise HybridcertInputError(f"seed must be a non-negative integer (got {seed})")
+    try:
+        gains = gains_from_document(gain_doc)
+    except ObserverConfigError as err:
+        raise GainFileError(str(err)) from None
+    Ts = params.sensors.sample_time_s
+    if abs(gains.sample_time_s - Ts) > 1e-12 * Ts:
+        raise HybridcertInputError(f"gain file sample time {gains.sample_time_s:g} s differs from the sensor sample "
+                                   f"time {Ts:g} s of the plant parameters")
+    plant = plant or build_plant(params)
+    result = simulate(plant, scenario)
+    measurements = measure(result, params.sensors, seed=seed, noise=noise)
+    observed, x_hat, observer_info = run_observer(gains, measurements.columns)
+    run = sample_run(result, measurements, params, gains, observed, x_hat)
+    certs, skipped, transitions, metrics, recursion = evaluate(gain_doc, gains, run, options)
+    observer_info["residual_recursion_rel_diff"] = recursion
+    observer_info["sigma"] = {k: gains.generators[label].sigma for k, label in GENERATOR_LABEL.items()}
+    series = {
+        "t_s": run.t_s, "mode": run.mode_true, "mode_hat": run.mode_hat,
+        "T_hs_N_m": run.x_true[:, gains.state_names.index("T_hs_N_m")], "T_hs_hat_N_m": run.T_hs_hat,
+        "theta_b_rad": run.theta_b, "theta_b_hat_rad": run.theta_b_hat,
+        "residual_contact": run.residuals["contact"], "residual_traverse": run.residuals["traverse"],
+    }
+    provenance = gain_doc.get("provenance", {}) if isinstance(gain_doc.get("provenance"), dict) else {}
+    return VerificationResult(
+        scenario=scenario.name, scenario_settings=scenario.settings(), noise=bool(noise), seed=int(seed),
+        options=options, certificates=certs, not_verified=skipped, transitions=transitions, metrics=metrics,
+        gain_parameters_sha256=provenance.get("parameters_sha256"), plant_parameters_sha256=params.content_hash(),
+        parameters_match=_gain_parameters_match(gain_doc, params), observer=observer_info, series=series,
+    )
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# output
+
+
+def estimates_csv_text(series: dict[str, np.ndarray]) -> str:
+    """The estimates table (:data:`ESTIMATE_COLUMNS`) as CSV text; floats with 10 significant digits."""
+    formatted = []
+    for name in ESTIMATE_COLUMNS:
+        col = np.asarray(series[name])
+        formatted.append(col.astype(str) if col.dtype.kind in "UO" else np.char.mod("%.10g", col.astype(float)))
+    lines = [",".join(ESTIMATE_COLUMNS)] + [",".join(row) for row in zip(*formatted, strict=True)]
+    return "\n".join(lines) + "\n"
+
+
+def write_verification(out_dir: str | Path, result: VerificationResult) -> tuple[Path, Path]:
+    """Write ``verification.json`` and ``estimates.csv`` to ``out_dir``, both or neither.
+
+    Both texts are rendered before anything is written; each file goes to a temporary name and is renamed only
+    when both are complete. A folder this call created is removed again on error.
+
+    Returns
+    -------
+    (Path, Path)
+        The JSON and CSV paths.
+
+    Raises
+    ------
+    HybridcertInputError
+        ``out_dir`` is a file or cannot be written.
+    """
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise HybridcertInputError(f"{out_dir}: the output must be a folder")
+    json_text = json.dumps(result.to_dict(), indent=2, allow_nan=False) + "\n"
+    csv_text = estimates_csv_text(result.series)
+    created = [p for p in (out_dir, *out_dir.parents) if not p.exists()]
+    json_path, csv_path = out_dir / "verification.json", out_dir / "estimates.csv"
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with atomic_write(json_path) as fj, atomic_write(csv_path) as fc:
+            fj.write(json_text)
+            fc.write(csv_text)
+    except OSError as err:
+        for folder in created:  # deepest first
+            try:
+                folder.rmdir()
+            except OSError:
+                break
+        raise HybridcertInputError(f"{out_dir}: cannot write output ({err.strerror or err})") from None
+    return json_path, csv_path

@@ -1,0 +1,366 @@
+"""Simulation-based verification: the measuring functions by hand, verdicts on the nominal tip-out, a broken gain
+file, the output files and the ``hybridcert verify`` exit codes."""
+
+from __future__ import annotations
+
+import copy
+import functools
+import json
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from typer.testing import CliRunner
+
+import hybridcert.cli as cli
+from certificates import metrics as mx
+from certificates import verify as vf
+from models.errors import HybridcertInputError
+from models.parameters import load_params
+from models.scenarios import get_scenario
+from models.sensors import measure, sample_indices
+from models.simulate import simulate
+from observer.gains import gains_from_document
+from observer.runtime import HybridStateObserver
+from synthesis.gainfile import synthesize, write_gain_file
+from synthesis.spec import load_spec
+from tests.conftest import cached_plant
+
+runner = CliRunner()
+DELTA_S = 0.010  # the default spec's detection delay
+TS = 0.001
+
+
+@functools.cache
+def _doc() -> dict:
+    return synthesize(load_params(), load_spec()).document
+
+
+@functools.cache
+def _verified(scenario: str, noise: bool, seed: int = 0) -> vf.VerificationResult:
+    return vf.verify(_doc(), load_params(), get_scenario(scenario), noise=noise, seed=seed,
+                     plant=cached_plant("default"))
+
+
+@functools.cache
+def _independent(scenario: str, noise: bool, seed: int = 0):
+    """The pipeline run by hand: truth, measurements, runtime observer output."""
+    p = load_params()
+    r = simulate(cached_plant("default"), get_scenario(scenario))
+    m = measure(r, p.sensors, seed=seed, noise=noise)
+    out = HybridStateObserver(gains_from_document(_doc())).run(m.columns)
+    return r, m, out
+
+
+def _scaled_sigma(doc: dict, factor: float, *, records: bool, modes: bool) -> dict:
+    bad = copy.deepcopy(doc)
+    if modes:
+        for entry in bad["modes"].values():
+            entry["detection_discrete"]["sigma"] *= factor
+    if records:
+        for rec in bad["certificates"]:
+            if rec["time"] == "discrete" and "sigma" in rec["data"]:
+                rec["data"]["sigma"] *= factor
+                rec["rhs"] *= factor
+    return bad
+
+
+# --------------------------------------------------------------------------------------------- measuring by hand
+
+
+def test_collapse_removes_repeats():
+    assert mx.collapse(["a", "a", "b", "b", "b", "a"]) == ["a", "b", "a"]
+    assert mx.collapse([]) == []
+
+
+def test_identification_late_early_carried_missed_and_wrong_side():
+    t = np.arange(20) * 1.0
+    P, T, N = "positive_contact", "traverse", "negative_contact"
+    #            0  1  2  3  4  5  6  7  8  9 10 11 12 13 14 15 16 17 18 19
+    hat = np.array([P, P, P, P, P, T, T, T, P, P, T, T, T, T, T, T, T, T, N, N], dtype=object)
+    # true: traverse at 2.5 (late, seen at 5), positive at 7.6 (identified at 8), traverse at 9.2 (estimate at 10),
+    # negative at 13.5 (never during its stay [13.5, 15.5)), traverse at 15.5 (carried over since 10),
+    # negative at 18.2 (estimated switch at 18: early)
+    times = [2.5, 7.6, 9.2, 13.5, 15.5, 18.2]
+    targets = [T, P, T, N, T, N]
+    ids = mx.identify_transitions(t, hat, times, targets, end_s=20.0)
+    got = [(i.identified_at_s, i.delay_s, i.carried_over) for i in ids]
+    assert got[0] == (5.0, 2.5, False)
+    assert got[1] == (8.0, pytest.approx(0.4), False)
+    assert got[2] == (10.0, pytest.approx(0.8), False)
+    assert got[3] == (None, None, False)
+    assert got[4] == (16.0, pytest.approx(0.5), True)  # the estimate never left the traverse
+    assert got[5] == (18.0, pytest.approx(-0.2), False) and ids[5].early
+    side = mx.identify_transitions(t, np.array([P] * 10 + [N] * 10, dtype=object), [5.0], [P], end_s=20.0)
+    assert side[0].wrong_side_samples == 10 and side[0].carried_over and side[0].delay_s == 0.0
+
+
+def test_windows_convergence_time_and_decay_fit():
+    t = np.arange(100) * TS
+    idx = mx.samples_after(t, 0.0123, DELTA_S, 0.05, TS)  # first sample 0.013, + 10 samples
+    assert idx[0] == 23 and idx[-1] == 49
+    mask = mx.excluded_mask(t, 0.005, [0.02, 0.0305], 0.003)
+    assert_allclose(t[mask], [0, 0.001, 0.002, 0.003, 0.004, 0.02, 0.021, 0.022, 0.031, 0.032, 0.033])
+    err = np.where(t < 0.0304, 10.0, 0.1)
+    err[60] = 5.0
+    assert mx.convergence_time(t, err, 0.0, 0.08, 1.0) == pytest.approx(0.061)
+    assert mx.convergence_time(t, err, 0.061, 0.08, 1.0) == 0.0
+    assert mx.convergence_time(t, err, 0.0, 0.029, 1.0) is None
+    rate = 80.0
+    norm = np.where(t < 0.01, 0.0, 30 * np.exp(-rate * (t - 0.01)))
+    fit = mx.fit_decay_rate(t, norm, 0.0, 0.1, fall_factor=math.e**2)
+    assert fit.peak_time_s == pytest.approx(0.01) and fit.fell
+    assert fit.rate_per_s == pytest.approx(rate, rel=1e-9)
+    assert fit.fall_time_s == pytest.approx(0.025)  # first sample with 80 t >= 2
+
+
+def test_generator_recursion_matches_the_runtime_residuals():
+    res = _verified("tip-out", False)
+    assert max(res.observer["residual_recursion_rel_diff"].values()) < 1e-9
+
+
+# --------------------------------------------------------------------------------------------- nominal tip-out
+
+
+def test_tip_out_mode_sequences_and_identification_delays_by_hand():
+    res = _verified("tip-out", False)
+    m = res.metrics
+    expected = ["positive_contact", "traverse", "negative_contact"]
+    assert m["mode_sequence_true"] == expected
+    assert m["mode_sequence_estimated"] == expected
+    r, meas, out = _independent("tip-out", False)
+    t, hat = meas.t_s, out["mode_hat"]
+    by_hand = []
+    for s in r.switches:
+        k = int(np.flatnonzero((t >= s.time_s) & (hat == s.target.label))[0])
+        assert hat[k - 1] != s.target.label  # a switch (not carried over)
+        by_hand.append(t[k] - s.time_s)
+    assert len(m["detection_delays_s"]) == 2
+    assert all(d is not None and 0 <= d < 0.05 for d in m["detection_delays_s"])
+    assert_allclose(m["detection_delays_s"], by_hand, rtol=0, atol=1e-12)
+
+
+def test_tip_out_detection_delay_residuals_and_envelope():
+    res = _verified("tip-out", False)
+    r, meas, out = _independent("tip-out", False)
+    t = meas.t_s
+    sw = r.switches
+    sigma_t = gains_from_document(_doc()).generators["traverse"].sigma
+    # Prop. 1 in the traverse [t_1, t_2): from 10 samples after the first sample at t_1, to before t_2
+    k0 = int(np.searchsorted(t, sw[0].time_s))
+    window = (np.arange(t.size) >= k0 + 10) & (t < sw[1].time_s)
+    rec = res.verdict("detection_delay/discrete/traverse")
+    assert rec.measured == pytest.approx(np.max(out["residual_traverse"][window]), rel=1e-12)
+    assert rec.bound == pytest.approx(sigma_t, rel=1e-12)
+    assert rec.verdict == vf.HOLDS
+    for mode in ("negative_contact", "traverse", "positive_contact"):
+        c = res.verdict(f"detection_delay/discrete/{mode}")
+        envelope = [a for a in c.assumptions if a.name.startswith("envelope.")]
+        assert len(envelope) == 7 and all(a.holds for a in envelope), envelope
+        assert c.verdict == vf.HOLDS
+    twist = res.metrics["envelope_measured"]["twist_rate_rad_s"]
+    i = load_params().driveline.gear_ratio
+    assert twist == pytest.approx(np.max(np.abs(r.state("omega_m") / i - r.state("omega_w"))), rel=1e-12)
+    assert res.passed and not res.violated
+
+
+def test_tip_out_metrics_by_hand():
+    res = _verified("tip-out", False)
+    r, meas, out = _independent("tip-out", False)
+    t = meas.t_s
+    T_hs = r.signal("T_hs")[sample_indices(r, TS)]
+    err = np.abs(out["T_hs_hat_N_m"] - T_hs)
+    keep = t >= 0.5
+    for s in r.switches:
+        keep &= ~((t >= s.time_s) & (t < s.time_s + 0.015))
+    m = res.metrics
+    assert m["T_hs_max_error_fraction_of_peak"] == pytest.approx(np.max(err[keep]) / np.max(np.abs(T_hs)), rel=1e-12)
+    assert m["T_hs_rms_error_N_m"] == pytest.approx(np.sqrt(np.mean(err[keep] ** 2)), rel=1e-12)
+    assert m["excluded_windows"]["startup_s"] == [0.0, 0.5]
+    # dwell-time verdict follows from the identification delays against Delta
+    dwell = res.verdict("dwell_time/discrete")
+    late = any(d is None or d > DELTA_S for d in m["detection_delays_s"])
+    ident = next(a for a in dwell.assumptions if a.name == "identified_within_delta")
+    assert ident.holds == (not late)
+    assert dwell.measured <= dwell.bound  # the ultimate bound Z is far above what simulation shows
+
+
+def test_distinguishability_is_measured_not_certified():
+    res = _verified("tip-out", False)
+    d = [c for c in res.certificates if c.kind == "distinguishability"]
+    assert {c.mode for c in d} == {"negative_contact", "traverse", "positive_contact"}
+    assert all(not c.certified and 0.0 <= c.measured <= 1.0 for c in d)
+    _, meas, out = _independent("tip-out", False)
+    # in the traverse the contact generator's residual is compared with the contact sigma
+    trav = res.verdict("distinguishability/discrete/traverse")
+    sigma_c = gains_from_document(_doc()).generators["positive_contact"].sigma
+    entry = trav.details["entries"][0]
+    k0 = int(np.searchsorted(meas.t_s, entry["time_s"])) + 10
+    k_end = k0 + entry["samples"]
+    assert trav.measured == pytest.approx(np.mean(out["residual_contact"][k0:k_end] > sigma_c), abs=1e-12)
+
+
+def test_continuous_records_are_listed_not_verified():
+    res = _verified("tip-out", False)
+    continuous = [r["id"] for r in _doc()["certificates"] if r["time"] == "continuous"]
+    assert sorted(s["id"] for s in res.not_verified) == sorted(continuous)
+    discrete = {r["id"] for r in _doc()["certificates"] if r["time"] == "discrete"}
+    assert {c.id for c in res.certificates if c.certified} == discrete
+
+
+# --------------------------------------------------------------------------------------------- broken gain files
+
+
+def test_sigma_scaled_down_violates_detection_delay():
+    bad = _scaled_sigma(_doc(), 1e-3, records=True, modes=True)
+    res = vf.verify(bad, load_params(), get_scenario("tip-out", duration_s=3.5), noise=False, seed=0,
+                    plant=cached_plant("default"))
+    rec = res.verdict("detection_delay/discrete/traverse")
+    assert rec.verdict == vf.VIOLATED and rec.measured > rec.bound
+    assert all(a.holds for a in rec.assumptions)
+    assert not res.passed and rec in res.violated
+
+
+def test_runtime_sigma_differing_from_the_record_is_an_assumption_not_met():
+    bad = _scaled_sigma(_doc(), 1e-3, records=False, modes=True)
+    res = vf.verify(bad, load_params(), get_scenario("tip-out", duration_s=3.5), noise=False, seed=0,
+                    plant=cached_plant("default"))
+    rec = res.verdict("detection_delay/discrete/negative_contact")
+    assert rec.verdict == vf.ASSUMPTION_NOT_MET
+    assert [a.name for a in rec.failed_assumptions] == ["runtime_runs_record"]
+
+
+def test_sample_time_mismatch_is_bad_input():
+    params = load_params().with_overrides({"sensors": {"sample_time_s": 0.002}})
+    with pytest.raises(HybridcertInputError, match="sample time"):
+        vf.verify(_doc(), params, get_scenario("tip-out"), noise=False, seed=0)
+
+
+# --------------------------------------------------------------------------------------------- output files
+
+
+def test_written_json_and_csv(tmp_path):
+    res = _verified("tip-out", False)
+    out = tmp_path / "run"
+    vf.write_verification(out, res)
+    assert sorted(p.name for p in out.iterdir()) == ["estimates.csv", "verification.json"]
+    doc = json.loads((out / "verification.json").read_text())
+    for key in ("certificates", "metrics", "scenario", "noise", "seed", "gain_file", "not_verified", "transitions"):
+        assert key in doc
+    assert doc["scenario"]["name"] == "tip-out" and doc["noise"] is False and doc["seed"] == 0
+    assert doc["gain_file"]["parameters_sha256"] == _doc()["provenance"]["parameters_sha256"]
+    assert doc["gain_file"]["plant_parameters_equal_gain_file"] is True
+    for c in doc["certificates"]:
+        assert {"id", "kind", "verdict", "measured", "bound", "assumptions", "note"} <= set(c)
+        assert c["verdict"] in vf.VERDICTS
+    for key in ("T_hs_max_error_fraction_of_peak", "T_hs_rms_error_N_m", "theta_b_max_error_rad",
+                "convergence_time_s", "detection_delays_s", "mode_sequence_true", "mode_sequence_estimated"):
+        assert key in doc["metrics"]
+    lines = (out / "estimates.csv").read_text().splitlines()
+    assert lines[0].split(",") == list(vf.ESTIMATE_COLUMNS)
+    assert len(lines) == 1 + res.series["t_s"].size
+    row = lines[1].split(",")
+    assert row[1] == "positive_contact" and float(row[0]) == 0.0
+
+
+def test_nothing_is_written_on_error(tmp_path, monkeypatch):
+    res = _verified("tip-out", False)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(HybridcertInputError):
+        vf.write_verification(blocker, res)
+    with pytest.raises(HybridcertInputError):
+        vf.write_verification(blocker / "sub", res)
+    assert not (blocker / "sub").exists()
+
+    def boom(series):
+        raise RuntimeError("render failed")
+
+    monkeypatch.setattr(vf, "estimates_csv_text", boom)
+    with pytest.raises(RuntimeError):
+        vf.write_verification(tmp_path / "new", res)
+    assert not (tmp_path / "new").exists()
+
+
+# --------------------------------------------------------------------------------------------- the command
+
+
+@pytest.fixture(scope="module")
+def gain_files(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("gains")
+    good, bad = folder / "gains.yaml", folder / "bad.yaml"
+    write_gain_file(good, _doc())
+    write_gain_file(bad, _scaled_sigma(_doc(), 1e-3, records=True, modes=True))
+    return good, bad
+
+
+def _cli(*args: str):
+    return runner.invoke(cli.app, ["verify", *args])
+
+
+def test_cli_exit_0_when_nothing_is_violated(gain_files, tmp_path):
+    good, _ = gain_files
+    result = _cli(str(good), "--scenario", "tip-out", "--no-noise", "--duration-s", "3.5", "--out", str(tmp_path))
+    assert result.exit_code == 0, result.stdout + result.stderr
+    assert "detection_delay/discrete/traverse" in result.stdout
+    assert "positive_contact -> traverse -> negative_contact" in result.stdout
+    assert (tmp_path / "verification.json").exists() and (tmp_path / "estimates.csv").exists()
+
+
+def test_cli_exit_1_when_a_certificate_is_violated(gain_files, tmp_path):
+    _, bad = gain_files
+    result = _cli(str(bad), "--scenario", "tip-out", "--no-noise", "--duration-s", "3.5", "--out", str(tmp_path))
+    assert result.exit_code == 1, result.stdout + result.stderr
+    assert "VIOLATED detection_delay/discrete/" in result.stdout
+    assert json.loads((tmp_path / "verification.json").read_text())["passed"] is False
+
+
+@pytest.mark.parametrize(("args", "fragment"), [
+    (["missing.yaml", "--scenario", "tip-out"], "gain file not found"),
+    (["GOOD", "--scenario", "no-such"], "unknown scenario"),
+    (["GOOD", "--scenario", "tip-out", "--duration-s", "-1"], "--duration-s"),
+    (["GOOD", "--scenario", "tip-out", "--seed", "-3"], "--seed"),
+    (["GOOD", "--scenario", "tip-out", "--params", "missing-params.yaml"], "parameter file not found"),
+])
+def test_cli_exit_2_on_bad_input(gain_files, tmp_path, args, fragment):
+    good, _ = gain_files
+    out = tmp_path / "out"
+    args = [str(good) if a == "GOOD" else str(tmp_path / a) if a.endswith(".yaml") else a for a in args]
+    result = _cli(*args, "--out", str(out))
+    assert result.exit_code == 2, result.stdout + result.stderr
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], result.stderr
+    assert "Traceback" not in result.stderr
+    assert not out.exists()
+
+
+def test_cli_malformed_gain_file_is_bad_input(tmp_path):
+    bad = tmp_path / "g.yaml"
+    bad.write_text("schema_version: 1\nmodes: {}\ncertificates: []\n")
+    result = _cli(str(bad), "--scenario", "tip-out", "--out", str(tmp_path / "out"))
+    assert result.exit_code == 2, result.stdout + result.stderr
+    assert len(result.stderr.splitlines()) == 1 and result.stderr.startswith("error: ")
+    assert not (tmp_path / "out").exists()
+
+
+# --------------------------------------------------------------------------------------------- with noise
+
+
+@pytest.mark.slow
+def test_noisy_runs_meet_the_noise_assumption_and_record_the_seed():
+    for scenario in ("tip-out", "sine"):
+        res = _verified(scenario, True, 3)
+        assert res.seed == 3 and res.noise
+        rec = res.verdict("detection_delay/discrete/traverse")
+        noise = next(a for a in rec.assumptions if a.name == "noise_radius")
+        r, meas, _ = _independent(scenario, True, 3)
+        rows = sample_indices(r, TS)
+        scale = _doc()["scaling"]["outputs"]
+        by_hand = np.sqrt(sum(((meas.columns[c] - r.state(s)[rows]) / scale[c]) ** 2 for c, s in (
+            ("T_m_N_m", "T_m"), ("omega_m_rad_s", "omega_m"), ("omega_w_rad_s", "omega_w"))))
+        assert noise.measured == pytest.approx(np.max(by_hand), rel=1e-12)
+        assert noise.holds and 0 < noise.measured < noise.bound
+        assert res.metrics["mode_sequence_true"][0] == "positive_contact"
+        assert res.metrics["mode_sequence_true"][-1] == "negative_contact"
+        assert not res.violated
