@@ -106,6 +106,19 @@ def verify_command(
     settle_s: Annotated[
         float, typer.Option("--settle-s", metavar="S", help="Excluded from the T_hs metrics after each transition.")
     ] = 0.015,
+    monte_carlo: Annotated[
+        int | None, typer.Option("--monte-carlo", metavar="N",
+                                 help="Run N perturbed plants with noise (seeded by --seed) instead of one.")
+    ] = None,
+    fraction: Annotated[
+        float, typer.Option("--fraction", metavar="F", help="Monte Carlo: +-fraction of each perturbed parameter.")
+    ] = 0.10,
+    scheduler: Annotated[
+        str | None, typer.Option("--scheduler", metavar="ADDRESS", help="Monte Carlo on a Dask cluster at ADDRESS.")
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", metavar="W", help="Monte Carlo: processes (default: all cores).")
+    ] = None,
 ) -> None:
     """Simulate a scenario with the gain file's observer; print and write a verdict for every certificate."""
     from certificates.gain_io import read_gain_file
@@ -135,6 +148,14 @@ def verify_command(
             if not isinstance(stored, dict):
                 raise HybridcertInputError(f"{gain_file}: no 'parameters' mapping (give --params)")
             params = load_params().with_overrides(stored, source=f"{gain_file}: parameters")
+        if monte_carlo is not None:
+            if monte_carlo < 1:
+                raise HybridcertInputError(f"--monte-carlo must be a positive integer (got {monte_carlo})")
+            if not (0 <= fraction < 1):
+                raise HybridcertInputError(f"--fraction must be in [0, 1) (got {fraction})")
+            _monte_carlo(stdout, doc, params, scenario, monte_carlo, seed, fraction, noise, scheduler, workers, out,
+                         overrides)
+            return
         result = verify(doc, params, scenario, noise=noise, seed=seed, settle_s=settle_s)
         write_verification(out, result)
 
@@ -154,3 +175,66 @@ def verify_command(
         stdout.print(f"VIOLATED {c.id}: {c.note}", markup=False, soft_wrap=True)
     if result.violated:
         raise typer.Exit(EXIT_FAILURE)
+
+
+def _monte_carlo(stdout: Console, doc: dict[str, Any], params: Any, scenario: Any, n: int, seed: int, fraction: float,
+                 noise: bool, scheduler: str | None, workers: int | None, out: Path,
+                 settings: dict[str, float]) -> None:
+    """Run the Monte Carlo, write DIR/monte_carlo.json and the worst run (verification + parameters to replay)."""
+    import json
+
+    import yaml
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from certificates.montecarlo import default_executor, monte_carlo
+    from certificates.verify import verify, write_verification
+    from models.atomic_io import atomic_write
+
+    executor = default_executor(workers, scheduler)
+    import time
+
+    started = time.perf_counter()
+    with Progress(TextColumn("Monte Carlo"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task("runs", total=n)
+        try:
+            result = monte_carlo(doc, params, scenario.name, n, seed=seed, fraction=fraction, noise=noise,
+                                 scenario_settings=settings, executor=executor,
+                                 progress=lambda done, total: bar.update(task, completed=done))
+        finally:
+            executor.shutdown()
+    wall = time.perf_counter() - started
+    summary = result.to_dict()
+    summary["wall_time_s"] = wall
+    summary["executor"] = f"dask at {scheduler}" if scheduler else f"process pool ({workers or 'all'} workers)"
+    worst = result.worst
+    if worst:
+        worst_params = params.with_overrides(worst["overrides"], source="worst run")
+        replay = verify(doc, worst_params, scenario, noise=noise, seed=worst["noise_seed"])
+        write_verification(out / "worst_run", replay)
+        with atomic_write(out / "worst_run" / "parameters.yaml") as handle:
+            yaml.safe_dump(worst_params.to_dict(), handle, sort_keys=False)
+    with atomic_write(out / "monte_carlo.json") as handle:
+        json.dump(summary, handle, indent=2, default=float)
+    p = result.percentiles
+    table = Table(title=f"Monte Carlo: {n} runs of {scenario.name}, +-{fraction:.0%} parameters, "
+                        f"{'noise' if noise else 'no noise'}, seed {seed}")
+    for column in ("metric", "p5", "p50", "p95", "max"):
+        table.add_column(column, justify="left" if column == "metric" else "right")
+    for key in ("T_hs_max_error_fraction_of_peak", "T_hs_rms_error_N_m", "theta_b_max_error_rad",
+                "convergence_time_s", "detection_delay_s"):
+        row = p[key]
+        table.add_row(key, *(_fmt(row[c]) for c in ("p5", "p50", "p95", "max")))
+    stdout.print(table)
+    counts = Table(title="verdicts over the runs")
+    for column in ("certificate", "holds", "violated", "assumption not met"):
+        counts.add_column(column)
+    for cid, c in sorted(result.verdict_counts.items()):
+        counts.add_row(escape(cid), *(str(c.get(v, 0)) for v in ("holds", "violated", "assumption not met")))
+    stdout.print(counts)
+    stdout.print(
+        f"mode sequence exact in {p['mode_sequence_exact_fraction']['value']:.1%} of runs; "
+        f"{p['never_identified_transitions']['count']} transitions never identified; wrong contact side after a "
+        f"traverse: {result.wrong_side_after_settled_traverse} samples; {len(result.failed_runs)} runs failed; "
+        f"{wall:.1f} s wall; worst run #{worst.get('index')} in {out / 'worst_run'}; wrote {out / 'monte_carlo.json'}",
+        markup=False, soft_wrap=True)

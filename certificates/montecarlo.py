@@ -1,0 +1,196 @@
+"""Monte Carlo verification: parameter perturbations and sensor noise, run through a ``concurrent.futures.Executor``.
+
+Each run draws every perturbed parameter uniformly within +-``fraction`` of its nominal value and a sensor-noise
+seed, both from one :class:`numpy.random.SeedSequence` (so run k is the same whatever the executor or the number
+of workers), verifies the gain file on that plant, and returns a small picklable summary. The default executor is
+a process pool; a Dask cluster is used when an address is given (``Client(address).get_executor()``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import Counter
+from collections.abc import Callable
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from models.parameters import PowertrainParams
+
+PERTURBED: tuple[tuple[str, str], ...] = (
+    ("motor", "time_constant_s"),
+    ("motor", "inertia_kg_m2"),
+    ("motor", "viscous_friction_N_m_s_per_rad"),
+    ("driveline", "backlash_half_gap_rad"),
+    ("driveline", "half_shaft_stiffness_N_m_per_rad"),
+    ("driveline", "half_shaft_damping_N_m_s_per_rad"),
+    ("wheel", "inertia_kg_m2"),
+    ("wheel", "viscous_friction_N_m_s_per_rad"),
+    ("vehicle", "mass_kg"),
+    ("tyre", "B"),
+    ("tyre", "D"),
+    ("brake", "pad_friction_coefficient"),
+)
+"""The physical parameters a run perturbs (the sensors, ratio and geometry stay nominal)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run: its index, the parameter overrides and the noise seed (all picklable)."""
+
+    index: int
+    overrides: dict[str, dict[str, float]]
+    noise_seed: int
+
+
+@dataclass(frozen=True)
+class MonteCarloResult:
+    runs: tuple[dict[str, Any], ...]
+    percentiles: dict[str, dict[str, float | None]]
+    verdict_counts: dict[str, dict[str, int]]
+    worst: dict[str, Any]
+    seed: int
+    fraction: float
+    scenario: str
+    wrong_side_after_settled_traverse: int
+    failed_runs: tuple[dict[str, Any], ...] = field(default_factory=tuple)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "seed": self.seed, "fraction": self.fraction, "scenario": self.scenario, "runs": len(self.runs),
+            "perturbed_parameters": [f"{g}.{k}" for g, k in PERTURBED],
+            "percentiles": self.percentiles, "verdict_counts": self.verdict_counts, "worst_run": self.worst,
+            "wrong_side_samples_after_settled_traverse_total": self.wrong_side_after_settled_traverse,
+            "failed_runs": list(self.failed_runs),
+            "per_run": list(self.runs),
+        }
+
+
+def draw_runs(base: PowertrainParams, n: int, fraction: float, seed: int) -> list[RunSpec]:
+    """The runs' perturbations and noise seeds, from ``SeedSequence(seed).spawn(n)``."""
+    if not (0 <= fraction < 1):
+        raise ValueError(f"perturbation fraction must be in [0, 1) (got {fraction})")
+    nominal = base.to_dict()
+    runs = []
+    for k, child in enumerate(np.random.SeedSequence(seed).spawn(n)):
+        rng = np.random.default_rng(child)
+        overrides: dict[str, dict[str, float]] = {}
+        for group, key in PERTURBED:
+            value = float(nominal[group][key]) * (1.0 + fraction * rng.uniform(-1.0, 1.0))
+            overrides.setdefault(group, {})[key] = value
+        runs.append(RunSpec(k, overrides, int(rng.integers(0, 2**31 - 1))))
+    return runs
+
+
+def run_one(gain_doc: dict[str, Any], base_dict: dict[str, Any], scenario_name: str,
+            scenario_settings: dict[str, float], run: RunSpec, noise: bool) -> dict[str, Any]:
+    """Verify one perturbed plant; returns a JSON-able summary (executed in a worker)."""
+    from certificates.verify import verify
+    from models.parameters import PowertrainParams
+    from models.scenarios import get_scenario
+
+    params = PowertrainParams.model_validate(base_dict).with_overrides(run.overrides, source=f"run {run.index}")
+    scenario = get_scenario(scenario_name, **scenario_settings)
+    try:
+        result = verify(gain_doc, params, scenario, noise=noise, seed=run.noise_seed)
+    except Exception as err:  # a run that cannot be completed is reported, not hidden
+        return {"index": run.index, "noise_seed": run.noise_seed, "overrides": run.overrides,
+                "error": f"{err.__class__.__name__}: {err}"}
+    m = result.metrics
+    wrong_side = sum(int(t.get("wrong_side_samples") or 0) for t in result.transitions
+                     if t.get("source") == "traverse")  # contact entered after a traverse: the side matters
+    return {
+        "index": run.index, "noise_seed": run.noise_seed, "overrides": run.overrides,
+        "passed": result.passed,
+        "verdicts": {c.id: c.verdict for c in result.certificates},
+        "metrics": {k: m.get(k) for k in ("T_hs_max_error_fraction_of_peak", "T_hs_rms_error_N_m",
+                                          "theta_b_max_error_rad", "convergence_time_s")},
+        "detection_delays_s": m.get("detection_delays_s"),
+        "mode_sequence_true": m.get("mode_sequence_true"),
+        "mode_sequence_estimated": m.get("mode_sequence_estimated"),
+        "mode_sequence_exact": m.get("mode_sequence_true") == m.get("mode_sequence_estimated"),
+        "wrong_side_samples": wrong_side,
+    }
+
+
+def _percentiles(values: list[float]) -> dict[str, float | None]:
+    finite = np.array([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if finite.size == 0:
+        return {"p5": None, "p50": None, "p95": None, "max": None, "n": 0}
+    return {"p5": float(np.percentile(finite, 5)), "p50": float(np.percentile(finite, 50)),
+            "p95": float(np.percentile(finite, 95)), "max": float(np.max(finite)), "n": int(finite.size)}
+
+
+def summarise(runs: list[dict[str, Any]], seed: int, fraction: float, scenario: str) -> MonteCarloResult:
+    ok = [r for r in runs if "error" not in r]
+    failed = tuple(r for r in runs if "error" in r)
+    keys = ("T_hs_max_error_fraction_of_peak", "T_hs_rms_error_N_m", "theta_b_max_error_rad", "convergence_time_s")
+    percentiles = {k: _percentiles([r["metrics"][k] for r in ok]) for k in keys}
+    delays = [d for r in ok for d in (r["detection_delays_s"] or [])]
+    percentiles["detection_delay_s"] = _percentiles(delays)
+    percentiles["never_identified_transitions"] = {"count": sum(1 for d in delays if d is None)}
+    percentiles["mode_sequence_exact_fraction"] = {
+        "value": (sum(1 for r in ok if r["mode_sequence_exact"]) / len(ok)) if ok else None}
+    counts: dict[str, Counter] = {}
+    for r in ok:
+        for cid, verdict in r["verdicts"].items():
+            counts.setdefault(cid, Counter())[verdict] += 1
+    worst = max(ok, key=lambda r: r["metrics"]["T_hs_max_error_fraction_of_peak"] or -1.0, default={})
+    return MonteCarloResult(
+        runs=tuple(sorted(runs, key=lambda r: r["index"])), percentiles=percentiles,
+        verdict_counts={k: dict(v) for k, v in counts.items()}, worst=worst, seed=seed, fraction=fraction,
+        scenario=scenario, wrong_side_after_settled_traverse=sum(r["wrong_side_samples"] for r in ok),
+        failed_runs=failed,
+    )
+
+
+class DaskExecutor(Executor):
+    """``Client(address).get_executor()``, whose ``shutdown`` also closes the client."""
+
+    def __init__(self, address: str):
+        from distributed import Client  # optional: only when a cluster is asked for
+
+        self._client = Client(address)
+        self._executor = self._client.get_executor()
+
+    def submit(self, fn, /, *args, **kwargs):
+        return self._executor.submit(fn, *args, **kwargs)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        self._executor.shutdown(wait=wait)
+        self._client.close()
+
+
+def default_executor(workers: int | None = None, scheduler: str | None = None) -> Executor:
+    """A process pool (default), or a Dask cluster's executor when ``scheduler`` is an address."""
+    if scheduler:
+        return DaskExecutor(scheduler)
+    return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1)
+
+
+def monte_carlo(gain_doc: dict[str, Any], base: PowertrainParams, scenario_name: str, n: int, *,
+                seed: int = 0, fraction: float = 0.10, noise: bool = True,
+                scenario_settings: dict[str, float] | None = None, executor: Executor | None = None,
+                progress: Callable[[int, int], None] | None = None) -> MonteCarloResult:
+    """Run ``n`` perturbed verifications through ``executor`` (a process pool when None)."""
+    runs = draw_runs(base, n, fraction, seed)
+    settings = dict(scenario_settings or {})
+    own = executor is None
+    pool = executor or default_executor()
+    base_dict = base.to_dict()
+    try:
+        futures = [pool.submit(run_one, gain_doc, base_dict, scenario_name, settings, r, noise) for r in runs]
+        results = []
+        from concurrent.futures import as_completed
+
+        for done, fut in enumerate(as_completed(futures), start=1):
+            results.append(fut.result())
+            if progress is not None:
+                progress(done, n)
+    finally:
+        if own:
+            pool.shutdown()
+    return summarise(results, seed, fraction, scenario_name)
