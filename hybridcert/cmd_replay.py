@@ -1,3 +1,133 @@
-"""Commands of the observer pipeline that register themselves on the `hybridcert` app (see hybridcert/cli.py)."""
+"""``hybridcert replay``: the runtime observer over a logged measurement CSV (registers itself on the app).
+
+The replay path needs the gain file, the log and numpy: it imports the observer (numpy only) and its CSV edge
+(:mod:`observer.logs`), never CasADi, cvxpy or the plant.
+"""
 
 from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from hybridcert.cli import EXIT_BAD_INPUT, TIMELINE_MAX_ROWS, _fail, _user_errors, app, staged_outputs
+from models.errors import HybridcertInputError
+from observer.gains import MODE_LABELS, ObserverConfigError, load_observer_gains
+from observer.logs import (
+    DEFAULT_STEP_RTOL,
+    LogError,
+    MeasurementLog,
+    mode_timeline,
+    read_measurement_log,
+    write_estimates_csv,
+)
+from observer.runtime import HybridStateObserver
+
+ESTIMATES_FILE = "estimates.csv"
+"""Name of the estimates file ``replay`` writes into ``--out``."""
+
+
+def estimate_timeline_table(stays: list[tuple[float, float, str]], max_rows: int = TIMELINE_MAX_ROWS) -> Table:
+    """The estimated mode timeline as a Rich table (start, end, duration in ms, mode).
+
+    With more than ``max_rows`` stays, the first and last ``max_rows // 2`` are shown around one row that says how
+    many are left out (estimates.csv has them all).
+    """
+    table = Table(title="estimated mode timeline")
+    table.add_column(escape("start [s]"), justify="right")
+    table.add_column(escape("end [s]"), justify="right")
+    table.add_column(escape("duration [ms]"), justify="right")
+    table.add_column("mode")
+    head, tail = (stays, []) if len(stays) <= max_rows else (stays[: max_rows // 2], stays[-(max_rows // 2):])
+    for start_s, end_s, mode in head:
+        table.add_row(f"{start_s:.6f}", f"{end_s:.6f}", f"{1e3 * (end_s - start_s):.3f}", mode)
+    if tail:
+        table.add_row("…", "…", "…", f"({len(stays) - len(head) - len(tail)} stays not shown)")
+    for start_s, end_s, mode in tail:
+        table.add_row(f"{start_s:.6f}", f"{end_s:.6f}", f"{1e3 * (end_s - start_s):.3f}", mode)
+    return table
+
+
+def _mode_init(name: str | None) -> str | None:
+    if name is None:
+        return None
+    normalised = name.strip().lower()
+    if normalised not in MODE_LABELS:
+        raise HybridcertInputError(f"--mode-init: unknown mode '{name}' (known: {', '.join(MODE_LABELS)})")
+    return normalised
+
+
+def _rate(samples: int, seconds: float) -> str:
+    return f"{samples / seconds:,.0f} samples/s" if seconds > 0 else "-"
+
+
+@app.command()
+def replay(
+    gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
+    log_file: Annotated[
+        Path, typer.Option("--log", metavar="FILE.csv",
+                           help="Measurement CSV (columns of measurements.csv; empty cells are missing samples).")
+    ],
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help=f"Folder for {ESTIMATES_FILE}.")],
+    mode_init: Annotated[
+        str | None, typer.Option("--mode-init", metavar="NAME",
+                                 help=f"Initial mode ({', '.join(MODE_LABELS)}; default: from the sign of T_m).")
+    ] = None,
+    step_rtol: Annotated[
+        float, typer.Option("--step-rtol", metavar="R",
+                            help="Allowed relative deviation of each time step from the gain file's sample time.")
+    ] = DEFAULT_STEP_RTOL,
+) -> None:
+    """Run the observer over a measurement log: write DIR/estimates.csv, print the estimated mode timeline."""
+    stdout = Console(highlight=False)
+    with _user_errors():
+        try:
+            start_mode = _mode_init(mode_init)
+            if not (math.isfinite(step_rtol) and step_rtol >= 0):
+                raise HybridcertInputError(f"--step-rtol must be a finite number >= 0 (got {step_rtol})")
+            if out.exists() and not out.is_dir():
+                raise HybridcertInputError(f"{out}: --out must be a folder")
+            started = time.perf_counter()
+            gains = load_observer_gains(gain_file)
+            if not (math.isfinite(gains.sample_time_s) and gains.sample_time_s > 0):
+                raise HybridcertInputError(f"{gain_file}: 'sample_time_s' must be a finite number > 0 "
+                                           f"(got {gains.sample_time_s})")
+            log: MeasurementLog = read_measurement_log(log_file, gains.sample_time_s, step_rtol=step_rtol)
+            read_s = time.perf_counter() - started
+
+            observer = HybridStateObserver(gains)
+            observer.reset(mode=start_mode)
+            t0 = time.perf_counter()
+            estimates = observer.run(log.columns)
+            run_s = time.perf_counter() - t0
+
+            t0 = time.perf_counter()
+            with staged_outputs(out) as stage:
+                write_estimates_csv(stage(ESTIMATES_FILE), estimates)
+            write_s = time.perf_counter() - t0
+        except (ObserverConfigError, LogError) as err:
+            raise _fail(str(err), EXIT_BAD_INPUT) from None
+    total_s = time.perf_counter() - started
+
+    n = log.n_samples
+    n_held = int(np.count_nonzero(estimates["held"]))
+    stays = mode_timeline(estimates["t_s"], estimates["mode_hat"])
+    stdout.print(estimate_timeline_table(stays))
+    stdout.print(
+        f"replay: {n} samples, t_s {float(log.t_s[0]):.6g} to {float(log.t_s[-1]):.6g} s; {n_held} held (a missing "
+        f"value); {len(stays)} mode stays; time steps within {100 * log.max_step_deviation:.3g}% of "
+        f"{gains.sample_time_s:g} s (tolerance {100 * log.step_rtol:g}%)",
+        markup=False, soft_wrap=True,
+    )
+    stdout.print(
+        f"wall time {total_s:.2f} s ({_rate(n, total_s)}): read {read_s:.2f} s, observer {run_s:.2f} s "
+        f"({_rate(n, run_s)}), write {write_s:.2f} s; wrote {out / ESTIMATES_FILE}",
+        markup=False, soft_wrap=True,
+    )

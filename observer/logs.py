@@ -1,0 +1,396 @@
+"""Measurement logs in, estimates out: the CSV edge of the runtime observer (numpy and the standard library only).
+
+A measurement log is the simulator's ``measurements.csv`` (DESIGN §6) or any CSV with the same columns: a header
+row naming at least :data:`LOG_COLUMNS` (further columns are allowed and ignored), then one row per sample, on the
+gain file's sample time. An empty or non-finite cell in a signal column is a missing sample (the observer holds the
+last valid value and flags the row); the time column must be finite and increase by one sample time per row.
+
+Every defect is a :class:`LogError`: one line that names the file and the column or the row (``row k`` counts
+samples from 1; ``line n`` is the line of the file, the header being line 1).
+
+The estimates file (:data:`ESTIMATE_COLUMNS`) is written atomically (a temporary name in the same folder, then a
+rename), with every float in its shortest round-trip form, so reading it back gives the observer's output bit for
+bit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+LOG_COLUMNS: tuple[str, ...] = ("t_s", "T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa")
+"""Columns a measurement log must have (those of the simulator's measurements.csv, in its order)."""
+
+SIGNAL_COLUMNS: tuple[str, ...] = LOG_COLUMNS[1:]
+"""The columns in which an empty or non-finite cell is a missing sample."""
+
+ESTIMATE_COLUMNS: tuple[str, ...] = (
+    "t_s", "mode_hat", "T_hs_hat_N_m", "theta_b_hat_rad", "residual_contact", "residual_traverse", "held",
+)
+"""Columns of the estimates file, in order (``held`` is 1 where a missing sample was held, else 0)."""
+
+DEFAULT_STEP_RTOL = 0.01
+"""Allowed relative deviation of each time step from the sample time (timestamp jitter and CSV rounding)."""
+
+_MISSING_TOKEN = "nan"
+_HEADER_NAMES_SHOWN = 20
+
+
+class LogError(ValueError):
+    """A measurement log that cannot be replayed: one line naming the file and the column or row."""
+
+
+@dataclass(frozen=True)
+class MeasurementLog:
+    """A validated measurement log.
+
+    Attributes
+    ----------
+    path
+        The file it was read from.
+    columns
+        One float64 array per name of :data:`LOG_COLUMNS` (missing samples as NaN), ready for
+        :meth:`observer.runtime.HybridStateObserver.run`.
+    sample_time_s
+        The sample time the time steps were checked against.
+    step_rtol
+        The relative step tolerance they were checked with.
+    max_step_deviation
+        Largest ``|t[k+1] - t[k] - sample_time_s| / sample_time_s`` in the log (0 for a single sample).
+    """
+
+    path: Path
+    columns: dict[str, np.ndarray]
+    sample_time_s: float
+    step_rtol: float
+    max_step_deviation: float
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples (rows)."""
+        return int(self.columns["t_s"].size)
+
+    @property
+    def t_s(self) -> np.ndarray:
+        """Sample times."""
+        return self.columns["t_s"]
+
+    def missing(self) -> dict[str, int]:
+        """Number of missing (non-finite) samples per signal column."""
+        return {name: int(np.count_nonzero(~np.isfinite(self.columns[name]))) for name in SIGNAL_COLUMNS}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# reading
+
+
+def _where(row: int, line: int) -> str:
+    return f"row {row} (line {line})"
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise LogError(f"{path}: log file not found") from None
+    except IsADirectoryError:
+        raise LogError(f"{path}: is a folder, not a log file") from None
+    except UnicodeDecodeError:
+        raise LogError(f"{path}: not a text (UTF-8) CSV file") from None
+    except OSError as err:
+        raise LogError(f"{path}: cannot read log file ({err.strerror or err.__class__.__name__})") from None
+
+
+def _header(path: Path, header_line: str) -> list[str]:
+    if not header_line.strip():
+        raise LogError(f"{path}: line 1 must be the header row naming the columns (it is empty)")
+    names = [name.strip() for name in next(csv.reader([header_line]))]
+    seen: set[str] = set()
+    for name in names:
+        if name in LOG_COLUMNS and name in seen:
+            raise LogError(f"{path}: column '{name}' appears more than once in the header")
+        seen.add(name)
+    for name in LOG_COLUMNS:
+        if name not in seen:
+            shown = ", ".join(names[:_HEADER_NAMES_SHOWN]) + (", ..." if len(names) > _HEADER_NAMES_SHOWN else "")
+            raise LogError(f"{path}: missing column '{name}' (the header has: {shown})")
+    return names
+
+
+def _fill_empty_cells(body: str) -> str:
+    """``body`` with every empty cell written as ``nan`` (a missing sample), for the C parser of np.loadtxt."""
+    if body.startswith(","):
+        body = _MISSING_TOKEN + body
+    if body.endswith(","):
+        body = body + _MISSING_TOKEN
+    for empty, filled in ((",,", f",{_MISSING_TOKEN},"), ("\n,", f"\n{_MISSING_TOKEN},"),
+                          (",\n", f",{_MISSING_TOKEN}\n")):
+        while empty in body:  # ",,," needs two passes: str.replace does not rescan what it wrote
+            body = body.replace(empty, filled)
+    return body
+
+
+def _parse_fast(path: Path, body: str, n_fields: int, usecols: list[int]) -> np.ndarray | None:
+    """The data block by np.loadtxt, or None when it needs the careful parser (which also words the error).
+
+    Taken only when every line has exactly the header's number of fields and nothing is quoted, so row ``k``
+    (from 0) is line ``k + 2`` and each used column is the one the header names. With no further columns,
+    np.loadtxt itself rejects a row with a different number of fields; with further columns (which it is told
+    to skip) the fields of every line are counted first.
+    """
+    if '"' in body:
+        return None
+    n_lines = body.count("\n") + 1
+    if body.count(",") != n_lines * (n_fields - 1):
+        return None  # a blank, short or long line
+    only_used = n_fields == len(usecols)
+    if not only_used:
+        raw = np.frombuffer(body.encode("utf-8"), dtype=np.uint8)
+        bounds = np.concatenate(([0], np.flatnonzero(raw == ord("\n")), [raw.size]))
+        if np.any(np.diff(np.searchsorted(np.flatnonzero(raw == ord(",")), bounds)) != n_fields - 1):
+            return None
+    columns = None if only_used else usecols
+    try:  # the file itself first (the quickest); with empty cells (missing samples) that fails, so fill them in
+        data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=columns, dtype=np.float64, comments=None,
+                          ndmin=2, encoding="utf-8-sig")
+    except ValueError:
+        try:
+            data = np.loadtxt(io.StringIO(_fill_empty_cells(body)), delimiter=",", usecols=columns,
+                              dtype=np.float64, comments=None, ndmin=2)
+        except ValueError:
+            return None
+    if data.shape[0] != n_lines:
+        return None
+    return data[:, usecols] if only_used else data
+
+
+def _parse_careful(path: Path, body: str, names: list[str], usecols: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """The data block by the csv module, with the file line of each row; raises the :class:`LogError` of a defect.
+
+    Blank lines are skipped; a whitespace-only cell is a missing sample like an empty one.
+    """
+    rows: list[list[float]] = []
+    lines: list[int] = []
+    reader = csv.reader(io.StringIO(body))
+    for fields in reader:
+        line = reader.line_num + 1  # the header is line 1
+        if not fields or (len(fields) == 1 and not fields[0].strip()):
+            continue
+        if len(fields) != len(names):
+            raise LogError(f"{path}: {_where(len(rows) + 1, line)} has {len(fields)} fields, the header {len(names)}")
+        values = []
+        for i in usecols:
+            cell = fields[i].strip()
+            if not cell:
+                values.append(math.nan)
+                continue
+            try:
+                values.append(float(cell))
+            except ValueError:
+                raise LogError(f"{path}: {_where(len(rows) + 1, line)}, column '{names[i]}': "
+                               f"'{cell[:40]}' is not a number") from None
+        rows.append(values)
+        lines.append(line)
+    data = np.array(rows, dtype=np.float64).reshape(len(rows), len(usecols))
+    return data, np.array(lines, dtype=np.int64)
+
+
+def _check_time(path: Path, t: np.ndarray, lines: np.ndarray | None, sample_time_s: float,
+                step_rtol: float) -> float:
+    """Check the time column; return the largest relative step deviation."""
+
+    def where(k: int) -> str:
+        return _where(k + 1, int(lines[k]) if lines is not None else k + 2)
+
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        raise LogError(f"{path}: {where(int(bad[0]))}: t_s is missing or not finite "
+                       f"(the time of every row must be given; only signal cells may be empty)")
+    if t.size < 2:
+        return 0.0
+    dt = np.diff(t)
+    bad = np.flatnonzero(dt <= 0)
+    if bad.size:
+        k = int(bad[0]) + 1
+        what = "repeats" if dt[k - 1] == 0 else "goes backwards from"
+        raise LogError(f"{path}: {where(k)}: t_s = {float(t[k])!r} s {what} the previous row's {float(t[k - 1])!r} s "
+                       f"(time must increase)")
+    deviation = np.abs(dt - sample_time_s) / sample_time_s
+    bad = np.flatnonzero(deviation > step_rtol)
+    if bad.size:
+        k = int(bad[0]) + 1
+        raise LogError(f"{path}: {where(k)}: time step {dt[k - 1]:.6g} s from the previous row, expected the gain "
+                       f"file's sample time {sample_time_s:.6g} s (relative tolerance {step_rtol:g}; steps off: "
+                       f"{bad.size}; log missing samples as rows with empty cells)")
+    return float(deviation.max())
+
+
+def read_measurement_log(path: str | Path, sample_time_s: float, *,
+                         step_rtol: float = DEFAULT_STEP_RTOL) -> MeasurementLog:
+    """Read and validate a measurement CSV for replay on an observer of sample time ``sample_time_s``.
+
+    Parameters
+    ----------
+    path
+        The CSV: a header row naming at least :data:`LOG_COLUMNS` (any order; further columns are ignored), then
+        one row per sample. Empty or non-finite cells in :data:`SIGNAL_COLUMNS` are missing samples.
+    sample_time_s
+        The gain file's sample time :math:`T_s`; every time step must match it.
+    step_rtol
+        Relative step tolerance: each step must satisfy
+        :math:`|t_{k+1} - t_k - T_s| \\le \\mathrm{step\\_rtol} \\cdot T_s` (default :data:`DEFAULT_STEP_RTOL`;
+        it absorbs timestamp jitter and the rounding of times written to CSV).
+
+    Returns
+    -------
+    MeasurementLog
+        The columns as float64 arrays, and the step check's tolerance and largest deviation.
+
+    Raises
+    ------
+    LogError
+        One line naming the file and the defect: missing or unreadable file, no header, a missing column (named),
+        a short or long row, a non-numeric cell (row, line and column), a non-finite time, time repeating or going
+        backwards (row and line), a time step off the sample time (the measured and the expected step).
+
+    Notes
+    -----
+    The common case (no quotes, every line with the header's number of fields) is parsed by the C reader of
+    ``np.loadtxt``; anything else, and every error message, goes through the ``csv`` module. Both convert with
+    correctly rounded decimal-to-binary conversion, so they give identical numbers.
+    """
+    path = Path(path)
+    if not (math.isfinite(sample_time_s) and sample_time_s > 0):
+        raise ValueError(f"sample_time_s must be a finite number > 0 (got {sample_time_s})")
+    if not (math.isfinite(step_rtol) and step_rtol >= 0):
+        raise ValueError(f"step_rtol must be a finite number >= 0 (got {step_rtol})")
+    text = _read_text(path)
+    header_line, _, body = text.partition("\n")
+    names = _header(path, header_line)
+    usecols = [names.index(name) for name in LOG_COLUMNS]
+    body = body.rstrip("\n")
+    if not body.strip():
+        raise LogError(f"{path}: no samples (the file has only a header row)")
+    lines: np.ndarray | None = None
+    data = _parse_fast(path, body, len(names), usecols)
+    if data is None:
+        data, lines = _parse_careful(path, body, names, usecols)
+        if data.shape[0] == 0:
+            raise LogError(f"{path}: no samples (the file has only a header row)")
+    columns = {name: np.ascontiguousarray(data[:, j]) for j, name in enumerate(LOG_COLUMNS)}
+    max_dev = _check_time(path, columns["t_s"], lines, float(sample_time_s), float(step_rtol))
+    return MeasurementLog(path=path, columns=columns, sample_time_s=float(sample_time_s), step_rtol=float(step_rtol),
+                          max_step_deviation=max_dev)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# writing
+
+
+@contextlib.contextmanager
+def _atomic_text(path: Path):
+    """Open a temporary file next to ``path`` for text; on success rename it over ``path``, on error remove it."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as handle:
+            yield handle
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; the result is an ordinary file
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def _float_texts(values: np.ndarray) -> list[str]:
+    """Shortest round-trip text of each value (``repr``: reading it back gives the same double)."""
+    return list(map(repr, np.asarray(values, dtype=np.float64).tolist()))
+
+
+def estimates_lines(estimates: Mapping[str, np.ndarray]) -> list[str]:
+    """The rows of the estimates CSV (no header, no newlines), from the output of ``HybridStateObserver.run``."""
+    missing = [name for name in ESTIMATE_COLUMNS if name not in estimates]
+    if missing:
+        raise KeyError(f"estimates lack column(s) {', '.join(missing)}")
+    n = len(estimates["t_s"])
+    texts: list[list[str]] = []
+    for name in ESTIMATE_COLUMNS:
+        values = estimates[name]
+        if len(values) != n:
+            raise ValueError(f"estimates column '{name}' has {len(values)} rows, t_s has {n}")
+        if name == "mode_hat":
+            texts.append([str(m) for m in values])
+        elif name == "held":
+            texts.append(np.where(np.asarray(values, dtype=bool), "1", "0").tolist())
+        else:
+            texts.append(_float_texts(values))
+    return list(map(",".join, zip(*texts, strict=True)))
+
+
+def write_estimates_csv(path: str | Path, estimates: Mapping[str, np.ndarray]) -> None:
+    """Write the observer's output as a CSV of :data:`ESTIMATE_COLUMNS`, atomically.
+
+    Parameters
+    ----------
+    path
+        The file to write (its folder must exist). A temporary file in the same folder is renamed over it once
+        complete; on any error nothing is left.
+    estimates
+        ``HybridStateObserver.run``'s result: arrays named by :data:`ESTIMATE_COLUMNS`, of equal length.
+    """
+    path = Path(path)
+    rows = estimates_lines(estimates)
+    with _atomic_text(path) as handle:
+        handle.write(",".join(ESTIMATE_COLUMNS) + "\n")
+        if rows:
+            handle.write("\n".join(rows))
+            handle.write("\n")
+
+
+def read_estimates_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Read an estimates CSV written by :func:`write_estimates_csv` (``mode_hat`` as str, ``held`` as bool)."""
+    path = Path(path)
+    try:
+        with path.open(encoding="utf-8-sig") as handle:
+            names = handle.readline().strip().split(",")
+    except OSError as err:
+        raise LogError(f"{path}: cannot read estimates file ({err.strerror or err.__class__.__name__})") from None
+    if tuple(names) != ESTIMATE_COLUMNS:
+        raise LogError(f"{path}: not an estimates file (header {', '.join(names)})")
+    numeric = [i for i, name in enumerate(names) if name != "mode_hat"]
+    data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=numeric, dtype=np.float64, comments=None, ndmin=2)
+    mode = np.loadtxt(path, delimiter=",", skiprows=1, usecols=[names.index("mode_hat")], dtype=str,
+                      comments=None, ndmin=1)
+    out: dict[str, np.ndarray] = {names[i]: data[:, j] for j, i in enumerate(numeric)}
+    out["held"] = out["held"] != 0
+    out["mode_hat"] = np.atleast_1d(mode)
+    return {name: out[name] for name in ESTIMATE_COLUMNS}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# summaries
+
+
+def mode_timeline(t_s: np.ndarray, mode_hat: np.ndarray) -> list[tuple[float, float, str]]:
+    """The stays of an estimated mode sequence: ``(start_s, end_s, mode)``, each ending where the next starts.
+
+    The last stay ends at the last sample time.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    mode = np.asarray(mode_hat)
+    if t.size == 0:
+        return []
+    starts = np.concatenate(([0], np.flatnonzero(mode[1:] != mode[:-1]) + 1))
+    ends = np.concatenate((starts[1:], [t.size - 1]))
+    return [(float(t[s]), float(t[e]), str(mode[s])) for s, e in zip(starts, ends, strict=True)]

@@ -1,0 +1,205 @@
+"""Benchmark: the runtime observer and ``hybridcert replay`` on a 10-minute, 1 kHz log (600 000 samples).
+
+The log is simulated, not tiled: the ``tip-in-out`` scenario (repeated tip-in/out, a square-wave torque command
+about zero, so the backlash is crossed twice a period) is run for ``(n - 1) * T_s`` seconds, giving exactly
+``n = duration * 1 kHz`` samples, sampled with sensor noise (seed 0) and written with
+:func:`models.trajectory_io.write_measurements_csv`, like ``hybridcert simulate``'s measurements.csv. The gain
+file is synthesised from the default parameters and spec.
+
+Timed, each as the median of ``--repeats`` runs:
+
+- reading the log (:func:`observer.logs.read_measurement_log`, with all its checks);
+- :meth:`observer.runtime.HybridStateObserver.run` over it (a fresh observer each time), and over the same log
+  with one missing sample (NaN in the middle: the hold path);
+- writing estimates.csv (:func:`observer.logs.write_estimates_csv`);
+- the whole ``hybridcert replay`` command in a subprocess (interpreter start and imports included), and, for
+  reference, the same interpreter start with ``hybridcert --help``.
+
+The target is the whole replay of 600 000 samples within 10 s; the ratio printed is replay time / 10 s (<= 1
+meets it; for a shorter ``--duration-s`` the replay time is projected: interpreter start once, the rest per
+sample). ``--profile-samples N`` adds a cProfile of ``run`` over the first N samples.
+
+Usage::
+
+    python scripts/bench_observer.py [--duration-s 600] [--repeats 3] [--workdir DIR] [--log FILE] [--gains FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import pstats
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from observer.gains import load_observer_gains
+from observer.logs import mode_timeline, read_measurement_log, write_estimates_csv
+from observer.runtime import HybridStateObserver
+
+TARGET_SAMPLES = 600_000
+TARGET_S = 10.0
+"""Target: ``hybridcert replay`` of :data:`TARGET_SAMPLES` samples within this wall time."""
+
+
+def median_time(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
+    """Median wall time of ``repeats`` calls of ``fn``, and the last call's result."""
+    times = []
+    out = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def make_gains(path: Path) -> None:
+    """Synthesize the default design and write its gain file to ``path``."""
+    from models.parameters import load_params
+    from synthesis.gainfile import synthesize, write_gain_file
+    from synthesis.spec import load_spec
+
+    result = synthesize(load_params(), load_spec())
+    if result.failures:
+        raise SystemExit("synthesis failed: " + " | ".join(result.failures))
+    write_gain_file(path, result.document)
+
+
+def make_log(path: Path, scenario_name: str, n_samples: int, seed: int, console: Console) -> None:
+    """Simulate ``scenario_name`` for ``n_samples`` sensor samples and write its measurements.csv to ``path``."""
+    from models.parameters import load_params
+    from models.plant import build_plant
+    from models.scenarios import get_scenario
+    from models.sensors import measure
+    from models.simulate import simulate
+    from models.trajectory_io import write_measurements_csv
+
+    params = load_params()
+    Ts = params.sensors.sample_time_s
+    duration_s = (n_samples - 1) * Ts
+    t0 = time.perf_counter()
+    result = simulate(build_plant(params), get_scenario(scenario_name, duration_s=duration_s))
+    sim_s = time.perf_counter() - t0
+    measurements = measure(result, params.sensors, seed=seed, noise=True)
+    if measurements.t_s.size != n_samples:
+        raise SystemExit(f"expected {n_samples} samples, the simulation gave {measurements.t_s.size}")
+    t0 = time.perf_counter()
+    write_measurements_csv(path, measurements)
+    console.print(f"simulated {scenario_name} for {duration_s:.3f} s ({len(result.switches)} plant switches) in "
+                  f"{sim_s:.1f} s; wrote {n_samples} samples to {path} in {time.perf_counter() - t0:.1f} s",
+                  markup=False, soft_wrap=True)
+
+
+def replay_command(gains: Path, log: Path, out: Path) -> list[str]:
+    """The ``hybridcert replay`` command line, run with this interpreter."""
+    return [sys.executable, "-m", "hybridcert", "replay", str(gains), "--log", str(log), "--out", str(out)]
+
+
+def run_checked(command: Sequence[str]) -> str:
+    """Run ``command``; its stdout, or exit with its stderr if it fails."""
+    done = subprocess.run(list(command), capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"{' '.join(command)} failed ({done.returncode}): {done.stderr.strip()}")
+    return done.stdout
+
+
+def profile_run(gains_path: Path, columns: dict[str, np.ndarray], n: int, top: int = 15) -> str:
+    """cProfile of ``HybridStateObserver.run`` over the first ``n`` samples, sorted by own time."""
+    head = {name: values[:n] for name, values in columns.items()}
+    observer = HybridStateObserver(load_observer_gains(gains_path))
+    profiler = cProfile.Profile()
+    profiler.runcall(observer.run, head)
+    text = io.StringIO()
+    pstats.Stats(profiler, stream=text).sort_stats("tottime").print_stats(top)
+    return text.getvalue()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--duration-s", type=float, default=TARGET_SAMPLES / 1000,
+                        help="log length in seconds of 1 kHz samples (default 600: 600 000 samples)")
+    parser.add_argument("--scenario", default="tip-in-out", help="scenario to simulate (default tip-in-out)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs per stage (median; default 3)")
+    parser.add_argument("--workdir", type=Path, default=None, help="keep the log, gains and estimates here")
+    parser.add_argument("--log", type=Path, default=None, help="use this measurement CSV instead of simulating")
+    parser.add_argument("--gains", type=Path, default=None, help="use this gain file instead of synthesising")
+    parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the simulated log")
+    parser.add_argument("--profile-samples", type=int, default=0,
+                        help="also profile run() over this many samples (cProfile; 0: off)")
+    parser.add_argument("--strict", action="store_true", help="exit 1 if the replay misses the target")
+    args = parser.parse_args(argv)
+    console = Console(highlight=False)
+
+    with tempfile.TemporaryDirectory(prefix="bench_observer.") as scratch:
+        work = args.workdir or Path(scratch)
+        work.mkdir(parents=True, exist_ok=True)
+        gains_path = args.gains or work / "gains.yaml"
+        if args.gains is None:
+            make_gains(gains_path)
+        log_path = args.log or work / "measurements.csv"
+        if args.log is None:
+            make_log(log_path, args.scenario, round(args.duration_s * 1000), args.seed, console)
+
+        gains = load_observer_gains(gains_path)
+        read_s, log = median_time(lambda: read_measurement_log(log_path, gains.sample_time_s), args.repeats)
+        n = log.n_samples
+        run_s, estimates = median_time(lambda: HybridStateObserver(gains).run(log.columns), args.repeats)
+        gapped = {name: values.copy() for name, values in log.columns.items()}
+        gapped["p_FW_Pa"][n // 2] = np.nan  # one missing sample: the observer holds it
+        held_s, held_estimates = median_time(lambda: HybridStateObserver(gains).run(gapped), args.repeats)
+        if int(np.count_nonzero(held_estimates["held"])) != 1:
+            raise SystemExit("the missing sample was not flagged as held")
+        write_s, _ = median_time(lambda: write_estimates_csv(work / "estimates_direct.csv", estimates), args.repeats)
+        start_s, _ = median_time(lambda: run_checked([sys.executable, "-m", "hybridcert", "--help"]), args.repeats)
+        out = work / "replay"
+        replay_s, stdout = median_time(lambda: run_checked(replay_command(gains_path, log_path, out)),
+                                       args.repeats)
+
+        stays = mode_timeline(estimates["t_s"], estimates["mode_hat"])
+        finite = all(np.all(np.isfinite(estimates[k])) for k in ("T_hs_hat_N_m", "theta_b_hat_rad"))
+        console.print(f"log {log_path}: {n} samples, {log.t_s[-1] - log.t_s[0]:.3f} s; estimate: {len(stays)} mode "
+                      f"stays, estimates finite: {finite}", markup=False, soft_wrap=True)
+        summary = [line for line in stdout.splitlines() if line.startswith("wall time")]
+        if summary:
+            console.print(f"replay's own report: {summary[-1]}", markup=False, soft_wrap=True)
+
+        table = Table(title=f"observer benchmark, median of {args.repeats} ({n} samples)")
+        for column, justify in (("stage", "left"), (escape("wall [s]"), "right"), ("samples/s", "right"),
+                                ("µs/sample", "right")):
+            table.add_column(column, justify=justify)  # type: ignore[arg-type]
+        for stage, seconds in (("read_measurement_log", read_s), ("HybridStateObserver.run", run_s),
+                               ("HybridStateObserver.run, 1 missing sample", held_s),
+                               ("write_estimates_csv", write_s), ("interpreter + imports (hybridcert --help)", start_s),
+                               ("hybridcert replay (subprocess, all of it)", replay_s)):
+            table.add_row(stage, f"{seconds:.3f}", f"{n / seconds:,.0f}", f"{1e6 * seconds / n:.2f}")
+        console.print(table)
+
+        if n == TARGET_SAMPLES:
+            projected_s, how = replay_s, "take"
+        else:  # the interpreter start is paid once; the rest grows with the samples
+            projected_s = start_s + (replay_s - start_s) * TARGET_SAMPLES / n
+            how = f"would take (projected from {n})"
+        ratio = projected_s / TARGET_S
+        verdict = "meets" if ratio <= 1 else "misses"
+        console.print(f"replay: {n / replay_s:,.0f} samples/s; {TARGET_SAMPLES} samples {how} {projected_s:.2f} s = "
+                      f"{ratio:.2f} x the {TARGET_S:g} s target ({verdict} it)", markup=False, soft_wrap=True)
+        if args.profile_samples > 0:
+            sys.stdout.write(profile_run(gains_path, log.columns, args.profile_samples))
+    return 1 if args.strict and ratio > 1 else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

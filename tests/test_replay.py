@@ -1,0 +1,344 @@
+"""``hybridcert replay`` and the observer's CSV edge (observer.logs): the replay of a simulated tip-out is the
+observer's own output bit for bit, missing samples are held and flagged, every bad input is one ``error:`` line with
+exit code 2 and no output file, and the replay path never imports CasADi or cvxpy."""
+
+from __future__ import annotations
+
+import csv
+import functools
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_array_equal
+from typer.testing import CliRunner
+
+import hybridcert.cli as cli
+from models.parameters import load_params
+from models.sensors import MEASUREMENT_COLUMNS, measure
+from models.trajectory_io import write_measurements_csv
+from observer.gains import load_observer_gains
+from observer.logs import (
+    ESTIMATE_COLUMNS,
+    LOG_COLUMNS,
+    LogError,
+    _parse_careful,
+    mode_timeline,
+    read_estimates_csv,
+    read_measurement_log,
+    write_estimates_csv,
+)
+from observer.runtime import HybridStateObserver
+from synthesis.gainfile import synthesize, write_gain_file
+from synthesis.spec import load_spec
+from tests.conftest import cached_simulation
+
+runner = CliRunner()
+SAMPLE_TIME_S = 1e-3
+
+
+@functools.cache
+def _gain_document() -> dict:
+    return synthesize(load_params(), load_spec()).document
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory) -> dict[str, Path]:
+    """A gain file and the measurements.csv of a simulated, noisy tip-out (5 s at 1 kHz)."""
+    folder = tmp_path_factory.mktemp("replay")
+    gains = folder / "gains.yaml"
+    write_gain_file(gains, _gain_document())
+    log = folder / "measurements.csv"
+    write_measurements_csv(log, measure(cached_simulation("default", "tip-out"), load_params().sensors, seed=3))
+    return {"gains": gains, "log": log}
+
+
+def _read_rows(path: Path) -> tuple[list[str], list[list[str]]]:
+    with path.open(newline="") as handle:
+        rows = list(csv.reader(handle))
+    return rows[0], rows[1:]
+
+
+def _columns_by_csv_module(path: Path) -> dict[str, np.ndarray]:
+    """The log's columns, parsed independently of observer.logs (csv module and float)."""
+    header, rows = _read_rows(path)
+    return {name: np.array([float(r[header.index(name)]) if r[header.index(name)].strip() else np.nan for r in rows])
+            for name in LOG_COLUMNS}
+
+
+def _write_log(path: Path, header: list[str], rows: list[list[str]]) -> Path:
+    path.write_text("\n".join(",".join(r) for r in [header, *rows]) + "\n")
+    return path
+
+
+def _replay(gains: Path, log: Path, out: Path, *extra: str):
+    return runner.invoke(cli.app, ["replay", str(gains), "--log", str(log), "--out", str(out), *extra])
+
+
+def _direct_run(gains: Path, columns: dict[str, np.ndarray], mode: str | None = None) -> dict[str, np.ndarray]:
+    observer = HybridStateObserver(load_observer_gains(gains))
+    observer.reset(mode=mode)
+    return observer.run(columns)
+
+
+def _assert_same_estimates(written: dict[str, np.ndarray], direct: dict[str, np.ndarray]) -> None:
+    for name in ESTIMATE_COLUMNS:
+        if name == "mode_hat":
+            assert written[name].tolist() == [str(m) for m in direct[name]]
+        else:
+            assert_array_equal(written[name], np.asarray(direct[name], dtype=written[name].dtype), err_msg=name)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# replay = the observer, bit for bit
+
+
+def test_log_columns_are_the_simulators():
+    assert LOG_COLUMNS == MEASUREMENT_COLUMNS
+
+
+def test_replay_of_tip_out_equals_direct_run(files, tmp_path):
+    out = tmp_path / "out"
+    result = _replay(files["gains"], files["log"], out)
+    assert result.exit_code == 0, result.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["estimates.csv"]  # no temporaries left
+    header, rows = _read_rows(out / "estimates.csv")
+    assert tuple(header) == ESTIMATE_COLUMNS
+    assert len(rows) == 5001
+
+    direct = _direct_run(files["gains"], _columns_by_csv_module(files["log"]))
+    written = {name: [r[i] for r in rows] for i, name in enumerate(header)}  # the file, by the csv module
+    assert written["mode_hat"] == [str(m) for m in direct["mode_hat"]]
+    assert written["held"] == ["0"] * 5001
+    for name in ("t_s", "T_hs_hat_N_m", "theta_b_hat_rad", "residual_contact", "residual_traverse"):
+        assert_array_equal(np.array([float(v) for v in written[name]]), direct[name], err_msg=name)
+    _assert_same_estimates(read_estimates_csv(out / "estimates.csv"), direct)
+
+    stays = mode_timeline(direct["t_s"], direct["mode_hat"])
+    assert [mode for _, _, mode in stays] == ["positive_contact", "traverse", "negative_contact"]
+    assert 3.05 < stays[1][0] < 3.12 and 0.02 < stays[1][1] - stays[1][0] < 0.1  # the paper's traverse, roughly
+    assert "5001 samples" in result.stdout and "0 held" in result.stdout and "samples/s" in result.stdout
+    assert "traverse" in result.stdout and "estimated mode timeline" in result.stdout
+
+
+def test_mode_init_starts_the_observer_there(files, tmp_path):
+    result = _replay(files["gains"], files["log"], tmp_path / "out", "--mode-init", "traverse")
+    assert result.exit_code == 0, result.stderr
+    direct = _direct_run(files["gains"], _columns_by_csv_module(files["log"]), mode="traverse")
+    assert direct["mode_hat"][0] == "traverse"
+    _assert_same_estimates(read_estimates_csv(tmp_path / "out" / "estimates.csv"), direct)
+
+
+def test_fast_and_careful_parsers_agree(files, tmp_path):
+    """np.loadtxt (the fast path) and the csv module give the same doubles; extra columns, any order, CRLF, BOM."""
+    fast = read_measurement_log(files["log"], SAMPLE_TIME_S)
+    assert fast.n_samples == 5001 and fast.max_step_deviation < 1e-6
+    header, rows = _read_rows(files["log"])
+    body = "\n".join(",".join(r) for r in rows)
+    data, lines = _parse_careful(files["log"], body, header, list(range(len(header))))
+    assert_array_equal(lines, np.arange(2, 5003))
+    for j, name in enumerate(header):
+        assert_array_equal(fast.columns[name], data[:, j], err_msg=name)
+
+    order = [5, 0, 3, 1, 4, 2]
+    shuffled = [["mode", *(header[i] for i in order), "note"]]
+    shuffled += [["traverse", *(r[i] for i in order), '"a, quoted note"' if k == 7 else "x"]
+                 for k, r in enumerate(rows)]
+    crlf = tmp_path / "shuffled.csv"
+    crlf.write_bytes(("\ufeff" + "\r\n".join(",".join(r) for r in shuffled) + "\r\n").encode("utf-8"))
+    careful = read_measurement_log(crlf, SAMPLE_TIME_S)  # the quoted cell sends it through the csv module
+    for name in LOG_COLUMNS:
+        assert_array_equal(careful.columns[name], fast.columns[name], err_msg=name)
+    unquoted = tmp_path / "unquoted.csv"  # the fast path, with further columns skipped
+    unquoted.write_bytes(crlf.read_bytes().replace(b'"a, quoted note"', b"note"))
+    for name in LOG_COLUMNS:
+        assert_array_equal(read_measurement_log(unquoted, SAMPLE_TIME_S).columns[name], fast.columns[name])
+
+
+def test_estimates_file_round_trips_exactly(tmp_path):
+    rng = np.random.default_rng(np.random.SeedSequence(7))
+    n = 50
+    estimates = {
+        "t_s": np.arange(n) * 1e-3, "mode_hat": np.array(["traverse", "negative_contact"] * 25, dtype=object),
+        "T_hs_hat_N_m": rng.normal(size=n) * 300, "theta_b_hat_rad": rng.uniform(-0.02, 0.02, n),
+        "residual_contact": rng.exponential(size=n), "residual_traverse": rng.exponential(size=n) * 1e-9,
+        "held": rng.random(n) < 0.3,
+    }
+    write_estimates_csv(tmp_path / "e.csv", estimates)
+    back = read_estimates_csv(tmp_path / "e.csv")
+    _assert_same_estimates(back, estimates)
+    assert back["held"].dtype == bool
+    assert [p.name for p in tmp_path.iterdir()] == ["e.csv"]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# missing samples
+
+
+def test_missing_samples_are_held_flagged_and_recovered(files, tmp_path):
+    header, rows = _read_rows(files["log"])
+    blanks = {"omega_m_rad_s": range(2000, 2050), "T_m_N_m": range(2100, 2110), "p_FW_Pa": range(3200, 3201)}
+    for name, rows_blank in blanks.items():
+        for k in rows_blank:
+            rows[k][header.index(name)] = "" if k % 2 else "nan"  # an empty cell or a written NaN
+    rows[3600][header.index("omega_w_rad_s")] = "  "  # whitespace only: also a missing sample
+    gapped_log = _write_log(tmp_path / "gapped.csv", header, rows)
+    held_rows = sorted({k for r in blanks.values() for k in r} | {3600})
+
+    result = _replay(files["gains"], gapped_log, tmp_path / "out")
+    assert result.exit_code == 0, result.stderr
+    assert f"{len(held_rows)} held" in result.stdout
+    gapped = read_estimates_csv(tmp_path / "out" / "estimates.csv")
+    assert_array_equal(np.flatnonzero(gapped["held"]), held_rows)
+    _assert_same_estimates(gapped, _direct_run(files["gains"], _columns_by_csv_module(gapped_log)))
+
+    clean = _direct_run(files["gains"], _columns_by_csv_module(files["log"]))
+    assert np.all(np.isfinite(gapped["T_hs_hat_N_m"]))
+    assert_array_equal(gapped["T_hs_hat_N_m"][:2001], clean["T_hs_hat_N_m"][:2001])  # identical up to the gap
+    assert gapped["mode_hat"].tolist() == [str(m) for m in clean["mode_hat"]]  # same mode sequence throughout
+    peak = np.max(np.abs(clean["T_hs_hat_N_m"]))
+    recovered = np.r_[2300:3200, 3400:3600, 3800:5001]  # 200 samples after each gap
+    assert np.max(np.abs(gapped["T_hs_hat_N_m"][recovered] - clean["T_hs_hat_N_m"][recovered])) < 1e-6 * peak
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# bad input: one line, exit 2, no output
+
+
+def _bad_logs(folder: Path, header: list[str], rows: list[list[str]]) -> dict[str, tuple[Path, list[str]]]:
+    """name: (log file, fragments the error line must contain)."""
+
+    def variant(name: str, edit) -> Path:
+        h, r = list(header), [list(row) for row in rows[:400]]
+        edit(h, r)
+        return _write_log(folder / f"{name}.csv", h, r)
+
+    it = header.index("t_s")
+    i_w, i_m = header.index("omega_w_rad_s"), header.index("T_m_N_m")
+
+    def drop_column(h, r):
+        del h[i_w]
+        for row in r:
+            del row[i_w]
+
+    def backwards(h, r):
+        r[100][it] = "0.0985"
+
+    def repeated(h, r):
+        r[100][it] = r[99][it]
+
+    def slow_clock(h, r):
+        for k, row in enumerate(r):
+            row[it] = repr(2e-3 * k)
+
+    def non_numeric(h, r):
+        r[10][i_m] = "abc"
+
+    def no_time(h, r):
+        r[50][it] = ""
+
+    def short_row(h, r):
+        del r[20][-1]
+
+    return {
+        "missing column": (variant("missing_column", drop_column), ["missing_column.csv", "'omega_w_rad_s'"]),
+        "time backwards": (variant("backwards", backwards), ["row 101 (line 102)", "backwards", "t_s"]),
+        "time repeated": (variant("repeated", repeated), ["row 101 (line 102)", "repeats"]),
+        "wrong sample time": (variant("slow_clock", slow_clock), ["time step 0.002 s", "sample time 0.001 s"]),
+        "non-numeric": (variant("non_numeric", non_numeric), ["row 11 (line 12)", "'T_m_N_m'", "'abc'"]),
+        "missing time": (variant("no_time", no_time), ["row 51 (line 52)", "t_s"]),
+        "short row": (variant("short_row", short_row), ["row 21 (line 22)", "5 fields", "header 6"]),
+        "only a header": (_write_log(folder / "header_only.csv", header, []), ["header_only.csv", "no samples"]),
+        "missing log": (folder / "nope.csv", ["nope.csv", "not found"]),
+    }
+
+
+def _assert_one_error_line(result, out: Path, *fragments: str) -> None:
+    assert result.exit_code == 2, (result.exit_code, result.stdout, result.stderr)
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    assert "Traceback" not in result.stderr + result.stdout and result.stdout == ""
+    assert not (out / "estimates.csv").exists() and not out.exists()
+
+
+BAD_LOGS = ["missing column", "time backwards", "time repeated", "wrong sample time", "non-numeric", "missing time",
+            "short row", "only a header", "missing log"]
+
+
+@pytest.mark.parametrize("case", BAD_LOGS)
+def test_bad_log_is_one_error_line(files, tmp_path, case):
+    header, rows = _read_rows(files["log"])
+    log, fragments = _bad_logs(tmp_path, header, rows)[case]
+    out = tmp_path / "out"
+    _assert_one_error_line(_replay(files["gains"], log, out), out, *fragments)
+    with pytest.raises(LogError):
+        read_measurement_log(log, SAMPLE_TIME_S)
+
+
+def test_bad_gain_file_mode_and_options(files, tmp_path):
+    out = tmp_path / "out"
+    _assert_one_error_line(_replay(tmp_path / "missing.yaml", files["log"], out), out, "missing.yaml", "not found")
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("schema_version: 1\n")
+    _assert_one_error_line(_replay(broken, files["log"], out), out, "broken.yaml")
+    no_clock = tmp_path / "no_clock.yaml"
+    no_clock.write_text(re.sub(r"(?m)^sample_time_s: .*$", "sample_time_s: 0.0", files["gains"].read_text()))
+    _assert_one_error_line(_replay(no_clock, files["log"], out), out, "no_clock.yaml", "sample_time_s")
+    _assert_one_error_line(_replay(files["gains"], files["log"], out, "--mode-init", "q4"), out, "--mode-init", "q4")
+    _assert_one_error_line(_replay(files["gains"], files["log"], out, "--step-rtol", "-1"), out, "--step-rtol")
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    result = _replay(files["gains"], files["log"], a_file)
+    assert result.exit_code == 2 and result.stderr.startswith("error: ") and "--out must be a folder" in result.stderr
+    assert a_file.read_text() == ""
+
+
+def test_step_tolerance_is_a_named_argument(files, tmp_path):
+    header, rows = _read_rows(files["log"])
+    it = header.index("t_s")
+    for k, row in enumerate(rows):
+        row[it] = repr(k * 1e-3 + (2e-5 if k % 2 else 0.0))  # +-2 % jitter
+    jittery = _write_log(tmp_path / "jitter.csv", header, rows)
+    with pytest.raises(LogError, match=r"relative tolerance 0\.01"):
+        read_measurement_log(jittery, SAMPLE_TIME_S)
+    log = read_measurement_log(jittery, SAMPLE_TIME_S, step_rtol=0.05)
+    assert log.step_rtol == 0.05 and 0.019 < log.max_step_deviation < 0.021
+    result = _replay(files["gains"], jittery, tmp_path / "out", "--step-rtol", "0.05")
+    assert result.exit_code == 0, result.stderr
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# imports
+
+
+def test_replay_path_imports_neither_casadi_nor_cvxpy(files, tmp_path):
+    out = tmp_path / "out"
+    code = (
+        "import sys\n"
+        "import observer.logs\n"
+        "ours = sorted(m for m in sys.modules if m.split('.')[0] in ('models', 'synthesis', 'certificates'))\n"
+        "print('logs imports:', ours)\n"
+        "from hybridcert.cli import app\n"
+        "try:\n"
+        f"    app(['replay', {str(files['gains'])!r}, '--log', {str(files['log'])!r}, '--out', {str(out)!r}])\n"
+        "except SystemExit as stop:\n"
+        "    assert not stop.code, stop.code\n"
+        "print('heavy:', [m for m in ('casadi', 'cvxpy') if m in sys.modules])\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "logs imports: []" in done.stdout
+    assert "heavy: []" in done.stdout
+    assert (out / "estimates.csv").exists()
+
+
+def test_mode_timeline():
+    t = np.arange(6) * 0.5
+    mode = np.array(["a", "a", "b", "b", "b", "a"], dtype=object)
+    assert mode_timeline(t, mode) == [(0.0, 1.0, "a"), (1.0, 2.5, "b"), (2.5, 2.5, "a")]
+    assert mode_timeline(np.zeros(0), np.zeros(0, dtype=object)) == []
