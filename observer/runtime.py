@@ -139,18 +139,18 @@ class HybridStateObserver:
         vg[ng + 2] = ve[nx + 2] = y0
         vg[ng + 3] = ve[nx + 3] = y1
         vg[ng + 4] = ve[nx + 4] = y2
-        d0, d1, d2, d3, d4, d5 = (self._Cg @ vg[:ng]).tolist()
+        d0, d1, d2, d3, d4, d5 = self._Cg.dot(vg[:ng]).tolist()
         d0, d1, d2, d3, d4, d5 = d0 - y0, d1 - y1, d2 - y2, d3 - y0, d4 - y1, d5 - y2
         r_c = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         r_t = math.sqrt(d3 * d3 + d4 * d4 + d5 * d5)
-        vg[:ng] = self._Mg @ vg
+        vg[:ng] = self._Mg.dot(vg)
         self._decide(r_c, r_t)
         return r_c, r_t
 
     def _finish(self) -> None:
         """The continuous-state update over the coming sample, then theta_b^ integration."""
         nx, ve = self._nx, self._ve
-        ve[:nx] = self._Me[self.mode] @ ve
+        ve[:nx] = self._Me[self.mode].dot(ve)
         if self.mode == "traverse":
             rate = float(ve[1]) * self._sx1_over_i - float(ve[2]) * self._sx2
             theta = self.theta_b + rate * self._Ts
@@ -214,36 +214,67 @@ class HybridStateObserver:
     def run(self, columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Run over a whole log (measurement columns of the simulator's measurements.csv).
 
-        Missing samples (NaN) are held at the last valid value and flagged in ``held``. Same arithmetic as
-        :meth:`step`, without building an :class:`Estimate` per sample.
+        Missing samples (NaN) are held at the last valid value of each signal and flagged in ``held``. The
+        generator bank does not depend on the identified mode, so it runs first as one recursion over the whole
+        log and its residuals are computed at once; the decisions and the continuous-state observer then run
+        sample by sample. Same update as :meth:`step` (equal to rounding).
         """
         names = ("T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa")
         data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
         held = ~np.all(np.isfinite(data), axis=1)
         if held.any():
-            data = data.copy()
-            last = np.zeros(data.shape[1])
-            for k in range(data.shape[0]):  # hold the last valid value of each signal
-                bad = ~np.isfinite(data[k])
-                if bad.any():
-                    data[k, bad] = last[bad]
-                last = data[k]
+            data = hold_last_valid(data)
         n = data.shape[0]
         mode = np.empty(n, dtype=object)
         T_hs = np.empty(n)
         theta_b = np.empty(n)
-        r_c = np.empty(n)
-        r_t = np.empty(n)
-        advance, finish = self._advance, self._finish
-        i_hs, S_hs = self._i_hs, self._S_hs
-        ve = self._ve
-        rows = data.tolist()
+        if n == 0:
+            empty = np.empty(0)
+            return {"t_s": empty, "mode_hat": mode, "T_hs_hat_N_m": T_hs, "theta_b_hat_rad": theta_b,
+                    "residual_contact": empty, "residual_traverse": empty, "held": held}
+        if not self._started:
+            self._start(data[0, 1:4], self.mode)
+        ng, nx = self._ng, self._nx
+        # inputs in the observer's units: w_k = [u_k, y~_k]
+        W = np.empty((n, 5))
+        W[:, 0] = data[:, 0]
+        W[:, 1] = self._kb * data[:, 4]
+        W[:, 2:] = data[:, 1:4] * self._Sy_inv
+        # pass 1: the generator bank z+ = Phi z + Gamma w, then every residual at once
+        Phi, Gamma = self._Mg[:, :ng], self._Mg[:, ng:]
+        drive = W.dot(Gamma.T)
+        Z = np.empty((n, ng))
+        z = self._vg[:ng].copy()
         for k in range(n):
-            r_c[k], r_t[k] = advance(*rows[k])
+            Z[k] = z
+            z = Phi.dot(z)
+            z += drive[k]
+        self._vg[:ng] = z
+        D = Z.dot(self._Cg.T)
+        r_c = np.sqrt(np.sum((D[:, :3] - W[:, 2:]) ** 2, axis=1))
+        r_t = np.sqrt(np.sum((D[:, 3:] - W[:, 2:]) ** 2, axis=1))
+        # pass 2: the automaton and the continuous-state observer
+        ve = self._ve
+        decide, finish = self._decide, self._finish
+        i_hs, S_hs = self._i_hs, self._S_hs
+        for k in range(n):
+            decide(r_c[k], r_t[k])
+            ve[nx:] = W[k]
             m = self.mode
             mode[k] = m
             T_hs[k] = 0.0 if m == "traverse" else ve[i_hs] * S_hs
             theta_b[k] = self.theta_b
             finish()
+        self._vg[ng:] = W[-1]
         return {"t_s": np.asarray(columns["t_s"], dtype=float), "mode_hat": mode, "T_hs_hat_N_m": T_hs,
                 "theta_b_hat_rad": theta_b, "residual_contact": r_c, "residual_traverse": r_t, "held": held}
+
+
+def hold_last_valid(data: np.ndarray) -> np.ndarray:
+    """Forward-fill non-finite entries of each column with its last finite value (0 before the first)."""
+    out = np.array(data, dtype=float)
+    finite = np.isfinite(out)
+    idx = np.where(finite, np.arange(out.shape[0])[:, None], -1)
+    np.maximum.accumulate(idx, axis=0, out=idx)
+    filled = np.take_along_axis(np.where(finite, out, 0.0), np.maximum(idx, 0), axis=0)
+    return np.where(idx >= 0, filled, 0.0)

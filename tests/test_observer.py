@@ -95,4 +95,12 @@ def test_batch_run_equals_streaming_steps():
         T_hs.append(est.T_hs_N_m)
         modes.append(est.mode)
     assert modes == list(out["mode_hat"][:n])
-    assert_allclose(T_hs, out["T_hs_hat_N_m"][:n], rtol=0, atol=0)
+    # the batch runs the generator bank as one recursion: equal to rounding, not bit for bit
+    assert_allclose(T_hs, out["T_hs_hat_N_m"][:n], rtol=1e-9, atol=1e-9)
+
+
+def test_hold_last_valid_forward_fills_each_column():
+    from observer.runtime import hold_last_valid
+
+    data = np.array([[np.nan, 1.0], [2.0, np.nan], [np.nan, np.nan], [4.0, 5.0]])
+    assert_allclose(hold_last_valid(data), [[0.0, 1.0], [2.0, 1.0], [2.0, 1.0], [4.0, 5.0]], rtol=0, atol=0)
