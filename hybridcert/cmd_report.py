@@ -1,0 +1,200 @@
+"""``hybridcert report``: one self-contained HTML report of a gain file, and a Markdown summary beside it.
+
+The report shows the plant and its parameters, the spec, the structural analysis, the certificates with an
+independent re-check, the verification of each scenario with figures in the spirit of the paper's Figs. 11-12, and
+a Monte Carlo summary when a Monte Carlo folder is given (:mod:`certificates.report`). Without ``--verification``
+the command runs the verifications itself (tip-out and sine by default), with sensor noise (seed 0) and, unless
+``--no-nominal``, once more without noise.
+
+Exit codes: 0 when the report was written (whatever its verdicts say), 2 for bad input (one ``error:`` line, no
+output file).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from hybridcert.cli import _user_errors, app
+from models.errors import HybridcertInputError
+from models.scenarios import SCENARIOS
+
+DEFAULT_SCENARIOS = ("tip-out", "sine")
+"""Scenarios the report verifies itself when no ``--verification`` folder is given."""
+REPORT_TABLE_WIDTH = 160
+"""Console width when the output is not a terminal (the summary table must not be cut)."""
+
+
+def summary_table(headlines: Any, title: str) -> Table:
+    """Per scenario: verdict counts, the headline errors and whether the mode sequence was identified exactly.
+
+    Parameters
+    ----------
+    headlines
+        :class:`certificates.report.Headline` entries, one per verification.
+    title
+        The table title.
+
+    Returns
+    -------
+    rich.table.Table
+    """
+    from certificates.report import fmt_number, fmt_percent
+
+    table = Table(title=title)
+    columns = (("scenario", "left"), ("holds", "right"), ("violated", "right"), ("assumption\nnot met", "right"),
+               ("T_hs max err\n(of peak)", "right"), ("T_hs rms\n[N m]", "right"), ("theta_b max\nerr [rad]", "right"),
+               ("worst detection\ndelay", "right"), ("mode seq.\nexact", "center"))
+    for name, justify in columns:
+        table.add_column(escape(name), justify=justify)  # type: ignore[arg-type]
+    for h in headlines:
+        violated = h.counts["violated"]
+        unmet = h.counts["assumption not met"]
+        table.add_row(
+            escape(h.title),
+            f"[green]{h.counts['holds']}[/green]/{h.certified_total}",
+            f"[bold red]{violated}[/bold red]" if violated else "0",
+            f"[yellow]{unmet}[/yellow]" if unmet else "0",
+            fmt_percent(h.T_hs_max_error_fraction_of_peak),
+            fmt_number(h.T_hs_rms_error_N_m),
+            fmt_number(h.theta_b_max_error_rad),
+            escape(h.worst_delay_text()),
+            "[green]yes[/green]" if h.mode_sequence_exact else "[red]no[/red]",
+        )
+    return table
+
+
+def _scenario_names(names: list[str] | None) -> list[str]:
+    chosen = list(names) if names else list(DEFAULT_SCENARIOS)
+    for name in chosen:
+        if name not in SCENARIOS:
+            raise HybridcertInputError(f"--scenario: unknown scenario '{name}' (known: {', '.join(sorted(SCENARIOS))})")
+    return chosen
+
+
+@app.command(name="report")
+def report_command(
+    gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
+    out: Annotated[
+        Path, typer.Option("--out", metavar="FILE.html", help="The HTML report to write (report.md goes beside it).")
+    ],
+    verification: Annotated[
+        list[Path] | None,
+        typer.Option("--verification", metavar="DIR",
+                     help="A folder written by 'hybridcert verify' (repeatable); default: run the scenarios here."),
+    ] = None,
+    monte_carlo: Annotated[
+        Path | None,
+        typer.Option("--monte-carlo", metavar="DIR", help="A folder written by 'hybridcert verify --monte-carlo N'."),
+    ] = None,
+    scenario_names: Annotated[
+        list[str] | None,
+        typer.Option("--scenario", metavar="NAME",
+                     help=f"Without --verification: scenario to verify (repeatable; default: "
+                          f"{', '.join(DEFAULT_SCENARIOS)}; known: {', '.join(sorted(SCENARIOS))})."),
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Without --verification: seed of the sensor noise.")] = 0,
+    nominal: Annotated[
+        bool, typer.Option("--nominal/--no-nominal",
+                           help="Without --verification: also run each scenario without sensor noise.")
+    ] = True,
+    duration_s: Annotated[
+        float | None, typer.Option("--duration-s", metavar="S",
+                                   help="Without --verification: simulated time (default: each scenario's).")
+    ] = None,
+) -> None:
+    """Write a self-contained HTML report of a gain file (and report.md beside it); print a summary table."""
+    from certificates.check import check_gain_file
+    from certificates.gain_io import read_gain_file
+    from certificates.report import (
+        ReportInputError,
+        build_report,
+        load_monte_carlo_dir,
+        load_verification_dir,
+        markdown_path,
+        scenario_from_result,
+        write_report,
+    )
+
+    stdout = Console(highlight=False)
+    if not stdout.is_terminal:
+        stdout = Console(highlight=False, width=REPORT_TABLE_WIDTH)
+    with _user_errors():
+        # all input is validated before anything runs or is written
+        if out.exists() and out.is_dir():
+            raise HybridcertInputError(f"{out}: --out must be a file (e.g. report.html), not a folder")
+        if markdown_path(out) == out:
+            raise HybridcertInputError(f"{out}: --out must not end in .md (the Markdown summary goes beside it)")
+        if seed < 0:
+            raise HybridcertInputError(f"--seed must be a non-negative integer (got {seed})")
+        if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+            raise HybridcertInputError(f"--duration-s must be a finite number > 0 (got {duration_s})")
+        if verification and (scenario_names or duration_s is not None):
+            raise HybridcertInputError("--scenario and --duration-s apply only without --verification")
+        names = None if verification else _scenario_names(scenario_names)
+        doc = read_gain_file(gain_file)
+        try:
+            checks = check_gain_file(doc)
+        except (KeyError, TypeError, IndexError, ValueError) as err:
+            if isinstance(err, HybridcertInputError):
+                raise
+            raise ReportInputError(f"{gain_file}: cannot re-check the certificates ({err.__class__.__name__}: "
+                                   f"{err})") from None
+        mc = load_monte_carlo_dir(monte_carlo) if monte_carlo is not None else None
+        if verification:
+            scenarios = [load_verification_dir(folder) for folder in verification]
+        else:
+            results = _run_scenarios(doc, gain_file, names or [], seed, nominal, duration_s)
+            scenarios = [scenario_from_result(r) for r in results]
+        try:
+            report = build_report(doc, str(gain_file), scenarios, checks, mc)
+        except (KeyError, TypeError, AttributeError, IndexError, ValueError) as err:
+            if isinstance(err, HybridcertInputError):
+                raise
+            raise ReportInputError(f"cannot render the report: a malformed input ({err.__class__.__name__}: "
+                                   f"{err})") from None
+        html_path, md_path = write_report(out, report)
+
+    stdout.print(summary_table(report.headlines, f"report on {gain_file}"))
+    stdout.print(f"certificates: {report.n_hold} of {report.n_records} hold in the gain file; independent re-check: "
+                 f"{report.n_check_hold} of {report.n_checks} hold", markup=False, soft_wrap=True)
+    if report.monte_carlo is None:
+        stdout.print("Monte Carlo: not run (give --monte-carlo DIR)", markup=False)
+    else:
+        m = report.monte_carlo
+        stdout.print(f"Monte Carlo: {m['runs']} runs of {m['scenario']}, mode sequence exact in {m['exact']} of runs, "
+                     f"{len(m['failed'])} failed", markup=False, soft_wrap=True)
+    size_kb = html_path.stat().st_size / 1024
+    stdout.print(f"wrote {html_path} ({size_kb:,.0f} KiB) and {md_path}", markup=False, soft_wrap=True)
+
+
+def _run_scenarios(doc: dict[str, Any], gain_file: Path, names: list[str], seed: int, nominal: bool,
+                   duration_s: float | None) -> list[Any]:
+    """Verify each scenario on the gain file's own plant: with noise (``seed``), then without when ``nominal``."""
+    from certificates.verify import verify
+    from models.parameters import load_params
+    from models.plant import build_plant
+    from models.scenarios import get_scenario
+
+    stored = doc.get("parameters")
+    if not isinstance(stored, dict):
+        raise HybridcertInputError(f"{gain_file}: no 'parameters' mapping (give --verification DIR)")
+    params = load_params().with_overrides(stored, source=f"{gain_file}: parameters")
+    overrides = {} if duration_s is None else {"duration_s": duration_s}
+    scenarios = [get_scenario(name, **overrides) for name in names]
+    runs = [(s, noise) for s in scenarios for noise in ((True, False) if nominal else (True,))]
+    stderr = Console(stderr=True, highlight=False)
+    results = []
+    with stderr.status("building the plant") as status:
+        plant = build_plant(params)
+        for k, (scenario, noise) in enumerate(runs, start=1):
+            what = f"noise seed {seed}" if noise else "no noise"
+            status.update(f"verifying {scenario.name} ({what}) [{k}/{len(runs)}]")
+            results.append(verify(doc, params, scenario, noise=noise, seed=seed, plant=plant))
+    return results

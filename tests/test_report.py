@@ -1,0 +1,253 @@
+"""``hybridcert report``: the HTML report and its Markdown summary for a synthesized gain file, from saved
+verification and Monte Carlo folders and from runs of its own; the bad-input contract; the helpers."""
+
+from __future__ import annotations
+
+import base64
+import functools
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from markupsafe import escape
+from numpy.testing import assert_allclose
+from typer.testing import CliRunner
+
+import hybridcert.cli as cli
+from certificates import report as rp
+from certificates.montecarlo import summarise
+from certificates.verify import VerificationResult, verify, write_verification
+from models.parameters import load_params
+from models.scenarios import get_scenario
+from synthesis.gainfile import synthesize, write_gain_file
+from synthesis.spec import load_spec
+from tests.conftest import cached_plant
+
+runner = CliRunner()
+SCENARIO = "tip-in"
+DURATION_S = 1.5
+PNG_URI = "data:image/png;base64,"
+
+
+@functools.cache
+def _doc() -> dict:
+    return synthesize(load_params(), load_spec()).document
+
+
+@functools.cache
+def _verified() -> VerificationResult:
+    return verify(_doc(), load_params(), get_scenario(SCENARIO, duration_s=DURATION_S), noise=True, seed=0,
+                  plant=cached_plant("default"))
+
+
+def _monte_carlo_summary(result: VerificationResult) -> dict:
+    """A monte_carlo.json as ``hybridcert verify --monte-carlo`` writes it, from runs shaped like ``run_one``'s."""
+    m = result.metrics
+    runs = []
+    for k, scale in enumerate((1.0, 1.3, 0.8, 1.6)):
+        runs.append({
+            "index": k, "noise_seed": 100 + k, "overrides": {"vehicle": {"mass_kg": 1360.0 * scale}},
+            "passed": result.passed, "verdicts": {c.id: c.verdict for c in result.certificates},
+            "metrics": {key: None if m[key] is None else m[key] * scale
+                        for key in ("T_hs_max_error_fraction_of_peak", "T_hs_rms_error_N_m", "theta_b_max_error_rad",
+                                    "convergence_time_s")},
+            "detection_delays_s": m["detection_delays_s"], "mode_sequence_true": m["mode_sequence_true"],
+            "mode_sequence_estimated": m["mode_sequence_estimated"],
+            "mode_sequence_exact": m["mode_sequence_true"] == m["mode_sequence_estimated"], "wrong_side_samples": 0,
+        })
+    summary = summarise(runs, seed=7, fraction=0.1, scenario=SCENARIO).to_dict()
+    summary["wall_time_s"], summary["executor"] = 1.0, "process pool (test)"
+    return summary
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("report_inputs")
+    gains = root / "gains.yaml"
+    write_gain_file(gains, _doc())
+    write_verification(root / "verification", _verified())
+    (root / "mc").mkdir()
+    (root / "mc" / "monte_carlo.json").write_text(json.dumps(_monte_carlo_summary(_verified())))
+    return {"gains": gains, "verification": root / "verification", "mc": root / "mc", "root": root}
+
+
+@pytest.fixture(scope="module")
+def made(inputs, tmp_path_factory) -> dict:
+    out = tmp_path_factory.mktemp("report_out") / "sub" / "report.html"
+    result = runner.invoke(cli.app, ["report", str(inputs["gains"]), "--verification", str(inputs["verification"]),
+                                     "--monte-carlo", str(inputs["mc"]), "--out", str(out)])
+    assert result.exit_code == 0, (result.stdout, result.stderr)
+    return {"out": out, "html": out.read_text(encoding="utf-8"), "stdout": result.stdout}
+
+
+def test_report_has_the_sections_and_numbers(made):
+    html = made["html"]
+    for heading in ("Plant and parameters", "Design spec", "Structural analysis",
+                    "Certificates and independent re-check", "Verification in simulation", "Monte Carlo",
+                    "Indistinguishable modes and the tie-break"):
+        assert heading in html, heading
+    doc = _doc()
+    for label in ("traverse", "positive_contact"):
+        for time in ("discrete", "continuous"):
+            sigma = doc["modes"][label][f"detection_{time}"]["sigma"]
+            assert f"<strong>{rp.fmt_number(sigma)}</strong>" in html, (label, time, sigma)
+    for record in doc["certificates"]:
+        assert record["id"] in html
+    assert str(escape(doc["certificates"][0]["statement"])) in html  # autoescaped: "<=" is "&lt;="
+    # the parameters with units from the key names
+    assert re.search(r">half_shaft_stiffness_N_m_per_rad</td><td class=\"num\">8000</td><td class=\"nw\">N m/rad<",
+                     html)
+    # the structural analysis: rank and the unobservable eigenvalue of the traverse in observer coordinates
+    assert "4/5" in html and "T_hs_N_m 1" in html
+    # the verdict of one certificate as the verifier gave it
+    entry = _verified().verdict("detection_delay/discrete/traverse")
+    pattern = (r"detection_delay/discrete/traverse</span></td>\s*<td class=\"verdict-"
+               + re.escape(entry.verdict.replace(" ", "-")) + r"\">" + re.escape(entry.verdict) + "<")
+    assert re.search(pattern, html), entry.verdict
+    assert "tip-in (noise, seed 0)" in html
+    # the Monte Carlo section: 4 runs, the verdict counts of a certificate
+    assert "4 runs of <strong>tip-in</strong>" in html
+    assert "Percentiles over the runs" in html and "Verdicts over the runs" in html
+
+
+def test_report_is_self_contained(made):
+    html = made["html"]
+    images = re.findall(r'src="(data:image/png;base64,[^"]+)"', html)
+    # overview + zoom of the tip-in's transitions + Monte Carlo histograms
+    assert len(images) >= 3 and html.count(PNG_URI) == len(images)
+    for uri in images:
+        assert base64.b64decode(uri[len(PNG_URI):])[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not re.search(r"""(src|href)\s*=\s*["']?\s*(https?:)?//""", html, re.IGNORECASE)
+    assert not re.search(r"url\(\s*['\"]?\s*(https?:)?//", html, re.IGNORECASE)
+    assert "<link" not in html and "<script" not in html
+    assert "http://" not in html and "https://" not in html
+
+
+def test_markdown_summary_and_terminal_table(made):
+    md_path = made["out"].with_suffix(".md")
+    assert md_path.exists()
+    md = md_path.read_text(encoding="utf-8")
+    head = rp.headline(rp.scenario_from_result(_verified()))
+    n = len(_doc()["certificates"])
+    assert f"{n} of {n} certificate records hold" in md
+    assert "| tip-in (noise, seed 0) |" in md and rp.fmt_percent(head.T_hs_max_error_fraction_of_peak) in md
+    assert "4 runs of tip-in" in md
+    out = made["stdout"]
+    assert "tip-in (noise, seed 0)" in out
+    assert f"{head.counts['holds']}/{head.certified_total}" in out
+    assert rp.fmt_percent(head.T_hs_max_error_fraction_of_peak) in out
+    assert f"{n} of {n} hold in the gain file" in out
+    assert str(made["out"]) in " ".join(out.split())
+
+
+def test_saved_folder_and_memory_agree(inputs):
+    loaded = rp.load_verification_dir(inputs["verification"])
+    memory = rp.scenario_from_result(_verified())
+    assert loaded.summary == memory.summary
+    assert rp.headline(loaded) == rp.headline(memory)
+    for name in ("t_s", "T_hs_N_m", "T_hs_hat_N_m", "theta_b_hat_rad", "residual_contact"):
+        assert_allclose(loaded.series[name], memory.series[name].astype(float), rtol=1e-9, atol=1e-12)
+    assert np.array_equal(loaded.series["mode_hat"], memory.series["mode_hat"].astype(str))
+
+
+def test_report_runs_the_scenarios_itself(inputs, tmp_path):
+    out = tmp_path / "self" / "report.html"
+    result = runner.invoke(cli.app, ["report", str(inputs["gains"]), "--scenario", SCENARIO, "--duration-s", "1.5",
+                                     "--out", str(out)])
+    assert result.exit_code == 0, (result.stdout, result.stderr)
+    html = out.read_text(encoding="utf-8")
+    assert "tip-in (noise, seed 0)" in html and "tip-in (nominal, no noise)" in html
+    assert "Monte Carlo was not run" in html
+    assert html.count(PNG_URI) >= 4
+    assert "Monte Carlo: not run" in result.stdout
+    assert sorted(p.name for p in out.parent.iterdir()) == ["report.html", "report.md"]
+
+
+def _assert_bad_input(result, out_root: Path) -> None:
+    assert result.exit_code == 2, (result.exit_code, result.stdout, result.stderr)
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert "Traceback" not in result.stderr + result.stdout
+    assert not out_root.exists() or not any(out_root.rglob("*"))
+
+
+@pytest.mark.parametrize("case", ["missing_gains", "not_yaml", "not_a_gain_file", "no_verification_json",
+                                  "not_a_folder", "unknown_scenario_option", "unknown_scenario_in_json",
+                                  "estimates_missing", "no_monte_carlo_json", "out_is_folder"])
+def test_bad_input_is_one_line_and_no_file(case, inputs, tmp_path):
+    out_root = tmp_path / "out"
+    out = out_root / "report.html"
+    gains = str(inputs["gains"])
+    args = ["--verification", str(inputs["verification"])]
+    if case == "missing_gains":
+        gains = str(tmp_path / "nope.yaml")
+    elif case == "not_yaml":
+        (tmp_path / "bad.yaml").write_text("a: [1, 2\n")
+        gains = str(tmp_path / "bad.yaml")
+    elif case == "not_a_gain_file":
+        (tmp_path / "other.yaml").write_text("a: 1\n")
+        gains = str(tmp_path / "other.yaml")
+    elif case == "no_verification_json":
+        (tmp_path / "empty").mkdir()
+        args = ["--verification", str(tmp_path / "empty")]
+    elif case == "not_a_folder":
+        args = ["--verification", str(inputs["gains"])]
+    elif case == "unknown_scenario_option":
+        args = ["--scenario", "no-such-scenario"]
+    elif case == "unknown_scenario_in_json":
+        bad = tmp_path / "renamed"
+        bad.mkdir()
+        summary = json.loads((inputs["verification"] / "verification.json").read_text())
+        summary["scenario"]["name"] = "no-such-scenario"
+        (bad / "verification.json").write_text(json.dumps(summary))
+        (bad / "estimates.csv").write_text((inputs["verification"] / "estimates.csv").read_text())
+        args = ["--verification", str(bad)]
+    elif case == "estimates_missing":
+        bad = tmp_path / "json_only"
+        bad.mkdir()
+        (bad / "verification.json").write_text((inputs["verification"] / "verification.json").read_text())
+        args = ["--verification", str(bad)]
+    elif case == "no_monte_carlo_json":
+        (tmp_path / "mc_empty").mkdir()
+        args += ["--monte-carlo", str(tmp_path / "mc_empty")]
+    elif case == "out_is_folder":
+        out_root.mkdir()
+        out = out_root
+    result = runner.invoke(cli.app, ["report", gains, *args, "--out", str(out)])
+    _assert_bad_input(result, out_root)
+    if case in ("no_verification_json", "unknown_scenario_in_json", "estimates_missing"):
+        assert {"no_verification_json": "verification.json", "unknown_scenario_in_json": "no-such-scenario",
+                "estimates_missing": "estimates.csv"}[case] in result.stderr
+
+
+def test_nothing_is_left_when_writing_fails(made, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    report = rp.Report(html="<html></html>", markdown="# r\n", headlines=(), n_records=0, n_hold=0, n_checks=0,
+                       n_check_hold=0, monte_carlo=None)
+    with pytest.raises(rp.ReportInputError):
+        rp.write_report(blocker / "deeper" / "report.html", report)
+    assert blocker.read_text() == "x" and not (blocker / "deeper").exists()
+    with pytest.raises(rp.ReportInputError):
+        rp.write_report(tmp_path / "summary.md", report)
+    assert not (tmp_path / "summary.md").exists()
+
+
+@pytest.mark.parametrize(("key", "unit"), [
+    ("half_shaft_damping_N_m_s_per_rad", "N m s/rad"), ("half_shaft_stiffness_N_m_per_rad", "N m/rad"),
+    ("load_rate_bound_N_m_per_s", "N m/s"), ("convergence_rate_per_s", "1/s"), ("omega_m_rad_s", "rad/s"),
+    ("inertia_kg_m2", "kg m²"), ("air_density_kg_per_m3", "kg/m³"), ("slip_speed_floor_m_s", "m/s"),
+    ("T_hs_N_m", "N m"), ("p_FW_noise_std_Pa", "Pa"), ("peak_power_W", "W"), ("sample_time_s", "s"),
+    ("radius_m", "m"), ("backlash_half_gap_rad", "rad"), ("gear_ratio", "-"), ("noise_sigmas", "-"), ("B", "-"),
+])
+def test_units_from_key_names(key, unit):
+    assert rp.unit_of(key) == unit
+
+
+def test_number_formats():
+    assert rp.fmt_number(66.163548) == "66.16"
+    assert rp.fmt_number(None) == "-" and rp.fmt_number(True) == "yes" and rp.fmt_number(3) == "3"
+    assert rp.fmt_ms(0.0027368) == "2.74 ms" and rp.fmt_ms(1.8537) == "1.854 s" and rp.fmt_ms(None) == "never"
+    assert rp.fmt_percent(0.0643) == "6.43 %"
