@@ -1,21 +1,33 @@
 """Benchmark: our fixed-step simulator against scipy's ``solve_ivp`` with events, at the same accuracy.
 
-Both integrate the same scenario from the same initial state (:func:`models.simulate.initial_state`); the
-``solve_ivp`` side is the independent numpy re-implementation :func:`models.reference.simulate_reference` (one
-``solve_ivp`` call per mode stay and per input-breakpoint interval, terminal events on the guards).
+What is compared, and how (the fairness rules):
 
-"Same accuracy" is measured, not assumed:
+* **Same problem.** Both integrate the same scenario from the same initial state and mode
+  (:func:`models.simulate.initial_state`, computed once and handed to both, so neither pays the trim); the
+  ``solve_ivp`` side is the independent numpy re-implementation :func:`models.reference.simulate_reference` (one
+  ``solve_ivp`` call per mode stay and per input-breakpoint interval, terminal events on the guards).
+* **Same accuracy measure.** A tight reference is computed (``--ref-method``, ``--ref-rtol``). Every configuration
+  is scored against it the same way: the largest state error on our grid points (the sensor samples), each state
+  normalised by its range over the run, and the largest switching-time error (infinite if the mode sequence
+  differs). ``solve_ivp`` is evaluated on that grid through its dense output.
+* **Same accuracy, then time.** ``solve_ivp`` is run at a sweep of ``rtol`` values (``atol = rtol *
+  STATE_SCALE``) per method; for each method the loosest ``rtol`` whose two errors are both no worse than ours is
+  the one timed against ours. The decade sweep is refined between the loosest passing decade ``r`` and the failing
+  ``10 r`` by ``5 r`` and ``2 r`` (``--no-refine`` to skip), so that the comparison is not flattered by the
+  coarseness of the sweep.
+* **Run time only.** Wall times are medians of ``--repeats`` runs (default 5); the headline ratio is timed once
+  more head to head, ours and the fastest ``solve_ivp`` at our accuracy alternating for ``2 repeats + 1`` rounds,
+  so that a change of machine load weighs on both alike (the headline times ``solve_ivp`` alone; evaluating its
+  dense output on our grid, which the simulator's result contains, is printed as a second ratio). Building the
+  plant is not counted:
+  it is timed separately and printed (the first build with a cold cache compiles the native library; later builds
+  load it; building another parameter set in the same process reuses it).
+* Our row uses the default backend (native code); the SX virtual machine (``build_plant(compiled=False)``) is
+  timed as well, for reference. Our RHS count is 4 per RK4 step (event location and stiffness checks not counted).
 
-1. a tight reference is computed (``--ref-method``, ``--ref-rtol``);
-2. our simulator's error against it: the largest state error on our grid points, each state normalised by its
-   range over the run, and the largest switching-time error;
-3. ``solve_ivp`` is run at a sequence of ``rtol`` values (``--methods``, ``--rtols``; ``atol = rtol *
-   STATE_SCALE``) and its errors measured the same way, on the same grid (dense output);
-4. for each method, the loosest ``rtol`` whose errors are both no worse than ours is the one timed against ours.
-
-Rows with the reference's own method at or below its ``rtol`` are skipped (they would compare the reference with
-itself). Wall times are medians of ``--repeats`` runs; the one-time ``build_plant`` is timed separately and left
-out. Our RHS count is 4 per RK4 step of the grid (the few re-steps of event location are not counted).
+The comparison at *our* accuracy is the headline (target: 20x). For context the script also prints the fastest
+``solve_ivp`` that meets the requirement of the reference-agreement tests (states within 0.5 % of their ranges,
+switching instants within 10 us), which is far looser than what either integrator delivers at its cheapest.
 
 Usage::
 
@@ -25,9 +37,12 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import gc
 import math
+import os
 import statistics
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -39,8 +54,9 @@ from rich.table import Table
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from models.compiled import CACHE_DIR_ENV
 from models.parameters import load_params
-from models.plant import build_plant
+from models.plant import build_plant, clear_function_cache
 from models.reference import STATE_SCALE, ReferenceResult, simulate_reference
 from models.scenarios import SCENARIOS, get_scenario
 from models.simulate import SimulationOptions, SimulationResult, initial_state, simulate
@@ -48,6 +64,8 @@ from models.simulate import SimulationOptions, SimulationResult, initial_state, 
 TARGET_RATIO = 20.0
 RANGE_FLOOR = 1e-9  # times STATE_SCALE: the normaliser of a state that stays constant over the run
 DEFAULT_RTOLS = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11, 1e-12)
+REQUIRED_STATE_ERROR = 0.005  # tests/test_reference_agreement.py: within 0.5 % of the range
+REQUIRED_SWITCH_ERROR_S = 10e-6  # ... and switching instants within 10 us
 
 
 @dataclass(frozen=True)
@@ -61,6 +79,8 @@ class Row:
     max_state_error: float  # max over states and grid points of |x - x_ref| / range(x_ref)
     max_switch_error_s: float  # inf if the mode sequence differs
     n_rhs: int
+    refined: bool = False
+    method: str = ""
 
     @property
     def speed(self) -> float:
@@ -69,11 +89,15 @@ class Row:
     def no_worse_than(self, other: Row) -> bool:
         return self.max_state_error <= other.max_state_error and self.max_switch_error_s <= other.max_switch_error_s
 
+    def meets_requirement(self) -> bool:
+        return self.max_state_error <= REQUIRED_STATE_ERROR and self.max_switch_error_s <= REQUIRED_SWITCH_ERROR_S
+
 
 def median_time(fn: Callable[[], object], repeats: int) -> tuple[float, object]:
-    """Median wall time of ``repeats`` calls, and the last result."""
+    """Median wall time of ``repeats`` calls (after one untimed warm-up call), and the last result."""
+    out = fn()
     times = []
-    out = None
+    gc.collect()
     for _ in range(repeats):
         t0 = time.perf_counter()
         out = fn()
@@ -81,8 +105,23 @@ def median_time(fn: Callable[[], object], repeats: int) -> tuple[float, object]:
     return statistics.median(times), out
 
 
-def errors(t_grid: np.ndarray, x: np.ndarray, edges: Sequence[tuple[object, object, float]],
-           ref: ReferenceResult, x_ref: np.ndarray, scale: np.ndarray) -> tuple[float, float]:
+def interleaved(fns: Sequence[Callable[[], object]], rounds: int) -> list[float]:
+    """Median wall times of ``fns`` timed in turn, round after round, so that a change of machine load during the
+    measurement weighs on all of them alike."""
+    for fn in fns:
+        fn()
+    gc.collect()
+    times: list[list[float]] = [[] for _ in fns]
+    for _ in range(rounds):
+        for fn, out in zip(fns, times, strict=True):
+            t0 = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - t0)
+    return [statistics.median(t) for t in times]
+
+
+def errors(x: np.ndarray, edges: Sequence[tuple[object, object, float]], ref: ReferenceResult,
+           x_ref: np.ndarray, scale: np.ndarray) -> tuple[float, float]:
     """(max normalised state error on the grid, max switching-time error) against the reference."""
     state_error = float(np.max(np.abs(x - x_ref) / scale))
     ref_edges = [(s.source, s.target, s.time_s) for s in ref.switches]
@@ -92,11 +131,48 @@ def errors(t_grid: np.ndarray, x: np.ndarray, edges: Sequence[tuple[object, obje
     return state_error, float(switch_error)
 
 
+def timed_builds(params, console: Console) -> tuple[object, str]:
+    """Build the plant three ways and say how long each took: cold cache (compiles), cached (loads the library
+    from disk), and another parameter set in the same process (reuses the loaded functions).
+
+    The cold build uses a temporary cache folder, so the user's cache is neither used nor changed.
+    """
+    saved = os.environ.get(CACHE_DIR_ENV)
+    with tempfile.TemporaryDirectory(prefix="hybridcert-bench-") as tmp:
+        os.environ[CACHE_DIR_ENV] = tmp
+        try:
+            clear_function_cache()
+            t0 = time.perf_counter()
+            cold = build_plant(params)
+            cold_s = time.perf_counter() - t0
+            clear_function_cache()
+            t0 = time.perf_counter()
+            plant = build_plant(params)
+            cached_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            build_plant(params.with_overrides({"driveline": {"half_shaft_damping_N_m_s_per_rad": 0.0}}))
+            other_s = time.perf_counter() - t0
+        finally:
+            if saved is None:
+                os.environ.pop(CACHE_DIR_ENV, None)
+            else:
+                os.environ[CACHE_DIR_ENV] = saved
+    b = cold.build
+    if b.backend == "native":
+        text = (f"build_plant (not counted): first build {cold_s:.2f} s (C code generation {b.codegen_s:.2f} s, "
+                f"gcc {b.compile_s:.2f} s), cached library {cached_s * 1e3:.0f} ms "
+                f"(load {plant.build.load_s * 1e3:.1f} ms), another parameter set in-process {other_s * 1e3:.0f} ms")
+    else:
+        text = f"build_plant (not counted): {cold_s:.2f} s; backend: SX virtual machine ({b.reason})"
+    console.print(text)
+    return plant, plant.backend
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="tip-out", choices=sorted(SCENARIOS))
     ap.add_argument("--params", default=None, help="parameter file (partial; merged onto the default)")
-    ap.add_argument("--repeats", type=int, default=5, help="timed runs of each configuration (median)")
+    ap.add_argument("--repeats", type=int, default=5, help="timed runs of each configuration (median; >= 5)")
     ap.add_argument("--max-step", type=float, default=SimulationOptions().max_step_s,
                     help="our simulator's max_step_s (SimulationOptions)")
     ap.add_argument("--ref-method", default="Radau")
@@ -104,23 +180,28 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="rtol of the tight reference (its own error must be well below ours: ~1e-12)")
     ap.add_argument("--methods", default="Radau,LSODA,RK45,DOP853", help="comma-separated solve_ivp methods")
     ap.add_argument("--rtols", default=",".join(f"{r:.0e}" for r in DEFAULT_RTOLS))
+    ap.add_argument("--no-refine", action="store_true", help="do not refine the rtol sweep by 5x and 2x steps")
+    ap.add_argument("--no-vm", action="store_true", help="do not time the SX virtual machine")
     args = ap.parse_args(argv)
-    console = Console(width=150)
+    console = Console(width=160)
+    repeats = max(1, args.repeats)
 
     params = load_params(args.params)
     scenario = get_scenario(args.scenario)
-    t0 = time.perf_counter()
-    plant = build_plant(params)
-    build_s = time.perf_counter() - t0
-    x0, mode0 = initial_state(plant, scenario)
     T = scenario.duration_s
+    console.print(f"[bold]scenario[/] {scenario.name} ({T:g} s), parameters {args.params or 'default'}")
+    plant, backend = timed_builds(params, console)
+    x0, mode0 = initial_state(plant, scenario)
+    console.print(f"same initial state for every run (quasi-steady trim, computed once, not counted): "
+                  f"mode {mode0.label}, v = {x0[5]:.4f} m/s, omega_m = {x0[1]:.4f} rad/s")
 
-    console.print(f"[bold]scenario[/] {scenario.name} ({T:g} s), parameters {args.params or 'default'}, "
-                  f"initial mode {mode0.label}; build_plant {build_s * 1e3:.1f} ms (one-time, not counted)")
+    options = SimulationOptions(max_step_s=args.max_step)
+
+    def ours_run(p=plant) -> SimulationResult:
+        return simulate(p, scenario, options=options, initial=(x0, mode0))
 
     with console.status("our simulator"):
-        options = SimulationOptions(max_step_s=args.max_step)
-        ours_s, ours_out = median_time(lambda: simulate(plant, scenario, options=options), args.repeats)
+        ours_s, ours_out = median_time(ours_run, repeats)
     ours: SimulationResult = ours_out  # type: ignore[assignment]
     t_grid = ours.t_s[ours.on_grid]
 
@@ -134,37 +215,56 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{ref.n_rhs_evaluations} RHS, switches "
                   + ", ".join(f"{s.source.label}->{s.target.label} {s.time_s:.9f} s" for s in ref.switches))
 
-    e_state, e_switch = errors(t_grid, ours.x[ours.on_grid], [(s.source, s.target, s.time_s) for s in ours.switches],
-                               ref, x_ref, scale)
-    n_steps = round(T / ours.step_s)
-    ours_row = Row(f"ours (RK4, h = {ours.step_s:.0e} s)", None, ours_s, T, e_state, e_switch, 4 * n_steps)
+    def our_row(label: str, wall: float, result: SimulationResult) -> Row:
+        es, ew = errors(result.x[result.on_grid], [(s.source, s.target, s.time_s) for s in result.switches],
+                        ref, x_ref, scale)
+        return Row(label, None, wall, T, es, ew, 4 * result.n_steps)
+
+    h_min = ours.min_integration_step_s
+    steps = f"h = {ours.step_s:.0e} s" + ("" if h_min == ours.step_s else f" .. {h_min:.1e} s")
+    ours_row = our_row(f"ours (RK4, {steps}, {backend})", ours_s, ours)
+    extra_rows: list[Row] = []
+    if not args.no_vm and backend == "native":
+        vm_plant = build_plant(params, compiled=False)
+        with console.status("our simulator on the SX virtual machine"):
+            vm_s, vm_out = median_time(lambda: ours_run(vm_plant), repeats)
+        extra_rows.append(our_row(f"ours (RK4, {steps}, vm)", vm_s, vm_out))  # type: ignore[arg-type]
+
+    def ivp_row(method: str, rtol: float, refined: bool = False) -> Row:
+        with console.status(f"solve_ivp {method} rtol {rtol:g}"):
+            wall, out = median_time(
+                lambda: simulate_reference(params, scenario, x0, mode0, method=method, rtol=rtol), repeats)
+        res: ReferenceResult = out  # type: ignore[assignment]
+        es, ew = errors(res.sample(t_grid).x, [(s.source, s.target, s.time_s) for s in res.switches],
+                        ref, x_ref, scale)
+        return Row(f"solve_ivp {method}", rtol, wall, T, es, ew, res.n_rhs_evaluations, refined, method)
 
     rows: list[Row] = []
+    chosen: dict[str, Row] = {}
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     rtols = sorted((float(r) for r in args.rtols.split(",")), reverse=True)
     for method in methods:
+        sweep: list[Row] = []
         for rtol in rtols:
             if method == args.ref_method and rtol <= args.ref_rtol:
-                continue
-            with console.status(f"solve_ivp {method} rtol {rtol:g}"):
-                wall, out = median_time(
-                    lambda method=method, rtol=rtol: simulate_reference(params, scenario, x0, mode0, method=method,
-                                                                        rtol=rtol),
-                    max(1, min(args.repeats, 3)),
-                )
-            res: ReferenceResult = out  # type: ignore[assignment]
-            es, ew = errors(t_grid, res.sample(t_grid).x, [(s.source, s.target, s.time_s) for s in res.switches],
-                            ref, x_ref, scale)
-            rows.append(Row(f"solve_ivp {method}", rtol, wall, T, es, ew, res.n_rhs_evaluations))
+                continue  # would compare the reference with itself
+            sweep.append(ivp_row(method, rtol))
+        passing = [r for r in sweep if r.no_worse_than(ours_row)]
+        if passing:
+            best = passing[0]  # loosest first
+            looser = [r for r in sweep if r.rtol is not None and best.rtol is not None and r.rtol > best.rtol]
+            if looser and not args.no_refine:
+                for factor in (5.0, 2.0):
+                    assert best.rtol is not None
+                    trial = ivp_row(method, best.rtol * factor, refined=True)
+                    sweep.append(trial)
+                    if trial.no_worse_than(ours_row):
+                        best = trial
+                        break
+            chosen[method] = best
+        rows += sorted(sweep, key=lambda r: -(r.rtol or 0.0))
 
-    chosen: dict[str, Row] = {}
-    for method in methods:
-        for row in rows:  # loosest first
-            if row.label == f"solve_ivp {method}" and row.no_worse_than(ours_row):
-                chosen[method] = row
-                break
-
-    table = Table(title=f"{scenario.name}: wall time (median) at measured accuracy")
+    table = Table(title=f"{scenario.name}: wall time (median of {repeats}) at measured accuracy")
     for col in ("configuration", "rtol", "wall [s]", "sim s / wall s", "max norm. state err", "max switch err [s]",
                 "RHS evals", "ratio to ours", "as accurate"):
         table.add_column(col, justify="right" if col != "configuration" else "left")
@@ -172,8 +272,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     def add(row: Row, style: str | None = None) -> None:
         table.add_row(
             row.label,
-            "-" if row.rtol is None else f"{row.rtol:.0e}",
-            f"{row.wall_s:.3f}",
+            "-" if row.rtol is None else f"{row.rtol:.0e}" + (" *" if row.refined else ""),
+            f"{row.wall_s:.4f}",
             f"{row.speed:.1f}",
             f"{row.max_state_error:.2e}",
             "sequence differs" if math.isinf(row.max_switch_error_s) else f"{row.max_switch_error_s:.1e}",
@@ -184,24 +284,51 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
 
     add(ours_row, "bold")
+    for row in extra_rows:
+        add(row)
     for row in rows:
         add(row, "bold green" if row in chosen.values() else None)
     console.print(table)
+    if not args.no_refine:
+        console.print("* a refinement of the decade sweep (5x or 2x the loosest passing decade)")
 
+    console.print(f"[bold]ours[/]: {ours_row.wall_s * 1e3:.2f} ms for {T:g} s simulated = "
+                  f"{ours_row.speed:.0f} simulated s per wall s; {ours.n_steps} RK4 steps, "
+                  f"{ours.n_rejected_chunks} rejected chunks, {ours.n_exact_stiffness_checks} eigenvalue checks")
     console.print("[bold]at our accuracy[/] (loosest rtol of each method whose errors are no worse than ours):")
     for method in methods:
         row = chosen.get(method)
         if row is None:
             console.print(f"  {method:7s}: no rtol in the sweep reaches our accuracy")
         else:
-            console.print(f"  {method:7s}: rtol {row.rtol:.0e}, {row.wall_s:.3f} s vs ours {ours_row.wall_s:.3f} s "
+            console.print(f"  {method:7s}: rtol {row.rtol:.0e}, {row.wall_s:.4f} s vs ours {ours_row.wall_s:.4f} s "
                           f"-> solve_ivp / ours = {row.wall_s / ours_row.wall_s:.1f}x")
     if chosen:
         best = min(chosen.values(), key=lambda r: r.wall_s)
-        ratio = best.wall_s / ours_row.wall_s
+        rounds = 2 * repeats + 1
+
+        def best_run() -> ReferenceResult:
+            return simulate_reference(params, scenario, x0, mode0, method=best.method, rtol=best.rtol)
+
+        with console.status(f"head to head: ours and {best.label} rtol {best.rtol:g}, {rounds} alternating rounds"):
+            ours_h2h, best_h2h, sampled_h2h = interleaved(
+                [ours_run, best_run, lambda: best_run().sample(t_grid)], rounds)
+        ratio = best_h2h / ours_h2h
         verdict = "met" if ratio >= TARGET_RATIO else "NOT met"
-        console.print(f"[bold]fastest solve_ivp at our accuracy[/]: {best.label} rtol {best.rtol:.0e}: "
-                      f"ratio {ratio:.1f}x (target >= {TARGET_RATIO:.0f}x: {verdict})")
+        console.print(f"[bold]fastest solve_ivp at our accuracy[/]: {best.label} rtol {best.rtol:.0e}; timed head to "
+                      f"head (medians of {rounds} alternating runs): {best_h2h * 1e3:.1f} ms vs ours "
+                      f"{ours_h2h * 1e3:.2f} ms ({T / ours_h2h:.0f} simulated s per wall s): "
+                      f"[bold]ratio {ratio:.1f}x[/] (target >= {TARGET_RATIO:.0f}x: {verdict})")
+        console.print(f"  the same deliverable (the states at every sensor sample): solve_ivp's dense output on our "
+                      f"grid adds {(sampled_h2h - best_h2h) * 1e3:.1f} ms -> {sampled_h2h * 1e3:.1f} ms, ratio "
+                      f"{sampled_h2h / ours_h2h:.1f}x (ours also records the signals T_hs, T_hb, ... at every row)")
+    meeting = [r for r in rows if r.meets_requirement()]
+    if meeting:
+        fastest = min(meeting, key=lambda r: r.wall_s)
+        console.print(f"context: the fastest solve_ivp within the tests' requirement (0.5 % of range, 10 us) is "
+                      f"{fastest.label} rtol {fastest.rtol:.0e} at {fastest.wall_s:.4f} s "
+                      f"({fastest.wall_s / ours_row.wall_s:.1f}x ours); ours cannot be made looser than one RK4 "
+                      f"step per sensor sample")
     return 0
 
 
