@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
+from certificates import bounds
 from synthesis.errors import SynthesisError
 
 
@@ -172,18 +173,6 @@ class _DecayProblem:
             Po = P if block.W is None else block.W.T @ P @ block.W
             gains.append(np.linalg.solve(Po, np.array(Y.value)))
         return P, gains
-
-
-def continuous_decay_residual(A, C, L, P, rate_per_s) -> float:
-    """lambda_max((A - LC)^T P + P (A - LC) + 2 beta P): <= 0 means the decay certificate holds."""
-    Acl = A - L @ C
-    return float(np.max(np.linalg.eigvalsh(_sym(Acl.T @ P + P @ Acl + 2 * rate_per_s * P))))
-
-
-def discrete_contraction_residual(A, C, L, P, contraction) -> float:
-    """lambda_max((A - LC)^T P (A - LC) - r^2 P): <= 0 means the contraction certificate holds."""
-    Acl = A - L @ C
-    return float(np.max(np.linalg.eigvalsh(_sym(Acl.T @ P @ Acl - contraction**2 * P))))
 
 
 def _bisect(problem: _DecayProblem, lo: float, hi: float, increasing_feasible: bool, rel_tol: float,
@@ -340,7 +329,7 @@ def _non_optimal(*problems: _DecayProblem) -> tuple[str, ...]:
 
 
 def _check_decay(A, C, L, P, rate, opts: LmiOptions) -> None:
-    res = continuous_decay_residual(A, C, L, P, rate)
+    res = bounds.continuous_decay_lmi_max_eig(A, C, L, P, rate)
     if res > -opts.check_margin * np.linalg.norm(P, 2):
         raise SynthesisError(f"numpy re-check of the decay LMI failed: lambda_max = {res:.3e} at beta = {rate:g}")
     if np.min(np.linalg.eigvalsh(P)) <= 0:
@@ -348,7 +337,7 @@ def _check_decay(A, C, L, P, rate, opts: LmiOptions) -> None:
 
 
 def _check_contraction(A, C, L, P, r, opts: LmiOptions) -> None:
-    res = discrete_contraction_residual(A, C, L, P, r)
+    res = bounds.discrete_contraction_lmi_max_eig(A, C, L, P, r)
     if res > -opts.check_margin * np.linalg.norm(P, 2):
         raise SynthesisError(f"numpy re-check of the contraction LMI failed: lambda_max = {res:.3e} at r = {r:g}")
     if np.min(np.linalg.eigvalsh(P)) <= 0:
