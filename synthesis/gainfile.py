@@ -92,9 +92,9 @@ def synthesize(params: PowertrainParams, spec: DesignSpec, *, params_file: str |
                 "a longer min_dwell_s, a lower convergence_rate_per_s or a shorter detection_delay_s makes it feasible"
             )
         records += estimation_records(est, modes, scaling, spec, n_bar)
-    for r in records:
-        if not r.holds and not any(r.mode and r.mode in f for f in failures) and r.kind == "decay":
-            failures.append(f"{r.id}: lhs {r.lhs:.6g} > rhs {r.rhs:.6g} (numerical re-check failed)")
+    unexplained = [r for r in records if not r.holds]
+    if unexplained and not failures:  # never write a gain file with a record that does not hold
+        failures += [f"{r.id}: lhs {r.lhs:.6g} > rhs {r.rhs:.6g} - tolerance" for r in unexplained]
     doc = _document(params, spec, modes, scaling, models, detection, estimation, records, n_bar,
                     params_file, spec_file)
     doc["provenance"]["synthesis_wall_time_s"] = time.perf_counter() - t0
