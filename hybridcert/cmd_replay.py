@@ -1,7 +1,9 @@
-"""``hybridcert replay``: the runtime observer over a logged measurement CSV (registers itself on the app).
+"""``hybridcert replay``: the runtime observer over a logged measurement CSV or MDF4 file (registers itself on the app).
 
 The replay path needs the gain file, the log and numpy: it imports the observer (numpy only) and its CSV edge
-(:mod:`observer.logs`), never CasADi, cvxpy or the plant.
+(:mod:`observer.logs`), never CasADi, cvxpy or the plant. An MDF log (``.mf4``/``.mdf``/``.dat`` or
+``--format mdf``) is read by :mod:`observer.mdf` (asammdf, the optional ``mdf`` extra) with a mapping of channels
+to the observer's signals, resampled onto the gain file's sample time; the resampling report is printed first.
 """
 
 from __future__ import annotations
@@ -28,10 +30,21 @@ from observer.logs import (
     read_measurement_log,
     write_estimates_csv,
 )
+from observer.mdf import (
+    DEFAULT_GAP_STEPS,
+    RESAMPLE_METHODS,
+    MdfMeasurementLog,
+    build_mapping,
+    is_mdf_path,
+    read_mdf_log,
+)
 from observer.runtime import HybridStateObserver
 
 ESTIMATES_FILE = "estimates.csv"
 """Name of the estimates file ``replay`` writes into ``--out``."""
+
+LOG_FORMATS = ("auto", "csv", "mdf")
+"""``--format``: by the file's suffix (auto), or forced."""
 
 
 def estimate_timeline_table(stays: list[tuple[float, float, str]], max_rows: int = TIMELINE_MAX_ROWS) -> Table:
@@ -64,6 +77,44 @@ def _mode_init(name: str | None) -> str | None:
     return normalised
 
 
+def _log_format(log_file: Path, fmt: str) -> str:
+    """``csv`` or ``mdf`` for ``--format`` (``auto``: MDF by suffix, else CSV)."""
+    normalised = fmt.strip().lower()
+    if normalised not in LOG_FORMATS:
+        raise HybridcertInputError(f"--format: unknown value '{fmt}' (known: {', '.join(LOG_FORMATS)})")
+    if normalised == "auto":
+        return "mdf" if is_mdf_path(log_file) else "csv"
+    return normalised
+
+
+def _read_log(log_file: Path, fmt: str, sample_time_s: float, *, step_rtol: float, mapping_file: Path | None,
+              maps: list[str], resample: str | None, gap_steps: float, start_s: float | None,
+              end_s: float | None) -> MeasurementLog:
+    """The log as a :class:`MeasurementLog` (CSV unchanged; MDF mapped and resampled)."""
+    if fmt == "csv":
+        mdf_only = [name for name, given in (("--mapping", mapping_file is not None), ("--map", bool(maps)),
+                                             ("--resample", resample is not None), ("--start-s", start_s is not None),
+                                             ("--end-s", end_s is not None)) if given]
+        if mdf_only:
+            raise HybridcertInputError(f"{log_file}: {', '.join(mdf_only)} apply to MDF logs only (this is read as "
+                                       f"CSV; use a .mf4/.mdf/.dat file or --format mdf)")
+        return read_measurement_log(log_file, sample_time_s, step_rtol=step_rtol)
+    method = (resample or "linear").strip().lower()
+    if method not in RESAMPLE_METHODS:
+        raise HybridcertInputError(f"--resample: unknown value '{resample}' (known: {', '.join(RESAMPLE_METHODS)})")
+    if not (math.isfinite(gap_steps) and gap_steps >= 1):
+        raise HybridcertInputError(f"--gap-steps must be a finite number >= 1 (got {gap_steps})")
+    for name, value in (("--start-s", start_s), ("--end-s", end_s)):
+        if value is not None and not math.isfinite(value):
+            raise HybridcertInputError(f"{name} must be finite (got {value})")
+    if mapping_file is None and not maps:
+        raise HybridcertInputError(f"{log_file}: an MDF log needs a mapping of channels to signals "
+                                   f"(--mapping FILE.yaml and/or --map SIGNAL=CHANNEL[*SCALE[+OFFSET]])")
+    mapping = build_mapping(mapping_file, maps)
+    return read_mdf_log(log_file, mapping, sample_time_s, method=method,  # type: ignore[arg-type]
+                        start_s=start_s, end_s=end_s, gap_steps=gap_steps)
+
+
 def _rate(samples: int, seconds: float) -> str:
     return f"{samples / seconds:,.0f} samples/s" if seconds > 0 else "-"
 
@@ -72,8 +123,9 @@ def _rate(samples: int, seconds: float) -> str:
 def replay(
     gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
     log_file: Annotated[
-        Path, typer.Option("--log", metavar="FILE.csv",
-                           help="Measurement CSV (columns of measurements.csv; empty cells are missing samples).")
+        Path, typer.Option("--log", metavar="FILE",
+                           help="Measurement CSV (columns of measurements.csv; empty cells are missing samples), "
+                                "or an ASAM MDF file (.mf4/.mdf/.dat; needs --mapping and/or --map).")
     ],
     out: Annotated[Path, typer.Option("--out", metavar="DIR", help=f"Folder for {ESTIMATES_FILE}.")],
     mode_init: Annotated[
@@ -84,6 +136,29 @@ def replay(
         float, typer.Option("--step-rtol", metavar="R",
                             help="Allowed relative deviation of each time step from the gain file's sample time.")
     ] = DEFAULT_STEP_RTOL,
+    log_format: Annotated[
+        str, typer.Option("--format", metavar="auto|csv|mdf",
+                          help="Log format (auto: MDF for .mf4/.mdf/.dat, else CSV).")
+    ] = "auto",
+    mapping_file: Annotated[
+        Path | None, typer.Option("--mapping", metavar="FILE.yaml",
+                                  help="MDF: YAML of observer signal to channel, e.g. "
+                                       "'omega_w_rad_s: {channel: WheelSpeedFL, scale: 0.10472}'.")
+    ] = None,
+    maps: Annotated[
+        list[str] | None, typer.Option("--map", metavar="SIGNAL=CHANNEL[*SCALE[+OFFSET]]",
+                                       help="MDF: one signal's channel (repeatable; overrides --mapping).")
+    ] = None,
+    resample: Annotated[
+        str | None, typer.Option("--resample", metavar="linear|zoh",
+                                 help="MDF: resampling onto the sample time (default linear; zoh holds).")
+    ] = None,
+    gap_steps: Annotated[
+        float, typer.Option("--gap-steps", metavar="N",
+                            help="MDF: grid points in a native step longer than N median steps are missing.")
+    ] = DEFAULT_GAP_STEPS,
+    start_s: Annotated[float | None, typer.Option("--start-s", metavar="S", help="MDF: start of the window.")] = None,
+    end_s: Annotated[float | None, typer.Option("--end-s", metavar="S", help="MDF: end of the window.")] = None,
 ) -> None:
     """Run the observer over a measurement log: write DIR/estimates.csv, print the estimated mode timeline."""
     stdout = Console(highlight=False)
@@ -92,6 +167,7 @@ def replay(
             start_mode = _mode_init(mode_init)
             if not (math.isfinite(step_rtol) and step_rtol >= 0):
                 raise HybridcertInputError(f"--step-rtol must be a finite number >= 0 (got {step_rtol})")
+            fmt = _log_format(log_file, log_format)
             if out.exists() and not out.is_dir():
                 raise HybridcertInputError(f"{out}: --out must be a folder")
             started = time.perf_counter()
@@ -99,8 +175,13 @@ def replay(
             if not (math.isfinite(gains.sample_time_s) and gains.sample_time_s > 0):
                 raise HybridcertInputError(f"{gain_file}: 'sample_time_s' must be a finite number > 0 "
                                            f"(got {gains.sample_time_s})")
-            log: MeasurementLog = read_measurement_log(log_file, gains.sample_time_s, step_rtol=step_rtol)
+            log = _read_log(log_file, fmt, gains.sample_time_s, step_rtol=step_rtol, mapping_file=mapping_file,
+                            maps=list(maps or []), resample=resample, gap_steps=gap_steps, start_s=start_s,
+                            end_s=end_s)
             read_s = time.perf_counter() - started
+            if isinstance(log, MdfMeasurementLog):
+                for line in log.report.lines():
+                    stdout.print(line, markup=False, soft_wrap=True)
 
             observer = HybridStateObserver(gains)
             observer.reset(mode=start_mode)
@@ -120,10 +201,14 @@ def replay(
     n_held = int(np.count_nonzero(estimates["held"]))
     stays = mode_timeline(estimates["t_s"], estimates["mode_hat"])
     stdout.print(estimate_timeline_table(stays))
+    if isinstance(log, MdfMeasurementLog):
+        steps = f"resampled ({log.report.method}) onto a uniform {gains.sample_time_s:g} s grid"
+    else:
+        steps = (f"time steps within {100 * log.max_step_deviation:.3g}% of {gains.sample_time_s:g} s "
+                 f"(tolerance {100 * log.step_rtol:g}%)")
     stdout.print(
         f"replay: {n} samples, t_s {float(log.t_s[0]):.6g} to {float(log.t_s[-1]):.6g} s; {n_held} held (a missing "
-        f"value); {len(stays)} mode stays; time steps within {100 * log.max_step_deviation:.3g}% of "
-        f"{gains.sample_time_s:g} s (tolerance {100 * log.step_rtol:g}%)",
+        f"value); {len(stays)} mode stays; {steps}",
         markup=False, soft_wrap=True,
     )
     stdout.print(

@@ -1,0 +1,575 @@
+"""ASAM MDF4 measurement logs for replay: channels mapped to the observer's signals, resampled onto its grid.
+
+A vehicle log (``.mf4``/``.mdf``/``.dat``) holds channels under the logger's names, each at its own rate and in its
+own unit. A *mapping* says, per observer signal of :data:`observer.logs.SIGNAL_COLUMNS`, which channel carries it
+and how to convert its physical value to the signal's SI unit:
+
+.. math::
+
+    x_\\mathrm{SI} = \\mathrm{scale} \\cdot x_\\mathrm{channel} + \\mathrm{offset}
+
+given in a small YAML file (``omega_w_rad_s: {channel: WheelSpeedFL, scale: 0.10472}`` or plainly
+``T_m_N_m: MotTrq``) or on the command line (``omega_w_rad_s=WheelSpeedFL*0.10472``, see :func:`parse_map_option`).
+
+:func:`read_mdf_log` resamples every mapped channel onto one uniform grid at the gain file's sample time
+:math:`T_s`: the grid points :math:`t_k = k T_s` (integer :math:`k`) inside the overlap of all channels' time ranges
+(optionally narrowed by ``start_s``/``end_s``), by linear interpolation or by zero-order hold (the last native
+sample at or before :math:`t_k`). A grid point inside a gap of a channel — two consecutive native samples further
+apart than ``gap_steps`` times that channel's median step — is a missing sample (NaN), which the observer holds and
+flags. What the resampling did is returned as a :class:`ResampleReport`.
+
+asammdf is an optional dependency (``pip install 'hybridcert[mdf]'``), imported only when an MDF file is read.
+Every defect is an :class:`MdfError` (a :class:`observer.logs.LogError`, hence a ``ValueError``): one line naming
+the file, the channel or the signal.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import difflib
+import logging
+import math
+import re
+import warnings
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+
+from observer.logs import SIGNAL_COLUMNS, LogError, MeasurementLog
+
+MDF_SUFFIXES: tuple[str, ...] = (".mf4", ".mdf", ".dat")
+"""File suffixes (case-insensitive) that ``replay`` reads as MDF without ``--format mdf``."""
+
+RESAMPLE_METHODS: tuple[str, ...] = ("linear", "zoh")
+"""Resampling methods: linear interpolation, or zero-order hold (the last native sample)."""
+
+DEFAULT_GAP_STEPS = 3.0
+"""A gap is a native step longer than this many times the channel's median step; grid points inside it are NaN."""
+
+GRID_SNAP_RTOL = 1e-6
+"""Relative tolerance (of :math:`T_s`) with which an overlap boundary counts as lying on a grid point."""
+
+_CLOSE_NAMES = 5
+_NAMES_SHOWN = 12
+_FLOAT = r"[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?|[0-9]+\.(?:[eE][-+]?[0-9]+)?"
+_MAP_RE = re.compile(
+    rf"^\s*(?P<signal>[^=\s]+)\s*=\s*(?P<channel>.+?)"
+    rf"(?:\s*\*\s*(?P<scale>[-+]?(?:{_FLOAT}))(?:\s*(?P<sign>[-+])\s*(?P<offset>{_FLOAT}))?)?\s*$"
+)
+
+
+class MdfError(LogError):
+    """An MDF log that cannot be replayed: one line naming the file, channel or signal."""
+
+
+class MdfUnavailableError(MdfError):
+    """asammdf (the optional ``mdf`` extra) is not installed."""
+
+
+class MdfFileError(MdfError):
+    """The file is missing, unreadable, or not an ASAM MDF file."""
+
+
+class MdfChannelError(MdfError):
+    """A mapped channel is not in the file, or its data cannot be used (not numeric, too few samples, time order)."""
+
+
+class MdfMappingError(MdfError):
+    """The mapping is malformed, names an unknown observer signal, or leaves a required signal unmapped."""
+
+
+class MdfTimeRangeError(MdfError):
+    """The mapped channels' time ranges (with ``start_s``/``end_s``) have no grid point in common."""
+
+
+@dataclass(frozen=True)
+class ChannelMap:
+    """Where one observer signal comes from: :math:`x_\\mathrm{SI} = \\mathrm{scale}\\,x + \\mathrm{offset}`.
+
+    Attributes
+    ----------
+    signal
+        The observer signal (one of :data:`observer.logs.SIGNAL_COLUMNS`).
+    channel
+        The channel name in the MDF file.
+    scale
+        Factor from the channel's physical unit to the signal's SI unit (e.g. ``2*pi/60`` for rpm to rad/s).
+    offset
+        Added after scaling, in the signal's SI unit.
+    """
+
+    signal: str
+    channel: str
+    scale: float = 1.0
+    offset: float = 0.0
+
+
+@dataclass(frozen=True)
+class ChannelReport:
+    """What resampling did to one channel.
+
+    Attributes
+    ----------
+    map
+        The mapping entry used.
+    unit
+        The channel's unit as stored in the file ("" if none).
+    n_native
+        Native (finite) samples in the file.
+    native_step_s
+        Median native time step (its reciprocal is the native rate).
+    t_first_s, t_last_s
+        First and last native sample time.
+    n_gaps
+        Native steps longer than ``gap_steps`` times the median step (non-finite samples are dropped first).
+    n_missing
+        Output grid points that fell inside those gaps (set to NaN).
+    """
+
+    map: ChannelMap
+    unit: str
+    n_native: int
+    native_step_s: float
+    t_first_s: float
+    t_last_s: float
+    n_gaps: int
+    n_missing: int
+
+    @property
+    def native_rate_hz(self) -> float:
+        """Native sample rate from the median step."""
+        return 1.0 / self.native_step_s
+
+
+@dataclass(frozen=True)
+class ResampleReport:
+    """What :func:`read_mdf_log` did: the output grid, the method, and per channel its rate, gaps and misses.
+
+    Attributes
+    ----------
+    path
+        The MDF file.
+    method
+        ``"linear"`` or ``"zoh"``.
+    sample_time_s
+        The output grid step (the gain file's sample time).
+    gap_steps
+        Gap threshold in native steps.
+    t_start_s, t_end_s
+        First and last output grid time.
+    n_samples
+        Output samples.
+    n_missing_rows
+        Output samples in which at least one signal is missing (NaN; the observer holds them).
+    channels
+        One :class:`ChannelReport` per signal, in the order of :data:`observer.logs.SIGNAL_COLUMNS`.
+    """
+
+    path: Path
+    method: str
+    sample_time_s: float
+    gap_steps: float
+    t_start_s: float
+    t_end_s: float
+    n_samples: int
+    n_missing_rows: int
+    channels: tuple[ChannelReport, ...] = field(default=())
+
+    def lines(self) -> list[str]:
+        """The report as plain text lines (a per-channel table, then a summary line)."""
+        header = ("signal", "channel", "scale", "offset", "unit", "native rate", "median step", "samples",
+                  "native range [s]", "gaps", "missing")
+        rows = [header]
+        for c in self.channels:
+            rows.append((c.map.signal, c.map.channel, f"{c.map.scale:.6g}", f"{c.map.offset:.6g}", c.unit or "-",
+                         f"{c.native_rate_hz:.6g} Hz", f"{1e3 * c.native_step_s:.6g} ms", str(c.n_native),
+                         f"{c.t_first_s:.6g} to {c.t_last_s:.6g}", str(c.n_gaps), str(c.n_missing)))
+        widths = [max(len(r[j]) for r in rows) for j in range(len(header))]
+        out = [f"MDF log {self.path}: resampled by {self.method} ("
+               f"{'linear interpolation' if self.method == 'linear' else 'zero-order hold'})"]
+        out += ["  " + "  ".join(cell.ljust(w) for cell, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+        out.append(
+            f"output grid: {self.n_samples} samples every {self.sample_time_s:g} s ({1 / self.sample_time_s:.6g} Hz), "
+            f"t_s {self.t_start_s:.6g} to {self.t_end_s:.6g} s (overlap of all channels); {self.n_missing_rows} "
+            f"samples missing (NaN, held by the observer) in gaps longer than {self.gap_steps:g} native steps"
+        )
+        return out
+
+
+@dataclass(frozen=True)
+class MdfMeasurementLog(MeasurementLog):
+    """A :class:`observer.logs.MeasurementLog` resampled from an MDF file, with the :class:`ResampleReport`.
+
+    ``step_rtol`` is 0 (the grid is uniform by construction) and ``max_step_deviation`` the floating-point
+    deviation of its steps.
+    """
+
+    report: ResampleReport
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the mapping
+
+
+def _finite_number(value: Any, what: str, where: str) -> float:
+    """``value`` as a finite float; a numeric string counts (PyYAML reads ``1.0e5``, without the exponent's sign,
+    as a string)."""
+    if isinstance(value, str):
+        try:
+            value = float(value.strip())
+        except ValueError:
+            raise MdfMappingError(f"{where}: {what} must be a number (got {value!r})") from None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise MdfMappingError(f"{where}: {what} must be a number (got {value!r})")
+    number = float(value)
+    if not math.isfinite(number):
+        raise MdfMappingError(f"{where}: {what} must be finite (got {value!r})")
+    return number
+
+
+def _check_signal(signal: str, where: str) -> None:
+    if signal not in SIGNAL_COLUMNS:
+        close = difflib.get_close_matches(signal, SIGNAL_COLUMNS, n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise MdfMappingError(f"{where}: mapping for unknown observer signal '{signal}' "
+                              f"(known: {', '.join(SIGNAL_COLUMNS)}){hint}")
+
+
+def parse_map_option(text: str) -> ChannelMap:
+    """Parse ``SIGNAL=CHANNEL[*SCALE[+OFFSET]]`` (the offset may also be ``-OFFSET``).
+
+    Examples: ``T_m_N_m=MotTrq``, ``omega_m_rad_s=MotSpd*0.10471975512``, ``p_FW_Pa=BrkPrs*1e5``,
+    ``T_m_N_m=MotTrq*1-2.5``.
+
+    Raises
+    ------
+    MdfMappingError
+        Malformed text, an unknown observer signal, or a zero/non-finite scale.
+    """
+    match = _MAP_RE.match(text)
+    where = f"--map '{text}'"
+    if match is None:
+        raise MdfMappingError(f"{where}: expected SIGNAL=CHANNEL[*SCALE[+OFFSET]], e.g. "
+                              f"omega_w_rad_s=WheelSpeedFL*0.10472")
+    signal, channel = match["signal"], match["channel"].strip()
+    _check_signal(signal, where)
+    scale = float(match["scale"]) if match["scale"] is not None else 1.0
+    offset = 0.0
+    if match["offset"] is not None:
+        offset = float(match["offset"]) * (-1.0 if match["sign"] == "-" else 1.0)
+    if not math.isfinite(scale) or scale == 0.0 or not math.isfinite(offset):
+        raise MdfMappingError(f"{where}: the scale must be finite and non-zero and the offset finite")
+    return ChannelMap(signal=signal, channel=channel, scale=scale, offset=offset)
+
+
+def mapping_from_document(document: Any, source: str) -> dict[str, ChannelMap]:
+    """Build a mapping from a parsed YAML document (``{signal: channel}`` or ``{signal: {channel, scale, offset}}``).
+
+    Parameters
+    ----------
+    document
+        The YAML's top-level mapping.
+    source
+        Named in error messages (the file).
+
+    Raises
+    ------
+    MdfMappingError
+        Not a mapping, an unknown observer signal, an entry without a channel, an unknown entry key, a non-numeric
+        or zero scale, a non-numeric offset.
+    """
+    if not isinstance(document, Mapping):
+        raise MdfMappingError(f"{source}: a mapping file must be a YAML mapping of observer signal to channel "
+                              f"(got {type(document).__name__})")
+    out: dict[str, ChannelMap] = {}
+    for signal, entry in document.items():
+        signal = str(signal)
+        where = f"{source}: '{signal}'"
+        _check_signal(signal, source)
+        if isinstance(entry, str):
+            entry = {"channel": entry}
+        if not isinstance(entry, Mapping):
+            raise MdfMappingError(f"{where}: expected a channel name or {{channel, scale, offset}} (got {entry!r})")
+        unknown = sorted(set(map(str, entry)) - {"channel", "scale", "offset"})
+        if unknown:
+            raise MdfMappingError(f"{where}: unknown key '{unknown[0]}' (known: channel, scale, offset)")
+        channel = entry.get("channel")
+        if not isinstance(channel, str) or not channel.strip():
+            raise MdfMappingError(f"{where}: 'channel' must be a non-empty channel name (got {channel!r})")
+        scale = _finite_number(entry.get("scale", 1.0), "'scale'", where)
+        if scale == 0.0:
+            raise MdfMappingError(f"{where}: 'scale' must not be 0")
+        offset = _finite_number(entry.get("offset", 0.0), "'offset'", where)
+        out[signal] = ChannelMap(signal=signal, channel=channel.strip(), scale=scale, offset=offset)
+    return out
+
+
+def load_mapping_file(path: str | Path) -> dict[str, ChannelMap]:
+    """Read a mapping YAML (see :func:`mapping_from_document`); errors are one-line :class:`MdfMappingError`."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise MdfMappingError(f"{path}: mapping file not found") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise MdfMappingError(f"{path}: cannot read mapping file ({err.__class__.__name__})") from None
+    try:
+        document = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise MdfMappingError(f"{path}: not valid YAML{where}") from None
+    return mapping_from_document(document if document is not None else {}, str(path))
+
+
+def build_mapping(mapping_file: str | Path | None = None, options: Sequence[str] = ()) -> dict[str, ChannelMap]:
+    """The mapping from a YAML file and ``--map`` options; an option overrides the file's entry for its signal."""
+    mapping = load_mapping_file(mapping_file) if mapping_file is not None else {}
+    for text in options:
+        entry = parse_map_option(text)
+        mapping[entry.signal] = entry
+    return mapping
+
+
+def _normalise_mapping(path: Path, mapping: Mapping[str, ChannelMap | str]) -> dict[str, ChannelMap]:
+    out: dict[str, ChannelMap] = {}
+    for signal, entry in mapping.items():
+        _check_signal(signal, f"{path}: mapping")
+        if isinstance(entry, str):
+            entry = ChannelMap(signal=signal, channel=entry)
+        elif entry.signal != signal:
+            raise MdfMappingError(f"{path}: mapping entry for '{signal}' is for signal '{entry.signal}'")
+        out[signal] = entry
+    missing = [s for s in SIGNAL_COLUMNS if s not in out]
+    if missing:
+        raise MdfMappingError(f"{path}: the mapping gives no channel for required signal '{missing[0]}' (unmapped: "
+                              f"{', '.join(missing)}; give it in the mapping YAML or as --map {missing[0]}=CHANNEL)")
+    return {s: out[s] for s in SIGNAL_COLUMNS}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# reading and resampling
+
+
+def _import_asammdf() -> Any:
+    try:
+        import asammdf
+    except ImportError:
+        raise MdfUnavailableError("reading MDF logs needs asammdf, which is not installed "
+                                  "(pip install 'hybridcert[mdf]' or pip install asammdf)") from None
+    return asammdf
+
+
+@contextlib.contextmanager
+def _quiet_asammdf() -> Iterator[None]:
+    """Keep asammdf's log records and warnings off stderr (errors are ours, one line)."""
+    logger = logging.getLogger("asammdf")
+    disabled = logger.disabled
+    logger.disabled = True
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        logger.disabled = disabled
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return text[0] if text else err.__class__.__name__
+
+
+def _open_mdf(path: Path) -> Any:
+    asammdf = _import_asammdf()
+    if not path.exists():
+        raise MdfFileError(f"{path}: log file not found")
+    if path.is_dir():
+        raise MdfFileError(f"{path}: is a folder, not a log file")
+    try:
+        with path.open("rb") as handle:
+            magic = handle.read(8)
+    except OSError as err:
+        raise MdfFileError(f"{path}: cannot read log file ({err.strerror or err.__class__.__name__})") from None
+    if not magic.startswith(b"MDF"):
+        raise MdfFileError(f"{path}: not an ASAM MDF file (it does not start with 'MDF')")
+    try:
+        with _quiet_asammdf():
+            return asammdf.MDF(str(path))
+    except Exception as err:  # asammdf raises a variety of exceptions on corrupt files
+        raise MdfFileError(f"{path}: not a readable ASAM MDF file ({_first_line(err)})") from None
+
+
+def _unknown_channel(path: Path, entry: ChannelMap, names: list[str]) -> MdfChannelError:
+    lowered = {n.lower(): n for n in names}
+    close = [lowered[entry.channel.lower()]] if entry.channel.lower() in lowered else []
+    close += [n for n in difflib.get_close_matches(entry.channel, names, n=_CLOSE_NAMES, cutoff=0.5) if n not in close]
+    if close:
+        hint = f"close names: {', '.join(close)}"
+    else:
+        hint = f"the file has {len(names)} channels: " + ", ".join(names[:_NAMES_SHOWN])
+        hint += ", ..." if len(names) > _NAMES_SHOWN else ""
+    return MdfChannelError(f"{path}: channel '{entry.channel}' (for {entry.signal}) not found; {hint}")
+
+
+def _read_channel(mdf: Any, path: Path, entry: ChannelMap) -> tuple[np.ndarray, np.ndarray, str]:
+    """Finite samples of a channel (times, physical values) and its unit."""
+    names = [n for n in mdf.channels_db if n]
+    if entry.channel not in mdf.channels_db:
+        raise _unknown_channel(path, entry, names)
+    try:
+        with _quiet_asammdf():
+            signal = mdf.get(entry.channel)
+    except Exception as err:
+        raise MdfChannelError(f"{path}: channel '{entry.channel}' (for {entry.signal}) cannot be read "
+                              f"({_first_line(err)})") from None
+    samples = np.asarray(signal.samples)
+    if samples.ndim != 1 or not (np.issubdtype(samples.dtype, np.number) or samples.dtype == np.bool_):
+        raise MdfChannelError(f"{path}: channel '{entry.channel}' (for {entry.signal}) is not a numeric scalar "
+                              f"channel (dtype {samples.dtype}, shape {samples.shape})")
+    t = np.asarray(signal.timestamps, dtype=np.float64)
+    x = samples.astype(np.float64)
+    keep = np.isfinite(x) & np.isfinite(t)
+    t, x = t[keep], x[keep]
+    if t.size < 2:
+        raise MdfChannelError(f"{path}: channel '{entry.channel}' (for {entry.signal}) has {t.size} finite "
+                              f"sample(s); at least 2 are needed")
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        k = int(bad[0]) + 1
+        raise MdfChannelError(f"{path}: channel '{entry.channel}' (for {entry.signal}): time does not increase at "
+                              f"sample {k + 1} ({float(t[k])!r} s after {float(t[k - 1])!r} s)")
+    unit = str(getattr(signal, "unit", "") or "")
+    return t, x, unit
+
+
+def _grid(k0: int, k1: int, sample_time_s: float) -> np.ndarray:
+    """:math:`t_k = k T_s` for ``k0 <= k <= k1``: as ``k / rate`` when the rate :math:`1/T_s` is a whole number of
+    Hz (so that ``t_k`` is the double nearest the decimal time, as a logger or CSV writes it), else ``k * T_s``."""
+    k = np.arange(k0, k1 + 1, dtype=np.float64)
+    rate_hz = round(1.0 / sample_time_s)
+    if rate_hz > 0 and abs(rate_hz * sample_time_s - 1.0) <= 1e-12:
+        return k / float(rate_hz)
+    return k * sample_time_s
+
+
+def _resample(t: np.ndarray, x: np.ndarray, grid: np.ndarray, method: str) -> np.ndarray:
+    if method == "linear":
+        return np.interp(grid, t, x)
+    index = np.searchsorted(t, grid, side="right") - 1
+    return x[np.clip(index, 0, t.size - 1)]
+
+
+def read_mdf_log(path: str | Path, mapping: Mapping[str, ChannelMap | str], sample_time_s: float, *,
+                 method: Literal["linear", "zoh"] = "linear", start_s: float | None = None,
+                 end_s: float | None = None, gap_steps: float = DEFAULT_GAP_STEPS) -> MdfMeasurementLog:
+    """Read an MDF4 file and resample the mapped channels onto the observer's grid.
+
+    Parameters
+    ----------
+    path
+        The MDF file.
+    mapping
+        Per observer signal (all of :data:`observer.logs.SIGNAL_COLUMNS`) a :class:`ChannelMap` or a plain channel
+        name (scale 1, offset 0).
+    sample_time_s
+        The gain file's sample time :math:`T_s`: the output grid is :math:`t_k = k T_s`.
+    method
+        ``"linear"`` (interpolation between the neighbouring native samples) or ``"zoh"`` (the last native sample at
+        or before :math:`t_k`; exact for a channel that is piecewise constant between its samples).
+    start_s, end_s
+        Narrow the output to this window (inside the channels' overlap).
+    gap_steps
+        A native step longer than ``gap_steps`` times the channel's median step is a gap; grid points strictly
+        inside it are missing (NaN) and counted in the report (default :data:`DEFAULT_GAP_STEPS`).
+
+    Returns
+    -------
+    MdfMeasurementLog
+        The columns of :data:`observer.logs.LOG_COLUMNS` on the grid (SI units, missing samples NaN), and the
+        :class:`ResampleReport`.
+
+    Raises
+    ------
+    MdfError
+        One line: asammdf missing (:class:`MdfUnavailableError`); file missing or not MDF (:class:`MdfFileError`);
+        unknown channel, with close names (:class:`MdfChannelError`); mapping for an unknown signal or none for a
+        required one (:class:`MdfMappingError`); no grid point in all channels' time ranges
+        (:class:`MdfTimeRangeError`).
+
+    Notes
+    -----
+    The grid (:func:`_grid`) runs from the first multiple of :math:`T_s` at or after the latest channel start to
+    the last multiple at or before the earliest channel end (boundaries within :data:`GRID_SNAP_RTOL` of a multiple
+    count as on it).
+    With scale 1 and offset 0 the values are the channel's own (no arithmetic); a channel sampled exactly on the
+    grid is reproduced bit for bit by either method.
+    """
+    path = Path(path)
+    if method not in RESAMPLE_METHODS:
+        raise ValueError(f"method must be one of {', '.join(RESAMPLE_METHODS)} (got {method!r})")
+    if not (math.isfinite(sample_time_s) and sample_time_s > 0):
+        raise ValueError(f"sample_time_s must be a finite number > 0 (got {sample_time_s})")
+    if not (math.isfinite(gap_steps) and gap_steps >= 1):
+        raise ValueError(f"gap_steps must be a finite number >= 1 (got {gap_steps})")
+    entries = _normalise_mapping(path, mapping)
+    mdf = _open_mdf(path)
+    try:
+        channels = {s: _read_channel(mdf, path, e) for s, e in entries.items()}
+    finally:
+        with contextlib.suppress(Exception), _quiet_asammdf():
+            mdf.close()
+
+    t_lo = max(float(t[0]) for t, _, _ in channels.values())
+    t_hi = min(float(t[-1]) for t, _, _ in channels.values())
+    window = ""
+    if start_s is not None:
+        t_lo, window = max(t_lo, float(start_s)), f" and start_s {start_s:g} s"
+    if end_s is not None:
+        t_hi, window = min(t_hi, float(end_s)), window + f" and end_s {end_s:g} s"
+    ts = float(sample_time_s)
+    k0 = math.ceil(t_lo / ts - GRID_SNAP_RTOL)
+    k1 = math.floor(t_hi / ts + GRID_SNAP_RTOL)
+    if k1 < k0:
+        ranges = ", ".join(f"{entries[s].channel} {float(t[0]):.6g} to {float(t[-1]):.6g} s"
+                           for s, (t, _, _) in channels.items())
+        raise MdfTimeRangeError(f"{path}: the mapped channels' time ranges{window} have no common grid point "
+                                f"({ranges})")
+    grid = _grid(k0, k1, ts)
+
+    columns: dict[str, np.ndarray] = {"t_s": grid}
+    reports: list[ChannelReport] = []
+    for signal, (t, x, unit) in channels.items():
+        entry = entries[signal]
+        steps = np.diff(t)
+        native_step = float(np.median(steps))
+        values = _resample(t, x, grid, method)
+        if entry.scale != 1.0 or entry.offset != 0.0:
+            values = entry.scale * values + entry.offset
+        gaps = np.flatnonzero(steps > gap_steps * native_step)
+        missing = np.zeros(grid.size, dtype=bool)
+        for i in gaps:  # grid points strictly inside (t[i], t[i + 1])
+            missing[np.searchsorted(grid, t[i], side="right"):np.searchsorted(grid, t[i + 1], side="left")] = True
+        values = np.where(missing, np.nan, values)
+        columns[signal] = np.ascontiguousarray(values, dtype=np.float64)
+        reports.append(ChannelReport(map=entry, unit=unit, n_native=int(t.size), native_step_s=native_step,
+                                     t_first_s=float(t[0]), t_last_s=float(t[-1]), n_gaps=int(gaps.size),
+                                     n_missing=int(np.count_nonzero(missing))))
+
+    n_missing_rows = int(np.count_nonzero(~np.all(np.isfinite(np.column_stack([columns[s] for s in SIGNAL_COLUMNS])),
+                                                  axis=1)))
+    deviation = float(np.max(np.abs(np.diff(grid) - ts)) / ts) if grid.size > 1 else 0.0
+    report = ResampleReport(path=path, method=method, sample_time_s=ts, gap_steps=float(gap_steps),
+                            t_start_s=float(grid[0]), t_end_s=float(grid[-1]), n_samples=int(grid.size),
+                            n_missing_rows=n_missing_rows, channels=tuple(reports))
+    ordered = {name: columns[name] for name in ("t_s", *SIGNAL_COLUMNS)}
+    return MdfMeasurementLog(path=path, columns=ordered, sample_time_s=ts, step_rtol=0.0,
+                             max_step_deviation=deviation, report=report)
+
+
+def is_mdf_path(path: str | Path) -> bool:
+    """Whether ``path``'s suffix is one of :data:`MDF_SUFFIXES` (case-insensitive)."""
+    return Path(path).suffix.lower() in MDF_SUFFIXES
