@@ -6,11 +6,16 @@ Per sample k, with the measurements ``y = [T_m, omega_m, omega_w]`` and the inpu
 1. every deviation generator i gives its residual ``delta_i = C_i z_i - y~`` and updates
    ``z_i+ = A_i z_i + B_i u + L_i (y~ - C_i z_i)`` — the discrete update the gain file certifies;
 2. the indicators ``Phi_i = ||delta_i|| <= sigma_i`` and the automaton decide the mode (DESIGN §4.2): from contact
-   to the traverse when the traverse's indicator holds and the contact's does not; from the traverse to contact
-   when the integrated backlash position reaches a flank, or when the contact's indicator holds and the
-   traverse's does not (the side is the flank theta_b^ is nearer to). Only the edges q1 <-> q2 <-> q3 exist;
+   to the traverse when the guard "T_hs would change sign" holds (a filtered T_hs^ past a noise-following margin,
+   or the integrated relative speed showing the lash opening, :meth:`HybridStateObserver._guard`), or when the
+   traverse's indicator holds and the contact's does not; from the traverse to contact when the integrated
+   backlash position reaches a flank, or when the contact's indicator holds and the traverse's does not (the side
+   is the flank theta_b^ is nearer to). Only the edges q1 <-> q2 <-> q3 exist. The indicators use the gain file's
+   certified sigma unchanged;
 3. the continuous-state observer updates with the gain of the identified mode; entering the traverse resets
-   T_hs^ := 0 and starts theta_b^ at the flank it left, then integrates ``omega_m^ / i - omega_w^``.
+   T_hs^ := 0 and starts theta_b^ at the flank it left, moved by the relative speed integrated since the filtered
+   T_hs^ crossed zero (back-dated, so that a late confirmation does not delay theta_b^), then integrates
+   ``omega_m^ / i - omega_w^``.
 """
 
 from __future__ import annotations
@@ -23,21 +28,57 @@ import numpy as np
 from observer.gains import MODE_LABELS, SIDE, ObserverGains
 
 CONTACT, TRAVERSE = "contact", "traverse"
+_INV_SQRT6 = 1.0 / math.sqrt(6.0)
+_SQRT_HALF_PI = math.sqrt(math.pi / 2.0)
 
 
 @dataclass(frozen=True)
 class ObserverOptions:
     """Runtime settings (recorded with results).
 
+    None of these changes the certified quantities: the generators, their sigma (the Prop. 1 residual check) and
+    the estimator gains are the gain file's. They set how the automaton's guard "T_hs would change sign" is read
+    from a noisy T_hs^ (DESIGN §4.6: leaving contact is continuous, so the residuals rarely decide it).
+
     confirm_samples
         A mode change needs its condition on this many consecutive samples (chattering suppression).
     guard_margin_N_m
-        Leaving contact: the estimated half-shaft torque must cross zero against the flank by this much (the
-        guard "T_hs would change sign" of the automaton, with a margin above the estimate's noise).
+        Leaving contact: the most the filtered T_hs^ must cross zero against the flank by (the cap of the
+        noise-following margin below). 5 N m: above the raw T_hs^ noise (3.7-3.8 N m rms with the default
+        sensors), so a transient never needs more than the former fixed margin.
+    guard_filter_samples
+        N, the length of the moving mean of T_hs^ the guard reads (restarted at every contact stay, so the
+        guard is closed for the first N samples of a stay). 10 samples:
+        with the default sensors it cuts the T_hs^ noise from about 3.8 to 1.2 N m rms for a lag of 4.5 ms; 6
+        was faster on fast tip-outs (4-7 ms) but declared a slow sine crossing 23 ms early, 20 was slower (16 ms).
+    guard_min_margin_N_m
+        The least margin, when no noise is measured (simulation without noise). 0.2 N m.
+    guard_noise_factor
+        The margin is this many standard deviations of the filtered T_hs^, estimated on line from its second
+        difference over three adjacent windows (blind to torque ramps). 3.0.
+    guard_noise_time_constant_samples
+        Time constant of that noise estimate. 200 samples (0.2 s at 1 ms).
+    guard_theta_margin_rad
+        Second reading of the same guard: once the filtered T_hs^ is past zero, the relative speed
+        ``omega_m^ / i - omega_w^`` integrated since then (the backlash position moved away from the flank, the
+        twist being about zero) exceeding this means the lash has opened. 0.5 mrad (2.5 % of the default half
+        gap; in contact near zero torque the integral wanders within about 0.4 mrad with the default sensor
+        noise): it decides slow crossings, where T_hs^ in the gap stays within the torque margin, and rebounds
+        off a flank; 0 turns it off.
+    retro_date_theta_b
+        Entering the traverse, start theta_b^ at the flank moved by that integral (back-dated by the filter's lag
+        of N/2 samples), not at the flank itself, so theta_b^ reaches the other flank on time even when the
+        traverse was confirmed late.
     """
 
     confirm_samples: int = 2
     guard_margin_N_m: float = 5.0
+    guard_filter_samples: int = 10
+    guard_min_margin_N_m: float = 0.2
+    guard_noise_factor: float = 3.0
+    guard_noise_time_constant_samples: float = 200.0
+    retro_date_theta_b: bool = True
+    guard_theta_margin_rad: float = 0.5e-3
 
 
 @dataclass(frozen=True)
@@ -89,6 +130,15 @@ class HybridStateObserver:
         self._Ts = gains.sample_time_s
         self._sx1_over_i = float(self._Sx[1]) / gains.gear_ratio
         self._sx2 = float(self._Sx[2])
+        self._gN = max(1, int(self.options.guard_filter_samples))
+        self._glag_n = self._gN // 2
+        self._gvar_a = 1.0 / max(1.0, float(self.options.guard_noise_time_constant_samples))
+        self._gfactor = float(self.options.guard_noise_factor) * _SQRT_HALF_PI
+        self._gmin = float(self.options.guard_min_margin_N_m)
+        self._gmax = max(self._gmin, float(self.options.guard_margin_N_m))
+        self._gtheta = float(self.options.guard_theta_margin_rad)
+        self._gconst = (self._gN, self._glag_n, self._i_hs, self._S_hs, self._sx1_over_i * self._Ts,
+                        self._sx2 * self._Ts, self._gmin, self._gmax, self._gfactor, self._gtheta, self._gvar_a)
         self.reset()
 
     # ------------------------------------------------------------------------------------------------ state
@@ -102,6 +152,8 @@ class HybridStateObserver:
         self._pending: str | None = None
         self._pending_count = 0
         self._started = False
+        self._gabs = 0.0
+        self._guard_reset()
         if y is not None:
             self._start(np.asarray(y, dtype=float), mode)
 
@@ -170,8 +222,9 @@ class HybridStateObserver:
         """The automaton: residual indicators, the integrated backlash position, and the sign of T_hs^.
 
         Contact is left continuously at T_hs = 0, so the contact generator's residual hardly rises in the gap
-        (DESIGN §4.6); the guard of the automaton, T_hs^ crossing zero against the flank, detects it instead.
-        Entering contact is an impact: the traverse generator's residual jumps above its sigma at once.
+        (DESIGN §4.6); the guard of the automaton, T_hs^ crossing zero against the flank (:meth:`_guard`),
+        detects it instead. Entering contact is decided by theta_b^ reaching a flank, or by an impact that lifts
+        the traverse generator's residual above its sigma.
         """
         phi_c = r_c <= self._sigma[CONTACT]
         phi_t = r_t <= self._sigma[TRAVERSE]
@@ -185,8 +238,7 @@ class HybridStateObserver:
             elif phi_c and not phi_t:
                 target = "positive_contact" if self.theta_b >= 0 else "negative_contact"
         else:
-            T_hs = float(self._ve[self._i_hs]) * self._S_hs
-            if SIDE[self.mode] * T_hs < -self.options.guard_margin_N_m or (phi_t and not phi_c):
+            if self._guard(SIDE[self.mode]) or (phi_t and not phi_c):
                 target = "traverse"
         if target is None:
             self._pending, self._pending_count = None, 0
@@ -200,12 +252,84 @@ class HybridStateObserver:
         if self._pending_count >= self.options.confirm_samples:
             self._switch(target)
 
+    def _guard(self, side: int) -> bool:
+        """The guard "T_hs would change sign" on a filtered torque, with a margin that follows its noise.
+
+        ``T_f`` is the mean of T_hs^ over the last ``N = guard_filter_samples`` samples of this contact stay. Its
+        noise is estimated from the second difference of ``T_f`` over three adjacent windows,
+        ``(T_f[k] - 2 T_f[k-N] + T_f[k-2N]) / sqrt(6)`` (blind to a linear trend such as a torque ramp), by an
+        exponentially weighted mean of its magnitude, each sample clipped at three times the current estimate
+        (plus the minimum margin) so that one transient does not inflate it. The margin is ``guard_noise_factor``
+        times that standard deviation, at least ``guard_min_margin_N_m`` and at most ``guard_margin_N_m``.
+        Meanwhile the relative speed ``omega_m^ / i - omega_w^`` is integrated from the last sample at which
+        ``T_f`` had the flank's sign (back-dated by the filter's lag of N/2 samples): the backlash position the
+        traverse starts from when it is confirmed (:meth:`_switch`); once ``T_f`` is past zero, that integral
+        moving more than ``guard_theta_margin_rad`` away from the flank also satisfies the guard.
+        """
+        N, lag_n, i_hs, S_hs, a1, a2, gmin, gmax, gfactor, gtheta, gvar_a = self._gconst
+        item = self._ve.item
+        T = item(i_hs) * S_hs
+        rate_dt = item(1) * a1 - item(2) * a2
+        buf, rbuf = self._gbuf, self._grate
+        i = self._gidx
+        self._gsum += T - buf[i]
+        buf[i] = T
+        # running sum of the last N//2 rates (the filter's lag), for back-dating the integration
+        j = i - lag_n
+        self._glag += rate_dt - rbuf[j if j >= 0 else j + N]
+        rbuf[i] = rate_dt
+        self._gidx = i + 1 if i + 1 < N else 0
+        count = self._gcount = self._gcount + 1
+        if count < N:
+            self._theta_acc = 0.0
+            return False
+        T_f = self._gsum / N
+        fb = self._gfbuf
+        j = self._gfidx
+        if count >= 3 * N:
+            n3 = 2 * N + 1
+            a, b = j - N, j - 2 * N
+            d2 = T_f - 2.0 * fb[a if a >= 0 else a + n3] + fb[b if b >= 0 else b + n3]
+            d2 = (d2 if d2 >= 0.0 else -d2) * _INV_SQRT6
+            gabs = self._gabs
+            cap = 3.0 * gabs + gmin
+            self._gabs = gabs + gvar_a * ((d2 if d2 < cap else cap) - gabs)
+        fb[j] = T_f
+        self._gfidx = j + 1 if j < 2 * N else 0
+        margin = gfactor * self._gabs
+        margin = gmax if margin > gmax else gmin if margin < gmin else margin
+        sT = T_f if side > 0 else -T_f
+        if sT >= 0.0:
+            self._theta_acc = self._glag
+            return False
+        acc = self._theta_acc = self._theta_acc + rate_dt
+        if sT < -margin:
+            return True
+        return gtheta > 0.0 and (acc if side > 0 else -acc) < -gtheta
+
+    def _guard_reset(self) -> None:
+        """Restart the guard's filter at the start of a contact stay (the noise estimate is kept)."""
+        N = self._gN
+        self._gbuf = [0.0] * N
+        self._grate = [0.0] * N
+        self._gfbuf = [0.0] * (2 * N + 1)
+        self._gfidx = 0
+        self._gidx = 0
+        self._gsum = 0.0
+        self._glag = 0.0
+        self._gcount = 0
+        self._theta_acc = 0.0
+
     def _switch(self, target: str) -> None:
         if target == "traverse":
-            self.theta_b = SIDE[self.mode] * self._alpha
+            side = SIDE[self.mode]
+            theta = side * self._alpha + (self._theta_acc if self.options.retro_date_theta_b else 0.0)
+            alpha = self._alpha
+            self.theta_b = -alpha if theta < -alpha else alpha if theta > alpha else theta
             self._ve[self._i_hs] = 0.0  # reset map: no torque in the gap
         else:
             self.theta_b = SIDE[target] * self._alpha
+            self._guard_reset()
         self.mode = target
         self._pending, self._pending_count = None, 0
 

@@ -14,7 +14,7 @@ from models.scenarios import get_scenario
 from models.sensors import measure, sample_indices
 from models.simulate import simulate
 from observer.gains import gains_from_document
-from observer.runtime import HybridStateObserver
+from observer.runtime import HybridStateObserver, ObserverOptions
 from synthesis.gainfile import synthesize
 from synthesis.spec import load_spec
 from tests.conftest import cached_plant
@@ -26,11 +26,36 @@ def _gains():
 
 
 @functools.cache
+def _simulated(scenario: str):
+    return simulate(cached_plant("default"), get_scenario(scenario))
+
+
+@functools.cache
+def _observed(scenario: str, noise: bool, seed: int = 1, options: ObserverOptions | None = None):
+    r = _simulated(scenario)
+    m = measure(r, load_params().sensors, seed=seed, noise=noise)
+    return r, m, HybridStateObserver(_gains(), options).run(m.columns)
+
+
 def _tip_out_run(noise: bool):
-    p = load_params()
-    r = simulate(cached_plant("default"), get_scenario("tip-out"))
-    m = measure(r, p.sensors, seed=1, noise=noise)
-    return r, m, HybridStateObserver(_gains()).run(m.columns)
+    return _observed("tip-out", noise)
+
+
+def _identification(r, m, out):
+    """Estimated mode sequence, and estimated minus true switch times (s) when the sequences agree."""
+    mode = out["mode_hat"]
+    changes = [k for k in range(1, mode.size) if mode[k] != mode[k - 1]]
+    sequence = [str(mode[0])] + [str(mode[k]) for k in changes]
+    true_times = [s.time_s for s in r.switches]
+    if len(changes) != len(true_times):
+        return sequence, None
+    return sequence, np.array([m.t_s[k] for k in changes]) - np.array(true_times)
+
+
+def _theta_b_error_in_gap(r, m, out):
+    idx = sample_indices(r, load_params().sensors.sample_time_s)
+    gap = np.array([s == "traverse" for s in out["mode_hat"]])
+    return float(np.max(np.abs(out["theta_b_hat_rad"][gap] - r.state("theta_b")[idx][gap])))
 
 
 def test_runtime_imports_neither_casadi_nor_cvxpy():
@@ -61,7 +86,8 @@ def test_noise_free_tip_out_mode_sequence_and_torque():
     assert changes == ["positive_contact", "traverse", "negative_contact"]
     true_times = [s.time_s for s in r.switches]
     est_times = [m.t_s[k] for k in range(1, mode.size) if mode[k] != mode[k - 1]]
-    assert all(0.0 <= e - t <= 0.025 for e, t in zip(est_times, true_times, strict=True))
+    # leaving contact: 7.5 ms (the filtered guard), entering: 1.7 ms (theta_b^ back-dated to the zero crossing)
+    assert_allclose(np.array(est_times) - np.array(true_times), [0.0075, 0.0017], atol=1.5e-3)
     idx = sample_indices(r, load_params().sensors.sample_time_s)
     T_true = r.signal("T_hs")[idx]
     peak = np.max(np.abs(T_true))
@@ -84,19 +110,21 @@ def test_missing_samples_are_held_and_flagged():
 
 
 def test_batch_run_equals_streaming_steps():
-    _, m, out = _tip_out_run(True)
-    obs = HybridStateObserver(_gains())
-    cols = m.columns
-    n = 3500  # through the tip-out's transitions
-    T_hs, modes = [], []
-    for k in range(n):
-        est = obs.step(cols["T_m_ref_N_m"][k], cols["T_m_N_m"][k], cols["omega_m_rad_s"][k],
-                       cols["omega_w_rad_s"][k], cols["p_FW_Pa"][k])
-        T_hs.append(est.T_hs_N_m)
-        modes.append(est.mode)
-    assert modes == list(out["mode_hat"][:n])
-    # the batch runs the generator bank as one recursion: equal to rounding, not bit for bit
-    assert_allclose(T_hs, out["T_hs_hat_N_m"][:n], rtol=1e-9, atol=1e-9)
+    for scenario, noise, n in (("tip-out", True, 3500), ("sine", True, 4400), ("sine", False, 4400)):
+        _, m, out = _observed(scenario, noise)
+        obs = HybridStateObserver(_gains())
+        cols = m.columns
+        T_hs, theta_b, modes = [], [], []
+        for k in range(n):  # through the transitions
+            est = obs.step(cols["T_m_ref_N_m"][k], cols["T_m_N_m"][k], cols["omega_m_rad_s"][k],
+                           cols["omega_w_rad_s"][k], cols["p_FW_Pa"][k])
+            T_hs.append(est.T_hs_N_m)
+            theta_b.append(est.theta_b_rad)
+            modes.append(est.mode)
+        assert modes == list(out["mode_hat"][:n])
+        # the batch runs the generator bank as one recursion: equal to rounding, not bit for bit
+        assert_allclose(T_hs, out["T_hs_hat_N_m"][:n], rtol=1e-9, atol=1e-9)
+        assert_allclose(theta_b, out["theta_b_hat_rad"][:n], rtol=1e-9, atol=1e-12)
 
 
 def test_hold_last_valid_forward_fills_each_column():
@@ -104,3 +132,60 @@ def test_hold_last_valid_forward_fills_each_column():
 
     data = np.array([[np.nan, 1.0], [2.0, np.nan], [np.nan, np.nan], [4.0, 5.0]])
     assert_allclose(hold_last_valid(data), [[0.0, 1.0], [2.0, 1.0], [2.0, 1.0], [4.0, 5.0]], rtol=0, atol=0)
+
+
+TIP_OUT, SINE = ["positive_contact", "traverse", "negative_contact"], [
+    "positive_contact", "traverse", "negative_contact", "traverse", "negative_contact"]
+
+
+def test_noise_free_sine_finds_the_rebound_and_the_second_traverse():
+    """The slow zero crossing of Fig. 6: the 48 ms negative contact and the second traverse are identified."""
+    r, m, out = _observed("sine", False)
+    sequence, delays = _identification(r, m, out)
+    assert sequence == SINE
+    # leaving contact 24 ms after the true switch (T_hs^ drifts slowly in the gap), then within 8 ms
+    assert_allclose(delays, [0.0243, 0.0, 0.0077, 0.0], atol=1.5e-3)
+    assert _theta_b_error_in_gap(r, m, out) < 0.5e-3  # 0.29 mrad
+
+
+def test_noisy_sine_and_tip_out_sequences_and_delays():
+    """With sensor noise (seeds 0-4) every mode sequence is right; entering contact within 10 ms."""
+    for seed in range(5):
+        r, m, out = _observed("tip-out", True, seed)
+        sequence, delays = _identification(r, m, out)
+        assert sequence == TIP_OUT, seed
+        assert np.all((delays >= 0.0) & (delays <= 0.010)), (seed, delays)  # measured 0.7-8.5 ms
+        assert _theta_b_error_in_gap(r, m, out) < 3.0e-3  # measured 0.9-2.7 mrad
+        r, m, out = _observed("sine", True, seed)
+        sequence, delays = _identification(r, m, out)
+        assert sequence == SINE, seed
+        assert -0.003 <= delays[0] <= 0.055, (seed, delays)  # the slow crossing: measured -1.7 .. 50.3 ms
+        assert np.all(np.abs(delays[1:]) <= 0.010), (seed, delays)  # measured -8 .. 9.7 ms
+
+
+def test_without_the_position_guard_and_back_dating_the_noisy_sine_loses_the_rebound():
+    """The two additions are what decides the slow crossing: the torque guard alone misses the rebound."""
+    options = ObserverOptions(retro_date_theta_b=False, guard_theta_margin_rad=0.0)
+    r, m, out = _observed("sine", True, 0, options)
+    sequence, _ = _identification(r, m, out)
+    assert sequence == TIP_OUT
+    r, m, out = _observed("tip-out", True, 0, options)
+    sequence, delays = _identification(r, m, out)
+    assert sequence == TIP_OUT
+    assert delays[0] > 0.015  # 22.5 ms with the torque guard alone (6.5 ms with both)
+    assert _theta_b_error_in_gap(r, m, out) > 5e-3  # 8.9 mrad: theta_b^ starts at the flank, late
+
+
+def test_guard_margin_follows_the_measured_noise():
+    """Noise-free the margin is the minimum; with noise it settles near 3 sigma of the filtered T_hs^."""
+    p = load_params()
+    r = _simulated("tip-out")
+    for noise, lo, hi in ((False, 0.2, 0.2 + 1e-9), (True, 2.5, 5.0)):
+        m = measure(r, p.sensors, seed=1, noise=noise)
+        obs = HybridStateObserver(_gains())
+        cols = m.columns
+        for k in range(2500):  # in positive contact, before the tip-out
+            obs.step(cols["T_m_ref_N_m"][k], cols["T_m_N_m"][k], cols["omega_m_rad_s"][k],
+                     cols["omega_w_rad_s"][k], cols["p_FW_Pa"][k])
+        margin = min(obs._gmax, max(obs._gmin, obs._gfactor * obs._gabs))
+        assert lo <= margin <= hi, (noise, margin)
