@@ -41,7 +41,7 @@ import numpy as np
 from certificates import metrics as mx
 from models.automaton import Mode
 from models.errors import HybridcertInputError
-from observer.gains import MODE_LABELS, ObserverConfigError, ObserverGains, gains_from_document
+from observer.gains import MODE_LABELS, ObserverGains, gains_from_document
 
 if TYPE_CHECKING:
     from models.parameters import PowertrainParams
@@ -448,7 +448,6 @@ def compare(doc: dict[str, Any], params: PowertrainParams, scenario: Scenario, *
             options: KalmanOptions | None = None, startup_s: float = 0.5, settle_s: float = 0.015,
             plant: Plant | None = None) -> Comparison:
     """Simulate ``scenario``, measure it, run the LMI observer and the three baselines, and measure each."""
-    from certificates.gain_io import GainFileError
     from models.plant import build_plant
     from models.sensors import measure, sample_indices
     from models.simulate import simulate
@@ -456,14 +455,10 @@ def compare(doc: dict[str, Any], params: PowertrainParams, scenario: Scenario, *
     options = options or KalmanOptions()
     if seed < 0:
         raise HybridcertInputError(f"seed must be a non-negative integer (got {seed})")
-    try:
-        gains = gains_from_document(doc)
-    except ObserverConfigError as err:
-        raise GainFileError(str(err)) from None
+    from certificates.verify import observer_gains_for
+
+    observer_gains_for(doc, params)  # the gain file must run on this plant's sensor sample time
     Ts = params.sensors.sample_time_s
-    if abs(gains.sample_time_s - Ts) > 1e-12 * Ts:
-        raise HybridcertInputError(f"gain file sample time {gains.sample_time_s:g} s differs from the sensor sample "
-                                   f"time {Ts:g} s of the plant parameters")
     result = simulate(plant or build_plant(params), scenario)
     cols = measure(result, params.sensors, seed=seed, noise=noise).columns
     rows_idx = sample_indices(result, Ts)

@@ -916,6 +916,19 @@ def evaluate(doc: dict[str, Any], gains: ObserverGains, run: SampledRun,
     return tuple(verdicts), tuple(skipped), tuple(transitions), metrics, dict(ev.recursion_diff)
 
 
+def observer_gains_for(gain_doc: dict[str, Any], params: PowertrainParams) -> ObserverGains:
+    """The runtime configuration of a gain file, checked against the sensors' sample time of ``params``."""
+    try:
+        gains = gains_from_document(gain_doc)
+    except ObserverConfigError as err:
+        raise GainFileError(str(err)) from None
+    Ts = params.sensors.sample_time_s
+    if abs(gains.sample_time_s - Ts) > 1e-12 * Ts:
+        raise HybridcertInputError(f"gain file sample time {gains.sample_time_s:g} s differs from the sensor sample "
+                                   f"time {Ts:g} s of the plant parameters")
+    return gains
+
+
 def verify(gain_doc: dict[str, Any], params: PowertrainParams, scenario: Scenario, *, noise: bool, seed: int,
            settle_s: float = 0.015, options: VerifyOptions | None = None,
            plant: Plant | None = None) -> VerificationResult:
@@ -959,14 +972,7 @@ def verify(gain_doc: dict[str, Any], params: PowertrainParams, scenario: Scenari
     options = replace(options or VerifyOptions(), settle_s=settle_s)
     if seed < 0:
         raise HybridcertInputError(f"seed must be a non-negative integer (got {seed})")
-    try:
-        gains = gains_from_document(gain_doc)
-    except ObserverConfigError as err:
-        raise GainFileError(str(err)) from None
-    Ts = params.sensors.sample_time_s
-    if abs(gains.sample_time_s - Ts) > 1e-12 * Ts:
-        raise HybridcertInputError(f"gain file sample time {gains.sample_time_s:g} s differs from the sensor sample "
-                                   f"time {Ts:g} s of the plant parameters")
+    gains = observer_gains_for(gain_doc, params)
     plant = plant or build_plant(params)
     result = simulate(plant, scenario)
     measurements = measure(result, params.sensors, seed=seed, noise=noise)
