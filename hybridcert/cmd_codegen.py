@@ -1,0 +1,42 @@
+"""``hybridcert codegen``: the observer's step as C99 source from a gain file (registers itself on the app).
+
+Writes ``hybridcert_observer.h`` and ``hybridcert_observer.c`` (:mod:`observer.codegen`): a state struct, the
+measurements and the estimate, no dynamic memory, constants as ``static const``. Needs only the gain file and numpy.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from hybridcert.cli import EXIT_BAD_INPUT, _choice, _fail, _user_errors, app, staged_outputs
+from models.errors import HybridcertInputError
+from observer.codegen import REAL_TYPES, generate
+from observer.gains import ObserverConfigError, load_observer_gains
+
+
+@app.command()
+def codegen(
+    gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
+    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Folder for the generated .h and .c.")],
+    real: Annotated[
+        str, typer.Option("--real", metavar="float|double", help="The C real type of the generated step.")
+    ] = "double",
+) -> None:
+    """Generate the observer's step in C99 (hybridcert_observer.h/.c) from a gain file."""
+    with _user_errors():
+        try:
+            real_type = _choice(real, REAL_TYPES, "--real")
+            if out.exists() and not out.is_dir():
+                raise HybridcertInputError(f"{out}: --out must be a folder")
+            files = generate(load_observer_gains(gain_file), real=real_type)
+            with staged_outputs(out) as stage:
+                for name, text in files.items():
+                    stage(name).write_text(text, encoding="utf-8")
+        except (ObserverConfigError, ValueError) as err:
+            raise _fail(str(err), EXIT_BAD_INPUT) from None
+    for name in files:
+        typer.echo(f"wrote {out / name}")
+    typer.echo(f"compile: gcc -std=c99 -O2 -c {out / 'hybridcert_observer.c'} (link with -lm)")

@@ -1,0 +1,177 @@
+"""The generated C observer (``hybridcert codegen``) against the numpy observer's ``step``, sample by sample."""
+
+from __future__ import annotations
+
+import functools
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from hybridcert.cli import app
+from models.parameters import load_params
+from models.scenarios import get_scenario
+from models.sensors import measure
+from models.simulate import simulate
+from observer.codegen import HEADER_FILE, SOURCE_FILE, harness_source, write_c_observer
+from observer.gains import MODE_LABELS, load_observer_gains
+from observer.runtime import HybridStateObserver, ObserverOptions
+from synthesis.gainfile import synthesize, write_gain_file
+from synthesis.spec import load_spec
+from tests.conftest import cached_plant
+
+GCC = shutil.which("gcc")
+pytestmark = pytest.mark.skipif(GCC is None, reason="gcc is not installed")
+
+CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2"]
+COLUMNS = ("T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa")
+
+# float build, measured on tip-out, sine and tip-in-out with seeds 0-5 (18 logs): T_hs^ within 0.012 N m of the
+# numpy (double) observer where the modes agree, theta_b^ within 3.2e-6 rad; the mode sequence is the same, but in
+# one log (sine, seed 5) a float rounding moved one switch (into the traverse) by one sample, and theta_b^ over that
+# traverse then differs by one sample's integration (up to 1.8e-4 rad, 0.9 % of the half gap). Hence these tolerances:
+FLOAT_T_HS_ATOL_N_M = 0.05
+FLOAT_THETA_B_ATOL_RAD = 2e-5  # when every sample's mode agrees
+FLOAT_THETA_B_SHIFTED_ATOL_RAD = 5e-4  # when a switch moved by a sample
+FLOAT_SWITCH_SHIFT_SAMPLES = 1
+
+
+@functools.cache
+def _gain_file(tmp_root: str) -> Path:
+    path = Path(tmp_root) / "gains.yaml"
+    write_gain_file(path, synthesize(load_params(), load_spec()).document)
+    return path
+
+
+@functools.cache
+def _measured(scenario: str, seed: int = 3) -> np.ndarray:
+    r = simulate(cached_plant("default"), get_scenario(scenario))
+    m = measure(r, load_params().sensors, seed=seed, noise=True)
+    return np.column_stack([np.asarray(m.columns[c], dtype=float) for c in COLUMNS])
+
+
+def build(gain_file: Path, out_dir: Path, real: str, options: ObserverOptions | None = None) -> Path:
+    """Generate, compile with the harness, return the executable."""
+    write_c_observer(load_observer_gains(gain_file), out_dir, real=real, options=options)
+    (out_dir / "harness.c").write_text(harness_source(), encoding="utf-8")
+    exe = out_dir / "harness"
+    subprocess.run([GCC, *CFLAGS, "-o", str(exe), str(out_dir / SOURCE_FILE), str(out_dir / "harness.c"), "-lm"],
+                   check=True, capture_output=True, text=True, timeout=60)
+    return exe
+
+
+def run_c(exe: Path, data: np.ndarray, mode: int = -1) -> np.ndarray:
+    res = subprocess.run([str(exe), str(mode)], input=np.ascontiguousarray(data, dtype=np.float64).tobytes(),
+                         capture_output=True, check=True, timeout=60)
+    return np.frombuffer(res.stdout, dtype=np.float64).reshape(-1, 5)
+
+
+def run_numpy(gain_file: Path, data: np.ndarray, mode: str | None = None,
+              options: ObserverOptions | None = None) -> np.ndarray:
+    obs = HybridStateObserver(load_observer_gains(gain_file), options)
+    obs.reset(mode=mode)
+    out = np.empty((data.shape[0], 5))
+    for k, row in enumerate(data.tolist()):
+        e = obs.step(*row)
+        out[k] = (MODE_LABELS.index(e.mode), e.T_hs_N_m, e.theta_b_rad, e.residuals["contact"],
+                  e.residuals["traverse"])
+    return out
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    return tmp_path_factory.mktemp("codegen")
+
+
+@pytest.fixture(scope="module")
+def gain_file(workdir):
+    return _gain_file(str(workdir))
+
+
+@pytest.fixture(scope="module")
+def exe_double(gain_file, workdir):
+    return build(gain_file, workdir / "double", "double")
+
+
+@pytest.fixture(scope="module")
+def exe_float(gain_file, workdir):
+    return build(gain_file, workdir / "float", "float")
+
+
+def test_generated_files_are_static(gain_file, workdir):
+    out = workdir / "static"
+    write_c_observer(load_observer_gains(gain_file), out)
+    text = (out / SOURCE_FILE).read_text() + (out / HEADER_FILE).read_text()
+    assert "malloc" not in text
+    for line in text.splitlines():  # every file-scope object is a static const
+        if line.startswith("static ") and "(" not in line.split("=")[0]:
+            assert line.startswith("static const"), line
+
+
+@pytest.mark.parametrize("scenario", ["tip-out", "sine"])
+def test_double_build_matches_numpy_step(gain_file, exe_double, scenario):
+    data = _measured(scenario)
+    ref = run_numpy(gain_file, data)
+    got = run_c(exe_double, data)
+    assert got.shape == ref.shape
+    np.testing.assert_array_equal(got[:, 0], ref[:, 0])  # same mode at every sample
+    assert len(set(ref[:, 0].tolist())) >= 2  # the logs do switch
+    np.testing.assert_allclose(got[:, 1], ref[:, 1], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(got[:, 2], ref[:, 2], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(got[:, 3:], ref[:, 3:], rtol=1e-9, atol=1e-12)
+
+
+def test_double_build_with_an_initial_mode(gain_file, exe_double):
+    data = _measured("tip-out")[:1500]
+    ref = run_numpy(gain_file, data, mode="negative_contact")
+    got = run_c(exe_double, data, mode=0)
+    np.testing.assert_array_equal(got[:, 0], ref[:, 0])
+    np.testing.assert_allclose(got[:, 1:3], ref[:, 1:3], rtol=1e-9, atol=1e-9)
+
+
+def _switches(modes: np.ndarray) -> tuple[list[int], np.ndarray]:
+    k = np.flatnonzero(np.diff(modes) != 0) + 1
+    return [int(modes[0])] + [int(modes[j]) for j in k], k
+
+
+@pytest.mark.parametrize(("scenario", "seed"), [("tip-out", 3), ("sine", 3), ("sine", 5)])
+def test_float_build(gain_file, exe_float, scenario, seed):
+    """Float: the same mode sequence, every switch within one sample, T_hs^ and theta_b^ within the tolerances."""
+    data = _measured(scenario, seed)
+    ref = run_numpy(gain_file, data)
+    got = run_c(exe_float, data)
+    seq_ref, k_ref = _switches(ref[:, 0])
+    seq_got, k_got = _switches(got[:, 0])
+    assert seq_got == seq_ref
+    assert np.max(np.abs(k_got - k_ref)) <= FLOAT_SWITCH_SHIFT_SAMPLES
+    same = got[:, 0] == ref[:, 0]
+    assert np.count_nonzero(~same) <= FLOAT_SWITCH_SHIFT_SAMPLES * len(k_ref)
+    np.testing.assert_allclose(got[same, 1], ref[same, 1], rtol=0, atol=FLOAT_T_HS_ATOL_N_M)
+    atol = FLOAT_THETA_B_ATOL_RAD if same.all() else FLOAT_THETA_B_SHIFTED_ATOL_RAD
+    np.testing.assert_allclose(got[same, 2], ref[same, 2], rtol=0, atol=atol)
+
+
+def test_double_build_with_other_options(gain_file, workdir):
+    """The options are generated constants: non-default ones still reproduce step()."""
+    options = ObserverOptions(confirm_samples=3, guard_filter_samples=7, retro_date_theta_b=False,
+                              guard_theta_margin_rad=0.0, guard_noise_time_constant_samples=50.0)
+    exe = build(gain_file, workdir / "options", "double", options)
+    data = _measured("sine")
+    ref = run_numpy(gain_file, data, options=options)
+    got = run_c(exe, data)
+    np.testing.assert_array_equal(got[:, 0], ref[:, 0])
+    np.testing.assert_allclose(got[:, 1:3], ref[:, 1:3], rtol=1e-9, atol=1e-9)
+
+
+def test_codegen_command(gain_file, workdir):
+    out = workdir / "cli"
+    res = CliRunner().invoke(app, ["codegen", str(gain_file), "--out", str(out), "--real", "float"])
+    assert res.exit_code == 0, res.output
+    assert "typedef float hybridcert_real;" in (out / HEADER_FILE).read_text()
+    subprocess.run([GCC, *CFLAGS, "-c", "-o", str(out / "o.o"), str(out / SOURCE_FILE)], check=True, timeout=60)
+    bad = CliRunner().invoke(app, ["codegen", str(gain_file), "--out", str(workdir / "cli2"), "--real", "half"])
+    assert bad.exit_code != 0
+    assert not (workdir / "cli2").exists()
