@@ -22,14 +22,17 @@ test: $(STAMP)
 test-all: PYTEST_ARGS =
 test-all: test
 
-# The main job on the bundled EV powertrain: synthesize -> check -> verify (tip-out, sine) -> report.
+# The main job on the bundled EV powertrain: synthesize -> check -> verify (tip-out, sine) -> compare -> report.
 # A violated certificate makes `verify` exit 1; the demo goes on to the report, which shows it.
 demo: $(STAMP)
 	$(BIN)/hybridcert synthesize -o out/demo/gains.yaml
 	$(BIN)/hybridcert check out/demo/gains.yaml
 	-$(BIN)/hybridcert verify out/demo/gains.yaml --scenario tip-out --out out/demo/verify-tip-out
 	-$(BIN)/hybridcert verify out/demo/gains.yaml --scenario sine --out out/demo/verify-sine
-	$(BIN)/hybridcert report out/demo/gains.yaml --out out/demo/report.html
+	$(BIN)/hybridcert compare out/demo/gains.yaml --scenario tip-out --out out/demo/compare-tip-out
+	$(BIN)/hybridcert compare out/demo/gains.yaml --scenario sine --out out/demo/compare-sine
+	$(BIN)/hybridcert report out/demo/gains.yaml --compare out/demo/compare-tip-out --compare out/demo/compare-sine \
+		--out out/demo/report.html
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

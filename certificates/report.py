@@ -968,9 +968,43 @@ def _package_version() -> str:
         return "0+unknown"
 
 
+COMPARE_COLUMNS = (
+    ("estimator", "estimator"), ("identification_delay_worst_s", "worst delay"),
+    ("identification_delay_mean_s", "mean delay"), ("transitions_never_identified", "never identified"),
+    ("T_hs_max_error_percent_of_peak", "T_hs max error [% of peak]"), ("T_hs_rms_error_N_m", "T_hs rms [N m]"),
+    ("theta_b_max_error_rad", "theta_b max error [rad]"), ("mode_sequence_exact", "mode sequence exact"),
+    ("compute_us_per_sample", "compute [us/sample]"),
+)
+
+
+def load_compare_dir(folder: str | Path) -> dict[str, Any]:
+    """A folder written by ``hybridcert compare`` as a table for the report (its ``compare.json``)."""
+    folder = Path(folder)
+    data = _read_json(folder / "compare.json", "a compare folder")
+    where = str(folder / "compare.json")
+    rows = _require(data, where, "estimators", kind=list)
+    table = []
+    for row in rows:
+        cells = []
+        for key, _ in COMPARE_COLUMNS:
+            value = row.get(key) if isinstance(row, Mapping) else None
+            if key.endswith("_s") and isinstance(value, int | float):
+                cells.append(fmt_ms(value))
+            elif isinstance(value, bool):
+                cells.append("yes" if value else "no")
+            else:
+                cells.append(value if isinstance(value, str) else fmt_number(value))
+        table.append(cells)
+    noise = "noise seed " + str(data.get("seed")) if data.get("noise") else "no noise"
+    scenario = data.get("scenario")
+    name = scenario.get("name") if isinstance(scenario, Mapping) else scenario
+    return {"title": f"{name} ({noise})", "header": [h for _, h in COMPARE_COLUMNS], "rows": table,
+            "source": str(folder)}
+
+
 def build_report(doc: Mapping[str, Any], gain_file: str, scenarios: Sequence[ScenarioData],
                  checks: Sequence[CheckResult], monte_carlo: MonteCarloData | None = None,
-                 generated_utc: str | None = None) -> Report:
+                 generated_utc: str | None = None, comparisons: Sequence[dict[str, Any]] = ()) -> Report:
     """Render the HTML report and the Markdown summary.
 
     Parameters
@@ -1027,6 +1061,7 @@ def build_report(doc: Mapping[str, Any], gain_file: str, scenarios: Sequence[Sce
         "certificates": certs,
         "runs": runs,
         "monte_carlo": mc,
+        "comparisons": list(comparisons),
         "headlines": [r["headline"] for r in runs],
         "verdicts": VERDICTS, "HOLDS": HOLDS, "VIOLATED": VIOLATED, "ASSUMPTION_NOT_MET": ASSUMPTION_NOT_MET,
     }

@@ -93,6 +93,10 @@ def report_command(
         Path | None,
         typer.Option("--monte-carlo", metavar="DIR", help="A folder written by 'hybridcert verify --monte-carlo N'."),
     ] = None,
+    compare: Annotated[
+        list[Path] | None,
+        typer.Option("--compare", metavar="DIR", help="A folder written by 'hybridcert compare' (repeatable)."),
+    ] = None,
     scenario_names: Annotated[
         list[str] | None,
         typer.Option("--scenario", metavar="NAME",
@@ -147,13 +151,16 @@ def report_command(
             raise ReportInputError(f"{gain_file}: cannot re-check the certificates ({err.__class__.__name__}: "
                                    f"{err})") from None
         mc = load_monte_carlo_dir(monte_carlo) if monte_carlo is not None else None
+        from certificates.report import load_compare_dir
+
+        comparisons = [load_compare_dir(folder) for folder in (compare or [])]
         if verification:
             scenarios = [load_verification_dir(folder) for folder in verification]
         else:
             results = _run_scenarios(doc, gain_file, names or [], seed, nominal, duration_s)
             scenarios = [scenario_from_result(r) for r in results]
         try:
-            report = build_report(doc, str(gain_file), scenarios, checks, mc)
+            report = build_report(doc, str(gain_file), scenarios, checks, mc, comparisons=comparisons)
         except (KeyError, TypeError, AttributeError, IndexError, ValueError) as err:
             if isinstance(err, HybridcertInputError):
                 raise

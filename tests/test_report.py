@@ -251,3 +251,27 @@ def test_number_formats():
     assert rp.fmt_number(None) == "-" and rp.fmt_number(True) == "yes" and rp.fmt_number(3) == "3"
     assert rp.fmt_ms(0.0027368) == "2.74 ms" and rp.fmt_ms(1.8537) == "1.854 s" and rp.fmt_ms(None) == "never"
     assert rp.fmt_percent(0.0643) == "6.43 %"
+
+
+def test_compare_tables_are_included(tmp_path):
+    """A folder written by `hybridcert compare` becomes a table in the report; a folder without compare.json is
+    bad input."""
+    from certificates.report import load_compare_dir
+
+    folder = tmp_path / "cmp"
+    folder.mkdir()
+    rows = [{"estimator": "lmi_observer", "identification_delay_worst_s": 0.0065, "identification_delay_mean_s": 0.004,
+             "transitions_never_identified": 0, "T_hs_max_error_percent_of_peak": 6.43, "T_hs_rms_error_N_m": 3.62,
+             "theta_b_max_error_rad": 0.0022, "mode_sequence_exact": True, "compute_us_per_sample": 11.0},
+            {"estimator": "kf_contact", "identification_delay_worst_s": None, "identification_delay_mean_s": None,
+             "transitions_never_identified": 2, "T_hs_max_error_percent_of_peak": 8.5, "T_hs_rms_error_N_m": 3.38,
+             "theta_b_max_error_rad": 0.0358, "mode_sequence_exact": False, "compute_us_per_sample": 130.0}]
+    (folder / "compare.json").write_text(json.dumps({"scenario": {"name": "tip-out", "settings": {}}, "noise": True,
+                                                     "seed": 0,
+                                                      "estimators": rows}))
+    table = load_compare_dir(folder)
+    assert table["title"] == "tip-out (noise seed 0)"
+    assert [r[0] for r in table["rows"]] == ["lmi_observer", "kf_contact"]
+    assert table["rows"][0][1] == "6.5 ms" and table["rows"][1][7] == "no"
+    with pytest.raises(ValueError, match=r"no compare\.json"):
+        load_compare_dir(tmp_path)
