@@ -273,12 +273,7 @@ def common_decay_design(blocks: list[ModeBlock], time_kind: str, options: LmiOpt
             f"the backed-off rate was not re-solved as optimal (statuses {', '.join(smallest_gain.statuses)})")
     q_cert = best * (1.0 - backoff)
     P, gains = final.solution()
-    for block, G in zip(blocks, gains, strict=True):
-        Po = P if block.W is None else block.W.T @ P @ block.W
-        if time_kind == "continuous":
-            _check_decay(block.A, block.C, G, Po, q_cert, opts)
-        else:
-            _check_contraction(block.A, block.C, G, Po, float(np.exp(-q_cert)), opts)
+    _recheck_blocks(blocks, P, gains, time_kind, q_cert, opts)
     rate = q_cert if time_kind == "continuous" else None
     contraction = None if time_kind == "continuous" else float(np.exp(-q_cert))
     best_value = best if time_kind == "continuous" else float(np.exp(-best))
@@ -300,12 +295,7 @@ def decay_design_at(blocks: list[ModeBlock], time_kind: str, rate: float, option
         raise SynthesisError(
             f"rate {rate:g} not achievable within {_blocks_text(opts)} (solver status: {prob.statuses[-1]})")
     P, gains = prob.solution()
-    for block, G in zip(blocks, gains, strict=True):
-        Po = P if block.W is None else block.W.T @ P @ block.W
-        if time_kind == "continuous":
-            _check_decay(block.A, block.C, G, Po, rate, opts)
-        else:
-            _check_contraction(block.A, block.C, G, Po, float(np.exp(-rate)), opts)
+    _recheck_blocks(blocks, P, gains, time_kind, rate, opts)
     return CommonDecayDesign(time_kind, P, tuple(gains), rate if time_kind == "continuous" else None,
                              None if time_kind == "continuous" else float(np.exp(-rate)),
                              rate if time_kind == "continuous" else float(np.exp(-rate)), len(prob.statuses),
@@ -322,6 +312,17 @@ class _Reparametrised:
 
     def feasible(self, q: float) -> bool:
         return self.problem.feasible(self.as_param(q))
+
+
+def _recheck_blocks(blocks: list[ModeBlock], P: np.ndarray, gains: list[np.ndarray], time_kind: str, q: float,
+                    opts: LmiOptions) -> None:
+    """The numpy re-check of every block at the certified rate q (continuous beta, discrete -ln r)."""
+    for block, G in zip(blocks, gains, strict=True):
+        Po = P if block.W is None else block.W.T @ P @ block.W
+        if time_kind == "continuous":
+            _check_decay(block.A, block.C, G, Po, q, opts)
+        else:
+            _check_contraction(block.A, block.C, G, Po, float(np.exp(-q)), opts)
 
 
 def _non_optimal(*problems: _DecayProblem) -> tuple[str, ...]:
