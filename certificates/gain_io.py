@@ -5,9 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from models.errors import HybridcertInputError
+from observer.gains import ObserverConfigError, read_gain_document
 
 SCHEMA_VERSION = 1
 
@@ -20,15 +19,9 @@ def read_gain_file(path: str | Path) -> dict[str, Any]:
     """The gain file as plain data; one-line :class:`GainFileError` when it is missing, unreadable or not ours."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise GainFileError(f"{path}: gain file not found") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise GainFileError(f"{path}: cannot read gain file ({err.__class__.__name__})") from None
-    try:
-        doc = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
-    except yaml.YAMLError:
-        raise GainFileError(f"{path}: not valid YAML") from None
+        doc = read_gain_document(path)
+    except ObserverConfigError as err:
+        raise GainFileError(str(err)) from None
     if not isinstance(doc, dict) or "certificates" not in doc or "modes" not in doc:
         raise GainFileError(f"{path}: not a hybridcert gain file (no 'modes' or 'certificates')")
     if doc.get("schema_version") != SCHEMA_VERSION:

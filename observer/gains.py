@@ -118,8 +118,8 @@ def gains_from_document(doc: dict[str, Any], source: str = "gain file") -> Obser
     )
 
 
-def load_observer_gains(path: str | Path) -> ObserverGains:
-    """Read a gain file for the runtime (YAML), with one-line errors."""
+def read_gain_document(path: str | Path) -> dict[str, Any]:
+    """A gain file as plain data (YAML), with one-line :class:`ObserverConfigError` for a missing or bad file."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -133,4 +133,9 @@ def load_observer_gains(path: str | Path) -> ObserverGains:
         raise ObserverConfigError(f"{path}: not valid YAML") from None
     if not isinstance(doc, dict):
         raise ObserverConfigError(f"{path}: not a gain file")
-    return gains_from_document(doc, str(path))
+    return doc
+
+
+def load_observer_gains(path: str | Path) -> ObserverGains:
+    """Read a gain file for the runtime (YAML), with one-line errors."""
+    return gains_from_document(read_gain_document(path), str(path))
