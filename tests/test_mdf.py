@@ -11,6 +11,7 @@ import math
 import sys
 from pathlib import Path
 
+import asammdf
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
@@ -36,8 +37,6 @@ from observer.mdf import (
 from synthesis.gainfile import synthesize, write_gain_file
 from synthesis.spec import load_spec
 from tests.conftest import cached_simulation
-
-asammdf = pytest.importorskip("asammdf", reason="asammdf is not installed (pip install 'hybridcert[mdf]')")
 
 runner = CliRunner()
 SAMPLE_TIME_S = 1e-3

@@ -48,7 +48,8 @@ def test_thread_and_process_executors_give_the_same_runs():
 
 
 def test_dask_local_cluster_executor():
-    distributed = pytest.importorskip("distributed")
+    import distributed  # a dev dependency: this test must run, not skip
+
     from certificates.montecarlo import default_executor
 
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as lc:
