@@ -278,9 +278,46 @@ def window_propagation(time: str, A_cl: np.ndarray, P: np.ndarray, delay_s: floa
     return max(peak, spectral_norm(M)), total
 
 
+def entry_schedule_terms(P: np.ndarray, entry_closed: list[np.ndarray], steady_closed: np.ndarray,
+                         entry_noise: list[float], steady_noise: float, steady_contraction: float,
+                         n_right: int) -> tuple[float, float]:
+    r"""(contract, accumulation) of a stay that starts with a gain schedule (discrete time).
+
+    After an identified switch the observer runs the closed loops ``F_0 .. F_{N-1}`` (``entry_closed``), then
+    ``F`` (``steady_closed``, a contraction by ``steady_contraction`` in the P-norm). Over the ``n_right`` samples
+    of a stay that the dwell-time certificate counts (``N <= n_right``), the error is multiplied by
+    ``Phi = F^(n_right - N) F_{N-1} ... F_0``: ``contract = ||P^1/2 Phi P^-1/2||``. The noise forcing of sample k
+    (``entry_noise[k]``, ``steady_noise`` after the schedule, P-norms) reaches the end of the schedule through
+    ``F_{N-1} ... F_{k+1}``; then the steady part adds at most ``steady_noise / (1 - r)``:
+
+    .. math::
+
+        a = \sum_{k<N} W_k \|F_{N-1} \cdots F_{k+1}\|_P + W / (1 - r)
+    """
+    N = len(entry_closed)
+    if N > n_right:
+        raise ValueError(f"the entry schedule ({N} samples) is longer than the stay counted ({n_right})")
+    if not 0.0 <= steady_contraction < 1.0:
+        raise ValueError(f"the steady gain must be a contraction (r = {steady_contraction})")
+    Ph, Pih = sqrtm_psd(P), inv_sqrtm_psd(P)
+    n = P.shape[0]
+    Phi = np.eye(n)
+    for F in entry_closed:
+        Phi = F @ Phi
+    for _ in range(n_right - N):
+        Phi = steady_closed @ Phi
+    contract = spectral_norm(Ph @ Phi @ Pih)
+    acc = steady_noise / (1.0 - steady_contraction)
+    Psi = np.eye(n)
+    for k in reversed(range(N)):
+        acc += entry_noise[k] * spectral_norm(Ph @ Psi @ Pih)
+        Psi = Psi @ entry_closed[k]
+    return contract, acc
+
+
 def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_forcing: float, mu: float,
                      dwell_s: float, delay_s: float, sample_time_s: float, V_P: float, W_P: float, J_P: float,
-                     P_inv_sqrt_norm: float) -> tuple[float, float]:
+                     P_inv_sqrt_norm: float, entry: tuple[float, float] | None = None) -> tuple[float, float]:
     r"""(rho, Z) of the dwell-time ultimate bound (DESIGN §5, the rigorous form of Eqs. 30-35).
 
     Over one cycle between identified switches the P-norm of the error contracts by ``decay(D - Delta)`` while the
@@ -295,6 +332,9 @@ def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_for
         \quad \rho = \sqrt\mu\, d(D - \Delta)\, g
 
     so ``Z = ||P^-1/2|| sqrt(mu) (g J_P + (V_P + W_P) f + W_P u) / (1 - rho)`` when rho < 1.
+
+    ``entry``: the ``(contract, accumulation)`` of a gain schedule at the start of each stay
+    (:func:`entry_schedule_terms`), replacing ``d(D - Delta)`` and ``W_P u``.
     """
     if time == "continuous":
         contract = math.exp(-rate * (dwell_s - delay_s))
@@ -304,8 +344,11 @@ def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_for
         n_delay = math.ceil(delay_s / sample_time_s - 1e-9)
         contract = rate ** max(n_dwell - n_delay, 0)
         ultimate = 1.0 / (1.0 - rate)
+    stay_noise = W_P * ultimate
+    if entry is not None:
+        contract, stay_noise = entry
     rho = math.sqrt(mu) * contract * window_growth
     if rho >= 1.0:
         return rho, math.inf
-    per_cycle = math.sqrt(mu) * (window_growth * J_P + (V_P + W_P) * window_forcing + W_P * ultimate)
+    per_cycle = math.sqrt(mu) * (window_growth * J_P + (V_P + W_P) * window_forcing + stay_noise)
     return rho, P_inv_sqrt_norm * per_cycle / (1.0 - rho)

@@ -121,6 +121,11 @@ def check_dwell_time(data: dict, tol: float) -> tuple[float, float, str]:
     windows = [bounds.window_propagation(time, Acl, P, float(data["delay_s"]), float(data["sample_time_s"]))
                for Acl in closed]
     growth, forcing = max(w[0] for w in windows), max(w[1] for w in windows)
+    entry_closed = []  # per block: (closed loops of the entry schedule, its gains on the whole space)
+    for block in data["blocks"]:
+        W, A_o, C_o = (matrix(block, k) for k in ("W", "A", "C"))
+        sched = [np.asarray(G, dtype=float) for G in block.get("entry_gains", [])]
+        entry_closed.append(([W @ (A_o - G @ C_o) @ W.T for G in sched], [W @ G for G in sched]))
     resets = [(int(r["to"]), int(r["from"]), matrix(r, "R")) for r in data["resets"]]
     mu = bounds.switching_gain_mu([P] * 3, resets)
     V_P = max(bounds.mismatch_forcing_P_norm(
@@ -129,10 +134,24 @@ def check_dwell_time(data: dict, tol: float) -> tuple[float, float, str]:
     n_bar, F = float(data["noise_radius"]), matrix(data, "F")
     W_P = max(bounds.noise_forcing_P_norm(P, G, n_bar, F, float(data["load_rate_bound"])) for G in gains)
     J_P = bounds.ball_forcing_P_norm(P, matrix(data, "jump_direction"), float(data["jump_magnitude"]))
+    entry = None
+    if any(sched for sched, _ in entry_closed):
+        if time != "discrete":
+            return math.inf, float(data["rho_required"]), "an entry gain schedule is a discrete-time construct"
+        n_right = (math.floor(float(data["dwell_s"]) / float(data["sample_time_s"]) + 1e-9)
+                   - math.ceil(float(data["delay_s"]) / float(data["sample_time_s"]) - 1e-9))
+        terms = []
+        for (sched, sched_gains), Acl in zip(entry_closed, closed, strict=True):
+            noise = [bounds.noise_forcing_P_norm(P, G, n_bar, F, float(data["load_rate_bound"])) for G in sched_gains]
+            try:
+                terms.append(bounds.entry_schedule_terms(P, sched, Acl, noise, W_P, rate, n_right))
+            except ValueError as err:
+                return math.inf, float(data["rho_required"]), f"entry schedule: {err}"
+        entry = (max(t[0] for t in terms), max(t[1] for t in terms))
     rho, Z = bounds.dwell_time_bound(
         time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=float(data["dwell_s"]),
         delay_s=float(data["delay_s"]), sample_time_s=float(data["sample_time_s"]), V_P=V_P, W_P=W_P, J_P=J_P,
-        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)),
+        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)), entry=entry,
     )
     stored_Z = float(data.get("ultimate_bound", math.inf))
     if not math.isfinite(Z) or Z > stored_Z * (1 + 1e-9) + 1e-12:
@@ -174,10 +193,18 @@ def check_record(record: dict) -> CheckResult:
     return CheckResult(lhs=float(lhs), rhs=float(rhs), holds=holds, note=note, **base)
 
 
+def tyre_speed_of(gain_file: dict) -> float | None:
+    """The tyre linearisation speed of the file's observer model (None: constant load, also for older files)."""
+    spec = gain_file.get("spec") or {}
+    if spec.get("load_model", "constant") != "tyre":
+        return None
+    return float(spec["tyre_linearisation_speed_m_s"])
+
+
 def check_models(gain_file: dict, parameters: dict | None = None) -> list[CheckResult]:
     """The stored observer-coordinate matrices against the closed form of ``parameters`` (default: the file's)."""
     params = parameters if parameters is not None else gain_file["parameters"]
-    expected = observer_mode_matrices(params)
+    expected = observer_mode_matrices(params, tyre_speed_of(gain_file))
     out = []
     for label, ref in expected.items():
         stored = gain_file["modes"][label]["continuous"]

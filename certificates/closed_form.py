@@ -2,8 +2,11 @@
 
 ``hybridcert check`` uses this to confirm that the matrices a gain file was certified for are those of the
 parameters it names, without CasADi. Tests hold it equal to the CasADi-derived models to 1e-12. Observer
-coordinates ``x = [T_m, omega_m, omega_w, T_hs, T_load]``, ``u = [T_m_ref, T_hb]``, ``d = [dT_load/dt]``,
-``y = [T_m, omega_m, omega_w]``; per driven wheel, with the gearbox efficiency on the reflected shaft torque.
+coordinates ``x = [T_m, omega_m, omega_w, T_hs, T_load]``, ``u = [T_m_ref, T_hb]``, ``d = [dT_load/dt]``
+(the residual load rate), ``y = [T_m, omega_m, omega_w]``; per driven wheel, with the gearbox efficiency on the
+reflected shaft torque. With a tyre linearisation speed ``v0`` the load row is the tyre's (models.mode_models):
+``dT_load/dt = d_t domega_w/dt - d_t n T_load / (m r^2) + d`` with ``d_t = r^2 F_z B C D / sqrt(v0^2 + v_floor^2)``
+(the magic formula's slope at zero slip is ``F_z B C D``).
 """
 
 from __future__ import annotations
@@ -11,10 +14,23 @@ from __future__ import annotations
 import numpy as np
 
 MODE_LABELS = ("negative_contact", "traverse", "positive_contact")
+GRAVITY_M_PER_S2 = 9.81
+"""As in models.parameters (this module must not import the CasADi side)."""
 
 
-def observer_mode_matrices(parameters: dict) -> dict[str, dict[str, np.ndarray]]:
-    """{mode label: {A, B, C, F}} from a parameter mapping with the YAML names."""
+def tyre_slip_damping(parameters: dict, speed_m_s: float) -> float:
+    """d_t = dT_load/domega_w at free rolling at ``speed_m_s`` [N m s/rad], per driven wheel."""
+    v, w, t = parameters["vehicle"], parameters["wheel"], parameters["tyre"]
+    n = parameters["driveline"]["half_shaft_count"]
+    F_z = v["mass_kg"] * GRAVITY_M_PER_S2 * v["front_axle_load_fraction"] / n
+    r = w["radius_m"]
+    return r * r * F_z * t["B"] * t["C"] * t["D"] / np.sqrt(speed_m_s**2 + t["slip_speed_floor_m_s"] ** 2)
+
+
+def observer_mode_matrices(parameters: dict, tyre_speed_m_s: float | None = None
+                           ) -> dict[str, dict[str, np.ndarray]]:
+    """{mode label: {A, B, C, F}} from a parameter mapping with the YAML names (``tyre_speed_m_s``: the tyre
+    load model linearised at that speed; None: the constant-load model)."""
     m, d, w = parameters["motor"], parameters["driveline"], parameters["wheel"]
     tau, Jm, bm = m["time_constant_s"], m["inertia_kg_m2"], m["viscous_friction_N_m_s_per_rad"]
     i, eta, n = d["gear_ratio"], d["efficiency"], d["half_shaft_count"]
@@ -36,6 +52,13 @@ def observer_mode_matrices(parameters: dict) -> dict[str, dict[str, np.ndarray]]
     ])
     B_contact = np.array([[1 / tau, 0], [0, 0], [0, -1 / Jw], [0, c / Jw], [0, 0]])
     B_traverse = np.array([[1 / tau, 0], [0, 0], [0, -1 / Jw], [0, 0], [0, 0]])
+    if tyre_speed_m_s is not None:
+        d_t = tyre_slip_damping(parameters, tyre_speed_m_s)
+        relax = d_t * n / (parameters["vehicle"]["mass_kg"] * parameters["wheel"]["radius_m"] ** 2)
+        for A, B in ((A_contact, B_contact), (A_traverse, B_traverse)):
+            A[4, :] = d_t * A[2, :]
+            A[4, 4] -= relax
+            B[4, :] = d_t * B[2, :]
     C = np.hstack([np.eye(3), np.zeros((3, 2))])
     F = np.array([[0.0], [0.0], [0.0], [0.0], [1.0]])
     contact = {"A": A_contact, "B": B_contact, "C": C, "F": F}

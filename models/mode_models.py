@@ -11,8 +11,20 @@ in two coordinate sets (DESIGN §3):
     ``y = [T_m, omega_m, omega_w]`` — the paper's Eq. (10). The half-shaft torque is a state; in contact its rate
     is the derivative of the shaft law along the flow, in the gap it is 0.
 ``observer``
-    ``x = [T_m, omega_m, omega_w, T_hs, T_load]`` with the unknown tyre/road torque ``T_load = r F_x`` as a slowly
-    varying state driven by ``d = [dT_load/dt]``; same ``u`` and ``y``.
+    ``x = [T_m, omega_m, omega_w, T_hs, T_load]`` with the tyre/road torque ``T_load = r F_x`` as a state; same
+    ``u`` and ``y``. Two load models:
+
+    - constant load (``tyre_speed_m_s=None``): ``dT_load/dt = d``, an unknown slowly varying torque (the paper's
+      view);
+    - tyre (``tyre_speed_m_s=v0``): ``T_load = r F_x(kappa(omega_w, v))`` differentiated along the flow and
+      linearised at free rolling at ``v0`` (``omega_w = v0 / r``, ``kappa = 0``)::
+
+          dT_load/dt = d_t (domega_w/dt) + (dT/dv) (n / m) T_load / r + d
+
+      with ``d_t = dT/domega_w`` (the tyre's slip damping, r^2 F_z B C D / sqrt(v0^2 + v_floor^2) for the magic
+      formula) and ``dT/dv = -d_t / r`` — the tyre reacts to the wheel's acceleration within milliseconds, which a
+      constant-load model can only follow with a large gain. Drag, rolling resistance and the curvature of the
+      tyre curve stay in the unknown ``d`` (the residual load rate). Both Jacobians are CasADi's.
 
 Each model is also available as a continuous ``control.StateSpace`` and ZOH-sampled at the sensor sample time
 (inputs ``[u, d]``).
@@ -117,7 +129,17 @@ def _rates(mode: Mode, T_m, om, ow, thd, thb, T_hs, T_ref, T_hb, T_load, K: eq.C
     }
 
 
-def _affine_model(mode: Mode, coordinates: str, K: eq.Constants) -> ModeModel:
+def tyre_load_jacobians(K: eq.Constants, speed_m_s: float) -> tuple[float, float, float]:
+    """``(dT/domega_w, dT/dv, dv'/dF_x)`` of ``T_load = r F_x(kappa(omega_w, v))`` and of the vehicle's
+    acceleration, at free rolling at ``speed_m_s`` (CasADi Jacobians of the shared equations)."""
+    ow, v, F = ca.SX.sym("omega_w"), ca.SX.sym("v"), ca.SX.sym("F_x")
+    T = K.r * eq.tyre_force(eq.longitudinal_slip(ow, v, K), K)
+    grad = ca.Function("tyre", [ow, v], [ca.jacobian(T, ca.vertcat(ow, v))])(speed_m_s / K.r, speed_m_s)
+    dv_dF = ca.Function("veh", [F, v], [ca.jacobian(eq.vehicle_acceleration(F, v, K), F)])(0.0, speed_m_s)
+    return float(grad[0]), float(grad[1]), float(dv_dF)
+
+
+def _affine_model(mode: Mode, coordinates: str, K: eq.Constants, tyre_speed_m_s: float | None = None) -> ModeModel:
     u = ca.SX.sym("u", 2)
     T_ref, T_hb = u[0], u[1]
     if coordinates == "paper":
@@ -132,7 +154,11 @@ def _affine_model(mode: Mode, coordinates: str, K: eq.Constants) -> ModeModel:
         T_m, om, ow, T_hs, T_load = (x[j] for j in range(5))
         thd = ca.SX.sym("theta_d")  # does not enter the observer-coordinate rates of T_m, omega, T_hs
         r = _rates(mode, T_m, om, ow, thd, thd, T_hs, T_ref, T_hb, T_load, K)
-        f = ca.vertcat(r["T_m"], r["omega_m"], r["omega_w"], r["T_hs"], d[0])
+        T_load_rate = d[0]
+        if tyre_speed_m_s is not None:
+            dT_dw, dT_dv, dv_dF = tyre_load_jacobians(K, tyre_speed_m_s)
+            T_load_rate = dT_dw * r["omega_w"] + dT_dv * dv_dF * T_load / K.r + d[0]
+        f = ca.vertcat(r["T_m"], r["omega_m"], r["omega_w"], r["T_hs"], T_load_rate)
         if ca.depends_on(f, thd):
             raise AssertionError("observer-coordinate rates must not depend on theta_d")
     else:
@@ -153,7 +179,17 @@ def _affine_model(mode: Mode, coordinates: str, K: eq.Constants) -> ModeModel:
     )
 
 
-def mode_models(params: PowertrainParams, coordinates: str = "paper") -> dict[Mode, ModeModel]:
-    """The affine model of every mode of ``params`` in ``coordinates`` (``paper`` or ``observer``)."""
+def mode_models(params: PowertrainParams, coordinates: str = "paper",
+                tyre_speed_m_s: float | None = None) -> dict[Mode, ModeModel]:
+    """The affine model of every mode of ``params`` in ``coordinates`` (``paper`` or ``observer``).
+
+    ``tyre_speed_m_s``: observer coordinates only; the speed at which the tyre's load model is linearised (None:
+    the constant-load model).
+    """
+    if tyre_speed_m_s is not None:
+        if coordinates != "observer":
+            raise ValueError("a tyre load model exists in observer coordinates only")
+        if not (np.isfinite(tyre_speed_m_s) and tyre_speed_m_s > 0):
+            raise ValueError(f"tyre linearisation speed must be > 0 (got {tyre_speed_m_s})")
     K = eq.Constants.from_params(params)
-    return {mode: _affine_model(mode, coordinates, K) for mode in MODES}
+    return {mode: _affine_model(mode, coordinates, K, tyre_speed_m_s) for mode in MODES}

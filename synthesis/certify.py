@@ -101,7 +101,10 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
             data={"A": A, "C": C, "gain": G, "P": Po, "W": sm.W, **_rate_fields(t, est.rate),
                   "cond_P": bounds.condition_number(Po)},
         ))
-        blocks.append({"mode": mode.label, "A": A, "C": C, "gain": G, "W": sm.W})
+        block = {"mode": mode.label, "A": A, "C": C, "gain": G, "W": sm.W}
+        if est.entry_gains is not None:
+            block["entry_gains"] = [sm.W.T @ Ge for Ge in est.entry_gains[mode]]
+        blocks.append(block)
     i_hs = scaling.state_names.index("T_hs_N_m")
     jump_dir = np.eye(est.P.shape[0])[:, [i_hs]]
     F = modes[MODES[0]].full(t)[2]
@@ -109,7 +112,10 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
         id=f"dwell_time/{t}", kind="dwell_time", time=t, mode=None,
         statement=("transitions at least D apart, each identified within Delta: rho = sqrt(mu) decay(D - Delta) "
                    "growth(Delta) <= e^(-lambda_req D), so ||zeta|| converges at lambda_req to "
-                   "Z = ||P^-1/2|| sqrt(mu) (J_P + (V_P + W_P) Delta_g + W_P u) / (1 - rho)"),
+                   "Z = ||P^-1/2|| sqrt(mu) (J_P + (V_P + W_P) Delta_g + W_P u) / (1 - rho)"
+                   + ("; after each identified switch the entry gain schedule runs, so decay(D - Delta) is the "
+                      "P-norm of the exact propagator of the schedule and W_P u its noise sum"
+                      if est.entry is not None else "")),
         lhs=est.rho, rhs=est.rho_required, tolerance=CHECK_TOLERANCE,
         assumptions={"dwell_s": spec.min_dwell_s, "delta_s": spec.detection_delay_s,
                      "convergence_rate_per_s": spec.convergence_rate_per_s, "envelope": spec.envelope.model_dump(),
@@ -124,6 +130,7 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
               "dwell_s": spec.min_dwell_s, "delay_s": spec.detection_delay_s, "sample_time_s": spec.sample_time_s,
               "rho_required": est.rho_required, "mu": est.mu, "window_growth": est.window_growth,
               "ultimate_bound": est.Z * (1 + 1e-9) if math.isfinite(est.Z) else math.inf,
-              "V_P": est.V_P, "W_P": est.W_P, "J_P": est.J_P},
+              "V_P": est.V_P, "W_P": est.W_P, "J_P": est.J_P, "method": est.method,
+              **({"entry_contract": est.entry[0], "entry_noise_sum": est.entry[1]} if est.entry else {})},
     ))
     return out

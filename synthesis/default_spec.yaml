@@ -1,9 +1,26 @@
 # Default design spec (units in the names). Reasons for each value: synthesis/spec.py.
 sample_time_s: 0.001
+load_model: tyre                  # T_load follows the tyre's slip curve (linearised), or "constant" (the paper's)
+tyre_linearisation_speed_m_s: 11.111  # 40 km/h, the speed of the calibration manoeuvres
 detection_delay_s: 0.010          # Delta
 min_dwell_s: 0.020                # D
 convergence_rate_per_s: 50.0      # lambda_req
-estimation_rate_per_s: 150.0      # the continuous-state observer's design rate (least gain at this rate)
+estimation_rate_per_s: 150.0      # least_gain only: the design rate (least gain at this rate)
+estimation_method: kalman         # Kalman gains of the observer model, certified with a common P; or least_gain
+kalman:
+  process_noise:                  # white-noise intensity on each state [unit^2/s]
+    T_m_N_m: 1.0
+    omega_m_rad_s: 0.0
+    omega_w_rad_s: 0.0
+    T_hs_N_m: 0.0
+    T_load_N_m: 1.0e4             # the residual load rate the tyre model does not explain
+  entry_std:                      # the estimate's uncertainty when a mode is entered
+    T_m_N_m: 0.5
+    omega_m_rad_s: 0.05
+    omega_w_rad_s: 0.1
+    T_hs_N_m: 50.0
+    T_load_N_m: 100.0
+  entry_samples: 10               # gain schedule after each identified switch, <= (D - Delta) / T_s
 noise_sigmas: 5.0                 # n_bar = 5 std + half a quantum per channel
 threshold_factor: 2.0             # sigma = 2 x the certified residual noise floor
 threshold: null                   # or a declared sigma (scaled residual units)

@@ -78,7 +78,7 @@ def error_scaling(spec: DesignSpec, model: ModeModel) -> Scaling:
 
 def scaled_modes(params: PowertrainParams, spec: DesignSpec) -> tuple[dict[Mode, ScaledMode], Scaling,
                                                                        dict[Mode, ModeModel]]:
-    models = mode_models(params, "observer")
+    models = mode_models(params, "observer", tyre_speed_m_s=spec.tyre_speed_m_s)
     scaling = error_scaling(spec, models[Mode.POSITIVE_CONTACT])
     Sx, Sy = scaling.S_x, scaling.S_y
     Sx_inv = np.diag(1.0 / np.diag(Sx))
@@ -293,6 +293,65 @@ class EstimationDesign:
     mismatches: dict[Mode, tuple[dict, ...]]
     lmi: CommonDecayDesign
     decoupled: tuple[int, ...]
+    method: str = "least_gain"
+    entry_gains: dict[Mode, tuple[np.ndarray, ...]] | None = None  # full scaled coordinates, per mode
+    entry: tuple[float, float] | None = None  # (contract, accumulation) of bounds.entry_schedule_terms
+
+
+def measurement_noise_covariance(params: PowertrainParams, scaling: Scaling) -> np.ndarray:
+    """R: the scaled sensor-noise covariance per sample (std^2 + quantum^2 / 12 per channel, independent)."""
+    s = params.sensors
+    var = {
+        "T_m_N_m": s.T_m_noise_std_N_m**2 + s.T_m_quantum_N_m**2 / 12.0,
+        "omega_m_rad_s": s.omega_m_noise_std_rad_s**2 + s.omega_m_quantum_rad_s**2 / 12.0,
+        "omega_w_rad_s": s.omega_w_noise_std_rad_s**2 + s.omega_w_quantum_rad_s**2 / 12.0,
+    }
+    S_y = np.diag(scaling.S_y)
+    return np.diag([var[name] / S**2 for name, S in zip(scaling.output_names, S_y, strict=True)])
+
+
+def kalman_gains(params: PowertrainParams, spec: DesignSpec, mode: ScaledMode, scaling: Scaling, time: str
+                 ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """The steady-state Kalman gain of ``mode`` on its observable subspace, and the entry schedule (discrete).
+
+    Scaled coordinates. Discrete: the predictor gain ``G = A K`` of ``x+ = A x + B u + G (y - C x)`` (the update
+    the runtime runs), with ``K = P C^T (C P C^T + R)^-1`` from the Riccati equation with ``Q = q T_s`` (q the
+    spec's process-noise intensities) and R the sensor-noise covariance; the schedule is the Riccati recursion
+    from ``P_0 = diag(entry_std^2)`` for ``entry_samples`` samples, at most ``(D - Delta) / T_s``. Continuous:
+    ``G = P C^T R_c^-1`` with ``R_c = R T_s`` (the spectral density of the sampled noise), no schedule.
+    """
+    from scipy.linalg import solve_continuous_are, solve_discrete_are
+
+    k = spec.kalman
+    Sx = np.diag(scaling.S_x)
+    names = scaling.state_names
+    q = np.array([getattr(k.process_noise, n) for n in names]) / Sx**2
+    p0 = (np.array([getattr(k.entry_std, n) for n in names]) / Sx) ** 2
+    A, _, _, C = mode.restricted(time)
+    W = mode.W
+    Q = W.T @ np.diag(q) @ W
+    R = measurement_noise_covariance(params, scaling)
+    Ts = spec.sample_time_s
+    try:
+        if time == "continuous":
+            Rc = R * Ts
+            P = solve_continuous_are(A.T, C.T, Q, Rc)
+            return P @ C.T @ np.linalg.inv(Rc), ()
+        Qd = Q * Ts
+        P = solve_discrete_are(A.T, C.T, Qd, R)
+    except (np.linalg.LinAlgError, ValueError) as err:
+        raise SynthesisError(f"{mode.mode.label} ({time}): no stabilising Kalman gain for the spec's process and "
+                             f"sensor noise ({err}); give the unobserved states some process noise") from None
+    G = A @ P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+    schedule = []
+    Pk = W.T @ np.diag(p0) @ W
+    room = math.floor(spec.min_dwell_s / Ts + 1e-9) - math.ceil(spec.detection_delay_s / Ts - 1e-9)
+    for _ in range(min(k.entry_samples, max(room, 0))):
+        K = Pk @ C.T @ np.linalg.inv(C @ Pk @ C.T + R)
+        schedule.append(A @ K)
+        Pk = A @ (Pk - K @ C @ Pk) @ A.T + Qd
+        Pk = 0.5 * (Pk + Pk.T)
+    return G, tuple(schedule)
 
 
 def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
@@ -305,6 +364,19 @@ def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mo
     """
     candidates = []
     errors = []
+    if spec.estimation_method == "kalman" and time == "discrete":
+        # the runtime's family; the continuous family (the paper's setting, not run) keeps the LMI design
+        for decouple in (True, False):
+            try:
+                candidates.append(_design_estimation(params, spec, modes, scaling, time, decouple, True,
+                                                     kalman=True))
+            except SynthesisError as err:
+                errors.append(str(err))
+        meeting = [e for e in candidates if e.rho <= e.rho_required]
+        if meeting:
+            return min(meeting, key=lambda e: e.W_P)
+        # no Kalman design meets the dwell-time requirement: fall back to the LMI design below (the file records
+        # the method used)
     # first the least gain at the design rate (smooth estimates); only if no such P meets the dwell-time
     # requirement, the fastest rate the cond bound allows
     for fastest in (False, True):
@@ -322,14 +394,18 @@ def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mo
 
 
 def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
-                       time: str, decouple: bool, fastest: bool) -> EstimationDesign:
+                       time: str, decouple: bool, fastest: bool, kalman: bool = False) -> EstimationDesign:
     opts = LmiOptions(cond_max=spec.lmi.estimation_cond_max, gain_norm_max=spec.lmi.estimation_gain_norm_max)
     rep = _distinct_models(modes)
     distinct = [m for m in MODES if rep[m] == m]
     blocks = []
+    schedules: dict[Mode, tuple[np.ndarray, ...]] = {}
     for mode in distinct:
         A, _, _, C = modes[mode].restricted(time)
-        blocks.append(ModeBlock(A, C, modes[mode].W))
+        gain = None
+        if kalman:
+            gain, schedules[mode] = kalman_gains(params, spec, modes[mode], scaling, time)
+        blocks.append(ModeBlock(A, C, modes[mode].W, gain=gain))
     # coordinates outside some mode's subspace (T_hs: reset to 0 in the traverse) are decoupled in P, so that the
     # reset is non-expansive (mu = 1) and the T_hs error neither grows nor shrinks while it is held
     covered = np.min([np.sum(modes[m].W**2, axis=1) for m in MODES], axis=0)
@@ -356,6 +432,15 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
         gains[mode] = G_full
         closed[mode] = A_restricted_full - G_full @ sm.C
     rate = lmi.rate_per_s if time == "continuous" else lmi.contraction
+    entry_gains: dict[Mode, tuple[np.ndarray, ...]] = {}
+    entry_closed: dict[Mode, list[np.ndarray]] = {}
+    for mode in MODES:
+        sm = modes[mode]
+        sched = schedules.get(rep[mode], ())
+        entry_gains[mode] = tuple(sm.W @ G_o for G_o in sched)
+        Afull, _, _ = sm.full(time)
+        A_restricted_full = sm.W @ (sm.W.T @ Afull @ sm.W) @ sm.W.T
+        entry_closed[mode] = [A_restricted_full - G @ sm.C for G in entry_gains[mode]]
     # switching gain: the observer resets T_hs^ := 0 when it enters a mode whose subspace excludes it
     n = P.shape[0]
     resets = []
@@ -380,11 +465,28 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
     W_P = max(bounds.noise_forcing_P_norm(P, gains[m], n_bar, F, spec.load_rate_bound_N_m_per_s) for m in MODES)
     i_hs = scaling.state_names.index("T_hs_N_m")
     J_P = bounds.ball_forcing_P_norm(P, eye[:, [i_hs]], spec.envelope.T_hs_jump_N_m / scaling.S_x[i_hs, i_hs])
+    entry = None
+    if any(entry_gains.values()):
+        entry = schedule_terms(P, entry_closed, closed, entry_gains, n_bar, F, spec.load_rate_bound_N_m_per_s,
+                               rate, W_P, spec)
     rho, Z = bounds.dwell_time_bound(
         time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=spec.min_dwell_s,
         delay_s=spec.detection_delay_s, sample_time_s=spec.sample_time_s, V_P=V_P, W_P=W_P, J_P=J_P,
-        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)),
+        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)), entry=entry,
     )
     rho_required = math.exp(-spec.convergence_rate_per_s * spec.min_dwell_s)
     return EstimationDesign(time, P, gains, closed, rate, mu, growth, V_P, W_P, J_P, rho, Z, rho_required,
-                            tuple(resets), mism, lmi, decoupled)
+                            tuple(resets), mism, lmi, decoupled, "kalman" if kalman else "least_gain",
+                            entry_gains if entry is not None else None, entry)
+
+
+def schedule_terms(P, entry_closed, closed, entry_gains, n_bar, F, load_rate_bound, rate, W_P, spec
+                   ) -> tuple[float, float]:
+    """The worst over modes of :func:`certificates.bounds.entry_schedule_terms` (discrete time)."""
+    n_right = (math.floor(spec.min_dwell_s / spec.sample_time_s + 1e-9)
+               - math.ceil(spec.detection_delay_s / spec.sample_time_s - 1e-9))
+    terms = []
+    for mode in MODES:
+        noise = [bounds.noise_forcing_P_norm(P, G, n_bar, F, load_rate_bound) for G in entry_gains[mode]]
+        terms.append(bounds.entry_schedule_terms(P, entry_closed[mode], closed[mode], noise, W_P, rate, n_right))
+    return max(t[0] for t in terms), max(t[1] for t in terms)

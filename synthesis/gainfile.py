@@ -127,13 +127,16 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
             }
             entry[f"estimation_{t}"] = {"G": est.gains[mode], "A": sm.W @ A_o @ sm.W.T, "B": sm.W @ B_o,
                                         "C": sm.C}
+            if est.entry_gains is not None:
+                entry[f"estimation_{t}"]["G_entry"] = list(est.entry_gains[mode])
         mode_docs[mode.label] = entry
     est_docs = {}
     for t in dz.TIMES:
         est = estimation[t]
         rate_key = "rate_per_s" if t == "continuous" else "contraction"
         est_docs[t] = {"P": est.P, rate_key: est.rate, "mu": est.mu, "rho": est.rho, "ultimate_bound": est.Z,
-                       "rho_required": est.rho_required}
+                       "rho_required": est.rho_required, "method": est.method,
+                       "entry_samples": len(next(iter(est.entry_gains.values()))) if est.entry_gains else 0}
     versions = _versions()
     doc = {
         "schema_version": SCHEMA_VERSION,

@@ -16,6 +16,19 @@ A spec file may be partial; it overrides :data:`DEFAULT_SPEC` key by key. Defaul
 - ``envelope``: what the plant does, declared. Torques within the motor limit reflected to a shaft, motor speed up to
   the top speed, and the relative speed across the lash (omega_m / i - omega_w) within ``twist_rate_rad_s``: the
   mismatch between modes acts on the shaft law through that speed, which is a few rad/s in a traverse.
+- ``load_model = tyre``, ``tyre_linearisation_speed_m_s = 11.111`` (40 km/h): the observer's model of T_load. The
+  tyre's longitudinal force answers the wheel's speed within milliseconds (slip damping ~600 N m s/rad per wheel
+  at 40 km/h, against a wheel inertia of 1 kg m^2); a constant-load model must then follow T_load with a large,
+  noisy gain. ``constant`` is the paper's model. The speed is where the tyre curve is linearised; ``verify``
+  measures how far a run strays from it.
+- ``estimation_method = kalman``: the continuous-state observer's gains are a Kalman filter of the observer model
+  (steady-state gain, plus a short gain schedule from ``kalman.entry_std`` at each identified switch), certified
+  afterwards with a common P like any given gain. The sensor-noise covariance is the parameter file's (std^2 plus
+  quantum^2 / 12). ``process_noise``: T_load 1e4 N^2 m^2/s (the residual load rate the tyre model leaves), T_m 1
+  N^2 m^2/s; nothing on the rest, whose models are exact. ``entry_std``: T_hs 50 N m and T_load 100 N m (an impact
+  is identified within a sample or two, while T_hs rises at ~25 000 N m/s), the measured states their noise.
+  ``entry_samples = 10`` = (D - Delta) / T_s. ``least_gain`` is the former design: the LMI's least gain at
+  ``estimation_rate_per_s`` (fast, but it passes ~3.7 N m rms of sensor noise into T_hs^).
 - ``error_scale``: the scaled coordinates. Each state error is divided by the magnitude at which it matters: the
   measured ones by their sensor-noise level, T_hs and T_load by 1 % of the nominal shaft torque.
 """
@@ -24,7 +37,7 @@ from __future__ import annotations
 
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -66,6 +79,32 @@ class ErrorScale(_Group):
     T_load_N_m: Positive
 
 
+class StatePerUnit(_Group):
+    """One value per observer-coordinate state (units in the state's name; squared per second for noise)."""
+
+    T_m_N_m: NonNegative
+    omega_m_rad_s: NonNegative
+    omega_w_rad_s: NonNegative
+    T_hs_N_m: NonNegative
+    T_load_N_m: NonNegative
+
+
+class KalmanSpec(_Group):
+    """The estimation gains as a Kalman filter of the observer model (``estimation_method: kalman``).
+
+    ``process_noise``: white-noise intensity driving each state [unit^2/s] (the unknown in the model: the residual
+    load rate on T_load, actuator deviations on T_m). ``entry_std``: the estimate's uncertainty when a mode is
+    entered (the impact: T_hs and T_load are unknown to tens of N m). ``entry_samples``: how many samples of the
+    Riccati recursion from that uncertainty are run as a gain schedule at each identified switch before the
+    steady-state gain; the design uses at most ``(D - Delta) / T_s`` of them, so that the dwell-time certificate
+    covers the whole schedule.
+    """
+
+    process_noise: StatePerUnit
+    entry_std: StatePerUnit
+    entry_samples: Annotated[int, Field(ge=0, le=1000)]
+
+
 class LmiBounds(_Group):
     detection_cond_max: Annotated[float, Field(ge=1)]
     estimation_cond_max: Annotated[float, Field(ge=1)]
@@ -75,10 +114,14 @@ class LmiBounds(_Group):
 
 class DesignSpec(_Group):
     sample_time_s: Positive
+    load_model: Literal["tyre", "constant"] = "tyre"
+    tyre_linearisation_speed_m_s: Positive = 40.0 / 3.6
     detection_delay_s: Positive
     min_dwell_s: Positive
     convergence_rate_per_s: Positive
     estimation_rate_per_s: Positive
+    estimation_method: Literal["kalman", "least_gain"] = "kalman"
+    kalman: KalmanSpec | None = None
     noise_sigmas: Positive
     threshold_factor: Annotated[float, Field(gt=1)]
     threshold: Positive | None = None  # a declared sigma instead of the derived one
@@ -89,6 +132,11 @@ class DesignSpec(_Group):
 
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump()
+
+    @property
+    def tyre_speed_m_s(self) -> float | None:
+        """The observer model's tyre linearisation speed (None: the constant-load model)."""
+        return self.tyre_linearisation_speed_m_s if self.load_model == "tyre" else None
 
 
 def _merge(base: dict, over: dict, source: str, path: tuple[str, ...] = ()) -> dict:
@@ -146,4 +194,6 @@ def load_spec(path: str | Path | None = None, **overrides: Any) -> DesignSpec:
             f"min_dwell_s ({spec.min_dwell_s:g} s) must exceed detection_delay_s ({spec.detection_delay_s:g} s): "
             "a transition must be identified before the next one"
         )
+    if spec.estimation_method == "kalman" and spec.kalman is None:
+        raise SpecError(f"{path or 'spec'}: estimation_method 'kalman' needs the 'kalman' section")
     return spec
