@@ -2,13 +2,19 @@
 
 The generated ``hybridcert_observer_step`` is :meth:`observer.runtime.HybridStateObserver.step` transcribed: the
 stacked generator recursion over ``vg = [z_contact, z_traverse, u, y~]`` with the packed matrix ``_Mg``, the
-residual norms, the automaton (``_decide``, the guard ``_guard`` with its filtered T_hs^, noise-following margin,
-relative-speed integral and back-dated theta_b^, ``_switch`` and ``_guard_reset``), the estimator update
-``_finish`` with the theta_b^ integration, and ``_start`` (the first sample initialises x and z, and the mode from
-the sign of T_m unless an initial mode is given). The constant matrices and options are ``static const`` arrays and
-scalars; all state is in the caller's ``hybridcert_observer_state`` (no dynamic memory, no non-const globals).
-The operations keep the runtime's order, so the double build equals the numpy observer to rounding (numpy's
-matrix-vector products may sum in another order).
+residual norms, the automaton (``_decide`` with the traverse's impact evidence over the last three samples and
+its flank timeout, the guard ``_guard`` with its filtered T_hs^, noise-following margin, relative-speed integral,
+the relative speed at the opening and the samples since, back-dated theta_b^ with the half-shaft's relaxation
+offset, ``_switch`` and ``_guard_reset``), the estimator update ``_finish`` with the entry gain schedule (the packed
+``G_entry[age]`` for the first samples after each identified switch and the start, then the steady ``G``) and the
+theta_b^ integration of the measured relative speed plus the decaying relaxation, and ``_start`` (the first sample
+initialises x and z, and the mode from the sign of T_m unless an initial mode is given). The constant matrices and
+options are ``static const`` arrays and scalars (the entry schedule is padded to the longest mode's, with its
+length per mode); all state is in the caller's ``hybridcert_observer_state`` (no dynamic memory, no non-const
+globals). The operations keep the runtime's order, so the double build equals the numpy observer to rounding
+(numpy's matrix-vector products may sum in another order; ``relax_a ** since_open`` is C's ``pow``, as CPython's
+float power is). The unbounded Python counters are saturated in C where the saturation cannot change a result:
+``gcount`` at 3 N, ``age`` at the longest entry schedule, ``since_open`` at 2^30 samples.
 
 Why Python string templates (:class:`string.Template`, ``$name`` placeholders that do not clash with C's braces)
 and not CasADi's code generator: the step is mostly logic — the automaton, the pending/confirmation counter, the
@@ -62,6 +68,7 @@ typedef $real hybridcert_real;
 #define HYBRIDCERT_NG $ng /* stacked generator states (contact, traverse) */
 #define HYBRIDCERT_NX $nx /* continuous-state estimate */
 #define HYBRIDCERT_GUARD_N $gN /* guard filter length (samples) */
+#define HYBRIDCERT_ENTRY_MAX $entry_max /* the longest entry gain schedule (samples) */
 
 enum {
     HYBRIDCERT_MODE_AUTO = -1, /* initial mode from the sign of the first T_m */
@@ -88,6 +95,13 @@ typedef struct {
     hybridcert_real glag;
     int gcount; /* saturates at 3 N (only count < N and count >= 3 N are read) */
     hybridcert_real theta_acc;
+    hybridcert_real open_rate_dt; /* the relative speed x T_s when the filtered T_hs^ last had the flank's sign */
+    int since_open; /* samples since then (saturates at 2^30) */
+    int age; /* samples since the last identified switch or the start (saturates at the longest entry schedule) */
+    hybridcert_real relax; /* what remains of the half-shaft's relaxation in the traverse */
+    hybridcert_real ev1; /* the last two r_t - r_c in the traverse */
+    hybridcert_real ev2;
+    int flank_count; /* samples at a flank in the traverse */
 } hybridcert_observer_state;
 
 typedef struct {
@@ -120,10 +134,13 @@ _SOURCE = Template("""\
 
 typedef hybridcert_real hc_real;
 #define HC_SQRT $sqrt
+#define HC_POW $pow
 #define NG HYBRIDCERT_NG
 #define NX HYBRIDCERT_NX
 #define GN HYBRIDCERT_GUARD_N
 #define NC $nc
+#define NE HYBRIDCERT_ENTRY_MAX
+#define NE_DIM $ne_dim /* NE, at least 1 (C has no empty arrays) */
 #define NEG 0
 #define TRAV 1
 #define POS 2
@@ -133,6 +150,8 @@ $Mg
 $Cg
 
 $Me
+
+$Me_entry
 
 $Wc
 
@@ -161,6 +180,13 @@ static const int I_HS = $i_hs;
 static const int G_LAG_N = $glag_n;
 static const int CONFIRM = $confirm;
 static const int RETRO = $retro;
+static const hc_real RELAX_N = $relax_n; /* c / k of the half-shaft / Ts */
+static const hc_real RELAX_A = $relax_a; /* exp(-1 / RELAX_N), 0 if RELAX_N == 0 */
+static const hc_real IMPACT_EV = $impact_ev;
+static const hc_real ALPHA_IMPACT = $alpha_impact; /* alpha - impact_window_rad */
+static const int IMPACT_TIMEOUT = $impact_timeout;
+static const int ENTRY_LEN[3] = {$entry_len}; /* the entry schedule's length per mode */
+static const int SINCE_OPEN_MAX = 1 << 30; /* RELAX_A ** 2^30 is 0 unless c / k > 1.4e6 Ts */
 
 const char *hybridcert_mode_name(int mode)
 {
@@ -182,6 +208,8 @@ static void guard_reset(hybridcert_observer_state *s)
     s->glag = 0;
     s->gcount = 0;
     s->theta_acc = 0;
+    s->open_rate_dt = 0;
+    s->since_open = 0;
 }
 
 void hybridcert_observer_init(hybridcert_observer_state *s, int initial_mode)
@@ -192,6 +220,10 @@ void hybridcert_observer_init(hybridcert_observer_state *s, int initial_mode)
     for (k = 0; k < NG + 5; ++k) s->vg[k] = 0;
     for (k = 0; k < NX + 5; ++k) s->ve[k] = 0;
     s->theta_b = 0;
+    s->age = 0; /* the entry gain schedule's clock */
+    s->relax = 0;
+    s->ev1 = s->ev2 = 0;
+    s->flank_count = 0;
     s->pending = -1;
     s->pending_count = 0;
     s->gabs = 0;
@@ -225,7 +257,7 @@ static void start(hybridcert_observer_state *s, hc_real T_m, hc_real omega_m, hc
 static int guard(hybridcert_observer_state *s, int side)
 {
     const hc_real T = s->ve[I_HS] * S_HS;
-    const hc_real rate_dt = s->ve[1] * G_A1 - s->ve[2] * G_A2;
+    const hc_real rate_dt = s->ve[1] * G_A1 - s->ve[2] * G_A2; /* the estimated relative speed x Ts */
     const int i = s->gidx;
     int j, count;
     hc_real T_f, margin, sT, acc;
@@ -259,8 +291,11 @@ static int guard(hybridcert_observer_state *s, int side)
     sT = side > 0 ? T_f : -T_f;
     if (sT >= 0) {
         s->theta_acc = s->glag;
+        s->open_rate_dt = G_LAG_N > 0 ? s->glag / (hc_real)G_LAG_N : rate_dt;
+        s->since_open = G_LAG_N;
         return 0;
     }
+    if (s->since_open < SINCE_OPEN_MAX) s->since_open += 1;
     acc = s->theta_acc = s->theta_acc + rate_dt;
     if (sT < -margin) return 1;
     return G_THETA > 0 && (side > 0 ? acc : -acc) < -G_THETA;
@@ -270,14 +305,26 @@ static void switch_to(hybridcert_observer_state *s, int target)
 {
     if (target == TRAV) {
         const int side = s->mode - 1;
-        const hc_real theta = (hc_real)side * ALPHA + (RETRO ? s->theta_acc : (hc_real)0.0);
+        hc_real theta = (hc_real)side * ALPHA;
+        s->relax = 0;
+        if (RETRO) {
+            /* theta_b = theta_d - (theta_d - theta_b): the twist at the opening, -tau omega_rel (tau = c / k),
+             * relaxes with tau in the gap (Eq. 6); the integral theta_acc follows theta_d */
+            const hc_real offset = -RELAX_N * s->open_rate_dt;
+            const hc_real decayed = HC_POW(RELAX_A, (hc_real)s->since_open);
+            theta += s->theta_acc + offset * ((hc_real)1.0 - decayed);
+            s->relax = offset * decayed;
+        }
         s->theta_b = theta < -ALPHA ? -ALPHA : (theta > ALPHA ? ALPHA : theta);
         s->ve[I_HS] = 0; /* reset map: no torque in the gap */
+        s->ev1 = s->ev2 = 0;
+        s->flank_count = 0;
     } else {
         s->theta_b = (hc_real)(target - 1) * ALPHA;
         guard_reset(s);
     }
     s->mode = target;
+    s->age = 0;
     s->pending = -1;
     s->pending_count = 0;
 }
@@ -288,11 +335,26 @@ static void decide(hybridcert_observer_state *s, hc_real r_c, hc_real r_t)
     const int phi_t = r_t <= SIGMA_T;
     int target = -1, at_flank = 0;
     if (s->mode == TRAV) {
+        /* the impact: the contact generator explains the last three samples better than the traverse one */
+        const hc_real d = r_t - r_c;
+        const hc_real evidence = d + s->ev1 + s->ev2;
+        const int side_hat = s->theta_b >= 0 ? POS : NEG;
+        s->ev2 = s->ev1;
+        s->ev1 = d;
         if (fabs((double)s->theta_b) >= (double)ALPHA_FLANK) {
-            target = s->theta_b > 0 ? POS : NEG;
-            at_flank = 1;
-        } else if (phi_c && !phi_t) {
-            target = s->theta_b >= 0 ? POS : NEG;
+            s->flank_count += 1;
+            if (evidence > IMPACT_EV || s->flank_count >= IMPACT_TIMEOUT) {
+                target = side_hat;
+                at_flank = 1;
+            }
+        } else {
+            s->flank_count = 0; /* the timeout counts consecutive samples at the flank */
+            if (fabs((double)s->theta_b) >= (double)ALPHA_IMPACT && evidence > IMPACT_EV) {
+                target = side_hat;
+                at_flank = 1;
+            } else if (phi_c && !phi_t) {
+                target = side_hat;
+            }
         }
     } else {
         const int g = guard(s, s->mode - 1);
@@ -360,16 +422,27 @@ void hybridcert_observer_step(hybridcert_observer_state *s, hc_real T_m_ref_N_m,
     out->theta_b_rad = s->theta_b;
     out->residual_contact = r_c;
     out->residual_traverse = r_t;
-    /* 3. the continuous-state update over the coming sample, then theta_b integration */
-    for (r = 0; r < NX; ++r) {
-        hc_real acc = 0;
-        for (c = 0; c < NX + 5; ++c) acc += ME[s->mode][r][c] * s->ve[c];
-        tmp[r] = acc;
+    /* 3. the continuous-state update over the coming sample (the entry gain schedule's, then the steady gain),
+     * then theta_b integration */
+    {
+        const int age = s->age;
+        const hc_real (*me)[NX + 5] = age < ENTRY_LEN[s->mode] ? ME_ENTRY[s->mode][age] : ME[s->mode];
+        for (r = 0; r < NX; ++r) {
+            hc_real acc = 0;
+            for (c = 0; c < NX + 5; ++c) acc += me[r][c] * s->ve[c];
+            tmp[r] = acc;
+        }
+        if (age < NE) s->age = age + 1; /* saturates: from NE on every mode uses its steady gain */
     }
     for (r = 0; r < NX; ++r) s->ve[r] = tmp[r];
     if (s->mode == TRAV) {
-        const hc_real rate = s->ve[1] * SX1_OVER_I - s->ve[2] * SX2;
-        const hc_real theta = s->theta_b + rate * TS;
+        /* the measured relative speed (unbiased; the estimator's speeds follow its model), plus what remains
+         * of the shaft's relaxation after the lash opened */
+        const hc_real rate = s->ve[NX + 3] * SX1_OVER_I - s->ve[NX + 4] * SX2;
+        const hc_real relax = s->relax;
+        hc_real theta;
+        s->relax = relax * RELAX_A;
+        theta = s->theta_b + rate * TS + relax * ((hc_real)1.0 - RELAX_A);
         s->theta_b = theta < -ALPHA ? -ALPHA : (theta > ALPHA ? ALPHA : theta);
     }
 }
@@ -457,6 +530,23 @@ def generate(gains: ObserverGains, options: ObserverOptions | None = None, real:
         for label in MODE_LABELS
     )
     nx, ng = obs._nx, obs._ng
+    entry_len = [len(obs._Me_entry[label]) for label in MODE_LABELS]
+    entry_max = max(entry_len)
+    ne_dim = max(1, entry_max)
+
+    def _entry_slot(label: str, j: int) -> np.ndarray:
+        # padding (never read: age < ENTRY_LEN[mode]) is the mode's steady matrix
+        entry = obs._Me_entry[label]
+        return entry[j] if j < len(entry) else obs._Me[label]
+
+    me_entry = ",\n".join(
+        "    {\n" + ",\n".join(
+            "        {\n" + ",\n".join("            {" + ", ".join(_num(v) for v in row) + "}"
+                                    for row in _entry_slot(label, j)) + "\n        }"
+            for j in range(ne_dim))
+        + "\n    }"
+        for label in MODE_LABELS
+    )
     N, lag_n, i_hs, S_hs, a1, a2, gmin, gmax, gfactor, gtheta, gvar_a = obs._gconst
     source = Path(gains.source).name
     values = {
@@ -467,11 +557,17 @@ def generate(gains: ObserverGains, options: ObserverOptions | None = None, real:
         "nx": nx,
         "nc": obs._nc,
         "gN": N,
+        "entry_max": entry_max,
+        "ne_dim": ne_dim,
+        "entry_len": ", ".join(str(n) for n in entry_len),
+        "pow": "pow" if real == "double" else "powf",
         "state_names": ", ".join(gains.state_names),
         "options": ", ".join(f"{k}={v}" for k, v in asdict(options).items()),
         "Mg": _matrix("MG", obs._Mg),
         "Cg": _matrix("CG", obs._Cg),
         "Me": f"static const hc_real ME[3][{nx}][{nx + 5}] = {{\n{me}\n}};",
+        "Me_entry": "/* the entry gain schedule [A - G_entry[j] C | B | G_entry[j]] per mode, padded to NE_DIM */\n"
+                    f"static const hc_real ME_ENTRY[3][NE_DIM][{nx}][{nx + 5}] = {{\n{me_entry}\n}};",
         "Wc": _matrix("WC", gc.W),
         "Wt": _matrix("WT", gt.W),
         "sy": ", ".join(_num(v) for v in obs._sy),
@@ -497,6 +593,11 @@ def generate(gains: ObserverGains, options: ObserverOptions | None = None, real:
         "glag_n": lag_n,
         "confirm": int(options.confirm_samples),
         "retro": 1 if options.retro_date_theta_b else 0,
+        "relax_n": _num(obs._relax_n),
+        "relax_a": _num(obs._relax_a),
+        "impact_ev": _num(obs._impact_ev),
+        "alpha_impact": _num(obs._alpha - obs._impact_window),
+        "impact_timeout": obs._impact_timeout,
     }
     return {HEADER_FILE: _HEADER.substitute(values), SOURCE_FILE: _SOURCE.substitute(values)}
 

@@ -5,6 +5,7 @@ Depends on nothing of hybridcert's but the gain-file format (DESIGN §1).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,7 @@ class Estimator:
     B: np.ndarray
     C: np.ndarray
     G: np.ndarray
+    G_entry: tuple[np.ndarray, ...] = ()  # the gain schedule of the first samples after an identified switch
 
 
 @dataclass(frozen=True)
@@ -55,6 +57,7 @@ class ObserverGains:
     gear_ratio: float
     backlash_half_gap_rad: float
     source: str
+    shaft_relaxation_s: float = 0.0  # c / k of the half-shaft: how the twist relaxes in the gap (Eq. 6)
 
     @property
     def i_T_hs(self) -> int:
@@ -73,6 +76,31 @@ def _arr(doc: dict, key: str, where: str, source: str) -> np.ndarray:
     if not np.all(np.isfinite(value)):
         raise ObserverConfigError(f"{source}: '{where}.{key}' has non-finite entries")
     return value
+
+
+def _relaxation(runtime: dict, source: str) -> float:
+    k = float(runtime.get("half_shaft_stiffness_N_m_per_rad", 0.0) or 0.0)
+    c = float(runtime.get("half_shaft_damping_N_m_s_per_rad", 0.0) or 0.0)
+    if not (math.isfinite(k) and math.isfinite(c) and k >= 0 and c >= 0):
+        raise ObserverConfigError(f"{source}: 'runtime' half-shaft stiffness and damping must be finite and >= 0")
+    return c / k if k > 0 else 0.0
+
+
+def _entry_gains(est: dict, where: str, source: str) -> tuple[np.ndarray, ...]:
+    raw = est.get("G_entry", [])
+    if not isinstance(raw, list):
+        raise ObserverConfigError(f"{source}: '{where}.G_entry' must be a list of gain matrices")
+    G = _arr(est, "G", where, source)
+    out = []
+    for j, item in enumerate(raw):
+        try:
+            M = np.asarray(item, dtype=float)
+        except (TypeError, ValueError):
+            raise ObserverConfigError(f"{source}: '{where}.G_entry[{j}]' is not a numeric matrix") from None
+        if M.shape != G.shape or not np.all(np.isfinite(M)):
+            raise ObserverConfigError(f"{source}: '{where}.G_entry[{j}]' must be a finite {G.shape} matrix")
+        out.append(M)
+    return tuple(out)
 
 
 def gains_from_document(doc: dict[str, Any], source: str = "gain file") -> ObserverGains:
@@ -107,6 +135,7 @@ def gains_from_document(doc: dict[str, Any], source: str = "gain file") -> Obser
             B=_arr(est, "B", f"{where}.estimation_discrete", source),
             C=_arr(est, "C", f"{where}.estimation_discrete", source),
             G=_arr(est, "G", f"{where}.estimation_discrete", source),
+            G_entry=_entry_gains(est, f"{where}.estimation_discrete", source),
         )
         if not np.isfinite(generators[label].sigma) or generators[label].sigma <= 0:
             raise ObserverConfigError(f"{source}: '{where}.detection_discrete.sigma' must be a positive number")
@@ -114,7 +143,7 @@ def gains_from_document(doc: dict[str, Any], source: str = "gain file") -> Obser
         sample_time_s=Ts, state_names=names, output_names=outs, S_x=S_x, S_y=S_y, generators=generators,
         estimators=estimators, T_hb_N_m_per_Pa=float(runtime["T_hb_N_m_per_Pa"]),
         gear_ratio=float(runtime["gear_ratio"]), backlash_half_gap_rad=float(runtime["backlash_half_gap_rad"]),
-        source=source,
+        source=source, shaft_relaxation_s=_relaxation(runtime, source),
     )
 
 

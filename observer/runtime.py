@@ -12,7 +12,9 @@ Per sample k, with the measurements ``y = [T_m, omega_m, omega_w]`` and the inpu
    backlash position reaches a flank, or when the contact's indicator holds and the traverse's does not (the side
    is the flank theta_b^ is nearer to). Only the edges q1 <-> q2 <-> q3 exist. The indicators use the gain file's
    certified sigma unchanged;
-3. the continuous-state observer updates with the gain of the identified mode; entering the traverse resets
+3. the continuous-state observer updates with the gain of the identified mode (for the first samples after each
+   identified switch, and after the start, the gain file's entry schedule ``G_entry[age]``, then the steady gain
+   ``G``: the certified gain schedule of a Kalman design); entering the traverse resets
    T_hs^ := 0 and starts theta_b^ at the flank it left, moved by the relative speed integrated since the filtered
    T_hs^ crossed zero (back-dated, so that a late confirmation does not delay theta_b^), then integrates
    ``omega_m^ / i - omega_w^``.
@@ -79,6 +81,9 @@ class ObserverOptions:
     guard_noise_time_constant_samples: float = 200.0
     retro_date_theta_b: bool = True
     guard_theta_margin_rad: float = 0.5e-3
+    impact_window_rad: float = 1.5e-3
+    impact_evidence: float = 3.0
+    impact_timeout_samples: int = 5
 
 
 @dataclass(frozen=True)
@@ -118,9 +123,11 @@ class HybridStateObserver:
         self._Wc, self._Wt = gc.W, gt.W
         self._sigma = {CONTACT: gc.sigma, TRAVERSE: gt.sigma}
         self._Me = {}
+        self._Me_entry = {}
         for label in MODE_LABELS:
             e = gains.estimators[label]
             self._Me[label] = np.hstack([e.A - e.G @ e.C, e.B, e.G])
+            self._Me_entry[label] = tuple(np.hstack([e.A - G @ e.C, e.B, G]) for G in e.G_entry)
         self._ng = ng
         self._nx = len(self._Sx)
         self._i_hs = gains.i_T_hs
@@ -130,6 +137,15 @@ class HybridStateObserver:
         self._Ts = gains.sample_time_s
         self._sx1_over_i = float(self._Sx[1]) / gains.gear_ratio
         self._sx2 = float(self._Sx[2])
+        # the half-shaft's relaxation time c / k in samples, and its decay per sample
+        self._relax_n = gains.shaft_relaxation_s / self._Ts
+        self._relax_a = math.exp(-1.0 / self._relax_n) if self._relax_n > 0 else 0.0
+        self._relax = 0.0
+        self._impact_window = float(self.options.impact_window_rad)
+        self._impact_ev = float(self.options.impact_evidence)
+        self._impact_timeout = max(1, int(self.options.impact_timeout_samples))
+        self._ev1 = self._ev2 = 0.0
+        self._flank_count = 0
         self._gN = max(1, int(self.options.guard_filter_samples))
         self._glag_n = self._gN // 2
         self._gvar_a = 1.0 / max(1.0, float(self.options.guard_noise_time_constant_samples))
@@ -149,6 +165,10 @@ class HybridStateObserver:
         self._vg = np.zeros(self._ng + 5)  # [z_contact, z_traverse, u, y~]
         self._ve = np.zeros(self._nx + 5)  # [x~, u, y~]
         self.theta_b = 0.0
+        self._age = 0  # samples since the last identified switch (or the start): the entry gain schedule's clock
+        self._relax = 0.0
+        self._ev1 = self._ev2 = 0.0
+        self._flank_count = 0
         self._pending: str | None = None
         self._pending_count = 0
         self._started = False
@@ -202,10 +222,17 @@ class HybridStateObserver:
     def _finish(self) -> None:
         """The continuous-state update over the coming sample, then theta_b^ integration."""
         nx, ve = self._nx, self._ve
-        ve[:nx] = self._Me[self.mode].dot(ve)
+        entry = self._Me_entry[self.mode]
+        age = self._age
+        ve[:nx] = (entry[age] if age < len(entry) else self._Me[self.mode]).dot(ve)
+        self._age = age + 1
         if self.mode == "traverse":
-            rate = float(ve[1]) * self._sx1_over_i - float(ve[2]) * self._sx2
-            theta = self.theta_b + rate * self._Ts
+            # the measured relative speed (unbiased; the estimator's speeds follow its model), plus what remains
+            # of the shaft's relaxation after the lash opened
+            rate = float(ve[nx + 3]) * self._sx1_over_i - float(ve[nx + 4]) * self._sx2
+            relax = self._relax
+            self._relax = relax * self._relax_a
+            theta = self.theta_b + rate * self._Ts + relax * (1.0 - self._relax_a)
             self.theta_b = -self._alpha if theta < -self._alpha else self._alpha if theta > self._alpha else theta
 
     def step(self, T_m_ref_N_m: float, T_m_N_m: float, omega_m_rad_s: float, omega_w_rad_s: float,
@@ -232,11 +259,21 @@ class HybridStateObserver:
         target = None
         at_flank = False
         if self.mode == "traverse":
+            # the impact: the contact generator explains the last three samples better than the traverse one
+            d = r_t - r_c
+            evidence = d + self._ev1 + self._ev2
+            self._ev2, self._ev1 = self._ev1, d
+            side_hat = "positive_contact" if self.theta_b >= 0 else "negative_contact"
             if abs(self.theta_b) >= alpha * (1 - 1e-9):
-                target = "positive_contact" if self.theta_b > 0 else "negative_contact"
-                at_flank = True
-            elif phi_c and not phi_t:
-                target = "positive_contact" if self.theta_b >= 0 else "negative_contact"
+                self._flank_count += 1
+                if evidence > self._impact_ev or self._flank_count >= self._impact_timeout:
+                    target, at_flank = side_hat, True
+            else:
+                self._flank_count = 0  # the timeout counts consecutive samples at the flank
+                if abs(self.theta_b) >= alpha - self._impact_window and evidence > self._impact_ev:
+                    target, at_flank = side_hat, True
+                elif phi_c and not phi_t:
+                    target = side_hat
         else:
             if self._guard(SIDE[self.mode]) or (phi_t and not phi_c):
                 target = "traverse"
@@ -269,7 +306,7 @@ class HybridStateObserver:
         N, lag_n, i_hs, S_hs, a1, a2, gmin, gmax, gfactor, gtheta, gvar_a = self._gconst
         item = self._ve.item
         T = item(i_hs) * S_hs
-        rate_dt = item(1) * a1 - item(2) * a2
+        rate_dt = item(1) * a1 - item(2) * a2  # the estimated relative speed x T_s
         buf, rbuf = self._gbuf, self._grate
         i = self._gidx
         self._gsum += T - buf[i]
@@ -301,7 +338,10 @@ class HybridStateObserver:
         sT = T_f if side > 0 else -T_f
         if sT >= 0.0:
             self._theta_acc = self._glag
+            self._open_rate_dt = self._glag / lag_n if lag_n > 0 else rate_dt
+            self._since_open = lag_n
             return False
+        self._since_open += 1
         acc = self._theta_acc = self._theta_acc + rate_dt
         if sT < -margin:
             return True
@@ -319,18 +359,31 @@ class HybridStateObserver:
         self._glag = 0.0
         self._gcount = 0
         self._theta_acc = 0.0
+        self._open_rate_dt = 0.0
+        self._since_open = 0
 
     def _switch(self, target: str) -> None:
         if target == "traverse":
             side = SIDE[self.mode]
-            theta = side * self._alpha + (self._theta_acc if self.options.retro_date_theta_b else 0.0)
+            theta = side * self._alpha
+            self._relax = 0.0
+            if self.options.retro_date_theta_b:
+                # theta_b = theta_d - (theta_d - theta_b): the twist at the opening, -tau omega_rel (tau = c / k),
+                # relaxes with tau in the gap (Eq. 6); the integral theta_acc follows theta_d
+                offset = -self._relax_n * self._open_rate_dt
+                decayed = self._relax_a ** self._since_open
+                theta += self._theta_acc + offset * (1.0 - decayed)
+                self._relax = offset * decayed
             alpha = self._alpha
             self.theta_b = -alpha if theta < -alpha else alpha if theta > alpha else theta
             self._ve[self._i_hs] = 0.0  # reset map: no torque in the gap
+            self._ev1 = self._ev2 = 0.0
+            self._flank_count = 0
         else:
             self.theta_b = SIDE[target] * self._alpha
             self._guard_reset()
         self.mode = target
+        self._age = 0
         self._pending, self._pending_count = None, 0
 
     # ------------------------------------------------------------------------------------------------ batch
@@ -382,8 +435,8 @@ class HybridStateObserver:
         decide, finish = self._decide, self._finish
         i_hs, S_hs = self._i_hs, self._S_hs
         for k in range(n):
-            decide(r_c[k], r_t[k])
             ve[nx:] = W[k]
+            decide(r_c[k], r_t[k])
             m = self.mode
             mode[k] = m
             T_hs[k] = 0.0 if m == "traverse" else ve[i_hs] * S_hs

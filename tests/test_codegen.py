@@ -32,7 +32,10 @@ COLUMNS = ("T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa"
 # float build, measured on tip-out, sine and tip-in-out with seeds 0-5 (18 logs): T_hs^ within 0.012 N m of the
 # numpy (double) observer where the modes agree, theta_b^ within 3.2e-6 rad; the mode sequence is the same, but in
 # one log (sine, seed 5) a float rounding moved one switch (into the traverse) by one sample, and theta_b^ over that
-# traverse then differs by one sample's integration (up to 1.8e-4 rad, 0.9 % of the half gap). Hence these tolerances:
+# traverse then differs by one sample's integration (up to 1.8e-4 rad, 0.9 % of the half gap). Hence these tolerances.
+# Re-measured with the entry gain schedule, the measured-speed theta_b^ integration with the shaft relaxation and the
+# impact evidence (same 18 logs, default options): T_hs^ within 0.017 N m, theta_b^ within 8.3e-7 rad, and no
+# switch moved; the tolerances are kept, the shifted ones as the margin for a float rounding that moves a switch:
 FLOAT_T_HS_ATOL_N_M = 0.05
 FLOAT_THETA_B_ATOL_RAD = 2e-5  # when every sample's mode agrees
 FLOAT_THETA_B_SHIFTED_ATOL_RAD = 5e-4  # when a switch moved by a sample
@@ -106,6 +109,10 @@ def test_generated_files_are_static(gain_file, workdir):
     write_c_observer(load_observer_gains(gain_file), out)
     text = (out / SOURCE_FILE).read_text() + (out / HEADER_FILE).read_text()
     assert "malloc" not in text
+    n_entry = [len(load_observer_gains(gain_file).estimators[label].G_entry) for label in MODE_LABELS]
+    assert min(n_entry) > 0  # the default spec's Kalman design has an entry gain schedule, and it is generated
+    assert "static const hc_real ME_ENTRY[3][NE_DIM][" in text and f"#define NE_DIM {max(n_entry)} " in text
+    assert "static const int ENTRY_LEN[3] = {" + ", ".join(map(str, n_entry)) + "};" in text
     for line in text.splitlines():  # every file-scope object is a static const
         if line.startswith("static ") and "(" not in line.split("=")[0]:
             assert line.startswith("static const"), line

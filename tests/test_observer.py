@@ -86,8 +86,9 @@ def test_noise_free_tip_out_mode_sequence_and_torque():
     assert changes == ["positive_contact", "traverse", "negative_contact"]
     true_times = [s.time_s for s in r.switches]
     est_times = [m.t_s[k] for k in range(1, mode.size) if mode[k] != mode[k - 1]]
-    # leaving contact: 7.5 ms (the filtered guard), entering: 1.7 ms (theta_b^ back-dated to the zero crossing)
-    assert_allclose(np.array(est_times) - np.array(true_times), [0.0075, 0.0017], atol=1.5e-3)
+    # leaving contact: 5.5 ms (the filtered guard), entering: 1.7 ms (theta_b^ back-dated to the zero crossing, the
+    # impact confirmed by the residuals); both within Delta = 10 ms
+    assert_allclose(np.array(est_times) - np.array(true_times), [0.0055, 0.0017], atol=1.5e-3)
     idx = sample_indices(r, load_params().sensors.sample_time_s)
     T_true = r.signal("T_hs")[idx]
     peak = np.max(np.abs(T_true))
@@ -143,9 +144,10 @@ def test_noise_free_sine_finds_the_rebound_and_the_second_traverse():
     r, m, out = _observed("sine", False)
     sequence, delays = _identification(r, m, out)
     assert sequence == SINE
-    # leaving contact 24 ms after the true switch (T_hs^ drifts slowly in the gap), then within 8 ms
-    assert_allclose(delays, [0.0243, 0.0, 0.0077, 0.0], atol=1.5e-3)
-    assert _theta_b_error_in_gap(r, m, out) < 0.5e-3  # 0.29 mrad
+    # every identification within Delta = 10 ms (measured 4.3, 2.0, 6.7, 4.0 ms)
+    assert_allclose(delays, [0.0043, 0.0020, 0.0067, 0.0040], atol=1.5e-3)
+    assert np.all((delays >= 0.0) & (delays <= 0.010))
+    assert _theta_b_error_in_gap(r, m, out) < 0.5e-3  # 0.26 mrad
 
 
 def test_noisy_sine_and_tip_out_sequences_and_delays():
@@ -154,33 +156,34 @@ def test_noisy_sine_and_tip_out_sequences_and_delays():
         r, m, out = _observed("tip-out", True, seed)
         sequence, delays = _identification(r, m, out)
         assert sequence == TIP_OUT, seed
-        assert np.all((delays >= 0.0) & (delays <= 0.010)), (seed, delays)  # measured 0.7-8.5 ms
-        assert _theta_b_error_in_gap(r, m, out) < 3.0e-3  # measured 0.9-2.7 mrad
+        assert np.all((delays >= 0.0) & (delays <= 0.010)), (seed, delays)  # measured 1.7-5.5 ms
+        assert _theta_b_error_in_gap(r, m, out) < 2.0e-3  # measured 0.67-1.0 mrad
         r, m, out = _observed("sine", True, seed)
         sequence, delays = _identification(r, m, out)
         assert sequence == SINE, seed
-        assert -0.003 <= delays[0] <= 0.055, (seed, delays)  # the slow crossing: measured -1.7 .. 50.3 ms
-        assert np.all(np.abs(delays[1:]) <= 0.010), (seed, delays)  # measured -8 .. 9.7 ms
+        assert -0.003 <= delays[0] <= 0.055, (seed, delays)  # the slow crossing: measured 3.3 .. 49.3 ms
+        assert np.all((delays[1:] >= -0.001) & (delays[1:] <= 0.010)), (seed, delays)  # measured 0 .. 6.7 ms
 
 
-def test_without_the_position_guard_and_back_dating_the_noisy_sine_loses_the_rebound():
-    """The two additions are what decides the slow crossing: the torque guard alone misses the rebound."""
+def test_back_dating_theta_b_keeps_the_gap_position_right():
+    """Entering the traverse late, theta_b^ starts where the lash has got to (the integral since T_hs^ crossed
+    zero, less the shaft's relaxation), not at the flank: without it the noisy tip-out's gap error is ~3x larger."""
     options = ObserverOptions(retro_date_theta_b=False, guard_theta_margin_rad=0.0)
-    r, m, out = _observed("sine", True, 0, options)
+    r, m, out = _observed("tip-out", True, 0)
+    with_it = _theta_b_error_in_gap(r, m, out)
+    r, m, out = _observed("tip-out", True, 0, options)
     sequence, _ = _identification(r, m, out)
     assert sequence == TIP_OUT
-    r, m, out = _observed("tip-out", True, 0, options)
-    sequence, delays = _identification(r, m, out)
-    assert sequence == TIP_OUT
-    assert delays[0] > 0.015  # 22.5 ms with the torque guard alone (6.5 ms with both)
-    assert _theta_b_error_in_gap(r, m, out) > 5e-3  # 8.9 mrad: theta_b^ starts at the flank, late
+    without = _theta_b_error_in_gap(r, m, out)
+    assert with_it < 1.2e-3 and without > 2.0 * with_it, (with_it, without)  # measured 0.89 and 2.43 mrad
 
 
 def test_guard_margin_follows_the_measured_noise():
-    """Noise-free the margin is the minimum; with noise it settles near 3 sigma of the filtered T_hs^."""
+    """Noise-free the margin is the minimum; with noise it settles near 3 sigma of the filtered T_hs^ (1.24 N m with
+    the Kalman estimator's T_hs^, whose noise is ~0.7 N m rms before the guard's moving mean)."""
     p = load_params()
     r = _simulated("tip-out")
-    for noise, lo, hi in ((False, 0.2, 0.2 + 1e-9), (True, 2.5, 5.0)):
+    for noise, lo, hi in ((False, 0.2, 0.2 + 1e-9), (True, 0.8, 2.0)):
         m = measure(r, p.sensors, seed=1, noise=noise)
         obs = HybridStateObserver(_gains())
         cols = m.columns

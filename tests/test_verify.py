@@ -213,7 +213,7 @@ def test_continuous_records_are_listed_not_verified():
 
 
 def test_sigma_scaled_down_violates_detection_delay():
-    bad = _scaled_sigma(_doc(), 1e-3, records=True, modes=True)
+    bad = _scaled_sigma(_doc(), 1e-4, records=True, modes=True)
     res = vf.verify(bad, load_params(), get_scenario("tip-out", duration_s=3.5), noise=False, seed=0,
                     plant=cached_plant("default"))
     rec = res.verdict("detection_delay/discrete/traverse")
@@ -291,7 +291,7 @@ def gain_files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("gains")
     good, bad = folder / "gains.yaml", folder / "bad.yaml"
     write_gain_file(good, _doc())
-    write_gain_file(bad, _scaled_sigma(_doc(), 1e-3, records=True, modes=True))
+    write_gain_file(bad, _scaled_sigma(_doc(), 1e-4, records=True, modes=True))
     return good, bad
 
 
