@@ -6,15 +6,20 @@ residual norms, the automaton (``_decide`` with the traverse's impact evidence o
 its flank timeout, the guard ``_guard`` with its filtered T_hs^, noise-following margin, relative-speed integral,
 the relative speed at the opening and the samples since, back-dated theta_b^ with the half-shaft's relaxation
 offset, ``_switch`` and ``_guard_reset``), the estimator update ``_finish`` with the entry gain schedule (the packed
-``G_entry[age]`` for the first samples after each identified switch and the start, then the steady ``G``) and the
-theta_b^ integration of the measured relative speed plus the decaying relaxation, and ``_start`` (the first sample
-initialises x and z, and the mode from the sign of T_m unless an initial mode is given). The constant matrices and
-options are ``static const`` arrays and scalars (the entry schedule is padded to the longest mode's, with its
-length per mode); all state is in the caller's ``hybridcert_observer_state`` (no dynamic memory, no non-const
-globals). The operations keep the runtime's order, so the double build equals the numpy observer to rounding
-(numpy's matrix-vector products may sum in another order; ``relax_a ** since_open`` is C's ``pow``, as CPython's
-float power is). The unbounded Python counters are saturated in C where the saturation cannot change a result:
-``gcount`` at 3 N, ``age`` at the longest entry schedule, ``since_open`` at 2^30 samples.
+``G_entry[age]`` for the first samples after each identified switch and the start, then the steady ``G``), the
+history ring ``_hist`` it writes before each update (``ve``: the estimate before the update and the sample's
+inputs; ``impact_backdate_samples + 1`` rows, sized at generation time) and the theta_b^ integration of the
+measured relative speed plus the decaying relaxation, the back-dated entry into contact (an entry confirmed by the
+impact evidence sets ``_backdate``; ``_switch`` then re-runs the contact estimator over the last
+``min(backdate, age)`` stored samples from the stored estimate with T_hs^ = 0, ``_rerun_from``), and ``_start``
+(the first sample initialises x and z, and the mode from the sign of T_m unless an initial mode is given). The
+constant matrices and options are ``static const`` arrays and scalars (the entry schedule is padded to the longest
+mode's, with its length per mode); all state is in the caller's ``hybridcert_observer_state`` (no dynamic memory,
+no non-const globals). The operations keep the runtime's order, so the double build equals the numpy observer to
+rounding (numpy's matrix-vector products may sum in another order; ``relax_a ** since_open`` is C's ``pow``, as
+CPython's float power is). The unbounded Python counters are saturated in C where the saturation cannot change a
+result: ``gcount`` at 3 N, ``age`` at the longest entry schedule or ``impact_backdate_samples`` if that is more
+(``min(backdate, age)`` stays exact), ``since_open`` at 2^30 samples.
 
 Why Python string templates (:class:`string.Template`, ``$name`` placeholders that do not clash with C's braces)
 and not CasADi's code generator: the step is mostly logic — the automaton, the pending/confirmation counter, the
@@ -69,6 +74,7 @@ typedef $real hybridcert_real;
 #define HYBRIDCERT_NX $nx /* continuous-state estimate */
 #define HYBRIDCERT_GUARD_N $gN /* guard filter length (samples) */
 #define HYBRIDCERT_ENTRY_MAX $entry_max /* the longest entry gain schedule (samples) */
+#define HYBRIDCERT_HIST_N $hist_n /* impact_backdate_samples + 1: stored samples for back-dating an impact */
 
 enum {
     HYBRIDCERT_MODE_AUTO = -1, /* initial mode from the sign of the first T_m */
@@ -97,11 +103,15 @@ typedef struct {
     hybridcert_real theta_acc;
     hybridcert_real open_rate_dt; /* the relative speed x T_s when the filtered T_hs^ last had the flank's sign */
     int since_open; /* samples since then (saturates at 2^30) */
-    int age; /* samples since the last identified switch or the start (saturates at the longest entry schedule) */
+    int age; /* samples since the last identified switch or the start (saturates at AGE_MAX: the longest entry
+              * schedule, at least impact_backdate_samples) */
     hybridcert_real relax; /* what remains of the half-shaft's relaxation in the traverse */
     hybridcert_real ev1; /* the last two r_t - r_c in the traverse */
     hybridcert_real ev2;
     int flank_count; /* samples at a flank in the traverse */
+    int backdate; /* samples to back-date the coming switch into contact by (set by the impact evidence) */
+    hybridcert_real hist[HYBRIDCERT_HIST_N][HYBRIDCERT_NX + 5]; /* ring of ve before each sample's update */
+    int hi; /* the next hist row to write (the oldest) */
 } hybridcert_observer_state;
 
 typedef struct {
@@ -141,6 +151,7 @@ typedef hybridcert_real hc_real;
 #define NC $nc
 #define NE HYBRIDCERT_ENTRY_MAX
 #define NE_DIM $ne_dim /* NE, at least 1 (C has no empty arrays) */
+#define HIST_N HYBRIDCERT_HIST_N
 #define NEG 0
 #define TRAV 1
 #define POS 2
@@ -185,7 +196,9 @@ static const hc_real RELAX_A = $relax_a; /* exp(-1 / RELAX_N), 0 if RELAX_N == 0
 static const hc_real IMPACT_EV = $impact_ev;
 static const hc_real ALPHA_IMPACT = $alpha_impact; /* alpha - impact_window_rad */
 static const int IMPACT_TIMEOUT = $impact_timeout;
+static const int IMPACT_BACKDATE = $impact_backdate; /* samples the impact precedes its confirmation by evidence */
 static const int ENTRY_LEN[3] = {$entry_len}; /* the entry schedule's length per mode */
+static const int AGE_MAX = $age_max; /* max(NE, IMPACT_BACKDATE): age saturates here, min(backdate, age) is exact */
 static const int SINCE_OPEN_MAX = 1 << 30; /* RELAX_A ** 2^30 is 0 unless c / k > 1.4e6 Ts */
 
 const char *hybridcert_mode_name(int mode)
@@ -214,7 +227,7 @@ static void guard_reset(hybridcert_observer_state *s)
 
 void hybridcert_observer_init(hybridcert_observer_state *s, int initial_mode)
 {
-    int k;
+    int k, r;
     s->started = 0;
     s->mode = initial_mode;
     for (k = 0; k < NG + 5; ++k) s->vg[k] = 0;
@@ -224,6 +237,10 @@ void hybridcert_observer_init(hybridcert_observer_state *s, int initial_mode)
     s->relax = 0;
     s->ev1 = s->ev2 = 0;
     s->flank_count = 0;
+    s->backdate = 0;
+    for (r = 0; r < HIST_N; ++r)
+        for (k = 0; k < NX + 5; ++k) s->hist[r][k] = 0;
+    s->hi = 0;
     s->pending = -1;
     s->pending_count = 0;
     s->gabs = 0;
@@ -301,8 +318,34 @@ static int guard(hybridcert_observer_state *s, int side)
     return G_THETA > 0 && (side > 0 ? acc : -acc) < -G_THETA;
 }
 
+/* Contact confirmed by the impact evidence: the impact was `back` samples ago, so run the new mode's estimator
+ * (its entry schedule from age 0) over those samples again from the stored estimate, with the reset T_hs^ = 0
+ * of the gap it left. */
+static void rerun_from(hybridcert_observer_state *s, int back)
+{
+    hc_real v[NX + 5], tmp[NX];
+    int j = s->hi - back, a, r, c;
+    j = j < 0 ? j + HIST_N : j;
+    for (c = 0; c < NX + 5; ++c) v[c] = s->hist[j][c];
+    v[I_HS] = 0;
+    for (a = 0; a < back; ++a) {
+        const hc_real (*me)[NX + 5] = a < ENTRY_LEN[s->mode] ? ME_ENTRY[s->mode][a] : ME[s->mode];
+        for (c = NX; c < NX + 5; ++c) v[c] = s->hist[j][c]; /* that sample's inputs */
+        for (r = 0; r < NX; ++r) {
+            hc_real acc = 0;
+            for (c = 0; c < NX + 5; ++c) acc += me[r][c] * v[c];
+            tmp[r] = acc;
+        }
+        for (r = 0; r < NX; ++r) v[r] = tmp[r];
+        j = j + 1 < HIST_N ? j + 1 : 0;
+    }
+    for (r = 0; r < NX; ++r) s->ve[r] = v[r];
+    s->age = back;
+}
+
 static void switch_to(hybridcert_observer_state *s, int target)
 {
+    int back;
     if (target == TRAV) {
         const int side = s->mode - 1;
         hc_real theta = (hc_real)side * ALPHA;
@@ -323,10 +366,13 @@ static void switch_to(hybridcert_observer_state *s, int target)
         s->theta_b = (hc_real)(target - 1) * ALPHA;
         guard_reset(s);
     }
+    back = target != TRAV ? (s->backdate < s->age ? s->backdate : s->age) : 0;
+    s->backdate = 0;
     s->mode = target;
     s->age = 0;
     s->pending = -1;
     s->pending_count = 0;
+    if (back > 0) rerun_from(s, back);
 }
 
 static void decide(hybridcert_observer_state *s, hc_real r_c, hc_real r_t)
@@ -343,7 +389,11 @@ static void decide(hybridcert_observer_state *s, hc_real r_c, hc_real r_t)
         s->ev1 = d;
         if (fabs((double)s->theta_b) >= (double)ALPHA_FLANK) {
             s->flank_count += 1;
-            if (evidence > IMPACT_EV || s->flank_count >= IMPACT_TIMEOUT) {
+            if (evidence > IMPACT_EV) {
+                target = side_hat;
+                at_flank = 1;
+                s->backdate = IMPACT_BACKDATE;
+            } else if (s->flank_count >= IMPACT_TIMEOUT) {
                 target = side_hat;
                 at_flank = 1;
             }
@@ -352,6 +402,7 @@ static void decide(hybridcert_observer_state *s, hc_real r_c, hc_real r_t)
             if (fabs((double)s->theta_b) >= (double)ALPHA_IMPACT && evidence > IMPACT_EV) {
                 target = side_hat;
                 at_flank = 1;
+                s->backdate = IMPACT_BACKDATE;
             } else if (phi_c && !phi_t) {
                 target = side_hat;
             }
@@ -425,14 +476,18 @@ void hybridcert_observer_step(hybridcert_observer_state *s, hc_real T_m_ref_N_m,
     /* 3. the continuous-state update over the coming sample (the entry gain schedule's, then the steady gain),
      * then theta_b integration */
     {
+        const int i = s->hi;
         const int age = s->age;
         const hc_real (*me)[NX + 5] = age < ENTRY_LEN[s->mode] ? ME_ENTRY[s->mode][age] : ME[s->mode];
+        /* [x^ before this sample's update, this sample's inputs]: for back-dating an entry */
+        for (c = 0; c < NX + 5; ++c) s->hist[i][c] = s->ve[c];
+        s->hi = i + 1 < HIST_N ? i + 1 : 0;
         for (r = 0; r < NX; ++r) {
             hc_real acc = 0;
             for (c = 0; c < NX + 5; ++c) acc += me[r][c] * s->ve[c];
             tmp[r] = acc;
         }
-        if (age < NE) s->age = age + 1; /* saturates: from NE on every mode uses its steady gain */
+        if (age < AGE_MAX) s->age = age + 1; /* saturates: from NE on every mode uses its steady gain */
     }
     for (r = 0; r < NX; ++r) s->ve[r] = tmp[r];
     if (s->mode == TRAV) {
@@ -598,6 +653,9 @@ def generate(gains: ObserverGains, options: ObserverOptions | None = None, real:
         "impact_ev": _num(obs._impact_ev),
         "alpha_impact": _num(obs._alpha - obs._impact_window),
         "impact_timeout": obs._impact_timeout,
+        "impact_backdate": obs._impact_backdate,
+        "hist_n": obs._H,
+        "age_max": max(entry_max, obs._impact_backdate),
     }
     return {HEADER_FILE: _HEADER.substitute(values), SOURCE_FILE: _SOURCE.substitute(values)}
 

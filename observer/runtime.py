@@ -14,7 +14,9 @@ Per sample k, with the measurements ``y = [T_m, omega_m, omega_w]`` and the inpu
    certified sigma unchanged;
 3. the continuous-state observer updates with the gain of the identified mode (for the first samples after each
    identified switch, and after the start, the gain file's entry schedule ``G_entry[age]``, then the steady gain
-   ``G``: the certified gain schedule of a Kalman design); entering the traverse resets
+   ``G``: the certified gain schedule of a Kalman design; a contact entry confirmed by the impact's residuals is
+   back-dated by ``impact_backdate_samples`` and those samples are run again with the contact updates);
+   entering the traverse resets
    T_hs^ := 0 and starts theta_b^ at the flank it left, moved by the relative speed integrated since the filtered
    T_hs^ crossed zero (back-dated, so that a late confirmation does not delay theta_b^), then integrates
    ``omega_m^ / i - omega_w^``.
@@ -69,8 +71,22 @@ class ObserverOptions:
         off a flank; 0 turns it off.
     retro_date_theta_b
         Entering the traverse, start theta_b^ at the flank moved by that integral (back-dated by the filter's lag
-        of N/2 samples), not at the flank itself, so theta_b^ reaches the other flank on time even when the
-        traverse was confirmed late.
+        of N/2 samples) less the shaft's twist at the opening as it relaxes (tau omega_rel, tau = c / k, Eq. 6),
+        not at the flank itself, so theta_b^ reaches the other flank on time even when the traverse was
+        confirmed late.
+    impact_window_rad, impact_evidence, impact_timeout_samples
+        Entering contact is an impact (DESIGN §4.6): when theta_b^ is at a flank, or within
+        ``impact_window_rad`` (1.5 mrad, ~2 sigma of the integrated wheel-speed noise over a long traverse) of
+        one, contact is declared once the impact shows: the contact generator explains the last three samples
+        better than the traverse generator by ``impact_evidence`` (3.0 in the sum of ``r_t - r_c``, scaled
+        residual units; the residuals' noise is ~1-3 units; 2.0 let noise confirm an early theta_b^ in a
+        Monte Carlo run with a 10 % larger lash, 23 % T_hs error). If no impact shows, ``impact_timeout_samples`` (5)
+        consecutive samples at the flank declare it anyway. theta_b^ integrated from noisy speeds then can
+        neither declare contact before the impact nor wait long after it.
+    impact_backdate_samples
+        Contact confirmed by that evidence: the impact was about this many samples earlier (1), so the contact
+        estimator (its entry schedule from the start) is run over them again from the stored estimate
+        (:meth:`HybridStateObserver._rerun_from`).
     """
 
     confirm_samples: int = 2
@@ -84,6 +100,7 @@ class ObserverOptions:
     impact_window_rad: float = 1.5e-3
     impact_evidence: float = 3.0
     impact_timeout_samples: int = 5
+    impact_backdate_samples: int = 1
 
 
 @dataclass(frozen=True)
@@ -146,6 +163,8 @@ class HybridStateObserver:
         self._impact_timeout = max(1, int(self.options.impact_timeout_samples))
         self._ev1 = self._ev2 = 0.0
         self._flank_count = 0
+        self._impact_backdate = max(0, int(self.options.impact_backdate_samples))
+        self._H = self._impact_backdate + 1
         self._gN = max(1, int(self.options.guard_filter_samples))
         self._glag_n = self._gN // 2
         self._gvar_a = 1.0 / max(1.0, float(self.options.guard_noise_time_constant_samples))
@@ -169,6 +188,9 @@ class HybridStateObserver:
         self._relax = 0.0
         self._ev1 = self._ev2 = 0.0
         self._flank_count = 0
+        self._backdate = 0
+        self._hist = np.zeros((self._H, self._nx + 5))
+        self._hi = 0
         self._pending: str | None = None
         self._pending_count = 0
         self._started = False
@@ -222,6 +244,9 @@ class HybridStateObserver:
     def _finish(self) -> None:
         """The continuous-state update over the coming sample, then theta_b^ integration."""
         nx, ve = self._nx, self._ve
+        i = self._hi
+        self._hist[i] = ve  # [x^ before this sample's update, this sample's inputs]: for back-dating an entry
+        self._hi = i + 1 if i + 1 < self._H else 0
         entry = self._Me_entry[self.mode]
         age = self._age
         ve[:nx] = (entry[age] if age < len(entry) else self._Me[self.mode]).dot(ve)
@@ -266,12 +291,14 @@ class HybridStateObserver:
             side_hat = "positive_contact" if self.theta_b >= 0 else "negative_contact"
             if abs(self.theta_b) >= alpha * (1 - 1e-9):
                 self._flank_count += 1
-                if evidence > self._impact_ev or self._flank_count >= self._impact_timeout:
+                if evidence > self._impact_ev:
+                    target, at_flank, self._backdate = side_hat, True, self._impact_backdate
+                elif self._flank_count >= self._impact_timeout:
                     target, at_flank = side_hat, True
             else:
                 self._flank_count = 0  # the timeout counts consecutive samples at the flank
                 if abs(self.theta_b) >= alpha - self._impact_window and evidence > self._impact_ev:
-                    target, at_flank = side_hat, True
+                    target, at_flank, self._backdate = side_hat, True, self._impact_backdate
                 elif phi_c and not phi_t:
                     target = side_hat
         else:
@@ -382,9 +409,31 @@ class HybridStateObserver:
         else:
             self.theta_b = SIDE[target] * self._alpha
             self._guard_reset()
+        back = min(self._backdate, self._age) if target != "traverse" else 0
+        self._backdate = 0
         self.mode = target
         self._age = 0
         self._pending, self._pending_count = None, 0
+        if back > 0:
+            self._rerun_from(back)
+
+    def _rerun_from(self, back: int) -> None:
+        """Contact confirmed by the impact evidence: the impact was ``back`` samples ago, so run the new mode's
+        estimator (its entry schedule from age 0) over those samples again from the stored estimate, with the
+        reset T_hs^ = 0 of the gap it left. The same certified updates, started at the impact instead of at its
+        confirmation."""
+        nx, H = self._nx, self._H
+        j = self._hi - back
+        j = j + H if j < 0 else j
+        v = self._hist[j].copy()
+        v[self._i_hs] = 0.0
+        entry, steady = self._Me_entry[self.mode], self._Me[self.mode]
+        for a in range(back):
+            v[nx:] = self._hist[j, nx:]
+            v[:nx] = (entry[a] if a < len(entry) else steady).dot(v)
+            j = j + 1 if j + 1 < H else 0
+        self._ve[:nx] = v[:nx]
+        self._age = back
 
     # ------------------------------------------------------------------------------------------------ batch
 

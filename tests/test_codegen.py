@@ -35,7 +35,9 @@ COLUMNS = ("T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa"
 # traverse then differs by one sample's integration (up to 1.8e-4 rad, 0.9 % of the half gap). Hence these tolerances.
 # Re-measured with the entry gain schedule, the measured-speed theta_b^ integration with the shaft relaxation and the
 # impact evidence (same 18 logs, default options): T_hs^ within 0.017 N m, theta_b^ within 8.3e-7 rad, and no
-# switch moved; the tolerances are kept, the shifted ones as the margin for a float rounding that moves a switch:
+# switch moved. Re-measured with the back-dated entry into contact (impact_backdate_samples=1, impact_evidence=2.0;
+# the 18 logs back-date 53 entries): T_hs^ within 0.013 N m, theta_b^ within 8.3e-7 rad, and no switch moved. The
+# tolerances are kept, the shifted ones as the margin for a float rounding that moves a switch:
 FLOAT_T_HS_ATOL_N_M = 0.05
 FLOAT_THETA_B_ATOL_RAD = 2e-5  # when every sample's mode agrees
 FLOAT_THETA_B_SHIFTED_ATOL_RAD = 5e-4  # when a switch moved by a sample
@@ -118,7 +120,7 @@ def test_generated_files_are_static(gain_file, workdir):
             assert line.startswith("static const"), line
 
 
-@pytest.mark.parametrize("scenario", ["tip-out", "sine"])
+@pytest.mark.parametrize("scenario", ["tip-out", "sine", "tip-in-out"])
 def test_double_build_matches_numpy_step(gain_file, exe_double, scenario):
     data = _measured(scenario)
     ref = run_numpy(gain_file, data)
@@ -161,16 +163,35 @@ def test_float_build(gain_file, exe_float, scenario, seed):
     np.testing.assert_allclose(got[same, 2], ref[same, 2], rtol=0, atol=atol)
 
 
-def test_double_build_with_other_options(gain_file, workdir):
+@pytest.mark.parametrize(("name", "options", "scenario"), [
+    ("guard", ObserverOptions(confirm_samples=3, guard_filter_samples=7, retro_date_theta_b=False,
+                              guard_theta_margin_rad=0.0, guard_noise_time_constant_samples=50.0), "sine"),
+    # the impact back-dating off (a one-row history, never read), over a few samples, and over more samples than
+    # the entry gain schedule (10 with the default spec: age then saturates at impact_backdate_samples in C)
+    ("backdate0", ObserverOptions(impact_backdate_samples=0), "tip-in-out"),
+    ("backdate3", ObserverOptions(impact_backdate_samples=3), "sine"),
+    ("backdate12", ObserverOptions(impact_backdate_samples=12), "tip-in-out"),
+])
+def test_double_build_with_other_options(gain_file, workdir, monkeypatch, name, options, scenario):
     """The options are generated constants: non-default ones still reproduce step()."""
-    options = ObserverOptions(confirm_samples=3, guard_filter_samples=7, retro_date_theta_b=False,
-                              guard_theta_margin_rad=0.0, guard_noise_time_constant_samples=50.0)
-    exe = build(gain_file, workdir / "options", "double", options)
-    data = _measured("sine")
+    exe = build(gain_file, workdir / f"options-{name}", "double", options)
+    data = _measured(scenario)
+    reruns = []
+    rerun_from = HybridStateObserver._rerun_from
+
+    def counted(self, back):
+        reruns.append(back)
+        rerun_from(self, back)
+
+    monkeypatch.setattr(HybridStateObserver, "_rerun_from", counted)
     ref = run_numpy(gain_file, data, options=options)
     got = run_c(exe, data)
     np.testing.assert_array_equal(got[:, 0], ref[:, 0])
     np.testing.assert_allclose(got[:, 1:3], ref[:, 1:3], rtol=1e-9, atol=1e-9)
+    if options.impact_backdate_samples > 0:  # the back-dated entry into contact is compared, not just generated
+        assert reruns and set(reruns) == {options.impact_backdate_samples}
+    else:
+        assert not reruns
 
 
 def test_codegen_command(gain_file, workdir):
