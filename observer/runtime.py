@@ -165,6 +165,7 @@ class HybridStateObserver:
         self._flank_count = 0
         self._impact_backdate = max(0, int(self.options.impact_backdate_samples))
         self._H = self._impact_backdate + 1
+        self._age_cap = max(max(len(v) for v in self._Me_entry.values()), self._impact_backdate)
         self._gN = max(1, int(self.options.guard_filter_samples))
         self._glag_n = self._gN // 2
         self._gvar_a = 1.0 / max(1.0, float(self.options.guard_noise_time_constant_samples))
@@ -243,15 +244,22 @@ class HybridStateObserver:
 
     def _finish(self) -> None:
         """The continuous-state update over the coming sample, then theta_b^ integration."""
-        nx, ve = self._nx, self._ve
-        i = self._hi
-        self._hist[i] = ve  # [x^ before this sample's update, this sample's inputs]: for back-dating an entry
-        self._hi = i + 1 if i + 1 < self._H else 0
-        entry = self._Me_entry[self.mode]
+        nx, ve, mode = self._nx, self._ve, self.mode
         age = self._age
-        ve[:nx] = (entry[age] if age < len(entry) else self._Me[self.mode]).dot(ve)
-        self._age = age + 1
-        if self.mode == "traverse":
+        if age < self._age_cap:  # the clock stops once neither the schedule nor the back-dating needs it
+            entry = self._Me_entry[mode]
+            M = entry[age] if age < len(entry) else self._Me[mode]
+            self._age = age + 1
+        else:
+            M = self._Me[mode]
+        if mode == "traverse":
+            # [x^ before this sample's update, this sample's inputs], for back-dating the coming contact entry
+            # (only traverse samples are ever re-run)
+            i = self._hi
+            self._hist[i] = ve
+            self._hi = i + 1 if i + 1 < self._H else 0
+        ve[:nx] = M.dot(ve)
+        if mode == "traverse":
             # the measured relative speed (unbiased; the estimator's speeds follow its model), plus what remains
             # of the shaft's relaxation after the lash opened
             rate = float(ve[nx + 3]) * self._sx1_over_i - float(ve[nx + 4]) * self._sx2
@@ -483,9 +491,10 @@ class HybridStateObserver:
         ve = self._ve
         decide, finish = self._decide, self._finish
         i_hs, S_hs = self._i_hs, self._S_hs
+        rc_list, rt_list = r_c.tolist(), r_t.tolist()  # Python floats: cheaper comparisons in the automaton
         for k in range(n):
             ve[nx:] = W[k]
-            decide(r_c[k], r_t[k])
+            decide(rc_list[k], rt_list[k])
             m = self.mode
             mode[k] = m
             T_hs[k] = 0.0 if m == "traverse" else ve[i_hs] * S_hs
