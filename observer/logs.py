@@ -350,12 +350,47 @@ def write_estimates_csv(path: str | Path, estimates: Mapping[str, np.ndarray]) -
         ``HybridStateObserver.run``'s result: arrays named by :data:`ESTIMATE_COLUMNS`, of equal length.
     """
     path = Path(path)
-    rows = estimates_lines(estimates)
+    body = _estimates_body(estimates)
     with _atomic_text(path) as handle:
         handle.write(",".join(ESTIMATE_COLUMNS) + "\n")
-        if rows:
-            handle.write("\n".join(rows))
-            handle.write("\n")
+        handle.write(body)
+
+
+PARALLEL_FORMAT_MIN_ROWS = 100_000
+"""From this many rows on, the second half of the estimates is formatted in a forked worker process (the
+shortest round-trip text of every float is the costly part of a long replay: ~4.5 us a row)."""
+
+
+def _estimates_text(estimates: Mapping[str, np.ndarray]) -> str:
+    rows = estimates_lines(estimates)
+    return "\n".join(rows) + "\n" if rows else ""
+
+
+def _estimates_body(estimates: Mapping[str, np.ndarray]) -> str:
+    """The rows as one text: in two halves on two cores for long logs (identical text), else in this process."""
+    n = len(estimates["t_s"]) if "t_s" in estimates else 0
+    if n < PARALLEL_FORMAT_MIN_ROWS or (os.cpu_count() or 1) < 2 or "fork" not in _start_methods():
+        return _estimates_text(estimates)
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    half = n // 2
+    columns = {name: estimates[name] for name in ESTIMATE_COLUMNS if name in estimates}
+    first = {name: values[:half] for name, values in columns.items()}
+    second = {name: values[half:] for name, values in columns.items()}
+    try:
+        with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork")) as pool:
+            later = pool.submit(_estimates_text, second)
+            text = _estimates_text(first)
+            return text + later.result()
+    except (OSError, RuntimeError):  # no worker process here (BrokenProcessPool is a RuntimeError): do it in this one
+        return _estimates_text(estimates)
+
+
+def _start_methods() -> list[str]:
+    import multiprocessing
+
+    return multiprocessing.get_all_start_methods()
 
 
 def read_estimates_csv(path: str | Path) -> dict[str, np.ndarray]:
