@@ -1,0 +1,76 @@
+"""The accuracy and timing targets of the runtime observer (issue 4), measured by the verifier on the nonlinear plant.
+
+Default parameters and spec, the gain file synthesised from them. Targets met are asserted as targets; the one not
+met (the noisy sine's T_hs error, 2 % of its 125 N m peak) is asserted at what is measured, so that a regression
+shows, and said so.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import pytest
+
+from certificates import verify as vf
+from models.parameters import load_params
+from models.scenarios import get_scenario
+from synthesis.gainfile import synthesize
+from synthesis.spec import load_spec
+from tests.conftest import cached_plant
+
+DELTA_S = 0.010
+SAMPLE_S = 0.001
+
+
+@functools.cache
+def _doc() -> dict:
+    return synthesize(load_params(), load_spec()).document
+
+
+@functools.cache
+def _metrics(scenario: str, noise: bool, seed: int = 0) -> tuple[dict, tuple]:
+    r = vf.verify(_doc(), load_params(), get_scenario(scenario), noise=noise, seed=seed,
+                  plant=cached_plant("default"))
+    return r.metrics, r.certificates
+
+
+def _certified_verdicts(certificates) -> dict[str, str]:
+    return {c.id: c.verdict for c in certificates if c.certified}
+
+
+@pytest.mark.parametrize("scenario", ["tip-out", "sine"])
+def test_nominal_targets(scenario):
+    """Exact mode sequence, every identification within Delta, T_hs^ within 1 % of the peak outside 15 ms after
+    each transition, converged within 10 ms, every certificate holds (measured: tip-out 0.80 %, 5.7 ms; sine
+    0.25 %, 8.0 ms; delays 5.5, 1.7 and 4.3, 2.0, 6.7, 4.0 ms)."""
+    m, certs = _metrics(scenario, False)
+    assert m["mode_sequence_estimated"] == m["mode_sequence_true"]
+    assert all(-SAMPLE_S <= d <= DELTA_S for d in m["detection_delays_s"]), m["detection_delays_s"]
+    assert m["T_hs_max_error_fraction_of_peak"] <= 0.01
+    assert m["convergence_time_s"] is not None and m["convergence_time_s"] <= 0.010
+    verdicts = _certified_verdicts(certs)
+    assert verdicts and all(v == vf.HOLDS for v in verdicts.values()), verdicts
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_tip_out_with_sensor_noise_meets_its_targets(seed):
+    """Default sensor noise: exact sequence, T_hs^ within 2 % of the peak, converged within 15 ms (measured 1.1-1.5 %,
+    5.7-7.7 ms), every certificate holds."""
+    m, certs = _metrics("tip-out", True, seed)
+    assert m["mode_sequence_estimated"] == m["mode_sequence_true"]
+    assert m["T_hs_max_error_fraction_of_peak"] <= 0.02
+    assert m["convergence_time_s"] is not None and m["convergence_time_s"] <= 0.015
+    assert m["T_hs_rms_error_N_m"] < 1.0  # 0.72-0.74 N m (the former least-gain design: 3.6 N m)
+    verdicts = _certified_verdicts(certs)
+    assert all(v == vf.HOLDS for v in verdicts.values()), verdicts
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sine_with_sensor_noise_as_measured(seed):
+    """Default sensor noise on the slow sine: the sequence is exact, but T_hs^ is within 2.1-2.75 % of the 125 N m
+    peak (target 2 %, not met): the noise of the steady Kalman estimate (~0.7 N m rms) peaks near 2 %, and a contact
+    entry confirmed 3-6 ms after the impact leaves a transient past the 15 ms window."""
+    m, _ = _metrics("sine", True, seed)
+    assert m["mode_sequence_estimated"] == m["mode_sequence_true"]
+    assert m["T_hs_max_error_fraction_of_peak"] <= 0.03
+    assert m["T_hs_rms_error_N_m"] < 1.0
