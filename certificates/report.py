@@ -713,7 +713,10 @@ def spec_rows(doc: Mapping[str, Any]) -> list[dict[str, str]]:
     spec = doc.get("spec")
     if isinstance(spec, Mapping):
         for key, value in _flatten(spec):
-            rows.append({"key": key, "value": _fmt_value(value), "unit": unit_of(key.rsplit(".", 1)[-1])})
+            unit = unit_of(key.rsplit(".", 1)[-1])
+            if key.startswith("kalman.process_noise.") and unit not in ("", "-"):
+                unit = f"({unit})^2/s"  # a white-noise intensity
+            rows.append({"key": key, "value": _fmt_value(value), "unit": unit})
     for key in ("noise_radius", "sample_time_s"):
         if key in doc and not isinstance(doc[key], Mapping):
             rows.append({"key": f"{key} (gain file)", "value": _fmt_value(doc[key]),
