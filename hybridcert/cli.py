@@ -125,7 +125,8 @@ def _mode_model_dict(model: ModeModel) -> dict[str, Any]:
     }
 
 
-def model_document(params: PowertrainParams, coordinates: Sequence[str]) -> dict[str, Any]:
+def model_document(params: PowertrainParams, coordinates: Sequence[str],
+                   tyre_speed_m_s: float | None = None) -> dict[str, Any]:
     """Resolved parameters, the automaton and every mode's matrices in ``coordinates``, as plain data.
 
     Parameters
@@ -144,8 +145,11 @@ def model_document(params: PowertrainParams, coordinates: Sequence[str]) -> dict
     """
     from models.mode_models import mode_models  # python-control: imported only for this command
 
-    models = {c: mode_models(params, c) for c in coordinates}
+    models = {c: mode_models(params, c, tyre_speed_m_s=tyre_speed_m_s if c == "observer" else None)
+              for c in coordinates}
     return {
+        "observer_load_model": ("constant" if tyre_speed_m_s is None
+                                else {"tyre_linearisation_speed_m_s": tyre_speed_m_s}),
         "parameters": params.to_dict(),
         "parameters_sha256": params.content_hash(),
         "automaton": describe_automaton(),
@@ -324,6 +328,11 @@ def model(
     analysis: Annotated[
         bool, typer.Option("--analysis", help="Add the structural analysis (PBH, Kalman, mode pairs, scaling).")
     ] = False,
+    spec_file: Annotated[
+        Path | None, typer.Option("--spec", metavar="FILE",
+                                  help="Design spec whose load model the observer coordinates use (default spec: "
+                                       "the tyre at 40 km/h).")
+    ] = None,
 ) -> None:
     """Print the resolved parameters, the automaton and every mode's matrices (A, B, C, F)."""
     with _user_errors():
@@ -334,11 +343,14 @@ def model(
         chosen = _choice(coordinates, COORDINATE_CHOICES, "--coordinates")
         coords = ("paper", "observer") if chosen == "both" else (chosen,)
         params = load_params(params_file)
-        document = model_document(params, coords)
+        from synthesis.spec import load_spec
+
+        tyre_speed = load_spec(spec_file).tyre_speed_m_s
+        document = model_document(params, coords, tyre_speed)
         if analysis:
             from synthesis.structure import analyse
 
-            result = analyse(params, coordinates=coords)
+            result = analyse(params, coordinates=coords, tyre_speed_m_s=tyre_speed)
             document["analysis"] = result.to_dict()
             summary = Table(title="structural analysis (PBH per mode)")
             for column in ("mode", "coordinates", "rank", "observable", "detectable", "unobservable"):

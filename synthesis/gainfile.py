@@ -175,7 +175,7 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
         "automaton": describe_automaton(),
         "parameters": params.to_dict(),
         "spec": spec.to_dict(),
-        "analysis": analyse(params).to_dict(),
+        "analysis": analyse(params, tyre_speed_m_s=spec.tyre_speed_m_s).to_dict(),
         "modes": mode_docs,
         "estimation": est_docs,
         "certificates": [r.to_dict() for r in records],

@@ -999,6 +999,7 @@ def analyse(
     pair_tol: float = DEFAULT_PAIR_TOL,
     scaled: bool = True,
     coordinates: Sequence[str] = COORDINATES,
+    tyre_speed_m_s: float | None = None,
 ) -> StructuralAnalysis:
     """Structural analysis of every mode of ``params`` in every coordinate set.
 
@@ -1017,6 +1018,9 @@ def analyse(
         compared in physical units.
     coordinates : sequence of str, default ``("paper", "observer")``
         Coordinate sets to analyse.
+    tyre_speed_m_s : float, optional
+        The observer coordinates' tyre load model, linearised at this speed (None: the constant-load model), as
+        in :func:`models.mode_models.mode_models`.
 
     Returns
     -------
@@ -1026,7 +1030,7 @@ def analyse(
     entries = []
     pairs: list[IndistinguishablePair] = []
     for coords in coordinates:
-        models = mode_models(params, coords)
+        models = mode_models(params, coords, tyre_speed_m_s=tyre_speed_m_s if coords == "observer" else None)
         for mode in MODES:
             mm = models[mode]
             names = scaling.signal_names(coords)

@@ -26,6 +26,7 @@ from models.plant import build_plant
 from models.scenarios import get_scenario
 from models.simulate import simulate
 from models.trajectory_io import TRAJECTORY_COLUMNS
+from synthesis.spec import load_spec
 
 DESIGN_TRAJECTORY_COLUMNS = [
     "t_s", "mode", "T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "theta_d_rad", "theta_b_rad",
@@ -102,8 +103,10 @@ def test_typer_usage_error_exits_2():
 
 @pytest.fixture(scope="module")
 def reference_models():
+    """The printed observer coordinates use the default spec's load model: the tyre at 40 km/h."""
     params = load_params()
-    return params, {c: mode_models(params, c) for c in ("paper", "observer")}
+    return params, {"paper": mode_models(params, "paper"),
+                    "observer": mode_models(params, "observer", tyre_speed_m_s=load_spec().tyre_speed_m_s)}
 
 
 def _check_model_document(doc: dict, reference_models) -> None:
