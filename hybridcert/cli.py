@@ -479,6 +479,13 @@ def synthesize(
         write_gain_file(out, result.document)
     rows = [{k: c[k] for k in ("id", "lhs", "rhs", "margin", "holds")} for c in result.document["certificates"]]
     stdout.print(certificate_table(rows, f"certificates in {out}"))
+    est = (result.document.get("estimation") or {}).get("discrete") or {}
+    if est.get("note"):
+        stdout.print(f"warning: estimation gains (discrete): {est['note']}", markup=False, soft_wrap=True)
+    elif est.get("method"):
+        schedule = f" with an entry schedule of {est['entry_samples']} samples" if est.get("entry_samples") else ""
+        stdout.print(f"estimation gains (discrete): {est['method']}{schedule}, rho = {est['rho']:.4g} <= "
+                     f"{est['rho_required']:.4g}", markup=False, soft_wrap=True)
     stdout.print(f"synthesized {len(rows)} certificates in {result.wall_time_s:.2f} s; wrote {out}",
                  markup=False, soft_wrap=True)
 

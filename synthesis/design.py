@@ -296,6 +296,7 @@ class EstimationDesign:
     method: str = "least_gain"
     entry_gains: dict[Mode, tuple[np.ndarray, ...]] | None = None  # full scaled coordinates, per mode
     entry: tuple[float, float] | None = None  # (contract, accumulation) of bounds.entry_schedule_terms
+    note: str = ""  # why this method was used when another was asked for
 
 
 def measurement_noise_covariance(params: PowertrainParams, scaling: Scaling) -> np.ndarray:
@@ -364,6 +365,7 @@ def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mo
     """
     candidates = []
     errors = []
+    fallback_note = ""
     if spec.estimation_method == "kalman" and time == "discrete":
         # the runtime's family; the continuous family (the paper's setting, not run) keeps the LMI design
         for decouple in (True, False):
@@ -375,8 +377,14 @@ def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mo
         meeting = [e for e in candidates if e.rho <= e.rho_required]
         if meeting:
             return min(meeting, key=lambda e: e.W_P)
-        # no Kalman design meets the dwell-time requirement: fall back to the LMI design below (the file records
-        # the method used)
+        # no Kalman design meets the dwell-time requirement: fall back to the LMI design below, and say so
+        best = min(candidates, key=lambda e: e.rho) if candidates else None
+        fallback_note = (
+            f"no Kalman design meets the dwell-time requirement (best rho = {best.rho:.4g} > "
+            f"e^(-lambda_req D) = {best.rho_required:.4g}): the LMI least-gain design is used, whose T_hs^ is far "
+            "noisier; a shorter detection_delay_s or min_dwell_s, or a lower convergence_rate_per_s, lets the Kalman "
+            "design certify" if best is not None else f"no Kalman design: {errors[0] if errors else ''}")
+        candidates = []
     # first the least gain at the design rate (smooth estimates); only if no such P meets the dwell-time
     # requirement, the fastest rate the cond bound allows
     for fastest in (False, True):
@@ -387,10 +395,16 @@ def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mo
                 errors.append(str(err))
         meeting = [e for e in candidates if e.rho <= e.rho_required]
         if meeting:
-            return min(meeting, key=lambda e: e.W_P)  # the least noise among those that certify
+            return _noted(min(meeting, key=lambda e: e.W_P), fallback_note)  # the least noise that certifies
     if not candidates:
         raise SynthesisError(errors[0])
-    return min(candidates, key=lambda e: e.rho)
+    return _noted(min(candidates, key=lambda e: e.rho), fallback_note)
+
+
+def _noted(design: EstimationDesign, note: str) -> EstimationDesign:
+    from dataclasses import replace
+
+    return replace(design, note=note) if note else design
 
 
 def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,

@@ -135,7 +135,7 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
         est = estimation[t]
         rate_key = "rate_per_s" if t == "continuous" else "contraction"
         est_docs[t] = {"P": est.P, rate_key: est.rate, "mu": est.mu, "rho": est.rho, "ultimate_bound": est.Z,
-                       "rho_required": est.rho_required, "method": est.method,
+                       "rho_required": est.rho_required, "method": est.method, "note": est.note,
                        "entry_samples": len(next(iter(est.entry_gains.values()))) if est.entry_gains else 0}
     versions = _versions()
     doc = {
