@@ -278,6 +278,25 @@ def window_propagation(time: str, A_cl: np.ndarray, P: np.ndarray, delay_s: floa
     return max(peak, spectral_norm(M)), total
 
 
+def right_mode_samples(dwell_s: float, delay_s: float, sample_time_s: float) -> int:
+    """Samples of a stay that the discrete dwell-time certificate counts after the identification:
+    ``floor(D / T_s) - ceil(Delta / T_s)`` (at least 0)."""
+    return max(math.floor(dwell_s / sample_time_s + 1e-9) - math.ceil(delay_s / sample_time_s - 1e-9), 0)
+
+
+def worst_entry_schedule_terms(P: np.ndarray, schedules: list[tuple[list[np.ndarray], list[np.ndarray]]],
+                               steady_closed: list[np.ndarray], noise_radius: float, F: np.ndarray,
+                               load_rate_bound: float, steady_noise: float, steady_contraction: float,
+                               n_right: int) -> tuple[float, float]:
+    """The worst over modes of :func:`entry_schedule_terms`; ``schedules[i]`` is mode i's (closed loops, gains on
+    the whole space) of its entry schedule, each gain's noise forcing by :func:`noise_forcing_P_norm`."""
+    terms = []
+    for (closed, gains), steady in zip(schedules, steady_closed, strict=True):
+        noise = [noise_forcing_P_norm(P, G, noise_radius, F, load_rate_bound) for G in gains]
+        terms.append(entry_schedule_terms(P, closed, steady, noise, steady_noise, steady_contraction, n_right))
+    return max(t[0] for t in terms), max(t[1] for t in terms)
+
+
 def entry_schedule_terms(P: np.ndarray, entry_closed: list[np.ndarray], steady_closed: np.ndarray,
                          entry_noise: list[float], steady_noise: float, steady_contraction: float,
                          n_right: int) -> tuple[float, float]:
@@ -340,9 +359,7 @@ def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_for
         contract = math.exp(-rate * (dwell_s - delay_s))
         ultimate = 1.0 / rate
     else:
-        n_dwell = math.floor(dwell_s / sample_time_s + 1e-9)
-        n_delay = math.ceil(delay_s / sample_time_s - 1e-9)
-        contract = rate ** max(n_dwell - n_delay, 0)
+        contract = rate ** right_mode_samples(dwell_s, delay_s, sample_time_s)
         ultimate = 1.0 / (1.0 - rate)
     stay_noise = W_P * ultimate
     if entry is not None:

@@ -138,16 +138,13 @@ def check_dwell_time(data: dict, tol: float) -> tuple[float, float, str]:
     if any(sched for sched, _ in entry_closed):
         if time != "discrete":
             return math.inf, float(data["rho_required"]), "an entry gain schedule is a discrete-time construct"
-        n_right = (math.floor(float(data["dwell_s"]) / float(data["sample_time_s"]) + 1e-9)
-                   - math.ceil(float(data["delay_s"]) / float(data["sample_time_s"]) - 1e-9))
-        terms = []
-        for (sched, sched_gains), Acl in zip(entry_closed, closed, strict=True):
-            noise = [bounds.noise_forcing_P_norm(P, G, n_bar, F, float(data["load_rate_bound"])) for G in sched_gains]
-            try:
-                terms.append(bounds.entry_schedule_terms(P, sched, Acl, noise, W_P, rate, n_right))
-            except ValueError as err:
-                return math.inf, float(data["rho_required"]), f"entry schedule: {err}"
-        entry = (max(t[0] for t in terms), max(t[1] for t in terms))
+        n_right = bounds.right_mode_samples(float(data["dwell_s"]), float(data["delay_s"]),
+                                            float(data["sample_time_s"]))
+        try:
+            entry = bounds.worst_entry_schedule_terms(P, entry_closed, closed, n_bar, F, float(data["load_rate_bound"]),
+                                                      W_P, rate, n_right)
+        except ValueError as err:
+            return math.inf, float(data["rho_required"]), f"entry schedule: {err}"
     rho, Z = bounds.dwell_time_bound(
         time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=float(data["dwell_s"]),
         delay_s=float(data["delay_s"]), sample_time_s=float(data["sample_time_s"]), V_P=V_P, W_P=W_P, J_P=J_P,

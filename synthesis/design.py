@@ -346,8 +346,8 @@ def kalman_gains(params: PowertrainParams, spec: DesignSpec, mode: ScaledMode, s
     G = A @ P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
     schedule = []
     Pk = W.T @ np.diag(p0) @ W
-    room = math.floor(spec.min_dwell_s / Ts + 1e-9) - math.ceil(spec.detection_delay_s / Ts - 1e-9)
-    for _ in range(min(k.entry_samples, max(room, 0))):
+    room = bounds.right_mode_samples(spec.min_dwell_s, spec.detection_delay_s, Ts)
+    for _ in range(min(k.entry_samples, room)):
         K = Pk @ C.T @ np.linalg.inv(C @ Pk @ C.T + R)
         schedule.append(A @ K)
         Pk = A @ (Pk - K @ C @ Pk) @ A.T + Qd
@@ -450,11 +450,9 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
     entry_closed: dict[Mode, list[np.ndarray]] = {}
     for mode in MODES:
         sm = modes[mode]
-        sched = schedules.get(rep[mode], ())
-        entry_gains[mode] = tuple(sm.W @ G_o for G_o in sched)
-        Afull, _, _ = sm.full(time)
-        A_restricted_full = sm.W @ (sm.W.T @ Afull @ sm.W) @ sm.W.T
-        entry_closed[mode] = [A_restricted_full - G @ sm.C for G in entry_gains[mode]]
+        entry_gains[mode] = tuple(sm.W @ G_o for G_o in schedules.get(rep[mode], ()))
+        # the same restricted model as the steady closed loop: closed[mode] + G C
+        entry_closed[mode] = [closed[mode] + gains[mode] @ sm.C - G @ sm.C for G in entry_gains[mode]]
     # switching gain: the observer resets T_hs^ := 0 when it enters a mode whose subspace excludes it
     n = P.shape[0]
     resets = []
@@ -481,8 +479,10 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
     J_P = bounds.ball_forcing_P_norm(P, eye[:, [i_hs]], spec.envelope.T_hs_jump_N_m / scaling.S_x[i_hs, i_hs])
     entry = None
     if any(entry_gains.values()):
-        entry = schedule_terms(P, entry_closed, closed, entry_gains, n_bar, F, spec.load_rate_bound_N_m_per_s,
-                               rate, W_P, spec)
+        entry = bounds.worst_entry_schedule_terms(
+            P, [(entry_closed[m], list(entry_gains[m])) for m in MODES], [closed[m] for m in MODES], n_bar, F,
+            spec.load_rate_bound_N_m_per_s, W_P, rate,
+            bounds.right_mode_samples(spec.min_dwell_s, spec.detection_delay_s, spec.sample_time_s))
     rho, Z = bounds.dwell_time_bound(
         time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=spec.min_dwell_s,
         delay_s=spec.detection_delay_s, sample_time_s=spec.sample_time_s, V_P=V_P, W_P=W_P, J_P=J_P,
@@ -493,14 +493,3 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
                             tuple(resets), mism, lmi, decoupled, "kalman" if kalman else "least_gain",
                             entry_gains if entry is not None else None, entry)
 
-
-def schedule_terms(P, entry_closed, closed, entry_gains, n_bar, F, load_rate_bound, rate, W_P, spec
-                   ) -> tuple[float, float]:
-    """The worst over modes of :func:`certificates.bounds.entry_schedule_terms` (discrete time)."""
-    n_right = (math.floor(spec.min_dwell_s / spec.sample_time_s + 1e-9)
-               - math.ceil(spec.detection_delay_s / spec.sample_time_s - 1e-9))
-    terms = []
-    for mode in MODES:
-        noise = [bounds.noise_forcing_P_norm(P, G, n_bar, F, load_rate_bound) for G in entry_gains[mode]]
-        terms.append(bounds.entry_schedule_terms(P, entry_closed[mode], closed[mode], noise, W_P, rate, n_right))
-    return max(t[0] for t in terms), max(t[1] for t in terms)
