@@ -32,7 +32,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from certificates.verify import ASSUMPTION_NOT_MET, ESTIMATE_COLUMNS, HOLDS, VERDICTS, VIOLATED
-from models.atomic_io import atomic_write
+from models.atomic_io import atomic_write, missing_folders, remove_folders
 from models.errors import HybridcertInputError
 
 if TYPE_CHECKING:
@@ -1104,7 +1104,7 @@ def write_report(html_path: str | Path, report: Report) -> tuple[Path, Path]:
     if md_path.is_dir():
         raise ReportInputError(f"{md_path}: is a folder (the Markdown summary goes there)")
     folder = html_path.parent
-    created = [p for p in (folder, *folder.parents) if not p.exists()]
+    created = missing_folders(folder)
     umask = os.umask(0)
     os.umask(umask)
     try:
@@ -1114,10 +1114,6 @@ def write_report(html_path: str | Path, report: Report) -> tuple[Path, Path]:
         for path in (html_path, md_path):
             os.chmod(path, 0o666 & ~umask)  # temporaries are created 0600; a report is an ordinary file
     except OSError as err:
-        for path in created:  # deepest first
-            try:
-                path.rmdir()
-            except OSError:
-                break
+        remove_folders(created)
         raise ReportInputError(f"{html_path}: cannot write the report ({err.strerror or err})") from None
     return html_path, md_path

@@ -50,7 +50,7 @@ import numpy as np
 from certificates import metrics as mx
 from certificates.gain_io import GainFileError
 from certificates.records import plain
-from models.atomic_io import atomic_write
+from models.atomic_io import atomic_write, missing_folders, remove_folders
 from models.automaton import Mode, contact_side
 from models.errors import HybridcertInputError
 from models.parameters import PowertrainParams
@@ -1031,7 +1031,7 @@ def write_verification(out_dir: str | Path, result: VerificationResult) -> tuple
         raise HybridcertInputError(f"{out_dir}: the output must be a folder")
     json_text = json.dumps(result.to_dict(), indent=2, allow_nan=False) + "\n"
     csv_text = estimates_csv_text(result.series)
-    created = [p for p in (out_dir, *out_dir.parents) if not p.exists()]
+    created = missing_folders(out_dir)
     json_path, csv_path = out_dir / "verification.json", out_dir / "estimates.csv"
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -1039,10 +1039,6 @@ def write_verification(out_dir: str | Path, result: VerificationResult) -> tuple
             fj.write(json_text)
             fc.write(csv_text)
     except OSError as err:
-        for folder in created:  # deepest first
-            try:
-                folder.rmdir()
-            except OSError:
-                break
+        remove_folders(created)
         raise HybridcertInputError(f"{out_dir}: cannot write output ({err.strerror or err})") from None
     return json_path, csv_path

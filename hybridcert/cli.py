@@ -25,6 +25,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from models.atomic_io import missing_folders, remove_folders
 from models.automaton import MODES, describe_automaton
 from models.errors import HybridcertInputError, ScenarioError, SimulationError
 from models.parameters import PowertrainParams, load_params, params_json_schema
@@ -229,14 +230,10 @@ def staged_outputs(out_dir: Path) -> Iterator[Any]:
     without error every staged file is renamed to its name; on any error the temporaries are removed, and so are
     the folders this created, so nothing is left that was not there before.
     """
-    created: list[Path] = []
     staged: dict[str, Path] = {}
     done = False
+    created = missing_folders(out_dir)
     try:
-        for folder in (out_dir, *out_dir.parents):
-            if folder.exists():
-                break
-            created.append(folder)
         out_dir.mkdir(parents=True, exist_ok=True)
 
         def stage(name: str) -> Path:
@@ -259,9 +256,7 @@ def staged_outputs(out_dir: Path) -> Iterator[Any]:
             for tmp in staged.values():
                 with contextlib.suppress(OSError):
                     tmp.unlink()
-            for folder in created:  # deepest first
-                with contextlib.suppress(OSError):
-                    folder.rmdir()
+            remove_folders(created)
 
 
 def timeline_table(result: SimulationResult, max_rows: int = TIMELINE_MAX_ROWS) -> Table:

@@ -24,3 +24,22 @@ def atomic_write(path: str | Path, mode: str = "w", **kwargs) -> Iterator[IO]:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def missing_folders(path: str | Path) -> list[Path]:
+    """The folders of ``path`` (itself included) that do not exist yet, deepest first: what a write creates."""
+    out: list[Path] = []
+    for folder in (Path(path), *Path(path).parents):
+        if folder.exists():
+            break
+        out.append(folder)
+    return out
+
+
+def remove_folders(folders: list[Path]) -> None:
+    """Remove the folders a failed write created (deepest first), stopping at the first that is not empty."""
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:
+            break
