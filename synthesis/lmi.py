@@ -21,6 +21,8 @@ a solver status other than ``optimal`` is never taken as feasible.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -105,6 +107,28 @@ class ModeBlock:
     gain: np.ndarray | None = None  # a fixed gain to certify (analysis LMI in P only) instead of designing one
 
 
+@contextlib.contextmanager
+def _rust_panics_silenced():
+    """Send the process's stderr (file descriptor 2) to /dev/null while a solver runs.
+
+    A Clarabel panic on a bad interior-point step is caught below as an exception and counted as a failed solve,
+    but Rust's panic hook has already printed its message and backtrace on fd 2, past Python's ``sys.stderr``.
+    Nothing else writes there during a solve (warnings are filtered, the solver is not verbose).
+    """
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 class _DecayProblem:
     """One parametrised SDP over one or more mode blocks sharing P; :meth:`feasible` re-solves it.
 
@@ -151,7 +175,7 @@ class _DecayProblem:
     def feasible(self, value: float) -> bool:
         self.param.value = value
         try:
-            with warnings.catch_warnings():
+            with warnings.catch_warnings(), _rust_panics_silenced():
                 warnings.simplefilter("ignore")  # "solution may be inaccurate": the status says it, and counts
                 self.problem.solve(solver=self.opts.solver, **self.opts.solver_options)
             status = self.problem.status
