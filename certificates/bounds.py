@@ -278,6 +278,25 @@ def window_propagation(time: str, A_cl: np.ndarray, P: np.ndarray, delay_s: floa
     return max(peak, spectral_norm(M)), total
 
 
+def worst_window(time: str, closed_loops: list[np.ndarray], P: np.ndarray, delay_s: float, sample_time_s: float,
+                 scheduled_contraction: float | None = None) -> tuple[float, float]:
+    """(growth, forcing) of :func:`window_propagation`, the worst over ``closed_loops``.
+
+    ``scheduled_contraction``: the closed loops are the vertices of a scheduled gain (discrete time; any blend
+    may run in the window, sample by sample), all contractions by r in the P-norm. A product of k blends is then
+    bounded by r^k, so the forcing is at most ``sum_{k < N} r^k`` (the growth is at most 1 = the k = 0 term, which
+    every vertex's exact growth already contains); the larger of that and the vertices' exact sums is returned.
+    """
+    windows = [window_propagation(time, A, P, delay_s, sample_time_s) for A in closed_loops]
+    growth, forcing = max(w[0] for w in windows), max(w[1] for w in windows)
+    if scheduled_contraction is not None:
+        if time != "discrete" or not 0.0 <= scheduled_contraction < 1.0:
+            raise ValueError("a scheduled gain needs discrete time and a contraction r < 1")
+        n_delay = math.ceil(delay_s / sample_time_s - 1e-9)
+        forcing = max(forcing, sum(scheduled_contraction**k for k in range(n_delay)))
+    return growth, forcing
+
+
 def right_mode_samples(dwell_s: float, delay_s: float, sample_time_s: float) -> int:
     """Samples of a stay that the discrete dwell-time certificate counts after the identification:
     ``floor(D / T_s) - ceil(Delta / T_s)`` (at least 0)."""
@@ -287,19 +306,20 @@ def right_mode_samples(dwell_s: float, delay_s: float, sample_time_s: float) -> 
 def worst_entry_schedule_terms(P: np.ndarray, schedules: list[tuple[list[np.ndarray], list[np.ndarray]]],
                                steady_closed: list[np.ndarray], noise_radius: float, F: np.ndarray,
                                load_rate_bound: float, steady_noise: float, steady_contraction: float,
-                               n_right: int) -> tuple[float, float]:
+                               n_right: int, steady_varies: bool = False) -> tuple[float, float]:
     """The worst over modes of :func:`entry_schedule_terms`; ``schedules[i]`` is mode i's (closed loops, gains on
     the whole space) of its entry schedule, each gain's noise forcing by :func:`noise_forcing_P_norm`."""
     terms = []
     for (closed, gains), steady in zip(schedules, steady_closed, strict=True):
         noise = [noise_forcing_P_norm(P, G, noise_radius, F, load_rate_bound) for G in gains]
-        terms.append(entry_schedule_terms(P, closed, steady, noise, steady_noise, steady_contraction, n_right))
+        terms.append(entry_schedule_terms(P, closed, steady, noise, steady_noise, steady_contraction, n_right,
+                                          steady_varies))
     return max(t[0] for t in terms), max(t[1] for t in terms)
 
 
 def entry_schedule_terms(P: np.ndarray, entry_closed: list[np.ndarray], steady_closed: np.ndarray,
                          entry_noise: list[float], steady_noise: float, steady_contraction: float,
-                         n_right: int) -> tuple[float, float]:
+                         n_right: int, steady_varies: bool = False) -> tuple[float, float]:
     r"""(contract, accumulation) of a stay that starts with a gain schedule (discrete time).
 
     After an identified switch the observer runs the closed loops ``F_0 .. F_{N-1}`` (``entry_closed``), then
@@ -312,6 +332,9 @@ def entry_schedule_terms(P: np.ndarray, entry_closed: list[np.ndarray], steady_c
     .. math::
 
         a = \sum_{k<N} W_k \|F_{N-1} \cdots F_{k+1}\|_P + W / (1 - r)
+
+    ``steady_varies``: the steady gain is scheduled (any blend of gains sharing the contraction r), so the steady
+    part is bounded by ``r^(n_right - N)`` instead of multiplied out: ``contract = r^(n_right - N) ||Phi_N||_P``.
     """
     N = len(entry_closed)
     if N > n_right:
@@ -323,9 +346,12 @@ def entry_schedule_terms(P: np.ndarray, entry_closed: list[np.ndarray], steady_c
     Phi = np.eye(n)
     for F in entry_closed:
         Phi = F @ Phi
-    for _ in range(n_right - N):
-        Phi = steady_closed @ Phi
-    contract = spectral_norm(Ph @ Phi @ Pih)
+    if steady_varies:
+        contract = steady_contraction ** (n_right - N) * spectral_norm(Ph @ Phi @ Pih)
+    else:
+        for _ in range(n_right - N):
+            Phi = steady_closed @ Phi
+        contract = spectral_norm(Ph @ Phi @ Pih)
     acc = steady_noise / (1.0 - steady_contraction)
     Psi = np.eye(n)
     for k in reversed(range(N)):

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from certificates import bounds
-from certificates.closed_form import observer_mode_matrices
+from certificates.closed_form import observer_mode_matrices, tyre_load_rate_offset
 from certificates.records import matrix
 
 MODEL_TOLERANCE = 1e-9
@@ -107,20 +107,23 @@ def check_dwell_time(data: dict, tol: float) -> tuple[float, float, str]:
     P = matrix(data, "P")
     _positive_definite(P)
     time, rate = data["time"], _rate(data)
-    closed, gains = [], []
+    closed, vertices, vertex_gains = [], [], []
+    scheduled = any("loaded_gain" in block for block in data["blocks"])
     for block in data["blocks"]:
         W, A_o, C_o, G_o = (matrix(block, k) for k in ("W", "A", "C", "gain"))
         Po = W.T @ P @ W
         sub = dict(block, time=time, rate_per_s=data.get("rate_per_s"), contraction=data.get("contraction"))
-        ok, _ = _decay_ok(sub, A_o, C_o, G_o, Po, 0.0)
-        if not ok:
-            return math.inf, float(data["rho_required"]), f"the common-P decay of {block['mode']} does not hold"
-        # the observer's closed loop on the whole space: nothing moves off the mode's subspace
-        closed.append(W @ (A_o - G_o @ C_o) @ W.T)
-        gains.append(W @ G_o)
-    windows = [bounds.window_propagation(time, Acl, P, float(data["delay_s"]), float(data["sample_time_s"]))
-               for Acl in closed]
-    growth, forcing = max(w[0] for w in windows), max(w[1] for w in windows)
+        family = [G_o] + ([matrix(block, "loaded_gain")] if scheduled else [])
+        for G in family:
+            ok, _ = _decay_ok(sub, A_o, C_o, G, Po, 0.0)
+            if not ok:
+                return math.inf, float(data["rho_required"]), f"the common-P decay of {block['mode']} does not hold"
+            # the observer's closed loop on the whole space: nothing moves off the mode's subspace
+            vertices.append(W @ (A_o - G @ C_o) @ W.T)
+            vertex_gains.append(W @ G)
+        closed.append(vertices[-len(family)])
+    growth, forcing = bounds.worst_window(time, vertices, P, float(data["delay_s"]), float(data["sample_time_s"]),
+                                          rate if scheduled else None)
     entry_closed = []  # per block: (closed loops of the entry schedule, its gains on the whole space)
     for block in data["blocks"]:
         W, A_o, C_o = (matrix(block, k) for k in ("W", "A", "C"))
@@ -132,7 +135,7 @@ def check_dwell_time(data: dict, tol: float) -> tuple[float, float, str]:
         P, [{k: np.asarray(v, dtype=float) if k != "plant_mode" else v for k, v in m.items()} for m in items])
         for items in data["mismatches"])
     n_bar, F = float(data["noise_radius"]), matrix(data, "F")
-    W_P = max(bounds.noise_forcing_P_norm(P, G, n_bar, F, float(data["load_rate_bound"])) for G in gains)
+    W_P = max(bounds.noise_forcing_P_norm(P, G, n_bar, F, float(data["load_rate_bound"])) for G in vertex_gains)
     J_P = bounds.ball_forcing_P_norm(P, matrix(data, "jump_direction"), float(data["jump_magnitude"]))
     entry = None
     if any(sched for sched, _ in entry_closed):
@@ -142,7 +145,7 @@ def check_dwell_time(data: dict, tol: float) -> tuple[float, float, str]:
                                             float(data["sample_time_s"]))
         try:
             entry = bounds.worst_entry_schedule_terms(P, entry_closed, closed, n_bar, F, float(data["load_rate_bound"]),
-                                                      W_P, rate, n_right)
+                                                      W_P, rate, n_right, steady_varies=scheduled)
         except ValueError as err:
             return math.inf, float(data["rho_required"]), f"entry schedule: {err}"
     rho, Z = bounds.dwell_time_bound(
@@ -218,6 +221,17 @@ def check_models(gain_file: dict, parameters: dict | None = None) -> list[CheckR
             id=f"model_consistency/{label}", kind="model_consistency", time="continuous", mode=label,
             lhs=worst, rhs=MODEL_TOLERANCE, holds=worst <= MODEL_TOLERANCE, stored_holds=None,
             note=f"max relative difference of the stored A, B, C, F from the closed form of {source}",
+        ))
+    runtime = gain_file.get("runtime") or {}
+    if "load_rate_offset_N_m_per_s" in runtime:  # older files have none (the observer then adds no offset)
+        stored = float(runtime["load_rate_offset_N_m_per_s"])
+        ref = tyre_load_rate_offset(params, tyre_speed_of(gain_file))
+        diff = abs(stored - ref) / max(1.0, abs(ref)) if math.isfinite(stored) else math.inf
+        out.append(CheckResult(
+            id="model_consistency/load_rate_offset", kind="model_consistency", time="continuous", mode=None,
+            lhs=diff, rhs=MODEL_TOLERANCE, holds=diff <= MODEL_TOLERANCE, stored_holds=None,
+            note=(f"relative difference of the stored load-rate offset {stored:.6g} N m/s (drag and rolling "
+                  f"resistance through the tyre model) from the closed form of {source}, {ref:.6g}"),
         ))
     return out
 

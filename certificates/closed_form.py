@@ -27,6 +27,18 @@ def tyre_slip_damping(parameters: dict, speed_m_s: float) -> float:
     return r * r * F_z * t["B"] * t["C"] * t["D"] / np.sqrt(speed_m_s**2 + t["slip_speed_floor_m_s"] ** 2)
 
 
+def tyre_load_rate_offset(parameters: dict, speed_m_s: float | None) -> float:
+    """The tyre load row's constant term [N m/s]: ``(d_t / r) (drag + rolling resistance) / m`` at free rolling
+    at ``speed_m_s`` (0 without a tyre model), as models.mode_models.load_rate_offset."""
+    if speed_m_s is None:
+        return 0.0
+    v = parameters["vehicle"]
+    r = parameters["wheel"]["radius_m"]
+    drag = 0.5 * v["air_density_kg_per_m3"] * v["drag_coefficient"] * v["frontal_area_m2"] * speed_m_s**2
+    rolling = v["mass_kg"] * GRAVITY_M_PER_S2 * v["rolling_resistance_coefficient"] * np.tanh(speed_m_s / 0.1)
+    return float(tyre_slip_damping(parameters, speed_m_s) / r * (drag + rolling) / v["mass_kg"])
+
+
 def observer_mode_matrices(parameters: dict, tyre_speed_m_s: float | None = None
                            ) -> dict[str, dict[str, np.ndarray]]:
     """{mode label: {A, B, C, F}} from a parameter mapping with the YAML names (``tyre_speed_m_s``: the tyre

@@ -417,13 +417,15 @@ def sample_run(result: SimulationResult, measurements: Any, params: PowertrainPa
 # pure measurements
 
 
-def generator_recursion(gen: Generator, u: np.ndarray, y_scaled: np.ndarray, z0: np.ndarray) -> tuple[np.ndarray,
-                                                                                                    np.ndarray]:
+def generator_recursion(gen: Generator, u: np.ndarray, y_scaled: np.ndarray, z0: np.ndarray,
+                        load_rate_offset: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The certified discrete update of one deviation generator, recomputed: residuals and states per sample.
 
     .. math::
 
-        \\delta_k = C z_k - \\tilde y_k, \\qquad z_{k+1} = A z_k + B u_k + L(\\tilde y_k - C z_k)
+        \\delta_k = C z_k - \\tilde y_k, \\qquad z_{k+1} = A z_k + B u_k + L(\\tilde y_k - C z_k) + F d_0
+
+    with ``d_0`` the known mean load rate of the tyre model (``runtime.load_rate_offset_N_m_per_s``).
 
     Returns
     -------
@@ -437,11 +439,12 @@ def generator_recursion(gen: Generator, u: np.ndarray, y_scaled: np.ndarray, z0:
     res = np.empty(n)
     zk = np.asarray(z0, dtype=float).copy()
     Acl = gen.A - gen.L @ gen.C
+    offset = np.zeros(gen.A.shape[0]) if gen.F is None else np.asarray(gen.F, dtype=float)[:, 0] * load_rate_offset
     for k in range(n):
         z[k] = zk
         delta = gen.C @ zk - y_scaled[k]
         res[k] = float(np.linalg.norm(delta))
-        zk = Acl @ zk + gen.B @ u[k] + gen.L @ y_scaled[k]
+        zk = Acl @ zk + gen.B @ u[k] + gen.L @ y_scaled[k] + offset
     return res, z
 
 
@@ -533,7 +536,7 @@ class _Evaluation:
             x0[gains.state_names.index(name)] = run.y_meas[0, j] / S_x[gains.state_names.index(name)]
         for key, label in GENERATOR_LABEL.items():
             g = gains.generators[label]
-            res, z = generator_recursion(g, run.u, y_s, g.W.T @ x0)
+            res, z = generator_recursion(g, run.u, y_s, g.W.T @ x0, gains.load_rate_offset_N_m_per_s)
             self.recomputed[key], self.generator_state[key] = res, z
             runtime = run.residuals[key]
             self.recursion_diff[key] = float(np.max(np.abs(res - runtime)) / max(1.0, float(np.max(runtime))))
@@ -904,7 +907,7 @@ def evaluate(doc: dict[str, Any], gains: ObserverGains, run: SampledRun,
             verdicts.append(ev.detection_delay(record))
         elif kind == "threshold" or (kind == "decay" and rid.startswith("decay/detection/")):
             verdicts.append(ev.residual_floor(record))
-        elif kind == "decay" and rid.startswith("decay/estimation/"):
+        elif kind == "decay" and rid.startswith(("decay/estimation/", "decay/estimation_loaded/")):
             verdicts.append(ev.estimation_decay(record))
         elif kind == "dwell_time":
             verdicts.append(ev.dwell_time(record))

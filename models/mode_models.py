@@ -139,6 +139,24 @@ def tyre_load_jacobians(K: eq.Constants, speed_m_s: float) -> tuple[float, float
     return float(grad[0]), float(grad[1]), float(dv_dF)
 
 
+def load_rate_offset(params: PowertrainParams, tyre_speed_m_s: float | None) -> float:
+    """The constant term of the tyre load row, ``(dT/dv) dv/dt`` at ``F_x = 0`` and ``v0`` [N m/s] (0 for the
+    constant-load model).
+
+    At free rolling the vehicle still decelerates (drag and rolling resistance), so the linearised tyre torque
+    rises at this rate until it balances them: without it, the load row pulls T_load^ towards 0 at constant speed
+    and the estimator carries a steady T_hs^ bias (-0.29 N m on the default plant). The observer adds it as the
+    known mean of the residual load rate ``d`` (CasADi Jacobian and value of the shared equations).
+    """
+    if tyre_speed_m_s is None:
+        return 0.0
+    K = eq.Constants.from_params(params)
+    _, dT_dv, _ = tyre_load_jacobians(K, tyre_speed_m_s)
+    F, v = ca.SX.sym("F_x"), ca.SX.sym("v")
+    accel = float(ca.Function("veh", [F, v], [eq.vehicle_acceleration(F, v, K)])(0.0, tyre_speed_m_s))
+    return dT_dv * accel
+
+
 def _affine_model(mode: Mode, coordinates: str, K: eq.Constants, tyre_speed_m_s: float | None = None) -> ModeModel:
     u = ca.SX.sym("u", 2)
     T_ref, T_hb = u[0], u[1]

@@ -1,25 +1,40 @@
 """C99 code generation of the observer's step (``hybridcert codegen``): ``hybridcert_observer.h`` and ``.c``.
 
 The generated ``hybridcert_observer_step`` is :meth:`observer.runtime.HybridStateObserver.step` transcribed: the
-stacked generator recursion over ``vg = [z_contact, z_traverse, u, y~]`` with the packed matrix ``_Mg``, the
+stacked generator recursion over ``vg = [z_contact, z_traverse, u, y~, 1]`` with the packed matrix ``_Mg``, the
 residual norms, the automaton (``_decide`` with the traverse's impact evidence over the last three samples and
 its flank timeout, the guard ``_guard`` with its filtered T_hs^, noise-following margin, relative-speed integral,
 the relative speed at the opening and the samples since, back-dated theta_b^ with the half-shaft's relaxation
-offset, ``_switch`` and ``_guard_reset``), the estimator update ``_finish`` with the entry gain schedule (the packed
-``G_entry[age]`` for the first samples after each identified switch and the start, then the steady ``G``), the
-history ring ``_hist`` it writes before each update (``ve``: the estimate before the update and the sample's
-inputs; ``impact_backdate_samples + 1`` rows, sized at generation time) and the theta_b^ integration of the
-measured relative speed plus the decaying relaxation, the back-dated entry into contact (an entry confirmed by the
-impact evidence sets ``_backdate``; ``_switch`` then re-runs the contact estimator over the last
-``min(backdate, age)`` stored samples from the stored estimate with T_hs^ = 0, ``_rerun_from``), and ``_start``
-(the first sample initialises x and z, and the mode from the sign of T_m unless an initial mode is given). The
-constant matrices and options are ``static const`` arrays and scalars (the entry schedule is padded to the longest
-mode's, with its length per mode); all state is in the caller's ``hybridcert_observer_state`` (no dynamic memory,
-no non-const globals). The operations keep the runtime's order, so the double build equals the numpy observer to
-rounding (numpy's matrix-vector products may sum in another order; ``relax_a ** since_open`` is C's ``pow``, as
-CPython's float power is). The unbounded Python counters are saturated in C where the saturation cannot change a
-result: ``gcount`` at 3 N, ``age`` at the longest entry schedule or ``impact_backdate_samples`` if that is more
-(``min(backdate, age)`` stays exact), ``since_open`` at 2^30 samples.
+offset, ``_switch`` and ``_guard_reset``), the estimator update ``_finish`` over ``ve = [x~, u, y~, 1]`` with the
+entry gain schedule (the packed ``G_entry[age]`` for the first samples after each identified switch and the start,
+then the steady ``G``), the history ring ``_hist`` it writes before each update (``ve``: the estimate before the
+update and the sample's inputs; ``impact_backdate_samples + 1`` rows, sized at generation time) and the theta_b^
+integration of the measured relative speed plus the decaying relaxation, the back-dated entry into contact (an
+entry confirmed by the impact evidence sets ``_backdate``; ``_switch`` then re-runs the contact estimator over the
+last ``min(backdate, age)`` stored samples from the stored estimate, ``_rerun_from``), and ``_start`` (the first
+sample initialises x and z, and the mode from the sign of T_m unless an initial mode is given).
+
+The known mean of the load rate (``runtime.load_rate_offset_N_m_per_s``, d0) is the last column of every packed
+matrix (``_Mg``, ``_Me``, ``_Me_entry``, ``_Me_loaded``: F d0, the generators' F and the estimators' W F), which
+multiplies the constant 1 at the end of ``vg``, ``ve`` and the history rows (set in ``hybridcert_observer_init``;
+a zero column for files without F or d0). The impact's reset map: an entry into contact confirmed by the impact
+evidence (``backdate >= 0``) sets T_hs^ to ``IMPACT_C (x~[1] S_x[1] / i - x~[2] S_x[2])``, ``IMPACT_C = c /
+S_T_hs`` (0 with ``impact_shaft_torque`` off: T_hs^ = 0 as before), on the current estimate in ``_switch`` and on
+the re-run's stored start in ``_rerun_from`` (``impact_torque``). The steady gain's tyre-load schedule (``G_loaded``
+in every mode and ``runtime.load_schedule_N_m = [lo, hi]``): when the update uses the steady matrix, ``lam =
+(|x~[i_load]| S_load - lo) / (hi - lo)`` on the estimate before the update selects ``_Me_loaded`` from ``lam >= 1``
+on and ``M + lam (M_loaded - M)``, formed element by element as numpy does, for ``0 < lam < 1``; the entry schedule
+and the re-run's steady samples are not scheduled (as the runtime). ``HYBRIDCERT_LOAD_SCHEDULE`` (in the header) is
+1 then, and 0 for gain files without ``G_loaded``, whose generated code has neither ``ME_LOADED`` nor the schedule
+(``#if``).
+
+The constant matrices and options are ``static const`` arrays and scalars (the entry schedule is padded to the
+longest mode's, with its length per mode); all state is in the caller's ``hybridcert_observer_state`` (no dynamic
+memory, no non-const globals). The operations keep the runtime's order, so the double build equals the numpy
+observer to rounding (numpy's matrix-vector products may sum in another order; ``relax_a ** since_open`` is C's
+``pow``, as CPython's float power is). The unbounded Python counters are saturated in C where the saturation cannot
+change a result: ``gcount`` at 3 N, ``age`` at the longest entry schedule or ``impact_backdate_samples`` if that is
+more (``min(backdate, age)`` and ``age >= ENTRY_LEN[mode]`` stay exact), ``since_open`` at 2^30 samples.
 
 Why Python string templates (:class:`string.Template`, ``$name`` placeholders that do not clash with C's braces)
 and not CasADi's code generator: the step is mostly logic — the automaton, the pending/confirmation counter, the
@@ -75,6 +90,7 @@ typedef $real hybridcert_real;
 #define HYBRIDCERT_GUARD_N $gN /* guard filter length (samples) */
 #define HYBRIDCERT_ENTRY_MAX $entry_max /* the longest entry gain schedule (samples) */
 #define HYBRIDCERT_HIST_N $hist_n /* impact_backdate_samples + 1: stored samples for back-dating an impact */
+#define HYBRIDCERT_LOAD_SCHEDULE $load_schedule /* 1: the steady gain is scheduled on |T_load^| (G_loaded) */
 
 enum {
     HYBRIDCERT_MODE_AUTO = -1, /* initial mode from the sign of the first T_m */
@@ -86,8 +102,8 @@ enum {
 typedef struct {
     int started;
     int mode;
-    hybridcert_real vg[HYBRIDCERT_NG + 5]; /* [z_contact, z_traverse, u, y~] */
-    hybridcert_real ve[HYBRIDCERT_NX + 5]; /* [x~, u, y~] */
+    hybridcert_real vg[HYBRIDCERT_NG + 6]; /* [z_contact, z_traverse, u, y~, 1] */
+    hybridcert_real ve[HYBRIDCERT_NX + 6]; /* [x~, u, y~, 1] */
     hybridcert_real theta_b;
     int pending; /* -1: none */
     int pending_count;
@@ -109,8 +125,8 @@ typedef struct {
     hybridcert_real ev1; /* the last two r_t - r_c in the traverse */
     hybridcert_real ev2;
     int flank_count; /* samples at a flank in the traverse */
-    int backdate; /* samples to back-date the coming switch into contact by (set by the impact evidence) */
-    hybridcert_real hist[HYBRIDCERT_HIST_N][HYBRIDCERT_NX + 5]; /* ring of ve before each sample's update */
+    int backdate; /* samples to back-date the coming switch into contact by (set by the impact evidence; -1: none) */
+    hybridcert_real hist[HYBRIDCERT_HIST_N][HYBRIDCERT_NX + 6]; /* ring of ve before each sample's update */
     int hi; /* the next hist row to write (the oldest) */
 } hybridcert_observer_state;
 
@@ -147,6 +163,8 @@ typedef hybridcert_real hc_real;
 #define HC_POW $pow
 #define NG HYBRIDCERT_NG
 #define NX HYBRIDCERT_NX
+#define NVG (NG + 6) /* vg = [z, u, y~, 1] */
+#define NVE (NX + 6) /* ve = [x~, u, y~, 1] */
 #define GN HYBRIDCERT_GUARD_N
 #define NC $nc
 #define NE HYBRIDCERT_ENTRY_MAX
@@ -164,6 +182,7 @@ $Me
 
 $Me_entry
 
+$Me_loaded
 $Wc
 
 $Wt
@@ -179,6 +198,7 @@ static const hc_real TS = $Ts;
 static const hc_real SX1_OVER_I = $sx1_over_i;
 static const hc_real SX2 = $sx2;
 static const hc_real S_HS = $S_hs;
+static const hc_real IMPACT_C = $impact_c; /* c / S_x[I_HS]: scaled T_hs^ per rad/s at an impact (0: off) */
 static const hc_real G_A1 = $a1; /* S_x[1] / i * Ts */
 static const hc_real G_A2 = $a2; /* S_x[2] * Ts */
 static const hc_real G_MIN = $gmin;
@@ -230,16 +250,17 @@ void hybridcert_observer_init(hybridcert_observer_state *s, int initial_mode)
     int k, r;
     s->started = 0;
     s->mode = initial_mode;
-    for (k = 0; k < NG + 5; ++k) s->vg[k] = 0;
-    for (k = 0; k < NX + 5; ++k) s->ve[k] = 0;
+    for (k = 0; k < NVG; ++k) s->vg[k] = 0;
+    for (k = 0; k < NVE; ++k) s->ve[k] = 0;
+    s->vg[NVG - 1] = s->ve[NVE - 1] = 1; /* the constant 1 the offset column F d0 multiplies */
     s->theta_b = 0;
     s->age = 0; /* the entry gain schedule's clock */
     s->relax = 0;
     s->ev1 = s->ev2 = 0;
     s->flank_count = 0;
-    s->backdate = 0;
+    s->backdate = -1; /* no impact evidence */
     for (r = 0; r < HIST_N; ++r)
-        for (k = 0; k < NX + 5; ++k) s->hist[r][k] = 0;
+        for (k = 0; k < NVE; ++k) s->hist[r][k] = 0;
     s->hi = 0;
     s->pending = -1;
     s->pending_count = 0;
@@ -318,22 +339,28 @@ static int guard(hybridcert_observer_state *s, int side)
     return G_THETA > 0 && (side > 0 ? acc : -acc) < -G_THETA;
 }
 
+/* Scaled T_hs^ at an impact: c times the estimated relative speed of v = [x~, ...] (twist 0). */
+static hc_real impact_torque(const hc_real *v)
+{
+    return IMPACT_C * (v[1] * SX1_OVER_I - v[2] * SX2);
+}
+
 /* Contact confirmed by the impact evidence: the impact was `back` samples ago, so run the new mode's estimator
- * (its entry schedule from age 0) over those samples again from the stored estimate, with the reset T_hs^ = 0
- * of the gap it left. */
+ * (its entry schedule from age 0, then the steady gain, not load-scheduled, as runtime.py) over those samples
+ * again from the stored estimate, with the impact's shaft torque as T_hs^ (0 if impact_shaft_torque is off). */
 static void rerun_from(hybridcert_observer_state *s, int back)
 {
-    hc_real v[NX + 5], tmp[NX];
+    hc_real v[NVE], tmp[NX];
     int j = s->hi - back, a, r, c;
     j = j < 0 ? j + HIST_N : j;
-    for (c = 0; c < NX + 5; ++c) v[c] = s->hist[j][c];
-    v[I_HS] = 0;
+    for (c = 0; c < NVE; ++c) v[c] = s->hist[j][c];
+    v[I_HS] = impact_torque(v);
     for (a = 0; a < back; ++a) {
-        const hc_real (*me)[NX + 5] = a < ENTRY_LEN[s->mode] ? ME_ENTRY[s->mode][a] : ME[s->mode];
-        for (c = NX; c < NX + 5; ++c) v[c] = s->hist[j][c]; /* that sample's inputs */
+        const hc_real (*me)[NVE] = a < ENTRY_LEN[s->mode] ? ME_ENTRY[s->mode][a] : ME[s->mode];
+        for (c = NX; c < NVE; ++c) v[c] = s->hist[j][c]; /* that sample's inputs (and the 1) */
         for (r = 0; r < NX; ++r) {
             hc_real acc = 0;
-            for (c = 0; c < NX + 5; ++c) acc += me[r][c] * v[c];
+            for (c = 0; c < NVE; ++c) acc += me[r][c] * v[c];
             tmp[r] = acc;
         }
         for (r = 0; r < NX; ++r) v[r] = tmp[r];
@@ -365,9 +392,10 @@ static void switch_to(hybridcert_observer_state *s, int target)
     } else {
         s->theta_b = (hc_real)(target - 1) * ALPHA;
         guard_reset(s);
+        if (s->backdate >= 0) s->ve[I_HS] = impact_torque(s->ve); /* the impact showed: reset map to its torque */
     }
-    back = target != TRAV ? (s->backdate < s->age ? s->backdate : s->age) : 0;
-    s->backdate = 0;
+    back = (target != TRAV && s->backdate > 0) ? (s->backdate < s->age ? s->backdate : s->age) : 0;
+    s->backdate = -1;
     s->mode = target;
     s->age = 0;
     s->pending = -1;
@@ -460,7 +488,7 @@ void hybridcert_observer_step(hybridcert_observer_state *s, hc_real T_m_ref_N_m,
     r_t = HC_SQRT(d[3] * d[3] + d[4] * d[4] + d[5] * d[5]);
     for (r = 0; r < NG; ++r) {
         hc_real acc = 0;
-        for (c = 0; c < NG + 5; ++c) acc += MG[r][c] * s->vg[c];
+        for (c = 0; c < NVG; ++c) acc += MG[r][c] * s->vg[c];
         tmp[r] = acc;
     }
     for (r = 0; r < NG; ++r) s->vg[r] = tmp[r];
@@ -473,18 +501,35 @@ void hybridcert_observer_step(hybridcert_observer_state *s, hc_real T_m_ref_N_m,
     out->theta_b_rad = s->theta_b;
     out->residual_contact = r_c;
     out->residual_traverse = r_t;
-    /* 3. the continuous-state update over the coming sample (the entry gain schedule's, then the steady gain),
-     * then theta_b integration */
+    /* 3. the continuous-state update over the coming sample (the entry gain schedule's, then the steady gain,
+     * scheduled on |T_load^| if the gain file has G_loaded), then theta_b integration */
     {
         const int i = s->hi;
         const int age = s->age;
-        const hc_real (*me)[NX + 5] = age < ENTRY_LEN[s->mode] ? ME_ENTRY[s->mode][age] : ME[s->mode];
+        const hc_real (*me)[NVE] = age < ENTRY_LEN[s->mode] ? ME_ENTRY[s->mode][age] : ME[s->mode];
+#if HYBRIDCERT_LOAD_SCHEDULE
+        hc_real blend[NX][NVE];
+        if (age >= ENTRY_LEN[s->mode]) {
+            /* the steady gain's tyre-load schedule on the estimate before this update: G below |T_load^| =
+             * LOAD_LO, G_loaded from LOAD_LO + LOAD_WIDTH on, M + lam (M_loaded - M) in between */
+            const hc_real load = s->ve[I_LOAD];
+            const hc_real lam = ((load >= 0 ? load : -load) * S_LOAD - LOAD_LO) / LOAD_WIDTH;
+            if (lam >= (hc_real)1.0) {
+                me = ME_LOADED[s->mode];
+            } else if (lam > 0) {
+                const hc_real (*ml)[NVE] = ME_LOADED[s->mode];
+                for (r = 0; r < NX; ++r)
+                    for (c = 0; c < NVE; ++c) blend[r][c] = me[r][c] + lam * (ml[r][c] - me[r][c]);
+                me = (const hc_real (*)[NVE])blend;
+            }
+        }
+#endif
         /* [x^ before this sample's update, this sample's inputs]: for back-dating an entry */
-        for (c = 0; c < NX + 5; ++c) s->hist[i][c] = s->ve[c];
+        for (c = 0; c < NVE; ++c) s->hist[i][c] = s->ve[c];
         s->hi = i + 1 < HIST_N ? i + 1 : 0;
         for (r = 0; r < NX; ++r) {
             hc_real acc = 0;
-            for (c = 0; c < NX + 5; ++c) acc += me[r][c] * s->ve[c];
+            for (c = 0; c < NVE; ++c) acc += me[r][c] * s->ve[c];
             tmp[r] = acc;
         }
         if (age < AGE_MAX) s->age = age + 1; /* saturates: from NE on every mode uses its steady gain */
@@ -579,12 +624,19 @@ def generate(gains: ObserverGains, options: ObserverOptions | None = None, real:
     options = options or ObserverOptions()
     obs = HybridStateObserver(gains, options)  # the runtime's own packing of the matrices and constants
     gc, gt = gains.generators["positive_contact"], gains.generators["traverse"]
-    me = ",\n".join(
-        "    {\n" + ",\n".join("        {" + ", ".join(_num(v) for v in row) + "}" for row in obs._Me[label])
-        + "\n    }"
-        for label in MODE_LABELS
-    )
+
+    def _per_mode(mats: dict[str, np.ndarray]) -> str:
+        return ",\n".join(
+            "    {\n" + ",\n".join("        {" + ", ".join(_num(v) for v in row) + "}" for row in mats[label])
+            + "\n    }"
+            for label in MODE_LABELS
+        )
+
     nx, ng = obs._nx, obs._ng
+    nve = nx + 6  # [x~, u, y~, 1]
+    packed = [*obs._Me.values(), *(M for e in obs._Me_entry.values() for M in e), *obs._Me_loaded.values()]
+    if obs._Mg.shape != (ng, ng + 6) or any(M.shape != (nx, nve) for M in packed):  # the C loops' bounds
+        raise ValueError("the runtime's packed matrices are not [state | u | y~ | offset]: codegen is out of date")
     entry_len = [len(obs._Me_entry[label]) for label in MODE_LABELS]
     entry_max = max(entry_len)
     ne_dim = max(1, entry_max)
@@ -603,6 +655,18 @@ def generate(gains: ObserverGains, options: ObserverOptions | None = None, real:
         for label in MODE_LABELS
     )
     N, lag_n, i_hs, S_hs, a1, a2, gmin, gmax, gfactor, gtheta, gvar_a = obs._gconst
+    if obs._sched is None:  # no G_loaded in the gain file: the steady gain is G at every load
+        me_loaded = "/* no G_loaded in the gain file: HYBRIDCERT_LOAD_SCHEDULE is 0, the steady gain is G */\n"
+    else:
+        i_load, lo, width = obs._sched
+        me_loaded = (
+            "/* the steady gain under tyre load [A - G_loaded C | B | G_loaded | F d0] per mode, and its schedule */\n"
+            f"static const hc_real ME_LOADED[3][{nx}][{nve}] = {{\n{_per_mode(obs._Me_loaded)}\n}};\n"
+            f"static const int I_LOAD = {i_load};\n"
+            f"static const hc_real S_LOAD = {_num(obs._S_load)}; /* S_x[I_LOAD] */\n"
+            f"static const hc_real LOAD_LO = {_num(lo)}; /* |T_load^| [N m] where the blend starts */\n"
+            f"static const hc_real LOAD_WIDTH = {_num(width)}; /* high - low [N m] */\n"
+        )
     source = Path(gains.source).name
     values = {
         "source": source.replace("*/", "* /"),
@@ -620,9 +684,14 @@ def generate(gains: ObserverGains, options: ObserverOptions | None = None, real:
         "options": ", ".join(f"{k}={v}" for k, v in asdict(options).items()),
         "Mg": _matrix("MG", obs._Mg),
         "Cg": _matrix("CG", obs._Cg),
-        "Me": f"static const hc_real ME[3][{nx}][{nx + 5}] = {{\n{me}\n}};",
-        "Me_entry": "/* the entry gain schedule [A - G_entry[j] C | B | G_entry[j]] per mode, padded to NE_DIM */\n"
-                    f"static const hc_real ME_ENTRY[3][NE_DIM][{nx}][{nx + 5}] = {{\n{me_entry}\n}};",
+        "Me": "/* the steady estimator [A - G C | B | G | F d0] per mode (F d0: the known mean load rate) */\n"
+              f"static const hc_real ME[3][{nx}][{nve}] = {{\n{_per_mode(obs._Me)}\n}};",
+        "Me_entry": "/* the entry gain schedule [A - G_entry[j] C | B | G_entry[j] | F d0] per mode, padded to NE_DIM"
+                    " */\n"
+                    f"static const hc_real ME_ENTRY[3][NE_DIM][{nx}][{nve}] = {{\n{me_entry}\n}};",
+        "Me_loaded": me_loaded,
+        "load_schedule": 0 if obs._sched is None else 1,
+        "impact_c": _num(obs._impact_c),
         "Wc": _matrix("WC", gc.W),
         "Wt": _matrix("WT", gt.W),
         "sy": ", ".join(_num(v) for v in obs._sy),

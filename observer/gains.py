@@ -31,6 +31,7 @@ class Generator:
     L: np.ndarray
     W: np.ndarray  # observable-subspace basis in the scaled state
     sigma: float
+    F: np.ndarray | None = None  # the load rate's input column (per N m/s); None in older files
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,7 @@ class Estimator:
     C: np.ndarray
     G: np.ndarray
     G_entry: tuple[np.ndarray, ...] = ()  # the gain schedule of the first samples after an identified switch
+    G_loaded: np.ndarray | None = None  # the steady gain under tyre load (None: G at every load)
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,10 @@ class ObserverGains:
     backlash_half_gap_rad: float
     source: str
     shaft_relaxation_s: float = 0.0  # c / k of the half-shaft: how the twist relaxes in the gap (Eq. 6)
+    shaft_damping_N_m_s_per_rad: float = 0.0  # c: the shaft torque at an impact is c (omega_m / i - omega_w)
+    load_rate_offset_N_m_per_s: float = 0.0  # d0, the known mean of the load rate (tyre model); 0 in older files
+    # |T_load^| [N m] below which the steady gain is G, above which G_loaded, blended in between
+    load_schedule_N_m: tuple[float, float] | None = None
 
     @property
     def i_T_hs(self) -> int:
@@ -84,6 +90,49 @@ def _relaxation(runtime: dict, source: str) -> float:
     if not (math.isfinite(k) and math.isfinite(c) and k >= 0 and c >= 0):
         raise ObserverConfigError(f"{source}: 'runtime' half-shaft stiffness and damping must be finite and >= 0")
     return c / k if k > 0 else 0.0
+
+
+def _finite(runtime: dict, key: str, source: str) -> float:
+    """An optional finite number of the 'runtime' section (0 when absent: older files)."""
+    try:
+        value = float(runtime.get(key, 0.0) or 0.0)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not math.isfinite(value):
+        raise ObserverConfigError(f"{source}: 'runtime.{key}' must be a finite number")
+    return value
+
+
+def _finite_nonnegative(runtime: dict, key: str, source: str) -> float:
+    value = _finite(runtime, key, source)
+    if value < 0:
+        raise ObserverConfigError(f"{source}: 'runtime.{key}' must be >= 0")
+    return value
+
+
+def _loaded_gain(est: dict, where: str, source: str) -> np.ndarray | None:
+    if "G_loaded" not in est:
+        return None
+    G, M = _arr(est, "G", where, source), _arr(est, "G_loaded", where, source)
+    if M.shape != G.shape or not np.all(np.isfinite(M)):
+        raise ObserverConfigError(f"{source}: '{where}.G_loaded' must be a finite {G.shape} matrix")
+    return M
+
+
+def _load_schedule(runtime: dict, estimators: dict, source: str) -> tuple[float, float] | None:
+    loaded = [e.G_loaded is not None for e in estimators.values()]
+    raw = runtime.get("load_schedule_N_m")
+    if not any(loaded):
+        return None
+    if not all(loaded) or raw is None:
+        raise ObserverConfigError(f"{source}: 'G_loaded' needs every mode's and 'runtime.load_schedule_N_m'")
+    try:
+        lo, hi = (float(v) for v in raw)
+    except (TypeError, ValueError):
+        lo = hi = math.nan
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
+        raise ObserverConfigError(f"{source}: 'runtime.load_schedule_N_m' must be two numbers 0 <= low < high")
+    return lo, hi
 
 
 def _entry_gains(est: dict, where: str, source: str) -> tuple[np.ndarray, ...]:
@@ -129,6 +178,7 @@ def gains_from_document(doc: dict[str, Any], source: str = "gain file") -> Obser
             L=_arr(det, "L", f"{where}.detection_discrete", source),
             W=_arr(modes[label], "observable_basis", where, source),
             sigma=float(det.get("sigma", np.nan)),
+            F=_arr(det, "F", f"{where}.detection_discrete", source) if "F" in det else None,
         )
         estimators[label] = Estimator(
             A=_arr(est, "A", f"{where}.estimation_discrete", source),
@@ -136,6 +186,7 @@ def gains_from_document(doc: dict[str, Any], source: str = "gain file") -> Obser
             C=_arr(est, "C", f"{where}.estimation_discrete", source),
             G=_arr(est, "G", f"{where}.estimation_discrete", source),
             G_entry=_entry_gains(est, f"{where}.estimation_discrete", source),
+            G_loaded=_loaded_gain(est, f"{where}.estimation_discrete", source),
         )
         if not np.isfinite(generators[label].sigma) or generators[label].sigma <= 0:
             raise ObserverConfigError(f"{source}: '{where}.detection_discrete.sigma' must be a positive number")
@@ -144,6 +195,9 @@ def gains_from_document(doc: dict[str, Any], source: str = "gain file") -> Obser
         estimators=estimators, T_hb_N_m_per_Pa=float(runtime["T_hb_N_m_per_Pa"]),
         gear_ratio=float(runtime["gear_ratio"]), backlash_half_gap_rad=float(runtime["backlash_half_gap_rad"]),
         source=source, shaft_relaxation_s=_relaxation(runtime, source),
+        shaft_damping_N_m_s_per_rad=_finite_nonnegative(runtime, "half_shaft_damping_N_m_s_per_rad", source),
+        load_rate_offset_N_m_per_s=_finite(runtime, "load_rate_offset_N_m_per_s", source),
+        load_schedule_N_m=_load_schedule(runtime, estimators, source),
     )
 
 

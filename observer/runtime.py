@@ -14,8 +14,11 @@ Per sample k, with the measurements ``y = [T_m, omega_m, omega_w]`` and the inpu
    certified sigma unchanged;
 3. the continuous-state observer updates with the gain of the identified mode (for the first samples after each
    identified switch, and after the start, the gain file's entry schedule ``G_entry[age]``, then the steady gain
-   ``G``: the certified gain schedule of a Kalman design; a contact entry confirmed by the impact's residuals is
-   back-dated by ``impact_backdate_samples`` and those samples are run again with the contact updates);
+   ``G``, or with a tyre-load schedule the blend ``(1 - lambda) G + lambda G_loaded``, ``lambda`` rising from 0 to 1
+   as ``|T_load^|`` goes across ``runtime.load_schedule_N_m``: the certified gains of a Kalman design (one common P,
+   so every blend too); a contact entry confirmed by the impact's residuals starts T_hs^ at the impact's shaft
+   torque ``c (omega_m^ / i - omega_w^)``, is back-dated by ``impact_backdate_samples`` and those samples are run
+   again with the contact updates); every update adds ``F d0``, the known mean load rate of the tyre model;
    entering the traverse resets
    T_hs^ := 0 and starts theta_b^ at the flank it left, moved by the relative speed integrated since the filtered
    T_hs^ crossed zero (back-dated, so that a late confirmation does not delay theta_b^), then integrates
@@ -56,7 +59,9 @@ class ObserverOptions:
         with the default sensors it cuts the T_hs^ noise from about 3.8 to 1.2 N m rms for a lag of 4.5 ms; 6
         was faster on fast tip-outs (4-7 ms) but declared a slow sine crossing 23 ms early, 20 was slower (16 ms).
     guard_min_margin_N_m
-        The least margin, when no noise is measured (simulation without noise). 0.2 N m.
+        The least margin, when no noise is measured (simulation without noise). 0.05 N m: with the tyre model's
+        drag term T_hs^ has no steady bias left, and 0.2 N m identified the slow sine crossing 10.3 ms after it
+        (Delta = 10 ms; 0.05 N m: 7.3 ms).
     guard_noise_factor
         The margin is this many standard deviations of the filtered T_hs^, estimated on line from its second
         difference over three adjacent windows (blind to torque ramps). 3.0.
@@ -87,12 +92,19 @@ class ObserverOptions:
         Contact confirmed by that evidence: the impact was about this many samples earlier (1), so the contact
         estimator (its entry schedule from the start) is run over them again from the stored estimate
         (:meth:`HybridStateObserver._rerun_from`).
+    impact_shaft_torque
+        The reset map of that entry: T_hs^ starts at the shaft torque of the impact, ``c (omega_m^ / i -
+        omega_w^)`` (Eq. 3 with the twist at the flank, theta_d - theta_b = 0), not at the gap's 0. An impact
+        carries c times the closing speed at once (52 N m on the default tip-out); started at 0 the entry
+        schedule's first correction over-shoots (by 13-23 N m) and disturbs T_load^ and the speeds for tens of
+        milliseconds. Entries declared without the impact's evidence (the timeout, the indicators) keep 0:
+        they may be a sample early, while T_hs is still 0.
     """
 
     confirm_samples: int = 2
     guard_margin_N_m: float = 5.0
     guard_filter_samples: int = 10
-    guard_min_margin_N_m: float = 0.2
+    guard_min_margin_N_m: float = 0.05
     guard_noise_factor: float = 3.0
     guard_noise_time_constant_samples: float = 200.0
     retro_date_theta_b: bool = True
@@ -101,6 +113,7 @@ class ObserverOptions:
     impact_evidence: float = 3.0
     impact_timeout_samples: int = 5
     impact_backdate_samples: int = 1
+    impact_shaft_torque: bool = True
 
 
 @dataclass(frozen=True)
@@ -132,7 +145,11 @@ class HybridStateObserver:
         Phi = np.zeros((ng, ng))
         Phi[: self._nc, : self._nc] = gc.A - gc.L @ gc.C
         Phi[self._nc :, self._nc :] = gt.A - gt.L @ gt.C
-        self._Mg = np.hstack([Phi, np.vstack([gc.B, gt.B]), np.vstack([gc.L, gt.L])])
+        # the known mean of the load rate (the tyre model's drag term) enters as F d0 per sample: a last column
+        # multiplying the constant 1 at the end of the packed vectors
+        d0 = gains.load_rate_offset_N_m_per_s
+        f_g = np.concatenate([_offset(gc, d0), _offset(gt, d0)])
+        self._Mg = np.hstack([Phi, np.vstack([gc.B, gt.B]), np.vstack([gc.L, gt.L]), f_g[:, None]])
         Cg = np.zeros((6, ng))
         Cg[:3, : self._nc] = gc.C
         Cg[3:, self._nc :] = gt.C
@@ -141,10 +158,20 @@ class HybridStateObserver:
         self._sigma = {CONTACT: gc.sigma, TRAVERSE: gt.sigma}
         self._Me = {}
         self._Me_entry = {}
+        self._Me_loaded = {}
         for label in MODE_LABELS:
             e = gains.estimators[label]
-            self._Me[label] = np.hstack([e.A - e.G @ e.C, e.B, e.G])
-            self._Me_entry[label] = tuple(np.hstack([e.A - G @ e.C, e.B, G]) for G in e.G_entry)
+            g = gains.generators[label]
+            f_e = (g.W @ _offset(g, d0))[:, None]  # the estimator's model is the generator's, lifted by W
+            self._Me[label] = np.hstack([e.A - e.G @ e.C, e.B, e.G, f_e])
+            self._Me_entry[label] = tuple(np.hstack([e.A - G @ e.C, e.B, G, f_e]) for G in e.G_entry)
+            if e.G_loaded is not None:
+                self._Me_loaded[label] = np.hstack([e.A - e.G_loaded @ e.C, e.B, e.G_loaded, f_e])
+        # the steady gain's tyre-load schedule: G below |T_load^| = lo, G_loaded above hi, blended in between
+        sched = gains.load_schedule_N_m if self._Me_loaded else None
+        i_load = gains.state_names.index("T_load_N_m")
+        self._S_load = float(self._Sx[i_load])
+        self._sched = None if sched is None else (i_load, sched[0], sched[1] - sched[0])
         self._ng = ng
         self._nx = len(self._Sx)
         self._i_hs = gains.i_T_hs
@@ -164,6 +191,9 @@ class HybridStateObserver:
         self._ev1 = self._ev2 = 0.0
         self._flank_count = 0
         self._impact_backdate = max(0, int(self.options.impact_backdate_samples))
+        # scaled T_hs^ per rad/s of relative speed at an impact (c / S_T_hs), 0 to start contact at T_hs^ = 0
+        self._impact_c = (gains.shaft_damping_N_m_s_per_rad / self._S_hs) if self.options.impact_shaft_torque \
+            else 0.0
         self._H = self._impact_backdate + 1
         self._age_cap = max(max(len(v) for v in self._Me_entry.values()), self._impact_backdate)
         self._gN = max(1, int(self.options.guard_filter_samples))
@@ -182,15 +212,16 @@ class HybridStateObserver:
     def reset(self, mode: str | None = None, y: np.ndarray | None = None) -> None:
         """Start again in ``mode`` (default: chosen from the first sample's torque sign) at measurement ``y``."""
         self.mode = mode
-        self._vg = np.zeros(self._ng + 5)  # [z_contact, z_traverse, u, y~]
-        self._ve = np.zeros(self._nx + 5)  # [x~, u, y~]
+        self._vg = np.zeros(self._ng + 6)  # [z_contact, z_traverse, u, y~, 1]
+        self._ve = np.zeros(self._nx + 6)  # [x~, u, y~, 1]
+        self._vg[-1] = self._ve[-1] = 1.0
         self.theta_b = 0.0
         self._age = 0  # samples since the last identified switch (or the start): the entry gain schedule's clock
         self._relax = 0.0
         self._ev1 = self._ev2 = 0.0
         self._flank_count = 0
-        self._backdate = 0
-        self._hist = np.zeros((self._H, self._nx + 5))
+        self._backdate = -1  # set by the impact evidence: the samples to back-date the coming contact entry by
+        self._hist = np.zeros((self._H, self._nx + 6))
         self._hi = 0
         self._pending: str | None = None
         self._pending_count = 0
@@ -252,6 +283,11 @@ class HybridStateObserver:
             self._age = age + 1
         else:
             M = self._Me[mode]
+        if self._sched is not None and M is self._Me[mode]:
+            i_load, lo, width = self._sched
+            lam = (abs(ve.item(i_load)) * self._S_load - lo) / width
+            if lam > 0.0:
+                M = self._Me_loaded[mode] if lam >= 1.0 else M + lam * (self._Me_loaded[mode] - M)
         if mode == "traverse":
             # [x^ before this sample's update, this sample's inputs], for back-dating the coming contact entry
             # (only traverse samples are ever re-run)
@@ -417,24 +453,30 @@ class HybridStateObserver:
         else:
             self.theta_b = SIDE[target] * self._alpha
             self._guard_reset()
-        back = min(self._backdate, self._age) if target != "traverse" else 0
-        self._backdate = 0
+            if self._backdate >= 0:  # the impact showed: T_hs^ starts at its shaft torque (reset map)
+                self._ve[self._i_hs] = self._impact_torque(self._ve)
+        back = min(self._backdate, self._age) if target != "traverse" and self._backdate > 0 else 0
+        self._backdate = -1
         self.mode = target
         self._age = 0
         self._pending, self._pending_count = None, 0
         if back > 0:
             self._rerun_from(back)
 
+    def _impact_torque(self, v: np.ndarray) -> float:
+        """Scaled T_hs^ at an impact: c times the estimated relative speed of ``v = [x~, ...]`` (twist 0)."""
+        return self._impact_c * (v.item(1) * self._sx1_over_i - v.item(2) * self._sx2)
+
     def _rerun_from(self, back: int) -> None:
         """Contact confirmed by the impact evidence: the impact was ``back`` samples ago, so run the new mode's
         estimator (its entry schedule from age 0) over those samples again from the stored estimate, with the
-        reset T_hs^ = 0 of the gap it left. The same certified updates, started at the impact instead of at its
-        confirmation."""
+        impact's shaft torque as T_hs^ (``impact_shaft_torque``, else the gap's 0). The same certified updates,
+        started at the impact instead of at its confirmation."""
         nx, H = self._nx, self._H
         j = self._hi - back
         j = j + H if j < 0 else j
         v = self._hist[j].copy()
-        v[self._i_hs] = 0.0
+        v[self._i_hs] = self._impact_torque(v)
         entry, steady = self._Me_entry[self.mode], self._Me[self.mode]
         for a in range(back):
             v[nx:] = self._hist[j, nx:]
@@ -469,11 +511,12 @@ class HybridStateObserver:
         if not self._started:
             self._start(data[0, 1:4], self.mode)
         ng, nx = self._ng, self._nx
-        # inputs in the observer's units: w_k = [u_k, y~_k]
-        W = np.empty((n, 5))
+        # inputs in the observer's units: w_k = [u_k, y~_k, 1]
+        W = np.empty((n, 6))
+        W[:, 5] = 1.0
         W[:, 0] = data[:, 0]
         W[:, 1] = self._kb * data[:, 4]
-        W[:, 2:] = data[:, 1:4] * self._Sy_inv
+        W[:, 2:5] = data[:, 1:4] * self._Sy_inv
         # pass 1: the generator bank z+ = Phi z + Gamma w, then every residual at once
         Phi, Gamma = self._Mg[:, :ng], self._Mg[:, ng:]
         drive = W.dot(Gamma.T)
@@ -485,8 +528,8 @@ class HybridStateObserver:
             z += drive[k]
         self._vg[:ng] = z
         D = Z.dot(self._Cg.T)
-        r_c = np.sqrt(np.sum((D[:, :3] - W[:, 2:]) ** 2, axis=1))
-        r_t = np.sqrt(np.sum((D[:, 3:] - W[:, 2:]) ** 2, axis=1))
+        r_c = np.sqrt(np.sum((D[:, :3] - W[:, 2:5]) ** 2, axis=1))
+        r_t = np.sqrt(np.sum((D[:, 3:] - W[:, 2:5]) ** 2, axis=1))
         # pass 2: the automaton and the continuous-state observer
         ve = self._ve
         decide, finish = self._decide, self._finish
@@ -503,6 +546,13 @@ class HybridStateObserver:
         self._vg[ng:] = W[-1]
         return {"t_s": np.asarray(columns["t_s"], dtype=float), "mode_hat": mode, "T_hs_hat_N_m": T_hs,
                 "theta_b_hat_rad": theta_b, "residual_contact": r_c, "residual_traverse": r_t, "held": held}
+
+
+def _offset(generator, d0: float) -> np.ndarray:
+    """F d0: a generator's per-sample offset from the known mean load rate (zero for files without F)."""
+    if generator.F is None or d0 == 0.0:
+        return np.zeros(generator.A.shape[0])
+    return np.asarray(generator.F, dtype=float)[:, 0] * d0
 
 
 def hold_last_valid(data: np.ndarray) -> np.ndarray:

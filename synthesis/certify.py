@@ -89,19 +89,27 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
         A, _, _, C = sm.restricted(t)
         G = sm.W.T @ est.gains[mode]
         Po = sm.W.T @ est.P @ sm.W
-        if t == "continuous":
-            lhs, rhs = est.rate, bounds.certified_rate_continuous(A, C, G, Po)
-        else:
-            lhs, rhs = bounds.certified_contraction_discrete(A, C, G, Po), est.rate
-        out.append(Record(
-            id=f"decay/estimation/{t}/{mode.label}", kind="decay", time=t, mode=mode.label,
-            statement=f"continuous-state observer in {mode.label}: common P compressed to the mode's subspace",
-            lhs=lhs, rhs=rhs, tolerance=CHECK_TOLERANCE * max(1.0, abs(rhs)),
-            assumptions={"coordinates": "observer coordinates scaled by error_scale, observable subspace W"},
-            data={"A": A, "C": C, "gain": G, "P": Po, "W": sm.W, **_rate_fields(t, est.rate),
-                  "cond_P": bounds.condition_number(Po)},
-        ))
+        kinds = [("estimation", G, "")]
+        if est.loaded_gains is not None:
+            kinds.append(("estimation_loaded", sm.W.T @ est.loaded_gains[mode],
+                          " (the steady gain under tyre load; every blend with the free-rolling gain shares P)"))
+        for family, gain, what in kinds:
+            if t == "continuous":
+                lhs, rhs = est.rate, bounds.certified_rate_continuous(A, C, gain, Po)
+            else:
+                lhs, rhs = bounds.certified_contraction_discrete(A, C, gain, Po), est.rate
+            out.append(Record(
+                id=f"decay/{family}/{t}/{mode.label}", kind="decay", time=t, mode=mode.label,
+                statement=(f"continuous-state observer in {mode.label}{what}: common P compressed to the mode's "
+                           "subspace"),
+                lhs=lhs, rhs=rhs, tolerance=CHECK_TOLERANCE * max(1.0, abs(rhs)),
+                assumptions={"coordinates": "observer coordinates scaled by error_scale, observable subspace W"},
+                data={"A": A, "C": C, "gain": gain, "P": Po, "W": sm.W, **_rate_fields(t, est.rate),
+                      "cond_P": bounds.condition_number(Po)},
+            ))
         block = {"mode": mode.label, "A": A, "C": C, "gain": G, "W": sm.W}
+        if est.loaded_gains is not None:
+            block["loaded_gain"] = sm.W.T @ est.loaded_gains[mode]
         if est.entry_gains is not None:
             block["entry_gains"] = [sm.W.T @ Ge for Ge in est.entry_gains[mode]]
         blocks.append(block)
@@ -115,7 +123,10 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
                    "Z = ||P^-1/2|| sqrt(mu) (J_P + (V_P + W_P) Delta_g + W_P u) / (1 - rho)"
                    + ("; after each identified switch the entry gain schedule runs, so decay(D - Delta) is the "
                       "P-norm of the exact propagator of the schedule and W_P u its noise sum"
-                      if est.entry is not None else "")),
+                      if est.entry is not None else "")
+                   + ("; the steady gain is scheduled on |T_load^| between the free-rolling and the loaded gain, "
+                      "so every product of steady closed loops is bounded by the common contraction"
+                      if est.loaded_gains is not None else "")),
         lhs=est.rho, rhs=est.rho_required, tolerance=CHECK_TOLERANCE,
         assumptions={"dwell_s": spec.min_dwell_s, "delta_s": spec.detection_delay_s,
                      "convergence_rate_per_s": spec.convergence_rate_per_s, "envelope": spec.envelope.model_dump(),

@@ -13,13 +13,16 @@ kalman:
     omega_m_rad_s: 0.0
     omega_w_rad_s: 0.0
     T_hs_N_m: 0.0
-    T_load_N_m: 1.0e4             # the residual load rate the tyre model does not explain
+    T_load_N_m: 3.0e3             # the residual load rate the tyre model leaves near free rolling
+  loaded:                         # the steady gain under tyre load (the model's slip curve is linearised at 0)
+    T_load_process_noise: 3.0e4   # [N^2 m^2/s]
+    schedule_N_m: [150.0, 300.0]  # |T_load^|: the free-rolling gain below, the loaded one above, blended between
   entry_std:                      # the estimate's uncertainty when a mode is entered
     T_m_N_m: 0.5
-    omega_m_rad_s: 0.05
-    omega_w_rad_s: 0.1
-    T_hs_N_m: 50.0
-    T_load_N_m: 100.0
+    omega_m_rad_s: 0.2            # an impact identified a few samples late has moved the speeds by ~0.1-0.4
+    omega_w_rad_s: 0.2
+    T_hs_N_m: 10.0                # T_hs^ starts at the impact's shaft torque c omega_rel (runtime reset map)
+    T_load_N_m: 30.0
   entry_samples: 10               # gain schedule after each identified switch, <= (D - Delta) / T_s
 noise_sigmas: 5.0                 # n_bar = 5 std + half a quantum per channel
 threshold_factor: 2.0             # sigma = 2 x the certified residual noise floor

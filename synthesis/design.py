@@ -297,6 +297,7 @@ class EstimationDesign:
     entry_gains: dict[Mode, tuple[np.ndarray, ...]] | None = None  # full scaled coordinates, per mode
     entry: tuple[float, float] | None = None  # (contract, accumulation) of bounds.entry_schedule_terms
     note: str = ""  # why this method was used when another was asked for
+    loaded_gains: dict[Mode, np.ndarray] | None = None  # the steady gain under tyre load (kalman.loaded)
 
 
 def measurement_noise_covariance(params: PowertrainParams, scaling: Scaling) -> np.ndarray:
@@ -311,9 +312,11 @@ def measurement_noise_covariance(params: PowertrainParams, scaling: Scaling) -> 
     return np.diag([var[name] / S**2 for name, S in zip(scaling.output_names, S_y, strict=True)])
 
 
-def kalman_gains(params: PowertrainParams, spec: DesignSpec, mode: ScaledMode, scaling: Scaling, time: str
-                 ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+def kalman_gains(params: PowertrainParams, spec: DesignSpec, mode: ScaledMode, scaling: Scaling, time: str,
+                 T_load_process_noise: float | None = None) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
     """The steady-state Kalman gain of ``mode`` on its observable subspace, and the entry schedule (discrete).
+
+    ``T_load_process_noise`` replaces the spec's T_load intensity (the loaded gain, ``kalman.loaded``).
 
     Scaled coordinates. Discrete: the predictor gain ``G = A K`` of ``x+ = A x + B u + G (y - C x)`` (the update
     the runtime runs), with ``K = P C^T (C P C^T + R)^-1`` from the Riccati equation with ``Q = q T_s`` (q the
@@ -326,7 +329,8 @@ def kalman_gains(params: PowertrainParams, spec: DesignSpec, mode: ScaledMode, s
     k = spec.kalman
     Sx = np.diag(scaling.S_x)
     names = scaling.state_names
-    q = np.array([getattr(k.process_noise, n) for n in names]) / Sx**2
+    q = np.array([T_load_process_noise if (n == "T_load_N_m" and T_load_process_noise is not None)
+                  else getattr(k.process_noise, n) for n in names]) / Sx**2
     p0 = (np.array([getattr(k.entry_std, n) for n in names]) / Sx) ** 2
     A, _, _, C = mode.restricted(time)
     W = mode.W
@@ -414,12 +418,21 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
     distinct = [m for m in MODES if rep[m] == m]
     blocks = []
     schedules: dict[Mode, tuple[np.ndarray, ...]] = {}
+    loaded_o: dict[Mode, np.ndarray] = {}
+    loaded_spec = spec.kalman.loaded if kalman and time == "discrete" else None
     for mode in distinct:
         A, _, _, C = modes[mode].restricted(time)
         gain = None
         if kalman:
             gain, schedules[mode] = kalman_gains(params, spec, modes[mode], scaling, time)
+            if loaded_spec is not None:
+                loaded_o[mode], _ = kalman_gains(params, spec, modes[mode], scaling, time,
+                                                 loaded_spec.T_load_process_noise)
         blocks.append(ModeBlock(A, C, modes[mode].W, gain=gain))
+    # the loaded gains share P with the free-rolling ones: every blend of the two is then certified as well
+    for mode in loaded_o:
+        A, _, _, C = modes[mode].restricted(time)
+        blocks.append(ModeBlock(A, C, modes[mode].W, gain=loaded_o[mode]))
     # coordinates outside some mode's subspace (T_hs: reset to 0 in the traverse) are decoupled in P, so that the
     # reset is non-expansive (mu = 1) and the T_hs error neither grows nor shrinks while it is held
     covered = np.min([np.sum(modes[m].W**2, axis=1) for m in MODES], axis=0)
@@ -445,6 +458,7 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
         A_restricted_full = W @ (W.T @ Afull @ W) @ W.T  # the observer's model: nothing off the subspace
         gains[mode] = G_full
         closed[mode] = A_restricted_full - G_full @ sm.C
+    loaded = {m: modes[m].W @ loaded_o[rep[m]] for m in MODES} if loaded_o else None
     rate = lmi.rate_per_s if time == "continuous" else lmi.contraction
     entry_gains: dict[Mode, tuple[np.ndarray, ...]] = {}
     entry_closed: dict[Mode, list[np.ndarray]] = {}
@@ -463,10 +477,10 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
             R = modes[i].W @ modes[i].W.T if modes[i].W.shape[1] < n else np.eye(n)
             resets.append((a, b, R))
     mu = bounds.switching_gain_mu([P, P, P], resets)
-    windows = [bounds.window_propagation(time, closed[m], P, spec.detection_delay_s, spec.sample_time_s)
-               for m in MODES]
-    growth = max(w[0] for w in windows)
-    forcing = max(w[1] for w in windows)
+    vertices = [closed[m] for m in MODES] + ([closed[m] + (gains[m] - loaded[m]) @ modes[m].C for m in MODES]
+                                             if loaded else [])
+    growth, forcing = bounds.worst_window(time, vertices, P, spec.detection_delay_s, spec.sample_time_s,
+                                          rate if loaded else None)
     E, box = envelope_map(params, spec, scaling)
     u_box = input_box(spec)
     eye = np.eye(n)
@@ -474,7 +488,8 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
     V_P = max(bounds.mismatch_forcing_P_norm(P, list(v)) for v in mism.values())
     n_bar = noise_radius(params, spec, scaling)
     F = modes[Mode.POSITIVE_CONTACT].full(time)[2]
-    W_P = max(bounds.noise_forcing_P_norm(P, gains[m], n_bar, F, spec.load_rate_bound_N_m_per_s) for m in MODES)
+    W_P = max(bounds.noise_forcing_P_norm(P, G, n_bar, F, spec.load_rate_bound_N_m_per_s)
+              for G in list(gains.values()) + (list(loaded.values()) if loaded else []))
     i_hs = scaling.state_names.index("T_hs_N_m")
     J_P = bounds.ball_forcing_P_norm(P, eye[:, [i_hs]], spec.envelope.T_hs_jump_N_m / scaling.S_x[i_hs, i_hs])
     entry = None
@@ -482,7 +497,8 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
         entry = bounds.worst_entry_schedule_terms(
             P, [(entry_closed[m], list(entry_gains[m])) for m in MODES], [closed[m] for m in MODES], n_bar, F,
             spec.load_rate_bound_N_m_per_s, W_P, rate,
-            bounds.right_mode_samples(spec.min_dwell_s, spec.detection_delay_s, spec.sample_time_s))
+            bounds.right_mode_samples(spec.min_dwell_s, spec.detection_delay_s, spec.sample_time_s),
+            steady_varies=loaded is not None)
     rho, Z = bounds.dwell_time_bound(
         time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=spec.min_dwell_s,
         delay_s=spec.detection_delay_s, sample_time_s=spec.sample_time_s, V_P=V_P, W_P=W_P, J_P=J_P,
@@ -491,5 +507,5 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
     rho_required = math.exp(-spec.convergence_rate_per_s * spec.min_dwell_s)
     return EstimationDesign(time, P, gains, closed, rate, mu, growth, V_P, W_P, J_P, rho, Z, rho_required,
                             tuple(resets), mism, lmi, decoupled, "kalman" if kalman else "least_gain",
-                            entry_gains if entry is not None else None, entry)
+                            entry_gains if entry is not None else None, entry, loaded_gains=loaded)
 

@@ -24,6 +24,7 @@ from certificates.gain_io import SCHEMA_VERSION
 from certificates.records import plain
 from models.atomic_io import atomic_write
 from models.automaton import MODES, describe_automaton
+from models.mode_models import load_rate_offset
 from models.parameters import PowertrainParams
 from synthesis import design as dz
 from synthesis.certify import detection_records, estimation_records
@@ -129,6 +130,8 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
                                         "C": sm.C}
             if est.entry_gains is not None:
                 entry[f"estimation_{t}"]["G_entry"] = list(est.entry_gains[mode])
+            if est.loaded_gains is not None:
+                entry[f"estimation_{t}"]["G_loaded"] = est.loaded_gains[mode]
         mode_docs[mode.label] = entry
     est_docs = {}
     for t in dz.TIMES:
@@ -164,6 +167,13 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
             "backlash_half_gap_rad": params.driveline.backlash_half_gap_rad,
             "half_shaft_stiffness_N_m_per_rad": params.driveline.half_shaft_stiffness_N_m_per_rad,
             "half_shaft_damping_N_m_s_per_rad": params.driveline.half_shaft_damping_N_m_s_per_rad,
+            "load_rate_offset_N_m_per_s": load_rate_offset(params, spec.tyre_speed_m_s),
+            **({"load_schedule_N_m": list(spec.kalman.loaded.schedule_N_m)}
+               if spec.estimation_method == "kalman" and spec.kalman.loaded is not None
+               and estimation["discrete"].loaded_gains is not None else {}),
+            "load_rate_offset_note": ("the tyre load row's constant term (drag and rolling resistance at the "
+                                      "linearisation speed): the known mean of the load rate d; the estimators "
+                                      "and generators add F d0 per sample"),
         },
         "coordinates": {
             "states": list(scaling.state_names), "outputs": list(scaling.output_names),

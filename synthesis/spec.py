@@ -24,10 +24,14 @@ A spec file may be partial; it overrides :data:`DEFAULT_SPEC` key by key. Defaul
 - ``estimation_method = kalman``: the continuous-state observer's gains are a Kalman filter of the observer model
   (steady-state gain, plus a short gain schedule from ``kalman.entry_std`` at each identified switch), certified
   afterwards with a common P like any given gain. The sensor-noise covariance is the parameter file's (std^2 plus
-  quantum^2 / 12). ``process_noise``: T_load 1e4 N^2 m^2/s (the residual load rate the tyre model leaves), T_m 1
-  N^2 m^2/s; nothing on the rest, whose models are exact. ``entry_std``: T_hs 50 N m and T_load 100 N m (an impact
-  is identified within a sample or two, while T_hs rises at ~25 000 N m/s), the measured states their noise.
-  ``entry_samples = 10`` = (D - Delta) / T_s. ``least_gain`` is the former design: the LMI's least gain at
+  quantum^2 / 12). ``process_noise``: T_load 3e3 N^2 m^2/s (the residual load rate the tyre model leaves near free
+  rolling: the noisy slow sine keeps 0.5 N m rms of T_hs^ noise; 1e4 kept 0.7), T_m 1 N^2 m^2/s; nothing on the rest,
+  whose models are exact. ``loaded``: under tyre load the linearisation is worse, so the steady gain goes over to the
+  Kalman gain of ``T_load_process_noise = 3e4`` as ``|T_load^|`` rises from 150 to 300 N m (the noise-free tip-out,
+  braking at -430 N m: 0.86 %; with 3e3 alone 1.48 %, with 1e4 alone 1.13 %, target 1 %). ``entry_std``: T_hs 10 N m
+  (the runtime starts an impact's contact at its shaft torque, c times the closing speed), T_load 30 N m, both speeds
+  0.2 rad/s (an impact identified a few samples late has moved them by 0.1-0.4 rad/s; 0.05/0.1 gave 2.3-3.1 % on the
+  noisy sine instead of 1.4-3.1 %), T_m its noise. ``entry_samples = 10`` = (D - Delta) / T_s. ``least_gain`` is the former design: the LMI's least gain at
   ``estimation_rate_per_s`` (fast, but it passes ~3.7 N m rms of sensor noise into T_hs^).
 - ``error_scale``: the scaled coordinates. Each state error is divided by the magnitude at which it matters: the
   measured ones by their sensor-noise level, T_hs and T_load by 1 % of the nominal shaft torque.
@@ -40,7 +44,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from models.errors import HybridcertInputError
 
@@ -89,6 +93,27 @@ class StatePerUnit(_Group):
     T_load_N_m: NonNegative
 
 
+class LoadedGain(_Group):
+    """A second steady-state Kalman gain for the tyre under load (``kalman.loaded``).
+
+    The tyre model is linearised at free rolling; under load (braking, hard drive or regeneration) the slip curve's
+    slope and the speed move away from it, so the model's load rate is wrong by more. The loaded gain is the Kalman
+    filter with ``T_load_process_noise`` (instead of ``process_noise.T_load_N_m``). At run time the steady gain is
+    ``G`` below ``|T_load^| = schedule_N_m[0]``, ``G_loaded`` above ``schedule_N_m[1]``, and the convex blend in
+    between; one common P certifies both, so every blend is certified too (the P-norm is convex in the gain).
+    """
+
+    T_load_process_noise: Positive
+    schedule_N_m: tuple[NonNegative, NonNegative]
+
+    @field_validator("schedule_N_m")
+    @classmethod
+    def _rising(cls, value: tuple[float, float]) -> tuple[float, float]:
+        if not value[0] < value[1]:
+            raise ValueError("must rise: [low, high] with low < high")
+        return value
+
+
 class KalmanSpec(_Group):
     """The estimation gains as a Kalman filter of the observer model (``estimation_method: kalman``).
 
@@ -103,6 +128,7 @@ class KalmanSpec(_Group):
     process_noise: StatePerUnit
     entry_std: StatePerUnit
     entry_samples: Annotated[int, Field(ge=0, le=1000)]
+    loaded: LoadedGain | None = None
 
 
 class LmiBounds(_Group):
@@ -145,7 +171,7 @@ def _merge(base: dict, over: dict, source: str, path: tuple[str, ...] = ()) -> d
         where = ".".join((*path, str(key)))
         if key not in base:
             raise SpecError(f"{source}: unknown key '{where}'")
-        if isinstance(base[key], dict):
+        if isinstance(base[key], dict) and value is not None:
             if not isinstance(value, dict):
                 raise SpecError(f"{source}: '{where}' must be a mapping")
             out[key] = _merge(base[key], value, source, (*path, str(key)))

@@ -17,7 +17,7 @@ from models.scenarios import get_scenario
 from models.sensors import measure
 from models.simulate import simulate
 from observer.codegen import HEADER_FILE, SOURCE_FILE, harness_source, write_c_observer
-from observer.gains import MODE_LABELS, load_observer_gains
+from observer.gains import MODE_LABELS, load_observer_gains, read_gain_document
 from observer.runtime import HybridStateObserver, ObserverOptions
 from synthesis.gainfile import synthesize, write_gain_file
 from synthesis.spec import load_spec
@@ -37,7 +37,10 @@ COLUMNS = ("T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa"
 # impact evidence (same 18 logs, default options): T_hs^ within 0.017 N m, theta_b^ within 8.3e-7 rad, and no
 # switch moved. Re-measured with the back-dated entry into contact (impact_backdate_samples=1, impact_evidence=2.0;
 # the 18 logs back-date 53 entries): T_hs^ within 0.013 N m, theta_b^ within 8.3e-7 rad, and no switch moved. The
-# tolerances are kept, the shifted ones as the margin for a float rounding that moves a switch:
+# tolerances are kept, the shifted ones as the margin for a float rounding that moves a switch. Re-measured with the
+# load-rate offset F d0, the impact's reset map and the tyre-load schedule (the default spec's G_loaded, and the
+# 1.5 G test schedule of test_load_schedule; same 18 logs): T_hs^ within 0.0083 N m, theta_b^ within 3.1e-7 rad, no
+# switch moved (the double build: T_hs^ within 1.8e-11 N m):
 FLOAT_T_HS_ATOL_N_M = 0.05
 FLOAT_THETA_B_ATOL_RAD = 2e-5  # when every sample's mode agrees
 FLOAT_THETA_B_SHIFTED_ATOL_RAD = 5e-4  # when a switch moved by a sample
@@ -48,6 +51,37 @@ FLOAT_SWITCH_SHIFT_SAMPLES = 1
 def _gain_file(tmp_root: str) -> Path:
     path = Path(tmp_root) / "gains.yaml"
     write_gain_file(path, synthesize(load_params(), load_spec()).document)
+    return path
+
+
+def _without_schedule(doc: dict) -> None:
+    doc["runtime"].pop("load_schedule_N_m", None)
+    for label in MODE_LABELS:
+        doc["modes"][label]["estimation_discrete"].pop("G_loaded", None)
+
+
+def _scheduled(doc: dict) -> None:
+    """A test tyre-load schedule (the default spec's may or may not have one): G_loaded = 1.5 G, 150-300 N m."""
+    for label in MODE_LABELS:
+        est = doc["modes"][label]["estimation_discrete"]
+        est["G_loaded"] = (1.5 * np.asarray(est["G"], dtype=float)).tolist()
+    doc["runtime"]["load_schedule_N_m"] = [150.0, 300.0]
+
+
+def _no_offset(doc: dict) -> None:
+    doc["runtime"]["load_rate_offset_N_m_per_s"] = 0.0
+
+
+VARIANTS = {"unscheduled": _without_schedule, "scheduled": _scheduled, "no_offset": _no_offset}
+
+
+@functools.cache
+def _variant_gain_file(tmp_root: str, variant: str) -> Path:
+    """The synthesised gain file with one change (:data:`VARIANTS`)."""
+    doc = read_gain_document(_gain_file(tmp_root))
+    VARIANTS[variant](doc)
+    path = Path(tmp_root) / f"gains-{variant}.yaml"
+    write_gain_file(path, doc)
     return path
 
 
@@ -146,12 +180,7 @@ def _switches(modes: np.ndarray) -> tuple[list[int], np.ndarray]:
     return [int(modes[0])] + [int(modes[j]) for j in k], k
 
 
-@pytest.mark.parametrize(("scenario", "seed"), [("tip-out", 3), ("sine", 3), ("sine", 5)])
-def test_float_build(gain_file, exe_float, scenario, seed):
-    """Float: the same mode sequence, every switch within one sample, T_hs^ and theta_b^ within the tolerances."""
-    data = _measured(scenario, seed)
-    ref = run_numpy(gain_file, data)
-    got = run_c(exe_float, data)
+def _assert_float_close(got: np.ndarray, ref: np.ndarray) -> None:
     seq_ref, k_ref = _switches(ref[:, 0])
     seq_got, k_got = _switches(got[:, 0])
     assert seq_got == seq_ref
@@ -163,6 +192,13 @@ def test_float_build(gain_file, exe_float, scenario, seed):
     np.testing.assert_allclose(got[same, 2], ref[same, 2], rtol=0, atol=atol)
 
 
+@pytest.mark.parametrize(("scenario", "seed"), [("tip-out", 3), ("sine", 3), ("sine", 5)])
+def test_float_build(gain_file, exe_float, scenario, seed):
+    """Float: the same mode sequence, every switch within one sample, T_hs^ and theta_b^ within the tolerances."""
+    data = _measured(scenario, seed)
+    _assert_float_close(run_c(exe_float, data), run_numpy(gain_file, data))
+
+
 @pytest.mark.parametrize(("name", "options", "scenario"), [
     ("guard", ObserverOptions(confirm_samples=3, guard_filter_samples=7, retro_date_theta_b=False,
                               guard_theta_margin_rad=0.0, guard_noise_time_constant_samples=50.0), "sine"),
@@ -171,6 +207,8 @@ def test_float_build(gain_file, exe_float, scenario, seed):
     ("backdate0", ObserverOptions(impact_backdate_samples=0), "tip-in-out"),
     ("backdate3", ObserverOptions(impact_backdate_samples=3), "sine"),
     ("backdate12", ObserverOptions(impact_backdate_samples=12), "tip-in-out"),
+    # the impact's reset map off: a back-dated entry into contact starts at T_hs^ = 0 (IMPACT_C = 0)
+    ("no_impact_torque", ObserverOptions(impact_shaft_torque=False), "tip-out"),
 ])
 def test_double_build_with_other_options(gain_file, workdir, monkeypatch, name, options, scenario):
     """The options are generated constants: non-default ones still reproduce step()."""
@@ -192,6 +230,98 @@ def test_double_build_with_other_options(gain_file, workdir, monkeypatch, name, 
         assert reruns and set(reruns) == {options.impact_backdate_samples}
     else:
         assert not reruns
+
+
+def test_load_rate_offset(gain_file, workdir, exe_double):
+    """The known mean load rate F d0 (the packed matrices' last column, times the constant 1 at the end of vg and
+    ve) is generated: the default gain file has one, it changes the estimate by far more than the tolerance, and
+    the C build follows the numpy observer (residuals included: the generators carry it too)."""
+    gains = load_observer_gains(gain_file)
+    assert abs(gains.load_rate_offset_N_m_per_s) > 100.0  # ~315 N m/s with the default parameters and spec
+    obs = HybridStateObserver(gains)
+    assert np.any(obs._Mg[:, -1] != 0) and all(np.any(obs._Me[label][:, -1] != 0) for label in MODE_LABELS)
+    data = _measured("tip-out")
+    ref = run_numpy(gain_file, data)
+    without = run_numpy(_variant_gain_file(str(workdir), "no_offset"), data)
+    assert np.max(np.abs(ref[:, 1] - without[:, 1])) > 0.1  # N m: a C build without the offset would fail
+    assert np.max(np.abs(ref[:, 3:] - without[:, 3:])) > 1e-3
+    got = run_c(exe_double, data)
+    np.testing.assert_array_equal(got[:, 0], ref[:, 0])
+    np.testing.assert_allclose(got[:, 1:3], ref[:, 1:3], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(got[:, 3:], ref[:, 3:], rtol=1e-9, atol=1e-12)
+
+
+def test_impact_reset_map(gain_file, exe_double, monkeypatch):
+    """A contact entry confirmed by the impact evidence starts T_hs^ at the impact's shaft torque c omega_rel, on
+    the current estimate (``_switch``) and on the re-run's start (``_rerun_from``); the C build does the same."""
+    data = _measured("tip-out")
+    calls = []
+    impact_torque = HybridStateObserver._impact_torque
+
+    def recorded(self, v):
+        value = impact_torque(self, v)
+        calls.append(value)
+        return value
+
+    monkeypatch.setattr(HybridStateObserver, "_impact_torque", recorded)
+    ref = run_numpy(gain_file, data)
+    assert len(calls) >= 2 and len(calls) % 2 == 0  # (switch, re-run) per back-dated entry
+    assert max(abs(v) for v in calls) * HybridStateObserver(load_observer_gains(gain_file))._S_hs > 5.0  # N m
+    off = run_numpy(gain_file, data, options=ObserverOptions(impact_shaft_torque=False))
+    assert np.max(np.abs(ref[:, 1] - off[:, 1])) > 1.0  # N m: a C build resetting to 0 would fail
+    got = run_c(exe_double, data)
+    np.testing.assert_array_equal(got[:, 0], ref[:, 0])
+    np.testing.assert_allclose(got[:, 1:3], ref[:, 1:3], rtol=1e-9, atol=1e-9)
+
+
+def _schedule_use(gain_file: Path, data: np.ndarray, monkeypatch) -> tuple[int, int]:
+    """Samples the numpy observer updates with the steady gain at |T_load^| inside the blend range / above it."""
+    counts = [0, 0]
+    finish = HybridStateObserver._finish
+
+    def counted(self):
+        if self._sched is not None and self._age >= len(self._Me_entry[self.mode]):
+            i_load, lo, width = self._sched
+            lam = (abs(self._ve.item(i_load)) * self._S_load - lo) / width
+            if lam > 0:
+                counts[int(lam >= 1.0)] += 1
+        finish(self)
+
+    with monkeypatch.context() as m:
+        m.setattr(HybridStateObserver, "_finish", counted)
+        run_numpy(gain_file, data)
+    return counts[0], counts[1]
+
+
+def test_load_schedule(workdir, monkeypatch):
+    """The steady gain's tyre-load schedule (G_loaded, ``runtime.load_schedule_N_m``) on a test gain file with
+    G_loaded = 1.5 G and 150-300 N m: the tip-out's |T_load^| passes through the blend and above it, the schedule
+    changes the estimate, and the double and float builds follow the numpy observer."""
+    root = str(workdir)
+    scheduled, unscheduled = _variant_gain_file(root, "scheduled"), _variant_gain_file(root, "unscheduled")
+    assert load_observer_gains(scheduled).load_schedule_N_m == (150.0, 300.0)
+    assert load_observer_gains(unscheduled).load_schedule_N_m is None
+    data = _measured("tip-out")
+    blended, loaded = _schedule_use(scheduled, data, monkeypatch)
+    assert blended >= 20 and loaded >= 20
+    ref = run_numpy(scheduled, data)
+    plain = run_numpy(unscheduled, data)
+    assert np.max(np.abs(ref[:, 1] - plain[:, 1])) > 0.1  # N m: a C build ignoring the schedule would fail
+    exe = build(scheduled, workdir / "scheduled-double", "double")
+    assert "#define HYBRIDCERT_LOAD_SCHEDULE 1 " in (workdir / "scheduled-double" / HEADER_FILE).read_text()
+    got = run_c(exe, data)
+    np.testing.assert_array_equal(got[:, 0], ref[:, 0])
+    np.testing.assert_allclose(got[:, 1:3], ref[:, 1:3], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(got[:, 3:], ref[:, 3:], rtol=1e-9, atol=1e-12)
+    _assert_float_close(run_c(build(scheduled, workdir / "scheduled-float", "float"), data), ref)
+    # and a gain file without G_loaded (older files): the schedule is compiled out, G at every load
+    exe = build(unscheduled, workdir / "unscheduled-double", "double")
+    text = (workdir / "unscheduled-double" / SOURCE_FILE).read_text()
+    assert "#define HYBRIDCERT_LOAD_SCHEDULE 0 " in (workdir / "unscheduled-double" / HEADER_FILE).read_text()
+    assert "ME_LOADED[3]" not in text
+    got = run_c(exe, data)
+    np.testing.assert_array_equal(got[:, 0], plain[:, 0])
+    np.testing.assert_allclose(got[:, 1:3], plain[:, 1:3], rtol=1e-9, atol=1e-9)
 
 
 def test_codegen_command(gain_file, workdir):

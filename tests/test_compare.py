@@ -29,10 +29,10 @@ runner = CliRunner()
 
 KF_VS_LMI_CONTACT_ATOL_N_M = 0.5
 """Without noise, on the positive-contact stay of the tip-out (0.5 s to 2.95 s, peak about 217 N m), the single
-contact-model KF and the observer both track T_hs with a steady bias of a few tenths of a N m (measured -0.09 and
--0.29 N m, 0.13 % of the peak): the tyre load model's vehicle term (n T_load / (m r)) leaves out the drag and
-rolling resistance at the linearisation speed, a constant the Kalman gains answer with a small offset. They must
-agree to this (a wrong model or gain is off by tens of N m)."""
+contact-model KF tracks T_hs with a steady bias of a tenth of a N m (-0.09 N m): its model is the gain file's linear
+one, without the tyre model's drag term (the known mean load rate d0 that the observer adds, which took the
+observer's own bias from -0.29 N m to about 0). They must agree to this (a wrong model or gain is off by tens of
+N m)."""
 
 
 @functools.cache

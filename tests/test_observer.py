@@ -144,8 +144,9 @@ def test_noise_free_sine_finds_the_rebound_and_the_second_traverse():
     r, m, out = _observed("sine", False)
     sequence, delays = _identification(r, m, out)
     assert sequence == SINE
-    # every identification within Delta = 10 ms (measured 4.3, 2.0, 6.7, 4.0 ms)
-    assert_allclose(delays, [0.0043, 0.0020, 0.0067, 0.0040], atol=1.5e-3)
+    # every identification within Delta = 10 ms (measured 6.3, 2.0, 6.7, 4.0 ms; the slow crossing took 4.3 ms
+    # while T_hs^ carried the -0.29 N m bias the tyre model's drag term now removes: it reached the guard early)
+    assert_allclose(delays, [0.0063, 0.0020, 0.0067, 0.0040], atol=1.5e-3)
     assert np.all((delays >= 0.0) & (delays <= 0.010))
     assert _theta_b_error_in_gap(r, m, out) < 0.5e-3  # 0.26 mrad
 
@@ -183,7 +184,7 @@ def test_guard_margin_follows_the_measured_noise():
     the Kalman estimator's T_hs^, whose noise is ~0.7 N m rms before the guard's moving mean)."""
     p = load_params()
     r = _simulated("tip-out")
-    for noise, lo, hi in ((False, 0.2, 0.2 + 1e-9), (True, 0.8, 2.0)):
+    for noise, lo, hi in ((False, 0.05, 0.05 + 1e-9), (True, 0.8, 2.0)):
         m = measure(r, p.sensors, seed=1, noise=noise)
         obs = HybridStateObserver(_gains())
         cols = m.columns
