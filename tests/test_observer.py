@@ -193,3 +193,23 @@ def test_guard_margin_follows_the_measured_noise():
                      cols["omega_w_rad_s"][k], cols["p_FW_Pa"][k])
         margin = min(obs._gmax, max(obs._gmin, obs._gfactor * obs._gabs))
         assert lo <= margin <= hi, (noise, margin)
+
+
+def test_linear_recursion_in_blocks_equals_the_sample_loop():
+    """The generator bank's block recursion (run()) against the plain loop, for lengths around the block size."""
+    from observer.runtime import linear_recursion
+
+    rng = np.random.default_rng(np.random.SeedSequence(11))
+    Phi = rng.normal(size=(9, 9))
+    Phi *= 0.7 / max(abs(np.linalg.eigvals(Phi)))
+    for n in (1, 5, 31, 32, 33, 200):
+        drive, z0 = rng.normal(size=(n, 9)), rng.normal(size=9)
+        Z_loop, z = np.empty((n, 9)), z0.copy()
+        for k in range(n):
+            Z_loop[k] = z
+            z = Phi @ z + drive[k]
+        Z, z_end = linear_recursion(Phi, drive, z0)
+        assert_allclose(Z, Z_loop, rtol=0, atol=1e-13)
+        assert_allclose(z_end, z, rtol=0, atol=1e-13)
+    Z, z_end = linear_recursion(Phi, np.empty((0, 9)), z0)
+    assert Z.shape == (0, 9) and np.array_equal(z_end, z0)
