@@ -22,7 +22,7 @@ kalman:
     omega_m_rad_s: 0.2            # an impact identified a few samples late has moved the speeds by ~0.1-0.4
     omega_w_rad_s: 0.2
     T_hs_N_m: 10.0                # T_hs^ starts at the impact's shaft torque c omega_rel (runtime reset map)
-    T_load_N_m: 30.0
+    T_load_N_m: 10.0              # the traverse estimator follows T_load; the tyre model carries it through the impact
   entry_samples: 10               # gain schedule after each identified switch, <= (D - Delta) / T_s
 noise_sigmas: 5.0                 # n_bar = 5 std + half a quantum per channel
 threshold_factor: 2.0             # sigma = 2 x the certified residual noise floor

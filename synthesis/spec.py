@@ -29,11 +29,11 @@ A spec file may be partial; it overrides :data:`DEFAULT_SPEC` key by key. Defaul
   whose models are exact. ``loaded``: under tyre load the linearisation is worse, so the steady gain goes over to the
   Kalman gain of ``T_load_process_noise = 3e4`` as ``|T_load^|`` rises from 150 to 300 N m (the noise-free tip-out,
   braking at -430 N m: 0.86 %; with 3e3 alone 1.48 %, with 1e4 alone 1.13 %, target 1 %). ``entry_std``: T_hs 10 N m
-  (the runtime starts an impact's contact at its shaft torque, c times the closing speed), T_load 30 N m, both speeds
+  (the runtime starts an impact's contact at its shaft torque, c times the closing speed), T_load 10 N m, both speeds
   0.2 rad/s (an impact identified a few samples late has moved them by 0.1-0.4 rad/s; 0.05/0.1 gave 2.3-3.1 % on the
-  noisy sine instead of 1.4-3.1 %), T_m its noise. ``entry_samples = 10`` = (D - Delta) / T_s. ``least_gain`` is
-  the former design: the LMI's least gain at ``estimation_rate_per_s`` (fast, but it passes ~3.7 N m rms of sensor
-  noise into T_hs^).
+  noisy sine instead of 1.3-3.0 %; T_load 30 N m: 1.4-3.1 %), T_m its noise. ``entry_samples = 10`` = (D - Delta) /
+  T_s. ``least_gain`` is the former design: the LMI's least gain at ``estimation_rate_per_s`` (fast, but it passes
+  ~3.7 N m rms of sensor noise into T_hs^).
 - ``error_scale``: the scaled coordinates. Each state error is divided by the magnitude at which it matters: the
   measured ones by their sensor-noise level, T_hs and T_load by 1 % of the nominal shaft torque.
 """

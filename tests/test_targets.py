@@ -41,7 +41,7 @@ def _certified_verdicts(certificates) -> dict[str, str]:
 @pytest.mark.parametrize("scenario", ["tip-out", "sine"])
 def test_nominal_targets(scenario):
     """Exact mode sequence, every identification within Delta, T_hs^ within 1 % of the peak outside 15 ms after
-    each transition, converged within 10 ms, every certificate holds (measured: tip-out 0.86 %, 5.7 ms; sine
+    each transition, converged within 10 ms, every certificate holds (measured: tip-out 0.87 %, 5.5 ms; sine
     0.17 %, 6.7 ms; delays 5.5, 1.7 and 6.3, 2.0, 6.7, 4.0 ms)."""
     m, certs = _metrics(scenario, False)
     assert m["mode_sequence_estimated"] == m["mode_sequence_true"]
@@ -65,7 +65,7 @@ def test_tip_out_with_sensor_noise_meets_its_targets(seed):
     assert all(v == vf.HOLDS for v in verdicts.values()), verdicts
 
 
-@pytest.mark.parametrize("seed, measured", [(0, 0.0139), (1, 0.0307), (2, 0.0198)])
+@pytest.mark.parametrize("seed, measured", [(0, 0.0126), (1, 0.0303), (2, 0.0184)])
 def test_sine_with_sensor_noise_as_measured(seed, measured):
     """Default sensor noise on the slow sine: the sequence is exact and the steady T_hs^ noise is ~0.5 N m rms, but
     the 2 % target (2.5 N m of the 125 N m peak) is met on 10 of 15 seeds (0-14), not on all: the largest errors are
