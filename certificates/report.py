@@ -716,6 +716,8 @@ def spec_rows(doc: Mapping[str, Any]) -> list[dict[str, str]]:
             unit = unit_of(key.rsplit(".", 1)[-1])
             if key.startswith("kalman.process_noise.") and unit not in ("", "-"):
                 unit = f"({unit})^2/s"  # a white-noise intensity
+            elif key == "kalman.loaded.T_load_process_noise":
+                unit = "(N m)^2/s"
             rows.append({"key": key, "value": _fmt_value(value), "unit": unit})
     for key in ("noise_radius", "sample_time_s"):
         if key in doc and not isinstance(doc[key], Mapping):

@@ -453,6 +453,45 @@ def scaled_noise_norm(y_meas: np.ndarray, y_true: np.ndarray, S_y: np.ndarray) -
     return np.linalg.norm((y_meas - y_true) / np.diag(S_y), axis=1)
 
 
+def _continuous_rows(doc: dict[str, Any], i_load: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{mode: (A row, B row)} of the load state in the gain file's continuous observer models (physical units)."""
+    out = {}
+    for label, entry in (_get(doc, "modes") or {}).items():
+        try:
+            A = np.asarray(entry["continuous"]["A"], dtype=float)
+            B = np.asarray(entry["continuous"]["B"], dtype=float)
+        except (KeyError, TypeError, ValueError):
+            raise GainFileError(f"gain file: 'modes.{label}.continuous' has no usable A, B") from None
+        out[label] = (A[i_load], B[i_load])
+    return out
+
+
+def residual_load_rate(run: SampledRun, rows: dict[str, tuple[np.ndarray, np.ndarray]], d0: float, i_load: int,
+                       sample_time_s: float) -> float:
+    """``max |d_k|``: the load rate the observer model does not explain, along the true trajectory.
+
+    ``d_k = (T_load[k+1] - T_load[k]) / T_s - (a (x_k + x_(k+1)) / 2 + b u_k + d0)`` with ``(a, b)`` the load row of
+    the true mode's continuous model; samples whose interval holds a plant switch (or a change of the true mode) are
+    left out: there the mismatch between modes and the impact's jump act, which the certificates bound separately.
+    """
+    x, u, t = run.x_true, run.u, run.t_s
+    n = x.shape[0]
+    if n < 2:
+        return 0.0
+    rate = np.diff(x[:, i_load]) / sample_time_s
+    model = np.full(n - 1, np.nan)
+    mid = 0.5 * (x[:-1] + x[1:])
+    for label, (a, b) in rows.items():
+        sel = run.mode_true[:-1] == label
+        model[sel] = mid[sel] @ a + u[:-1][sel] @ b + d0
+    keep = (run.mode_true[:-1] == run.mode_true[1:]) & np.isfinite(model)
+    for ts in run.switch_times_s:
+        keep &= ~((t[:-1] <= ts) & (ts < t[1:]))
+    if not np.any(keep):
+        return 0.0
+    return float(np.max(np.abs(rate[keep] - model[keep])))
+
+
 def sampled_rate(values: np.ndarray, sample_time_s: float) -> float:
     """``max |v[k+1] - v[k]| / T_s``: the rate the discrete-time model's held disturbance must cover."""
     if values.size < 2:
@@ -521,7 +560,10 @@ class _Evaluation:
         y_s = run.y_meas / np.diag(gains.S_y)
         self.noise_norm = scaled_noise_norm(run.y_meas, run.y_true, gains.S_y)
         i_load = gains.state_names.index("T_load_N_m")
-        self.load_rate = sampled_rate(run.x_true[:, i_load], self.Ts)
+        # the total rate (reported), and the model's unknown input d that the certificates bound (the assumption)
+        self.load_rate_total = sampled_rate(run.x_true[:, i_load], self.Ts)
+        self.load_rate = residual_load_rate(run, _continuous_rows(doc, i_load), gains.load_rate_offset_N_m_per_s,
+                                            i_load, self.Ts)
         gaps = np.diff(run.switch_times_s)
         self.min_dwell = float(np.min(gaps)) if gaps.size else math.inf
         self.identification = mx.identify_transitions(run.t_s, run.mode_hat, run.switch_times_s,
@@ -563,7 +605,11 @@ class _Evaluation:
 
     def load_rate_assumption(self) -> Assumption:
         return _assume("load_rate_bound_N_m_per_s", self.load_rate, self.spec.load_rate_bound,
-                       "max |T_load[k+1] - T_load[k]| / T_s over the samples (the held disturbance of the ZOH model)")
+                       "max over samples of |d|, the observer model's unknown load rate: (T_load[k+1] - T_load[k]) / "
+                       "T_s less the model's load row (the tyre's d_t domega_w/dt - d_t n T_load / (m r^2) + d0, at "
+                       "the mean of both samples' states; 0 for the constant-load model) in the true mode; samples "
+                       f"with a plant switch inside are the mismatch and jump terms' (total rate "
+                       f"{self.load_rate_total:.6g} N m/s)")
 
     def dwell(self) -> Assumption:
         return _assume("min_dwell_s", self.min_dwell, self.spec.dwell_s,
@@ -858,7 +904,8 @@ class _Evaluation:
             "mode_sequence_estimated": mx.collapse(run.mode_hat),
             "estimation_error_max_scaled": float(np.max(self.zeta_norm[after])) if np.any(after) else None,
             "noise_norm_max_scaled": float(np.max(self.noise_norm)),
-            "load_rate_max_N_m_per_s": self.load_rate,
+            "load_rate_max_N_m_per_s": self.load_rate_total,
+            "load_rate_unknown_max_N_m_per_s": self.load_rate,
             "min_dwell_s": self.min_dwell if math.isfinite(self.min_dwell) else None,
             "envelope_measured": dict(run.envelope_measured),
             "excluded_windows": {

@@ -477,8 +477,11 @@ def synthesize(
     est = (result.document.get("estimation") or {}).get("discrete") or {}
     if est.get("note"):
         stdout.print(f"warning: estimation gains (discrete): {est['note']}", markup=False, soft_wrap=True)
-    elif est.get("method"):
+    if est.get("method"):
         schedule = f" with an entry schedule of {est['entry_samples']} samples" if est.get("entry_samples") else ""
+        load = (result.document.get("runtime") or {}).get("load_schedule_N_m")
+        if load:
+            schedule += f", the steady gain scheduled on |T_load^| over {load[0]:g}-{load[1]:g} N m"
         stdout.print(f"estimation gains (discrete): {est['method']}{schedule}, rho = {est['rho']:.4g} <= "
                      f"{est['rho_required']:.4g}", markup=False, soft_wrap=True)
     stdout.print(f"synthesized {len(rows)} certificates in {result.wall_time_s:.2f} s; wrote {out}",

@@ -371,16 +371,31 @@ def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mo
     errors = []
     fallback_note = ""
     if spec.estimation_method == "kalman" and time == "discrete":
-        # the runtime's family; the continuous family (the paper's setting, not run) keeps the LMI design
-        for decouple in (True, False):
-            try:
-                candidates.append(_design_estimation(params, spec, modes, scaling, time, decouple, True,
-                                                     kalman=True))
-            except SynthesisError as err:
-                errors.append(str(err))
-        meeting = [e for e in candidates if e.rho <= e.rho_required]
-        if meeting:
-            return min(meeting, key=lambda e: e.W_P)
+        # the runtime's family; the continuous family (the paper's setting, not run) keeps the LMI design. With a
+        # tyre-load schedule first: its loaded gains share P with the free-rolling ones, which can cost the entry
+        # schedule's contraction in that P; if no such design meets the dwell time, the schedule is dropped
+        # (a warning) before the LMI design is
+        schedules = (True, False) if spec.kalman.loaded is not None else (False,)
+        for scheduled in schedules:
+            tried = []
+            for decouple in (True, False):
+                try:
+                    tried.append(_design_estimation(params, spec, modes, scaling, time, decouple, True,
+                                                    kalman=True, load_schedule=scheduled))
+                except SynthesisError as err:
+                    errors.append(str(err))
+            candidates += tried
+            meeting = [e for e in tried if e.rho <= e.rho_required]
+            if meeting:
+                chosen = min(meeting, key=lambda e: e.W_P)
+                if scheduled or spec.kalman.loaded is None:
+                    return chosen
+                best = min((e for e in candidates if e.loaded_gains is not None), key=lambda e: e.rho, default=None)
+                return _noted(chosen, (
+                    "the tyre-load schedule of the steady gain does not meet the dwell-time requirement"
+                    + (f" (best rho = {best.rho:.4g} > e^(-lambda_req D) = {best.rho_required:.4g})" if best else "")
+                    + ": one steady Kalman gain (kalman.process_noise) is used at every load; a lower "
+                    "kalman.loaded.T_load_process_noise, or a lower convergence_rate_per_s, lets it certify"))
         # no Kalman design meets the dwell-time requirement: fall back to the LMI design below, and say so
         best = min(candidates, key=lambda e: e.rho) if candidates else None
         fallback_note = (
@@ -412,14 +427,15 @@ def _noted(design: EstimationDesign, note: str) -> EstimationDesign:
 
 
 def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
-                       time: str, decouple: bool, fastest: bool, kalman: bool = False) -> EstimationDesign:
+                       time: str, decouple: bool, fastest: bool, kalman: bool = False,
+                       load_schedule: bool = True) -> EstimationDesign:
     opts = LmiOptions(cond_max=spec.lmi.estimation_cond_max, gain_norm_max=spec.lmi.estimation_gain_norm_max)
     rep = _distinct_models(modes)
     distinct = [m for m in MODES if rep[m] == m]
     blocks = []
     schedules: dict[Mode, tuple[np.ndarray, ...]] = {}
     loaded_o: dict[Mode, np.ndarray] = {}
-    loaded_spec = spec.kalman.loaded if kalman and time == "discrete" else None
+    loaded_spec = spec.kalman.loaded if kalman and time == "discrete" and load_schedule else None
     for mode in distinct:
         A, _, _, C = modes[mode].restricted(time)
         gain = None
@@ -479,6 +495,9 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
     mu = bounds.switching_gain_mu([P, P, P], resets)
     vertices = [closed[m] for m in MODES] + ([closed[m] + (gains[m] - loaded[m]) @ modes[m].C for m in MODES]
                                              if loaded else [])
+    if loaded and not 0.0 <= rate < 1.0:
+        raise SynthesisError(f"estimation gains ({time}, common P): the free-rolling and loaded gains share no P "
+                             f"that contracts (r = {rate:.6g})")
     growth, forcing = bounds.worst_window(time, vertices, P, spec.detection_delay_s, spec.sample_time_s,
                                           rate if loaded else None)
     E, box = envelope_map(params, spec, scaling)

@@ -217,3 +217,44 @@ def test_contact_entry_starts_at_the_impact_shaft_torque(monkeypatch):
     off = HybridStateObserver(gains_from_document(_doc()), ObserverOptions(impact_shaft_torque=False)).run(m.columns)
     without = abs(off["T_hs_hat_N_m"][first] - truth[first])
     assert with_reset < 10.0 and without > 30.0, (with_reset, without)
+
+
+# ------------------------------------------------------------------------------ the load-rate assumption
+
+def test_residual_load_rate_is_the_unknown_input_of_the_model():
+    """verify's load-rate assumption measures d, the part of dT_load/dt the model's load row does not explain:
+    on a trajectory built from the row plus a known d it returns max |d|, and leaves out a switch's sample."""
+    from types import SimpleNamespace
+
+    from certificates.verify import residual_load_rate
+
+    Ts, n = 0.001, 400
+    t = np.arange(n) * Ts
+    rng = np.random.default_rng(np.random.SeedSequence(5))
+    a, b, d0 = np.array([0.0, 0.0, 600.0, 3.0, 0.0]), np.array([0.0, -2.0]), 315.0
+    x = np.zeros((n, 5))
+    x[:, 2] = 30.0 + 50.0 * t  # omega_w, linear: the row's model term is exact by the midpoint rule
+    x[:, 3] = 100.0 - 2000.0 * t
+    u = np.column_stack([np.zeros(n), np.full(n, 40.0)])
+    d = rng.uniform(-500.0, 500.0, size=n - 1)
+    rate = 0.5 * (x[:-1] + x[1:]) @ a + u[:-1] @ b + d0 + d
+    x[1:, 4] = np.cumsum(rate) * Ts
+    mode = np.array(["positive_contact"] * n, dtype=object)
+    run = SimpleNamespace(x_true=x, u=u, t_s=t, mode_true=mode, switch_times_s=())
+    rows = {"positive_contact": (a, b)}
+    assert residual_load_rate(run, rows, d0, 4, Ts) == pytest.approx(np.max(np.abs(d)), rel=1e-9)
+    x[200:, 4] += 10.0  # a 10 000 N m/s step inside sample 199, where the plant switches
+    run = SimpleNamespace(x_true=x, u=u, t_s=t, mode_true=mode, switch_times_s=(t[199] + 0.5 * Ts,))
+    assert residual_load_rate(run, rows, d0, 4, Ts) == pytest.approx(np.max(np.abs(d)), rel=1e-9)
+
+
+def test_a_schedule_that_does_not_certify_is_dropped_before_the_lmi_design():
+    """On the SUV example the loaded gains (3e4) share no P with a small enough rho (0.53 > 0.37): synthesize keeps
+    the Kalman design with one steady gain and says so, instead of falling back to the noisy LMI design."""
+    doc = synthesize(load_params(SUV), load_spec()).document
+    est = doc["estimation"]["discrete"]
+    assert est["method"] == "kalman" and est["rho"] <= est["rho_required"]
+    assert "tyre-load schedule" in est["note"] and "0.5288" in est["note"]
+    assert "G_loaded" not in doc["modes"]["positive_contact"]["estimation_discrete"]
+    assert "load_schedule_N_m" not in doc["runtime"]
+    assert all(r.holds for r in check_gain_file(doc))
