@@ -529,28 +529,35 @@ def pbh_observability(
     groups = _group_eigenvalues(np.linalg.eigvals(A), eig_group_tol * scale, n * np.finfo(float).eps * scale)
     centres = [g[0] for g in groups]
     kd = kalman_observable_decomposition(A, C, tol=tol)
-    unobs_count = [0] * len(groups)
+    unobs: list[list[complex]] = [[] for _ in groups]
     if kd.A_u.size:
         for z in np.linalg.eigvals(kd.A_u):
-            unobs_count[_nearest_group(complex(z), centres)] += 1
+            unobs[_nearest_group(complex(z), centres)].append(complex(z))
+    unobs_count = [len(u) for u in unobs]
 
     reports = []
-    for (lam, mult), n_unobs in zip(groups, unobs_count, strict=True):
-        if lam.imag == 0.0:
-            M = np.vstack([lam.real * np.eye(n) - A, C])
+    for (lam, mult), n_unobs, members in zip(groups, unobs_count, unobs, strict=True):
+        # the PBH test at the unobservable eigenvalues themselves when the Kalman decomposition found some in the
+        # cluster: a cluster can join an unobservable eigenvalue with a nearby observable one (0 and -7e-4 on the
+        # SUV's traverse), and at their mean [lam I - A; C] has full rank to the tolerance
+        at = complex(np.mean(members)) if members else lam
+        at = complex(at.real, 0.0) if abs(at.imag) <= eig_group_tol * scale else at
+        at = complex(0.0, at.imag) if abs(at.real) <= n * np.finfo(float).eps * scale else at  # as the clusters
+        if at.imag == 0.0:
+            M = np.vstack([at.real * np.eye(n) - A, C])
         else:
-            M = np.vstack([lam * np.eye(n) - A, C.astype(complex)])
+            M = np.vstack([at * np.eye(n) - A, C.astype(complex)])
         _, s, Vh = np.linalg.svd(M, full_matrices=True)
         rank = int(np.sum(s > tol * scale))
         N = Vh[rank:].conj().T  # (n, nullity), orthonormal
         weights = np.sum(np.abs(N) ** 2, axis=1) if N.size else np.zeros(n)
         states = tuple(StateWeight(names[j], float(weights[j])) for j in range(n) if weights[j] > weight_tol)
         reports.append(PBHEigenvalue(
-            eigenvalue=lam,
+            eigenvalue=at,  # the cluster's mean, or its unobservable eigenvalues' (where the test ran)
             algebraic_multiplicity=mult,
             pbh_nullity=n - rank,
             unobservable_multiplicity=n_unobs,
-            stable=bool(lam.real < -stability_tol * scale),
+            stable=bool(at.real < -stability_tol * scale),
             sigma_observable=float(s[rank - 1] / scale) if rank > 0 else float("inf"),
             sigma_null=float(s[rank] / scale) if rank < s.size else 0.0,
             states=states,

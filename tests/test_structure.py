@@ -430,3 +430,18 @@ def test_analysis_summary_rows():
     )
     assert [rows[("observer", m.label)]["detectable"] for m in MODES] == ["yes", "no", "yes"]
     assert all(r["observable"] == "no" for (c, _), r in rows.items() if c == "paper")
+
+
+def test_unobservable_eigenvalue_clustered_with_an_observable_one():
+    """0 (unobservable) and -7e-4 (observable) fall in one cluster at eig_group_tol x ||[A; C]|| = 8.65e-4; at the
+    cluster's mean [lam I - A; C] has full rank (its least singular value is 3.5e-4, above the rank tolerance), so
+    the test runs at the Kalman decomposition's unobservable eigenvalue itself (the SUV's traverse, T_hs at 0)."""
+    A = np.diag([0.0, -7e-4, -865.0])
+    C = np.array([[0.0, 1.0, 1.0]])
+    r = pbh_observability(A, C, ("a", "b", "c"))
+    assert not r.observable and not r.detectable  # the unobservable eigenvalue is 0, not the cluster's -3.5e-4
+    cluster = next(e for e in r.eigenvalues if e.algebraic_multiplicity == 2)
+    assert cluster.eigenvalue == 0.0 and not cluster.stable
+    assert cluster.pbh_nullity == 1 == cluster.unobservable_multiplicity
+    assert [s.name for s in cluster.states] == ["a"]
+    assert cluster.states[0].weight == pytest.approx(1.0, abs=1e-12)
