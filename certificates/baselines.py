@@ -19,8 +19,9 @@ as the runtime observer (:func:`models.sensors.measure` of a :func:`models.simul
 ``place_lqe``
     our runtime observer (:class:`observer.runtime.HybridStateObserver`) on a copy of the gain file whose detection
     gains ``L`` come from ``control.place`` and estimation gains ``G`` from ``control.dlqe`` (the discrete
-    steady-state Kalman gain of the predictor form the runtime runs) instead of the LMI designs. Its ``sigma`` is
-    the gain file's, i.e. **not** re-certified for the new ``L``: the certificates of that document do not apply.
+    steady-state Kalman gain of the predictor form the runtime runs) instead of the gain file's designs. Its
+    ``sigma`` is the gain file's, i.e. **not** re-certified for the new ``L``: the certificates of that document do
+    not apply.
 
 Noise model of the Kalman filters (:class:`KalmanOptions`): ``R = diag(sensor std / S_y)^2`` from the plant's sensor
 parameters (the scaling equals the sensor noise, so ``R = I`` with the defaults), ``Q`` diagonal in scaled units
@@ -48,8 +49,9 @@ if TYPE_CHECKING:
     from models.plant import Plant
     from models.scenarios import Scenario
 
-ESTIMATORS = ("lmi_observer", "place_lqe_observer", "imm", "kf_contact")
-"""Row order of the comparison (``lmi_observer`` is the gain file's own observer)."""
+ESTIMATORS = ("certified_observer", "place_lqe_observer", "imm", "kf_contact")
+"""Row order of the comparison (``certified_observer`` is the gain file's own observer, with its certified gains:
+Kalman gains under a common P, or the LMI least-gain design, as the file says)."""
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -60,13 +62,15 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 @dataclass(frozen=True)
 class LinearModel:
-    """``x+ = A x + B u + w``, ``y = C x + v``, ``w ~ N(0, Q)``, ``v ~ N(0, R)``."""
+    """``x+ = A x + B u + f + w``, ``y = C x + v``, ``w ~ N(0, Q)``, ``v ~ N(0, R)``; ``f`` a known constant drift
+    (the tyre model's mean load rate, ``F d0``; None for none)."""
 
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
     Q: np.ndarray
     R: np.ndarray
+    f: np.ndarray | None = None
 
 
 def kf_update(model: LinearModel, x: np.ndarray, P: np.ndarray, y: np.ndarray
@@ -90,8 +94,11 @@ def kf_update(model: LinearModel, x: np.ndarray, P: np.ndarray, y: np.ndarray
 
 
 def kf_predict(model: LinearModel, x: np.ndarray, P: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Time update ``x+ = A x + B u``, ``P+ = A P A^T + Q``."""
-    return model.A @ x + model.B @ u, model.A @ P @ model.A.T + model.Q
+    """Time update ``x+ = A x + B u + f``, ``P+ = A P A^T + Q``."""
+    x_next = model.A @ x + model.B @ u
+    if model.f is not None:
+        x_next = x_next + model.f
+    return x_next, model.A @ P @ model.A.T + model.Q
 
 
 class KalmanFilter:
@@ -229,10 +236,12 @@ def noise_covariances(doc: dict[str, Any], params: PowertrainParams, options: Ka
 
 
 def mode_model(doc: dict[str, Any], params: PowertrainParams, label: str, options: KalmanOptions) -> LinearModel:
-    """The discrete per-mode model of ``label`` with the baselines' noise model."""
+    """The discrete per-mode model of ``label`` with the baselines' noise model, and the runtime's known drift
+    ``F d0`` (the tyre model's mean load rate), so that the baselines run the same model as the observer."""
     Q, R = noise_covariances(doc, params, options, traverse=label == "traverse")
     return LinearModel(_mat(doc, label, "estimation_discrete", "A"), _mat(doc, label, "estimation_discrete", "B"),
-                       _mat(doc, label, "estimation_discrete", "C"), Q, R)
+                       _mat(doc, label, "estimation_discrete", "C"), Q, R,
+                       gains_from_document(doc).model_drift(label))
 
 
 def place_lqe_document(doc: dict[str, Any], params: PowertrainParams,
@@ -268,7 +277,7 @@ def place_lqe_document(doc: dict[str, Any], params: PowertrainParams,
     out.setdefault("provenance", {})["baseline"] = {
         "detection_L": "control.place, real poles spread over the LMI design's |eig(A - L C)|",
         "estimation_G": "control.dlqe with the KF baseline's Q, R", "kalman_options": options.to_dict(),
-        "note": "sigma and the certificates are the LMI design's and do not hold for these gains",
+        "note": "sigma and the certificates are the gain file's and do not hold for these gains",
     }
     return out
 
@@ -447,7 +456,7 @@ class Comparison:
 def compare(doc: dict[str, Any], params: PowertrainParams, scenario: Scenario, *, noise: bool, seed: int,
             options: KalmanOptions | None = None, startup_s: float = 0.5, settle_s: float = 0.015,
             plant: Plant | None = None) -> Comparison:
-    """Simulate ``scenario``, measure it, run the LMI observer and the three baselines, and measure each."""
+    """Simulate ``scenario``, measure it, run the gain file's observer and the three baselines, and measure each."""
     from models.plant import build_plant
     from models.sensors import measure, sample_indices
     from models.simulate import simulate
@@ -468,7 +477,7 @@ def compare(doc: dict[str, Any], params: PowertrainParams, scenario: Scenario, *
                   switch_times_s=tuple(float(s.time_s) for s in result.switches),
                   switch_targets=tuple(s.target.label for s in result.switches), end_s=float(t_s[-1]) + Ts)
     runs = {
-        "lmi_observer": run_runtime(doc, cols, "lmi_observer"),
+        "certified_observer": run_runtime(doc, cols, "certified_observer"),
         "place_lqe_observer": run_runtime(place_lqe_document(doc, params, options), cols, "place_lqe_observer"),
         "imm": run_imm(doc, params, cols, options),
         "kf_contact": run_kf(doc, params, cols, options),

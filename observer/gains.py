@@ -33,6 +33,12 @@ class Generator:
     sigma: float
     F: np.ndarray | None = None  # the load rate's input column (per N m/s); None in older files
 
+    def load_rate_drift(self, d0: float) -> np.ndarray:
+        """``F d0``: the per-sample offset of this generator from the known mean load rate (zero without F)."""
+        if self.F is None or d0 == 0.0:
+            return np.zeros(self.A.shape[0])
+        return np.asarray(self.F, dtype=float)[:, 0] * d0
+
 
 @dataclass(frozen=True)
 class Estimator:
@@ -64,6 +70,12 @@ class ObserverGains:
     load_rate_offset_N_m_per_s: float = 0.0  # d0, the known mean of the load rate (tyre model); 0 in older files
     # |T_load^| [N m] below which the steady gain is G, above which G_loaded, blended in between
     load_schedule_N_m: tuple[float, float] | None = None
+
+    def model_drift(self, label: str) -> np.ndarray:
+        """``W F d0`` of mode ``label``: the per-sample offset of its estimator's model (the generator's model,
+        lifted by W) from the known mean load rate of the tyre model, in the scaled coordinates."""
+        g = self.generators[label]
+        return g.W @ g.load_rate_drift(self.load_rate_offset_N_m_per_s)
 
     @property
     def i_T_hs(self) -> int:

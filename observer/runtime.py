@@ -148,7 +148,7 @@ class HybridStateObserver:
         # the known mean of the load rate (the tyre model's drag term) enters as F d0 per sample: a last column
         # multiplying the constant 1 at the end of the packed vectors
         d0 = gains.load_rate_offset_N_m_per_s
-        f_g = np.concatenate([_offset(gc, d0), _offset(gt, d0)])
+        f_g = np.concatenate([gc.load_rate_drift(d0), gt.load_rate_drift(d0)])
         self._Mg = np.hstack([Phi, np.vstack([gc.B, gt.B]), np.vstack([gc.L, gt.L]), f_g[:, None]])
         Cg = np.zeros((6, ng))
         Cg[:3, : self._nc] = gc.C
@@ -161,8 +161,7 @@ class HybridStateObserver:
         self._Me_loaded = {}
         for label in MODE_LABELS:
             e = gains.estimators[label]
-            g = gains.generators[label]
-            f_e = (g.W @ _offset(g, d0))[:, None]  # the estimator's model is the generator's, lifted by W
+            f_e = gains.model_drift(label)[:, None]  # the estimator's model is the generator's, lifted by W
             self._Me[label] = np.hstack([e.A - e.G @ e.C, e.B, e.G, f_e])
             self._Me_entry[label] = tuple(np.hstack([e.A - G @ e.C, e.B, G, f_e]) for G in e.G_entry)
             if e.G_loaded is not None:
@@ -583,13 +582,6 @@ def linear_recursion(Phi: np.ndarray, drive: np.ndarray, z0: np.ndarray, block: 
         z = PhiB @ z + ends[b]
     Z = (forced + starts @ np.vstack(powers[:B]).T).reshape(nb * B, m)[:n]
     return Z, Phi @ Z[-1] + drive[n - 1]
-
-
-def _offset(generator, d0: float) -> np.ndarray:
-    """F d0: a generator's per-sample offset from the known mean load rate (zero for files without F)."""
-    if generator.F is None or d0 == 0.0:
-        return np.zeros(generator.A.shape[0])
-    return np.asarray(generator.F, dtype=float)[:, 0] * d0
 
 
 def hold_last_valid(data: np.ndarray) -> np.ndarray:

@@ -1,5 +1,5 @@
 """Baselines (certificates.baselines) and ``hybridcert compare``: the IMM against a plain Kalman filter, the
-backlash-blind KF against the LMI observer in contact, the place/dlqe gain document, the comparison table and the
+backlash-blind KF against the certified observer in contact, the place/dlqe gain document, the comparison table and the
 command's exit codes."""
 
 from __future__ import annotations
@@ -27,12 +27,11 @@ from tests.conftest import cached_plant, cached_simulation
 
 runner = CliRunner()
 
-KF_VS_LMI_CONTACT_ATOL_N_M = 0.5
+KF_VS_OBSERVER_CONTACT_ATOL_N_M = 0.05
 """Without noise, on the positive-contact stay of the tip-out (0.5 s to 2.95 s, peak about 217 N m), the single
-contact-model KF tracks T_hs with a steady bias of a tenth of a N m (-0.09 N m): its model is the gain file's linear
-one, without the tyre model's drag term (the known mean load rate d0 that the observer adds, which took the
-observer's own bias from -0.29 N m to about 0). They must agree to this (a wrong model or gain is off by tens of
-N m)."""
+contact-model KF and the certified observer both track T_hs to within 0.03 N m (measured: KF 0.007 N m, observer
+0.021 N m at most). Both run the gain file's model with the tyre model's drag term, the known mean load rate d0;
+without it the KF keeps a steady bias of -0.09 N m (the observer's was -0.29 N m), which this tolerance rejects."""
 
 
 @functools.cache
@@ -94,14 +93,14 @@ def test_markov_matrix_rejects_a_bad_probability():
         bl.markov_matrix(2, 1.5)
 
 
-def test_single_kf_matches_the_lmi_observer_in_contact():
+def test_single_kf_matches_the_certified_observer_in_contact():
     c = _comparison("tip-out", False)
     t = c.truth.t_s
     seg = (t >= 0.5) & (t < 2.95)
     assert set(c.truth.mode[seg]) == {"positive_contact"}
-    kf, lmi = c.runs["kf_contact"].T_hs_hat, c.runs["lmi_observer"].T_hs_hat
-    assert_allclose(kf[seg], lmi[seg], rtol=0, atol=KF_VS_LMI_CONTACT_ATOL_N_M)
-    assert_allclose(kf[seg], c.truth.T_hs[seg], rtol=0, atol=KF_VS_LMI_CONTACT_ATOL_N_M)
+    kf, obs = c.runs["kf_contact"].T_hs_hat, c.runs["certified_observer"].T_hs_hat
+    assert_allclose(kf[seg], obs[seg], rtol=0, atol=KF_VS_OBSERVER_CONTACT_ATOL_N_M)
+    assert_allclose(kf[seg], c.truth.T_hs[seg], rtol=0, atol=KF_VS_OBSERVER_CONTACT_ATOL_N_M)
 
 
 def test_tip_out_comparison_has_every_estimator_with_finite_numbers():
@@ -117,17 +116,17 @@ def test_tip_out_comparison_has_every_estimator_with_finite_numbers():
         else:
             assert r["transitions_never_identified"] == 0
             assert math.isfinite(r["identification_delay_worst_s"])
-    lmi = c.rows[0]
-    assert lmi["mode_sequence_exact"] and lmi["theta_b_max_error_rad"] < 0.005
+    own = c.rows[0]
+    assert own["mode_sequence_exact"] and own["theta_b_max_error_rad"] < 0.005
     # the same metric as the verifier reports for the same run
     from certificates.verify import verify
 
     v = verify(_doc(), load_params(), get_scenario("tip-out"), noise=False, seed=0, plant=cached_plant("default"))
-    assert_allclose(lmi["T_hs_max_error_percent_of_peak"], 100 * v.metrics["T_hs_max_error_fraction_of_peak"],
+    assert_allclose(own["T_hs_max_error_percent_of_peak"], 100 * v.metrics["T_hs_max_error_fraction_of_peak"],
                     rtol=1e-9)
-    assert_allclose(lmi["T_hs_rms_error_N_m"], v.metrics["T_hs_rms_error_N_m"], rtol=1e-9)
-    assert_allclose(lmi["theta_b_max_error_rad"], v.metrics["theta_b_max_error_rad"], rtol=1e-9)
-    assert lmi["identification_delays_s"] == v.metrics["detection_delays_s"]
+    assert_allclose(own["T_hs_rms_error_N_m"], v.metrics["T_hs_rms_error_N_m"], rtol=1e-9)
+    assert_allclose(own["theta_b_max_error_rad"], v.metrics["theta_b_max_error_rad"], rtol=1e-9)
+    assert own["identification_delays_s"] == v.metrics["detection_delays_s"]
     json.dumps(c.to_dict(), allow_nan=False)  # strict JSON (inf -> null)
 
 

@@ -260,7 +260,8 @@ def test_compare_tables_are_included(tmp_path):
 
     folder = tmp_path / "cmp"
     folder.mkdir()
-    rows = [{"estimator": "lmi_observer", "identification_delay_worst_s": 0.0065, "identification_delay_mean_s": 0.004,
+    rows = [{"estimator": "certified_observer", "identification_delay_worst_s": 0.0065,
+             "identification_delay_mean_s": 0.004,
              "transitions_never_identified": 0, "T_hs_max_error_percent_of_peak": 6.43, "T_hs_rms_error_N_m": 3.62,
              "theta_b_max_error_rad": 0.0022, "mode_sequence_exact": True, "compute_us_per_sample": 11.0},
             {"estimator": "kf_contact", "identification_delay_worst_s": None, "identification_delay_mean_s": None,
@@ -271,7 +272,7 @@ def test_compare_tables_are_included(tmp_path):
                                                       "estimators": rows}))
     table = load_compare_dir(folder)
     assert table["title"] == "tip-out (noise seed 0)"
-    assert [r[0] for r in table["rows"]] == ["lmi_observer", "kf_contact"]
+    assert [r[0] for r in table["rows"]] == ["certified_observer", "kf_contact"]
     assert table["rows"][0][1] == "6.5 ms" and table["rows"][1][7] == "no"
     with pytest.raises(ValueError, match=r"no compare\.json"):
         load_compare_dir(tmp_path)
