@@ -40,6 +40,8 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python scripts/bench_simulate.py
 	$(BIN)/python scripts/bench_synthesis.py
+	$(BIN)/python scripts/bench_observer.py
+	$(BIN)/python scripts/bench_codegen.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -19,9 +19,16 @@ The target is the whole replay of 600 000 samples within 10 s; the ratio printed
 meets it; for a shorter ``--duration-s`` the replay time is projected: interpreter start once, the rest per
 sample). ``--profile-samples N`` adds a cProfile of ``run`` over the first N samples.
 
+Then the Monte Carlo: ``hybridcert verify GAINS --scenario tip-out --monte-carlo N --seed 0`` (``N = 200`` by
+default, ``--monte-carlo 0`` skips it) in a subprocess on the default process pool, timed once (it takes about a
+minute; ``--mc-repeats`` for a median), against its target of 200 runs within 120 s on 2 cores: the ratio printed is
+wall time / 120 s, projected linearly in the runs for another ``N``. Its percentiles come from the command's
+monte_carlo.json.
+
 Usage::
 
     python scripts/bench_observer.py [--duration-s 600] [--repeats 3] [--workdir DIR] [--log FILE] [--gains FILE]
+                                     [--monte-carlo 200] [--mc-repeats 1]
 """
 
 from __future__ import annotations
@@ -53,6 +60,9 @@ from observer.runtime import HybridStateObserver
 TARGET_SAMPLES = 600_000
 TARGET_S = 10.0
 """Target: ``hybridcert replay`` of :data:`TARGET_SAMPLES` samples within this wall time."""
+TARGET_MC_RUNS = 200
+TARGET_MC_S = 120.0
+"""Target: a Monte Carlo of :data:`TARGET_MC_RUNS` tip-out runs within this wall time (2 cores)."""
 
 
 def median_time(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
@@ -116,6 +126,31 @@ def run_checked(command: Sequence[str]) -> str:
     return done.stdout
 
 
+def monte_carlo_command(gains: Path, runs: int, out: Path) -> list[str]:
+    """The ``hybridcert verify --monte-carlo`` command line of the benchmark (tip-out, seed 0)."""
+    return [sys.executable, "-m", "hybridcert", "verify", str(gains), "--scenario", "tip-out", "--monte-carlo",
+            str(runs), "--seed", "0", "--out", str(out)]
+
+
+def bench_monte_carlo(gains: Path, runs: int, repeats: int, work: Path, console: Console) -> float:
+    """Time the Monte Carlo command; print its throughput, percentiles and the ratio to its target."""
+    import json
+
+    out = work / "monte_carlo"
+    wall_s, _ = median_time(lambda: run_checked(monte_carlo_command(gains, runs, out)), repeats)
+    summary = json.loads((out / "monte_carlo.json").read_text(encoding="utf-8"))
+    p = summary["percentiles"]["T_hs_max_error_fraction_of_peak"]
+    projected_s = wall_s * TARGET_MC_RUNS / runs
+    ratio = projected_s / TARGET_MC_S
+    how = "take" if runs == TARGET_MC_RUNS else f"would take (projected from {runs})"
+    console.print(f"Monte Carlo ({summary.get('executor', 'process pool')}): {runs} tip-out runs in {wall_s:.1f} s "
+                  f"(median of {repeats}) = {runs / wall_s:.2f} runs/s; T_hs max error p50 {100 * p['p50']:.2f} %, "
+                  f"p95 {100 * p['p95']:.2f} % of peak; {TARGET_MC_RUNS} runs {how} {projected_s:.1f} s = "
+                  f"{ratio:.2f} x the {TARGET_MC_S:g} s target ({'meets' if ratio <= 1 else 'misses'} it)",
+                  markup=False, soft_wrap=True)
+    return ratio
+
+
 def profile_run(gains_path: Path, columns: dict[str, np.ndarray], n: int, top: int = 15) -> str:
     """cProfile of ``HybridStateObserver.run`` over the first ``n`` samples, sorted by own time."""
     head = {name: values[:n] for name, values in columns.items()}
@@ -139,7 +174,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the simulated log")
     parser.add_argument("--profile-samples", type=int, default=0,
                         help="also profile run() over this many samples (cProfile; 0: off)")
-    parser.add_argument("--strict", action="store_true", help="exit 1 if the replay misses the target")
+    parser.add_argument("--monte-carlo", type=int, default=TARGET_MC_RUNS, metavar="N",
+                        help=f"also time a Monte Carlo of N tip-out runs (default {TARGET_MC_RUNS}; 0: skip)")
+    parser.add_argument("--mc-repeats", type=int, default=1, help="timed Monte Carlo runs (median; default 1)")
+    parser.add_argument("--strict", action="store_true",
+                        help="exit 1 if the replay or the Monte Carlo misses its target")
     args = parser.parse_args(argv)
     console = Console(highlight=False)
 
@@ -198,7 +237,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                       f"{ratio:.2f} x the {TARGET_S:g} s target ({verdict} it)", markup=False, soft_wrap=True)
         if args.profile_samples > 0:
             sys.stdout.write(profile_run(gains_path, log.columns, args.profile_samples))
-    return 1 if args.strict and ratio > 1 else 0
+        mc_ratio = bench_monte_carlo(gains_path, args.monte_carlo, max(1, args.mc_repeats), work, console) \
+            if args.monte_carlo > 0 else 0.0
+    return 1 if args.strict and (ratio > 1 or mc_ratio > 1) else 0
 
 
 if __name__ == "__main__":
