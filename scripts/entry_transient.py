@@ -72,6 +72,15 @@ def error_std(A, C, Q, R, E0: np.ndarray, schedule: list[np.ndarray], steady: np
     return np.array(out)
 
 
+def schedule_spectral_radius(A: np.ndarray, C: np.ndarray, schedule: list[np.ndarray]) -> float:
+    """Spectral radius of ``(A - G_(N-1) C) ... (A - G_0 C)``: a lower bound of the schedule's contraction in any
+    P-norm, hence of the certificate's rho."""
+    Phi = np.eye(A.shape[0])
+    for G in schedule:
+        Phi = (A - G @ C) @ Phi
+    return float(np.max(np.abs(np.linalg.eigvals(Phi))))
+
+
 def certified_rho(params, spec, schedule_of) -> float:
     """The dwell-time rho of the Kalman design with ``schedule_of(mode)`` as the contact entry schedule."""
     original = dz.kalman_gains
@@ -137,6 +146,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for age in AGES:
         table.add_column(f"{age} ms", justify="right")
     table.add_column("rho", justify="right")
+    table.add_column("spectral radius", justify="right")
     for label, P0, length in cases:
         schedule = riccati_schedule(A, C, Q, R, P0, length)
         std = error_std(A, C, Q, R, P0, schedule, steady, i_o, Sx[i_hs], n)
@@ -145,9 +155,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 lambda m, P0=P0, length=length: riccati_schedule(*_restricted(m, spec, scaling, R),
                                                                                  m.W.T @ W @ P0 @ W.T @ m.W, length))
             rho_text = f"{rho:.3f}"
+            radius_text = f"{schedule_spectral_radius(A, C, schedule):.3f}"
         else:
-            rho_text = "n/a (> D - Delta)"
-        table.add_row(label, *(f"{std[a]:.2f}" for a in AGES), rho_text)
+            rho_text = radius_text = "n/a (> D - Delta)"
+        table.add_row(label, *(f"{std[a]:.2f}" for a in AGES), rho_text, radius_text)
     console = Console(highlight=False, width=160)
     console.print(table)
     required = float(np.exp(-spec.convergence_rate_per_s * spec.min_dwell_s))

@@ -51,6 +51,11 @@ def test_the_schedule_is_the_synthesis_one_and_its_rho_the_gain_files(et, contac
     own = dz.design_estimation(params, spec, *dz.scaled_modes(params, spec)[:2], "discrete").rho
     assert rho == pytest.approx(own, rel=1e-6)
     assert 0.05 < own < 0.2
+    # the spectral radius of the schedule's product bounds rho from below (mu >= 1, window growth >= 1)
+    radius = et.schedule_spectral_radius(A, C, mine)
+    assert 0.0 < radius <= own
+    assert radius == pytest.approx(max(abs(np.linalg.eigvals(np.linalg.multi_dot(
+        [A - G @ C for G in reversed(mine)])))), rel=1e-12)
 
 
 def test_the_riccati_filter_is_never_noisier_than_the_schedule_then_steady_gain(et, contact):
