@@ -310,20 +310,23 @@ def _inputs(gains: ObserverGains, columns: dict[str, np.ndarray]) -> tuple[np.nd
     return u, y
 
 
-def _x0_P0(gains: ObserverGains, y0: np.ndarray, options: KalmanOptions) -> tuple[np.ndarray, np.ndarray]:
+def _start(doc: dict[str, Any], columns: dict[str, np.ndarray], options: KalmanOptions | None
+           ) -> tuple[KalmanOptions, ObserverGains, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What the KF and the IMM start from: the options, the gain file's runtime data, ``u`` and ``y~`` per sample,
+    and ``(x0, P0)``: the measured states at the first measurement, the others at 0."""
+    options = options or KalmanOptions()
+    gains = gains_from_document(doc)
+    u, y = _inputs(gains, columns)
     x0 = np.zeros(len(gains.state_names))
     for j, name in enumerate(gains.output_names):
-        x0[gains.state_names.index(name)] = y0[j]
-    return x0, np.diag(options.initial_variance)
+        x0[gains.state_names.index(name)] = y[0, j]
+    return options, gains, u, y, x0, np.diag(options.initial_variance)
 
 
 def run_kf(doc: dict[str, Any], params: PowertrainParams, columns: dict[str, np.ndarray],
            options: KalmanOptions | None = None) -> EstimatorRun:
     """The single Kalman filter on the contact model (backlash ignored)."""
-    options = options or KalmanOptions()
-    gains = gains_from_document(doc)
-    u, y = _inputs(gains, columns)
-    x0, P0 = _x0_P0(gains, y[0], options)
+    options, gains, u, y, x0, P0 = _start(doc, columns, options)
     kf = KalmanFilter(mode_model(doc, params, "positive_contact", options), x0, P0)
     n = y.shape[0]
     X = np.empty((n, len(x0)))
@@ -340,10 +343,7 @@ def run_kf(doc: dict[str, Any], params: PowertrainParams, columns: dict[str, np.
 def run_imm(doc: dict[str, Any], params: PowertrainParams, columns: dict[str, np.ndarray],
             options: KalmanOptions | None = None) -> EstimatorRun:
     """The IMM over the contact and traverse models (module docstring)."""
-    options = options or KalmanOptions()
-    gains = gains_from_document(doc)
-    u, y = _inputs(gains, columns)
-    x0, P0 = _x0_P0(gains, y[0], options)
+    options, gains, u, y, x0, P0 = _start(doc, columns, options)
     models = [mode_model(doc, params, "positive_contact", options), mode_model(doc, params, "traverse", options)]
     imm = IMM(models, markov_matrix(2, options.switching_probability), x0, P0, mu0=np.array([0.99, 0.01]))
     n = y.shape[0]
