@@ -218,9 +218,10 @@ def _mat(doc: dict[str, Any], label: str, family: str, key: str) -> np.ndarray:
 
 
 def noise_covariances(doc: dict[str, Any], params: PowertrainParams, options: KalmanOptions,
-                      traverse: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """``(Q, R)`` in the gain file's scaled coordinates (see :class:`KalmanOptions`)."""
-    gains = gains_from_document(doc)
+                      traverse: bool = False, gains: ObserverGains | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(Q, R)`` in the gain file's scaled coordinates (see :class:`KalmanOptions`); ``gains``: ``doc`` already
+    read by :func:`observer.gains.gains_from_document`."""
+    gains = gains or gains_from_document(doc)
     S_x, S_y = np.diag(gains.S_x), np.diag(gains.S_y)
     if len(S_x) != 5:
         raise HybridcertInputError("gain file: the baselines need the 5 observer states [T_m, omega_m, omega_w, "
@@ -235,13 +236,14 @@ def noise_covariances(doc: dict[str, Any], params: PowertrainParams, options: Ka
     return np.diag(q), R
 
 
-def mode_model(doc: dict[str, Any], params: PowertrainParams, label: str, options: KalmanOptions) -> LinearModel:
+def mode_model(doc: dict[str, Any], params: PowertrainParams, label: str, options: KalmanOptions,
+               gains: ObserverGains | None = None) -> LinearModel:
     """The discrete per-mode model of ``label`` with the baselines' noise model, and the runtime's known drift
     ``F d0`` (the tyre model's mean load rate), so that the baselines run the same model as the observer."""
-    Q, R = noise_covariances(doc, params, options, traverse=label == "traverse")
+    gains = gains or gains_from_document(doc)
+    Q, R = noise_covariances(doc, params, options, traverse=label == "traverse", gains=gains)
     return LinearModel(_mat(doc, label, "estimation_discrete", "A"), _mat(doc, label, "estimation_discrete", "B"),
-                       _mat(doc, label, "estimation_discrete", "C"), Q, R,
-                       gains_from_document(doc).model_drift(label))
+                       _mat(doc, label, "estimation_discrete", "C"), Q, R, gains.model_drift(label))
 
 
 def place_lqe_document(doc: dict[str, Any], params: PowertrainParams,
@@ -258,6 +260,7 @@ def place_lqe_document(doc: dict[str, Any], params: PowertrainParams,
 
     options = options or KalmanOptions()
     out = copy.deepcopy(doc)
+    gains = gains_from_document(doc)
     for label in MODE_LABELS:
         A, C, L = (_mat(doc, label, "detection_discrete", k) for k in ("A", "C", "L"))
         radii = np.abs(np.linalg.eigvals(A - L @ C))
@@ -270,7 +273,7 @@ def place_lqe_document(doc: dict[str, Any], params: PowertrainParams,
         except ValueError as err:
             raise HybridcertInputError(f"gain file: control.place failed for mode {label} ({err})") from None
         Ae, Ce = _mat(doc, label, "estimation_discrete", "A"), _mat(doc, label, "estimation_discrete", "C")
-        Q, R = noise_covariances(doc, params, options, traverse=label == "traverse")
+        Q, R = noise_covariances(doc, params, options, traverse=label == "traverse", gains=gains)
         G, _, _ = control.dlqe(Ae, np.eye(Ae.shape[0]), Ce, Q, R)
         out["modes"][label]["detection_discrete"]["L"] = L_place.tolist()
         out["modes"][label]["estimation_discrete"]["G"] = np.asarray(G).tolist()
@@ -327,7 +330,7 @@ def run_kf(doc: dict[str, Any], params: PowertrainParams, columns: dict[str, np.
            options: KalmanOptions | None = None) -> EstimatorRun:
     """The single Kalman filter on the contact model (backlash ignored)."""
     options, gains, u, y, x0, P0 = _start(doc, columns, options)
-    kf = KalmanFilter(mode_model(doc, params, "positive_contact", options), x0, P0)
+    kf = KalmanFilter(mode_model(doc, params, "positive_contact", options, gains), x0, P0)
     n = y.shape[0]
     X = np.empty((n, len(x0)))
     t0 = time.perf_counter()
@@ -344,7 +347,7 @@ def run_imm(doc: dict[str, Any], params: PowertrainParams, columns: dict[str, np
             options: KalmanOptions | None = None) -> EstimatorRun:
     """The IMM over the contact and traverse models (module docstring)."""
     options, gains, u, y, x0, P0 = _start(doc, columns, options)
-    models = [mode_model(doc, params, "positive_contact", options), mode_model(doc, params, "traverse", options)]
+    models = [mode_model(doc, params, label, options, gains) for label in ("positive_contact", "traverse")]
     imm = IMM(models, markov_matrix(2, options.switching_probability), x0, P0, mu0=np.array([0.99, 0.01]))
     n = y.shape[0]
     S = np.diag(gains.S_x)
