@@ -81,14 +81,15 @@ def schedule_spectral_radius(A: np.ndarray, C: np.ndarray, schedule: list[np.nda
     return float(np.max(np.abs(np.linalg.eigvals(Phi))))
 
 
-def certified_rho(params, spec, schedule_of) -> float:
-    """The dwell-time rho of the Kalman design with ``schedule_of(mode)`` as the contact entry schedule."""
+def certified_rho(params, spec, contact_schedule: list[np.ndarray]) -> float:
+    """The dwell-time rho of the Kalman design with ``contact_schedule`` as the entry schedule of both contact
+    modes (they share A, C and the subspace, so one schedule serves both)."""
     original = dz.kalman_gains
 
     def patched(params_, spec_, mode, scaling_, time, T_load_process_noise=None):
         G, schedule = original(params_, spec_, mode, scaling_, time, T_load_process_noise)
         if time == "discrete" and T_load_process_noise is None and mode.mode != Mode.TRAVERSE:
-            schedule = tuple(schedule_of(mode))
+            schedule = tuple(contact_schedule)
         return G, schedule
 
     dz.kalman_gains = patched
@@ -151,9 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         schedule = riccati_schedule(A, C, Q, R, P0, length)
         std = error_std(A, C, Q, R, P0, schedule, steady, i_o, Sx[i_hs], n)
         if length <= n_entry:
-            rho = certified_rho(params, spec,
-                                lambda m, P0=P0, length=length: riccati_schedule(*_restricted(m, spec, scaling, R),
-                                                                                 m.W.T @ W @ P0 @ W.T @ m.W, length))
+            rho = certified_rho(params, spec, schedule)
             rho_text = f"{rho:.3f}"
             radius_text = f"{schedule_spectral_radius(A, C, schedule):.3f}"
         else:
@@ -166,11 +165,6 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"rho <= e^(-lambda_req D) = {required:.3f} (lambda_req {spec.convergence_rate_per_s:g} 1/s, "
                   f"D {1e3 * spec.min_dwell_s:g} ms); the noisy sine allows 2.5 N m", markup=False, soft_wrap=True)
     return 0
-
-
-def _restricted(mode, spec, scaling, R):
-    A, _, _, C = mode.restricted("discrete")
-    return A, C, process_noise(spec, scaling, mode.W), R
 
 
 if __name__ == "__main__":

@@ -46,8 +46,7 @@ def test_the_schedule_is_the_synthesis_one_and_its_rho_the_gain_files(et, contac
     mine = et.riccati_schedule(A, C, Q, R, P0, len(schedule))
     np.testing.assert_allclose(np.array(mine), np.array(schedule), rtol=1e-10, atol=1e-12)
     # the patched design with the spec's own schedule reproduces the design's rho (the gain file's 0.108)
-    rho = et.certified_rho(params, spec, lambda mode: et.riccati_schedule(
-        *et._restricted(mode, spec, scaling, R), mode.W.T @ np.diag(p0) @ mode.W, len(schedule)))
+    rho = et.certified_rho(params, spec, mine)
     own = dz.design_estimation(params, spec, *dz.scaled_modes(params, spec)[:2], "discrete").rho
     assert rho == pytest.approx(own, rel=1e-6)
     assert 0.05 < own < 0.2
