@@ -1,4 +1,4 @@
-"""Baseline estimators on the verifier's scenarios and metrics (issue 5 item 2): how the certified observer compares.
+"""Baseline estimators on the verifier's scenarios and metrics: how the certified observer compares.
 
 Three baselines, all built from the discrete per-mode models stored in the gain file (``modes[label]
 ['estimation_discrete']`` ``A, B, C``: ZOH-sampled, scaled observer coordinates ``x~ = S_x^-1 x`` with
@@ -8,7 +8,7 @@ as the runtime observer (:func:`models.sensors.measure` of a :func:`models.simul
 ``imm``
     an interacting-multiple-model filter (Blom & Bar-Shalom) over mode-conditioned Kalman filters. Written here in
     numpy (filterpy is not installed; the filter is 60 lines and tested against a plain KF). Two models: *contact*
-    and *traverse*. The two contact modes share ``(A, B, C)`` (DESIGN §4.2), so no likelihood can tell them
+    and *traverse*. The two contact modes share ``(A, B, C)`` (docs/design.md §4.2), so no likelihood can tell them
     apart; the contact side is the sign of the IMM's ``T_hs^``. Markov chain ``P(stay) = 1 - p``,
     ``P(switch) = p`` with ``p = switching_probability`` per sample. Mode estimate: the more probable model.
     ``theta_b^``: ``+-alpha`` by the sign of ``T_hs^`` in contact; in the traverse the relative speed
@@ -39,15 +39,15 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from certificates import metrics as mx
-from models.automaton import Mode
-from models.errors import HybridcertInputError
-from observer.gains import MODE_LABELS, ObserverGains, gains_from_document
+from hybridcert.certificates import metrics as mx
+from hybridcert.models.automaton import Mode
+from hybridcert.models.errors import HybridcertInputError
+from hybridcert.observer.gains import MODE_LABELS, ObserverGains, gains_from_document
 
 if TYPE_CHECKING:
-    from models.parameters import PowertrainParams
-    from models.plant import Plant
-    from models.scenarios import Scenario
+    from hybridcert.models.parameters import PowertrainParams
+    from hybridcert.models.plant import Plant
+    from hybridcert.models.scenarios import Scenario
 
 ESTIMATORS = ("certified_observer", "place_lqe_observer", "imm", "kf_contact")
 """Row order of the comparison (``certified_observer`` is the gain file's own observer, with its certified gains:
@@ -378,7 +378,7 @@ def run_imm(doc: dict[str, Any], params: PowertrainParams, columns: dict[str, np
 
 def run_runtime(doc: dict[str, Any], columns: dict[str, np.ndarray], name: str) -> EstimatorRun:
     """The runtime observer on ``doc`` (its ``run``), timed."""
-    from observer.runtime import HybridStateObserver
+    from hybridcert.observer.runtime import HybridStateObserver
 
     obs = HybridStateObserver(gains_from_document(doc))
     t0 = time.perf_counter()
@@ -449,7 +449,7 @@ class Comparison:
     truth: Truth | None = field(repr=False, default=None)
 
     def to_dict(self) -> dict[str, Any]:
-        from certificates.verify import json_safe
+        from hybridcert.certificates.verify import json_safe
 
         return json_safe({"scenario": {"name": self.scenario, "settings": self.scenario_settings},
                           "noise": self.noise, "seed": self.seed, "mode_sequence_true": self.mode_sequence_true,
@@ -460,14 +460,14 @@ def compare(doc: dict[str, Any], params: PowertrainParams, scenario: Scenario, *
             options: KalmanOptions | None = None, startup_s: float = 0.5, settle_s: float = 0.015,
             plant: Plant | None = None) -> Comparison:
     """Simulate ``scenario``, measure it, run the gain file's observer and the three baselines, and measure each."""
-    from models.plant import build_plant
-    from models.sensors import measure, sample_indices
-    from models.simulate import simulate
+    from hybridcert.models.plant import build_plant
+    from hybridcert.models.sensors import measure, sample_indices
+    from hybridcert.models.simulate import simulate
 
     options = options or KalmanOptions()
     if seed < 0:
         raise HybridcertInputError(f"seed must be a non-negative integer (got {seed})")
-    from certificates.verify import observer_gains_for
+    from hybridcert.certificates.verify import observer_gains_for
 
     observer_gains_for(doc, params)  # the gain file must run on this plant's sensor sample time
     Ts = params.sensors.sample_time_s

@@ -1,4 +1,4 @@
-"""The bound formulas of the certificates (DESIGN §5), as pure numpy functions of stored matrices.
+"""The bound formulas of the certificates (docs/design.md §5), as pure numpy functions of stored matrices.
 
 Synthesis evaluates them to build certificate records; ``hybridcert check`` evaluates them again from the
 matrices stored in the records, with no solver. Norms are Euclidean in the declared scaled coordinates;
@@ -79,7 +79,7 @@ def certified_contraction_discrete(A, C, L, P) -> float:
 
 
 def overshoot_constant(C: np.ndarray, P: np.ndarray) -> float:
-    """DESIGN's M = ||C P^-1/2|| ||P^1/2||: ||C e(t)|| <= M e^(-beta t) ||e(0)||."""
+    """The bound constant M = ||C P^-1/2|| ||P^1/2|| (docs/design.md §5): ||C e(t)|| <= M e^(-beta t) ||e(0)||."""
     return spectral_norm(C @ inv_sqrtm_psd(P)) * spectral_norm(sqrtm_psd(P))
 
 
@@ -363,7 +363,7 @@ def entry_schedule_terms(P: np.ndarray, entry_closed: list[np.ndarray], steady_c
 def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_forcing: float, mu: float,
                      dwell_s: float, delay_s: float, sample_time_s: float, V_P: float, W_P: float, J_P: float,
                      P_inv_sqrt_norm: float, entry: tuple[float, float] | None = None) -> tuple[float, float]:
-    r"""(rho, Z) of the dwell-time ultimate bound (DESIGN §5, the rigorous form of Eqs. 30-35).
+    r"""(rho, Z) of the dwell-time ultimate bound (docs/design.md §5, the rigorous form of Eqs. 30-35).
 
     Over one cycle between identified switches the P-norm of the error contracts by ``decay(D - Delta)`` while the
     mode is right, is propagated by the wrong observer for at most Delta (``window_growth`` bounds that

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from certificates import bounds
-from certificates.closed_form import observer_mode_matrices, tyre_load_rate_offset
-from certificates.records import matrix
+from hybridcert.certificates import bounds
+from hybridcert.certificates.closed_form import observer_mode_matrices, tyre_load_rate_offset
+from hybridcert.certificates.records import matrix
 
 MODEL_TOLERANCE = 1e-9
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from models.errors import HybridcertInputError
-from observer.gains import ObserverConfigError, read_gain_document
+from hybridcert.models.errors import HybridcertInputError
+from hybridcert.observer.gains import ObserverConfigError, read_gain_document
 
 SCHEMA_VERSION = 1
 

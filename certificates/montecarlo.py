@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from models.parameters import PowertrainParams
+from hybridcert.models.parameters import PowertrainParams
 
 PERTURBED: tuple[tuple[str, str], ...] = (
     ("motor", "time_constant_s"),
@@ -88,9 +88,9 @@ def draw_runs(base: PowertrainParams, n: int, fraction: float, seed: int) -> lis
 def run_one(gain_doc: dict[str, Any], base_dict: dict[str, Any], scenario_name: str,
             scenario_settings: dict[str, float], run: RunSpec, noise: bool) -> dict[str, Any]:
     """Verify one perturbed plant; returns a JSON-able summary (executed in a worker)."""
-    from certificates.verify import verify
-    from models.parameters import PowertrainParams
-    from models.scenarios import get_scenario
+    from hybridcert.certificates.verify import verify
+    from hybridcert.models.parameters import PowertrainParams
+    from hybridcert.models.scenarios import get_scenario
 
     params = PowertrainParams.model_validate(base_dict).with_overrides(run.overrides, source=f"run {run.index}")
     scenario = get_scenario(scenario_name, **scenario_settings)

@@ -1,4 +1,4 @@
-"""The report (DESIGN §6 ``report``): one self-contained HTML file an engineer can mail, and a Markdown summary.
+"""The report (docs/design.md §6 ``report``): one self-contained HTML file an engineer can mail, and a Markdown summary.
 
 The report gathers, for one gain file: the plant and its parameters, the design spec, the structural analysis, the
 certificate records with an independent re-check (:func:`certificates.check.check_gain_file`), the verification of
@@ -31,13 +31,13 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from certificates.verify import ASSUMPTION_NOT_MET, ESTIMATE_COLUMNS, HOLDS, VERDICTS, VIOLATED
-from models.atomic_io import atomic_write, missing_folders, remove_folders
-from models.errors import HybridcertInputError
+from hybridcert.certificates.verify import ASSUMPTION_NOT_MET, ESTIMATE_COLUMNS, HOLDS, VERDICTS, VIOLATED
+from hybridcert.models.atomic_io import atomic_write, missing_folders, remove_folders
+from hybridcert.models.errors import HybridcertInputError
 
 if TYPE_CHECKING:
-    from certificates.check import CheckResult
-    from certificates.verify import VerificationResult
+    from hybridcert.certificates.check import CheckResult
+    from hybridcert.certificates.verify import VerificationResult
 
 MODE_ORDER = ("negative_contact", "traverse", "positive_contact")
 """Modes from bottom to top of the mode plots (q1, q2, q3 as in §III of the paper)."""
@@ -83,7 +83,7 @@ UNIT_SUFFIXES: tuple[tuple[str, str], ...] = (
     ("_s", "s"),
     ("_m", "m"),
 )
-"""Unit suffixes of the key names (DESIGN §7), longest first; a key without one is dimensionless."""
+"""Unit suffixes of the key names (docs/design.md §7), longest first; a key without one is dimensionless."""
 
 PLANT_GROUP_TITLES = {
     "motor": "electric motor (torque lag, inertia)",
@@ -303,7 +303,7 @@ def load_verification_dir(folder: str | Path, known_scenarios: Iterable[str] | N
         raise ReportInputError(f"{where}: not a verification summary")
     name = _require(summary, where, "scenario", "name", kind=str)
     if known_scenarios is None:
-        from models.scenarios import SCENARIOS
+        from hybridcert.models.scenarios import SCENARIOS
 
         known_scenarios = SCENARIOS
     known = sorted(known_scenarios)
@@ -954,7 +954,7 @@ class Report:
 def _environment(autoescape: bool) -> Any:
     import jinja2
 
-    env = jinja2.Environment(loader=jinja2.PackageLoader("certificates", "templates"), autoescape=autoescape,
+    env = jinja2.Environment(loader=jinja2.PackageLoader("hybridcert.certificates", "templates"), autoescape=autoescape,
                              undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True,
                              keep_trailing_newline=True)
     env.filters["num"] = fmt_number

@@ -1,5 +1,5 @@
-"""Simulation-based verification (DESIGN §6 ``verify``): run the plant, the sensors and the runtime observer, and
-measure, for every certificate of a gain file, what it promises.
+"""Simulation-based verification (``verify``, docs/design.md §6): run the plant, the sensors and the runtime
+observer, and measure, for every certificate of a gain file, what it promises.
 
 Each certificate gets a verdict:
 
@@ -29,7 +29,7 @@ What is measured (samples are the observer's, at the sensor sample time ``T_s``;
     the ultimate bound Z; the decay rate after each transition (a fit of ``log ||error||``) is reported against the
     requested rate. Assumptions: transitions at least D apart, each identified within Delta (and no wrong mode
     outside those windows), the envelope including the impact jump, the noise radius, the load-rate bound.
-``distinguishability`` (measured, not certified; DESIGN §4.6)
+``distinguishability`` (measured, not certified; docs/design.md §4.6)
     in each true mode after Delta, whether the wrong generator's residual is above its sigma (the fraction of
     samples where it is). It never makes the run fail.
 
@@ -47,29 +47,29 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from certificates import metrics as mx
-from certificates.gain_io import GainFileError
-from certificates.records import plain
-from models.atomic_io import atomic_write, missing_folders, remove_folders
-from models.automaton import Mode, contact_side
-from models.errors import HybridcertInputError
-from models.parameters import PowertrainParams
-from observer.gains import Generator, ObserverConfigError, ObserverGains, gains_from_document
+from hybridcert.certificates import metrics as mx
+from hybridcert.certificates.gain_io import GainFileError
+from hybridcert.certificates.records import plain
+from hybridcert.models.atomic_io import atomic_write, missing_folders, remove_folders
+from hybridcert.models.automaton import Mode, contact_side
+from hybridcert.models.errors import HybridcertInputError
+from hybridcert.models.parameters import PowertrainParams
+from hybridcert.observer.gains import Generator, ObserverConfigError, ObserverGains, gains_from_document
 
 if TYPE_CHECKING:
-    from models.plant import Plant
-    from models.scenarios import Scenario
-    from models.simulate import SimulationResult
+    from hybridcert.models.plant import Plant
+    from hybridcert.models.scenarios import Scenario
+    from hybridcert.models.simulate import SimulationResult
 
 HOLDS, VIOLATED, ASSUMPTION_NOT_MET = "holds", "violated", "assumption not met"
 VERDICTS = (HOLDS, VIOLATED, ASSUMPTION_NOT_MET)
 VERIFIED_TIME = "discrete"
-"""The certificate family the runtime observer runs (DESIGN §4.8)."""
+"""The certificate family the runtime observer runs (docs/design.md §4.8)."""
 
 ESTIMATE_COLUMNS = ("t_s", "mode", "mode_hat", "T_hs_N_m", "T_hs_hat_N_m", "theta_b_rad", "theta_b_hat_rad",
                     "residual_contact", "residual_traverse")
 GENERATOR_OF = {"negative_contact": "contact", "positive_contact": "contact", "traverse": "traverse"}
-"""Runtime residual of each mode's generator (the two contact modes share one, DESIGN §4.2)."""
+"""Runtime residual of each mode's generator (the two contact modes share one, docs/design.md §4.2)."""
 WRONG_GENERATOR_OF = {"negative_contact": "traverse", "positive_contact": "traverse", "traverse": "contact"}
 GENERATOR_LABEL = {"contact": "positive_contact", "traverse": "traverse"}
 """The gain file's mode whose generator stands for each runtime generator."""
@@ -354,7 +354,7 @@ def run_observer(gains: ObserverGains, columns: dict[str, np.ndarray]) -> tuple[
     ``x^`` (physical observer coordinates) is taken from ``run``'s output ``x_hat`` when it has one, else from a
     second pass of ``step`` on a fresh observer; the agreement of that pass's ``T_hs^`` with ``run``'s is recorded.
     """
-    from observer.runtime import HybridStateObserver
+    from hybridcert.observer.runtime import HybridStateObserver
 
     observer = HybridStateObserver(gains)
     out = observer.run(columns)
@@ -377,7 +377,7 @@ def run_observer(gains: ObserverGains, columns: dict[str, np.ndarray]) -> tuple[
 def sample_run(result: SimulationResult, measurements: Any, params: PowertrainParams, gains: ObserverGains,
                observed: dict[str, np.ndarray], x_hat: np.ndarray) -> SampledRun:
     """Collect truth, measurements and estimates at the observer's samples."""
-    from models.sensors import sample_indices
+    from hybridcert.models.sensors import sample_indices
 
     rows = sample_indices(result, gains.sample_time_s)
     cols = measurements.columns
@@ -846,8 +846,9 @@ class _Evaluation:
         verdict = (HOLDS if kept else VIOLATED) if n_total else ASSUMPTION_NOT_MET
         assumptions = (Assumption("entries", n_total > 0, n_total, 1, "samples in the mode after Delta"),)
         side = (" The two contact modes share one generator: residuals cannot tell them apart, the automaton "
-                "chooses the side (DESIGN §4.2).") if mode != "traverse" else ""
-        note = (f"not certified (DESIGN §4.6): the {wrong_key} generator's residual is above its sigma {sigma:.4g} "
+                "chooses the side (docs/design.md §4.2).") if mode != "traverse" else ""
+        note = (f"not certified (docs/design.md §4.6): the {wrong_key} generator's residual is above its sigma "
+                f"{sigma:.4g} "
                 f"on {'n/a' if fraction is None else f'{100 * fraction:.1f} %'} of the samples after Delta.{side}")
         return CertificateVerdict(
             id=f"distinguishability/{VERIFIED_TIME}/{mode}", kind="distinguishability", time=VERIFIED_TIME,
@@ -1015,9 +1016,9 @@ def verify(gain_doc: dict[str, Any], params: PowertrainParams, scenario: Scenari
     """
     from dataclasses import replace
 
-    from models.plant import build_plant
-    from models.sensors import measure
-    from models.simulate import simulate
+    from hybridcert.models.plant import build_plant
+    from hybridcert.models.sensors import measure
+    from hybridcert.models.simulate import simulate
 
     options = replace(options or VerifyOptions(), settle_s=settle_s)
     if seed < 0:

@@ -1,7 +1,7 @@
 """hybridcert: certified hybrid-state observers for EV powertrains with gear backlash and flexible half-shafts.
 
 The command-line program (:mod:`hybridcert.cli`) wires the packages ``models``, ``certificates``, ``synthesis`` and
-``observer`` together (DESIGN §1).
+``observer`` together (docs/design.md §1).
 """
 
 from __future__ import annotations

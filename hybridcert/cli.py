@@ -1,4 +1,5 @@
-"""The ``hybridcert`` command line (DESIGN §6): thin wiring of the packages, Typer for arguments, Rich for output.
+"""The ``hybridcert`` command line (docs/design.md §6): thin wiring of the packages, Typer for arguments, Rich for
+output.
 
 Bad input (a missing or malformed file, an unknown key or scenario, an out-of-range value, bad option syntax) ends
 the program with exactly one line ``error: <message>`` on stderr and exit code 2, and leaves no output file.
@@ -25,15 +26,15 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from models.atomic_io import missing_folders, remove_folders
-from models.automaton import MODES, describe_automaton
-from models.errors import HybridcertInputError, ScenarioError, SimulationError
-from models.parameters import PowertrainParams, load_params, params_json_schema
-from models.scenarios import SCENARIOS, get_scenario
+from hybridcert.models.atomic_io import missing_folders, remove_folders
+from hybridcert.models.automaton import MODES, describe_automaton
+from hybridcert.models.errors import HybridcertInputError, ScenarioError, SimulationError
+from hybridcert.models.parameters import PowertrainParams, load_params, params_json_schema
+from hybridcert.models.scenarios import SCENARIOS, get_scenario
 
 if TYPE_CHECKING:
-    from models.mode_models import ModeModel
-    from models.simulate import SimulationResult
+    from hybridcert.models.mode_models import ModeModel
+    from hybridcert.models.simulate import SimulationResult
 
 # CasADi (models.plant, models.simulate), cvxpy (synthesis) and matplotlib are imported inside the commands that
 # need them: `hybridcert check` must run on numpy/scipy alone.
@@ -144,7 +145,7 @@ def model_document(params: PowertrainParams, coordinates: Sequence[str],
         (``modes[<mode label>][<coordinates>]`` holds ``A, B, C, F`` and the state, input, disturbance and output
         names). Further sections (e.g. a structural analysis) are added as new top-level keys.
     """
-    from models.mode_models import mode_models  # python-control: imported only for this command
+    from hybridcert.models.mode_models import mode_models  # python-control: imported only for this command
 
     models = {c: mode_models(params, c, tyre_speed_m_s=tyre_speed_m_s if c == "observer" else None)
               for c in coordinates}
@@ -338,12 +339,12 @@ def model(
         chosen = _choice(coordinates, COORDINATE_CHOICES, "--coordinates")
         coords = ("paper", "observer") if chosen == "both" else (chosen,)
         params = load_params(params_file)
-        from synthesis.spec import load_spec
+        from hybridcert.synthesis.spec import load_spec
 
         tyre_speed = load_spec(spec_file).tyre_speed_m_s
         document = model_document(params, coords, tyre_speed)
         if analysis:
-            from synthesis.structure import analyse
+            from hybridcert.synthesis.structure import analyse
 
             result = analyse(params, coordinates=coords, tyre_speed_m_s=tyre_speed)
             document["analysis"] = result.to_dict()
@@ -390,10 +391,10 @@ def simulate_command(
         if out.exists() and not out.is_dir():
             raise HybridcertInputError(f"{out}: --out must be a folder")
 
-        from models.plant import build_plant
-        from models.sensors import measure
-        from models.simulate import simulate
-        from models.trajectory_io import write_measurements_csv, write_trajectory_csv
+        from hybridcert.models.plant import build_plant
+        from hybridcert.models.sensors import measure
+        from hybridcert.models.simulate import simulate
+        from hybridcert.models.trajectory_io import write_measurements_csv, write_trajectory_csv
 
         plant = build_plant(params)
         started = time.perf_counter()
@@ -461,9 +462,9 @@ def synthesize(
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise HybridcertInputError(f"{name} must be a finite number > 0 (got {value})")
         params = load_params(params_file)
-        from synthesis.gainfile import synthesize as run_synthesis
-        from synthesis.gainfile import write_gain_file
-        from synthesis.spec import load_spec
+        from hybridcert.synthesis.gainfile import synthesize as run_synthesis
+        from hybridcert.synthesis.gainfile import write_gain_file
+        from hybridcert.synthesis.spec import load_spec
 
         spec = load_spec(spec_file, detection_delay_s=delta_s, min_dwell_s=dwell_s, sample_time_s=sample_time_s)
         if out.exists() and out.is_dir():
@@ -498,8 +499,8 @@ def check(
     as_json: Annotated[bool, typer.Option("--json", help="Print the results as JSON.")] = False,
 ) -> None:
     """Recheck every certificate from its stored matrices (numpy only). Exit 0 if all hold, 1 if any fails."""
-    from certificates.check import check_gain_file
-    from certificates.gain_io import read_gain_file
+    from hybridcert.certificates.check import check_gain_file
+    from hybridcert.certificates.gain_io import read_gain_file
 
     with _user_errors():
         doc = read_gain_file(gain_file)

@@ -12,9 +12,9 @@ from typing import Annotated
 import typer
 
 from hybridcert.cli import EXIT_BAD_INPUT, _choice, _fail, _user_errors, app, staged_outputs
-from models.errors import HybridcertInputError
-from observer.codegen import REAL_TYPES, generate
-from observer.gains import ObserverConfigError, load_observer_gains
+from hybridcert.models.errors import HybridcertInputError
+from hybridcert.observer.codegen import REAL_TYPES, generate
+from hybridcert.observer.gains import ObserverConfigError, load_observer_gains
 
 
 @app.command()

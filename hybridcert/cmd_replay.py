@@ -20,9 +20,9 @@ from rich.markup import escape
 from rich.table import Table
 
 from hybridcert.cli import EXIT_BAD_INPUT, TIMELINE_MAX_ROWS, _fail, _user_errors, app, staged_outputs
-from models.errors import HybridcertInputError
-from observer.gains import MODE_LABELS, ObserverConfigError, load_observer_gains
-from observer.logs import (
+from hybridcert.models.errors import HybridcertInputError
+from hybridcert.observer.gains import MODE_LABELS, ObserverConfigError, load_observer_gains
+from hybridcert.observer.logs import (
     DEFAULT_STEP_RTOL,
     LogError,
     MeasurementLog,
@@ -30,7 +30,7 @@ from observer.logs import (
     read_measurement_log,
     write_estimates_csv,
 )
-from observer.mdf import (
+from hybridcert.observer.mdf import (
     DEFAULT_GAP_STEPS,
     RESAMPLE_METHODS,
     MdfMeasurementLog,
@@ -38,7 +38,7 @@ from observer.mdf import (
     is_mdf_path,
     read_mdf_log,
 )
-from observer.runtime import HybridStateObserver
+from hybridcert.observer.runtime import HybridStateObserver
 
 ESTIMATES_FILE = "estimates.csv"
 """Name of the estimates file ``replay`` writes into ``--out``."""

@@ -22,8 +22,8 @@ from rich.markup import escape
 from rich.table import Table
 
 from hybridcert.cli import _user_errors, app
-from models.errors import HybridcertInputError
-from models.scenarios import SCENARIOS
+from hybridcert.models.errors import HybridcertInputError
+from hybridcert.models.scenarios import SCENARIOS
 
 DEFAULT_SCENARIOS = ("tip-out", "sine")
 """Scenarios the report verifies itself when no ``--verification`` folder is given."""
@@ -45,7 +45,7 @@ def summary_table(headlines: Any, title: str) -> Table:
     -------
     rich.table.Table
     """
-    from certificates.report import fmt_number, fmt_percent
+    from hybridcert.certificates.report import fmt_number, fmt_percent
 
     table = Table(title=title)
     columns = (("scenario", "left"), ("holds", "right"), ("violated", "right"), ("assumption\nnot met", "right"),
@@ -114,9 +114,9 @@ def report_command(
     ] = None,
 ) -> None:
     """Write a self-contained HTML report of a gain file (and report.md beside it); print a summary table."""
-    from certificates.check import check_gain_file
-    from certificates.gain_io import read_gain_file
-    from certificates.report import (
+    from hybridcert.certificates.check import check_gain_file
+    from hybridcert.certificates.gain_io import read_gain_file
+    from hybridcert.certificates.report import (
         ReportInputError,
         build_report,
         load_monte_carlo_dir,
@@ -151,7 +151,7 @@ def report_command(
             raise ReportInputError(f"{gain_file}: cannot re-check the certificates ({err.__class__.__name__}: "
                                    f"{err})") from None
         mc = load_monte_carlo_dir(monte_carlo) if monte_carlo is not None else None
-        from certificates.report import load_compare_dir
+        from hybridcert.certificates.report import load_compare_dir
 
         comparisons = [load_compare_dir(folder) for folder in (compare or [])]
         if verification:
@@ -184,10 +184,10 @@ def report_command(
 def _run_scenarios(doc: dict[str, Any], gain_file: Path, names: list[str], seed: int, nominal: bool,
                    duration_s: float | None) -> list[Any]:
     """Verify each scenario on the gain file's own plant: with noise (``seed``), then without when ``nominal``."""
-    from certificates.verify import verify
-    from models.parameters import load_params
-    from models.plant import build_plant
-    from models.scenarios import get_scenario
+    from hybridcert.certificates.verify import verify
+    from hybridcert.models.parameters import load_params
+    from hybridcert.models.plant import build_plant
+    from hybridcert.models.scenarios import get_scenario
 
     stored = doc.get("parameters")
     if not isinstance(stored, dict):

@@ -17,9 +17,9 @@ from rich.markup import escape
 from rich.table import Table
 
 from hybridcert.cli import EXIT_FAILURE, _user_errors, app
-from models.errors import HybridcertInputError
-from models.parameters import load_params
-from models.scenarios import SCENARIOS, get_scenario
+from hybridcert.models.errors import HybridcertInputError
+from hybridcert.models.parameters import load_params
+from hybridcert.models.scenarios import SCENARIOS, get_scenario
 
 VERDICT_STYLE = {"holds": "green", "violated": "bold red", "assumption not met": "yellow"}
 TABLE_WIDTH = 160
@@ -121,8 +121,8 @@ def verify_command(
     ] = None,
 ) -> None:
     """Simulate a scenario with the gain file's observer; print and write a verdict for every certificate."""
-    from certificates.gain_io import read_gain_file
-    from certificates.verify import verify, write_verification
+    from hybridcert.certificates.gain_io import read_gain_file
+    from hybridcert.certificates.verify import verify, write_verification
 
     stdout = Console(highlight=False)
     if not stdout.is_terminal:
@@ -186,9 +186,9 @@ def _monte_carlo(stdout: Console, doc: dict[str, Any], params: Any, scenario: An
     import yaml
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from certificates.montecarlo import default_executor, monte_carlo
-    from certificates.verify import verify, write_verification
-    from models.atomic_io import atomic_write
+    from hybridcert.certificates.montecarlo import default_executor, monte_carlo
+    from hybridcert.certificates.verify import verify, write_verification
+    from hybridcert.models.atomic_io import atomic_write
 
     executor = default_executor(workers, scheduler)
     import time

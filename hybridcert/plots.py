@@ -10,9 +10,9 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from models.atomic_io import atomic_write
-from models.automaton import MODES, Mode
-from models.simulate import SimulationResult
+from hybridcert.models.atomic_io import atomic_write
+from hybridcert.models.automaton import MODES, Mode
+from hybridcert.models.simulate import SimulationResult
 
 MAX_POINTS_PER_LINE = 20_000
 """Default cap on the points drawn per curve: longer runs are thinned (switching instants always kept)."""

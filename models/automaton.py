@@ -1,4 +1,4 @@
-"""The hybrid automaton of the backlash (paper §III; DESIGN §3) as data that later stages read.
+"""The hybrid automaton of the backlash (paper §III; docs/design.md §3) as data that later stages read.
 
 Modes are named as in the paper's §III: q1 ``negative_contact``, q2 ``traverse``, q3 ``positive_contact``
 (the paper's Fig. 12 text swaps q1 and q3; we always print the words). Edges q1 <-> q2 <-> q3 only.

@@ -1,10 +1,10 @@
-"""The powertrain's equations (paper Eqs. 1-9 with DESIGN §2's corrections), written once, symbolically.
+"""The powertrain's equations (paper Eqs. 1-9 with docs/design.md §2's corrections), written once, symbolically.
 
 Each function takes CasADi expressions and returns one. They are shared by the nonlinear plant
 (:mod:`models.plant`) and by the per-mode affine models (:mod:`models.mode_models`), which are obtained from them by
 ``casadi.jacobian`` and never typed by hand.
 
-Per driven wheel (DESIGN §2):
+Per driven wheel (docs/design.md §2):
 
 .. math::
 
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from models.parameters import GRAVITY_M_PER_S2, PowertrainParams
+from hybridcert.models.parameters import GRAVITY_M_PER_S2, PowertrainParams
 
 
 @dataclass(frozen=True)
@@ -116,7 +116,7 @@ def motor_torque_limit(T_m_ref, omega_m, K: Constants):
 
 
 def motor_acceleration(T_m, omega_m, T_hs, K: Constants):
-    """Eq. (2), per DESIGN: J_m dw_m = T_m - b_m w_m - n T_hs / (eta i)."""
+    """Eq. (2), with the efficiency (docs/design.md §2): J_m dw_m = T_m - b_m w_m - n T_hs / (eta i)."""
     return (T_m - K.b_m * omega_m - K.n * T_hs / (K.eta * K.i)) / K.J_m
 
 

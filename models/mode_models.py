@@ -4,7 +4,7 @@
 
     \\dot x = A_i x + B_i u + F_i d, \\qquad y = C_i x
 
-in two coordinate sets (DESIGN §3):
+in two coordinate sets (docs/design.md §3):
 
 ``paper``
     ``x = [T_m, omega_m, omega_w, theta_d, theta_b, T_hs]``, ``u = [T_m_ref, T_hb]``, ``d = [T_load]``,
@@ -38,9 +38,9 @@ import casadi as ca
 import control
 import numpy as np
 
-from models import equations as eq
-from models.automaton import MODES, Mode, contact_side
-from models.parameters import PowertrainParams
+from hybridcert.models import equations as eq
+from hybridcert.models.automaton import MODES, Mode, contact_side
+from hybridcert.models.parameters import PowertrainParams
 
 COORDINATES = ("paper", "observer")
 

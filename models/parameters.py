@@ -1,4 +1,4 @@
-"""Validated powertrain parameters (DESIGN §2). Every key carries its unit; the YAML keys are the contract.
+"""Validated powertrain parameters (docs/design.md §2). Every key carries its unit; the YAML keys are the contract.
 
 A user's parameter file may be partial: it is merged onto the bundled default key by key, then validated as a whole.
 Validation errors become one :class:`~models.errors.ParameterError` line that names the file and the field path.
@@ -16,7 +16,7 @@ from typing import Annotated, Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from models.errors import ParameterError
+from hybridcert.models.errors import ParameterError
 
 DEFAULT_PARAMS_RESOURCE = "params/ev_powertrain.yaml"
 GRAVITY_M_PER_S2 = 9.81
@@ -178,7 +178,7 @@ def _read_yaml_mapping(path: Path) -> dict[str, Any]:
 
 def default_params() -> PowertrainParams:
     """The bundled default EV powertrain (Table I plus documented assumptions)."""
-    text = resources.files("models").joinpath(DEFAULT_PARAMS_RESOURCE).read_text(encoding="utf-8")
+    text = resources.files("hybridcert.models").joinpath(DEFAULT_PARAMS_RESOURCE).read_text(encoding="utf-8")
     return _validate(yaml.safe_load(text), "default parameters")
 
 

@@ -1,4 +1,4 @@
-"""The integrated nonlinear plant (DESIGN §2), built once from a parameter set, then frozen.
+"""The integrated nonlinear plant (docs/design.md §2), built once from a parameter set, then frozen.
 
 State ``x = [T_m, omega_m, omega_w, theta_d, theta_b, v, p_FW]`` (SI units), input ``w = [T_m_ref, p_MC]`` (motor
 torque command, master-cylinder pressure). The half-shaft torque is not a state of the nonlinear plant: it is the
@@ -43,10 +43,10 @@ import casadi as ca
 import numpy as np
 from scipy.linalg.lapack import dgeev as _dgeev
 
-from models import equations as eq
-from models.automaton import MODES, Mode, contact_side, outgoing_edges
-from models.compiled import NativeBuild, native_functions
-from models.parameters import PowertrainParams
+from hybridcert.models import equations as eq
+from hybridcert.models.automaton import MODES, Mode, contact_side, outgoing_edges
+from hybridcert.models.compiled import NativeBuild, native_functions
+from hybridcert.models.parameters import PowertrainParams
 
 STATE_NAMES: tuple[str, ...] = ("T_m", "omega_m", "omega_w", "theta_d", "theta_b", "v", "p_FW")
 STATE_UNITS: tuple[str, ...] = ("N_m", "rad_s", "rad_s", "rad", "rad", "m_s", "Pa")

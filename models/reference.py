@@ -1,6 +1,6 @@
 """An independent reference simulator of the nonlinear hybrid plant: plain numpy/scipy, ``solve_ivp`` with events.
 
-This module re-implements the powertrain of DESIGN §2-3 from the equations, without CasADi and without
+This module re-implements the powertrain of docs/design.md §2-3 from the equations, without CasADi and without
 :mod:`models.equations` or :mod:`models.plant`, so that it can check our fast fixed-step simulator
 (:func:`models.simulate.simulate`). It shares only data with the rest of ``models``: the validated parameters, the
 scenarios' input programs and the automaton's edges and guards.
@@ -51,9 +51,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import OdeSolution, solve_ivp
 
-from models.automaton import Edge, Mode, contact_side, outgoing_edges
-from models.parameters import GRAVITY_M_PER_S2, PowertrainParams
-from models.scenarios import Scenario, Sine, TipIn, TipInOut, TipOut
+from hybridcert.models.automaton import Edge, Mode, contact_side, outgoing_edges
+from hybridcert.models.parameters import GRAVITY_M_PER_S2, PowertrainParams
+from hybridcert.models.scenarios import Scenario, Sine, TipIn, TipInOut, TipOut
 
 REFERENCE_STATE_NAMES: tuple[str, ...] = ("T_m", "omega_m", "omega_w", "theta_d", "theta_b", "v", "p_FW")
 _IX = {name: j for j, name in enumerate(REFERENCE_STATE_NAMES)}

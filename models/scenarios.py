@@ -13,7 +13,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from models.errors import ScenarioError
+from hybridcert.models.errors import ScenarioError
 
 
 def _ramp(t: np.ndarray, t0: float, v0: float, v1: float, rate: float) -> np.ndarray:

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.parameters import SensorParams
-from models.simulate import SimulationResult
+from hybridcert.models.parameters import SensorParams
+from hybridcert.models.simulate import SimulationResult
 
 MEASUREMENT_COLUMNS: tuple[str, ...] = (
     "t_s", "T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa",

@@ -40,10 +40,10 @@ from scipy.linalg.lapack import zgetrf as _zgetrf
 from scipy.linalg.lapack import zgetri as _zgetri
 from scipy.optimize import brentq, fsolve
 
-from models.automaton import Edge, Mode, contact_side, outgoing_edges
-from models.errors import SimulationError
-from models.plant import DRIVER_STEPS, IX, N_W, N_X, SIGNAL_NAMES, Plant, Workspace, spectral_radius
-from models.scenarios import Scenario
+from hybridcert.models.automaton import Edge, Mode, contact_side, outgoing_edges
+from hybridcert.models.errors import SimulationError
+from hybridcert.models.plant import DRIVER_STEPS, IX, N_W, N_X, SIGNAL_NAMES, Plant, Workspace, spectral_radius
+from hybridcert.models.scenarios import Scenario
 
 _DONE, _FIRED, _STIFF = 0, 1, 2  # how a chunk ended (see hybridcert_run_steps in models.plant)
 

@@ -1,4 +1,4 @@
-"""CSV files of trajectories and measurements (DESIGN §6 column names, SI units in the names)."""
+"""CSV files of trajectories and measurements (docs/design.md §6 column names, SI units in the names)."""
 
 from __future__ import annotations
 
@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from models.atomic_io import atomic_write
-from models.automaton import Mode
-from models.sensors import Measurements, sample_indices
-from models.simulate import SimulationResult
+from hybridcert.models.atomic_io import atomic_write
+from hybridcert.models.automaton import Mode
+from hybridcert.models.sensors import Measurements, sample_indices
+from hybridcert.models.simulate import SimulationResult
 
 TRAJECTORY_COLUMNS: tuple[str, ...] = (
     "t_s", "mode", "T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "theta_d_rad", "theta_b_rad",

@@ -54,8 +54,8 @@ from string import Template
 
 import numpy as np
 
-from observer.gains import MODE_LABELS, ObserverGains
-from observer.runtime import HybridStateObserver, ObserverOptions
+from hybridcert.observer.gains import MODE_LABELS, ObserverGains
+from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
 
 HEADER_FILE = "hybridcert_observer.h"
 SOURCE_FILE = "hybridcert_observer.c"

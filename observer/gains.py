@@ -1,6 +1,6 @@
 """The runtime's view of a gain file: the discrete-time matrices it runs, as frozen numpy data.
 
-Depends on nothing of hybridcert's but the gain-file format (DESIGN §1).
+Depends on nothing of hybridcert's but the gain-file format (docs/design.md §1).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Measurement logs in, estimates out: the CSV edge of the runtime observer (numpy and the standard library only).
 
-A measurement log is the simulator's ``measurements.csv`` (DESIGN §6) or any CSV with the same columns: a header
+A measurement log is the simulator's ``measurements.csv`` (docs/design.md §6) or any CSV with the same columns: a header
 row naming at least :data:`LOG_COLUMNS` (further columns are allowed and ignored), then one row per sample, on the
 gain file's sample time. An empty or non-finite cell in a signal column is a missing sample (the observer holds the
 last valid value and flags the row); the time column must be finite and increase by one sample time per row.

@@ -39,7 +39,7 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
-from observer.logs import SIGNAL_COLUMNS, LogError, MeasurementLog
+from hybridcert.observer.logs import SIGNAL_COLUMNS, LogError, MeasurementLog
 
 MDF_SUFFIXES: tuple[str, ...] = (".mf4", ".mdf", ".dat")
 """File suffixes (case-insensitive) that ``replay`` reads as MDF without ``--format mdf``."""

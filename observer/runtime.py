@@ -5,9 +5,9 @@ Per sample k, with the measurements ``y = [T_m, omega_m, omega_w]`` and the inpu
 
 1. every deviation generator i gives its residual ``delta_i = C_i z_i - y~`` and updates
    ``z_i+ = A_i z_i + B_i u + L_i (y~ - C_i z_i)`` — the discrete update the gain file certifies;
-2. the indicators ``Phi_i = ||delta_i|| <= sigma_i`` and the automaton decide the mode (DESIGN §4.2): from contact
-   to the traverse when the guard "T_hs would change sign" holds (a filtered T_hs^ past a noise-following margin,
-   or the integrated relative speed showing the lash opening, :meth:`HybridStateObserver._guard`), or when the
+2. the indicators ``Phi_i = ||delta_i|| <= sigma_i`` and the automaton decide the mode (docs/design.md §4.2): from
+   contact to the traverse when the guard "T_hs would change sign" holds (a filtered T_hs^ past a noise-following
+   margin, or the integrated relative speed showing the lash opening, :meth:`HybridStateObserver._guard`), or when the
    traverse's indicator holds and the contact's does not; from the traverse to contact when the integrated
    backlash position reaches a flank, or when the contact's indicator holds and the traverse's does not (the side
    is the flank theta_b^ is nearer to). Only the edges q1 <-> q2 <-> q3 exist. The indicators use the gain file's
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from observer.gains import MODE_LABELS, SIDE, ObserverGains
+from hybridcert.observer.gains import MODE_LABELS, SIDE, ObserverGains
 
 CONTACT, TRAVERSE = "contact", "traverse"
 _INV_SQRT6 = 1.0 / math.sqrt(6.0)
@@ -45,7 +45,7 @@ class ObserverOptions:
 
     None of these changes the certified quantities: the generators, their sigma (the Prop. 1 residual check) and
     the estimator gains are the gain file's. They set how the automaton's guard "T_hs would change sign" is read
-    from a noisy T_hs^ (DESIGN §4.6: leaving contact is continuous, so the residuals rarely decide it).
+    from a noisy T_hs^ (docs/design.md §4.6: leaving contact is continuous, so the residuals rarely decide it).
 
     confirm_samples
         A mode change needs its condition on this many consecutive samples (chattering suppression).
@@ -80,7 +80,7 @@ class ObserverOptions:
         not at the flank itself, so theta_b^ reaches the other flank on time even when the traverse was
         confirmed late.
     impact_window_rad, impact_evidence, impact_timeout_samples
-        Entering contact is an impact (DESIGN §4.6): when theta_b^ is at a flank, or within
+        Entering contact is an impact (docs/design.md §4.6): when theta_b^ is at a flank, or within
         ``impact_window_rad`` (1.5 mrad, ~2 sigma of the integrated wheel-speed noise over a long traverse) of
         one, contact is declared once the impact shows: the contact generator explains the last three samples
         better than the traverse generator by ``impact_evidence`` (3.0 in the sum of ``r_t - r_c``, scaled
@@ -323,7 +323,7 @@ class HybridStateObserver:
         """The automaton: residual indicators, the integrated backlash position, and the sign of T_hs^.
 
         Contact is left continuously at T_hs = 0, so the contact generator's residual hardly rises in the gap
-        (DESIGN §4.6); the guard of the automaton, T_hs^ crossing zero against the flank (:meth:`_guard`),
+        (docs/design.md §4.6); the guard of the automaton, T_hs^ crossing zero against the flank (:meth:`_guard`),
         detects it instead. Entering contact is decided by theta_b^ reaching a flank, or by an impact that lifts
         the traverse generator's residual above its sigma.
         """

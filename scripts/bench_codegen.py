@@ -28,18 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from models.parameters import load_params
-from models.plant import build_plant
-from models.scenarios import get_scenario
-from models.sensors import measure
-from models.simulate import simulate
-from observer.codegen import SOURCE_FILE, harness_source, write_c_observer
-from observer.gains import gains_from_document
-from observer.runtime import HybridStateObserver
-from synthesis.gainfile import synthesize
-from synthesis.spec import load_spec
+from hybridcert.models.parameters import load_params
+from hybridcert.models.plant import build_plant
+from hybridcert.models.scenarios import get_scenario
+from hybridcert.models.sensors import measure
+from hybridcert.models.simulate import simulate
+from hybridcert.observer.codegen import SOURCE_FILE, harness_source, write_c_observer
+from hybridcert.observer.gains import gains_from_document
+from hybridcert.observer.runtime import HybridStateObserver
+from hybridcert.synthesis.gainfile import synthesize
+from hybridcert.synthesis.spec import load_spec
 
 COLUMNS = ("t_s", "T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa")
 TARGET_US = 0.5

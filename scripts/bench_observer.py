@@ -51,11 +51,9 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from observer.gains import load_observer_gains
-from observer.logs import mode_timeline, read_measurement_log, write_estimates_csv
-from observer.runtime import HybridStateObserver
+from hybridcert.observer.gains import load_observer_gains
+from hybridcert.observer.logs import mode_timeline, read_measurement_log, write_estimates_csv
+from hybridcert.observer.runtime import HybridStateObserver
 
 TARGET_SAMPLES = 600_000
 TARGET_S = 10.0
@@ -78,9 +76,9 @@ def median_time(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
 
 def make_gains(path: Path) -> None:
     """Synthesize the default design and write its gain file to ``path``."""
-    from models.parameters import load_params
-    from synthesis.gainfile import synthesize, write_gain_file
-    from synthesis.spec import load_spec
+    from hybridcert.models.parameters import load_params
+    from hybridcert.synthesis.gainfile import synthesize, write_gain_file
+    from hybridcert.synthesis.spec import load_spec
 
     result = synthesize(load_params(), load_spec())
     if result.failures:
@@ -90,12 +88,12 @@ def make_gains(path: Path) -> None:
 
 def make_log(path: Path, scenario_name: str, n_samples: int, seed: int, console: Console) -> None:
     """Simulate ``scenario_name`` for ``n_samples`` sensor samples and write its measurements.csv to ``path``."""
-    from models.parameters import load_params
-    from models.plant import build_plant
-    from models.scenarios import get_scenario
-    from models.sensors import measure
-    from models.simulate import simulate
-    from models.trajectory_io import write_measurements_csv
+    from hybridcert.models.parameters import load_params
+    from hybridcert.models.plant import build_plant
+    from hybridcert.models.scenarios import get_scenario
+    from hybridcert.models.sensors import measure
+    from hybridcert.models.simulate import simulate
+    from hybridcert.models.trajectory_io import write_measurements_csv
 
     params = load_params()
     Ts = params.sensors.sample_time_s

@@ -41,25 +41,21 @@ import gc
 import math
 import os
 import statistics
-import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from models.compiled import CACHE_DIR_ENV
-from models.parameters import load_params
-from models.plant import build_plant, clear_function_cache
-from models.reference import STATE_SCALE, ReferenceResult, simulate_reference
-from models.scenarios import SCENARIOS, get_scenario
-from models.simulate import SimulationOptions, SimulationResult, initial_state, simulate
+from hybridcert.models.compiled import CACHE_DIR_ENV
+from hybridcert.models.parameters import load_params
+from hybridcert.models.plant import build_plant, clear_function_cache
+from hybridcert.models.reference import STATE_SCALE, ReferenceResult, simulate_reference
+from hybridcert.models.scenarios import SCENARIOS, get_scenario
+from hybridcert.models.simulate import SimulationOptions, SimulationResult, initial_state, simulate
 
 TARGET_RATIO = 20.0
 RANGE_FLOOR = 1e-9  # times STATE_SCALE: the normaliser of a state that stays constant over the run

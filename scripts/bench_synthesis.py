@@ -23,15 +23,15 @@ from pathlib import Path
 import control
 import numpy as np
 
-from certificates import bounds
-from certificates.check import check_gain_file
-from certificates.gain_io import read_gain_file
-from models.automaton import Mode
-from models.parameters import load_params
-from synthesis import design as dz
-from synthesis.errors import SynthesisError
-from synthesis.gainfile import synthesize, write_gain_file
-from synthesis.spec import load_spec
+from hybridcert.certificates import bounds
+from hybridcert.certificates.check import check_gain_file
+from hybridcert.certificates.gain_io import read_gain_file
+from hybridcert.models.automaton import Mode
+from hybridcert.models.parameters import load_params
+from hybridcert.synthesis import design as dz
+from hybridcert.synthesis.errors import SynthesisError
+from hybridcert.synthesis.gainfile import synthesize, write_gain_file
+from hybridcert.synthesis.spec import load_spec
 
 
 def _median_time(fn, repeats: int) -> tuple[float, list[float]]:

@@ -23,7 +23,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -32,12 +31,10 @@ import scipy.linalg as sl
 from rich.console import Console
 from rich.table import Table
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import synthesis.design as dz
-from models.automaton import Mode
-from models.parameters import load_params
-from synthesis.spec import load_spec
+import hybridcert.synthesis.design as dz
+from hybridcert.models.automaton import Mode
+from hybridcert.models.parameters import load_params
+from hybridcert.synthesis.spec import load_spec
 
 AGES = (0, 5, 9, 12, 15, 17, 20, 25, 30)
 

@@ -10,10 +10,10 @@ import math
 
 import numpy as np
 
-from certificates import bounds
-from certificates.records import Record
-from models.automaton import MODES
-from synthesis.design import DetectionDesign, EstimationDesign
+from hybridcert.certificates import bounds
+from hybridcert.certificates.records import Record
+from hybridcert.models.automaton import MODES
+from hybridcert.synthesis.design import DetectionDesign, EstimationDesign
 
 CHECK_TOLERANCE = 1e-9
 

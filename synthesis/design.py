@@ -3,9 +3,9 @@
 
 Everything here is stated in the observer coordinates ``x = [T_m, omega_m, omega_w, T_hs, T_load]`` scaled by the
 spec's ``error_scale`` (``x = S x~``), restricted per mode to its observable subspace (Kalman decomposition): in the
-traverse T_hs is unobservable and supplied by the automaton (T_hs = 0, DESIGN §4.1).
+traverse T_hs is unobservable and supplied by the automaton (T_hs = 0, docs/design.md §4.1).
 
-The two contact modes share (A, B, C): they get one gain, and the automaton tells them apart (DESIGN §4.2).
+The two contact modes share (A, B, C): they get one gain, and the automaton tells them apart (docs/design.md §4.2).
 """
 
 from __future__ import annotations
@@ -15,14 +15,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from certificates import bounds
-from models.automaton import MODES, Mode, contact_side
-from models.mode_models import ModeModel, mode_models
-from models.parameters import PowertrainParams
-from synthesis.errors import SynthesisError
-from synthesis.lmi import CommonDecayDesign, LmiOptions, ModeBlock, common_decay_design, decay_design_at
-from synthesis.spec import DesignSpec
-from synthesis.structure import kalman_observable_decomposition
+from hybridcert.certificates import bounds
+from hybridcert.models.automaton import MODES, Mode, contact_side
+from hybridcert.models.mode_models import ModeModel, mode_models
+from hybridcert.models.parameters import PowertrainParams
+from hybridcert.synthesis.errors import SynthesisError
+from hybridcert.synthesis.lmi import CommonDecayDesign, LmiOptions, ModeBlock, common_decay_design, decay_design_at
+from hybridcert.synthesis.spec import DesignSpec
+from hybridcert.synthesis.structure import kalman_observable_decomposition
 
 TIMES = ("continuous", "discrete")
 ENVELOPE_COORDINATES = ("T_m_N_m", "omega_m_rad_s", "twist_rate_rad_s", "T_hs_N_m", "T_load_N_m")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from models.errors import HybridcertInputError
+from hybridcert.models.errors import HybridcertInputError
 
 
 class SynthesisError(HybridcertInputError):

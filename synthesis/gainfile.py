@@ -1,4 +1,4 @@
-"""Synthesis end to end, and the gain file (DESIGN §6): models, gains, spec, analysis, certificates, provenance.
+"""Synthesis end to end, and the gain file (docs/design.md §6): models, gains, spec, analysis, certificates, provenance.
 
 :func:`synthesize` returns the whole document as plain Python data; :func:`write_gain_file` writes it atomically.
 Gains and their matrices are stored in the scaled observer coordinates they are certified in, with the scaling;
@@ -20,16 +20,16 @@ from typing import Any
 import numpy as np
 import yaml
 
-from certificates.gain_io import SCHEMA_VERSION
-from certificates.records import plain
-from models.atomic_io import atomic_write
-from models.automaton import MODES, describe_automaton
-from models.mode_models import load_rate_offset
-from models.parameters import PowertrainParams
-from synthesis import design as dz
-from synthesis.certify import detection_records, estimation_records
-from synthesis.spec import DesignSpec
-from synthesis.structure import analyse
+from hybridcert.certificates.gain_io import SCHEMA_VERSION
+from hybridcert.certificates.records import plain
+from hybridcert.models.atomic_io import atomic_write
+from hybridcert.models.automaton import MODES, describe_automaton
+from hybridcert.models.mode_models import load_rate_offset
+from hybridcert.models.parameters import PowertrainParams
+from hybridcert.synthesis import design as dz
+from hybridcert.synthesis.certify import detection_records, estimation_records
+from hybridcert.synthesis.spec import DesignSpec
+from hybridcert.synthesis.structure import analyse
 
 PACKAGES = ("hybridcert", "numpy", "scipy", "casadi", "cvxpy", "clarabel", "control", "pydantic")
 

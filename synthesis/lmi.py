@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
-from certificates import bounds
-from synthesis.errors import SynthesisError
+from hybridcert.certificates import bounds
+from hybridcert.synthesis.errors import SynthesisError
 
 
 @dataclass(frozen=True)

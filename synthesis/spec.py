@@ -47,7 +47,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from models.errors import HybridcertInputError
+from hybridcert.models.errors import HybridcertInputError
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -193,7 +193,7 @@ def _validate(data: dict, source: str) -> DesignSpec:
 
 
 def default_spec() -> DesignSpec:
-    text = resources.files("synthesis").joinpath("default_spec.yaml").read_text(encoding="utf-8")
+    text = resources.files("hybridcert.synthesis").joinpath("default_spec.yaml").read_text(encoding="utf-8")
     return _validate(yaml.safe_load(text), "default spec")
 
 

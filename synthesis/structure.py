@@ -1,4 +1,5 @@
-"""Structural analysis of the per-mode models (DESIGN §3-§5): observability, detectability, distinguishability, scaling.
+"""Structural analysis of the per-mode models (docs/design.md §3-§5): observability, detectability, distinguishability,
+scaling.
 
 Before any gain is designed, every mode model ``(A_i, C_i)`` is asked four questions:
 
@@ -11,14 +12,14 @@ Before any gain is designed, every mode model ``(A_i, C_i)`` is asked four quest
 
    holds for every eigenvalue iff ``(A, C)`` is observable; the pair is detectable iff it holds for every eigenvalue
    with :math:`\\operatorname{Re}\\lambda \\ge 0`. In the paper's coordinates it fails at :math:`\\lambda = 0` in every
-   mode (DESIGN §4.1), so no gain can make :math:`A_i - L_i C_i` Hurwitz.
+   mode (docs/design.md §4.1), so no gain can make :math:`A_i - L_i C_i` Hurwitz.
 2. **What is the observable subsystem?** The Kalman observable decomposition gives an orthonormal basis
    :math:`W_o` of the observable subspace :math:`\\operatorname{range} \\mathcal{O}^T` and :math:`W_u` of its
    orthogonal complement :math:`\\ker \\mathcal{O}`; Proposition 1 is stated and certified on
    :math:`(A_o, C_o) = (W_o^T A W_o, C W_o)`, the rest is supplied by the automaton.
-3. **Which modes can residuals not tell apart?** Modes with the same ``(A, B, C)``: q1 and q3 (DESIGN §4.2). The
+3. **Which modes can residuals not tell apart?** Modes with the same ``(A, B, C)``: q1 and q3 (docs/design.md §4.2). The
    automaton breaks the tie.
-4. **In which units are inequalities stated?** Each signal over a nominal magnitude (DESIGN §4.4).
+4. **In which units are inequalities stated?** Each signal over a nominal magnitude (docs/design.md §4.4).
 
 Everything here is a pure function of arrays (numpy/scipy only, no solver); results are frozen dataclasses with a
 ``to_dict()`` of plain YAML-able types. Every tolerance is a named keyword argument with a documented default and is
@@ -33,10 +34,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from models.automaton import EDGES, MODE_SPECS, MODES, Mode, contact_side
-from models.errors import HybridcertInputError
-from models.mode_models import COORDINATES, INPUT_NAMES, OUTPUT_NAMES, mode_models
-from models.parameters import PowertrainParams
+from hybridcert.models.automaton import EDGES, MODE_SPECS, MODES, Mode, contact_side
+from hybridcert.models.errors import HybridcertInputError
+from hybridcert.models.mode_models import COORDINATES, INPUT_NAMES, OUTPUT_NAMES, mode_models
+from hybridcert.models.parameters import PowertrainParams
 
 __all__ = [
     "DEFAULT_EIG_GROUP_TOL",
@@ -743,7 +744,7 @@ _SIGNALS = (
 
 @dataclass(frozen=True)
 class Scaling:
-    """Diagonal scaling: each signal over its nominal magnitude (DESIGN §4.4).
+    """Diagonal scaling: each signal over its nominal magnitude (docs/design.md §4.4).
 
     Convention (:data:`SCALING_CONVENTION`): physical = S * scaled, i.e. :math:`x = S_x \\tilde x`,
     :math:`u = S_u \\tilde u`, :math:`d = S_d \\tilde d`, :math:`y = S_y \\tilde y`, so

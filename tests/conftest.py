@@ -6,10 +6,10 @@ import functools
 
 import pytest
 
-from models.parameters import load_params
-from models.plant import build_plant
-from models.scenarios import get_scenario
-from models.simulate import simulate
+from hybridcert.models.parameters import load_params
+from hybridcert.models.plant import build_plant
+from hybridcert.models.scenarios import get_scenario
+from hybridcert.models.simulate import simulate
 
 PARAM_SETS = {
     "default": {},

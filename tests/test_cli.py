@@ -18,17 +18,17 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 import hybridcert.cli as cli
+from hybridcert.models.automaton import MODES, Mode
+from hybridcert.models.mode_models import mode_models
+from hybridcert.models.parameters import load_params
+from hybridcert.models.plant import build_plant
+from hybridcert.models.scenarios import get_scenario
+from hybridcert.models.simulate import simulate
+from hybridcert.models.trajectory_io import TRAJECTORY_COLUMNS
 from hybridcert.plots import plotted_rows
-from models.automaton import MODES, Mode
-from models.mode_models import mode_models
-from models.parameters import load_params
-from models.plant import build_plant
-from models.scenarios import get_scenario
-from models.simulate import simulate
-from models.trajectory_io import TRAJECTORY_COLUMNS
-from synthesis.spec import load_spec
+from hybridcert.synthesis.spec import load_spec
 
-DESIGN_TRAJECTORY_COLUMNS = [
+CONTRACT_TRAJECTORY_COLUMNS = [
     "t_s", "mode", "T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "theta_d_rad", "theta_b_rad",
     "T_hs_N_m", "p_FW_Pa", "T_hb_N_m", "v_m_s",
 ]
@@ -87,7 +87,7 @@ def test_console_script_and_python_m():
 
 
 def test_coordinate_choices_follow_mode_models():
-    from models.mode_models import COORDINATES
+    from hybridcert.models.mode_models import COORDINATES
 
     assert cli.COORDINATE_CHOICES == (*COORDINATES, "both")
 
@@ -201,7 +201,7 @@ def test_simulate_writes_the_three_files(tip_in_run):
 def test_trajectory_csv_has_design_columns_and_mode_names(tip_in_run):
     out, _ = tip_in_run
     header, rows = read_csv(out / "trajectory.csv")
-    assert header == DESIGN_TRAJECTORY_COLUMNS == list(TRAJECTORY_COLUMNS)
+    assert header == CONTRACT_TRAJECTORY_COLUMNS == list(TRAJECTORY_COLUMNS)
     t = np.array([float(r[0]) for r in rows])
     modes = [r[1] for r in rows]
     assert set(modes) == {m.label for m in MODES}
@@ -318,9 +318,10 @@ def test_failure_while_writing_leaves_the_folder_as_it_was(tmp_path, monkeypatch
         Path(path).write_text("partial")
         raise OSError(28, "No space left on device")
 
-    import models.trajectory_io
 
-    monkeypatch.setattr(models.trajectory_io, "write_measurements_csv", broken_writer)
+    from hybridcert.models import trajectory_io
+
+    monkeypatch.setattr(trajectory_io, "write_measurements_csv", broken_writer)
     args = ("simulate", "--scenario", "tip-in", "--duration-s", "0.05")
     assert_one_error_line(invoke(*args, "--out", str(out)), "existing", "No space left")
     assert files_in(out) == ["trajectory.csv"]

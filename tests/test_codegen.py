@@ -12,15 +12,15 @@ import pytest
 from typer.testing import CliRunner
 
 from hybridcert.cli import app
-from models.parameters import load_params
-from models.scenarios import get_scenario
-from models.sensors import measure
-from models.simulate import simulate
-from observer.codegen import HEADER_FILE, SOURCE_FILE, harness_source, write_c_observer
-from observer.gains import MODE_LABELS, load_observer_gains, read_gain_document
-from observer.runtime import HybridStateObserver, ObserverOptions
-from synthesis.gainfile import synthesize, write_gain_file
-from synthesis.spec import load_spec
+from hybridcert.models.parameters import load_params
+from hybridcert.models.scenarios import get_scenario
+from hybridcert.models.sensors import measure
+from hybridcert.models.simulate import simulate
+from hybridcert.observer.codegen import HEADER_FILE, SOURCE_FILE, harness_source, write_c_observer
+from hybridcert.observer.gains import MODE_LABELS, load_observer_gains, read_gain_document
+from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
+from hybridcert.synthesis.gainfile import synthesize, write_gain_file
+from hybridcert.synthesis.spec import load_spec
 from tests.conftest import cached_plant
 
 GCC = shutil.which("gcc")

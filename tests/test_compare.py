@@ -14,15 +14,15 @@ from numpy.testing import assert_allclose
 from typer.testing import CliRunner
 
 import hybridcert.cli as cli
-from certificates import baselines as bl
-from models.errors import HybridcertInputError
-from models.parameters import load_params
-from models.scenarios import get_scenario
-from models.sensors import measure
-from observer.gains import MODE_LABELS, gains_from_document
-from observer.runtime import HybridStateObserver
-from synthesis.gainfile import synthesize, write_gain_file
-from synthesis.spec import load_spec
+from hybridcert.certificates import baselines as bl
+from hybridcert.models.errors import HybridcertInputError
+from hybridcert.models.parameters import load_params
+from hybridcert.models.scenarios import get_scenario
+from hybridcert.models.sensors import measure
+from hybridcert.observer.gains import MODE_LABELS, gains_from_document
+from hybridcert.observer.runtime import HybridStateObserver
+from hybridcert.synthesis.gainfile import synthesize, write_gain_file
+from hybridcert.synthesis.spec import load_spec
 from tests.conftest import cached_plant, cached_simulation
 
 runner = CliRunner()
@@ -119,7 +119,7 @@ def test_tip_out_comparison_has_every_estimator_with_finite_numbers():
     own = c.rows[0]
     assert own["mode_sequence_exact"] and own["theta_b_max_error_rad"] < 0.005
     # the same metric as the verifier reports for the same run
-    from certificates.verify import verify
+    from hybridcert.certificates.verify import verify
 
     v = verify(_doc(), load_params(), get_scenario("tip-out"), noise=False, seed=0, plant=cached_plant("default"))
     assert_allclose(own["T_hs_max_error_percent_of_peak"], 100 * v.metrics["T_hs_max_error_fraction_of_peak"],

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
-import synthesis.design as dz
-from models.automaton import Mode
-from models.parameters import load_params
-from synthesis.spec import load_spec
+import hybridcert.synthesis.design as dz
+from hybridcert.models.automaton import Mode
+from hybridcert.models.parameters import load_params
+from hybridcert.synthesis.spec import load_spec
 
 _PATH = Path(__file__).resolve().parents[1] / "scripts" / "entry_transient.py"
 

@@ -11,10 +11,10 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 from scipy.linalg import expm
 
-from certificates import bounds
-from certificates.check import check_record
-from synthesis.errors import SynthesisError
-from synthesis.lmi import LmiOptions, ModeBlock, common_decay_design, max_decay_rate, min_contraction
+from hybridcert.certificates import bounds
+from hybridcert.certificates.check import check_record
+from hybridcert.synthesis.errors import SynthesisError
+from hybridcert.synthesis.lmi import LmiOptions, ModeBlock, common_decay_design, max_decay_rate, min_contraction
 
 
 def test_scalar_continuous_closed_form():

@@ -18,11 +18,11 @@ from numpy.testing import assert_allclose, assert_array_equal
 from typer.testing import CliRunner
 
 import hybridcert.cli as cli
-from models.parameters import load_params
-from models.sensors import measure
-from models.trajectory_io import write_measurements_csv
-from observer.logs import LOG_COLUMNS, SIGNAL_COLUMNS, read_estimates_csv, read_measurement_log
-from observer.mdf import (
+from hybridcert.models.parameters import load_params
+from hybridcert.models.sensors import measure
+from hybridcert.models.trajectory_io import write_measurements_csv
+from hybridcert.observer.logs import LOG_COLUMNS, SIGNAL_COLUMNS, read_estimates_csv, read_measurement_log
+from hybridcert.observer.mdf import (
     ChannelMap,
     MdfChannelError,
     MdfError,
@@ -34,8 +34,8 @@ from observer.mdf import (
     parse_map_option,
     read_mdf_log,
 )
-from synthesis.gainfile import synthesize, write_gain_file
-from synthesis.spec import load_spec
+from hybridcert.synthesis.gainfile import synthesize, write_gain_file
+from hybridcert.synthesis.spec import load_spec
 from tests.conftest import cached_simulation
 
 runner = CliRunner()

@@ -7,9 +7,9 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.linalg import expm
 
-from models.automaton import Mode
-from models.mode_models import mode_models
-from models.parameters import load_params
+from hybridcert.models.automaton import Mode
+from hybridcert.models.mode_models import mode_models
+from hybridcert.models.parameters import load_params
 
 RTOL = 1e-12
 
@@ -24,7 +24,7 @@ def _letters(p):
 
 
 def closed_form_paper(p):
-    """Eq. (10) per driven wheel (DESIGN §2): A1 = A3, A2, B, F in x = [T_m, w_m, w_w, th_d, th_b, T_hs]."""
+    """Eq. (10) per driven wheel (docs/design.md §2): A1 = A3, A2, B, F in x = [T_m, w_m, w_w, th_d, th_b, T_hs]."""
     s = _letters(p)
     tau, Jm, bm, i, eta, n, k, c, Jw, bw = (s[key] for key in ("tau", "Jm", "bm", "i", "eta", "n", "k", "c", "Jw",
                                                                "bw"))
@@ -121,7 +121,7 @@ def test_contact_eigenvalues_are_the_torsional_mode():
     assert_allclose(np.sort_complex(pair), np.sort_complex(roots[np.abs(roots.imag) > 1.0]), rtol=1e-10)
     w2_undamped = s["k"] * (s["n"] / (s["eta"] * s["i"] ** 2 * s["Jm"]) + 1 / s["Jw"])
     assert_allclose(abs(pair[0]) ** 2, w2_undamped, rtol=0.02)  # small b_m, b_w shift it by < 2 %
-    assert np.sum(np.abs(eig) < 1e-12) == 2  # theta_d and theta_b are unobservable integrators (DESIGN §4.1)
+    assert np.sum(np.abs(eig) < 1e-12) == 2  # theta_d and theta_b are unobservable integrators (docs/design.md §4.1)
 
 
 @pytest.mark.parametrize("coordinates", ["paper", "observer"])

@@ -9,14 +9,14 @@ import sys
 import numpy as np
 from numpy.testing import assert_allclose
 
-from models.parameters import load_params
-from models.scenarios import get_scenario
-from models.sensors import measure, sample_indices
-from models.simulate import simulate
-from observer.gains import gains_from_document
-from observer.runtime import HybridStateObserver, ObserverOptions
-from synthesis.gainfile import synthesize
-from synthesis.spec import load_spec
+from hybridcert.models.parameters import load_params
+from hybridcert.models.scenarios import get_scenario
+from hybridcert.models.sensors import measure, sample_indices
+from hybridcert.models.simulate import simulate
+from hybridcert.observer.gains import gains_from_document
+from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
+from hybridcert.synthesis.gainfile import synthesize
+from hybridcert.synthesis.spec import load_spec
 from tests.conftest import cached_plant
 
 
@@ -129,7 +129,7 @@ def test_batch_run_equals_streaming_steps():
 
 
 def test_hold_last_valid_forward_fills_each_column():
-    from observer.runtime import hold_last_valid
+    from hybridcert.observer.runtime import hold_last_valid
 
     data = np.array([[np.nan, 1.0], [2.0, np.nan], [np.nan, np.nan], [4.0, 5.0]])
     assert_allclose(hold_last_valid(data), [[0.0, 1.0], [2.0, 1.0], [2.0, 1.0], [4.0, 5.0]], rtol=0, atol=0)
@@ -197,7 +197,7 @@ def test_guard_margin_follows_the_measured_noise():
 
 def test_linear_recursion_in_blocks_equals_the_sample_loop():
     """The generator bank's block recursion (run()) against the plain loop, for lengths around the block size."""
-    from observer.runtime import linear_recursion
+    from hybridcert.observer.runtime import linear_recursion
 
     rng = np.random.default_rng(np.random.SeedSequence(11))
     Phi = rng.normal(size=(9, 9))

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from models.errors import ParameterError
-from models.parameters import default_params, load_params, params_json_schema
+from hybridcert.models.errors import ParameterError
+from hybridcert.models.parameters import default_params, load_params, params_json_schema
 
 TABLE_I = {
     ("motor", "peak_power_W"): 45000,
@@ -28,7 +28,7 @@ def test_defaults_reproduce_table_one():
         assert p[group][key] == value, f"{group}.{key}"
     assert p["driveline"]["half_shaft_count"] == 2
     assert p["sensors"]["sample_time_s"] == 0.001
-    # realistic sensor noise, not zero (DESIGN §2)
+    # realistic sensor noise, not zero (docs/design.md §2)
     assert p["sensors"]["omega_w_noise_std_rad_s"] > 0 and p["sensors"]["T_m_noise_std_N_m"] > 0
 
 

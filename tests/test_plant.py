@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from models.automaton import Mode
-from models.mode_models import mode_models
-from models.plant import IX
+from hybridcert.models.automaton import Mode
+from hybridcert.models.mode_models import mode_models
+from hybridcert.models.plant import IX
 from tests.conftest import cached_plant, cached_simulation
 
 

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from models.automaton import MODES, Mode
-from models.parameters import load_params
-from models.plant import STATE_NAMES, build_plant
-from models.reference import (
+from hybridcert.models.automaton import MODES, Mode
+from hybridcert.models.parameters import load_params
+from hybridcert.models.plant import STATE_NAMES, build_plant
+from hybridcert.models.reference import (
     REFERENCE_STATE_NAMES,
     STATE_SCALE,
     ReferenceConstants,
@@ -29,8 +29,8 @@ from models.reference import (
     simulate_reference,
     vector_field,
 )
-from models.scenarios import SCENARIOS, get_scenario
-from models.simulate import initial_state, simulate
+from hybridcert.models.scenarios import SCENARIOS, get_scenario
+from hybridcert.models.simulate import initial_state, simulate
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -132,9 +132,9 @@ def test_input_breakpoints_are_the_kinks(name):
 def test_reference_pulls_no_casadi():
     """The reference is independent: importing it loads neither CasADi nor our CasADi plant or equations."""
     code = (
-        "import sys, models.reference; "
-        "print(sorted(m for m in ('casadi', 'models.plant', 'models.equations', 'models.simulate') "
-        "if m in sys.modules))"
+        "import sys, hybridcert.models.reference; "
+        "print(sorted(m for m in ('casadi', 'hybridcert.models.plant', 'hybridcert.models.equations', "
+        "'hybridcert.models.simulate') if m in sys.modules))"
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), os.environ.get("PYTHONPATH", "")])}
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, env=env, capture_output=True, text=True,

@@ -17,11 +17,11 @@ from numpy.testing import assert_array_equal
 from typer.testing import CliRunner
 
 import hybridcert.cli as cli
-from models.parameters import load_params
-from models.sensors import MEASUREMENT_COLUMNS, measure
-from models.trajectory_io import write_measurements_csv
-from observer.gains import load_observer_gains
-from observer.logs import (
+from hybridcert.models.parameters import load_params
+from hybridcert.models.sensors import MEASUREMENT_COLUMNS, measure
+from hybridcert.models.trajectory_io import write_measurements_csv
+from hybridcert.observer.gains import load_observer_gains
+from hybridcert.observer.logs import (
     ESTIMATE_COLUMNS,
     LOG_COLUMNS,
     LogError,
@@ -31,9 +31,9 @@ from observer.logs import (
     read_measurement_log,
     write_estimates_csv,
 )
-from observer.runtime import HybridStateObserver
-from synthesis.gainfile import synthesize, write_gain_file
-from synthesis.spec import load_spec
+from hybridcert.observer.runtime import HybridStateObserver
+from hybridcert.synthesis.gainfile import synthesize, write_gain_file
+from hybridcert.synthesis.spec import load_spec
 from tests.conftest import cached_simulation
 
 runner = CliRunner()
@@ -320,8 +320,9 @@ def test_replay_path_imports_neither_casadi_nor_cvxpy(files, tmp_path):
     out = tmp_path / "out"
     code = (
         "import sys\n"
-        "import observer.logs\n"
-        "ours = sorted(m for m in sys.modules if m.split('.')[0] in ('models', 'synthesis', 'certificates'))\n"
+        "import hybridcert.observer.logs\n"
+        "ours = sorted(m for m in sys.modules\n"
+        "              if m.split('.')[:2] in (['hybridcert', p] for p in ('models', 'synthesis', 'certificates')))\n"
         "print('logs imports:', ours)\n"
         "from hybridcert.cli import app\n"
         "try:\n"

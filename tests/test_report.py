@@ -16,13 +16,13 @@ from numpy.testing import assert_allclose
 from typer.testing import CliRunner
 
 import hybridcert.cli as cli
-from certificates import report as rp
-from certificates.montecarlo import summarise
-from certificates.verify import VerificationResult, verify, write_verification
-from models.parameters import load_params
-from models.scenarios import get_scenario
-from synthesis.gainfile import synthesize, write_gain_file
-from synthesis.spec import load_spec
+from hybridcert.certificates import report as rp
+from hybridcert.certificates.montecarlo import summarise
+from hybridcert.certificates.verify import VerificationResult, verify, write_verification
+from hybridcert.models.parameters import load_params
+from hybridcert.models.scenarios import get_scenario
+from hybridcert.synthesis.gainfile import synthesize, write_gain_file
+from hybridcert.synthesis.spec import load_spec
 from tests.conftest import cached_plant
 
 runner = CliRunner()
@@ -256,7 +256,7 @@ def test_number_formats():
 def test_compare_tables_are_included(tmp_path):
     """A folder written by `hybridcert compare` becomes a table in the report; a folder without compare.json is
     bad input."""
-    from certificates.report import load_compare_dir
+    from hybridcert.certificates.report import load_compare_dir
 
     folder = tmp_path / "cmp"
     folder.mkdir()

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.testing import assert_allclose
 
-from models.parameters import load_params
-from models.sensors import MEASUREMENT_COLUMNS, measure
+from hybridcert.models.parameters import load_params
+from hybridcert.models.sensors import MEASUREMENT_COLUMNS, measure
 
 
 def test_noise_free_measurements_are_the_sampled_truth(tip_out):

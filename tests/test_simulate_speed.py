@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from models import compiled as native
-from models.automaton import Mode
-from models.errors import SimulationError
-from models.parameters import load_params
-from models.plant import (
+from hybridcert.models import compiled as native
+from hybridcert.models.automaton import Mode
+from hybridcert.models.errors import SimulationError
+from hybridcert.models.parameters import load_params
+from hybridcert.models.plant import (
     BRAKE_DIRECTION_SPEED_RAD_S,
     DEFAULT_CHUNK_STEPS,
     DRIVER_SOURCE,
@@ -27,10 +27,10 @@ from models.plant import (
     build_plant,
     clear_function_cache,
 )
-from models.reference import STATE_SCALE, simulate_reference
-from models.scenarios import get_scenario
-from models.sensors import sample_indices
-from models.simulate import RK4_STABILITY_LIMIT, SimulationOptions, initial_state, simulate
+from hybridcert.models.reference import STATE_SCALE, simulate_reference
+from hybridcert.models.scenarios import get_scenario
+from hybridcert.models.sensors import sample_indices
+from hybridcert.models.simulate import RK4_STABILITY_LIMIT, SimulationOptions, initial_state, simulate
 
 HAVE_COMPILER = native.find_compiler() is not None
 needs_compiler = pytest.mark.skipif(not HAVE_COMPILER, reason="no C compiler (gcc, cc) on PATH")

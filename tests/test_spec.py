@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from synthesis.spec import SpecError, default_spec, load_spec
+from hybridcert.synthesis.spec import SpecError, default_spec, load_spec
 
 
 def test_defaults_are_the_documented_ones():

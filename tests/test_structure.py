@@ -1,4 +1,7 @@
-"""Structural analysis: PBH test, Kalman decomposition, indistinguishable modes, scaling (DESIGN §4.1, §4.2, §4.4)."""
+"""Structural analysis: PBH test, Kalman decomposition, indistinguishable modes, scaling.
+
+See docs/design.md §4.1, §4.2, §4.4.
+"""
 
 from __future__ import annotations
 
@@ -11,10 +14,10 @@ import yaml
 from numpy.testing import assert_allclose
 from scipy.linalg import subspace_angles
 
-from models.automaton import MODES, Mode
-from models.mode_models import COORDINATES, mode_models
-from models.parameters import load_params
-from synthesis.structure import (
+from hybridcert.models.automaton import MODES, Mode
+from hybridcert.models.mode_models import COORDINATES, mode_models
+from hybridcert.models.parameters import load_params
+from hybridcert.synthesis.structure import (
     SCALING_CONVENTION,
     StructureInputError,
     analyse,

@@ -14,16 +14,16 @@ import pytest
 import yaml
 from numpy.testing import assert_allclose
 
-from certificates import bounds
-from certificates.check import check_gain_file
-from certificates.closed_form import observer_mode_matrices
-from certificates.gain_io import read_gain_file
-from models.automaton import MODES
-from models.mode_models import mode_models
-from models.parameters import load_params
-from synthesis import design as dz
-from synthesis.gainfile import synthesize, write_gain_file
-from synthesis.spec import load_spec
+from hybridcert.certificates import bounds
+from hybridcert.certificates.check import check_gain_file
+from hybridcert.certificates.closed_form import observer_mode_matrices
+from hybridcert.certificates.gain_io import read_gain_file
+from hybridcert.models.automaton import MODES
+from hybridcert.models.mode_models import mode_models
+from hybridcert.models.parameters import load_params
+from hybridcert.synthesis import design as dz
+from hybridcert.synthesis.gainfile import synthesize, write_gain_file
+from hybridcert.synthesis.spec import load_spec
 
 VARIANTS = {
     "default": {},

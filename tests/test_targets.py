@@ -1,4 +1,4 @@
-"""The accuracy and timing targets of the runtime observer (issue 4), measured by the verifier on the nonlinear plant.
+"""The accuracy and timing targets of the runtime observer, measured by the verifier on the nonlinear plant.
 
 Default parameters and spec, the gain file synthesised from them. Targets met are asserted as targets; the one not
 met on every seed (the noisy sine's T_hs error, 2 % of its 125 N m peak) is asserted at what is measured, per seed,
@@ -11,11 +11,11 @@ import functools
 
 import pytest
 
-from certificates import verify as vf
-from models.parameters import load_params
-from models.scenarios import get_scenario
-from synthesis.gainfile import synthesize
-from synthesis.spec import load_spec
+from hybridcert.certificates import verify as vf
+from hybridcert.models.parameters import load_params
+from hybridcert.models.scenarios import get_scenario
+from hybridcert.synthesis.gainfile import synthesize
+from hybridcert.synthesis.spec import load_spec
 from tests.conftest import cached_plant
 
 DELTA_S = 0.010

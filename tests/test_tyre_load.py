@@ -10,18 +10,18 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from certificates import bounds
-from certificates.check import check_gain_file
-from certificates.closed_form import tyre_load_rate_offset
-from models.mode_models import load_rate_offset
-from models.parameters import load_params
-from models.scenarios import get_scenario
-from models.sensors import measure, sample_indices
-from models.simulate import simulate
-from observer.gains import gains_from_document
-from observer.runtime import HybridStateObserver, ObserverOptions
-from synthesis.gainfile import synthesize
-from synthesis.spec import SpecError, load_spec
+from hybridcert.certificates import bounds
+from hybridcert.certificates.check import check_gain_file
+from hybridcert.certificates.closed_form import tyre_load_rate_offset
+from hybridcert.models.mode_models import load_rate_offset
+from hybridcert.models.parameters import load_params
+from hybridcert.models.scenarios import get_scenario
+from hybridcert.models.sensors import measure, sample_indices
+from hybridcert.models.simulate import simulate
+from hybridcert.observer.gains import gains_from_document
+from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
+from hybridcert.synthesis.gainfile import synthesize
+from hybridcert.synthesis.spec import SpecError, load_spec
 from tests.conftest import cached_plant
 
 SUV = "docs/examples/suv.yaml"
@@ -226,7 +226,7 @@ def test_residual_load_rate_is_the_unknown_input_of_the_model():
     on a trajectory built from the row plus a known d it returns max |d|, and leaves out a switch's sample."""
     from types import SimpleNamespace
 
-    from certificates.verify import residual_load_rate
+    from hybridcert.certificates.verify import residual_load_rate
 
     Ts, n = 0.001, 400
     t = np.arange(n) * Ts

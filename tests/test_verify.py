@@ -14,17 +14,17 @@ from numpy.testing import assert_allclose
 from typer.testing import CliRunner
 
 import hybridcert.cli as cli
-from certificates import metrics as mx
-from certificates import verify as vf
-from models.errors import HybridcertInputError
-from models.parameters import load_params
-from models.scenarios import get_scenario
-from models.sensors import measure, sample_indices
-from models.simulate import simulate
-from observer.gains import gains_from_document
-from observer.runtime import HybridStateObserver
-from synthesis.gainfile import synthesize, write_gain_file
-from synthesis.spec import load_spec
+from hybridcert.certificates import metrics as mx
+from hybridcert.certificates import verify as vf
+from hybridcert.models.errors import HybridcertInputError
+from hybridcert.models.parameters import load_params
+from hybridcert.models.scenarios import get_scenario
+from hybridcert.models.sensors import measure, sample_indices
+from hybridcert.models.simulate import simulate
+from hybridcert.observer.gains import gains_from_document
+from hybridcert.observer.runtime import HybridStateObserver
+from hybridcert.synthesis.gainfile import synthesize, write_gain_file
+from hybridcert.synthesis.spec import load_spec
 from tests.conftest import cached_plant
 
 runner = CliRunner()
