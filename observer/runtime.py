@@ -45,60 +45,60 @@ class ObserverOptions:
 
     None of these changes the certified quantities: the generators, their sigma (the Prop. 1 residual check) and
     the estimator gains are the gain file's. They set how the automaton's guard "T_hs would change sign" is read
-    from a noisy T_hs^ (docs/design.md §4.6: leaving contact is continuous, so the residuals rarely decide it).
+    from a noisy T_hs^ (docs/design.md §4.6: leaving contact is continuous, so the residuals rarely decide it), and
+    how an impact is recognised on entering contact. The measurements behind the defaults and the alternatives
+    tried are in docs/calibration.md ("Runtime observer options").
 
-    confirm_samples
-        A mode change needs its condition on this many consecutive samples (chattering suppression).
-    guard_margin_N_m
-        Leaving contact: the most the filtered T_hs^ must cross zero against the flank by (the cap of the
-        noise-following margin below). 5 N m: above the raw T_hs^ noise (3.7-3.8 N m rms with the default
-        sensors), so a transient never needs more than the former fixed margin.
-    guard_filter_samples
-        N, the length of the moving mean of T_hs^ the guard reads (restarted at every contact stay, so the
-        guard is closed for the first N samples of a stay). 10 samples:
-        with the default sensors it cuts the T_hs^ noise from about 3.8 to 1.2 N m rms for a lag of 4.5 ms; 6
-        was faster on fast tip-outs (4-7 ms) but declared a slow sine crossing 23 ms early, 20 was slower (16 ms).
-    guard_min_margin_N_m
-        The least margin, when no noise is measured (simulation without noise). 0.05 N m: with the tyre model's
-        drag term T_hs^ has no steady bias left, and 0.2 N m identified the slow sine crossing 10.3 ms after it
-        (Delta = 10 ms; 0.05 N m: 7.3 ms).
-    guard_noise_factor
+    Attributes
+    ----------
+    confirm_samples : int
+        A mode change needs its condition on this many consecutive samples (chattering suppression). Default 2.
+    guard_margin_N_m : float
+        Leaving contact: the most the filtered T_hs^ must cross zero against the flank by [N m] (the cap of the
+        noise-following margin below). Default 5.0: above the raw T_hs^ noise with the default sensors.
+    guard_filter_samples : int
+        N, the length of the moving mean of T_hs^ the guard reads [samples] (restarted at every contact stay, so
+        the guard is closed for the first N samples of a stay). Default 10: a compromise between noise and lag.
+    guard_min_margin_N_m : float
+        The least margin [N m], when no noise is measured (simulation without noise). Default 0.05: with the tyre
+        model's drag term T_hs^ has no steady bias left, and a larger floor delays slow crossings.
+    guard_noise_factor : float
         The margin is this many standard deviations of the filtered T_hs^, estimated on line from its second
-        difference over three adjacent windows (blind to torque ramps). 3.0.
-    guard_noise_time_constant_samples
-        Time constant of that noise estimate. 200 samples (0.2 s at 1 ms).
-    guard_theta_margin_rad
-        Second reading of the same guard: once the filtered T_hs^ is past zero, the relative speed
-        ``omega_m^ / i - omega_w^`` integrated since then (the backlash position moved away from the flank, the
-        twist being about zero) exceeding this means the lash has opened. 0.5 mrad (2.5 % of the default half
-        gap; in contact near zero torque the integral wanders within about 0.4 mrad with the default sensor
-        noise): it decides slow crossings, where T_hs^ in the gap stays within the torque margin, and rebounds
-        off a flank; 0 turns it off.
-    retro_date_theta_b
+        difference over three adjacent windows (blind to torque ramps). Default 3.0.
+    guard_noise_time_constant_samples : float
+        Time constant of that noise estimate [samples]. Default 200 (0.2 s at 1 ms).
+    guard_theta_margin_rad : float
+        Second reading of the same guard [rad]: once the filtered T_hs^ is past zero, the relative speed
+        ``omega_m^ / i - omega_w^`` integrated since then exceeding this means the lash has opened. Default
+        0.5e-3: above the integral's wander in contact near zero torque with the default sensor noise. It decides
+        slow crossings, where T_hs^ in the gap stays within the torque margin, and rebounds off a flank; 0 turns it
+        off.
+    retro_date_theta_b : bool
         Entering the traverse, start theta_b^ at the flank moved by that integral (back-dated by the filter's lag
         of N/2 samples) less the shaft's twist at the opening as it relaxes (tau omega_rel, tau = c / k, Eq. 6),
-        not at the flank itself, so theta_b^ reaches the other flank on time even when the traverse was
-        confirmed late.
-    impact_window_rad, impact_evidence, impact_timeout_samples
-        Entering contact is an impact (docs/design.md §4.6): when theta_b^ is at a flank, or within
-        ``impact_window_rad`` (1.5 mrad, ~2 sigma of the integrated wheel-speed noise over a long traverse) of
-        one, contact is declared once the impact shows: the contact generator explains the last three samples
-        better than the traverse generator by ``impact_evidence`` (3.0 in the sum of ``r_t - r_c``, scaled
-        residual units; the residuals' noise is ~1-3 units; 2.0 let noise confirm an early theta_b^ in a
-        Monte Carlo run with a 10 % larger lash, 23 % T_hs error). If no impact shows, ``impact_timeout_samples`` (5)
-        consecutive samples at the flank declare it anyway. theta_b^ integrated from noisy speeds then can
-        neither declare contact before the impact nor wait long after it.
-    impact_backdate_samples
-        Contact confirmed by that evidence: the impact was about this many samples earlier (1), so the contact
+        not at the flank itself, so theta_b^ reaches the other flank on time even when the traverse was confirmed
+        late. Default True.
+    impact_window_rad : float
+        Entering contact is an impact (docs/design.md §4.6): when theta_b^ is at a flank, or within this distance
+        of one [rad], contact is declared once the impact shows in the residuals. Default 1.5e-3, about 2 sigma of
+        the integrated wheel-speed noise over a long traverse.
+    impact_evidence : float
+        The impact shows when the contact generator explains the last three samples better than the traverse
+        generator by this much in the sum of ``r_t - r_c`` [scaled residual units]. Default 3.0, above the
+        residuals' noise.
+    impact_timeout_samples : int
+        If no impact shows, this many consecutive samples at the flank declare contact anyway. Default 5. With the
+        window and the evidence, theta_b^ integrated from noisy speeds can neither declare contact before the
+        impact nor wait long after it.
+    impact_backdate_samples : int
+        Contact confirmed by the impact's evidence: the impact was about this many samples earlier, so the contact
         estimator (its entry schedule from the start) is run over them again from the stored estimate
-        (:meth:`HybridStateObserver._rerun_from`).
-    impact_shaft_torque
+        (:meth:`HybridStateObserver._rerun_from`). Default 1.
+    impact_shaft_torque : bool
         The reset map of that entry: T_hs^ starts at the shaft torque of the impact, ``c (omega_m^ / i -
-        omega_w^)`` (Eq. 3 with the twist at the flank, theta_d - theta_b = 0), not at the gap's 0. An impact
-        carries c times the closing speed at once (52 N m on the default tip-out); started at 0 the entry
-        schedule's first correction over-shoots (by 13-23 N m) and disturbs T_load^ and the speeds for tens of
-        milliseconds. Entries declared without the impact's evidence (the timeout, the indicators) keep 0:
-        they may be a sample early, while T_hs is still 0.
+        omega_w^)`` (Eq. 3 with the twist at the flank, theta_d - theta_b = 0), not at the gap's 0, because an
+        impact carries c times the closing speed at once. Entries declared without the impact's evidence (the
+        timeout, the indicators) keep 0: they may be a sample early, while T_hs is still 0. Default True.
     """
 
     confirm_samples: int = 2

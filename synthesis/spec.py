@@ -1,39 +1,38 @@
 """The design spec: what the gains must guarantee, with units in the names (YAML, validated by pydantic).
 
-A spec file may be partial; it overrides :data:`DEFAULT_SPEC` key by key. Defaults and their reasons:
+A spec file may be partial; it overrides :data:`DEFAULT_SPEC` key by key. The defaults (``default_spec.yaml``) and
+one reason each; the measurements behind them and the alternatives tried are in docs/calibration.md ("Design spec
+defaults"):
 
-- ``sample_time_s = 0.001``: the ECU task rate and the sensor rate.
-- ``detection_delay_s = 0.010`` (Delta): a traverse lasts 40-190 ms (tip-out, sine), so 10 ms is a small part of it
-  and of the paper's 15 ms convergence claim.
-- ``min_dwell_s = 0.020`` (D): the shortest stay the simulator shows in the bundled scenarios is a 48 ms contact
-  rebound; D = 20 ms > Delta with a margin of 2.
-- ``convergence_rate_per_s = 50`` (lambda_req): the continuous-state error falls by e^-1 in 20 ms between switches.
-- ``estimation_rate_per_s = 150``: the continuous-state observer's design decay rate (least gain at that rate).
-  The dwell-time certificate needs about ``lambda_req D / (D - Delta)`` = 100 1/s; faster would pass more noise.
-- ``noise_sigmas = 5``: the sensor-noise bound n_bar is 5 standard deviations per channel (plus half a quantum);
-  a Gaussian channel exceeds it with probability 6e-7 per sample.
+- ``sample_time_s = 0.001`` [s]: the ECU task rate and the sensor rate.
+- ``detection_delay_s = 0.010`` [s] (Delta): a small part of the shortest traverse and of the paper's 15 ms
+  convergence claim.
+- ``min_dwell_s = 0.020`` [s] (D): below the shortest stay the bundled scenarios show, and D > Delta with a
+  margin of 2.
+- ``convergence_rate_per_s = 50`` [1/s] (lambda_req): the continuous-state error falls by e^-1 in 20 ms between
+  switches.
+- ``estimation_rate_per_s = 150`` [1/s]: the design decay rate of the ``least_gain`` method (least gain at that
+  rate); above the ~100 1/s the dwell-time certificate needs, and faster would pass more noise.
+- ``noise_sigmas = 5``: the sensor-noise bound n_bar is 5 standard deviations per channel (plus half a quantum).
 - ``threshold_factor = 2``: sigma is twice the certified residual noise floor.
-- ``envelope``: what the plant does, declared. Torques within the motor limit reflected to a shaft, motor speed up to
-  the top speed, and the relative speed across the lash (omega_m / i - omega_w) within ``twist_rate_rad_s``: the
-  mismatch between modes acts on the shaft law through that speed, which is a few rad/s in a traverse.
-- ``load_model = tyre``, ``tyre_linearisation_speed_m_s = 11.111`` (40 km/h): the observer's model of T_load. The
-  tyre's longitudinal force answers the wheel's speed within milliseconds (slip damping ~600 N m s/rad per wheel
-  at 40 km/h, against a wheel inertia of 1 kg m^2); a constant-load model must then follow T_load with a large,
-  noisy gain. ``constant`` is the paper's model. The speed is where the tyre curve is linearised; ``verify``
-  measures how far a run strays from it.
-- ``estimation_method = kalman``: the continuous-state observer's gains are a Kalman filter of the observer model
-  (steady-state gain, plus a short gain schedule from ``kalman.entry_std`` at each identified switch), certified
-  afterwards with a common P like any given gain. The sensor-noise covariance is the parameter file's (std^2 plus
-  quantum^2 / 12). ``process_noise``: T_load 3e3 N^2 m^2/s (the residual load rate the tyre model leaves near free
-  rolling: the noisy slow sine keeps 0.5 N m rms of T_hs^ noise; 1e4 kept 0.7), T_m 1 N^2 m^2/s; nothing on the rest,
-  whose models are exact. ``loaded``: under tyre load the linearisation is worse, so the steady gain goes over to the
-  Kalman gain of ``T_load_process_noise = 3e4`` as ``|T_load^|`` rises from 150 to 300 N m (the noise-free tip-out,
-  braking at -430 N m: 0.86 %; with 3e3 alone 1.48 %, with 1e4 alone 1.13 %, target 1 %). ``entry_std``: T_hs 10 N m
-  (the runtime starts an impact's contact at its shaft torque, c times the closing speed), T_load 10 N m, both speeds
-  0.2 rad/s (an impact identified a few samples late has moved them by 0.1-0.4 rad/s; 0.05/0.1 gave 2.3-3.1 % on the
-  noisy sine instead of 1.3-3.0 %; T_load 30 N m: 1.4-3.1 %), T_m its noise. ``entry_samples = 10`` = (D - Delta) /
-  T_s. ``least_gain`` is the former design: the LMI's least gain at ``estimation_rate_per_s`` (fast, but it passes
-  ~3.7 N m rms of sensor noise into T_hs^).
+- ``envelope``: what the plant does, declared (torques within the motor limit reflected to a shaft, motor speed up
+  to the top speed, the relative speed across the lash within ``twist_rate_rad_s``; units in the names).
+- ``load_model = tyre``, ``tyre_linearisation_speed_m_s = 11.111`` [m/s] (40 km/h): the observer's model of T_load,
+  the tyre's slip curve linearised at that speed (the tyre answers the wheel's speed within milliseconds, which a
+  constant-load model could follow only with a large, noisy gain). ``constant`` is the paper's model; ``verify``
+  measures how far a run strays from the linearisation speed.
+- ``estimation_method = kalman``: the continuous-state gains are a Kalman filter of the observer model (steady-state
+  gain, plus a short gain schedule from ``kalman.entry_std`` at each identified switch), certified afterwards with a
+  common P like any given gain. The sensor-noise covariance is the parameter file's (std^2 plus quantum^2 / 12).
+  ``least_gain`` is the former design: the LMI's least gain at ``estimation_rate_per_s``.
+
+  - ``kalman.process_noise`` [unit^2/s]: T_load 3e3 N^2 m^2/s (the residual load rate the tyre model leaves near
+    free rolling), T_m 1 N^2 m^2/s, nothing on the other states, whose models are exact.
+  - ``kalman.loaded``: under tyre load the linearisation is worse, so the steady gain goes over to the Kalman gain of
+    ``T_load_process_noise = 3e4`` [N^2 m^2/s] as ``|T_load^|`` rises from 150 to 300 N m (``schedule_N_m``).
+  - ``kalman.entry_std``: T_hs 10 N m (the runtime starts an impact's contact at its shaft torque), T_load 10 N m,
+    both speeds 0.2 rad/s (an impact identified a few samples late has moved them), T_m 0.5 N m (its noise).
+  - ``kalman.entry_samples = 10`` = (D - Delta) / T_s, so the dwell-time certificate covers the whole schedule.
 - ``error_scale``: the scaled coordinates. Each state error is divided by the magnitude at which it matters: the
   measured ones by their sensor-noise level, T_hs and T_load by 1 % of the nominal shaft torque.
 """
