@@ -1,8 +1,8 @@
 """The design spec: what the gains must guarantee, with units in the names (YAML, validated by pydantic).
 
-A spec file may be partial; it overrides :data:`DEFAULT_SPEC` key by key. The defaults (``default_spec.yaml``) and
-one reason each; the measurements behind them and the alternatives tried are in docs/calibration.md ("Design spec
-defaults"):
+A spec file may be partial; it overrides the defaults (:func:`default_spec`, read from ``default_spec.yaml``) key
+by key. The defaults and one reason each; the measurements behind them and the alternatives tried are in
+docs/calibration.md ("Design spec defaults"):
 
 - ``sample_time_s = 0.001`` [s]: the ECU task rate and the sensor rate.
 - ``detection_delay_s = 0.010`` [s] (Delta): a small part of the shortest traverse and of the paper's 15 ms
