@@ -39,9 +39,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hybridcert.base import HybridcertInputError
 from hybridcert.certificates import metrics as mx
 from hybridcert.models.automaton import Mode
-from hybridcert.models.errors import HybridcertInputError
 from hybridcert.observer.gains import MODE_LABELS, ObserverGains, gains_from_document
 
 if TYPE_CHECKING:

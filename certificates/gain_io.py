@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from hybridcert.models.errors import HybridcertInputError
+from hybridcert.base import HybridcertInputError
 from hybridcert.observer.gains import ObserverConfigError, read_gain_document
 
 SCHEMA_VERSION = 1

@@ -31,9 +31,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
+from hybridcert.base import HybridcertInputError, atomic_write, missing_folders, read_mapping, remove_folders
 from hybridcert.certificates.verify import ASSUMPTION_NOT_MET, ESTIMATE_COLUMNS, HOLDS, VERDICTS, VIOLATED
-from hybridcert.models.atomic_io import atomic_write, missing_folders, remove_folders
-from hybridcert.models.errors import HybridcertInputError
 
 if TYPE_CHECKING:
     from hybridcert.certificates.check import CheckResult
@@ -223,16 +222,9 @@ def _require(doc: Any, where: str, *path: str, kind: type | tuple[type, ...] = o
 
 
 def _read_json(path: Path, what: str) -> Any:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ReportInputError(f"{path.parent}: no {path.name} (not {what})") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ReportInputError(f"{path}: cannot read ({err.__class__.__name__})") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as err:
-        raise ReportInputError(f"{path}: not valid JSON (line {err.lineno})") from None
+    if not path.exists():
+        raise ReportInputError(f"{path.parent}: no {path.name} (not {what})")
+    return read_mapping(path, path.name, ReportInputError, empty_ok=False)
 
 
 def read_estimates_csv(path: str | Path) -> dict[str, np.ndarray]:

@@ -26,9 +26,9 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from hybridcert.models.atomic_io import missing_folders, remove_folders
+from hybridcert.base import HybridcertInputError, file_mode, missing_folders, remove_folders
 from hybridcert.models.automaton import MODES, describe_automaton
-from hybridcert.models.errors import HybridcertInputError, ScenarioError, SimulationError
+from hybridcert.models.errors import ScenarioError, SimulationError
 from hybridcert.models.parameters import PowertrainParams, load_params, params_json_schema
 from hybridcert.models.scenarios import SCENARIOS, get_scenario
 
@@ -216,13 +216,6 @@ class SimulationProgress:
             self._progress.stop()
 
 
-def _default_file_mode() -> int:
-    """Permissions of a newly created ordinary file under the current umask."""
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
 @contextlib.contextmanager
 def staged_outputs(out_dir: Path) -> Iterator[Any]:
     """All-or-nothing output files in ``out_dir``.
@@ -244,7 +237,7 @@ def staged_outputs(out_dir: Path) -> Iterator[Any]:
             return staged[name]
 
         yield stage
-        mode = _default_file_mode()
+        mode = file_mode()
         for tmp in staged.values():
             os.chmod(tmp, mode)  # temporaries are created 0600; results are ordinary files
         for name, tmp in staged.items():

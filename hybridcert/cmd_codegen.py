@@ -11,8 +11,8 @@ from typing import Annotated
 
 import typer
 
+from hybridcert.base import HybridcertInputError
 from hybridcert.cli import EXIT_BAD_INPUT, _choice, _fail, _user_errors, app, staged_outputs
-from hybridcert.models.errors import HybridcertInputError
 from hybridcert.observer.codegen import REAL_TYPES, generate
 from hybridcert.observer.gains import ObserverConfigError, load_observer_gains
 

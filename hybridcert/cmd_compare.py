@@ -17,8 +17,8 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from hybridcert.base import HybridcertInputError
 from hybridcert.cli import _user_errors, app
-from hybridcert.models.errors import HybridcertInputError
 from hybridcert.models.parameters import load_params
 from hybridcert.models.scenarios import SCENARIOS, get_scenario
 
@@ -62,9 +62,9 @@ def compare_command(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the sensor noise.")] = 0,
 ) -> None:
     """Compare the gain file's observer with an IMM, a single Kalman filter and place/lqe gains on one scenario."""
+    from hybridcert.base import atomic_write
     from hybridcert.certificates.baselines import compare, csv_text
     from hybridcert.certificates.gain_io import read_gain_file
-    from hybridcert.models.atomic_io import atomic_write
 
     stdout = Console(highlight=False)
     if not stdout.is_terminal:

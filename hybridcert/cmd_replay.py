@@ -19,8 +19,8 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from hybridcert.base import HybridcertInputError
 from hybridcert.cli import EXIT_BAD_INPUT, TIMELINE_MAX_ROWS, _fail, _user_errors, app, staged_outputs
-from hybridcert.models.errors import HybridcertInputError
 from hybridcert.observer.gains import MODE_LABELS, ObserverConfigError, load_observer_gains
 from hybridcert.observer.logs import (
     DEFAULT_STEP_RTOL,

@@ -21,8 +21,8 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from hybridcert.base import HybridcertInputError
 from hybridcert.cli import _user_errors, app
-from hybridcert.models.errors import HybridcertInputError
 from hybridcert.models.scenarios import SCENARIOS
 
 DEFAULT_SCENARIOS = ("tip-out", "sine")

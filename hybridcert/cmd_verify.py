@@ -16,8 +16,8 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from hybridcert.base import HybridcertInputError
 from hybridcert.cli import EXIT_FAILURE, _user_errors, app
-from hybridcert.models.errors import HybridcertInputError
 from hybridcert.models.parameters import load_params
 from hybridcert.models.scenarios import SCENARIOS, get_scenario
 
@@ -186,9 +186,9 @@ def _monte_carlo(stdout: Console, doc: dict[str, Any], params: Any, scenario: An
     import yaml
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from hybridcert.base import atomic_write
     from hybridcert.certificates.montecarlo import default_executor, monte_carlo
     from hybridcert.certificates.verify import verify, write_verification
-    from hybridcert.models.atomic_io import atomic_write
 
     executor = default_executor(workers, scheduler)
     import time

@@ -10,7 +10,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from hybridcert.models.atomic_io import atomic_write
+from hybridcert.base import atomic_write
 from hybridcert.models.automaton import MODES, Mode
 from hybridcert.models.simulate import SimulationResult
 

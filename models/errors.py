@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-
-class HybridcertInputError(ValueError):
-    """Bad user input (a file, a field, a name). The message is one line, fit for a terminal."""
+from hybridcert.base import HybridcertInputError
 
 
 class ParameterError(HybridcertInputError):

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any
@@ -16,6 +15,7 @@ from typing import Annotated, Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from hybridcert.base import deep_merge, read_mapping, validation_error_line
 from hybridcert.models.errors import ParameterError
 
 DEFAULT_PARAMS_RESOURCE = "params/ev_powertrain.yaml"
@@ -115,65 +115,14 @@ class PowertrainParams(_Group):
 
     def with_overrides(self, overrides: dict[str, Any], source: str = "overrides") -> PowertrainParams:
         """A new parameter set with ``overrides`` (nested, partial) merged key by key, validated."""
-        return _validate(_deep_merge(self.to_dict(), overrides, source, ()), source)
-
-
-def _deep_merge(base: dict[str, Any], override: dict[str, Any], source: str, path: tuple[str, ...]) -> dict:
-    merged = dict(base)
-    for key, value in override.items():
-        where = ".".join((*path, str(key)))
-        if key not in base:
-            raise ParameterError(f"{source}: unknown key '{where}'")
-        if isinstance(base[key], dict):
-            if not isinstance(value, dict):
-                raise ParameterError(f"{source}: '{where}' must be a mapping of parameters")
-            merged[key] = _deep_merge(base[key], value, source, (*path, str(key)))
-        else:
-            merged[key] = value
-    return merged
-
-
-def _format_validation_error(err: ValidationError, source: str) -> str:
-    first = err.errors()[0]
-    where = ".".join(str(p) for p in first["loc"])
-    value = first.get("input")
-    got = ""
-    if not isinstance(value, dict):
-        got = f" (got {value!r})"
-    if first["type"] == "extra_forbidden":
-        return f"{source}: unknown key '{where}'"
-    msg = first["msg"]
-    if isinstance(value, float) and not math.isfinite(value):
-        msg = "must be a finite number"
-    more = f" (+{len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
-    return f"{source}: {where}: {msg}{got}{more}"
+        return _validate(deep_merge(self.to_dict(), overrides, source, ParameterError), source)
 
 
 def _validate(data: dict[str, Any], source: str) -> PowertrainParams:
     try:
         return PowertrainParams.model_validate(data)
     except ValidationError as err:
-        raise ParameterError(_format_validation_error(err, source)) from None
-
-
-def _read_yaml_mapping(path: Path) -> dict[str, Any]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: parameter file not found") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ParameterError(f"{path}: cannot read parameter file ({err.__class__.__name__})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise ParameterError(f"{path}: not valid YAML{where}") from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise ParameterError(f"{path}: top level must be a mapping of parameter groups")
-    return data
+        raise ParameterError(validation_error_line(err, source)) from None
 
 
 def default_params() -> PowertrainParams:
@@ -188,7 +137,7 @@ def load_params(path: str | Path | None = None) -> PowertrainParams:
     if path is None:
         return base
     path = Path(path)
-    return base.with_overrides(_read_yaml_mapping(path), source=str(path))
+    return base.with_overrides(read_mapping(path, "parameter file", ParameterError), source=str(path))
 
 
 def params_json_schema() -> dict[str, Any]:

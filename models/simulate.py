@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg.lapack import dgeev as _dgeev
@@ -211,14 +212,6 @@ def substeps_for(rho: float, grid_step_s: float, options: SimulationOptions) -> 
     return max(1, math.ceil(grid_step_s * rho / target - 1e-12))
 
 
-def choose_step(plant: Plant, x0: np.ndarray, w0: np.ndarray, sample_time_s: float,
-                options: SimulationOptions, mode: Mode | None = None) -> float:
-    """The RK4 step at ``(x0, w0)``: the grid step over :func:`substeps_for` of the spectral radius there (over
-    all modes, or in ``mode``)."""
-    h_grid = grid_step(sample_time_s, options)
-    return h_grid / substeps_for(plant.spectral_radius(x0, w0, mode), h_grid, options)
-
-
 class _Stiffness:
     """The spectral radius of the current mode's Jacobian: exact (eigenvalues), or a cheap rigorous upper bound.
 
@@ -318,207 +311,389 @@ def simulate(
 
 def _simulate(plant: Plant, ws: Workspace, scenario: Scenario, x: np.ndarray, mode: Mode, T_end: float,
               options: SimulationOptions, progress: Callable[[float], None] | None) -> SimulationResult:
+    """The main loop: chunks of RK4 steps in one mode, each ended by the grid's end, a guard or the stiffness.
+
+    A chunk that breaks the stiffness margin is integrated again with a smaller step (:class:`_StepControl`); the
+    step at whose end a guard fires is integrated across the switches by :meth:`_EventLocator.cross`, and the
+    result's rows are gathered in :class:`_Rows`.
+    """
     if not np.all(np.isfinite(x)):
         raise SimulationError(f"non-finite initial state {x.tolist()}")
-    K = plant.constants
-    Ts = plant.params.sensors.sample_time_s
-    N = DRIVER_STEPS  # most steps of one chunk (both backends: they take the same decisions)
-    n_sig = len(SIGNAL_NAMES)
-    h_grid = grid_step(Ts, options)
+    h_grid = grid_step(plant.params.sensors.sample_time_s, options)
     n_grid = max(1, round(T_end / h_grid))
-    margin = options.stiffness_margin
-    stiffness = _Stiffness(ws)
+    # the inputs at every half grid step (those of the chunks that run at the grid step, m = 1)
+    W_half = _inputs_at(scenario, np.arange(2 * n_grid + 1) * (0.5 * h_grid))
+    rows = _Rows(n_grid, h_grid, W_half)
+    events = _EventLocator(ws, scenario, options.event_tolerance_s)
+    control = _StepControl(_Stiffness(ws), h_grid, options)
+    chunks = _ChunkRunner(plant, ws, control)
 
-    # the inputs at every half grid step (those of the chunks that run at the grid step, m = 1) and the grid
-    W_half = np.empty((2 * n_grid + 1, N_W))
-    for c, values in enumerate(scenario.inputs(np.arange(2 * n_grid + 1) * (0.5 * h_grid))):
-        W_half[:, c] = values
-    t_grid = np.arange(n_grid + 1) * h_grid
+    # position: grid index g and sub-step s of m per grid step, t = (g + s / m) * h_grid
+    g, s = 0, 0
+    rho = control.exact_at(mode, x, W_half[0])
+    m = control.substeps(rho)
+    rows.grid_row(0, x, mode, h_grid / m)
+    g_now = events.guards(mode, x)
+    n_steps_taken = 0
+    n_rejected = 0
+    while g < n_grid:
+        if m > options.max_substeps:
+            raise control.too_stiff(rho, rows.time_of(g, s, m), mode)
+        h = h_grid / m
+        n = min(DRIVER_STEPS, (n_grid - g) * m - s)
+        if m == 1:
+            Wh, r0 = W_half, 2 * g
+        else:
+            Wh, r0 = np.column_stack(scenario.inputs(g * h_grid + (s + 0.5 * np.arange(2 * n + 1)) * h)), 0
+        check_every = control.check_every(mode)
+        direct = g + rows.n_inserted if (m == 1 and ws.driver is not None) else None
+        chunk = chunks.run(mode, x, g_now, Wh, r0, h, n, check_every, rows, direct)
+        n_done = chunk.n_done
+        rows.start_signals(g, s, chunk)
+        if chunk.status != _FIRED or (check_every == 0 and n_done > 1):
+            rho_end = control.rho_at_chunk_end(mode, chunk, Wh, r0, s, m)
+            if h * rho_end > options.stiffness_margin:  # reject the chunk: integrate it again with a smaller step
+                rho = rho_end
+                m, s = control.refined(m, s, rho_end)  # m <= max_substeps here (checked above)
+                n_rejected += 1
+                continue
+        if chunk.status != _FIRED:
+            rows.record(chunk, n_done, g, s, m, mode)
+            n_steps_taken += n_done
+            x, g_now = chunk.X[n_done - 1].copy(), chunk.G[n_done - 1].copy()
+            g, s = _advance(g, s, m, n_done)
+            rho = rho_end
+            m, s = control.adapted(m, s, rho)
+            if progress is not None:
+                progress(rows.time_of(g, s, m))
+            continue
+        j = n_done - 1  # the step at whose end a guard fires
+        if j > 0:
+            rows.record(chunk, j, g, s, m, mode)
+            n_steps_taken += j
+            x, g_now = chunk.X[j - 1].copy(), chunk.G[j - 1].copy()
+            g, s = _advance(g, s, m, j)
+        # integrate the step [t0, t1] across one or more switches; the chunk's own step is the first try
+        g1, s1 = _advance(g, s, m, 1)
+        mode, x, g_now, switched = events.cross(mode, x, g_now, chunk.X[j].copy(), chunk.G[j].copy(),
+                                                rows.time_of(g, s, m), rows.time_of(g1, s1, m),
+                                                plant.constants.alpha, options.max_switches_per_step)
+        for t_star, switch, x_star, w_star in switched:
+            rows.switch_row(g, t_star, switch, x_star, h, w_star)
+            control.stiffness.borrow(switch.target, switch.source)
+        n_steps_taken += 1
+        g, s = g1, s1
+        if s == 0:
+            rows.grid_row(g, x, mode, h)
+        # the new mode's stiffness at the new state (the inputs at t1 are the last step's third row)
+        rho = control.rho_at(mode, x, ws.step[mode].args[1][2].copy(), m, s == 0)
+        m, s = control.adapted(m, s, rho)
+    return rows.result(plant, ws, scenario, options, n_steps_taken, n_rejected, control.stiffness.n_exact)
 
-    # the result's rows, preallocated: grid point g goes to row g + (switching instants before it)
-    cap = n_grid + 1 + 16
-    out_t, out_x, out_w = np.empty(cap), np.empty((cap, N_X)), np.empty((cap, N_W))
-    out_m, out_h, out_s = np.empty(cap, dtype=int), np.empty(cap), np.empty((cap, n_sig))
-    out_grid = np.ones(cap, dtype=bool)
-    pending: list[int] = []  # rows whose signals the chunks did not deliver (computed at the end)
-    inputs_unknown: list[int] = []  # rows at switching instants whose inputs are not known yet
-    n_inserted = 0
-    switches: list[Switch] = []
 
-    def grow() -> None:
-        nonlocal cap, out_t, out_x, out_w, out_m, out_h, out_s, out_grid
-        extra = max(16, cap // 8)
-        out_t, out_x, out_w, out_m, out_h, out_s = (
+def _inputs_at(scenario: Scenario, times_s: np.ndarray) -> np.ndarray:
+    """The scenario's inputs at ``times_s``, one row per time: shape ``(len(times_s), N_W)``."""
+    W = np.empty((times_s.size, N_W))
+    for c, values in enumerate(scenario.inputs(times_s)):
+        W[:, c] = values
+    return W
+
+
+def _advance(g: int, s: int, m: int, n: int) -> tuple[int, int]:
+    """The position ``(g, s)`` (grid index, sub-step of ``m``) ``n`` RK4 steps after ``(g, s)``."""
+    return g + (s + n) // m, (s + n) % m
+
+
+class _Rows:
+    """The result's rows, preallocated and grown as switching instants are inserted.
+
+    Grid point ``g`` goes to row ``g + (switching instants before it)``. Rows whose signals no chunk delivered
+    are ``pending``, and rows at switching instants whose inputs are not known yet ``inputs_unknown``: both are
+    computed in batches by :meth:`result`.
+
+    Parameters
+    ----------
+    n_grid
+        Number of grid steps of the run.
+    grid_step_s
+        The grid step.
+    W_half
+        The inputs at every half grid step, ``(2 n_grid + 1, N_W)``.
+    """
+
+    def __init__(self, n_grid: int, grid_step_s: float, W_half: np.ndarray):
+        self.n_grid = n_grid
+        self.grid_step_s = grid_step_s
+        self.W_half = W_half
+        self.t_grid_s = np.arange(n_grid + 1) * grid_step_s
+        self.cap = n_grid + 1 + 16
+        cap = self.cap
+        self.t_s, self.x, self.w = np.empty(cap), np.empty((cap, N_X)), np.empty((cap, N_W))
+        self.mode, self.h_s = np.empty(cap, dtype=int), np.empty(cap)
+        self.signals = np.empty((cap, len(SIGNAL_NAMES)))
+        self.on_grid = np.ones(cap, dtype=bool)
+        self.pending: list[int] = []  # rows whose signals the chunks did not deliver (computed at the end)
+        self.inputs_unknown: list[int] = []  # rows at switching instants whose inputs are not known yet
+        self.n_inserted = 0
+        self.switches: list[Switch] = []
+
+    def time_of(self, g: int, s: int, m: int) -> float:
+        """The time of sub-step ``s`` of ``m`` after grid point ``g``."""
+        return self.t_grid_s[g] if s == 0 else (g + s / m) * self.grid_step_s
+
+    def _grow(self) -> None:
+        extra = max(16, self.cap // 8)
+        self.t_s, self.x, self.w, self.mode, self.h_s, self.signals = (
             np.concatenate([a, np.empty((extra, *a.shape[1:]), dtype=a.dtype)])
-            for a in (out_t, out_x, out_w, out_m, out_h, out_s)
+            for a in (self.t_s, self.x, self.w, self.mode, self.h_s, self.signals)
         )
-        out_grid = np.concatenate([out_grid, np.ones(extra, dtype=bool)])
-        cap += extra
+        self.on_grid = np.concatenate([self.on_grid, np.ones(extra, dtype=bool)])
+        self.cap += extra
 
-    def put_grid_row(g: int, x: np.ndarray, mode: Mode, h: float) -> None:
-        r = g + n_inserted
-        out_t[r], out_x[r], out_w[r], out_m[r], out_h[r] = t_grid[g], x, W_half[2 * g], int(mode), h
-        pending.append(r)
+    def grid_row(self, g: int, x: np.ndarray, mode: Mode, h_s: float) -> None:
+        """The row of grid point ``g``: state ``x`` in ``mode``, reached with RK4 steps of ``h_s``."""
+        r = g + self.n_inserted
+        self.t_s[r], self.x[r], self.w[r], self.mode[r], self.h_s[r] = (self.t_grid_s[g], x, self.W_half[2 * g],
+                                                                        int(mode), h_s)
+        self.pending.append(r)
 
-    def guards(mode: Mode, x: np.ndarray) -> np.ndarray:
-        fn = ws.guards[mode]
-        fn.args[0][:] = x
-        return fn()[0].ravel().copy()
+    def start_signals(self, g: int, s: int, chunk: _Chunk) -> None:
+        """The signals of the row of the chunk's start state (at ``(g, s)``) are the chunk's at its start."""
+        if s == 0 and self.pending and self.pending[-1] == g + self.n_inserted:
+            popped = self.pending.pop()
+            if not chunk.in_place:
+                self.signals[popped] = chunk.S[0]
 
-    times3 = np.empty(3)
+    def record(self, chunk: _Chunk, n: int, g: int, s: int, m: int, mode: Mode) -> None:
+        """Record the grid points among the first ``n`` step ends of ``chunk``, which started at ``(g, s)`` in
+        ``mode`` with ``m`` sub-steps (its X and S already in place, or not)."""
+        first = m - 1 - s  # index of the first step that ends on a grid point
+        count = (s + n) // m
+        if count == 0:
+            return
+        r = g + 1 + self.n_inserted
+        rows = slice(r, r + count)
+        if not chunk.in_place:
+            self.x[rows] = chunk.X[first:n:m]
+        self.t_s[rows] = self.t_grid_s[g + 1 : g + 1 + count]
+        self.w[rows] = self.W_half[2 * (g + 1) : 2 * (g + count) + 1 : 2]
+        self.mode[rows] = int(mode)
+        self.h_s[rows] = self.grid_step_s / m
+        # the signals at a step's end state are those the chunk computed at the next step's start
+        n_valid = chunk.n_done
+        with_next = min(count, (n_valid - 2 - first) // m + 1) if first <= n_valid - 2 else 0
+        if with_next and not chunk.in_place:
+            self.signals[r : r + with_next] = chunk.S[first + 1 : first + 2 + (with_next - 1) * m : m]
+        self.pending.extend(range(r + with_next, r + count))
 
-    def step_with(mode: Mode, x: np.ndarray, w0: np.ndarray, w_mid: np.ndarray, w1: np.ndarray, dt: float
-                  ) -> tuple[np.ndarray, np.ndarray]:
-        """One RK4 step of length ``dt`` from ``x`` with the inputs ``w0``, ``w_mid``, ``w1`` at its start, middle
-        and end: (x_next, guards(x_next)), copies."""
-        fn = ws.step[mode]
-        a = fn.args
-        a[0][:] = x
-        W = a[1]
-        W[0], W[1], W[2] = w0, w_mid, w1
-        a[2][:] = dt
-        x1, g1, _ = fn()
-        return x1.ravel().copy(), g1.ravel().copy()
+    def switch_row(self, g: int, t_star_s: float, switch: Switch, x: np.ndarray, h_s: float,
+                   w_star: np.ndarray | None) -> None:
+        """The row of a switching instant ``t_star_s`` after grid point ``g``: state ``x`` (past the reset) in the
+        switch's target mode, inputs ``w_star`` (None: not known yet)."""
+        self.switches.append(switch)
+        if g + 1 + self.n_inserted + (self.n_grid - g) >= self.cap:
+            self._grow()
+        r = g + 1 + self.n_inserted
+        self.t_s[r], self.x[r], self.mode[r], self.h_s[r], self.on_grid[r] = (t_star_s, x, int(switch.target), h_s,
+                                                                              False)
+        if w_star is not None:
+            self.w[r] = w_star
+        else:
+            self.inputs_unknown.append(r)
+        self.pending.append(r)
+        self.n_inserted += 1
 
-    def step_once(mode: Mode, x: np.ndarray, t0: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """One RK4 step of length ``dt`` from ``(t0, x)``: (x_next, guards(x_next)), copies."""
-        fn = ws.step[mode]
-        fn.args[0][:] = x
-        W = fn.args[1]  # (3, N_W): rows are the inputs at t0, t0 + dt/2, t0 + dt
-        times3[0], times3[1], times3[2] = t0, t0 + 0.5 * dt, t0 + dt
-        for c, values in enumerate(scenario.inputs(times3)):
-            W[:, c] = values
-        fn.args[2][:] = dt
-        x1, g1, _ = fn()
-        return x1.ravel().copy(), g1.ravel().copy()
+    def result(self, plant: Plant, ws: Workspace, scenario: Scenario, options: SimulationOptions, n_steps: int,
+               n_rejected: int, n_exact: int) -> SimulationResult:
+        """The rows filled so far, with the missing inputs and signals computed, as a :class:`SimulationResult`."""
+        n_rows = self.n_grid + 1 + self.n_inserted
+        t_all, x_all, w_all = self.t_s[:n_rows], self.x[:n_rows], self.w[:n_rows]
+        m_all, h_all, sig, on_grid = self.mode[:n_rows], self.h_s[:n_rows], self.signals[:n_rows], self.on_grid[:n_rows]
+        if self.inputs_unknown:
+            w_all[self.inputs_unknown] = np.column_stack(scenario.inputs(t_all[self.inputs_unknown]))
+        rows_left = np.array(self.pending, dtype=int)
+        modes_left = m_all[rows_left]
+        for md in plant.modes:
+            rows = rows_left[modes_left == int(md)]
+            batch = ws.signals_batch[md]
+            width = batch.args[0].shape[0]
+            for start in range(0, rows.size, width):
+                part = rows[start : start + width]
+                batch.args[0][: part.size] = x_all[part]
+                batch.args[1][: part.size] = w_all[part]
+                sig[part] = batch()[0][: part.size]
+        return SimulationResult(
+            t_s=t_all,
+            x=x_all,
+            w=w_all,
+            mode=m_all,
+            signals=sig,
+            on_grid=on_grid,
+            switches=tuple(self.switches),
+            step_s=self.grid_step_s,
+            options=options,
+            scenario=scenario,
+            integration_step_s=h_all,
+            n_steps=n_steps,
+            n_rejected_chunks=n_rejected,
+            n_exact_stiffness_checks=n_exact,
+        )
 
-    tol = options.event_tolerance_s
 
-    def locate(mode: Mode, x: np.ndarray, t0: float, t1: float, g_start: np.ndarray, x_end: np.ndarray,
-               g_end: np.ndarray, crossing: list[int]
-               ) -> tuple[float, int, np.ndarray, np.ndarray | None, np.ndarray | None]:
-        """The first switching instant in the RK4 step from ``(t0, x)`` to ``t1`` (whose end state and guards
-        are ``x_end``, ``g_end``): (sub-step s*, edge index, x after s*, the input at t0 + s*, the inputs (3, N_W)
-        of the rest of the step [t0 + s*, t1]; these two None when not known).
+class _StepControl:
+    """The RK4 step ``h = grid_step_s / m``: ``m`` from the stiffness, refined when a chunk breaks the margin.
 
-        One guard crossing (the usual case): a secant step, inverse quadratic interpolation through the three
-        guard values, then the two sub-steps ``tol / 2`` either side of that estimate, evaluated with one call of
-        the input program (which also yields the inputs of the rest of the step). If they bracket the root, ``s*``
-        is the one past the guard (where it has fired); if not, the secant through those two close points gives
-        the next estimate (three tries). Then, and for several crossings, Brent's method on the sub-step length
-        in the bracket found so far (to ``tol``).
-        """
-        dt = t1 - t0
-        tried = {dt: (x_end, g_end)}
+    Parameters
+    ----------
+    stiffness
+        The current mode's spectral radius, exact or bounded.
+    grid_step_s
+        The grid step.
+    options
+        The integrator settings (margin, growth allowance, check interval, largest ``m``).
+    """
 
-        def evaluate(sub: float) -> tuple[np.ndarray, np.ndarray]:
-            if sub not in tried:
-                tried[sub] = step_once(mode, x, t0, sub)
-            return tried[sub]
+    def __init__(self, stiffness: _Stiffness, grid_step_s: float, options: SimulationOptions):
+        self.stiffness = stiffness
+        self.grid_step_s = grid_step_s
+        self.options = options
+        self.target = options.stiffness_margin / options.step_growth_allowance
 
-        lo, hi = 0.0, dt  # a bracket of the first root (single crossing)
-        if len(crossing) == 1 and dt > 4.0 * tol:
-            e = crossing[0]
-            g_lo, g_hi = float(g_start[e]), float(g_end[e])
-            g0, gd = g_lo, g_hi
-            s1 = min(max(dt * g0 / (g0 - gd), tol), dt - tol)  # secant
-            g1 = float(evaluate(s1)[1][e])
-            u0 = ws.step[mode].args[1][0].copy()  # the input at t0 (that step's first row)
-            if g1 <= 0.0:
-                lo, g_lo = s1, g1
-            else:
-                hi, g_hi = s1, g1
-            estimate = math.nan
-            if g0 != g1 and g1 != gd and g0 != gd:  # inverse quadratic interpolation of s(g) at g = 0
-                estimate = s1 * g0 * gd / ((g1 - g0) * (g1 - gd)) + dt * g0 * g1 / ((gd - g0) * (gd - g1))
-            for _ in range(3):
-                if not lo < estimate < hi:
-                    estimate = lo + (hi - lo) * g_lo / (g_lo - g_hi)
-                sa, sb = max(lo, estimate - 0.5 * tol), min(hi, estimate + 0.5 * tol)
-                if not 0.0 < sa < sb < dt:
-                    break
-                times = np.array([t0 + 0.5 * sa, t0 + sa, t0 + 0.5 * sb, t0 + sb, t0 + sb + 0.5 * (dt - sb), t1])
-                U = np.empty((6, N_W))
-                for c, values in enumerate(scenario.inputs(times)):
-                    U[:, c] = values
-                xa, ga = step_with(mode, x, u0, U[0], U[1], sa)
-                xb, gb = step_with(mode, x, u0, U[2], U[3], sb)
-                tried[sa], tried[sb] = (xa, ga), (xb, gb)
-                va, vb = float(ga[e]), float(gb[e])
-                if va <= 0.0 < vb:  # bracketed to within tol: the state past the guard
-                    return sb, e, xb, U[3].copy(), U[3:6].copy()
-                for sub, v in ((sa, va), (sb, vb)):
-                    if v <= 0.0 and sub > lo:
-                        lo, g_lo = sub, v
-                    elif v > 0.0 and sub < hi:
-                        hi, g_hi = sub, v
-                # both on one side, close to the root: the secant through them is very accurate
-                estimate = sb - vb * (sb - sa) / (vb - va) if vb != va else math.nan
-            e_single = e
+    def substeps(self, rho: float) -> int:
+        """:func:`substeps_for` on this grid."""
+        return substeps_for(rho, self.grid_step_s, self.options)
 
-            def g_single(sub, e=e_single, a=lo, b=hi, g_a=g_lo, g_b=g_hi):
-                return g_a if sub == a else g_b if sub == b else float(evaluate(sub)[1][e])
+    def check_every(self, mode: Mode) -> int:
+        """Steps between two stiffness checks inside a chunk in ``mode`` (0: never, without a basis)."""
+        return self.options.stiffness_check_steps if self.stiffness.has_basis[mode] else 0
 
-            s_star = brentq(g_single, lo, hi, xtol=tol, rtol=4 * np.finfo(float).eps)
-            return s_star, e_single, (evaluate(s_star)[0] if s_star > 0.0 else x.copy()), None, None
+    def exact_at(self, mode: Mode, x: np.ndarray, w: np.ndarray) -> float:
+        """rho at ``(x, w)`` in ``mode``, computed exactly."""
+        return self.stiffness.exact(mode, self.stiffness.evaluate(mode, x, w)[1])
 
-        best: tuple[float, int] | None = None
-        for e in crossing:
-            def g_of(sub, e=e, g_e=float(g_start[e])):
-                return g_e if sub == 0.0 else float(evaluate(sub)[1][e])
+    def rho_at(self, mode: Mode, x: np.ndarray, w: np.ndarray, m: int, at_grid_point: bool) -> float:
+        """rho, or the cheap bound when it shows that the step can stay as it is (``m`` sub-steps)."""
+        bound, J_T = self.stiffness.evaluate(mode, x, w)
+        if self.substeps(bound) > m or (at_grid_point and m > 1):
+            return self.stiffness.exact(mode, J_T)
+        return bound
 
-            s_star = brentq(g_of, 0.0, dt, xtol=tol, rtol=4 * np.finfo(float).eps)
-            if best is None or s_star < best[0]:
-                best = (s_star, e)
-        assert best is not None
-        s_star, e = best
-        return s_star, e, (evaluate(s_star)[0] if s_star > 0.0 else x.copy()), None, None
+    def rho_at_chunk_end(self, mode: Mode, chunk: _Chunk, Wh: np.ndarray, r0: int, s: int, m: int) -> float:
+        """The stiffness at the last state ``chunk`` reached before any firing step (checked by the chunk, or now;
+        a non-finite state propagates to the last one, whose bound is then inf): exact when the bound does not
+        settle it. ``Wh[r0 + j]`` is the chunk's input at half step ``j``; it started at sub-step ``s`` of ``m``."""
+        k_end = chunk.n_done - 1 if chunk.status != _FIRED else chunk.n_done - 2
+        bound, J_T = chunk.bound, chunk.J_T
+        if J_T is None:
+            bound, J_T = self.stiffness.evaluate(mode, chunk.X[k_end], Wh[r0 + 2 * (k_end + 1)])
+        at_grid_point = (s + k_end + 1) % m == 0
+        if chunk.status == _STIFF or self.substeps(bound) > m or (at_grid_point and m > 1):
+            return self.stiffness.exact(mode, J_T)
+        return bound
 
-    target = options.stiffness_margin / options.step_growth_allowance
+    def refined(self, m: int, s: int, rho: float) -> tuple[int, int]:
+        """``(m, s)`` after a rejected chunk: ``m`` times an integer >= 2, enough for ``rho``."""
+        factor = max(2, math.ceil(self.substeps(rho) / m))
+        return m * factor, s * factor
 
-    def run_chunk(mode: Mode, x: np.ndarray, g_now: np.ndarray, Wh: np.ndarray, r0: int, h: float, n: int,
-                  check_every: int, row: int | None) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray, int,
-                                                              np.ndarray | None, float, bool]:
-        """Up to ``n`` RK4 steps of length ``h`` from ``x`` (``Wh[r0 + j]`` is the input at ``t + j h / 2``).
+    def adapted(self, m: int, s: int, rho: float) -> tuple[int, int]:
+        """``(m, s)`` for ``rho``: any ``m`` at a grid point (``s == 0``), else only a refinement."""
+        need = self.substeps(rho)
+        if s == 0:
+            return need, s
+        if need > m:
+            factor = math.ceil(need / m)
+            return m * factor, s * factor
+        return m, s
+
+    def too_stiff(self, rho: float, t_s: float, mode: Mode) -> SimulationError:
+        """The error for a step that would have to shrink below ``grid_step_s / max_substeps`` at ``t_s``."""
+        h_min_s = self.grid_step_s / self.options.max_substeps
+        if not math.isfinite(rho):
+            return SimulationError(f"non-finite state near t = {t_s:.6f} s in {mode.label}, even with the step "
+                                   f"refined to {h_min_s:.3g} s")
+        return SimulationError(f"the step would have to shrink below {h_min_s:.3g} s near t = {t_s:.6f} s in "
+                               f"{mode.label} (spectral radius {rho:.3g} /s)")
+
+
+class _Chunk(NamedTuple):
+    """What one chunk of RK4 steps computed (see :meth:`_ChunkRunner.run`)."""
+
+    n_done: int  # steps done (and computed)
+    status: int  # _DONE, _FIRED or _STIFF
+    X: np.ndarray  # states at the steps' ends
+    G: np.ndarray  # guards there
+    S: np.ndarray  # signals at the steps' starts
+    J_T: np.ndarray | None  # the Jacobian's transpose at the last stiffness check (None: not checked)
+    bound: float  # the stiffness bound there
+    in_place: bool  # X and S were written straight into the result's rows
+
+
+class _ChunkRunner:
+    """Chunks of RK4 steps in one mode, on the native driver or on the SX virtual machine (same decisions).
+
+    Parameters
+    ----------
+    plant
+        The plant (its chunk length on the virtual machine).
+    ws
+        Its workspace (the native driver's buffers, or the virtual machine's chunk functions).
+    control
+        The step control (the stiffness target and bound).
+    """
+
+    def __init__(self, plant: Plant, ws: Workspace, control: _StepControl):
+        self.plant = plant
+        self.ws = ws
+        self.control = control
+
+    def run(self, mode: Mode, x: np.ndarray, g_now: np.ndarray, Wh: np.ndarray, r0: int, h_s: float, n: int,
+            check_every: int, rows: _Rows, row: int | None) -> _Chunk:
+        """Up to ``n`` RK4 steps of length ``h_s`` from ``x`` (``Wh[r0 + j]`` is the input at ``t + j h_s / 2``).
 
         Stops at the first step at whose end a guard fires, or at which the stiffness bound, evaluated every
-        ``check_every`` steps and at the last (0: never), exceeds ``target / h``. Returns (steps done, status,
-        X, G, S, steps computed, the Jacobian's transpose at the last check or None, the bound there, whether X
-        and S were written in place). With ``row`` (the result's row of ``x``; native code only), the states and
-        signals are written straight into the result's rows: X into ``row + 1 ..``, S (signals at each step's
-        start) into ``row ..``.
+        ``check_every`` steps and at the last (0: never), exceeds ``target / h_s``. With ``row`` (the row of ``x``
+        in ``rows``; native code only), the states and signals are written straight into the result's rows: X
+        into ``row + 1 ..``, S (signals at each step's start) into ``row ..``.
         """
-        limit = target / h
-        if ws.driver is not None:  # native: the loop in C
-            d = ws.driver[mode]
-            c = d.ctx
-            d.x0[:] = x
-            d.g0[:] = g_now
-            d.h[0] = h
-            d.bound_limit[0] = limit
-            c.U = Wh.ctypes.data + r0 * N_W * 8
-            c.n_max = n
-            c.check_every = check_every
-            if row is None:
-                c.X, c.S = d.X.ctypes.data, d.S.ctypes.data
-                X, S = d.X, d.S
-            else:
-                c.X, c.S = out_x[row + 1 :].ctypes.data, out_s[row:].ctypes.data
-                X, S = out_x[row + 1 : row + 1 + n], out_s[row : row + n]
-            n_done = d.run()
-            if n_done <= 0:
-                raise SimulationError(f"a native plant function failed in {mode.label}")
-            status = int(c.status)
-            checked = check_every > 0 and status != _FIRED
-            return (n_done, status, X, d.G, S, n_done, d.J_T if checked else None, float(d.bound[0]),
-                    row is not None)
-        # the virtual machine: mapaccum chunks, scanned step by step as the native driver scans its steps (so
-        # both backends take the same decisions at the same steps and give the same results)
-        fn = ws.chunk[mode]
-        n_vm = plant.chunk_steps
+        limit = self.control.target / h_s
+        if self.ws.driver is not None:  # native: the loop in C
+            return self._native(mode, x, g_now, Wh, r0, h_s, n, check_every, limit, rows, row)
+        return self._virtual_machine(mode, x, g_now, Wh, r0, h_s, n, check_every, limit)
+
+    def _native(self, mode: Mode, x: np.ndarray, g_now: np.ndarray, Wh: np.ndarray, r0: int, h_s: float, n: int,
+                check_every: int, limit: float, rows: _Rows, row: int | None) -> _Chunk:
+        d = self.ws.driver[mode]
+        c = d.ctx
+        d.x0[:] = x
+        d.g0[:] = g_now
+        d.h[0] = h_s
+        d.bound_limit[0] = limit
+        c.U = Wh.ctypes.data + r0 * N_W * 8
+        c.n_max = n
+        c.check_every = check_every
+        if row is None:
+            c.X, c.S = d.X.ctypes.data, d.S.ctypes.data
+            X, S = d.X, d.S
+        else:
+            c.X, c.S = rows.x[row + 1 :].ctypes.data, rows.signals[row:].ctypes.data
+            X, S = rows.x[row + 1 : row + 1 + n], rows.signals[row : row + n]
+        n_done = d.run()
+        if n_done <= 0:
+            raise SimulationError(f"a native plant function failed in {mode.label}")
+        status = int(c.status)
+        checked = check_every > 0 and status != _FIRED
+        return _Chunk(n_done, status, X, d.G, S, d.J_T if checked else None, float(d.bound[0]), row is not None)
+
+    def _virtual_machine(self, mode: Mode, x: np.ndarray, g_now: np.ndarray, Wh: np.ndarray, r0: int, h_s: float,
+                         n: int, check_every: int, limit: float) -> _Chunk:
+        """mapaccum chunks, scanned step by step as the native driver scans its steps (so both backends take the
+        same decisions at the same steps and give the same results)."""
+        fn = self.ws.chunk[mode]
+        n_vm = self.plant.chunk_steps
         U = fn.args[1]  # (3 n_vm, N_W): rows t_k, t_k + h/2, t_k+1 per step; held beyond k (computed, discarded)
-        Xo, Go, So = ws.vm_out[mode]
-        fn.args[2][:] = h
+        Xo, Go, So = self.ws.vm_out[mode]
+        fn.args[2][:] = h_s
         x_cur, g_cur = x, g_now
         J_T, bound = None, math.inf
         done = 0
@@ -539,202 +714,216 @@ def _simulate(plant: Plant, ws: Workspace, scenario: Scenario, x: np.ndarray, mo
                 if hit.size:
                     f = int(hit[0])
             if check_every > 0:  # the checks at the steps before the firing one, in order
-                rows = list(range((done // check_every + 1) * check_every - 1, done + f, check_every))
-                if n - 1 < done + f and (not rows or rows[-1] != n - 1):
-                    rows.append(n - 1)
-                for idx in rows:
-                    bound, J_T = stiffness.evaluate(mode, Xo[idx], Wh[r0 + 2 * (idx + 1)])
+                checks = list(range((done // check_every + 1) * check_every - 1, done + f, check_every))
+                if n - 1 < done + f and (not checks or checks[-1] != n - 1):
+                    checks.append(n - 1)
+                for idx in checks:
+                    bound, J_T = self.control.stiffness.evaluate(mode, Xo[idx], Wh[r0 + 2 * (idx + 1)])
                     if not bound <= limit:
-                        return idx + 1, _STIFF, Xo, Go, So, idx + 1, J_T, bound, False
+                        return _Chunk(idx + 1, _STIFF, Xo, Go, So, J_T, bound, False)
             if f < k:
-                return done + f + 1, _FIRED, Xo, Go, So, done + f + 1, None, math.inf, False
+                return _Chunk(done + f + 1, _FIRED, Xo, Go, So, None, math.inf, False)
             done += k
             x_cur, g_cur = X[k - 1].copy(), G[k - 1].copy()
-        return n, _DONE, Xo, Go, So, n, J_T, bound, False
+        return _Chunk(n, _DONE, Xo, Go, So, J_T, bound, False)
 
-    def time_of(g: int, s: int, m: int) -> float:
-        return t_grid[g] if s == 0 else (g + s / m) * h_grid
 
-    def stiffness_at(mode: Mode, x: np.ndarray, w: np.ndarray, m: int, at_grid_point: bool) -> float:
-        """rho, or the cheap bound when it shows that the step can stay as it is (``m`` sub-steps)."""
-        bound, J_T = stiffness.evaluate(mode, x, w)
-        if substeps_for(bound, h_grid, options) > m or (at_grid_point and m > 1):
-            return stiffness.exact(mode, J_T)
-        return bound
+class _EventLocator:
+    """Guards, single RK4 steps and the location of a switching instant within a step.
 
-    # position: grid index g and sub-step s of m per grid step, t = (g + s / m) * h_grid
-    g, s = 0, 0
-    rho = stiffness.exact(mode, stiffness.evaluate(mode, x, W_half[0])[1])
-    m = substeps_for(rho, h_grid, options)
-    put_grid_row(0, x, mode, h_grid / m)
-    g_now = guards(mode, x)
-    n_steps_taken = 0
-    n_rejected = 0
+    Parameters
+    ----------
+    ws
+        The plant's workspace (its step and guard functions).
+    scenario
+        The inputs.
+    tolerance_s
+        Width of the bracket of a located switching instant.
+    """
 
-    def accept(X: np.ndarray, S: np.ndarray, n: int, n_valid: int, in_place: bool) -> None:
-        """Record the grid points among the first ``n`` step ends of the chunk that started at (g, s) in ``mode``
-        with ``m`` sub-steps; the chunk computed ``n_valid`` steps (its X and S already in place, or not)."""
-        first = m - 1 - s  # index of the first step that ends on a grid point
-        count = (s + n) // m
-        if count == 0:
-            return
-        r = g + 1 + n_inserted
-        rows = slice(r, r + count)
-        if not in_place:
-            out_x[rows] = X[first:n:m]
-        out_t[rows] = t_grid[g + 1 : g + 1 + count]
-        out_w[rows] = W_half[2 * (g + 1) : 2 * (g + count) + 1 : 2]
-        out_m[rows] = int(mode)
-        out_h[rows] = h_grid / m
-        # the signals at a step's end state are those the chunk computed at the next step's start
-        with_next = min(count, (n_valid - 2 - first) // m + 1) if first <= n_valid - 2 else 0
-        if with_next and not in_place:
-            out_s[r : r + with_next] = S[first + 1 : first + 2 + (with_next - 1) * m : m]
-        pending.extend(range(r + with_next, r + count))
+    def __init__(self, ws: Workspace, scenario: Scenario, tolerance_s: float):
+        self.ws = ws
+        self.scenario = scenario
+        self.tol = tolerance_s
+        self.times3 = np.empty(3)
 
-    while g < n_grid:
-        if m > options.max_substeps:
-            if not math.isfinite(rho):
-                raise SimulationError(f"non-finite state near t = {time_of(g, s, m):.6f} s in {mode.label}, even with "
-                                      f"the step refined to {h_grid / options.max_substeps:.3g} s")
-            raise SimulationError(
-                f"the step would have to shrink below {h_grid / options.max_substeps:.3g} s near t = "
-                f"{time_of(g, s, m):.6f} s in {mode.label} (spectral radius {rho:.3g} /s)"
-            )
-        h = h_grid / m
-        n = min(N, (n_grid - g) * m - s)
-        if m == 1:
-            Wh, r0 = W_half, 2 * g
-        else:
-            Wh, r0 = np.column_stack(scenario.inputs(g * h_grid + (s + 0.5 * np.arange(2 * n + 1)) * h)), 0
-        check_every = options.stiffness_check_steps if stiffness.has_basis[mode] else 0
-        direct = g + n_inserted if (m == 1 and ws.driver is not None) else None
-        n_done, status, X, G, S, n_valid, J_T, bound, in_place = run_chunk(mode, x, g_now, Wh, r0, h, n,
-                                                                           check_every, direct)
-        if s == 0 and pending and pending[-1] == g + n_inserted:
-            popped = pending.pop()  # the chunk's signals at its start are those of the row of its start state
-            if not in_place:
-                out_s[popped] = S[0]
-        if status != _FIRED or (check_every == 0 and n_done > 1):
-            # the stiffness at the last state reached (checked by the chunk, or now; a non-finite state
-            # propagates to the last one, whose bound is then inf): exact when the bound does not settle it
-            k_end = n_done - 1 if status != _FIRED else n_done - 2
-            if J_T is None:
-                bound, J_T = stiffness.evaluate(mode, X[k_end], Wh[r0 + 2 * (k_end + 1)])
-            at_grid_point = (s + k_end + 1) % m == 0
-            if status == _STIFF or substeps_for(bound, h_grid, options) > m or (at_grid_point and m > 1):
-                rho_end = stiffness.exact(mode, J_T)
-            else:
-                rho_end = bound
-            if h * rho_end > margin:  # reject the chunk: integrate it again with a smaller step
-                rho = rho_end
-                if m <= options.max_substeps:
-                    factor = max(2, math.ceil(substeps_for(rho_end, h_grid, options) / m))
-                    m, s = m * factor, s * factor
-                    n_rejected += 1
-                continue
-        if status != _FIRED:
-            accept(X, S, n_done, n_valid, in_place)
-            n_steps_taken += n_done
-            x, g_now = X[n_done - 1].copy(), G[n_done - 1].copy()
-            g, s = g + (s + n_done) // m, (s + n_done) % m
-            rho = rho_end
-            need = substeps_for(rho, h_grid, options)
-            if s == 0:
-                m = need
-            elif need > m:
-                factor = math.ceil(need / m)
-                m, s = m * factor, s * factor
-            if progress is not None:
-                progress(time_of(g, s, m))
-            continue
-        j = n_done - 1  # the step at whose end a guard fires
-        if j > 0:
-            accept(X, S, j, n_valid, in_place)
-            n_steps_taken += j
-            x, g_now = X[j - 1].copy(), G[j - 1].copy()
-            g, s = g + (s + j) // m, (s + j) % m
-        # integrate the step [t0, t1] across one or more switches; the chunk's own step is the first try
-        t0 = time_of(g, s, m)
-        g1, s1 = g + (s + 1) // m, (s + 1) % m
-        t1 = time_of(g1, s1, m)
-        x1, g1_values = X[j].copy(), G[j].copy()
-        for _ in range(options.max_switches_per_step):
-            crossing = [e for e in range(g_now.size) if g_now[e] <= 0.0 and g1_values[e] > 0.0]
+    def guards(self, mode: Mode, x: np.ndarray) -> np.ndarray:
+        """The guards of ``mode``'s outgoing edges at ``x`` (a copy)."""
+        fn = self.ws.guards[mode]
+        fn.args[0][:] = x
+        return fn()[0].ravel().copy()
+
+    def step_with(self, mode: Mode, x: np.ndarray, w0: np.ndarray, w_mid: np.ndarray, w1: np.ndarray, dt_s: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """One RK4 step of length ``dt_s`` from ``x`` with the inputs ``w0``, ``w_mid``, ``w1`` at its start,
+        middle and end: (x_next, guards(x_next)), copies."""
+        fn = self.ws.step[mode]
+        a = fn.args
+        a[0][:] = x
+        W = a[1]
+        W[0], W[1], W[2] = w0, w_mid, w1
+        a[2][:] = dt_s
+        x1, g1, _ = fn()
+        return x1.ravel().copy(), g1.ravel().copy()
+
+    def step_once(self, mode: Mode, x: np.ndarray, t0_s: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """One RK4 step of length ``dt_s`` from ``(t0_s, x)``: (x_next, guards(x_next)), copies."""
+        fn = self.ws.step[mode]
+        fn.args[0][:] = x
+        W = fn.args[1]  # (3, N_W): rows are the inputs at t0, t0 + dt/2, t0 + dt
+        times3 = self.times3
+        times3[0], times3[1], times3[2] = t0_s, t0_s + 0.5 * dt_s, t0_s + dt_s
+        for c, values in enumerate(self.scenario.inputs(times3)):
+            W[:, c] = values
+        fn.args[2][:] = dt_s
+        x1, g1, _ = fn()
+        return x1.ravel().copy(), g1.ravel().copy()
+
+    def cross(self, mode: Mode, x: np.ndarray, g_start: np.ndarray, x_end: np.ndarray, g_end: np.ndarray,
+              t0_s: float, t1_s: float, alpha: float, max_switches: int
+              ) -> tuple[Mode, np.ndarray, np.ndarray, list[tuple[float, Switch, np.ndarray, np.ndarray | None]]]:
+        """Integrate the RK4 step from ``(t0_s, x)`` to ``t1_s`` across the switches within it.
+
+        Parameters
+        ----------
+        mode, x, g_start
+            Mode, state and guards at the step's start.
+        x_end, g_end
+            State and guards at its end, integrated in ``mode`` (the first try).
+        t0_s, t1_s
+            The step's ends.
+        alpha
+            Half the backlash gap (the reset of ``theta_b`` on entering contact).
+        max_switches
+            More switches within the step are an error (Zeno behaviour).
+
+        Returns
+        -------
+        mode, x, g
+            Mode, state and guards at ``t1_s``.
+        switched
+            Per switch, in order: (instant, the switch, the state past its reset, the inputs there or None).
+        """
+        switched: list[tuple[float, Switch, np.ndarray, np.ndarray | None]] = []
+        t0 = t0_s
+        for _ in range(max_switches):
+            crossing = [e for e in range(g_start.size) if g_start[e] <= 0.0 and g_end[e] > 0.0]
             if not crossing:
-                x, g_now = x1, g1_values
-                break
-            s_star, e, x_star, w_star, W_rest = locate(mode, x, t0, t1, g_now, x1, g1_values, crossing)
+                return mode, x_end, g_end, switched
+            s_star, e, x_star, w_star, W_rest = self.locate(mode, x, t0, t1_s, g_start, x_end, g_end, crossing)
             edge = outgoing_edges(mode)[e]
             t_star = t0 + s_star
-            x = _apply_reset(edge, x_star, K.alpha)
-            switches.append(Switch(time_s=float(t_star), source=mode, target=edge.target))
-            stiffness.borrow(edge.target, mode)
+            x = _apply_reset(edge, x_star, alpha)
+            switched.append((t_star, Switch(time_s=float(t_star), source=mode, target=edge.target), x, w_star))
             mode = edge.target
-            g_now = np.minimum(guards(mode, x), 0.0)  # a reset lands exactly on the guard surface of the way back
-            # the row at the switching instant, after the grid point g
-            if g + 1 + n_inserted + (n_grid - g) >= cap:
-                grow()
-            r = g + 1 + n_inserted
-            out_t[r], out_x[r], out_m[r], out_h[r], out_grid[r] = t_star, x, int(mode), h, False
-            if w_star is not None:
-                out_w[r] = w_star
-            else:
-                inputs_unknown.append(r)
-            pending.append(r)
-            n_inserted += 1
+            # a reset lands exactly on the guard surface of the way back
+            g_start = np.minimum(self.guards(mode, x), 0.0)
             t0 = t_star
             if W_rest is not None:  # the rest of the step, in the new mode
-                x1, g1_values = step_with(mode, x, W_rest[0], W_rest[1], W_rest[2], t1 - t0)
+                x_end, g_end = self.step_with(mode, x, W_rest[0], W_rest[1], W_rest[2], t1_s - t0)
             else:
-                x1, g1_values = step_once(mode, x, t0, t1 - t0)
-        else:
-            raise SimulationError(
-                f"more than {options.max_switches_per_step} mode switches within one step at t = {t0:.6f} s "
-                "(Zeno behaviour)"
-            )
-        n_steps_taken += 1
-        g, s = g1, s1
-        if s == 0:
-            put_grid_row(g, x, mode, h)
-        # the new mode's stiffness at the new state (the inputs at t1 are the last step's third row)
-        rho = stiffness_at(mode, x, ws.step[mode].args[1][2].copy(), m, s == 0)
-        need = substeps_for(rho, h_grid, options)
-        if s == 0:
-            m = need
-        elif need > m:
-            factor = math.ceil(need / m)
-            m, s = m * factor, s * factor
+                x_end, g_end = self.step_once(mode, x, t0, t1_s - t0)
+        raise SimulationError(
+            f"more than {max_switches} mode switches within one step at t = {t0:.6f} s (Zeno behaviour)"
+        )
 
-    n_rows = n_grid + 1 + n_inserted
-    t_all, x_all, w_all = out_t[:n_rows], out_x[:n_rows], out_w[:n_rows]
-    m_all, h_all, sig, on_grid = out_m[:n_rows], out_h[:n_rows], out_s[:n_rows], out_grid[:n_rows]
-    if inputs_unknown:
-        w_all[inputs_unknown] = np.column_stack(scenario.inputs(t_all[inputs_unknown]))
-    rows_left = np.array(pending, dtype=int)
-    modes_left = m_all[rows_left]
-    for md in plant.modes:
-        rows = rows_left[modes_left == int(md)]
-        batch = ws.signals_batch[md]
-        width = batch.args[0].shape[0]
-        for start in range(0, rows.size, width):
-            part = rows[start : start + width]
-            batch.args[0][: part.size] = x_all[part]
-            batch.args[1][: part.size] = w_all[part]
-            sig[part] = batch()[0][: part.size]
-    return SimulationResult(
-        t_s=t_all,
-        x=x_all,
-        w=w_all,
-        mode=m_all,
-        signals=sig,
-        on_grid=on_grid,
-        switches=tuple(switches),
-        step_s=h_grid,
-        options=options,
-        scenario=scenario,
-        integration_step_s=h_all,
-        n_steps=n_steps_taken,
-        n_rejected_chunks=n_rejected,
-        n_exact_stiffness_checks=stiffness.n_exact,
-    )
+    def locate(self, mode: Mode, x: np.ndarray, t0_s: float, t1_s: float, g_start: np.ndarray, x_end: np.ndarray,
+               g_end: np.ndarray, crossing: list[int]
+               ) -> tuple[float, int, np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The first switching instant in the RK4 step from ``(t0_s, x)`` to ``t1_s`` (whose end state and guards
+        are ``x_end``, ``g_end``): (sub-step s*, edge index, x after s*, the input at t0 + s*, the inputs (3, N_W)
+        of the rest of the step [t0 + s*, t1]; these two None when not known).
+
+        One guard crossing (the usual case): :meth:`_bracket_single` first; then, and for several crossings,
+        Brent's method on the sub-step length in the bracket found so far (to ``tol``).
+        """
+        tol = self.tol
+        dt = t1_s - t0_s
+        tried = {dt: (x_end, g_end)}
+
+        def evaluate(sub: float) -> tuple[np.ndarray, np.ndarray]:
+            if sub not in tried:
+                tried[sub] = self.step_once(mode, x, t0_s, sub)
+            return tried[sub]
+
+        if len(crossing) == 1 and dt > 4.0 * tol:
+            e_single = crossing[0]
+            found, (lo, hi, g_lo, g_hi) = self._bracket_single(mode, x, t0_s, t1_s, e_single, float(g_start[e_single]),
+                                                               float(g_end[e_single]), evaluate, tried)
+            if found is not None:
+                return found
+
+            def g_single(sub, e=e_single, a=lo, b=hi, g_a=g_lo, g_b=g_hi):
+                return g_a if sub == a else g_b if sub == b else float(evaluate(sub)[1][e])
+
+            s_star = brentq(g_single, lo, hi, xtol=tol, rtol=4 * np.finfo(float).eps)
+            return s_star, e_single, (evaluate(s_star)[0] if s_star > 0.0 else x.copy()), None, None
+
+        best: tuple[float, int] | None = None
+        for e in crossing:
+            def g_of(sub, e=e, g_e=float(g_start[e])):
+                return g_e if sub == 0.0 else float(evaluate(sub)[1][e])
+
+            s_star = brentq(g_of, 0.0, dt, xtol=tol, rtol=4 * np.finfo(float).eps)
+            if best is None or s_star < best[0]:
+                best = (s_star, e)
+        assert best is not None
+        s_star, e = best
+        return s_star, e, (evaluate(s_star)[0] if s_star > 0.0 else x.copy()), None, None
+
+    def _bracket_single(self, mode: Mode, x: np.ndarray, t0_s: float, t1_s: float, e: int, g0: float, gd: float,
+                        evaluate: Callable[[float], tuple[np.ndarray, np.ndarray]],
+                        tried: dict[float, tuple[np.ndarray, np.ndarray]]
+                        ) -> tuple[tuple[float, int, np.ndarray, np.ndarray, np.ndarray] | None,
+                                   tuple[float, float, float, float]]:
+        """Bracket the root of guard ``e`` (``g0`` at the step's start, ``gd`` at its end) to within ``tol``.
+
+        A secant step, inverse quadratic interpolation through the three guard values, then the two sub-steps
+        ``tol / 2`` either side of that estimate, evaluated with one call of the input program (which also yields
+        the inputs of the rest of the step). If they bracket the root, ``s*`` is the one past the guard (where it
+        has fired); if not, the secant through those two close points gives the next estimate (three tries).
+
+        Returns
+        -------
+        found
+            The result of :meth:`locate` when bracketed, else None.
+        bracket
+            (lo, hi, g(lo), g(hi)): the bracket of the root found so far (for Brent's method).
+        """
+        tol = self.tol
+        dt = t1_s - t0_s
+        lo, hi = 0.0, dt
+        g_lo, g_hi = g0, gd
+        s1 = min(max(dt * g0 / (g0 - gd), tol), dt - tol)  # secant
+        g1 = float(evaluate(s1)[1][e])
+        u0 = self.ws.step[mode].args[1][0].copy()  # the input at t0 (that step's first row)
+        if g1 <= 0.0:
+            lo, g_lo = s1, g1
+        else:
+            hi, g_hi = s1, g1
+        estimate = math.nan
+        if g0 != g1 and g1 != gd and g0 != gd:  # inverse quadratic interpolation of s(g) at g = 0
+            estimate = s1 * g0 * gd / ((g1 - g0) * (g1 - gd)) + dt * g0 * g1 / ((gd - g0) * (gd - g1))
+        for _ in range(3):
+            if not lo < estimate < hi:
+                estimate = lo + (hi - lo) * g_lo / (g_lo - g_hi)
+            sa, sb = max(lo, estimate - 0.5 * tol), min(hi, estimate + 0.5 * tol)
+            if not 0.0 < sa < sb < dt:
+                break
+            times = np.array([t0_s + 0.5 * sa, t0_s + sa, t0_s + 0.5 * sb, t0_s + sb, t0_s + sb + 0.5 * (dt - sb),
+                              t1_s])
+            U = _inputs_at(self.scenario, times)
+            xa, ga = self.step_with(mode, x, u0, U[0], U[1], sa)
+            xb, gb = self.step_with(mode, x, u0, U[2], U[3], sb)
+            tried[sa], tried[sb] = (xa, ga), (xb, gb)
+            va, vb = float(ga[e]), float(gb[e])
+            if va <= 0.0 < vb:  # bracketed to within tol: the state past the guard
+                return (sb, e, xb, U[3].copy(), U[3:6].copy()), (lo, hi, g_lo, g_hi)
+            for sub, v in ((sa, va), (sb, vb)):
+                if v <= 0.0 and sub > lo:
+                    lo, g_lo = sub, v
+                elif v > 0.0 and sub < hi:
+                    hi, g_hi = sub, v
+            # both on one side, close to the root: the secant through them is very accurate
+            estimate = sb - vb * (sb - sa) / (vb - va) if vb != va else math.nan
+        return None, (lo, hi, g_lo, g_hi)

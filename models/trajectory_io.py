@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hybridcert.models.atomic_io import atomic_write
+from hybridcert.base import atomic_write
 from hybridcert.models.automaton import Mode
 from hybridcert.models.sensors import Measurements, sample_indices
 from hybridcert.models.simulate import SimulationResult

@@ -11,13 +11,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
+
+from hybridcert.base import HybridcertInputError, read_mapping
 
 MODE_LABELS = ("negative_contact", "traverse", "positive_contact")
 SIDE = {"negative_contact": -1, "traverse": 0, "positive_contact": +1}
 
 
-class ObserverConfigError(ValueError):
+class ObserverConfigError(HybridcertInputError):
     """A gain file the runtime cannot use (one line naming the file and the field)."""
 
 
@@ -215,20 +216,7 @@ def gains_from_document(doc: dict[str, Any], source: str = "gain file") -> Obser
 
 def read_gain_document(path: str | Path) -> dict[str, Any]:
     """A gain file as plain data (YAML), with one-line :class:`ObserverConfigError` for a missing or bad file."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ObserverConfigError(f"{path}: gain file not found") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ObserverConfigError(f"{path}: cannot read gain file ({err.__class__.__name__})") from None
-    try:
-        doc = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
-    except yaml.YAMLError:
-        raise ObserverConfigError(f"{path}: not valid YAML") from None
-    if not isinstance(doc, dict):
-        raise ObserverConfigError(f"{path}: not a gain file")
-    return doc
+    return read_mapping(path, "gain file", ObserverConfigError, empty_ok=False)
 
 
 def load_observer_gains(path: str | Path) -> ObserverGains:

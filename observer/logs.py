@@ -15,17 +15,17 @@ bit.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import math
 import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from hybridcert.base import HybridcertInputError, atomic_write
 
 LOG_COLUMNS: tuple[str, ...] = ("t_s", "T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa")
 """Columns a measurement log must have (those of the simulator's measurements.csv, in its order)."""
@@ -45,7 +45,7 @@ _MISSING_TOKEN = "nan"
 _HEADER_NAMES_SHOWN = 20
 
 
-class LogError(ValueError):
+class LogError(HybridcertInputError):
     """A measurement log that cannot be replayed: one line naming the file and the column or row."""
 
 
@@ -296,23 +296,6 @@ def read_measurement_log(path: str | Path, sample_time_s: float, *,
 # writing
 
 
-@contextlib.contextmanager
-def _atomic_text(path: Path):
-    """Open a temporary file next to ``path`` for text; on success rename it over ``path``, on error remove it."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as handle:
-            yield handle
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; the result is an ordinary file
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
 def _float_texts(values: np.ndarray) -> list[str]:
     """Shortest round-trip text of each value (``repr``: reading it back gives the same double)."""
     return list(map(repr, np.asarray(values, dtype=np.float64).tolist()))
@@ -351,7 +334,7 @@ def write_estimates_csv(path: str | Path, estimates: Mapping[str, np.ndarray]) -
     """
     path = Path(path)
     body = _estimates_body(estimates)
-    with _atomic_text(path) as handle:
+    with atomic_write(path, "w", encoding="utf-8", newline="\n") as handle:
         handle.write(",".join(ESTIMATE_COLUMNS) + "\n")
         handle.write(body)
 

@@ -37,8 +37,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import yaml
 
+from hybridcert.base import read_mapping
 from hybridcert.observer.logs import SIGNAL_COLUMNS, LogError, MeasurementLog
 
 MDF_SUFFIXES: tuple[str, ...] = (".mf4", ".mdf", ".dat")
@@ -311,19 +311,7 @@ def mapping_from_document(document: Any, source: str) -> dict[str, ChannelMap]:
 def load_mapping_file(path: str | Path) -> dict[str, ChannelMap]:
     """Read a mapping YAML (see :func:`mapping_from_document`); errors are one-line :class:`MdfMappingError`."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise MdfMappingError(f"{path}: mapping file not found") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise MdfMappingError(f"{path}: cannot read mapping file ({err.__class__.__name__})") from None
-    try:
-        document = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise MdfMappingError(f"{path}: not valid YAML{where}") from None
-    return mapping_from_document(document if document is not None else {}, str(path))
+    return mapping_from_document(read_mapping(path, "mapping file", MdfMappingError), str(path))
 
 
 def build_mapping(mapping_file: str | Path | None = None, options: Sequence[str] = ()) -> dict[str, ChannelMap]:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hybridcert.models.errors import HybridcertInputError
+from hybridcert.base import HybridcertInputError
 
 
 class SynthesisError(HybridcertInputError):

@@ -20,9 +20,9 @@ from typing import Any
 import numpy as np
 import yaml
 
+from hybridcert.base import atomic_write
 from hybridcert.certificates.gain_io import SCHEMA_VERSION
 from hybridcert.certificates.records import plain
-from hybridcert.models.atomic_io import atomic_write
 from hybridcert.models.automaton import MODES, describe_automaton
 from hybridcert.models.mode_models import load_rate_offset
 from hybridcert.models.parameters import PowertrainParams

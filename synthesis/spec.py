@@ -46,7 +46,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from hybridcert.models.errors import HybridcertInputError
+from hybridcert.base import HybridcertInputError, deep_merge, read_mapping, validation_error_line
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -165,30 +165,11 @@ class DesignSpec(_Group):
         return self.tyre_linearisation_speed_m_s if self.load_model == "tyre" else None
 
 
-def _merge(base: dict, over: dict, source: str, path: tuple[str, ...] = ()) -> dict:
-    out = dict(base)
-    for key, value in over.items():
-        where = ".".join((*path, str(key)))
-        if key not in base:
-            raise SpecError(f"{source}: unknown key '{where}'")
-        if isinstance(base[key], dict) and value is not None:
-            if not isinstance(value, dict):
-                raise SpecError(f"{source}: '{where}' must be a mapping")
-            out[key] = _merge(base[key], value, source, (*path, str(key)))
-        else:
-            out[key] = value
-    return out
-
-
 def _validate(data: dict, source: str) -> DesignSpec:
     try:
         return DesignSpec.model_validate(data)
     except ValidationError as err:
-        first = err.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        if first["type"] == "extra_forbidden":
-            raise SpecError(f"{source}: unknown key '{where}'") from None
-        raise SpecError(f"{source}: {where}: {first['msg']} (got {first.get('input')!r})") from None
+        raise SpecError(validation_error_line(err, source)) from None
 
 
 def default_spec() -> DesignSpec:
@@ -201,19 +182,9 @@ def load_spec(path: str | Path | None = None, **overrides: Any) -> DesignSpec:
     data = default_spec().to_dict()
     if path is not None:
         path = Path(path)
-        try:
-            loaded = yaml.safe_load(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise SpecError(f"{path}: spec file not found") from None
-        except (OSError, UnicodeDecodeError) as err:
-            raise SpecError(f"{path}: cannot read spec file ({err.__class__.__name__})") from None
-        except yaml.YAMLError:
-            raise SpecError(f"{path}: not valid YAML") from None
-        if loaded is not None and not isinstance(loaded, dict):
-            raise SpecError(f"{path}: top level must be a mapping")
-        data = _merge(data, loaded or {}, str(path))
+        data = deep_merge(data, read_mapping(path, "spec file", SpecError), str(path), SpecError)
     given = {k: v for k, v in overrides.items() if v is not None}
-    data = _merge(data, given, "command line")
+    data = deep_merge(data, given, "command line", SpecError)
     spec = _validate(data, str(path) if path is not None else "spec")
     if spec.min_dwell_s <= spec.detection_delay_s:
         raise SpecError(

@@ -34,8 +34,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from hybridcert.base import HybridcertInputError
 from hybridcert.models.automaton import EDGES, MODE_SPECS, MODES, Mode, contact_side
-from hybridcert.models.errors import HybridcertInputError
 from hybridcert.models.mode_models import COORDINATES, INPUT_NAMES, OUTPUT_NAMES, mode_models
 from hybridcert.models.parameters import PowertrainParams
 

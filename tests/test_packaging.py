@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -26,12 +27,29 @@ def _run(*args, cwd, env=None, timeout=300):
                           timeout=timeout, check=False)
 
 
+def _source_copy(dest: Path) -> Path:
+    """The working tree's files (tracked and new, not ignored) in ``dest``: a build leaves no ``build/`` here."""
+    listed = _run("git", "ls-files", "-z", "--cached", "--others", "--exclude-standard", cwd=REPO_ROOT)
+    assert listed.returncode == 0, listed.stderr
+    for name in filter(None, listed.stdout.split("\0")):
+        src = REPO_ROOT / name
+        if src.is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / name)
+    return dest
+
+
+def _build_wheel(out: Path, *extra: str):
+    source = _source_copy(out / "source")
+    # No build isolation: the build uses this environment's setuptools, so the test needs no network.
+    return _run(sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", *extra, "-w", out, source,
+                cwd=out)
+
+
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
-    # No build isolation: the build uses this environment's setuptools, so the test needs no network.
-    done = _run(sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-w", out, REPO_ROOT,
-                cwd=out)
+    done = _build_wheel(out)
     assert done.returncode == 0, done.stdout + done.stderr
     (found,) = out.glob("hybridcert-*.whl")
     return found
@@ -74,8 +92,7 @@ def test_wheel_holds_one_top_level_package(wheel):
 
 
 def test_build_prints_no_setuptools_warning(tmp_path):
-    done = _run(sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-v", "-w", tmp_path,
-                REPO_ROOT, cwd=tmp_path)
+    done = _build_wheel(tmp_path, "-v")
     assert done.returncode == 0, done.stderr
     text = done.stdout + done.stderr
     # setuptools warns with classes (SetuptoolsDeprecationWarning, BuildBackendWarning); 'warning:' is distutils'
@@ -129,7 +146,7 @@ def _lint_imports(tree: Path):
 def test_layer_contracts_hold(unpacked):
     done = _lint_imports(unpacked)
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "2 kept, 0 broken" in done.stdout
+    assert "3 kept, 0 broken" in done.stdout
 
 
 @pytest.mark.parametrize(("module", "line", "contract"), [
@@ -137,6 +154,7 @@ def test_layer_contracts_hold(unpacked):
     ("observer/gains.py", "from hybridcert.models import parameters", "the runtime observer depends on no"),
     ("models/plant.py", "from hybridcert.synthesis import spec", "synthesis above certificates above models"),
     ("certificates/bounds.py", "from hybridcert.synthesis import lmi", "synthesis above certificates above models"),
+    ("base.py", "from hybridcert.observer import logs", "the base layer imports nothing of ours"),
 ])
 def test_a_wrong_import_breaks_a_contract(unpacked, tmp_path, module, line, contract):
     tree = tmp_path / "tree"

@@ -14,9 +14,9 @@ from numpy.testing import assert_allclose
 from typer.testing import CliRunner
 
 import hybridcert.cli as cli
+from hybridcert.base import HybridcertInputError
 from hybridcert.certificates import metrics as mx
 from hybridcert.certificates import verify as vf
-from hybridcert.models.errors import HybridcertInputError
 from hybridcert.models.parameters import load_params
 from hybridcert.models.scenarios import get_scenario
 from hybridcert.models.sensors import measure, sample_indices
