@@ -2,8 +2,8 @@
 
 The report gathers, for one gain file: the plant and its parameters, the design spec, the structural analysis, the
 certificate records with an independent re-check (:func:`certificates.check.check_gain_file`), the verification of
-one or more scenarios (:mod:`certificates.verify`, run in memory or loaded from folders written by
-:func:`certificates.verify.write_verification`), and optionally a Monte Carlo summary (a folder written by
+one or more scenarios (:mod:`certificates.verification.verify`, run in memory or loaded from folders written by
+:func:`~.verify.write_verification`), and optionally a Monte Carlo summary (a folder written by
 ``hybridcert verify ... --monte-carlo N``). Figures are matplotlib PNGs on an Agg canvas, embedded as base64
 ``data:`` URIs; the page has no external asset.
 
@@ -32,11 +32,11 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from hybridcert.base import HybridcertInputError, atomic_write, missing_folders, read_mapping, remove_folders
-from hybridcert.certificates.verify import ASSUMPTION_NOT_MET, ESTIMATE_COLUMNS, HOLDS, VERDICTS, VIOLATED
+from hybridcert.certificates.verification.verify import ASSUMPTION_NOT_MET, ESTIMATE_COLUMNS, HOLDS, VERDICTS, VIOLATED
 
 if TYPE_CHECKING:
     from hybridcert.certificates.check import CheckResult
-    from hybridcert.certificates.verify import VerificationResult
+    from hybridcert.certificates.verification.verify import VerificationResult
 
 MODE_ORDER = ("negative_contact", "traverse", "positive_contact")
 """Modes from bottom to top of the mode plots (q1, q2, q3 as in §III of the paper)."""
@@ -174,7 +174,7 @@ def _complex_text(z: Mapping[str, Any]) -> str:
 @dataclass(frozen=True)
 class ScenarioData:
     """One verification as plain data: ``summary`` is what ``verification.json`` holds, ``series`` the columns of
-    ``estimates.csv`` (:data:`certificates.verify.ESTIMATE_COLUMNS`), ``source`` where it came from."""
+    ``estimates.csv`` (:data:`~.verify.ESTIMATE_COLUMNS`), ``source`` where it came from."""
 
     summary: dict[str, Any]
     series: dict[str, np.ndarray] = field(repr=False)
@@ -200,9 +200,9 @@ class ScenarioData:
 
 
 def scenario_from_result(result: VerificationResult, source: str = "run for this report") -> ScenarioData:
-    """A :class:`ScenarioData` from an in-memory :class:`certificates.verify.VerificationResult`.
+    """A :class:`ScenarioData` from an in-memory :class:`certificates.verification.verify.VerificationResult`.
 
-    The summary is passed through JSON, exactly as :func:`certificates.verify.write_verification` writes it, so
+    The summary is passed through JSON, exactly as :func:`~.verify.write_verification` writes it, so
     that a report from memory and one from the saved folder are the same.
     """
     summary = json.loads(json.dumps(result.to_dict(), allow_nan=False))
@@ -228,12 +228,12 @@ def _read_json(path: Path, what: str) -> Any:
 
 
 def read_estimates_csv(path: str | Path) -> dict[str, np.ndarray]:
-    """The columns of an ``estimates.csv`` written by :func:`certificates.verify.write_verification`.
+    """The columns of an ``estimates.csv`` written by :func:`~.verify.write_verification`.
 
     Raises
     ------
     ReportInputError
-        The file is missing or unreadable, a column of :data:`certificates.verify.ESTIMATE_COLUMNS` is missing, a
+        The file is missing or unreadable, a column of :data:`~.verify.ESTIMATE_COLUMNS` is missing, a
         numeric cell is not a number, or there are no rows.
     """
     path = Path(path)
@@ -277,7 +277,7 @@ def load_verification_dir(folder: str | Path, known_scenarios: Iterable[str] | N
     Parameters
     ----------
     folder
-        A folder written by ``hybridcert verify`` (:func:`certificates.verify.write_verification`).
+        A folder written by ``hybridcert verify`` (:func:`~.verify.write_verification`).
     known_scenarios
         Scenario names accepted (default: :data:`models.scenarios.SCENARIOS`).
 
@@ -316,7 +316,7 @@ def load_verification_dir(folder: str | Path, known_scenarios: Iterable[str] | N
 
 @dataclass(frozen=True)
 class MonteCarloData:
-    """A Monte Carlo folder: ``monte_carlo.json`` (:meth:`certificates.montecarlo.MonteCarloResult.to_dict` plus
+    """A Monte Carlo folder: ``monte_carlo.json`` (:meth:`~.montecarlo.MonteCarloResult.to_dict` plus
     wall time and executor) and, when saved, the worst run's verification."""
 
     summary: dict[str, Any]

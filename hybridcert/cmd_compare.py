@@ -1,5 +1,5 @@
 """``hybridcert compare``: the certified observer against baselines (IMM, a backlash-blind Kalman filter, and our
-observer with ``place``/``dlqe`` gains) on one scenario, with the verifier's metrics (:mod:`certificates.baselines`).
+observer with ``place``/``dlqe`` gains) on one scenario, with the verifier's metrics (:mod:`~.verification.baselines`).
 
 Writes ``DIR/compare.json`` and ``DIR/compare.csv`` (both or neither) and prints a table. Exit codes: 0, or 2 for
 bad input (one ``error:`` line).
@@ -63,8 +63,8 @@ def compare_command(
 ) -> None:
     """Compare the gain file's observer with an IMM, a single Kalman filter and place/lqe gains on one scenario."""
     from hybridcert.base import atomic_write
-    from hybridcert.certificates.baselines import compare, csv_text
     from hybridcert.certificates.gain_io import read_gain_file
+    from hybridcert.certificates.verification.baselines import compare, csv_text
 
     stdout = Console(highlight=False)
     if not stdout.is_terminal:

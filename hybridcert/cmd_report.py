@@ -184,7 +184,7 @@ def report_command(
 def _run_scenarios(doc: dict[str, Any], gain_file: Path, names: list[str], seed: int, nominal: bool,
                    duration_s: float | None) -> list[Any]:
     """Verify each scenario on the gain file's own plant: with noise (``seed``), then without when ``nominal``."""
-    from hybridcert.certificates.verify import verify
+    from hybridcert.certificates.verification.verify import verify
     from hybridcert.models.parameters import load_params
     from hybridcert.models.plant import build_plant
     from hybridcert.models.scenarios import get_scenario

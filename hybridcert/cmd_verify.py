@@ -1,5 +1,5 @@
 """``hybridcert verify``: simulate a scenario, run the gain file's observer on its sensor stream, and judge every
-certificate by what it promises (:mod:`certificates.verify`).
+certificate by what it promises (:mod:`certificates.verification.verify`).
 
 Exit codes: 0 when no certificate is ``violated`` (``assumption not met`` is shown but is not a failure, and the
 measured-only distinguishability never fails a run), 1 when one is, 2 for bad input (one ``error:`` line).
@@ -122,7 +122,7 @@ def verify_command(
 ) -> None:
     """Simulate a scenario with the gain file's observer; print and write a verdict for every certificate."""
     from hybridcert.certificates.gain_io import read_gain_file
-    from hybridcert.certificates.verify import verify, write_verification
+    from hybridcert.certificates.verification.verify import verify, write_verification
 
     stdout = Console(highlight=False)
     if not stdout.is_terminal:
@@ -187,8 +187,8 @@ def _monte_carlo(stdout: Console, doc: dict[str, Any], params: Any, scenario: An
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from hybridcert.base import atomic_write
-    from hybridcert.certificates.montecarlo import default_executor, monte_carlo
-    from hybridcert.certificates.verify import verify, write_verification
+    from hybridcert.certificates.verification.montecarlo import default_executor, monte_carlo
+    from hybridcert.certificates.verification.verify import verify, write_verification
 
     executor = default_executor(workers, scheduler)
     import time

@@ -1,4 +1,4 @@
-"""Baselines (certificates.baselines) and ``hybridcert compare``: the IMM against a plain Kalman filter, the
+"""Baselines (verification.baselines) and ``hybridcert compare``: the IMM against a plain Kalman filter, the
 backlash-blind KF against the certified observer in contact, the place/dlqe gain document, the comparison table and the
 command's exit codes."""
 
@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 import hybridcert.cli as cli
 from hybridcert.base import HybridcertInputError
-from hybridcert.certificates import baselines as bl
+from hybridcert.certificates.verification import baselines as bl
 from hybridcert.models.parameters import load_params
 from hybridcert.models.scenarios import get_scenario
 from hybridcert.models.sensors import measure
@@ -119,7 +119,7 @@ def test_tip_out_comparison_has_every_estimator_with_finite_numbers():
     own = c.rows[0]
     assert own["mode_sequence_exact"] and own["theta_b_max_error_rad"] < 0.005
     # the same metric as the verifier reports for the same run
-    from hybridcert.certificates.verify import verify
+    from hybridcert.certificates.verification.verify import verify
 
     v = verify(_doc(), load_params(), get_scenario("tip-out"), noise=False, seed=0, plant=cached_plant("default"))
     assert_allclose(own["T_hs_max_error_percent_of_peak"], 100 * v.metrics["T_hs_max_error_fraction_of_peak"],

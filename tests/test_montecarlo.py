@@ -8,7 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from hybridcert.certificates.montecarlo import PERTURBED, draw_runs, monte_carlo, summarise
+from hybridcert.certificates.verification.montecarlo import PERTURBED, draw_runs, monte_carlo, summarise
 from hybridcert.models.parameters import load_params
 from hybridcert.synthesis.gainfile import synthesize
 from hybridcert.synthesis.spec import load_spec
@@ -50,7 +50,7 @@ def test_thread_and_process_executors_give_the_same_runs():
 def test_dask_local_cluster_executor():
     import distributed  # a dev dependency: this test must run, not skip
 
-    from hybridcert.certificates.montecarlo import default_executor
+    from hybridcert.certificates.verification.montecarlo import default_executor
 
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as lc:
         executor = default_executor(scheduler=lc.scheduler_address)

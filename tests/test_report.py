@@ -17,8 +17,8 @@ from typer.testing import CliRunner
 
 import hybridcert.cli as cli
 from hybridcert.certificates import report as rp
-from hybridcert.certificates.montecarlo import summarise
-from hybridcert.certificates.verify import VerificationResult, verify, write_verification
+from hybridcert.certificates.verification.montecarlo import summarise
+from hybridcert.certificates.verification.verify import VerificationResult, verify, write_verification
 from hybridcert.models.parameters import load_params
 from hybridcert.models.scenarios import get_scenario
 from hybridcert.synthesis.gainfile import synthesize, write_gain_file

@@ -11,7 +11,7 @@ import functools
 
 import pytest
 
-from hybridcert.certificates import verify as vf
+from hybridcert.certificates.verification import verify as vf
 from hybridcert.models.parameters import load_params
 from hybridcert.models.scenarios import get_scenario
 from hybridcert.synthesis.gainfile import synthesize

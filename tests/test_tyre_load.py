@@ -226,7 +226,7 @@ def test_residual_load_rate_is_the_unknown_input_of_the_model():
     on a trajectory built from the row plus a known d it returns max |d|, and leaves out a switch's sample."""
     from types import SimpleNamespace
 
-    from hybridcert.certificates.verify import residual_load_rate
+    from hybridcert.certificates.verification.verify import residual_load_rate
 
     Ts, n = 0.001, 400
     t = np.arange(n) * Ts

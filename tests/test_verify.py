@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 
 import hybridcert.cli as cli
 from hybridcert.base import HybridcertInputError
-from hybridcert.certificates import metrics as mx
-from hybridcert.certificates import verify as vf
+from hybridcert.certificates.verification import metrics as mx
+from hybridcert.certificates.verification import verify as vf
 from hybridcert.models.parameters import load_params
 from hybridcert.models.scenarios import get_scenario
 from hybridcert.models.sensors import measure, sample_indices

@@ -48,9 +48,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hybridcert.base import HybridcertInputError, atomic_write, missing_folders, remove_folders
-from hybridcert.certificates import metrics as mx
 from hybridcert.certificates.gain_io import GainFileError
 from hybridcert.certificates.records import plain
+from hybridcert.certificates.verification import metrics as mx
 from hybridcert.models.automaton import Mode, contact_side
 from hybridcert.models.parameters import PowertrainParams
 from hybridcert.observer.gains import Generator, ObserverConfigError, ObserverGains, gains_from_document

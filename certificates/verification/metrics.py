@@ -1,6 +1,6 @@
 """Pure functions over sampled arrays that measure what an observer run did (numpy only).
 
-They are the measuring instruments of :mod:`certificates.verify`: sequences of modes, the identification of each
+They are the measuring instruments of :mod:`.verify`: sequences of modes, the identification of each
 true transition, windows after a transition, error norms, convergence times and decay-rate fits. Every function
 takes plain arrays (sample times, mode labels, errors) and returns plain numbers or frozen dataclasses, so each can
 be checked by hand on a few samples.

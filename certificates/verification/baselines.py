@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hybridcert.base import HybridcertInputError
-from hybridcert.certificates import metrics as mx
+from hybridcert.certificates.verification import metrics as mx
 from hybridcert.models.automaton import Mode
 from hybridcert.observer.gains import MODE_LABELS, ObserverGains, gains_from_document
 
@@ -389,7 +389,7 @@ def run_runtime(doc: dict[str, Any], columns: dict[str, np.ndarray], name: str) 
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# metrics (the verifier's definitions, certificates.metrics)
+# metrics (the verifier's definitions, certificates.verification.metrics)
 
 
 @dataclass(frozen=True)
@@ -408,7 +408,7 @@ class Truth:
 def estimator_metrics(truth: Truth, est: EstimatorRun, startup_s: float = 0.5,
                       settle_s: float = 0.015) -> dict[str, Any]:
     """The verifier's headline metrics for one estimator (same windows as
-    :meth:`certificates.verify._Evaluation.metrics`): identification delay per true transition (worst, mean; a
+    :meth:`.verify._Evaluation.metrics`): identification delay per true transition (worst, mean; a
     never-identified transition makes the worst ``inf``), ``T_hs`` max error as a fraction of the peak ``|T_hs|``
     and rms outside ``[0, startup_s)`` and ``[t_j, t_j + settle_s)``, ``theta_b`` max error there, and whether the
     collapsed mode sequence equals the true one."""
@@ -449,7 +449,7 @@ class Comparison:
     truth: Truth | None = field(repr=False, default=None)
 
     def to_dict(self) -> dict[str, Any]:
-        from hybridcert.certificates.verify import json_safe
+        from hybridcert.certificates.verification.verify import json_safe
 
         return json_safe({"scenario": {"name": self.scenario, "settings": self.scenario_settings},
                           "noise": self.noise, "seed": self.seed, "mode_sequence_true": self.mode_sequence_true,
@@ -467,7 +467,7 @@ def compare(doc: dict[str, Any], params: PowertrainParams, scenario: Scenario, *
     options = options or KalmanOptions()
     if seed < 0:
         raise HybridcertInputError(f"seed must be a non-negative integer (got {seed})")
-    from hybridcert.certificates.verify import observer_gains_for
+    from hybridcert.certificates.verification.verify import observer_gains_for
 
     observer_gains_for(doc, params)  # the gain file must run on this plant's sensor sample time
     Ts = params.sensors.sample_time_s

@@ -88,7 +88,7 @@ def draw_runs(base: PowertrainParams, n: int, fraction: float, seed: int) -> lis
 def run_one(gain_doc: dict[str, Any], base_dict: dict[str, Any], scenario_name: str,
             scenario_settings: dict[str, float], run: RunSpec, noise: bool) -> dict[str, Any]:
     """Verify one perturbed plant; returns a JSON-able summary (executed in a worker)."""
-    from hybridcert.certificates.verify import verify
+    from hybridcert.certificates.verification.verify import verify
     from hybridcert.models.parameters import PowertrainParams
     from hybridcert.models.scenarios import get_scenario
 
