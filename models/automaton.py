@@ -29,14 +29,6 @@ class Mode(IntEnum):
     def q(self) -> str:
         return f"q{self.value}"
 
-    @classmethod
-    def from_label(cls, label: str) -> Mode:
-        try:
-            return cls[label.upper()]
-        except KeyError:
-            names = ", ".join(m.label for m in cls)
-            raise ValueError(f"unknown mode '{label}' (known: {names})") from None
-
 
 MODES: tuple[Mode, ...] = (Mode.NEGATIVE_CONTACT, Mode.TRAVERSE, Mode.POSITIVE_CONTACT)
 
