@@ -1,4 +1,4 @@
-# Default design spec (units in the names). Reasons for each value: synthesis/spec.py.
+# Default design spec (units in the names). What each value means: synthesis/spec.py; how the defaults were chosen: docs/calibration.md.
 sample_time_s: 0.001
 load_model: tyre                  # T_load follows the tyre's slip curve (linearised), or "constant" (the paper's)
 tyre_linearisation_speed_m_s: 11.111  # 40 km/h, the speed of the calibration manoeuvres
