@@ -334,8 +334,7 @@ def _simulate(plant: Plant, ws: Workspace, scenario: Scenario, x: np.ndarray, mo
     m = control.substeps(rho)
     rows.grid_row(0, x, mode, h_grid / m)
     g_now = events.guards(mode, x)
-    n_steps_taken = 0
-    n_rejected = 0
+    n_steps_taken = n_rejected = 0
     while g < n_grid:
         if m > options.max_substeps:
             raise control.too_stiff(rho, rows.time_of(g, s, m), mode)

@@ -95,8 +95,9 @@ def certified_rho(params, spec, contact_schedule: list[np.ndarray]) -> float:
         rhos = []
         for decouple in (True, False):
             try:
-                rhos.append(dz._design_estimation(params, spec, modes, scaling, "discrete", decouple, True,
-                                                  kalman=True).rho)
+                family = dz.design_estimation_gains(params, spec, modes, scaling, "discrete", decouple, True,
+                                                    kalman=True)
+                rhos.append(dz.certify_dwell_time(params, spec, modes, scaling, family).rho)
             except dz.SynthesisError:
                 pass
         return min(rhos) if rhos else float("inf")

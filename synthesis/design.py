@@ -380,8 +380,9 @@ def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mo
             tried = []
             for decouple in (True, False):
                 try:
-                    tried.append(_design_estimation(params, spec, modes, scaling, time, decouple, True,
-                                                    kalman=True, load_schedule=scheduled))
+                    family = design_estimation_gains(params, spec, modes, scaling, time, decouple, True,
+                                                     kalman=True, load_schedule=scheduled)
+                    tried.append(certify_dwell_time(params, spec, modes, scaling, family))
                 except SynthesisError as err:
                     errors.append(str(err))
             candidates += tried
@@ -409,7 +410,8 @@ def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mo
     for fastest in (False, True):
         for decouple in (True, False):
             try:
-                candidates.append(_design_estimation(params, spec, modes, scaling, time, decouple, fastest))
+                family = design_estimation_gains(params, spec, modes, scaling, time, decouple, fastest)
+                candidates.append(certify_dwell_time(params, spec, modes, scaling, family))
             except SynthesisError as err:
                 errors.append(str(err))
         meeting = [e for e in candidates if e.rho <= e.rho_required]
@@ -426,29 +428,64 @@ def _noted(design: EstimationDesign, note: str) -> EstimationDesign:
     return replace(design, note=note) if note else design
 
 
-def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
-                       time: str, decouple: bool, fastest: bool, kalman: bool = False,
-                       load_schedule: bool = True) -> EstimationDesign:
+@dataclass(frozen=True)
+class EstimationGains:
+    """A family of estimation gains with a common Lyapunov matrix P, before its dwell-time bound.
+
+    Everything is in the full scaled observer coordinates (zero rows off a mode's subspace).
+    """
+
+    time: str
+    P: np.ndarray
+    gains: dict[Mode, np.ndarray]  # the steady gain per mode (n x p)
+    closed_loops: dict[Mode, np.ndarray]  # A - G C on the mode's subspace model (zero T_hs rows in the traverse)
+    loaded_gains: dict[Mode, np.ndarray] | None  # the steady gain under tyre load (kalman.loaded), sharing P
+    rate: float  # the common decay rate (continuous, 1/s) or contraction (discrete, per sample)
+    entry_gains: dict[Mode, tuple[np.ndarray, ...]]  # the entry schedule per mode (empty without one)
+    entry_closed_loops: dict[Mode, list[np.ndarray]]  # A - G_k C of the schedule, same model as closed_loops
+    lmi: CommonDecayDesign
+    decoupled: tuple[int, ...]  # coordinates decoupled in P (T_hs: held in the traverse)
+    method: str  # "kalman" or "least_gain"
+
+
+def design_estimation_gains(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode],
+                            scaling: Scaling, time: str, decouple: bool, fastest: bool, kalman: bool = False,
+                            load_schedule: bool = True) -> EstimationGains:
+    """Design one family of estimation gains G_i with a common P (one gain per distinct model).
+
+    Parameters
+    ----------
+    params, spec
+        The plant parameters and the design spec.
+    modes, scaling
+        The scaled mode models and their scaling (:func:`scaled_modes`).
+    time
+        ``"continuous"`` or ``"discrete"``.
+    decouple
+        Decouple in P the coordinates outside some mode's subspace (T_hs), so that its reset is non-expansive.
+    fastest
+        The fastest common rate the cond bound allows; otherwise the least gain at ``estimation_rate_per_s``.
+    kalman
+        Certify the steady Kalman gains and their entry schedules (:func:`kalman_gains`) instead of designing the
+        gains (an analysis LMI in P only).
+    load_schedule
+        With ``kalman`` in discrete time and ``spec.kalman.loaded``: add the loaded gains, sharing P.
+
+    Returns
+    -------
+    EstimationGains
+        The family: gains, closed loops, entry schedules, P and its rate.
+
+    Raises
+    ------
+    SynthesisError
+        If the LMI has no solution, or (``kalman``) a mode has no stabilising Kalman gain.
+    """
     opts = LmiOptions(cond_max=spec.lmi.estimation_cond_max, gain_norm_max=spec.lmi.estimation_gain_norm_max)
     rep = _distinct_models(modes)
     distinct = [m for m in MODES if rep[m] == m]
-    blocks = []
-    schedules: dict[Mode, tuple[np.ndarray, ...]] = {}
-    loaded_o: dict[Mode, np.ndarray] = {}
-    loaded_spec = spec.kalman.loaded if kalman and time == "discrete" and load_schedule else None
-    for mode in distinct:
-        A, _, _, C = modes[mode].restricted(time)
-        gain = None
-        if kalman:
-            gain, schedules[mode] = kalman_gains(params, spec, modes[mode], scaling, time)
-            if loaded_spec is not None:
-                loaded_o[mode], _ = kalman_gains(params, spec, modes[mode], scaling, time,
-                                                 loaded_spec.T_load_process_noise)
-        blocks.append(ModeBlock(A, C, modes[mode].W, gain=gain))
-    # the loaded gains share P with the free-rolling ones: every blend of the two is then certified as well
-    for mode in loaded_o:
-        A, _, _, C = modes[mode].restricted(time)
-        blocks.append(ModeBlock(A, C, modes[mode].W, gain=loaded_o[mode]))
+    blocks, schedules, loaded_o = _estimation_blocks(params, spec, modes, scaling, time, distinct, kalman,
+                                                     load_schedule)
     # coordinates outside some mode's subspace (T_hs: reset to 0 in the traverse) are decoupled in P, so that the
     # reset is non-expansive (mu = 1) and the T_hs error neither grows nor shrinks while it is held
     covered = np.min([np.sum(modes[m].W**2, axis=1) for m in MODES], axis=0)
@@ -462,7 +499,6 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
             lmi = decay_design_at(blocks, time, q, opts, decoupled=decoupled)
     except SynthesisError as err:
         raise SynthesisError(f"estimation gains ({time}, common P): {err}") from None
-    P = lmi.P
     gains: dict[Mode, np.ndarray] = {}
     closed: dict[Mode, np.ndarray] = {}
     for mode in MODES:
@@ -483,6 +519,66 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
         entry_gains[mode] = tuple(sm.W @ G_o for G_o in schedules.get(rep[mode], ()))
         # the same restricted model as the steady closed loop: closed[mode] + G C
         entry_closed[mode] = [closed[mode] + gains[mode] @ sm.C - G @ sm.C for G in entry_gains[mode]]
+    return EstimationGains(time, lmi.P, gains, closed, loaded, rate, entry_gains, entry_closed, lmi, decoupled,
+                           "kalman" if kalman else "least_gain")
+
+
+
+def _estimation_blocks(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
+                       time: str, distinct: list[Mode], kalman: bool, load_schedule: bool
+                       ) -> tuple[list[ModeBlock], dict[Mode, tuple[np.ndarray, ...]], dict[Mode, np.ndarray]]:
+    """The LMI's blocks of :func:`design_estimation_gains`, one per ``distinct`` mode (with its steady Kalman
+    gain fixed if ``kalman``), then one per loaded gain; and the entry schedules and loaded gains on the modes'
+    subspaces."""
+    blocks = []
+    schedules: dict[Mode, tuple[np.ndarray, ...]] = {}
+    loaded_o: dict[Mode, np.ndarray] = {}
+    loaded_spec = spec.kalman.loaded if kalman and time == "discrete" and load_schedule else None
+    for mode in distinct:
+        A, _, _, C = modes[mode].restricted(time)
+        gain = None
+        if kalman:
+            gain, schedules[mode] = kalman_gains(params, spec, modes[mode], scaling, time)
+            if loaded_spec is not None:
+                loaded_o[mode], _ = kalman_gains(params, spec, modes[mode], scaling, time,
+                                                 loaded_spec.T_load_process_noise)
+        blocks.append(ModeBlock(A, C, modes[mode].W, gain=gain))
+    # the loaded gains share P with the free-rolling ones: every blend of the two is then certified as well
+    for mode in loaded_o:
+        A, _, _, C = modes[mode].restricted(time)
+        blocks.append(ModeBlock(A, C, modes[mode].W, gain=loaded_o[mode]))
+    return blocks, schedules, loaded_o
+
+def certify_dwell_time(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
+                       family: EstimationGains) -> EstimationDesign:
+    """The dwell-time ultimate bound of a gain family: rho (required: ``rho <= e^(-lambda_req D)``) and Z.
+
+    Evaluates the switching gain mu of the observer's resets, the worst growth and forcing over the detection
+    window, the forcing of the mismatch between modes (V_P), of the noise (W_P) and of the T_hs jump (J_P), and
+    the entry schedule's terms, then :func:`certificates.bounds.dwell_time_bound`.
+
+    Parameters
+    ----------
+    params, spec
+        The plant parameters and the design spec (envelope, noise, dwell time, detection delay).
+    modes, scaling
+        The scaled mode models and their scaling (:func:`scaled_modes`).
+    family
+        The gains (:func:`design_estimation_gains`).
+
+    Returns
+    -------
+    EstimationDesign
+        The family with its certificate.
+
+    Raises
+    ------
+    SynthesisError
+        If the family has loaded gains and its common P does not contract.
+    """
+    time, P, gains, closed, loaded, rate = (family.time, family.P, family.gains, family.closed_loops,
+                                            family.loaded_gains, family.rate)
+    entry_gains = family.entry_gains
     # switching gain: the observer resets T_hs^ := 0 when it enters a mode whose subspace excludes it
     n = P.shape[0]
     resets = []
@@ -514,8 +610,8 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
     entry = None
     if any(entry_gains.values()):
         entry = bounds.worst_entry_schedule_terms(
-            P, [(entry_closed[m], list(entry_gains[m])) for m in MODES], [closed[m] for m in MODES], n_bar, F,
-            spec.load_rate_bound_N_m_per_s, W_P, rate,
+            P, [(family.entry_closed_loops[m], list(entry_gains[m])) for m in MODES], [closed[m] for m in MODES],
+            n_bar, F, spec.load_rate_bound_N_m_per_s, W_P, rate,
             bounds.right_mode_samples(spec.min_dwell_s, spec.detection_delay_s, spec.sample_time_s),
             steady_varies=loaded is not None)
     rho, Z = bounds.dwell_time_bound(
@@ -525,6 +621,5 @@ def _design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[M
     )
     rho_required = math.exp(-spec.convergence_rate_per_s * spec.min_dwell_s)
     return EstimationDesign(time, P, gains, closed, rate, mu, growth, V_P, W_P, J_P, rho, Z, rho_required,
-                            tuple(resets), mism, lmi, decoupled, "kalman" if kalman else "least_gain",
+                            tuple(resets), mism, family.lmi, family.decoupled, family.method,
                             entry_gains if entry is not None else None, entry, loaded_gains=loaded)
-
