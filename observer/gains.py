@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 
 from hybridcert.base import HybridcertInputError, read_mapping
+from hybridcert.observer.gainfile import MODE_LABELS
 
-MODE_LABELS = ("negative_contact", "traverse", "positive_contact")
 SIDE = {"negative_contact": -1, "traverse": 0, "positive_contact": +1}
 
 
