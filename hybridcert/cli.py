@@ -396,7 +396,7 @@ def simulate_command(
         wall_s = time.perf_counter() - started
         measurements = measure(result, params.sensors, seed=seed, noise=noise)
 
-        from hybridcert.plots import figure_png_bytes, trajectory_figure  # matplotlib only when needed
+        from hybridcert.certificates.report.figures import figure_png_bytes, trajectory_figure  # matplotlib only here
 
         figure = trajectory_figure(result, params.driveline.backlash_half_gap_rad, params.driveline.gear_ratio,
                                    title=scenario.name)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
@@ -25,13 +25,19 @@ from hybridcert.base import HybridcertInputError
 from hybridcert.cli import _user_errors, app
 from hybridcert.models.scenarios import SCENARIOS
 
+if TYPE_CHECKING:
+    from collections.abc import Iterable
+
+    from hybridcert.certificates.check import CheckResult
+    from hybridcert.certificates.report import Headline, MonteCarloData, Report, ScenarioData
+
 DEFAULT_SCENARIOS = ("tip-out", "sine")
 """Scenarios the report verifies itself when no ``--verification`` folder is given."""
 REPORT_TABLE_WIDTH = 160
 """Console width when the output is not a terminal (the summary table must not be cut)."""
 
 
-def summary_table(headlines: Any, title: str) -> Table:
+def summary_table(headlines: Iterable[Headline], title: str) -> Table:
     """Per scenario: verdict counts, the headline errors and whether the mode sequence was identified exactly.
 
     Parameters
@@ -114,14 +120,10 @@ def report_command(
     ] = None,
 ) -> None:
     """Write a self-contained HTML report of a gain file (and report.md beside it); print a summary table."""
-    from hybridcert.certificates.check import check_gain_file
-    from hybridcert.certificates.gain_io import read_gain_file
     from hybridcert.certificates.report import (
-        ReportInputError,
-        build_report,
+        load_compare_dir,
         load_monte_carlo_dir,
         load_verification_dir,
-        markdown_path,
         scenario_from_result,
         write_report,
     )
@@ -131,43 +133,78 @@ def report_command(
         stdout = Console(highlight=False, width=REPORT_TABLE_WIDTH)
     with _user_errors():
         # all input is validated before anything runs or is written
-        if out.exists() and out.is_dir():
-            raise HybridcertInputError(f"{out}: --out must be a file (e.g. report.html), not a folder")
-        if markdown_path(out) == out:
-            raise HybridcertInputError(f"{out}: --out must not end in .md (the Markdown summary goes beside it)")
-        if seed < 0:
-            raise HybridcertInputError(f"--seed must be a non-negative integer (got {seed})")
-        if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
-            raise HybridcertInputError(f"--duration-s must be a finite number > 0 (got {duration_s})")
-        if verification and (scenario_names or duration_s is not None):
-            raise HybridcertInputError("--scenario and --duration-s apply only without --verification")
-        names = None if verification else _scenario_names(scenario_names)
-        doc = read_gain_file(gain_file)
-        try:
-            checks = check_gain_file(doc)
-        except (KeyError, TypeError, IndexError, ValueError) as err:
-            if isinstance(err, HybridcertInputError):
-                raise
-            raise ReportInputError(f"{gain_file}: cannot re-check the certificates ({err.__class__.__name__}: "
-                                   f"{err})") from None
+        names = _checked_options(out, verification, scenario_names, seed, duration_s)
+        doc, checks = _read_and_check(gain_file)
         mc = load_monte_carlo_dir(monte_carlo) if monte_carlo is not None else None
-        from hybridcert.certificates.report import load_compare_dir
-
         comparisons = [load_compare_dir(folder) for folder in (compare or [])]
         if verification:
             scenarios = [load_verification_dir(folder) for folder in verification]
         else:
             results = _run_scenarios(doc, gain_file, names or [], seed, nominal, duration_s)
             scenarios = [scenario_from_result(r) for r in results]
-        try:
-            report = build_report(doc, str(gain_file), scenarios, checks, mc, comparisons=comparisons)
-        except (KeyError, TypeError, AttributeError, IndexError, ValueError) as err:
-            if isinstance(err, HybridcertInputError):
-                raise
-            raise ReportInputError(f"cannot render the report: a malformed input ({err.__class__.__name__}: "
-                                   f"{err})") from None
+        report = _render(doc, gain_file, scenarios, checks, mc, comparisons)
         html_path, md_path = write_report(out, report)
+    _print_summary(stdout, gain_file, report, html_path, md_path)
 
+
+def _checked_options(out: Path, verification: list[Path] | None, scenario_names: list[str] | None, seed: int,
+                     duration_s: float | None) -> list[str] | None:
+    """The scenarios to run (None with ``--verification``), once the options are known to fit together.
+
+    Raises
+    ------
+    HybridcertInputError
+        ``--out`` is a folder or ends in ``.md``, ``--seed`` or ``--duration-s`` is out of range, ``--scenario`` or
+        ``--duration-s`` is given with ``--verification``, or a scenario is unknown.
+    """
+    from hybridcert.certificates.report import markdown_path
+
+    if out.exists() and out.is_dir():
+        raise HybridcertInputError(f"{out}: --out must be a file (e.g. report.html), not a folder")
+    if markdown_path(out) == out:
+        raise HybridcertInputError(f"{out}: --out must not end in .md (the Markdown summary goes beside it)")
+    if seed < 0:
+        raise HybridcertInputError(f"--seed must be a non-negative integer (got {seed})")
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        raise HybridcertInputError(f"--duration-s must be a finite number > 0 (got {duration_s})")
+    if verification and (scenario_names or duration_s is not None):
+        raise HybridcertInputError("--scenario and --duration-s apply only without --verification")
+    return None if verification else _scenario_names(scenario_names)
+
+
+def _read_and_check(gain_file: Path) -> tuple[dict[str, Any], list[CheckResult]]:
+    """The gain document and the independent re-check of its certificates (a failing re-check is bad input)."""
+    from hybridcert.certificates.check import check_gain_file
+    from hybridcert.certificates.gain_io import read_gain_file
+    from hybridcert.certificates.report import ReportInputError
+
+    doc = read_gain_file(gain_file)
+    try:
+        checks = check_gain_file(doc)
+    except (KeyError, TypeError, IndexError, ValueError) as err:
+        if isinstance(err, HybridcertInputError):
+            raise
+        raise ReportInputError(f"{gain_file}: cannot re-check the certificates ({err.__class__.__name__}: "
+                               f"{err})") from None
+    return doc, checks
+
+
+def _render(doc: dict[str, Any], gain_file: Path, scenarios: list[ScenarioData], checks: list[CheckResult],
+            mc: MonteCarloData | None, comparisons: list[dict[str, Any]]) -> Report:
+    """:func:`certificates.report.build_report`, a malformed input (a missing key, a wrong type) as bad input."""
+    from hybridcert.certificates.report import ReportInputError, build_report
+
+    try:
+        return build_report(doc, str(gain_file), scenarios, checks, mc, comparisons=comparisons)
+    except (KeyError, TypeError, AttributeError, IndexError, ValueError) as err:
+        if isinstance(err, HybridcertInputError):
+            raise
+        raise ReportInputError(f"cannot render the report: a malformed input ({err.__class__.__name__}: "
+                               f"{err})") from None
+
+
+def _print_summary(stdout: Console, gain_file: Path, report: Report, html_path: Path, md_path: Path) -> None:
+    """The terminal summary: the table of headlines, the certificate counts, Monte Carlo, what was written."""
     stdout.print(summary_table(report.headlines, f"report on {gain_file}"))
     stdout.print(f"certificates: {report.n_hold} of {report.n_records} hold in the gain file; independent re-check: "
                  f"{report.n_check_hold} of {report.n_checks} hold", markup=False, soft_wrap=True)

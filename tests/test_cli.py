@@ -18,6 +18,7 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 import hybridcert.cli as cli
+from hybridcert.certificates.report.figures import plotted_rows
 from hybridcert.models.automaton import MODES, Mode
 from hybridcert.models.mode_models import mode_models
 from hybridcert.models.parameters import load_params
@@ -25,7 +26,6 @@ from hybridcert.models.plant import build_plant
 from hybridcert.models.scenarios import get_scenario
 from hybridcert.models.simulate import simulate
 from hybridcert.models.trajectory_io import TRAJECTORY_COLUMNS
-from hybridcert.plots import plotted_rows
 from hybridcert.synthesis.spec import load_spec
 
 CONTRACT_TRAJECTORY_COLUMNS = [

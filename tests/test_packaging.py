@@ -88,7 +88,8 @@ def test_wheel_holds_one_top_level_package(wheel):
     # the data files travel with their packages
     assert "hybridcert/models/params/ev_powertrain.yaml" in names
     assert "hybridcert/synthesis/default_spec.yaml" in names
-    assert any(n.startswith("hybridcert/certificates/") and n.endswith("report.html.j2") for n in names)
+    assert "hybridcert/certificates/report/templates/report.html.j2" in names
+    assert "hybridcert/certificates/report/templates/report.md.j2" in names
 
 
 def test_build_prints_no_setuptools_warning(tmp_path):

@@ -1,0 +1,500 @@
+"""The report's sections and tables as plain data (numbers already formatted), for the templates and the terminal.
+
+:func:`report_context` gathers every section of one report: the plant and its parameters, the design spec, the
+structural analysis, the certificate records beside their independent re-check, the verification of each scenario
+(with its figures as data URIs), the Monte Carlo summary and the compare tables. :class:`Headline` holds the
+numbers the HTML, the Markdown and the terminal summary share.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from typing import TYPE_CHECKING, Any
+
+from hybridcert.certificates.report.figures import (
+    MODE_ORDER,
+    MODE_Q,
+    ZOOM_MAX_TRANSITIONS,
+    embedded_image,
+    monte_carlo_figure,
+    overview_figure,
+    transition_figures,
+)
+from hybridcert.certificates.report.formatting import (
+    complex_text,
+    flatten,
+    fmt_ms,
+    fmt_number,
+    fmt_percent,
+    fmt_value,
+    slug,
+    unit_of,
+)
+from hybridcert.certificates.verification.verify import ASSUMPTION_NOT_MET, HOLDS, VERDICTS, VIOLATED
+
+if TYPE_CHECKING:
+    from hybridcert.certificates.check import CheckResult
+    from hybridcert.certificates.report.inputs import MonteCarloData, ScenarioData
+
+PLANT_GROUP_TITLES = {
+    "motor": "electric motor (torque lag, inertia)",
+    "driveline": "final drive, backlash, half-shafts",
+    "wheel": "driven wheel",
+    "vehicle": "vehicle (longitudinal)",
+    "tyre": "tyre (Pacejka magic formula)",
+    "brake": "hydraulic brake (Eqs. 8-9)",
+    "sensors": "sensors (1 kHz, noise, quantisation)",
+}
+"""Titles of the parameter groups of the gain file's ``parameters``."""
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# headline numbers (shared by the HTML, the Markdown and the terminal)
+
+
+@dataclass(frozen=True)
+class Headline:
+    """The headline of one verification: verdict counts of the certified entries and the main errors."""
+
+    title: str
+    counts: dict[str, int]
+    certified_total: int
+    measured_only: dict[str, int]
+    T_hs_max_error_fraction_of_peak: float | None
+    T_hs_max_error_N_m: float | None
+    T_hs_rms_error_N_m: float | None
+    theta_b_max_error_rad: float | None
+    worst_detection_delay_s: float | None
+    never_identified: int
+    transitions: int
+    mode_sequence_exact: bool
+    passed: bool
+
+    def worst_delay_text(self) -> str:
+        """The worst identification delay, ``never (n)`` when ``n`` transitions were never identified."""
+        if self.transitions == 0:
+            return "-"
+        if self.never_identified:
+            return f"never ({self.never_identified})"
+        return fmt_ms(self.worst_detection_delay_s)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The headline as plain data."""
+        return {
+            "title": self.title, "counts": dict(self.counts), "certified_total": self.certified_total,
+            "measured_only": dict(self.measured_only),
+            "T_hs_max_error_fraction_of_peak": self.T_hs_max_error_fraction_of_peak,
+            "T_hs_max_error_N_m": self.T_hs_max_error_N_m, "T_hs_rms_error_N_m": self.T_hs_rms_error_N_m,
+            "theta_b_max_error_rad": self.theta_b_max_error_rad,
+            "worst_detection_delay_s": self.worst_detection_delay_s, "never_identified": self.never_identified,
+            "transitions": self.transitions, "mode_sequence_exact": self.mode_sequence_exact, "passed": self.passed,
+        }
+
+
+def headline(data: ScenarioData) -> Headline:
+    """The :class:`Headline` of one verification (distinguishability, measured only, is counted apart)."""
+    entries = data.summary["certificates"]
+    certified = [c for c in entries if c.get("certified", True)]
+    measured = [c for c in entries if not c.get("certified", True)]
+    m = data.summary["metrics"]
+    delays = list(m.get("detection_delays_s") or [])
+    known = [d for d in delays if d is not None]
+    return Headline(
+        title=data.title,
+        counts={v: sum(1 for c in certified if c["verdict"] == v) for v in VERDICTS},
+        certified_total=len(certified),
+        measured_only={v: sum(1 for c in measured if c["verdict"] == v) for v in VERDICTS},
+        T_hs_max_error_fraction_of_peak=m.get("T_hs_max_error_fraction_of_peak"),
+        T_hs_max_error_N_m=m.get("T_hs_max_error_N_m"),
+        T_hs_rms_error_N_m=m.get("T_hs_rms_error_N_m"),
+        theta_b_max_error_rad=m.get("theta_b_max_error_rad"),
+        worst_detection_delay_s=max(known) if known else None,
+        never_identified=sum(1 for d in delays if d is None),
+        transitions=len(delays),
+        mode_sequence_exact=list(m.get("mode_sequence_true") or []) == list(m.get("mode_sequence_estimated") or []),
+        passed=not any(c["verdict"] == VIOLATED for c in certified),
+    )
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the gain file: plant, spec, structural analysis, certificates
+
+
+def _mapping(doc: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+    """``doc[key]`` when it is a mapping, else an empty one."""
+    value = doc.get(key)
+    return value if isinstance(value, Mapping) else {}
+
+
+def parameter_groups(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The gain file's ``parameters`` as groups of ``{key, value, unit}`` rows (units from the key names)."""
+    params = doc.get("parameters")
+    if not isinstance(params, Mapping):
+        return []
+    groups = []
+    for group, values in params.items():
+        if isinstance(values, Mapping):
+            rows = [{"key": k, "value": fmt_value(v), "unit": unit_of(k.rsplit(".", 1)[-1])}
+                    for k, v in flatten(values)]
+        else:
+            rows = [{"key": group, "value": fmt_value(values), "unit": unit_of(group)}]
+        groups.append({"name": group, "title": PLANT_GROUP_TITLES.get(group, group), "rows": rows})
+    return groups
+
+
+def spec_rows(doc: Mapping[str, Any]) -> list[dict[str, str]]:
+    """The gain file's ``spec`` (nested keys dotted), with the file's ``noise_radius`` and sample time."""
+    rows = []
+    spec = doc.get("spec")
+    if isinstance(spec, Mapping):
+        for key, value in flatten(spec):
+            unit = unit_of(key.rsplit(".", 1)[-1])
+            if key.startswith("kalman.process_noise.") and unit not in ("", "-"):
+                unit = f"({unit})^2/s"  # a white-noise intensity
+            elif key == "kalman.loaded.T_load_process_noise":
+                unit = "(N m)^2/s"
+            rows.append({"key": key, "value": fmt_value(value), "unit": unit})
+    for key in ("noise_radius", "sample_time_s"):
+        if key in doc and not isinstance(doc[key], Mapping):
+            rows.append({"key": f"{key} (gain file)", "value": fmt_value(doc[key]),
+                         "unit": "scaled" if key == "noise_radius" else unit_of(key)})
+    return rows
+
+
+def _unobservable_rows(pbh: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The unobservable eigenvalues of one PBH summary: value (with multiplicity), stability, the states it is on."""
+    unobservable = []
+    for e in pbh.get("unobservable", []):
+        m, k = int(e.get("unobservable_multiplicity", 1)), int(e.get("pbh_nullity", 1))
+        if m != k:
+            mult = f" (×{m}, {k} eigenvector{'s' if k != 1 else ''})"
+        else:
+            mult = f" (×{m})" if m > 1 else ""
+        on = ", ".join(f"{name} {float(w):.3g}" for name, w in (e.get("states") or {}).items())
+        unobservable.append({"eigenvalue": complex_text(e.get("eigenvalue", {})) + mult,
+                             "stable": bool(e.get("stable")), "states": on})
+    return unobservable
+
+
+def _indistinguishable_pairs(analysis: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The indistinguishable mode pairs; a pair found in several coordinate sets is one entry naming them all."""
+    pairs: list[dict[str, Any]] = []
+    for coords, entries in (analysis.get("indistinguishable_pairs") or {}).items():
+        for p in entries:
+            modes, tie_break = " and ".join(p.get("modes", [])), p.get("tie_break", "")
+            same = next((q for q in pairs if q["modes"] == modes and q["tie_break"] == tie_break), None)
+            if same is not None:  # the same pair in another coordinate set: one entry
+                same["coordinates"] += f" and {coords}"
+                continue
+            pairs.append({"coordinates": coords, "modes": modes,
+                          "relative_difference": fmt_number(p.get("relative_difference")),
+                          "same_F": bool(p.get("same_F")), "tie_break": tie_break})
+    return pairs
+
+
+def structure_section(doc: Mapping[str, Any]) -> dict[str, Any]:
+    """The gain file's structural ``analysis``: per coordinate set and mode, the PBH summary; the pairs."""
+    analysis = doc.get("analysis")
+    if not isinstance(analysis, Mapping):
+        return {"present": False, "coordinates": [], "pairs": []}
+    coordinates = []
+    modes_doc = _mapping(doc, "modes")
+    for coords, per_mode in (analysis.get("coordinates") or {}).items():
+        rows = []
+        for label, entry in per_mode.items():
+            pbh = entry.get("pbh", {})
+            observer_states = None
+            if coords == "observer" and isinstance(modes_doc.get(label), Mapping):
+                observer_states = modes_doc[label].get("observable_states")
+            rows.append({
+                "mode": label, "q": MODE_Q.get(label, ""),
+                "rank": f"{pbh.get('observability_rank', '?')}/{pbh.get('n_x', '?')}",
+                "observable": bool(pbh.get("observable")), "detectable": bool(pbh.get("detectable")),
+                "unobservable": _unobservable_rows(pbh),
+                "states": ", ".join(pbh.get("state_names", [])),
+                "generator_states": ", ".join(observer_states) if observer_states else None,
+            })
+        coordinates.append({"name": coords, "rows": rows})
+    return {"present": True, "scaled": bool(analysis.get("scaled")), "coordinates": coordinates,
+            "pairs": _indistinguishable_pairs(analysis)}
+
+
+def _assumption_text(assumptions: Any) -> str:
+    """A record's assumptions on one line: ``key = value`` or ``group: key value, ...``, separated by ``;``."""
+    if not isinstance(assumptions, Mapping):
+        return fmt_number(assumptions)
+    parts = []
+    for key, value in assumptions.items():
+        if isinstance(value, Mapping):
+            parts.append(f"{key}: " + ", ".join(f"{k} {fmt_value(v)}" for k, v in flatten(value)))
+        else:
+            parts.append(f"{key} = {fmt_value(value)}")
+    return "; ".join(parts)
+
+
+def _sigma_rows(doc: Mapping[str, Any]) -> list[dict[str, str]]:
+    """Per mode and time base, the detection threshold sigma with its noise floor, rate and shortest delay."""
+    sigmas = []
+    modes = _mapping(doc, "modes")
+    for label in MODE_ORDER:
+        entry = modes.get(label)
+        if not isinstance(entry, Mapping):
+            continue
+        for time, key, rate_key, rate_name in (("discrete", "detection_discrete", "contraction", "contraction r"),
+                                               ("continuous", "detection_continuous", "rate_per_s", "rate β [1/s]")):
+            det = entry.get(key)
+            if isinstance(det, Mapping):
+                sigmas.append({"mode": label, "q": MODE_Q[label], "time": time, "sigma": fmt_number(det.get("sigma")),
+                               "noise_floor": fmt_number(det.get("noise_floor")),
+                               "rate": f"{rate_name} = {fmt_number(det.get(rate_key))}",
+                               "shortest_delay": fmt_ms(det.get("shortest_certified_delay_s"))})
+    return sigmas
+
+
+def certificate_section(doc: Mapping[str, Any], checks: Sequence[CheckResult]) -> dict[str, Any]:
+    """The records with their stored ``lhs, rhs, margin, holds`` beside the independent re-check's."""
+    by_id = {c.id: c for c in checks}
+    rows = []
+    for record in doc.get("certificates", []):
+        rid = str(record.get("id"))
+        check = by_id.get(rid)
+        rows.append({
+            "id": rid, "kind": record.get("kind"), "time": record.get("time"), "mode": record.get("mode") or "all",
+            "statement": record.get("statement", ""),
+            "lhs": fmt_number(record.get("lhs"), 6), "rhs": fmt_number(record.get("rhs"), 6),
+            "margin": fmt_number(record.get("margin"), 4), "holds": bool(record.get("holds")),
+            "assumptions": _assumption_text(record.get("assumptions")),
+            "check_holds": None if check is None else check.holds,
+            "check_margin": None if check is None else fmt_number(check.margin, 4),
+            "check_note": "" if check is None else check.note,
+        })
+    ids = {r["id"] for r in rows}
+    extra = [{"id": c.id, "kind": c.kind, "time": c.time, "mode": c.mode or "all", "lhs": fmt_number(c.lhs, 4),
+              "rhs": fmt_number(c.rhs, 4), "margin": fmt_number(c.margin, 4), "holds": c.holds, "note": c.note}
+             for c in checks if c.id not in ids]
+    n_hold = sum(1 for r in rows if r["holds"])
+    n_check = sum(1 for c in checks if c.holds)
+    disagree = [r["id"] for r in rows if r["check_holds"] is not None and r["check_holds"] != r["holds"]]
+    return {"rows": rows, "extra": extra, "sigmas": _sigma_rows(doc), "n_records": len(rows), "n_hold": n_hold,
+            "n_checks": len(checks), "n_check_hold": n_check, "disagree": disagree}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# verifications and Monte Carlo
+
+
+def _assumption_rows(entry: Mapping[str, Any]) -> list[dict[str, Any]]:
+    rows = []
+    for a in entry.get("assumptions") or []:
+        rows.append({"name": a.get("name"), "holds": bool(a.get("holds")), "measured": fmt_value(a.get("measured")),
+                     "bound": fmt_value(a.get("bound")), "how": a.get("how", "")})
+    return rows
+
+
+def _verdict_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Per certificate of a verification: its verdict, measured value against bound, and its assumptions."""
+    verdicts = []
+    for c in summary["certificates"]:
+        assumptions = _assumption_rows(c)
+        verdicts.append({
+            "id": c["id"], "verdict": c["verdict"], "certified": bool(c.get("certified", True)),
+            "measured": fmt_number(c.get("measured")), "bound": fmt_number(c.get("bound")),
+            "assumptions": assumptions, "n_met": sum(1 for a in assumptions if a["holds"]),
+            "failed": [a for a in assumptions if not a["holds"]], "note": c.get("note", ""),
+        })
+    return verdicts
+
+
+def _transition_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Per true transition of a verification: when, from and to which mode, when identified, its flags."""
+    transitions = []
+    for j, tr in enumerate(summary["transitions"], start=1):
+        transitions.append({
+            "n": j, "time_s": fmt_number(tr.get("time_s"), 6), "source": tr.get("source"), "target": tr.get("target"),
+            "identified_at_s": fmt_number(tr.get("identified_at_s"), 6),
+            "delay": fmt_ms(tr.get("identification_delay_s")),
+            "flags": ", ".join(k.replace("_", " ") for k in ("early", "carried_over") if tr.get(k))
+            + (f"wrong side {tr['wrong_side_samples']} samples" if tr.get("wrong_side_samples") else ""),
+            "convergence": fmt_ms(tr.get("T_hs_convergence_time_s")),
+            "decay_rate": fmt_number(tr.get("estimation_error_decay_rate_per_s")),
+        })
+    return transitions
+
+
+def _metric_rows(m: Mapping[str, Any], mode_sequence_exact: bool) -> list[tuple[str, str]]:
+    """The metrics of a verification as ``(what, value text)`` rows."""
+    return [
+        ("T_hs max error", f"{fmt_number(m.get('T_hs_max_error_N_m'))} N m = "
+                           f"{fmt_percent(m.get('T_hs_max_error_fraction_of_peak'))} of peak "
+                           f"{fmt_number(m.get('T_hs_peak_N_m'))} N m "
+                           f"(at {fmt_number(m.get('T_hs_max_error_time_s'), 6)} s)"),
+        ("T_hs rms error", f"{fmt_number(m.get('T_hs_rms_error_N_m'))} N m"),
+        ("θ_b max error", f"{fmt_number(m.get('theta_b_max_error_rad'))} rad"),
+        ("T_hs convergence (to " + fmt_number(m.get("convergence_threshold_N_m")) + " N m)",
+         ("not within every stay" if m.get("convergence_time_s") is None else fmt_ms(m.get("convergence_time_s")))
+         + " (per transition: " + (", ".join(fmt_ms(c) for c in m.get("convergence_times_s") or []) or "-") + ")"),
+        ("identification delays", ", ".join(fmt_ms(d) for d in m.get("detection_delays_s") or []) or "no transitions"),
+        ("mode sequence (true)", " → ".join(m.get("mode_sequence_true") or [])),
+        ("mode sequence (identified)", " → ".join(m.get("mode_sequence_estimated") or [])
+         + ("  (exact)" if mode_sequence_exact else "  (differs)")),
+        ("estimation error max (scaled, after start-up)", fmt_number(m.get("estimation_error_max_scaled"))),
+        ("noise max (scaled)", fmt_number(m.get("noise_norm_max_scaled"))),
+        ("load rate max", f"{fmt_number(m.get('load_rate_max_N_m_per_s'))} N m/s"),
+        ("shortest dwell", fmt_ms(m.get("min_dwell_s"))),
+    ]
+
+
+def scenario_section(data: ScenarioData, index: int, backlash_half_gap_rad: float | None,
+                     figures: bool = True) -> dict[str, Any]:
+    """Everything the report shows of one verification, figures rendered to data URIs."""
+    summary = data.summary
+    m = summary["metrics"]
+    head = headline(data)
+    verdicts = _verdict_rows(summary)
+    unmet = [v for v in verdicts if v["certified"] and v["verdict"] == ASSUMPTION_NOT_MET]
+    unmet_assumptions = list(dict.fromkeys(f"{a['name']} (measured {a['measured']}, bound {a['bound']})"
+                                           for v in unmet for a in v["failed"]))
+    excluded = m.get("excluded_windows") or {}
+    gain_file = summary.get("gain_file") or {}
+    settings = (summary.get("scenario") or {}).get("settings") or {}
+    section: dict[str, Any] = {
+        "anchor": f"run-{index}-{slug(data.title)}", "title": data.title, "source": data.source,
+        "headline": head, "settings": [{"key": k, "value": fmt_value(v), "unit": unit_of(k)}
+                                       for k, v in settings.items()],
+        "parameters_match": gain_file.get("plant_parameters_equal_gain_file"),
+        "sigma": {k: fmt_number(v) for k, v in summary["observer"].get("sigma", {}).items()},
+        "verdicts": verdicts, "transitions": _transition_rows(summary),
+        "metrics": _metric_rows(m, head.mode_sequence_exact),
+        "violated": [v for v in verdicts if v["certified"] and v["verdict"] == VIOLATED],
+        "unmet_ids": [v["id"] for v in unmet], "unmet_assumptions": unmet_assumptions,
+        "excluded_note": excluded.get("note", ""), "not_verified": summary.get("not_verified") or [],
+        "overview": None, "zooms": [], "zoom_omitted": max(0, len(summary["transitions"]) - ZOOM_MAX_TRANSITIONS),
+    }
+    if figures:
+        section["overview"] = embedded_image(overview_figure(data, backlash_half_gap_rad))
+        section["zooms"] = [embedded_image(f) for f in transition_figures(data)]
+    return section
+
+
+def monte_carlo_section(mc: MonteCarloData | None, backlash_half_gap_rad: float | None) -> dict[str, Any] | None:
+    """Percentiles, verdict counts, histograms and the worst run of a Monte Carlo folder (None: not run)."""
+    if mc is None:
+        return None
+    s = mc.summary
+    p = s["percentiles"]
+    percentiles = []
+    for key, row in p.items():
+        if isinstance(row, Mapping) and "p50" in row:
+            percentiles.append({"metric": key, "unit": unit_of(key),
+                                **{c: fmt_number(row.get(c)) for c in ("p5", "p50", "p95", "max", "n")}})
+    counts = [{"id": cid, **{v: int(c.get(v, 0)) for v in VERDICTS}} for cid, c in sorted(s["verdict_counts"].items())]
+    exact = (p.get("mode_sequence_exact_fraction") or {}).get("value")
+    worst = s.get("worst_run") or {}
+    worst_metrics = worst.get("metrics") or {}
+    return {
+        "source": mc.source, "runs": s.get("runs", len(s["per_run"])), "scenario": s.get("scenario"),
+        "fraction": fmt_percent(s.get("fraction")), "seed": s.get("seed"),
+        "perturbed": s.get("perturbed_parameters") or [], "percentiles": percentiles, "counts": counts,
+        "exact": fmt_percent(exact), "never": (p.get("never_identified_transitions") or {}).get("count"),
+        "wrong_side": s.get("wrong_side_samples_after_settled_traverse_total"),
+        "failed": s.get("failed_runs") or [], "wall_time_s": fmt_number(s.get("wall_time_s"), 3),
+        "executor": s.get("executor"), "figure": embedded_image(monte_carlo_figure(mc)),
+        "worst_index": worst.get("index"),
+        "worst_error": fmt_percent(worst_metrics.get("T_hs_max_error_fraction_of_peak")),
+        "worst": None if mc.worst is None else scenario_section(mc.worst, 0, backlash_half_gap_rad),
+    }
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the whole report
+
+
+def _package_version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("hybridcert")
+    except metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+def _backlash_half_gap(doc: Mapping[str, Any]) -> float | None:
+    """:math:`\\alpha` from the gain file's ``runtime``, else its ``parameters.driveline`` (None: neither has it)."""
+    runtime = _mapping(doc, "runtime")
+    params = _mapping(doc, "parameters")
+    alpha = runtime.get("backlash_half_gap_rad", (params.get("driveline") or {}).get("backlash_half_gap_rad"))
+    return None if alpha is None else float(alpha)
+
+
+def _plant_summary(doc: Mapping[str, Any]) -> dict[str, str]:
+    """The driveline numbers the report's header shows: gear ratio, backlash, half-shaft stiffness and damping."""
+    driveline = _mapping(doc, "parameters").get("driveline") or {}
+    return {
+        "gear_ratio": fmt_number(driveline.get("gear_ratio")),
+        "alpha": fmt_number(driveline.get("backlash_half_gap_rad")),
+        "stiffness": fmt_number(driveline.get("half_shaft_stiffness_N_m_per_rad")),
+        "damping": fmt_number(driveline.get("half_shaft_damping_N_m_s_per_rad")),
+        "shafts": fmt_number(driveline.get("half_shaft_count")),
+    }
+
+
+def report_context(doc: Mapping[str, Any], gain_file: str, scenarios: Sequence[ScenarioData],
+                   checks: Sequence[CheckResult], monte_carlo: MonteCarloData | None = None,
+                   generated_utc: str | None = None, comparisons: Sequence[dict[str, Any]] = ()) -> dict[str, Any]:
+    """Every section of the report, as the templates read them.
+
+    Parameters
+    ----------
+    doc
+        The gain file (:func:`certificates.gain_io.read_gain_file`).
+    gain_file
+        Its path or name, as shown in the report.
+    scenarios
+        The verifications to show, in order.
+    checks
+        The independent re-check of ``doc`` (:func:`certificates.check.check_gain_file`).
+    monte_carlo
+        A Monte Carlo folder's data, or None (the report then says it was not run).
+    generated_utc
+        Time stamp shown in the report (default: now).
+    comparisons
+        Compare tables (:func:`~.inputs.load_compare_dir`), in order.
+
+    Returns
+    -------
+    dict
+        The template context: ``certificates`` (:func:`certificate_section`), ``runs`` (:func:`scenario_section`
+        each, whose ``headline`` is also in ``headlines``), ``monte_carlo`` (:func:`monte_carlo_section`) and the
+        plant, spec, structure, provenance and verdict names.
+    """
+    alpha = _backlash_half_gap(doc)
+    certs = certificate_section(doc, checks)
+    runs = [scenario_section(data, i, alpha) for i, data in enumerate(scenarios, start=1)]
+    mc = monte_carlo_section(monte_carlo, alpha)
+    provenance = _mapping(doc, "provenance")
+    automaton = _mapping(doc, "automaton")
+    return {
+        "gain_file": gain_file,
+        "generated_utc": generated_utc or datetime.now(UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
+        "version": _package_version(),
+        "provenance": [{"key": k, "value": fmt_value(v)} for k, v in flatten(provenance)],
+        "git_revision": provenance.get("git_revision"),
+        "parameters_sha256": provenance.get("parameters_sha256"),
+        "plant": _plant_summary(doc),
+        "parameter_groups": parameter_groups(doc),
+        "automaton_modes": [{"label": k, **{f: v.get(f, "") for f in ("q", "invariant", "description")}}
+                            for k, v in (automaton.get("modes") or {}).items()],
+        "automaton_edges": list(automaton.get("edges") or []),
+        "spec": spec_rows(doc),
+        "scaling": [{"key": k, "value": fmt_number(v), "unit": unit_of(k)}
+                    for k, v in ((doc.get("scaling") or {}).get("states") or {}).items()],
+        "structure": structure_section(doc),
+        "certificates": certs,
+        "runs": runs,
+        "monte_carlo": mc,
+        "comparisons": list(comparisons),
+        "headlines": [r["headline"] for r in runs],
+        "verdicts": VERDICTS, "HOLDS": HOLDS, "VIOLATED": VIOLATED, "ASSUMPTION_NOT_MET": ASSUMPTION_NOT_MET,
+    }
