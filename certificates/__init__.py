@@ -1,4 +1,17 @@
-"""The mathematics of guarantees: certificate records, bound formulas and their independent numpy re-check.
+"""The guarantees of a gain file: the mathematics of its certificates, and two sub-packages that simulate and draw.
 
-Imports numpy and scipy only (no cvxpy, no CasADi): ``hybridcert check`` runs on this package alone.
+The mathematics imports numpy and scipy only (no cvxpy, no CasADi, no matplotlib, no Jinja2): :mod:`.bounds` (the
+bound formulas), :mod:`.records` (the certificate records), :mod:`.check` (their independent re-check) and
+:mod:`.closed_form` (the per-mode models in observer coordinates, written out); an import-linter contract in
+``pyproject.toml`` keeps it so. :mod:`.gain_io` reads a gain file (through the runtime observer's YAML reader); with
+it and the mathematics, ``hybridcert check`` re-checks a gain file without a solver.
+
+Sub-packages
+------------
+verification
+    Judges each certificate on simulated runs (plant, sensors, runtime observer), Monte Carlo and baselines: it
+    needs the CasADi plant.
+report
+    Draws and writes the HTML report and its Markdown summary (matplotlib figures, Jinja2 templates), and the
+    trajectory figures of ``hybridcert simulate``.
 """

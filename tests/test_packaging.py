@@ -147,15 +147,29 @@ def _lint_imports(tree: Path):
 def test_layer_contracts_hold(unpacked):
     done = _lint_imports(unpacked)
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "3 kept, 0 broken" in done.stdout
+    assert "4 kept, 0 broken" in done.stdout
+
+
+def test_the_certificates_mathematics_loads_no_heavy_package(tmp_path):
+    """Importing bounds, records, check and closed_form loads neither matplotlib nor a solver nor pydantic."""
+    heavy = ("matplotlib", "casadi", "cvxpy", "pydantic")
+    code = ("import sys\n"
+            "import hybridcert.certificates.bounds, hybridcert.certificates.records\n"
+            "import hybridcert.certificates.check, hybridcert.certificates.closed_form\n"
+            f"print(' '.join(m for m in {heavy!r} if m in sys.modules))\n")
+    done = _run(sys.executable, "-c", code, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == []
 
 
 @pytest.mark.parametrize(("module", "line", "contract"), [
     ("observer/runtime.py", "import casadi", "the runtime observer depends on no design-time package"),
     ("observer/gains.py", "from hybridcert.models import parameters", "the runtime observer depends on no"),
     ("models/plant.py", "from hybridcert.synthesis import spec", "synthesis above certificates above models"),
-    ("certificates/bounds.py", "from hybridcert.synthesis import lmi", "synthesis above certificates above models"),
+    ("certificates/gain_io.py", "from hybridcert.synthesis import lmi", "synthesis above certificates above models"),
     ("base.py", "from hybridcert.observer import logs", "the base layer imports nothing of ours"),
+    ("certificates/records.py", "from hybridcert.certificates.report import figures",
+     "the certificates' mathematics import numpy and scipy only"),
 ])
 def test_a_wrong_import_breaks_a_contract(unpacked, tmp_path, module, line, contract):
     tree = tmp_path / "tree"
