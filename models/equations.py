@@ -1,7 +1,7 @@
 """The powertrain's equations (paper Eqs. 1-9 with docs/design.md §2's corrections), written once, symbolically.
 
 Each function takes CasADi expressions and returns one. They are shared by the nonlinear plant
-(:mod:`models.plant`) and by the per-mode affine models (:mod:`models.mode_models`), which are obtained from them by
+(:mod:`.plant`) and by the per-mode affine models (:mod:`.mode_models`), which are obtained from them by
 ``casadi.jacobian`` and never typed by hand.
 
 Per driven wheel (docs/design.md §2):

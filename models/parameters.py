@@ -1,7 +1,7 @@
 """Validated powertrain parameters (docs/design.md §2). Every key carries its unit; the YAML keys are the contract.
 
 A user's parameter file may be partial: it is merged onto the bundled default key by key, then validated as a whole.
-Validation errors become one :class:`~models.errors.ParameterError` line that names the file and the field path.
+Validation errors become one :class:`~.errors.ParameterError` line that names the file and the field path.
 """
 
 from __future__ import annotations

@@ -14,14 +14,14 @@ spectral radius (the simulator's stiffness check). Consumers call them; nobody r
 How they are built
 ------------------
 The expressions are written once with the parameters as a *symbolic* vector ``p`` (the fields of
-:class:`models.equations.Constants`, in the order of :data:`PARAMETER_NAMES`), so the same functions serve every
+:class:`.equations.Constants`, in the order of :data:`PARAMETER_NAMES`), so the same functions serve every
 parameter set: a plant binds its numeric ``p``. The only structural difference between parameter sets is the gap
-law of :func:`models.equations.traverse_backlash_rate`, which branches in Python on ``c == 0`` (damped relaxation in
+law of :func:`.equations.traverse_backlash_rate`, which branches in Python on ``c == 0`` (damped relaxation in
 the gap vs the classic dead zone); both variants are built and a plant picks the one of its ``c``.
 
 With ``compiled=True`` (the default) the parameter-generic functions of both variants and all modes, and a small
 hand-written C loop that drives the RK4 steps (:data:`DRIVER_SOURCE`), are compiled into one shared library
-(:mod:`models.compiled`), cached on disk and shared by every parameter set and process: gcc runs once per machine
+(:mod:`.compiled`), cached on disk and shared by every parameter set and process: gcc runs once per machine
 and code version (about 3 s), a later process loads the library (~0.15 s with the code generation that keys the
 cache), and another parameter set in the same process costs ~10 ms. If compiling is not possible (no compiler,
 ``HYBRIDCERT_COMPILE=0``) the same functions run on CasADi's SX virtual machine: the same operations in the same
@@ -102,7 +102,7 @@ def _symbolic_constants(p: ca.SX) -> eq.Constants:
 
 
 def _gap_constants(K: eq.Constants, damped: bool) -> eq.Constants:
-    """Constants for :func:`models.equations.traverse_backlash_rate` with symbolic ``k``, ``c``.
+    """Constants for :func:`.equations.traverse_backlash_rate` with symbolic ``k``, ``c``.
 
     That function branches in Python on ``c == 0``, which a symbol cannot answer. For the damped variant it is
     handed ``k := k / c`` and ``c := 1`` (so it returns ``theta_d' + (k / c) / 1 * (theta_d - theta_b)``, the same
@@ -520,7 +520,7 @@ def build_plant(params: PowertrainParams, chunk_steps: int = DEFAULT_CHUNK_STEPS
         RK4 steps per chunk call of the simulator.
     compiled
         Native code (default): the parameter-generic functions are compiled once into a cached shared library
-        (:mod:`models.compiled`); if that is impossible they run on the SX virtual machine, with one warning.
+        (:mod:`.compiled`); if that is impossible they run on the SX virtual machine, with one warning.
         ``False``: the SX virtual machine, without trying to compile. ``plant.build`` says what happened.
     """
     K = eq.Constants.from_params(params)

@@ -1,8 +1,8 @@
 """An independent reference simulator of the nonlinear hybrid plant: plain numpy/scipy, ``solve_ivp`` with events.
 
 This module re-implements the powertrain of docs/design.md §2-3 from the equations, without CasADi and without
-:mod:`models.equations` or :mod:`models.plant`, so that it can check our fast fixed-step simulator
-(:func:`models.simulate.simulate`). It shares only data with the rest of ``models``: the validated parameters, the
+:mod:`.equations` or :mod:`.plant`, so that it can check our fast fixed-step simulator
+(:func:`.simulate.simulate`). It shares only data with the rest of ``models``: the validated parameters, the
 scenarios' input programs and the automaton's edges and guards.
 
 State ``x = [T_m, omega_m, omega_w, theta_d, theta_b, v, p_FW]`` (SI units), input ``w = [T_m_ref, p_MC]``.
@@ -45,8 +45,9 @@ it, so no event is placed there.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.integrate import OdeSolution, solve_ivp
@@ -54,6 +55,9 @@ from scipy.integrate import OdeSolution, solve_ivp
 from hybridcert.models.automaton import Edge, Mode, contact_side, outgoing_edges
 from hybridcert.models.parameters import GRAVITY_M_PER_S2, PowertrainParams
 from hybridcert.models.scenarios import Scenario, Sine, TipIn, TipInOut, TipOut
+
+if TYPE_CHECKING:
+    from scipy.optimize import OptimizeResult  # the type of solve_ivp's result (an OdeResult)
 
 REFERENCE_STATE_NAMES: tuple[str, ...] = ("T_m", "omega_m", "omega_w", "theta_d", "theta_b", "v", "p_FW")
 _IX = {name: j for j, name in enumerate(REFERENCE_STATE_NAMES)}
@@ -73,7 +77,7 @@ MOTOR_SPEED_FLOOR_RAD_S = 1e-6
 
 @dataclass(frozen=True)
 class ReferenceConstants:
-    """The scalars of the plant, computed here from the parameters (independently of :mod:`models.equations`).
+    """The scalars of the plant, computed here from the parameters (independently of :mod:`.equations`).
 
     Letters as in the paper; ``brake_gain`` is Eq. (8)'s ``T_hb / p_FW`` and ``valve_gain`` Eq. (9)'s factor of
     ``sgn(dp) sqrt(|dp|)``.
@@ -393,6 +397,262 @@ def _past_the_guard(solution: OdeSolution, t_event: float, t_limit: float, edge:
     raise RuntimeError(f"guard '{edge.describe()}' does not fire after t = {t_event!r} s")  # pragma: no cover
 
 
+def _absolute_tolerance(rtol: float, atol: float | Sequence[float] | None) -> np.ndarray:
+    """The absolute tolerance, one per state: ``atol`` broadcast to the 7 states, or ``rtol * STATE_SCALE``.
+
+    Parameters
+    ----------
+    rtol
+        The relative tolerance (used only when ``atol`` is None).
+    atol
+        A scalar, one value per state, or None.
+
+    Returns
+    -------
+    numpy.ndarray
+        (7,) absolute tolerances, a fresh array.
+    """
+    if atol is None:
+        return rtol * np.asarray(STATE_SCALE)
+    return np.broadcast_to(np.asarray(atol, dtype=float), (len(STATE_SCALE),)).copy()
+
+
+def _restart_times(scenario: Scenario, t_end: float, breakpoints_s: Sequence[float] | None) -> tuple[float, ...]:
+    """The sorted times in ``(0, t_end)`` at which the integration restarts (the input's kinks and steps).
+
+    Parameters
+    ----------
+    scenario
+        The input program; its :func:`input_breakpoints` are used when ``breakpoints_s`` is None.
+    t_end
+        End of the integration, in seconds.
+    breakpoints_s
+        Breakpoints given by the caller (any order, those outside ``(0, t_end)`` dropped), or None.
+
+    Returns
+    -------
+    tuple of float
+        The breakpoints in increasing order.
+    """
+    if breakpoints_s is None:
+        return tuple(input_breakpoints(scenario, t_end))
+    return tuple(sorted(float(b) for b in breakpoints_s if 0.0 < b < t_end))
+
+
+def _guard_event(edge: Edge, K: ReferenceConstants) -> Callable[[float, np.ndarray], float]:
+    """A terminal ``solve_ivp`` event for ``edge``: its guard value, firing when it rises through zero.
+
+    Parameters
+    ----------
+    edge
+        An outgoing edge of the automaton.
+    K
+        The plant's constants.
+
+    Returns
+    -------
+    callable
+        ``event(t, y)`` with the attributes ``terminal = True`` and ``direction = 1.0``.
+    """
+    def event(t: float, y: np.ndarray) -> float:
+        return _guard_value(edge, y, K)
+    event.terminal = True  # type: ignore[attr-defined]
+    event.direction = 1.0  # type: ignore[attr-defined]
+    return event
+
+
+def _mode_functions(
+    K: ReferenceConstants, inputs: Callable[[float], tuple[float, float]],
+) -> tuple[dict[Mode, Callable[[float, np.ndarray], np.ndarray]],
+           dict[Mode, list[Callable[[float, np.ndarray], float]]], list[int]]:
+    """The right-hand side and the guard events of every mode, and a counter of right-hand-side calls.
+
+    Parameters
+    ----------
+    K
+        The plant's constants.
+    inputs
+        ``t -> (T_m_ref, p_MC)`` (see :func:`scalar_inputs`).
+
+    Returns
+    -------
+    rhs_of : dict
+        Per mode, ``rhs(t, y)`` for ``solve_ivp``; each call adds one to the counter.
+    events_of : dict
+        Per mode, one terminal event per outgoing edge, in the order of :func:`outgoing_edges`.
+    n_calls : list of int
+        A one-element list: the number of right-hand-side calls so far, shared by all modes.
+    """
+    n_calls = [0]
+
+    def make_rhs(mode: Mode) -> Callable[[float, np.ndarray], np.ndarray]:
+        def rhs(t: float, y: np.ndarray) -> np.ndarray:
+            n_calls[0] += 1
+            return vector_field(mode, y, inputs(t), K)
+        return rhs
+
+    rhs_of = {m: make_rhs(m) for m in Mode}
+    events_of = {m: [_guard_event(e, K) for e in outgoing_edges(m)] for m in Mode}
+    return rhs_of, events_of, n_calls
+
+
+@dataclass
+class _Trajectory:
+    """The reference's output as it grows: pieces of points, the switches and the ``solve_ivp`` segments."""
+
+    t: list[np.ndarray]
+    x: list[np.ndarray]
+    mode: list[np.ndarray]
+    switches: list[ReferenceSwitch] = field(default_factory=list)
+    segments: list[ReferenceSegment] = field(default_factory=list)
+
+    @classmethod
+    def starting_at(cls, t: float, x: np.ndarray, mode: Mode) -> _Trajectory:
+        """A trajectory holding only its initial point.
+
+        Parameters
+        ----------
+        t
+            Initial time, in seconds.
+        x
+            Initial state (7,); the trajectory keeps a view of it.
+        mode
+            Initial mode.
+
+        Returns
+        -------
+        _Trajectory
+            The trajectory with one point.
+        """
+        return cls(t=[np.array([t])], x=[x[None, :]], mode=[np.array([int(mode)])])
+
+    def add_stay_to_stop(self, sol: OptimizeResult, t: float, t_stop: float, mode: Mode) -> np.ndarray:
+        """Record a ``solve_ivp`` call that reached ``t_stop`` without an event.
+
+        Parameters
+        ----------
+        sol
+            The ``solve_ivp`` result (status 0), started at ``t``.
+        t, t_stop
+            The interval integrated, in seconds.
+        mode
+            The mode of the stay.
+
+        Returns
+        -------
+        numpy.ndarray
+            The state at ``t_stop`` (7,), a copy.
+        """
+        self.segments.append(ReferenceSegment(t, t_stop, mode, sol.sol))
+        self.t.append(sol.t[1:])
+        self.x.append(sol.y[:, 1:].T)
+        self.mode.append(np.full(sol.t.size - 1, int(mode)))
+        return sol.y[:, -1].copy()
+
+    def add_switch(self, sol: OptimizeResult, t: float, t_stop: float, mode: Mode,
+                   K: ReferenceConstants) -> tuple[float, np.ndarray, Mode]:
+        """Record a ``solve_ivp`` call that ended on a guard event, and the switch it causes.
+
+        The earliest guard that fired decides the edge. The stay ends just past the guard (see
+        :func:`_past_the_guard`) with the state reaching it; then the reset state is recorded at the same time
+        in the edge's target mode.
+
+        Parameters
+        ----------
+        sol
+            The ``solve_ivp`` result (status 1, a terminal event), started at ``t``.
+        t, t_stop
+            The interval the call was asked to integrate, in seconds.
+        mode
+            The mode of the stay.
+        K
+            The plant's constants.
+
+        Returns
+        -------
+        t_star : float
+            The switching time, in seconds.
+        x : numpy.ndarray
+            The state after the reset (7,).
+        target : Mode
+            The mode entered.
+        """
+        fired = [(float(te[0]), j) for j, te in enumerate(sol.t_events) if te.size]
+        t_event, j = min(fired)
+        edge = outgoing_edges(mode)[j]
+        t_star, x_star = _past_the_guard(sol.sol, t_event, t_stop, edge, K)
+        self.segments.append(ReferenceSegment(t, t_star, mode, sol.sol))
+        inside = sol.t[1:-1]
+        self.t.append(np.concatenate([inside, [t_star]]))
+        self.x.append(np.vstack([sol.y[:, 1:-1].T, x_star[None, :]]))
+        self.mode.append(np.full(inside.size + 1, int(mode)))
+        x = _apply_reset(edge, x_star, K)
+        self.switches.append(ReferenceSwitch(time_s=t_star, source=mode, target=edge.target))
+        self.t.append(np.array([t_star]))
+        self.x.append(x[None, :].copy())
+        self.mode.append(np.array([int(edge.target)]))
+        return t_star, x, edge.target
+
+
+def _integrate_mode_by_mode(
+    rhs_of: Mapping[Mode, Callable[[float, np.ndarray], np.ndarray]],
+    events_of: Mapping[Mode, list[Callable[[float, np.ndarray], float]]],
+    x0: Sequence[float] | np.ndarray,
+    mode0: Mode,
+    stops: Sequence[float],
+    solver: Mapping[str, Any],
+    K: ReferenceConstants,
+    max_switches: int,
+) -> tuple[_Trajectory, int]:
+    """Call ``solve_ivp`` stay by stay from t = 0 to the last stop, switching mode at every guard event.
+
+    Each call runs in the current mode from the current time to the next stop (an input breakpoint or the end),
+    and ends there or at the first guard event; at an event the switch and reset are applied and the next call
+    starts in the new mode at the switching time.
+
+    Parameters
+    ----------
+    rhs_of, events_of
+        Per mode, the right-hand side and the terminal guard events (see :func:`_mode_functions`).
+    x0, mode0
+        Initial state (7,) and mode, at t = 0.
+    stops
+        Increasing times > 0 at which a call ends; the last is the end of the integration.
+    solver
+        Keyword arguments of ``solve_ivp``: ``method``, ``rtol``, ``atol`` and ``max_step``.
+    K
+        The plant's constants.
+    max_switches
+        Raise ``RuntimeError`` after this many mode switches (Zeno behaviour).
+
+    Returns
+    -------
+    trajectory : _Trajectory
+        The points, switches and segments.
+    njev : int
+        Jacobian evaluations over all calls.
+    """
+    t_end = stops[-1]
+    t = 0.0
+    x = np.asarray(x0, dtype=float).copy()
+    mode = Mode(mode0)
+    trajectory = _Trajectory.starting_at(t, x, mode)
+    njev = 0
+    while t < t_end:
+        t_stop = next(s for s in stops if s > t)
+        sol = solve_ivp(rhs_of[mode], (t, t_stop), x, **solver, events=events_of[mode], dense_output=True)
+        njev += int(sol.njev)
+        if sol.status < 0:
+            raise RuntimeError(f"solve_ivp failed at t = {t:.9f} s in {mode.label}: {sol.message}")
+        if sol.status == 0:
+            t, x = t_stop, trajectory.add_stay_to_stop(sol, t, t_stop, mode)
+            continue
+        t, x, mode = trajectory.add_switch(sol, t, t_stop, mode, K)
+        if len(trajectory.switches) > max_switches:
+            raise RuntimeError(f"more than {max_switches} mode switches by t = {t:.9f} s (Zeno behaviour)")
+    return trajectory, njev
+
+
 def simulate_reference(
     params: PowertrainParams,
     scenario: Scenario,
@@ -417,7 +677,7 @@ def simulate_reference(
         The input program; its duration unless ``duration_s`` is given.
     x0, mode0
         Initial state (7,) and mode. For a like-for-like comparison use
-        :func:`models.simulate.initial_state` (which needs the CasADi plant, so it is not called here).
+        :func:`.simulate.initial_state` (which needs the CasADi plant, so it is not called here).
     method
         Any ``solve_ivp`` method; default ``'Radau'`` (implicit, order 5). The plant is mildly stiff: the
         spectral radius of its Jacobian is 350-630 /s along the tip-out (tyre slip, valve flow, the gap's
@@ -445,79 +705,18 @@ def simulate_reference(
     """
     K = ReferenceConstants.from_params(params)
     t_end = float(scenario.duration_s if duration_s is None else duration_s)
-    atol_vec = (rtol * np.asarray(STATE_SCALE) if atol is None
-                else np.broadcast_to(np.asarray(atol, dtype=float), (len(STATE_SCALE),)).copy())
-    bps = tuple(input_breakpoints(scenario, t_end) if breakpoints_s is None
-                else sorted(float(b) for b in breakpoints_s if 0.0 < b < t_end))
-    stops = [*bps, t_end]
-    inputs = scalar_inputs(scenario)
+    atol_vec = _absolute_tolerance(rtol, atol)
+    bps = _restart_times(scenario, t_end, breakpoints_s)
+    rhs_of, events_of, n_calls = _mode_functions(K, scalar_inputs(scenario))
 
-    def make_event(edge: Edge) -> Callable[[float, np.ndarray], float]:
-        def event(t: float, y: np.ndarray) -> float:
-            return _guard_value(edge, y, K)
-        event.terminal = True  # type: ignore[attr-defined]
-        event.direction = 1.0  # type: ignore[attr-defined]
-        return event
-
-    n_calls = [0]
-
-    def make_rhs(mode: Mode) -> Callable[[float, np.ndarray], np.ndarray]:
-        def rhs(t: float, y: np.ndarray) -> np.ndarray:
-            n_calls[0] += 1
-            return vector_field(mode, y, inputs(t), K)
-        return rhs
-
-    rhs_of = {m: make_rhs(m) for m in Mode}
-    events_of = {m: [make_event(e) for e in outgoing_edges(m)] for m in Mode}
-
-    t = 0.0
-    x = np.asarray(x0, dtype=float).copy()
-    mode = Mode(mode0)
-    out_t: list[np.ndarray] = [np.array([t])]
-    out_x: list[np.ndarray] = [x[None, :]]
-    out_m: list[np.ndarray] = [np.array([int(mode)])]
-    switches: list[ReferenceSwitch] = []
-    segments: list[ReferenceSegment] = []
-    njev = 0
-    while t < t_end:
-        t_stop = next(s for s in stops if s > t)
-        sol = solve_ivp(rhs_of[mode], (t, t_stop), x, method=method, rtol=rtol, atol=atol_vec,
-                        max_step=max_step_s, events=events_of[mode], dense_output=True)
-        njev += int(sol.njev)
-        if sol.status < 0:
-            raise RuntimeError(f"solve_ivp failed at t = {t:.9f} s in {mode.label}: {sol.message}")
-        if sol.status == 0:
-            segments.append(ReferenceSegment(t, t_stop, mode, sol.sol))
-            out_t.append(sol.t[1:])
-            out_x.append(sol.y[:, 1:].T)
-            out_m.append(np.full(sol.t.size - 1, int(mode)))
-            t, x = t_stop, sol.y[:, -1].copy()
-            continue
-        # a terminal event: the earliest guard that fired
-        fired = [(float(te[0]), j) for j, te in enumerate(sol.t_events) if te.size]
-        t_event, j = min(fired)
-        edge = outgoing_edges(mode)[j]
-        t_star, x_star = _past_the_guard(sol.sol, t_event, t_stop, edge, K)
-        segments.append(ReferenceSegment(t, t_star, mode, sol.sol))
-        inside = sol.t[1:-1]
-        out_t.append(np.concatenate([inside, [t_star]]))
-        out_x.append(np.vstack([sol.y[:, 1:-1].T, x_star[None, :]]))
-        out_m.append(np.full(inside.size + 1, int(mode)))
-        x = _apply_reset(edge, x_star, K)
-        switches.append(ReferenceSwitch(time_s=t_star, source=mode, target=edge.target))
-        if len(switches) > max_switches:
-            raise RuntimeError(f"more than {max_switches} mode switches by t = {t_star:.9f} s (Zeno behaviour)")
-        mode = edge.target
-        t = t_star
-        out_t.append(np.array([t]))
-        out_x.append(x[None, :].copy())
-        out_m.append(np.array([int(mode)]))
+    solver = {"method": method, "rtol": rtol, "atol": atol_vec, "max_step": max_step_s}
+    trajectory, njev = _integrate_mode_by_mode(rhs_of, events_of, x0, mode0, (*bps, t_end), solver, K, max_switches)
 
     return ReferenceResult(
-        t_s=np.concatenate(out_t),
-        x=np.vstack(out_x),
-        mode=np.concatenate(out_m),
-        switches=tuple(switches),
+        t_s=np.concatenate(trajectory.t),
+        x=np.vstack(trajectory.x),
+        mode=np.concatenate(trajectory.mode),
+        switches=tuple(trajectory.switches),
         n_rhs_evaluations=n_calls[0],
         n_jacobian_evaluations=njev,
         method=method,
@@ -526,7 +725,7 @@ def simulate_reference(
         max_step_s=float(max_step_s),
         breakpoints_s=bps,
         constants=K,
-        segments=tuple(segments),
+        segments=tuple(trajectory.segments),
     )
 
 

@@ -1,7 +1,7 @@
 """The plant simulator: fixed-step RK4 on a grid aligned with the sensor sample time, with exact mode switching.
 
 Inside a mode the plant is smooth, so the simulator integrates it in chunks of RK4 steps, each one call of
-compiled code: the native driver loop (``hybridcert_run_steps``, see :mod:`models.plant`), which stops at the first
+compiled code: the native driver loop (``hybridcert_run_steps``, see :mod:`.plant`), which stops at the first
 step at whose end a guard fires, or ``mapaccum`` chunks on the SX virtual machine, scanned the same way (both
 backends take the same decisions and give the same results). When a guard of the current mode changes sign within
 a step, the switching instant is located on the length of the RK4 sub-step from the step's start (to
@@ -14,7 +14,7 @@ Grid and step
 -------------
 The *grid* is fixed for a run: ``step_s = Ts / ceil(Ts / max_step_s)`` divides the sensor sample time ``Ts`` (the
 default ``max_step_s = Ts = 1 ms`` gives one grid point per sample); the result holds a row at every grid point
-(``on_grid``) plus one at every switching instant, so ``models.sensors.sample_indices`` keeps working unchanged.
+(``on_grid``) plus one at every switching instant, so :func:`.sensors.sample_indices` keeps working unchanged.
 
 The RK4 *integration step* is ``h = step_s / m`` for an integer ``m >= 1`` chosen from the stiffness and kept
 safe during the run: the spectral radius ``rho`` of the current mode's Jacobian grows to ~1e4 /s near standstill

@@ -1,7 +1,7 @@
 """ASAM MDF4 measurement logs for replay: channels mapped to the observer's signals, resampled onto its grid.
 
 A vehicle log (``.mf4``/``.mdf``/``.dat``) holds channels under the logger's names, each at its own rate and in its
-own unit. A *mapping* says, per observer signal of :data:`observer.logs.SIGNAL_COLUMNS`, which channel carries it
+own unit. A *mapping* says, per observer signal of :data:`.logs.SIGNAL_COLUMNS`, which channel carries it
 and how to convert its physical value to the signal's SI unit:
 
 .. math::
@@ -19,7 +19,7 @@ apart than ``gap_steps`` times that channel's median step — is a missing sampl
 flags. What the resampling did is returned as a :class:`ResampleReport`.
 
 asammdf is an optional dependency (``pip install 'hybridcert[mdf]'``), imported only when an MDF file is read.
-Every defect is an :class:`MdfError` (a :class:`observer.logs.LogError`, hence a ``ValueError``): one line naming
+Every defect is an :class:`MdfError` (a :class:`.logs.LogError`, hence a ``ValueError``): one line naming
 the file, the channel or the signal.
 """
 
@@ -93,7 +93,7 @@ class ChannelMap:
     Attributes
     ----------
     signal
-        The observer signal (one of :data:`observer.logs.SIGNAL_COLUMNS`).
+        The observer signal (one of :data:`.logs.SIGNAL_COLUMNS`).
     channel
         The channel name in the MDF file.
     scale
@@ -166,7 +166,7 @@ class ResampleReport:
     n_missing_rows
         Output samples in which at least one signal is missing (NaN; the observer holds them).
     channels
-        One :class:`ChannelReport` per signal, in the order of :data:`observer.logs.SIGNAL_COLUMNS`.
+        One :class:`ChannelReport` per signal, in the order of :data:`.logs.SIGNAL_COLUMNS`.
     """
 
     path: Path
@@ -202,7 +202,7 @@ class ResampleReport:
 
 @dataclass(frozen=True)
 class MdfMeasurementLog(MeasurementLog):
-    """A :class:`observer.logs.MeasurementLog` resampled from an MDF file, with the :class:`ResampleReport`.
+    """A :class:`.logs.MeasurementLog` resampled from an MDF file, with the :class:`ResampleReport`.
 
     ``step_rtol`` is 0 (the grid is uniform by construction) and ``max_step_deviation`` the floating-point
     deviation of its steps.
@@ -451,6 +451,188 @@ def _resample(t: np.ndarray, x: np.ndarray, grid: np.ndarray, method: str) -> np
     return x[np.clip(index, 0, t.size - 1)]
 
 
+def _check_read_options(method: str, sample_time_s: float, gap_steps: float) -> None:
+    """Reject an unknown resampling method, a sample time that is not finite and > 0, or ``gap_steps`` < 1.
+
+    Parameters
+    ----------
+    method
+        The resampling method, one of :data:`RESAMPLE_METHODS`.
+    sample_time_s
+        The output grid step, in seconds.
+    gap_steps
+        The gap threshold, in native steps.
+
+    Raises
+    ------
+    ValueError
+        Naming the first argument that is out of range.
+    """
+    if method not in RESAMPLE_METHODS:
+        raise ValueError(f"method must be one of {', '.join(RESAMPLE_METHODS)} (got {method!r})")
+    if not (math.isfinite(sample_time_s) and sample_time_s > 0):
+        raise ValueError(f"sample_time_s must be a finite number > 0 (got {sample_time_s})")
+    if not (math.isfinite(gap_steps) and gap_steps >= 1):
+        raise ValueError(f"gap_steps must be a finite number >= 1 (got {gap_steps})")
+
+
+def _read_mapped_channels(path: Path, entries: Mapping[str, ChannelMap]
+                          ) -> dict[str, tuple[np.ndarray, np.ndarray, str]]:
+    """Open the MDF file, read every mapped channel (see :func:`_read_channel`) and close the file again.
+
+    Parameters
+    ----------
+    path
+        The MDF file.
+    entries
+        The mapping, per observer signal.
+
+    Returns
+    -------
+    dict
+        Per observer signal, in the order of ``entries``: the finite native samples' times and physical values,
+        and the channel's unit.
+
+    Raises
+    ------
+    MdfError
+        The file cannot be opened (:class:`MdfFileError`, :class:`MdfUnavailableError`) or a channel cannot be
+        used (:class:`MdfChannelError`).
+    """
+    mdf = _open_mdf(path)
+    try:
+        return {s: _read_channel(mdf, path, e) for s, e in entries.items()}
+    finally:
+        with contextlib.suppress(Exception), _quiet_asammdf():
+            mdf.close()
+
+
+def _common_grid(path: Path, entries: Mapping[str, ChannelMap],
+                 channels: Mapping[str, tuple[np.ndarray, np.ndarray, str]], sample_time_s: float,
+                 start_s: float | None, end_s: float | None) -> np.ndarray:
+    """The output grid: the multiples of :math:`T_s` inside all channels' time ranges and the optional window.
+
+    Overlap boundaries within :data:`GRID_SNAP_RTOL` of a multiple count as on it; the times are made by
+    :func:`_grid`.
+
+    Parameters
+    ----------
+    path
+        The MDF file (named in the error).
+    entries
+        The mapping, per observer signal (its channel names appear in the error).
+    channels
+        Per observer signal the native times, values and unit (see :func:`_read_mapped_channels`).
+    sample_time_s
+        The grid step :math:`T_s`, in seconds.
+    start_s, end_s
+        Narrow the grid to this window, or None.
+
+    Returns
+    -------
+    numpy.ndarray
+        The grid times (at least one), in seconds.
+
+    Raises
+    ------
+    MdfTimeRangeError
+        No grid point lies in all channels' time ranges (and the window).
+    """
+    t_lo = max(float(t[0]) for t, _, _ in channels.values())
+    t_hi = min(float(t[-1]) for t, _, _ in channels.values())
+    window = ""
+    if start_s is not None:
+        t_lo, window = max(t_lo, float(start_s)), f" and start_s {start_s:g} s"
+    if end_s is not None:
+        t_hi, window = min(t_hi, float(end_s)), window + f" and end_s {end_s:g} s"
+    k0 = math.ceil(t_lo / sample_time_s - GRID_SNAP_RTOL)
+    k1 = math.floor(t_hi / sample_time_s + GRID_SNAP_RTOL)
+    if k1 < k0:
+        ranges = ", ".join(f"{entries[s].channel} {float(t[0]):.6g} to {float(t[-1]):.6g} s"
+                           for s, (t, _, _) in channels.items())
+        raise MdfTimeRangeError(f"{path}: the mapped channels' time ranges{window} have no common grid point "
+                                f"({ranges})")
+    return _grid(k0, k1, sample_time_s)
+
+
+def _gap_mask(t: np.ndarray, grid: np.ndarray, gaps: np.ndarray) -> np.ndarray:
+    """Which grid points lie strictly inside a gap ``(t[i], t[i + 1])`` of the native times.
+
+    Parameters
+    ----------
+    t
+        The channel's native times, increasing.
+    grid
+        The output grid, increasing.
+    gaps
+        Indices ``i`` of the native steps that are gaps.
+
+    Returns
+    -------
+    numpy.ndarray
+        A boolean mask of the grid, True for a missing sample.
+    """
+    missing = np.zeros(grid.size, dtype=bool)
+    for i in gaps:  # grid points strictly inside (t[i], t[i + 1])
+        missing[np.searchsorted(grid, t[i], side="right"):np.searchsorted(grid, t[i + 1], side="left")] = True
+    return missing
+
+
+def _resample_channel(entry: ChannelMap, t: np.ndarray, x: np.ndarray, unit: str, grid: np.ndarray, method: str,
+                      gap_steps: float) -> tuple[np.ndarray, ChannelReport]:
+    """One channel on the grid in the signal's SI unit, with NaN inside its gaps, and what was done to it.
+
+    Parameters
+    ----------
+    entry
+        The mapping entry (its scale and offset convert to SI; with 1 and 0 no arithmetic is done).
+    t, x, unit
+        The channel's finite native times, physical values and unit.
+    grid
+        The output grid.
+    method
+        ``"linear"`` or ``"zoh"`` (see :func:`_resample`).
+    gap_steps
+        A native step longer than this many times the median step is a gap.
+
+    Returns
+    -------
+    values : numpy.ndarray
+        The signal on the grid, contiguous float64.
+    report : ChannelReport
+        Its native rate, range, gaps and missing samples.
+    """
+    steps = np.diff(t)
+    native_step = float(np.median(steps))
+    values = _resample(t, x, grid, method)
+    if entry.scale != 1.0 or entry.offset != 0.0:
+        values = entry.scale * values + entry.offset
+    gaps = np.flatnonzero(steps > gap_steps * native_step)
+    missing = _gap_mask(t, grid, gaps)
+    values = np.where(missing, np.nan, values)
+    report = ChannelReport(map=entry, unit=unit, n_native=int(t.size), native_step_s=native_step,
+                           t_first_s=float(t[0]), t_last_s=float(t[-1]), n_gaps=int(gaps.size),
+                           n_missing=int(np.count_nonzero(missing)))
+    return np.ascontiguousarray(values, dtype=np.float64), report
+
+
+def _count_missing_rows(columns: Mapping[str, np.ndarray]) -> int:
+    """Rows of the grid in which at least one observer signal is missing (not finite).
+
+    Parameters
+    ----------
+    columns
+        At least the :data:`.logs.SIGNAL_COLUMNS`, on the grid.
+
+    Returns
+    -------
+    int
+        The number of such rows.
+    """
+    stacked = np.column_stack([columns[s] for s in SIGNAL_COLUMNS])
+    return int(np.count_nonzero(~np.all(np.isfinite(stacked), axis=1)))
+
+
 def read_mdf_log(path: str | Path, mapping: Mapping[str, ChannelMap | str], sample_time_s: float, *,
                  method: Literal["linear", "zoh"] = "linear", start_s: float | None = None,
                  end_s: float | None = None, gap_steps: float = DEFAULT_GAP_STEPS) -> MdfMeasurementLog:
@@ -461,7 +643,7 @@ def read_mdf_log(path: str | Path, mapping: Mapping[str, ChannelMap | str], samp
     path
         The MDF file.
     mapping
-        Per observer signal (all of :data:`observer.logs.SIGNAL_COLUMNS`) a :class:`ChannelMap` or a plain channel
+        Per observer signal (all of :data:`.logs.SIGNAL_COLUMNS`) a :class:`ChannelMap` or a plain channel
         name (scale 1, offset 0).
     sample_time_s
         The gain file's sample time :math:`T_s`: the output grid is :math:`t_k = k T_s`.
@@ -477,7 +659,7 @@ def read_mdf_log(path: str | Path, mapping: Mapping[str, ChannelMap | str], samp
     Returns
     -------
     MdfMeasurementLog
-        The columns of :data:`observer.logs.LOG_COLUMNS` on the grid (SI units, missing samples NaN), and the
+        The columns of :data:`.logs.LOG_COLUMNS` on the grid (SI units, missing samples NaN), and the
         :class:`ResampleReport`.
 
     Raises
@@ -497,62 +679,22 @@ def read_mdf_log(path: str | Path, mapping: Mapping[str, ChannelMap | str], samp
     grid is reproduced bit for bit by either method.
     """
     path = Path(path)
-    if method not in RESAMPLE_METHODS:
-        raise ValueError(f"method must be one of {', '.join(RESAMPLE_METHODS)} (got {method!r})")
-    if not (math.isfinite(sample_time_s) and sample_time_s > 0):
-        raise ValueError(f"sample_time_s must be a finite number > 0 (got {sample_time_s})")
-    if not (math.isfinite(gap_steps) and gap_steps >= 1):
-        raise ValueError(f"gap_steps must be a finite number >= 1 (got {gap_steps})")
+    _check_read_options(method, sample_time_s, gap_steps)
     entries = _normalise_mapping(path, mapping)
-    mdf = _open_mdf(path)
-    try:
-        channels = {s: _read_channel(mdf, path, e) for s, e in entries.items()}
-    finally:
-        with contextlib.suppress(Exception), _quiet_asammdf():
-            mdf.close()
-
-    t_lo = max(float(t[0]) for t, _, _ in channels.values())
-    t_hi = min(float(t[-1]) for t, _, _ in channels.values())
-    window = ""
-    if start_s is not None:
-        t_lo, window = max(t_lo, float(start_s)), f" and start_s {start_s:g} s"
-    if end_s is not None:
-        t_hi, window = min(t_hi, float(end_s)), window + f" and end_s {end_s:g} s"
+    channels = _read_mapped_channels(path, entries)
     ts = float(sample_time_s)
-    k0 = math.ceil(t_lo / ts - GRID_SNAP_RTOL)
-    k1 = math.floor(t_hi / ts + GRID_SNAP_RTOL)
-    if k1 < k0:
-        ranges = ", ".join(f"{entries[s].channel} {float(t[0]):.6g} to {float(t[-1]):.6g} s"
-                           for s, (t, _, _) in channels.items())
-        raise MdfTimeRangeError(f"{path}: the mapped channels' time ranges{window} have no common grid point "
-                                f"({ranges})")
-    grid = _grid(k0, k1, ts)
+    grid = _common_grid(path, entries, channels, ts, start_s, end_s)
 
     columns: dict[str, np.ndarray] = {"t_s": grid}
     reports: list[ChannelReport] = []
     for signal, (t, x, unit) in channels.items():
-        entry = entries[signal]
-        steps = np.diff(t)
-        native_step = float(np.median(steps))
-        values = _resample(t, x, grid, method)
-        if entry.scale != 1.0 or entry.offset != 0.0:
-            values = entry.scale * values + entry.offset
-        gaps = np.flatnonzero(steps > gap_steps * native_step)
-        missing = np.zeros(grid.size, dtype=bool)
-        for i in gaps:  # grid points strictly inside (t[i], t[i + 1])
-            missing[np.searchsorted(grid, t[i], side="right"):np.searchsorted(grid, t[i + 1], side="left")] = True
-        values = np.where(missing, np.nan, values)
-        columns[signal] = np.ascontiguousarray(values, dtype=np.float64)
-        reports.append(ChannelReport(map=entry, unit=unit, n_native=int(t.size), native_step_s=native_step,
-                                     t_first_s=float(t[0]), t_last_s=float(t[-1]), n_gaps=int(gaps.size),
-                                     n_missing=int(np.count_nonzero(missing))))
+        columns[signal], channel_report = _resample_channel(entries[signal], t, x, unit, grid, method, gap_steps)
+        reports.append(channel_report)
 
-    n_missing_rows = int(np.count_nonzero(~np.all(np.isfinite(np.column_stack([columns[s] for s in SIGNAL_COLUMNS])),
-                                                  axis=1)))
     deviation = float(np.max(np.abs(np.diff(grid) - ts)) / ts) if grid.size > 1 else 0.0
     report = ResampleReport(path=path, method=method, sample_time_s=ts, gap_steps=float(gap_steps),
                             t_start_s=float(grid[0]), t_end_s=float(grid[-1]), n_samples=int(grid.size),
-                            n_missing_rows=n_missing_rows, channels=tuple(reports))
+                            n_missing_rows=_count_missing_rows(columns), channels=tuple(reports))
     ordered = {name: columns[name] for name in ("t_s", *SIGNAL_COLUMNS)}
     return MdfMeasurementLog(path=path, columns=ordered, sample_time_s=ts, step_rtol=0.0,
                              max_step_deviation=deviation, report=report)
