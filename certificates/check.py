@@ -16,6 +16,7 @@ import numpy as np
 from hybridcert.certificates import bounds
 from hybridcert.certificates.closed_form import observer_mode_matrices, tyre_load_rate_offset
 from hybridcert.certificates.records import matrix
+from hybridcert.observer.gainfile import CertificateRecord, GainDocument, as_gain_document
 
 MODEL_TOLERANCE = 1e-9
 
@@ -174,16 +175,26 @@ CHECKS = {
 }
 
 
-def check_record(record: dict) -> CheckResult:
-    """Recompute one record (never trusting its stored lhs/holds)."""
-    kind = record.get("kind")
-    rid = str(record.get("id", "?"))
-    base = dict(id=rid, kind=str(kind), time=str(record.get("time")), mode=record.get("mode"),
-                stored_holds=record.get("holds"))
-    tol = float(record.get("tolerance", 0.0))
+def check_record(record: CertificateRecord | dict[str, Any]) -> CheckResult:
+    """Recompute one record (never trusting its stored lhs/holds).
+
+    Parameters
+    ----------
+    record : CertificateRecord or dict
+        A record of the gain file (a plain mapping is read through the schema).
+
+    Returns
+    -------
+    CheckResult
+        Failed (``lhs = inf``) with the reason when the record's data are missing or malformed.
+    """
+    if not isinstance(record, CertificateRecord):
+        record = CertificateRecord.from_dict(record, "certificate record")
+    base = dict(id=record.id, kind=record.kind, time=record.time, mode=record.mode, stored_holds=record.holds)
+    tol = record.tolerance
     try:
-        fn = CHECKS[kind]
-        data = dict(record["data"], time=record["time"])
+        fn = CHECKS[record.kind]
+        data = dict(record.data, time=record.time)
         lhs, rhs, note = fn(data, tol)
     except KeyError as err:
         return CheckResult(lhs=math.inf, rhs=0.0, holds=False, note=f"malformed record: {err}", **base)
@@ -193,86 +204,73 @@ def check_record(record: dict) -> CheckResult:
     return CheckResult(lhs=float(lhs), rhs=float(rhs), holds=holds, note=note, **base)
 
 
-def tyre_speed_of(gain_file: dict) -> float | None:
-    """The tyre linearisation speed of the file's observer model (None: constant load, also for older files)."""
-    spec = gain_file.get("spec") or {}
-    if spec.get("load_model", "constant") != "tyre":
-        return None
-    return float(spec["tyre_linearisation_speed_m_s"])
-
-
-def check_models(gain_file: dict, parameters: dict | None = None) -> list[CheckResult]:
+def check_models(doc: GainDocument, parameters: dict | None = None) -> list[CheckResult]:
     """The stored observer-coordinate matrices against the closed form of ``parameters`` (default: the file's)."""
-    params = parameters if parameters is not None else gain_file["parameters"]
-    expected = observer_mode_matrices(params, tyre_speed_of(gain_file))
+    params = parameters if parameters is not None else doc.parameters.to_dict()
+    tyre_speed = doc.spec.tyre_speed_m_s
+    expected = observer_mode_matrices(params, tyre_speed)
+    source = "the given parameters" if parameters is not None else "the file's parameters"
     out = []
     for label, ref in expected.items():
-        stored = gain_file["modes"][label]["continuous"]
+        stored = doc.modes[label].continuous
         worst = 0.0
         for key in ("A", "B", "C", "F"):
-            S = np.asarray(stored[key], dtype=float)
+            S = getattr(stored, key)
             R = ref[key]
             if S.shape != R.shape:
                 worst = math.inf
                 break
             worst = max(worst, float(np.max(np.abs(S - R)) / max(1.0, float(np.max(np.abs(R))))))
-        source = "the given parameters" if parameters is not None else "the file's parameters"
         out.append(CheckResult(
             id=f"model_consistency/{label}", kind="model_consistency", time="continuous", mode=label,
             lhs=worst, rhs=MODEL_TOLERANCE, holds=worst <= MODEL_TOLERANCE, stored_holds=None,
             note=f"max relative difference of the stored A, B, C, F from the closed form of {source}",
         ))
-    runtime = gain_file.get("runtime") or {}
-    if "load_rate_offset_N_m_per_s" in runtime:  # older files have none (the observer then adds no offset)
-        stored = float(runtime["load_rate_offset_N_m_per_s"])
-        ref = tyre_load_rate_offset(params, tyre_speed_of(gain_file))
-        diff = abs(stored - ref) / max(1.0, abs(ref)) if math.isfinite(stored) else math.inf
-        out.append(CheckResult(
-            id="model_consistency/load_rate_offset", kind="model_consistency", time="continuous", mode=None,
-            lhs=diff, rhs=MODEL_TOLERANCE, holds=diff <= MODEL_TOLERANCE, stored_holds=None,
-            note=(f"relative difference of the stored load-rate offset {stored:.6g} N m/s (drag and rolling "
-                  f"resistance through the tyre model) from the closed form of {source}, {ref:.6g}"),
-        ))
+    stored_d0 = doc.runtime.load_rate_offset_N_m_per_s
+    ref_d0 = tyre_load_rate_offset(params, tyre_speed)
+    diff = abs(stored_d0 - ref_d0) / max(1.0, abs(ref_d0))
+    out.append(CheckResult(
+        id="model_consistency/load_rate_offset", kind="model_consistency", time="continuous", mode=None,
+        lhs=diff, rhs=MODEL_TOLERANCE, holds=diff <= MODEL_TOLERANCE, stored_holds=None,
+        note=(f"relative difference of the stored load-rate offset {stored_d0:.6g} N m/s (drag and rolling "
+              f"resistance through the tyre model) from the closed form of {source}, {ref_d0:.6g}"),
+    ))
     return out
 
 
-def scaled_models(gain_file: dict) -> dict[str, dict[str, dict[str, np.ndarray]]]:
+def scaled_models(doc: GainDocument) -> dict[str, dict[str, dict[str, np.ndarray]]]:
     """{mode: {time: {A, B, F, C}}} in the scaled observer coordinates, from the stored physical models."""
-    scaling = gain_file["scaling"]
-    names = gain_file["coordinates"]["states"]
-    S = np.diag([float(scaling["states"][n]) for n in names])
+    S = doc.S_x
     S_inv = np.diag(1.0 / np.diag(S))
-    S_y = np.diag([float(scaling["outputs"][n]) for n in gain_file["coordinates"]["outputs"]])
+    S_y = doc.S_y
     out = {}
-    for label, entry in gain_file["modes"].items():
+    for label, entry in doc.modes.items():
         out[label] = {}
-        for time, key in (("continuous", "continuous"), ("discrete", "sampled")):
-            m = {k: np.asarray(entry[key][k], dtype=float) for k in ("A", "B", "C", "F")}
-            out[label][time] = {"A": S_inv @ m["A"] @ S, "B": S_inv @ m["B"], "F": S_inv @ m["F"],
-                                "C": np.linalg.solve(S_y, m["C"] @ S)}
+        for time, m in (("continuous", entry.continuous), ("discrete", entry.sampled)):
+            out[label][time] = {"A": S_inv @ m.A @ S, "B": S_inv @ m.B, "F": S_inv @ m.F,
+                                "C": np.linalg.solve(S_y, m.C @ S)}
     return out
 
 
-def _envelope_map(gain_file: dict) -> np.ndarray:
+def _envelope_map(doc: GainDocument) -> np.ndarray:
     """x~ = E xi for the envelope coordinates [T_m, omega_m, omega_m / i - omega_w, T_hs, T_load]."""
-    i = float(gain_file["parameters"]["driveline"]["gear_ratio"])
-    names = gain_file["coordinates"]["states"]
-    S = np.diag([float(gain_file["scaling"]["states"][n]) for n in names])
+    i = float(doc.parameters.driveline["gear_ratio"])
     E_phys = np.eye(5)
     E_phys[2] = [0, 1 / i, -1, 0, 0]
-    return np.linalg.solve(S, E_phys)
+    return np.linalg.solve(doc.S_x, E_phys)
 
 
 def _close(a: np.ndarray, b: np.ndarray, rtol: float = 1e-9) -> bool:
     return a.shape == b.shape and bool(np.all(np.abs(a - b) <= rtol * max(1.0, float(np.max(np.abs(b))))))
 
 
-def check_links(gain_file: dict, record: dict) -> str | None:
+def check_links(doc: GainDocument, record: CertificateRecord,
+                models: dict[str, dict[str, dict[str, np.ndarray]]] | None = None) -> str | None:
     """None if the record's matrices are those of the file's models (A, C on the stored subspace; mismatches
-    W^T (A_j - A_i) E); else what differs."""
-    data, mode, time = record.get("data", {}), record.get("mode"), record.get("time")
-    models = scaled_models(gain_file)
-    E = _envelope_map(gain_file)
+    W^T (A_j - A_i) E); else what differs. ``models``: :func:`scaled_models` of ``doc``, if already computed."""
+    data, mode, time = record.data, record.mode, record.time
+    models = models if models is not None else scaled_models(doc)
+    E = _envelope_map(doc)
     if mode is not None and "A" in data and "W" in data:
         W = matrix(data, "W")
         m = models[mode][time]
@@ -283,13 +281,13 @@ def check_links(gain_file: dict, record: dict) -> str | None:
             if not _close(np.asarray(item["M"], dtype=float), W.T @ (j["A"] - m["A"]) @ E) or not _close(
                     np.asarray(item["N"], dtype=float), W.T @ (j["B"] - m["B"])):
                 return f"a stored mismatch (plant in {item['plant_mode']}) is not the file's models' difference"
-    if record.get("kind") == "dwell_time":
+    if record.kind == "dwell_time":
         for block in data["blocks"]:
             W = matrix(block, "W")
             m = models[block["mode"]][time]
             if not _close(matrix(block, "A"), W.T @ m["A"] @ W) or not _close(matrix(block, "C"), m["C"] @ W):
                 return f"block {block['mode']}: A or C is not the file's {time} model"
-        for label, items in zip(gain_file["modes"], data["mismatches"], strict=True):
+        for label, items in zip(doc.modes, data["mismatches"], strict=True):
             for item in items:
                 j = models[item["plant_mode"]][time]
                 if not _close(np.asarray(item["M"], dtype=float), (j["A"] - models[label][time]["A"]) @ E):
@@ -297,23 +295,21 @@ def check_links(gain_file: dict, record: dict) -> str | None:
     return None
 
 
-def sampled_consistency(gain_file: dict) -> list[CheckResult]:
+def sampled_consistency(doc: GainDocument) -> list[CheckResult]:
     """The stored sampled models are the ZOH of the stored continuous ones at the file's sample time."""
     from scipy.linalg import expm
 
-    Ts = float(gain_file["sample_time_s"])
+    Ts = doc.sample_time_s
     out = []
-    for label, entry in gain_file["modes"].items():
-        A = np.asarray(entry["continuous"]["A"], dtype=float)
-        BF = np.hstack([np.asarray(entry["continuous"]["B"], dtype=float),
-                        np.asarray(entry["continuous"]["F"], dtype=float)])
+    for label, entry in doc.modes.items():
+        A = entry.continuous.A
+        BF = np.hstack([entry.continuous.B, entry.continuous.F])
         n, m = A.shape[0], BF.shape[1]
         Mx = np.zeros((n + m, n + m))
         Mx[:n, :n], Mx[:n, n:] = A, BF
         Ex = expm(Mx * Ts)
-        Ad = np.asarray(entry["sampled"]["A"], dtype=float)
-        BFd = np.hstack([np.asarray(entry["sampled"]["B"], dtype=float),
-                         np.asarray(entry["sampled"]["F"], dtype=float)])
+        Ad = entry.sampled.A
+        BFd = np.hstack([entry.sampled.B, entry.sampled.F])
         worst = max(float(np.max(np.abs(Ad - Ex[:n, :n]))), float(np.max(np.abs(BFd - Ex[:n, n:]))))
         out.append(CheckResult(
             id=f"model_consistency/sampled/{label}", kind="model_consistency", time="discrete", mode=label,
@@ -323,16 +319,36 @@ def sampled_consistency(gain_file: dict) -> list[CheckResult]:
     return out
 
 
-def check_gain_file(gain_file: dict, parameters: dict | None = None) -> list[CheckResult]:
-    """Every model-consistency check and every certificate record of a loaded gain file.
+def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict | None = None) -> list[CheckResult]:
+    """Every model-consistency check and every certificate record of a gain file.
 
     A record whose matrices are not those of the file's models fails, whatever its inequality says.
+
+    Parameters
+    ----------
+    gain_file : GainDocument or dict
+        The gain file (:func:`~hybridcert.observer.gainfile.read_gain_document`; a plain mapping is read through
+        the schema).
+    parameters : dict, optional
+        A parameter set to check the models against instead of the file's.
+
+    Returns
+    -------
+    list of CheckResult
+        The model checks, then one result per record.
+
+    Raises
+    ------
+    GainFileError
+        A mapping that is not a valid gain file.
     """
-    results = check_models(gain_file, parameters) + sampled_consistency(gain_file)
-    for record in gain_file.get("certificates", []):
+    doc = as_gain_document(gain_file)
+    results = check_models(doc, parameters) + sampled_consistency(doc)
+    models = scaled_models(doc)
+    for record in doc.certificates:
         result = check_record(record)
         try:
-            broken = check_links(gain_file, record)
+            broken = check_links(doc, record, models)
         except (KeyError, ValueError, TypeError) as err:
             broken = f"cannot link the record to the file's models: {err}"
         if broken:

@@ -465,19 +465,21 @@ def synthesize(
         result = run_synthesis(params, spec, params_file=params_file, spec_file=spec_file)
         if result.failures:
             raise HybridcertInputError("spec infeasible: " + " | ".join(result.failures))
-        write_gain_file(out, result.document)
-    rows = [{k: c[k] for k in ("id", "lhs", "rhs", "margin", "holds")} for c in result.document["certificates"]]
+        write_gain_file(out, result.gains)
+    gains = result.gains
+    rows = [{"id": c.id, "lhs": c.lhs, "rhs": c.rhs, "margin": c.margin, "holds": c.holds}
+            for c in gains.certificates]
     stdout.print(certificate_table(rows, f"certificates in {out}"))
-    est = (result.document.get("estimation") or {}).get("discrete") or {}
-    if est.get("note"):
-        stdout.print(f"warning: estimation gains (discrete): {est['note']}", markup=False, soft_wrap=True)
-    if est.get("method"):
-        schedule = f" with an entry schedule of {est['entry_samples']} samples" if est.get("entry_samples") else ""
-        load = (result.document.get("runtime") or {}).get("load_schedule_N_m")
+    est = gains.estimation["discrete"]
+    if est.note:
+        stdout.print(f"warning: estimation gains (discrete): {est.note}", markup=False, soft_wrap=True)
+    if est.method:
+        schedule = f" with an entry schedule of {est.entry_samples} samples" if est.entry_samples else ""
+        load = gains.runtime.load_schedule_N_m
         if load:
             schedule += f", the steady gain scheduled on |T_load^| over {load[0]:g}-{load[1]:g} N m"
-        stdout.print(f"estimation gains (discrete): {est['method']}{schedule}, rho = {est['rho']:.4g} <= "
-                     f"{est['rho_required']:.4g}", markup=False, soft_wrap=True)
+        stdout.print(f"estimation gains (discrete): {est.method}{schedule}, rho = {est.rho:.4g} <= "
+                     f"{est.rho_required:.4g}", markup=False, soft_wrap=True)
     stdout.print(f"synthesized {len(rows)} certificates in {result.wall_time_s:.2f} s; wrote {out}",
                  markup=False, soft_wrap=True)
 
@@ -493,10 +495,10 @@ def check(
 ) -> None:
     """Recheck every certificate from its stored matrices (numpy only). Exit 0 if all hold, 1 if any fails."""
     from hybridcert.certificates.check import check_gain_file
-    from hybridcert.certificates.gain_io import read_gain_file
+    from hybridcert.observer.gainfile import read_gain_document
 
     with _user_errors():
-        doc = read_gain_file(gain_file)
+        doc = read_gain_document(gain_file)
         override = load_params(params_file).to_dict() if params_file is not None else None
         results = check_gain_file(doc, override)
     rows = [r.to_dict() for r in results]

@@ -14,7 +14,9 @@ import typer
 from hybridcert.base import HybridcertInputError
 from hybridcert.cli import EXIT_BAD_INPUT, _choice, _fail, _user_errors, app, staged_outputs
 from hybridcert.observer.codegen import REAL_TYPES, generate
-from hybridcert.observer.gains import ObserverConfigError, load_observer_gains
+from hybridcert.observer.gainfile import GainFileError, read_gain_document
+from hybridcert.observer.packed import pack
+from hybridcert.observer.runtime import ObserverOptions
 
 
 @app.command()
@@ -31,11 +33,11 @@ def codegen(
             real_type = _choice(real, REAL_TYPES, "--real")
             if out.exists() and not out.is_dir():
                 raise HybridcertInputError(f"{out}: --out must be a folder")
-            files = generate(load_observer_gains(gain_file), real=real_type)
+            files = generate(pack(read_gain_document(gain_file), ObserverOptions()), real=real_type)
             with staged_outputs(out) as stage:
                 for name, text in files.items():
                     stage(name).write_text(text, encoding="utf-8")
-        except (ObserverConfigError, ValueError) as err:
+        except (GainFileError, ValueError) as err:
             raise _fail(str(err), EXIT_BAD_INPUT) from None
     for name in files:
         typer.echo(f"wrote {out / name}")

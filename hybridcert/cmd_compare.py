@@ -63,8 +63,8 @@ def compare_command(
 ) -> None:
     """Compare the gain file's observer with an IMM, a single Kalman filter and place/lqe gains on one scenario."""
     from hybridcert.base import atomic_write
-    from hybridcert.certificates.gain_io import read_gain_file
     from hybridcert.certificates.verification.baselines import compare, csv_text
+    from hybridcert.observer.gainfile import read_gain_document
 
     stdout = Console(highlight=False)
     if not stdout.is_terminal:
@@ -75,11 +75,8 @@ def compare_command(
         if out.exists() and not out.is_dir():
             raise HybridcertInputError(f"{out}: --out must be a folder")
         scenario = get_scenario(scenario_name)
-        doc = read_gain_file(gain_file)
-        stored = doc.get("parameters")
-        if not isinstance(stored, dict):
-            raise HybridcertInputError(f"{gain_file}: no 'parameters' mapping")
-        params = load_params().with_overrides(stored, source=f"{gain_file}: parameters")
+        doc = read_gain_document(gain_file)
+        params = load_params().with_overrides(doc.parameters.to_dict(), source=f"{gain_file}: parameters")
         result = compare(doc, params, scenario, noise=noise, seed=seed)
         json_text = json.dumps(result.to_dict(), indent=2, allow_nan=False) + "\n"
         csv = csv_text(result)

@@ -21,7 +21,7 @@ from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
 from hybridcert.cli import EXIT_BAD_INPUT, TIMELINE_MAX_ROWS, _fail, _user_errors, app, staged_outputs
-from hybridcert.observer.gains import MODE_LABELS, ObserverConfigError, load_observer_gains
+from hybridcert.observer.gainfile import MODE_LABELS, GainFileError, read_gain_document
 from hybridcert.observer.logs import (
     DEFAULT_STEP_RTOL,
     LogError,
@@ -41,6 +41,15 @@ from hybridcert.observer.mdf import (
 from hybridcert.observer.runtime import HybridStateObserver
 
 ESTIMATES_FILE = "estimates.csv"
+
+TRUTH_COLUMNS = ("mode", "T_hs_N_m", "theta_b_rad")
+"""The columns of :data:`~hybridcert.observer.logs.ESTIMATE_COLUMNS` only a simulation knows (nan in a replay)."""
+
+
+def unknown_truth(n: int) -> dict[str, np.ndarray]:
+    """The truth columns of ``n`` replayed samples: unknown (nan), so that a replay's estimates.csv has the one
+    column set of every estimates file."""
+    return {name: np.full(n, np.nan) for name in TRUTH_COLUMNS}
 """Name of the estimates file ``replay`` writes into ``--out``."""
 
 LOG_FORMATS = ("auto", "csv", "mdf")
@@ -171,10 +180,7 @@ def replay(
             if out.exists() and not out.is_dir():
                 raise HybridcertInputError(f"{out}: --out must be a folder")
             started = time.perf_counter()
-            gains = load_observer_gains(gain_file)
-            if not (math.isfinite(gains.sample_time_s) and gains.sample_time_s > 0):
-                raise HybridcertInputError(f"{gain_file}: 'sample_time_s' must be a finite number > 0 "
-                                           f"(got {gains.sample_time_s})")
+            gains = read_gain_document(gain_file)  # the schema checks sample_time_s > 0
             log = _read_log(log_file, fmt, gains.sample_time_s, step_rtol=step_rtol, mapping_file=mapping_file,
                             maps=list(maps or []), resample=resample, gap_steps=gap_steps, start_s=start_s,
                             end_s=end_s)
@@ -188,12 +194,13 @@ def replay(
             t0 = time.perf_counter()
             estimates = observer.run(log.columns)
             run_s = time.perf_counter() - t0
+            estimates.update(unknown_truth(len(estimates["t_s"])))
 
             t0 = time.perf_counter()
             with staged_outputs(out) as stage:
                 write_estimates_csv(stage(ESTIMATES_FILE), estimates)
             write_s = time.perf_counter() - t0
-        except (ObserverConfigError, LogError) as err:
+        except (GainFileError, LogError) as err:
             raise _fail(str(err), EXIT_BAD_INPUT) from None
     total_s = time.perf_counter() - started
 

@@ -20,6 +20,7 @@ from hybridcert.base import HybridcertInputError
 from hybridcert.cli import EXIT_FAILURE, _user_errors, app
 from hybridcert.models.parameters import load_params
 from hybridcert.models.scenarios import SCENARIOS, get_scenario
+from hybridcert.observer.gainfile import GainDocument
 
 VERDICT_STYLE = {"holds": "green", "violated": "bold red", "assumption not met": "yellow"}
 TABLE_WIDTH = 160
@@ -121,8 +122,8 @@ def verify_command(
     ] = None,
 ) -> None:
     """Simulate a scenario with the gain file's observer; print and write a verdict for every certificate."""
-    from hybridcert.certificates.gain_io import read_gain_file
     from hybridcert.certificates.verification.verify import verify, write_verification
+    from hybridcert.observer.gainfile import read_gain_document
 
     stdout = Console(highlight=False)
     if not stdout.is_terminal:
@@ -140,14 +141,11 @@ def verify_command(
         if out.exists() and not out.is_dir():
             raise HybridcertInputError(f"{out}: --out must be a folder")
         scenario = get_scenario(scenario_name, **overrides)
-        doc = read_gain_file(gain_file)
+        doc = read_gain_document(gain_file)
         if params_file is not None:
             params = load_params(params_file)
         else:
-            stored = doc.get("parameters")
-            if not isinstance(stored, dict):
-                raise HybridcertInputError(f"{gain_file}: no 'parameters' mapping (give --params)")
-            params = load_params().with_overrides(stored, source=f"{gain_file}: parameters")
+            params = load_params().with_overrides(doc.parameters.to_dict(), source=f"{gain_file}: parameters")
         if monte_carlo is not None:
             if monte_carlo < 1:
                 raise HybridcertInputError(f"--monte-carlo must be a positive integer (got {monte_carlo})")
@@ -177,7 +175,7 @@ def verify_command(
         raise typer.Exit(EXIT_FAILURE)
 
 
-def _monte_carlo(stdout: Console, doc: dict[str, Any], params: Any, scenario: Any, n: int, seed: int, fraction: float,
+def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any, n: int, seed: int, fraction: float,
                  noise: bool, scheduler: str | None, workers: int | None, out: Path,
                  settings: dict[str, float]) -> None:
     """Run the Monte Carlo, write DIR/monte_carlo.json and the worst run (verification + parameters to replay)."""

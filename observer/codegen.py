@@ -1,7 +1,8 @@
 """C99 code generation of the observer's step (``hybridcert codegen``): ``hybridcert_observer.h`` and ``.c``.
 
-The generated ``hybridcert_observer_step`` is :meth:`observer.runtime.HybridStateObserver.step` transcribed: the
-stacked generator recursion over ``vg = [z_contact, z_traverse, u, y~, 1]`` with the packed matrix ``_Mg``, the
+The generated ``hybridcert_observer_step`` is :meth:`observer.runtime.HybridStateObserver.step` transcribed, from
+the same :class:`~hybridcert.observer.packed.PackedObserver` the numpy runtime runs (and nothing else): the
+stacked generator recursion over ``vg = [z_contact, z_traverse, u, y~, 1]`` with the packed matrix ``Mg``, the
 residual norms, the automaton (``_decide`` with the traverse's impact evidence over the last three samples and
 its flank timeout, the guard ``_guard`` with its filtered T_hs^, noise-following margin, relative-speed integral,
 the relative speed at the opening and the samples since, back-dated theta_b^ with the half-shaft's relaxation
@@ -15,7 +16,7 @@ last ``min(backdate, age)`` stored samples from the stored estimate, ``_rerun_fr
 sample initialises x and z, and the mode from the sign of T_m unless an initial mode is given).
 
 The known mean of the load rate (``runtime.load_rate_offset_N_m_per_s``, d0) is the last column of every packed
-matrix (``_Mg``, ``_Me``, ``_Me_entry``, ``_Me_loaded``: F d0, the generators' F and the estimators' W F), which
+matrix (``Mg``, ``Me``, ``Me_entry``, ``Me_loaded``: F d0, the generators' F and the estimators' W F), which
 multiplies the constant 1 at the end of ``vg``, ``ve`` and the history rows (set in ``hybridcert_observer_init``;
 a zero column for files without F or d0). The impact's reset map: an entry into contact confirmed by the impact
 evidence (``backdate >= 0``) sets T_hs^ to ``IMPACT_C (x~[1] S_x[1] / i - x~[2] S_x[2])``, ``IMPACT_C = c /
@@ -54,8 +55,8 @@ from string import Template
 
 import numpy as np
 
-from hybridcert.observer.gains import MODE_LABELS, ObserverGains
-from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
+from hybridcert.observer.gainfile import MODE_LABELS
+from hybridcert.observer.packed import PackedObserver
 
 HEADER_FILE = "hybridcert_observer.h"
 SOURCE_FILE = "hybridcert_observer.c"
@@ -273,9 +274,9 @@ static void start(hybridcert_observer_state *s, hc_real T_m, hc_real omega_m, hc
     hc_real x0[NX];
     int r, c;
     for (r = 0; r < NX; ++r) x0[r] = 0;
-    x0[0] = T_m * SY_INV[0];
-    x0[1] = omega_m * SY_INV[1];
-    x0[2] = omega_w * SY_INV[2];
+    x0[$i_y0] = T_m * SY_INV[0];
+    x0[$i_y1] = omega_m * SY_INV[1];
+    x0[$i_y2] = omega_w * SY_INV[2];
     for (r = 0; r < NX; ++r) s->ve[r] = x0[r];
     for (c = 0; c < NC; ++c) {
         hc_real acc = 0;
@@ -295,7 +296,7 @@ static void start(hybridcert_observer_state *s, hc_real T_m, hc_real omega_m, hc
 static int guard(hybridcert_observer_state *s, int side)
 {
     const hc_real T = s->ve[I_HS] * S_HS;
-    const hc_real rate_dt = s->ve[1] * G_A1 - s->ve[2] * G_A2; /* the estimated relative speed x Ts */
+    const hc_real rate_dt = s->ve[$i_wm] * G_A1 - s->ve[$i_ww] * G_A2; /* the estimated relative speed x Ts */
     const int i = s->gidx;
     int j, count;
     hc_real T_f, margin, sT, acc;
@@ -342,7 +343,7 @@ static int guard(hybridcert_observer_state *s, int side)
 /* Scaled T_hs^ at an impact: c times the estimated relative speed of v = [x~, ...] (twist 0). */
 static hc_real impact_torque(const hc_real *v)
 {
-    return IMPACT_C * (v[1] * SX1_OVER_I - v[2] * SX2);
+    return IMPACT_C * (v[$i_wm] * SX1_OVER_I - v[$i_ww] * SX2);
 }
 
 /* Contact confirmed by the impact evidence: the impact was `back` samples ago, so run the new mode's estimator
@@ -616,126 +617,135 @@ def harness_source() -> str:
     return _HARNESS
 
 
-def generate(gains: ObserverGains, options: ObserverOptions | None = None, real: str = "double"
-             ) -> dict[str, str]:
-    """The generated files' text, by name (``hybridcert_observer.h``, ``hybridcert_observer.c``)."""
+def _rows(M: np.ndarray, indent: str) -> str:
+    return ",\n".join(indent + "{" + ", ".join(_num(v) for v in row) + "}" for row in M)
+
+
+def _per_mode(mats: dict[str, np.ndarray]) -> str:
+    return ",\n".join("    {\n" + _rows(mats[label], "        ") + "\n    }" for label in MODE_LABELS)
+
+
+def _entry_schedule(packed: PackedObserver, ne_dim: int) -> str:
+    """``ME_ENTRY[3][NE_DIM]``: each mode's schedule, padded (never read: age < ENTRY_LEN) with its steady matrix."""
+    def slot(label: str, j: int) -> np.ndarray:
+        entry = packed.Me_entry[label]
+        return entry[j] if j < len(entry) else packed.Me[label]
+
+    return ",\n".join(
+        "    {\n" + ",\n".join("        {\n" + _rows(slot(label, j), "            ") + "\n        }"
+                              for j in range(ne_dim)) + "\n    }"
+        for label in MODE_LABELS)
+
+
+def _load_schedule(packed: PackedObserver) -> str:
+    sched = packed.load_schedule
+    if sched is None:  # no G_loaded in the gain file: the steady gain is G at every load
+        return "/* no G_loaded in the gain file: HYBRIDCERT_LOAD_SCHEDULE is 0, the steady gain is G */\n"
+    nx, nve = packed.n_x, packed.n_x + 6
+    return (
+        "/* the steady gain under tyre load [A - G_loaded C | B | G_loaded | F d0] per mode, and its schedule */\n"
+        f"static const hc_real ME_LOADED[3][{nx}][{nve}] = {{\n{_per_mode(packed.Me_loaded)}\n}};\n"
+        f"static const int I_LOAD = {sched.i_T_load};\n"
+        f"static const hc_real S_LOAD = {_num(sched.S_T_load)}; /* S_x[I_LOAD] */\n"
+        f"static const hc_real LOAD_LO = {_num(sched.low_N_m)}; /* |T_load^| [N m] where the blend starts */\n"
+        f"static const hc_real LOAD_WIDTH = {_num(sched.width_N_m)}; /* high - low [N m] */\n"
+    )
+
+
+def _check_packing(packed: PackedObserver) -> None:
+    """The C loops' bounds: every packed matrix is [state | u | y~ | offset]."""
+    nx, ng = packed.n_x, packed.n_generator
+    mats = [*packed.Me.values(), *(M for e in packed.Me_entry.values() for M in e), *packed.Me_loaded.values()]
+    if packed.Mg.shape != (ng, ng + 6) or any(M.shape != (nx, nx + 6) for M in mats):
+        raise ValueError("the packed matrices are not [state | u | y~ | offset]: codegen is out of date")
+
+
+def generate(packed: PackedObserver, real: str = "double") -> dict[str, str]:
+    """The C99 observer of one packed observer: the generated files' text, by name.
+
+    Parameters
+    ----------
+    packed : PackedObserver
+        The arrays, constants and options the step runs (:func:`~hybridcert.observer.packed.pack`); the C code
+        reads nothing else.
+    real : str
+        The C real type, ``"double"`` (equal to the numpy runtime to rounding) or ``"float"``.
+
+    Returns
+    -------
+    dict of str to str
+        ``hybridcert_observer.h`` and ``hybridcert_observer.c``.
+
+    Raises
+    ------
+    ValueError
+        An unknown real type, a non-finite constant, or packed matrices of another layout.
+    """
     if real not in REAL_TYPES:
         raise ValueError(f"real type must be one of {', '.join(REAL_TYPES)} (got {real!r})")
-    options = options or ObserverOptions()
-    obs = HybridStateObserver(gains, options)  # the runtime's own packing of the matrices and constants
-    gc, gt = gains.generators["positive_contact"], gains.generators["traverse"]
-
-    def _per_mode(mats: dict[str, np.ndarray]) -> str:
-        return ",\n".join(
-            "    {\n" + ",\n".join("        {" + ", ".join(_num(v) for v in row) + "}" for row in mats[label])
-            + "\n    }"
-            for label in MODE_LABELS
-        )
-
-    nx, ng = obs._nx, obs._ng
-    nve = nx + 6  # [x~, u, y~, 1]
-    packed = [*obs._Me.values(), *(M for e in obs._Me_entry.values() for M in e), *obs._Me_loaded.values()]
-    if obs._Mg.shape != (ng, ng + 6) or any(M.shape != (nx, nve) for M in packed):  # the C loops' bounds
-        raise ValueError("the runtime's packed matrices are not [state | u | y~ | offset]: codegen is out of date")
-    entry_len = [len(obs._Me_entry[label]) for label in MODE_LABELS]
+    _check_packing(packed)
+    nx, ng, options, guard = packed.n_x, packed.n_generator, packed.options, packed.guard
+    entry_len = packed.entry_lengths
     entry_max = max(entry_len)
     ne_dim = max(1, entry_max)
-
-    def _entry_slot(label: str, j: int) -> np.ndarray:
-        # padding (never read: age < ENTRY_LEN[mode]) is the mode's steady matrix
-        entry = obs._Me_entry[label]
-        return entry[j] if j < len(entry) else obs._Me[label]
-
-    me_entry = ",\n".join(
-        "    {\n" + ",\n".join(
-            "        {\n" + ",\n".join("            {" + ", ".join(_num(v) for v in row) + "}"
-                                    for row in _entry_slot(label, j)) + "\n        }"
-            for j in range(ne_dim))
-        + "\n    }"
-        for label in MODE_LABELS
-    )
-    N, lag_n, i_hs, S_hs, a1, a2, gmin, gmax, gfactor, gtheta, gvar_a = obs._gconst
-    if obs._sched is None:  # no G_loaded in the gain file: the steady gain is G at every load
-        me_loaded = "/* no G_loaded in the gain file: HYBRIDCERT_LOAD_SCHEDULE is 0, the steady gain is G */\n"
-    else:
-        i_load, lo, width = obs._sched
-        me_loaded = (
-            "/* the steady gain under tyre load [A - G_loaded C | B | G_loaded | F d0] per mode, and its schedule */\n"
-            f"static const hc_real ME_LOADED[3][{nx}][{nve}] = {{\n{_per_mode(obs._Me_loaded)}\n}};\n"
-            f"static const int I_LOAD = {i_load};\n"
-            f"static const hc_real S_LOAD = {_num(obs._S_load)}; /* S_x[I_LOAD] */\n"
-            f"static const hc_real LOAD_LO = {_num(lo)}; /* |T_load^| [N m] where the blend starts */\n"
-            f"static const hc_real LOAD_WIDTH = {_num(width)}; /* high - low [N m] */\n"
-        )
-    source = Path(gains.source).name
+    alpha = packed.backlash_half_gap_rad
     values = {
-        "source": source.replace("*/", "* /"),
-        "real": real,
-        "sqrt": "sqrt" if real == "double" else "sqrtf",
-        "ng": ng,
-        "nx": nx,
-        "nc": obs._nc,
-        "gN": N,
-        "entry_max": entry_max,
-        "ne_dim": ne_dim,
-        "entry_len": ", ".join(str(n) for n in entry_len),
-        "pow": "pow" if real == "double" else "powf",
-        "state_names": ", ".join(gains.state_names),
+        "source": Path(packed.source).name.replace("*/", "* /"),
+        "real": real, "sqrt": "sqrt" if real == "double" else "sqrtf", "pow": "pow" if real == "double" else "powf",
+        "ng": ng, "nx": nx, "nc": packed.n_contact, "gN": guard.filter_samples,
+        "entry_max": entry_max, "ne_dim": ne_dim, "entry_len": ", ".join(str(n) for n in entry_len),
+        "state_names": ", ".join(packed.state_names),
         "options": ", ".join(f"{k}={v}" for k, v in asdict(options).items()),
-        "Mg": _matrix("MG", obs._Mg),
-        "Cg": _matrix("CG", obs._Cg),
+        "Mg": _matrix("MG", packed.Mg), "Cg": _matrix("CG", packed.Cg),
         "Me": "/* the steady estimator [A - G C | B | G | F d0] per mode (F d0: the known mean load rate) */\n"
-              f"static const hc_real ME[3][{nx}][{nve}] = {{\n{_per_mode(obs._Me)}\n}};",
+              f"static const hc_real ME[3][{nx}][{nx + 6}] = {{\n{_per_mode(packed.Me)}\n}};",
         "Me_entry": "/* the entry gain schedule [A - G_entry[j] C | B | G_entry[j] | F d0] per mode, padded to NE_DIM"
                     " */\n"
-                    f"static const hc_real ME_ENTRY[3][NE_DIM][{nx}][{nve}] = {{\n{me_entry}\n}};",
-        "Me_loaded": me_loaded,
-        "load_schedule": 0 if obs._sched is None else 1,
-        "impact_c": _num(obs._impact_c),
-        "Wc": _matrix("WC", gc.W),
-        "Wt": _matrix("WT", gt.W),
-        "sy": ", ".join(_num(v) for v in obs._sy),
-        "sx": ", ".join(_num(v) for v in obs._Sx),
-        "sigma_c": _num(gc.sigma),
-        "sigma_t": _num(gt.sigma),
-        "alpha": _num(obs._alpha),
-        "alpha_flank": _num(obs._alpha * (1 - 1e-9)),
-        "kb": _num(obs._kb),
-        "Ts": _num(obs._Ts),
-        "sx1_over_i": _num(obs._sx1_over_i),
-        "sx2": _num(obs._sx2),
-        "S_hs": _num(S_hs),
-        "a1": _num(a1),
-        "a2": _num(a2),
-        "gmin": _num(gmin),
-        "gmax": _num(gmax),
-        "gfactor": _num(gfactor),
-        "gtheta": _num(gtheta),
-        "gvar_a": _num(gvar_a),
-        "inv_sqrt6": _num(1.0 / math.sqrt(6.0)),
-        "i_hs": i_hs,
-        "glag_n": lag_n,
-        "confirm": int(options.confirm_samples),
-        "retro": 1 if options.retro_date_theta_b else 0,
-        "relax_n": _num(obs._relax_n),
-        "relax_a": _num(obs._relax_a),
-        "impact_ev": _num(obs._impact_ev),
-        "alpha_impact": _num(obs._alpha - obs._impact_window),
-        "impact_timeout": obs._impact_timeout,
-        "impact_backdate": obs._impact_backdate,
-        "hist_n": obs._H,
-        "age_max": max(entry_max, obs._impact_backdate),
+                    f"static const hc_real ME_ENTRY[3][NE_DIM][{nx}][{nx + 6}] = {{\n"
+                    f"{_entry_schedule(packed, ne_dim)}\n}};",
+        "Me_loaded": _load_schedule(packed), "load_schedule": 0 if packed.load_schedule is None else 1,
+        "Wc": _matrix("WC", packed.W_contact), "Wt": _matrix("WT", packed.W_traverse),
+        "sy": ", ".join(_num(v) for v in packed.S_y_inv), "sx": ", ".join(_num(v) for v in packed.S_x),
+        "sigma_c": _num(packed.sigma_contact), "sigma_t": _num(packed.sigma_traverse),
+        "alpha": _num(alpha), "alpha_flank": _num(alpha * (1 - 1e-9)), "kb": _num(packed.T_hb_N_m_per_Pa),
+        "Ts": _num(packed.sample_time_s), "sx1_over_i": _num(packed.omega_m_per_gear_scale),
+        "sx2": _num(packed.omega_w_scale), "S_hs": _num(guard.S_T_hs), "impact_c": _num(packed.impact_c),
+        "a1": _num(guard.a_omega_m), "a2": _num(guard.a_omega_w), "gmin": _num(guard.min_margin_N_m),
+        "gmax": _num(guard.max_margin_N_m), "gfactor": _num(guard.noise_factor),
+        "gtheta": _num(guard.theta_margin_rad), "gvar_a": _num(guard.noise_weight),
+        "inv_sqrt6": _num(1.0 / math.sqrt(6.0)), "i_hs": guard.i_T_hs, "glag_n": guard.lag_samples,
+        "i_wm": packed.i_omega_m, "i_ww": packed.i_omega_w,
+        "i_y0": packed.output_states[0], "i_y1": packed.output_states[1], "i_y2": packed.output_states[2],
+        "confirm": int(options.confirm_samples), "retro": 1 if options.retro_date_theta_b else 0,
+        "relax_n": _num(packed.relax_samples), "relax_a": _num(packed.relax_decay),
+        "impact_ev": _num(packed.impact_evidence), "alpha_impact": _num(alpha - packed.impact_window_rad),
+        "impact_timeout": packed.impact_timeout_samples, "impact_backdate": packed.impact_backdate_samples,
+        "hist_n": packed.history_rows, "age_max": max(entry_max, packed.impact_backdate_samples),
     }
     return {HEADER_FILE: _HEADER.substitute(values), SOURCE_FILE: _SOURCE.substitute(values)}
 
 
-def write_c_observer(gains: ObserverGains, out_dir: str | Path, real: str = "double",
-                     options: ObserverOptions | None = None) -> list[Path]:
-    """Write the generated files into ``out_dir`` (created); returns their paths."""
+def write_c_observer(packed: PackedObserver, out_dir: str | Path, real: str = "double") -> list[Path]:
+    """Write the generated files into ``out_dir`` (created).
+
+    Parameters
+    ----------
+    packed : PackedObserver
+        What to generate (:func:`~hybridcert.observer.packed.pack`).
+    out_dir : str or pathlib.Path
+        The folder.
+    real : str
+        ``"double"`` or ``"float"``.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The header's and the source's paths.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    for name, text in generate(gains, options, real).items():
+    for name, text in generate(packed, real).items():
         path = out_dir / name
         path.write_text(text, encoding="utf-8")
         paths.append(path)

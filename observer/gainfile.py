@@ -362,6 +362,7 @@ class Provenance(_Record):
     seed_note: str
     created_utc: str
     synthesis_wall_time_s: float
+    baseline: dict[str, Any] | None = field(metadata=_OPTIONAL)  # set when a baseline design replaced the gains
 
 
 @dataclass(frozen=True, eq=False)

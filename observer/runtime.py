@@ -29,14 +29,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from hybridcert.observer.gains import MODE_LABELS, SIDE, ObserverGains
+from hybridcert.observer.gainfile import GainDocument, read_gain_document
+from hybridcert.observer.gains import SIDE
+from hybridcert.observer.packed import PackedObserver, pack
 
 CONTACT, TRAVERSE = "contact", "traverse"
 _INV_SQRT6 = 1.0 / math.sqrt(6.0)
-_SQRT_HALF_PI = math.sqrt(math.pi / 2.0)
 
 
 @dataclass(frozen=True)
@@ -118,102 +120,126 @@ class ObserverOptions:
 
 @dataclass(frozen=True)
 class Estimate:
+    """The observer's estimate at one sample (:meth:`HybridStateObserver.step`)."""
+
     mode: str
     T_hs_N_m: float
     theta_b_rad: float
     residuals: dict[str, float]
-    x_hat: np.ndarray  # physical observer-coordinate state [T_m, omega_m, omega_w, T_hs, T_load]
+    x_hat: np.ndarray  # the full state estimate, physical units, in the gain file's state order
 
 
 class HybridStateObserver:
     """The observer of one gain file. Holds its state; :meth:`reset` starts it again.
 
     Implementation: the two generators (contact, shared by both flanks, and traverse) are stacked into one
-    recursion ``z+ = [A - L C | B | L] [z; u; y~]`` and the estimator of each mode is packed the same way, so a
-    sample costs three small matrix products; :meth:`step` and :meth:`run` share that code.
+    recursion ``z+ = [A - L C | B | L] [z; u; y~]`` and the estimator of each mode is packed the same way
+    (:func:`~hybridcert.observer.packed.pack`), so a sample costs three small matrix products; :meth:`step` and
+    :meth:`run` share that code. The C generator (:mod:`hybridcert.observer.codegen`) transcribes the same packed
+    value.
+
+    Parameters
+    ----------
+    gains : GainDocument or PackedObserver
+        The gain file (packed here with ``options``), or a packed observer (whose options are used).
+    options : ObserverOptions, optional
+        Runtime settings (default :class:`ObserverOptions`); only with a :class:`GainDocument`.
+
+    Attributes
+    ----------
+    packed : PackedObserver
+        The arrays and constants the step runs.
+    options : ObserverOptions
+        The runtime settings.
+    mode : str or None
+        The identified mode (None before the first sample unless given to :meth:`reset`).
+    theta_b : float
+        The estimated backlash position [rad].
     """
 
-    def __init__(self, gains: ObserverGains, options: ObserverOptions | None = None):
-        self.gains = gains
-        self.options = options or ObserverOptions()
-        self._Sx = np.diag(gains.S_x).copy()
-        self._Sy_inv = 1.0 / np.diag(gains.S_y)
-        self._sy = tuple(float(v) for v in self._Sy_inv)
-        gc, gt = gains.generators["positive_contact"], gains.generators["traverse"]
-        self._nc, nt = gc.A.shape[0], gt.A.shape[0]
-        ng = self._nc + nt
-        Phi = np.zeros((ng, ng))
-        Phi[: self._nc, : self._nc] = gc.A - gc.L @ gc.C
-        Phi[self._nc :, self._nc :] = gt.A - gt.L @ gt.C
-        # the known mean of the load rate (the tyre model's drag term) enters as F d0 per sample: a last column
-        # multiplying the constant 1 at the end of the packed vectors
-        d0 = gains.load_rate_offset_N_m_per_s
-        f_g = np.concatenate([gc.load_rate_drift(d0), gt.load_rate_drift(d0)])
-        self._Mg = np.hstack([Phi, np.vstack([gc.B, gt.B]), np.vstack([gc.L, gt.L]), f_g[:, None]])
-        Cg = np.zeros((6, ng))
-        Cg[:3, : self._nc] = gc.C
-        Cg[3:, self._nc :] = gt.C
-        self._Cg = Cg
-        self._Wc, self._Wt = gc.W, gt.W
-        self._sigma = {CONTACT: gc.sigma, TRAVERSE: gt.sigma}
-        self._Me = {}
-        self._Me_entry = {}
-        self._Me_loaded = {}
-        for label in MODE_LABELS:
-            e = gains.estimators[label]
-            f_e = gains.model_drift(label)[:, None]  # the estimator's model is the generator's, lifted by W
-            self._Me[label] = np.hstack([e.A - e.G @ e.C, e.B, e.G, f_e])
-            self._Me_entry[label] = tuple(np.hstack([e.A - G @ e.C, e.B, G, f_e]) for G in e.G_entry)
-            if e.G_loaded is not None:
-                self._Me_loaded[label] = np.hstack([e.A - e.G_loaded @ e.C, e.B, e.G_loaded, f_e])
-        # the steady gain's tyre-load schedule: G below |T_load^| = lo, G_loaded above hi, blended in between
-        sched = gains.load_schedule_N_m if self._Me_loaded else None
-        i_load = gains.state_names.index("T_load_N_m")
-        self._S_load = float(self._Sx[i_load])
-        self._sched = None if sched is None else (i_load, sched[0], sched[1] - sched[0])
-        # the same in scaled units for the per-sample test (lo = inf: no schedule, the test is always false)
-        self._sched_i = i_load
-        self._sched_lo = math.inf if sched is None else sched[0] / self._S_load
-        self._sched_inv = 0.0 if sched is None else self._S_load / (sched[1] - sched[0])
-        self._ng = ng
-        self._nx = len(self._Sx)
-        self._i_hs = gains.i_T_hs
+    def __init__(self, gains: GainDocument | PackedObserver, options: ObserverOptions | None = None):
+        if isinstance(gains, PackedObserver):
+            if options is not None and options != gains.options:
+                raise ValueError("a packed observer carries its options: pack the gain document with these instead")
+            packed = gains
+        else:
+            packed = pack(gains, options or ObserverOptions())
+        self.packed = packed
+        self.options = packed.options
+        # the packed value's arrays and constants as attributes: the per-sample code reads them often
+        self._Sx = packed.S_x
+        self._Sy_inv = packed.S_y_inv
+        self._sy = tuple(float(v) for v in packed.S_y_inv)
+        self._out_idx = list(packed.output_states)
+        self._nc = packed.n_contact
+        self._ng = packed.n_generator
+        self._nx = packed.n_x
+        self._Mg, self._Cg = packed.Mg, packed.Cg
+        self._Wc, self._Wt = packed.W_contact, packed.W_traverse
+        self._sigma = {CONTACT: packed.sigma_contact, TRAVERSE: packed.sigma_traverse}
+        self._Me, self._Me_entry, self._Me_loaded = packed.Me, packed.Me_entry, packed.Me_loaded
+        sched = packed.load_schedule
+        # the steady gain's schedule in scaled units for the per-sample test (lo = inf: no schedule, never true)
+        self._sched_i = packed.i_T_load
+        self._sched_lo = math.inf if sched is None else sched.low_N_m / sched.S_T_load
+        self._sched_inv = 0.0 if sched is None else sched.S_T_load / sched.width_N_m
+        self._i_hs = packed.i_T_hs
+        self._i_wm, self._i_ww = packed.i_omega_m, packed.i_omega_w
         self._S_hs = float(self._Sx[self._i_hs])
-        self._alpha = gains.backlash_half_gap_rad
-        self._kb = gains.T_hb_N_m_per_Pa
-        self._Ts = gains.sample_time_s
-        self._sx1_over_i = float(self._Sx[1]) / gains.gear_ratio
-        self._sx2 = float(self._Sx[2])
-        # the half-shaft's relaxation time c / k in samples, and its decay per sample
-        self._relax_n = gains.shaft_relaxation_s / self._Ts
-        self._relax_a = math.exp(-1.0 / self._relax_n) if self._relax_n > 0 else 0.0
-        self._relax = 0.0
-        self._impact_window = float(self.options.impact_window_rad)
-        self._impact_ev = float(self.options.impact_evidence)
-        self._impact_timeout = max(1, int(self.options.impact_timeout_samples))
-        self._ev1 = self._ev2 = 0.0
-        self._flank_count = 0
-        self._impact_backdate = max(0, int(self.options.impact_backdate_samples))
-        # scaled T_hs^ per rad/s of relative speed at an impact (c / S_T_hs), 0 to start contact at T_hs^ = 0
-        self._impact_c = (gains.shaft_damping_N_m_s_per_rad / self._S_hs) if self.options.impact_shaft_torque \
-            else 0.0
-        self._H = self._impact_backdate + 1
-        self._age_cap = max(max(len(v) for v in self._Me_entry.values()), self._impact_backdate)
-        self._gN = max(1, int(self.options.guard_filter_samples))
-        self._glag_n = self._gN // 2
-        self._gvar_a = 1.0 / max(1.0, float(self.options.guard_noise_time_constant_samples))
-        self._gfactor = float(self.options.guard_noise_factor) * _SQRT_HALF_PI
-        self._gmin = float(self.options.guard_min_margin_N_m)
-        self._gmax = max(self._gmin, float(self.options.guard_margin_N_m))
-        self._gtheta = float(self.options.guard_theta_margin_rad)
-        self._gconst = (self._gN, self._glag_n, self._i_hs, self._S_hs, self._sx1_over_i * self._Ts,
-                        self._sx2 * self._Ts, self._gmin, self._gmax, self._gfactor, self._gtheta, self._gvar_a)
+        self._alpha = packed.backlash_half_gap_rad
+        self._kb = packed.T_hb_N_m_per_Pa
+        self._Ts = packed.sample_time_s
+        self._sx1_over_i = packed.omega_m_per_gear_scale
+        self._sx2 = packed.omega_w_scale
+        self._relax_n = packed.relax_samples
+        self._relax_a = packed.relax_decay
+        self._impact_window = packed.impact_window_rad
+        self._impact_ev = packed.impact_evidence
+        self._impact_timeout = packed.impact_timeout_samples
+        self._impact_backdate = packed.impact_backdate_samples
+        self._impact_c = packed.impact_c
+        self._H = packed.history_rows
+        self._age_cap = packed.age_cap
+        self._gN = packed.guard.filter_samples
+        self._gconst = packed.guard.as_tuple()
         self.reset()
+
+    @classmethod
+    def from_gain_file(cls, path: str | Path, options: ObserverOptions | None = None) -> HybridStateObserver:
+        """The observer of a gain file on disk.
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            The gain file (YAML).
+        options : ObserverOptions, optional
+            Runtime settings (default :class:`ObserverOptions`).
+
+        Returns
+        -------
+        HybridStateObserver
+
+        Raises
+        ------
+        GainFileError
+            One line naming the file and the missing or malformed field.
+        """
+        return cls(read_gain_document(path), options)
 
     # ------------------------------------------------------------------------------------------------ state
 
     def reset(self, mode: str | None = None, y: np.ndarray | None = None) -> None:
-        """Start again in ``mode`` (default: chosen from the first sample's torque sign) at measurement ``y``."""
+        """Start again, forgetting every state of the generators, the estimator and the automaton.
+
+        Parameters
+        ----------
+        mode : str, optional
+            The initial mode (one of ``MODE_LABELS``); default: chosen at the first sample from the sign of
+            ``T_m``.
+        y : (3,) array_like, optional
+            The first measurement ``[T_m, omega_m, omega_w]``: start the estimate there now (default: at the first
+            sample given to :meth:`step` or :meth:`run`).
+        """
         self.mode = mode
         self._vg = np.zeros(self._ng + 6)  # [z_contact, z_traverse, u, y~, 1]
         self._ve = np.zeros(self._nx + 6)  # [x~, u, y~, 1]
@@ -241,7 +267,7 @@ class HybridStateObserver:
 
     def _start(self, y: np.ndarray, mode: str | None) -> None:
         x0 = np.zeros(self._nx)
-        x0[:3] = y * self._Sy_inv
+        x0[self._out_idx] = y * self._Sy_inv  # the measured states, by name
         self._ve[: self._nx] = x0
         self._vg[: self._nc] = self._Wc.T @ x0
         self._vg[self._nc : self._ng] = self._Wt.T @ x0
@@ -311,7 +337,23 @@ class HybridStateObserver:
 
     def step(self, T_m_ref_N_m: float, T_m_N_m: float, omega_m_rad_s: float, omega_w_rad_s: float,
              p_FW_Pa: float) -> Estimate:
-        """One sample: residuals, mode decision, continuous-state update. Returns the estimate at this sample."""
+        """One sample: residuals, mode decision, then the continuous-state update over the coming sample.
+
+        Parameters
+        ----------
+        T_m_ref_N_m : float
+            The motor torque command [N m] (input).
+        T_m_N_m, omega_m_rad_s, omega_w_rad_s : float
+            The measured motor torque [N m], motor speed and wheel speed [rad/s].
+        p_FW_Pa : float
+            The front-wheel brake pressure [Pa] (input, through ``T_hb_N_m_per_Pa``).
+
+        Returns
+        -------
+        Estimate
+            The mode, ``T_hs^`` (0 in the traverse), ``theta_b^``, both residual norms and the full state estimate
+            ``x_hat`` (physical units) at this sample, before the update.
+        """
         r_c, r_t = self._advance(T_m_ref_N_m, T_m_N_m, omega_m_rad_s, omega_w_rad_s, p_FW_Pa)
         x_phys = self.x * self._Sx
         T_hs = 0.0 if self.mode == "traverse" else float(x_phys[self._i_hs])
@@ -382,7 +424,7 @@ class HybridStateObserver:
         N, lag_n, i_hs, S_hs, a1, a2, gmin, gmax, gfactor, gtheta, gvar_a = self._gconst
         item = self._ve.item
         T = item(i_hs) * S_hs
-        rate_dt = item(1) * a1 - item(2) * a2  # the estimated relative speed x T_s
+        rate_dt = item(self._i_wm) * a1 - item(self._i_ww) * a2  # the estimated relative speed x T_s
         buf, rbuf = self._gbuf, self._grate
         i = self._gidx
         self._gsum += T - buf[i]
@@ -470,7 +512,7 @@ class HybridStateObserver:
 
     def _impact_torque(self, v: np.ndarray) -> float:
         """Scaled T_hs^ at an impact: c times the estimated relative speed of ``v = [x~, ...]`` (twist 0)."""
-        return self._impact_c * (v.item(1) * self._sx1_over_i - v.item(2) * self._sx2)
+        return self._impact_c * (v.item(self._i_wm) * self._sx1_over_i - v.item(self._i_ww) * self._sx2)
 
     def _rerun_from(self, back: int) -> None:
         """Contact confirmed by the impact evidence: the impact was ``back`` samples ago, so run the new mode's
@@ -499,6 +541,20 @@ class HybridStateObserver:
         generator bank does not depend on the identified mode, so it runs first as one recursion over the whole
         log and its residuals are computed at once; the decisions and the continuous-state observer then run
         sample by sample. Same update as :meth:`step` (equal to rounding).
+
+        Parameters
+        ----------
+        columns : dict of str to array
+            ``t_s``, ``T_m_ref_N_m``, ``T_m_N_m``, ``omega_m_rad_s``, ``omega_w_rad_s``, ``p_FW_Pa`` (equal
+            lengths; NaN for a missing sample).
+
+        Returns
+        -------
+        dict of str to array
+            Per sample: ``t_s``, ``mode_hat`` (labels), ``T_hs_hat_N_m``, ``theta_b_hat_rad``,
+            ``residual_contact``, ``residual_traverse``, ``held`` (bool), and ``x_hat`` (N, n_x), the full state
+            estimate in physical units (columns ``packed.state_names``): what :meth:`step` returns sample by
+            sample.
         """
         names = ("T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa")
         data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
@@ -509,10 +565,11 @@ class HybridStateObserver:
         mode = np.empty(n, dtype=object)
         T_hs = np.empty(n)
         theta_b = np.empty(n)
+        X = np.empty((n, self._nx))
         if n == 0:
             empty = np.empty(0)
             return {"t_s": empty, "mode_hat": mode, "T_hs_hat_N_m": T_hs, "theta_b_hat_rad": theta_b,
-                    "residual_contact": empty, "residual_traverse": empty, "held": held}
+                    "residual_contact": empty, "residual_traverse": empty, "held": held, "x_hat": X}
         if not self._started:
             self._start(data[0, 1:4], self.mode)
         ng, nx = self._ng, self._nx
@@ -541,10 +598,13 @@ class HybridStateObserver:
             mode[k] = m
             T_hs[k] = 0.0 if m == "traverse" else ve[i_hs] * S_hs
             theta_b[k] = self.theta_b
+            X[k] = ve[:nx]
             finish()
         self._vg[ng:] = W[-1]
+        X *= self._Sx
         return {"t_s": np.asarray(columns["t_s"], dtype=float), "mode_hat": mode, "T_hs_hat_N_m": T_hs,
-                "theta_b_hat_rad": theta_b, "residual_contact": r_c, "residual_traverse": r_t, "held": held}
+                "theta_b_hat_rad": theta_b, "residual_contact": r_c, "residual_traverse": r_t, "held": held,
+                "x_hat": X}
 
 
 def linear_recursion(Phi: np.ndarray, drive: np.ndarray, z0: np.ndarray, block: int = 32

@@ -34,8 +34,8 @@ from hybridcert.models.scenarios import get_scenario
 from hybridcert.models.sensors import measure
 from hybridcert.models.simulate import simulate
 from hybridcert.observer.codegen import SOURCE_FILE, harness_source, write_c_observer
-from hybridcert.observer.gains import gains_from_document
-from hybridcert.observer.runtime import HybridStateObserver
+from hybridcert.observer.packed import PackedObserver, pack
+from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
 from hybridcert.synthesis.gainfile import synthesize
 from hybridcert.synthesis.spec import load_spec
 
@@ -51,9 +51,9 @@ def _log() -> dict[str, np.ndarray]:
     return {c: np.concatenate([np.asarray(p[c], dtype=float) for p in parts]) for c in COLUMNS}
 
 
-def _c_time_ns(gains, workdir: Path, real: str, data: np.ndarray, repeats: int) -> float:
+def _c_time_ns(packed: PackedObserver, workdir: Path, real: str, data: np.ndarray, repeats: int) -> float:
     out = workdir / real
-    write_c_observer(gains, out, real=real)
+    write_c_observer(packed, out, real=real)
     (out / "harness.c").write_text(harness_source(), encoding="utf-8")
     exe = out / "harness"
     subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-o", str(exe), str(out / SOURCE_FILE),
@@ -71,7 +71,7 @@ def main() -> int:
     if shutil.which("gcc") is None:
         print("gcc not found", file=sys.stderr)
         return 1
-    gains = gains_from_document(synthesize(load_params(), load_spec()).document)
+    gains = pack(synthesize(load_params(), load_spec()).gains, ObserverOptions())  # numpy and C run this value
     log = _log()
     data = np.ascontiguousarray(np.column_stack([log[c] for c in COLUMNS[1:]]), dtype=np.float64)
     n = data.shape[0]

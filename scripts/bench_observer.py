@@ -51,7 +51,8 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from hybridcert.observer.gains import load_observer_gains
+from hybridcert.cmd_replay import unknown_truth
+from hybridcert.observer.gainfile import read_gain_document
 from hybridcert.observer.logs import mode_timeline, read_measurement_log, write_estimates_csv
 from hybridcert.observer.runtime import HybridStateObserver
 
@@ -83,7 +84,7 @@ def make_gains(path: Path) -> None:
     result = synthesize(load_params(), load_spec())
     if result.failures:
         raise SystemExit("synthesis failed: " + " | ".join(result.failures))
-    write_gain_file(path, result.document)
+    write_gain_file(path, result.gains)
 
 
 def make_log(path: Path, scenario_name: str, n_samples: int, seed: int, console: Console) -> None:
@@ -152,7 +153,7 @@ def bench_monte_carlo(gains: Path, runs: int, repeats: int, work: Path, console:
 def profile_run(gains_path: Path, columns: dict[str, np.ndarray], n: int, top: int = 15) -> str:
     """cProfile of ``HybridStateObserver.run`` over the first ``n`` samples, sorted by own time."""
     head = {name: values[:n] for name, values in columns.items()}
-    observer = HybridStateObserver(load_observer_gains(gains_path))
+    observer = HybridStateObserver.from_gain_file(gains_path)
     profiler = cProfile.Profile()
     profiler.runcall(observer.run, head)
     text = io.StringIO()
@@ -190,7 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.log is None:
             make_log(log_path, args.scenario, round(args.duration_s * 1000), args.seed, console)
 
-        gains = load_observer_gains(gains_path)
+        gains = read_gain_document(gains_path)
         read_s, log = median_time(lambda: read_measurement_log(log_path, gains.sample_time_s), args.repeats)
         n = log.n_samples
         run_s, estimates = median_time(lambda: HybridStateObserver(gains).run(log.columns), args.repeats)
@@ -199,6 +200,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         held_s, held_estimates = median_time(lambda: HybridStateObserver(gains).run(gapped), args.repeats)
         if int(np.count_nonzero(held_estimates["held"])) != 1:
             raise SystemExit("the missing sample was not flagged as held")
+        estimates.update(unknown_truth(n))
         write_s, _ = median_time(lambda: write_estimates_csv(work / "estimates_direct.csv", estimates), args.repeats)
         start_s, _ = median_time(lambda: run_checked([sys.executable, "-m", "hybridcert", "--help"]), args.repeats)
         out = work / "replay"

@@ -45,7 +45,8 @@ def detection_records(designs: dict, spec, n_bar: float) -> list[Record]:
             lhs=lhs, rhs=rhs, tolerance=CHECK_TOLERANCE * max(1.0, abs(rhs)),
             assumptions={"coordinates": "observer coordinates scaled by error_scale, observable subspace W"},
             data={**base, "cond_P": bounds.condition_number(d.P), "overshoot_M": bounds.overshoot_constant(d.C, d.P),
-                  "lmi_solves": d.lmi.solves, "non_optimal_statuses": list(d.lmi.non_optimal_statuses)},
+                  "lmi_solves": d.lmi.solves, "non_optimal_statuses": list(d.lmi.non_optimal_statuses),
+                  "gain_family": "detection"},
         ))
         noise = {"F": d.F, "noise_radius": n_bar, "load_rate_bound": spec.load_rate_bound_N_m_per_s}
         if spec.threshold is None:
@@ -105,7 +106,7 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
                 lhs=lhs, rhs=rhs, tolerance=CHECK_TOLERANCE * max(1.0, abs(rhs)),
                 assumptions={"coordinates": "observer coordinates scaled by error_scale, observable subspace W"},
                 data={"A": A, "C": C, "gain": gain, "P": Po, "W": sm.W, **_rate_fields(t, est.rate),
-                      "cond_P": bounds.condition_number(Po)},
+                      "cond_P": bounds.condition_number(Po), "gain_family": family},
             ))
         block = {"mode": mode.label, "A": A, "C": C, "gain": G, "W": sm.W}
         if est.loaded_gains is not None:

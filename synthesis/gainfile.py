@@ -1,31 +1,51 @@
 """Synthesis end to end, and the gain file (docs/design.md §6): models, gains, spec, analysis, certificates, provenance.
 
-:func:`synthesize` returns the whole document as plain Python data; :func:`write_gain_file` writes it atomically.
+:func:`synthesize` returns the whole document as a typed :class:`~hybridcert.observer.gainfile.GainDocument` (the
+schema every reader reads); :func:`write_gain_file` writes it atomically.
 Gains and their matrices are stored in the scaled observer coordinates they are certified in, with the scaling;
 the runtime observer reads exactly these.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.metadata
 import math
 import platform
 import subprocess
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from hybridcert.base import atomic_write
-from hybridcert.certificates.gain_io import SCHEMA_VERSION
 from hybridcert.certificates.records import plain
 from hybridcert.models.automaton import MODES, describe_automaton
 from hybridcert.models.mode_models import load_rate_offset
 from hybridcert.models.parameters import PowertrainParams
+from hybridcert.observer.gainfile import (
+    SCHEMA_VERSION,
+    Analysis,
+    Automaton,
+    CertificateRecord,
+    Coordinates,
+    DetectionData,
+    EstimationData,
+    EstimationSummary,
+    GainDocument,
+    LinearModel,
+    LmiOptionsRecord,
+    ModeData,
+    Parameters,
+    Provenance,
+    RuntimeConstants,
+    Scaling,
+    Spec,
+    as_gain_document,
+    write_gain_document,
+)
 from hybridcert.synthesis import design as dz
 from hybridcert.synthesis.certify import detection_records, estimation_records
 from hybridcert.synthesis.spec import DesignSpec
@@ -36,9 +56,26 @@ PACKAGES = ("hybridcert", "numpy", "scipy", "casadi", "cvxpy", "clarabel", "cont
 
 @dataclass(frozen=True)
 class SynthesisResult:
-    document: dict[str, Any]
-    failures: tuple[str, ...]  # one explanation per failed inequality (empty: everything certified)
+    """A synthesis: the typed gain file, why any inequality failed, and how long it took.
+
+    Attributes
+    ----------
+    gains : GainDocument
+        The gain file (write it with :func:`write_gain_file`).
+    failures : tuple of str
+        One explanation per failed inequality (empty: everything certified).
+    wall_time_s : float
+        The synthesis's wall time [s].
+    """
+
+    gains: GainDocument
+    failures: tuple[str, ...]
     wall_time_s: float
+
+    @functools.cached_property
+    def document(self) -> dict[str, Any]:
+        """The gain file's plain mapping (``gains.to_dict()``, computed once: copy it before changing it)."""
+        return self.gains.to_dict()
 
 
 def _versions() -> dict[str, str]:
@@ -98,106 +135,142 @@ def synthesize(params: PowertrainParams, spec: DesignSpec, *, params_file: str |
         failures += [f"{r.id}: lhs {r.lhs:.6g} > rhs {r.rhs:.6g} - tolerance" for r in unexplained]
     doc = _document(params, spec, modes, scaling, models, detection, estimation, records, n_bar,
                     params_file, spec_file)
-    doc["provenance"]["synthesis_wall_time_s"] = time.perf_counter() - t0
+    doc = replace(doc, provenance=replace(doc.provenance, synthesis_wall_time_s=time.perf_counter() - t0),
+                  source="synthesized gain file")
     return SynthesisResult(doc, tuple(failures), time.perf_counter() - t0)
 
 
-def _document(params, spec, modes, scaling, models, detection, estimation, records, n_bar, params_file, spec_file):
-    lmi_d = detection["continuous"][MODES[0]].lmi.options
-    mode_docs = {}
-    for mode in MODES:
-        m, sm = models[mode], modes[mode]
-        sysd = m.sampled(spec.sample_time_s)
-        n_u = m.n_u
-        entry: dict[str, Any] = {
-            "continuous": {"A": m.A, "B": m.B, "C": m.C, "F": m.F},
-            "sampled": {"A": np.asarray(sysd.A), "B": np.asarray(sysd.B)[:, :n_u],
-                        "C": np.asarray(sysd.C), "F": np.asarray(sysd.B)[:, n_u:]},
-            "observable_basis": sm.W,
-            "observable_states": [s for s, w in zip(scaling.state_names, np.sum(sm.W**2, axis=1), strict=True)
-                                  if w > 0.5],
-        }
-        for t in dz.TIMES:
-            d = detection[t][mode]
-            A_o, B_o, F_o, C_o = sm.restricted(t)
-            rate_key = "rate_per_s" if t == "continuous" else "contraction"
-            est = estimation[t]
-            entry[f"detection_{t}"] = {
-                "A": A_o, "B": B_o, "F": F_o, "C": C_o, "L": d.L, "P": d.P, rate_key: d.rate, "sigma": d.sigma,
-                "noise_floor": d.noise_floor, "shortest_certified_delay_s": d.shortest_delay_s,
-            }
-            entry[f"estimation_{t}"] = {"G": est.gains[mode], "A": sm.W @ A_o @ sm.W.T, "B": sm.W @ B_o,
-                                        "C": sm.C}
-            if est.entry_gains is not None:
-                entry[f"estimation_{t}"]["G_entry"] = list(est.entry_gains[mode])
-            if est.loaded_gains is not None:
-                entry[f"estimation_{t}"]["G_loaded"] = est.loaded_gains[mode]
-        mode_docs[mode.label] = entry
-    est_docs = {}
+def _matrix(value: Any) -> np.ndarray:
+    return np.array(value, dtype=float)
+
+
+def _detection(det: Any, restricted: tuple[np.ndarray, ...], time: str) -> DetectionData:
+    A_o, B_o, F_o, C_o = restricted
+    rate = float(det.rate)
+    return DetectionData(
+        A=_matrix(A_o), B=_matrix(B_o), F=_matrix(F_o), C=_matrix(C_o), L=_matrix(det.L), P=_matrix(det.P),
+        rate_per_s=rate if time == "continuous" else None, contraction=rate if time == "discrete" else None,
+        sigma=float(det.sigma), noise_floor=float(det.noise_floor),
+        shortest_certified_delay_s=float(det.shortest_delay_s),
+    )
+
+
+def _estimation(est: Any, mode: Any, sm: Any, A_o: np.ndarray, B_o: np.ndarray) -> EstimationData:
+    return EstimationData(
+        G=_matrix(est.gains[mode]), A=_matrix(sm.W @ A_o @ sm.W.T), B=_matrix(sm.W @ B_o), C=_matrix(sm.C),
+        G_entry=None if est.entry_gains is None else tuple(_matrix(G) for G in est.entry_gains[mode]),
+        G_loaded=None if est.loaded_gains is None else _matrix(est.loaded_gains[mode]),
+    )
+
+
+def _mode_data(mode: Any, m: Any, sm: Any, scaling: Any, detection: dict, estimation: dict,
+               sample_time_s: float) -> ModeData:
+    sysd = m.sampled(sample_time_s)
+    n_u = m.n_u
+    fams: dict[str, Any] = {}
     for t in dz.TIMES:
-        est = estimation[t]
-        rate_key = "rate_per_s" if t == "continuous" else "contraction"
-        est_docs[t] = {"P": est.P, rate_key: est.rate, "mu": est.mu, "rho": est.rho, "ultimate_bound": est.Z,
-                       "rho_required": est.rho_required, "method": est.method, "note": est.note,
-                       "entry_samples": len(next(iter(est.entry_gains.values()))) if est.entry_gains else 0}
-    versions = _versions()
-    doc = {
-        "schema_version": SCHEMA_VERSION,
-        "provenance": {
-            "packages": versions,
-            "solver": lmi_d.solver,
-            "solver_settings": lmi_d.solver_options or "Clarabel defaults",
-            "lmi_options": {"detection": lmi_d.record(),
-                            "estimation": estimation["continuous"].lmi.options.record()},
-            "git_revision": _git_revision(),
-            "parameter_file": str(params_file) if params_file else None,
-            "parameter_file_sha256": _file_hash(params_file),
-            "parameters_sha256": params.content_hash(),
-            "spec_file": str(spec_file) if spec_file else None,
-            "seed": None,
-            "seed_note": "synthesis is deterministic: no random numbers are drawn",
-            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        },
-        "sample_time_s": spec.sample_time_s,
-        "runtime": {
-            "note": "what the runtime observer needs beyond the matrices (SI units)",
-            "T_hb_N_m_per_Pa": 2.0 * params.brake.pad_friction_coefficient * math.pi
-            * params.brake.piston_radius_m**2 * params.brake.effective_radius_m,
-            "gear_ratio": params.driveline.gear_ratio,
-            "backlash_half_gap_rad": params.driveline.backlash_half_gap_rad,
-            "half_shaft_stiffness_N_m_per_rad": params.driveline.half_shaft_stiffness_N_m_per_rad,
-            "half_shaft_damping_N_m_s_per_rad": params.driveline.half_shaft_damping_N_m_s_per_rad,
-            "load_rate_offset_N_m_per_s": load_rate_offset(params, spec.tyre_speed_m_s),
-            **({"load_schedule_N_m": list(spec.kalman.loaded.schedule_N_m)}
-               if spec.estimation_method == "kalman" and spec.kalman.loaded is not None
-               and estimation["discrete"].loaded_gains is not None else {}),
-            "load_rate_offset_note": ("the tyre load row's constant term (drag and rolling resistance at the "
-                                      "linearisation speed): the known mean of the load rate d; the estimators "
-                                      "and generators add F d0 per sample"),
-        },
-        "coordinates": {
-            "states": list(scaling.state_names), "outputs": list(scaling.output_names),
-            "inputs": list(models[MODES[0]].input_names), "disturbances": list(models[MODES[0]].disturbance_names),
-            "note": "observer coordinates; units are in the names",
-        },
-        "scaling": scaling.to_dict(),
-        "noise_radius": n_bar,
-        "automaton": describe_automaton(),
-        "parameters": params.to_dict(),
-        "spec": spec.to_dict(),
-        "analysis": analyse(params, tyre_speed_m_s=spec.tyre_speed_m_s).to_dict(),
-        "modes": mode_docs,
-        "estimation": est_docs,
-        "certificates": [r.to_dict() for r in records],
-    }
-    return plain(doc)
+        restricted = sm.restricted(t)
+        fams[f"detection_{t}"] = _detection(detection[t][mode], restricted, t)
+        fams[f"estimation_{t}"] = _estimation(estimation[t], mode, sm, restricted[0], restricted[1])
+    return ModeData(
+        continuous=LinearModel(A=_matrix(m.A), B=_matrix(m.B), C=_matrix(m.C), F=_matrix(m.F)),
+        sampled=LinearModel(A=_matrix(sysd.A), B=_matrix(np.asarray(sysd.B)[:, :n_u]), C=_matrix(sysd.C),
+                            F=_matrix(np.asarray(sysd.B)[:, n_u:])),
+        observable_basis=_matrix(sm.W),
+        observable_states=tuple(s for s, w in zip(scaling.state_names, np.sum(sm.W**2, axis=1), strict=True)
+                                if w > 0.5),
+        **fams,
+    )
 
 
-def _dumper():
-    return getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+def _estimation_summary(est: Any, time: str) -> EstimationSummary:
+    rate = float(est.rate)
+    return EstimationSummary(
+        P=_matrix(est.P), rate_per_s=rate if time == "continuous" else None,
+        contraction=rate if time == "discrete" else None, mu=float(est.mu), rho=float(est.rho),
+        ultimate_bound=float(est.Z), rho_required=float(est.rho_required), method=str(est.method),
+        note=str(est.note),
+        entry_samples=len(next(iter(est.entry_gains.values()))) if est.entry_gains else 0,
+    )
 
 
-def write_gain_file(path: str | Path, document: dict[str, Any]) -> None:
-    """Write the gain file atomically (temporary name, then rename)."""
-    with atomic_write(path) as handle:
-        yaml.dump(document, handle, Dumper=_dumper(), sort_keys=False, default_flow_style=None, width=160)
+def _provenance(params, spec, lmi_d, lmi_e, params_file, spec_file) -> Provenance:
+    return Provenance(
+        packages=_versions(),
+        solver=lmi_d.solver,
+        solver_settings=plain(lmi_d.solver_options) or "Clarabel defaults",
+        lmi_options={"detection": LmiOptionsRecord.from_dict(plain(lmi_d.record()), "detection LMI options"),
+                     "estimation": LmiOptionsRecord.from_dict(plain(lmi_e.record()), "estimation LMI options")},
+        git_revision=_git_revision(),
+        parameter_file=str(params_file) if params_file else None,
+        parameter_file_sha256=_file_hash(params_file),
+        parameters_sha256=params.content_hash(),
+        spec_file=str(spec_file) if spec_file else None,
+        seed=None,
+        seed_note="synthesis is deterministic: no random numbers are drawn",
+        created_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        synthesis_wall_time_s=0.0,  # set when the synthesis is complete
+        baseline=None,
+    )
+
+
+def _runtime(params: PowertrainParams, spec: DesignSpec, estimation: dict) -> RuntimeConstants:
+    scheduled = (spec.estimation_method == "kalman" and spec.kalman is not None and spec.kalman.loaded is not None
+                 and estimation["discrete"].loaded_gains is not None)
+    return RuntimeConstants(
+        note="what the runtime observer needs beyond the matrices (SI units)",
+        T_hb_N_m_per_Pa=2.0 * params.brake.pad_friction_coefficient * math.pi
+        * params.brake.piston_radius_m**2 * params.brake.effective_radius_m,
+        gear_ratio=params.driveline.gear_ratio,
+        backlash_half_gap_rad=params.driveline.backlash_half_gap_rad,
+        half_shaft_stiffness_N_m_per_rad=params.driveline.half_shaft_stiffness_N_m_per_rad,
+        half_shaft_damping_N_m_s_per_rad=params.driveline.half_shaft_damping_N_m_s_per_rad,
+        load_rate_offset_N_m_per_s=float(load_rate_offset(params, spec.tyre_speed_m_s)),
+        load_schedule_N_m=tuple(float(v) for v in spec.kalman.loaded.schedule_N_m) if scheduled else None,
+        load_rate_offset_note=("the tyre load row's constant term (drag and rolling resistance at the "
+                               "linearisation speed): the known mean of the load rate d; the estimators "
+                               "and generators add F d0 per sample"),
+    )
+
+
+def _document(params, spec, modes, scaling, models, detection, estimation, records, n_bar, params_file,
+              spec_file) -> GainDocument:
+    """The typed gain file of one synthesis, validated by reading its own mapping back (docs/design.md §6)."""
+    first = models[MODES[0]]
+    document = GainDocument(
+        schema_version=SCHEMA_VERSION,
+        provenance=_provenance(params, spec, detection["continuous"][MODES[0]].lmi.options,
+                               estimation["continuous"].lmi.options, params_file, spec_file),
+        sample_time_s=spec.sample_time_s,
+        runtime=_runtime(params, spec, estimation),
+        coordinates=Coordinates(states=tuple(scaling.state_names), outputs=tuple(scaling.output_names),
+                                inputs=tuple(first.input_names), disturbances=tuple(first.disturbance_names),
+                                note="observer coordinates; units are in the names"),
+        scaling=Scaling.from_dict(scaling.to_dict(), "scaling"),
+        noise_radius=float(n_bar),
+        automaton=Automaton.from_dict(describe_automaton(), "automaton"),
+        parameters=Parameters.from_dict(params.to_dict(), "parameters"),
+        spec=Spec.from_dict(spec.to_dict(), "spec"),
+        analysis=Analysis.from_dict(plain(analyse(params, tyre_speed_m_s=spec.tyre_speed_m_s).to_dict()),
+                                    "analysis"),
+        modes={mode.label: _mode_data(mode, models[mode], modes[mode], scaling, detection, estimation,
+                                      spec.sample_time_s) for mode in MODES},
+        estimation={t: _estimation_summary(estimation[t], t) for t in dz.TIMES},
+        certificates=tuple(CertificateRecord.from_dict(r.to_dict(), "certificate record") for r in records),
+        source="synthesized gain file",
+    )
+    return GainDocument.from_dict(document.to_dict(), "synthesized gain file")
+
+
+def write_gain_file(path: str | Path, document: GainDocument | dict[str, Any]) -> None:
+    """Write the gain file atomically (temporary name, then rename).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file to write.
+    document : GainDocument or dict
+        The typed document, or its plain mapping (read through the schema first, so that only valid gain files
+        are written).
+    """
+    write_gain_document(path, as_gain_document(document, str(path)))

@@ -17,7 +17,8 @@ from hybridcert.models.scenarios import get_scenario
 from hybridcert.models.sensors import measure
 from hybridcert.models.simulate import simulate
 from hybridcert.observer.codegen import HEADER_FILE, SOURCE_FILE, harness_source, write_c_observer
-from hybridcert.observer.gains import MODE_LABELS, load_observer_gains, read_gain_document
+from hybridcert.observer.gainfile import MODE_LABELS, read_gain_document
+from hybridcert.observer.packed import pack
 from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
 from hybridcert.synthesis.gainfile import synthesize, write_gain_file
 from hybridcert.synthesis.spec import load_spec
@@ -50,7 +51,7 @@ FLOAT_SWITCH_SHIFT_SAMPLES = 1
 @functools.cache
 def _gain_file(tmp_root: str) -> Path:
     path = Path(tmp_root) / "gains.yaml"
-    write_gain_file(path, synthesize(load_params(), load_spec()).document)
+    write_gain_file(path, synthesize(load_params(), load_spec()).gains)
     return path
 
 
@@ -78,7 +79,7 @@ VARIANTS = {"unscheduled": _without_schedule, "scheduled": _scheduled, "no_offse
 @functools.cache
 def _variant_gain_file(tmp_root: str, variant: str) -> Path:
     """The synthesised gain file with one change (:data:`VARIANTS`)."""
-    doc = read_gain_document(_gain_file(tmp_root))
+    doc = read_gain_document(_gain_file(tmp_root)).to_dict()
     VARIANTS[variant](doc)
     path = Path(tmp_root) / f"gains-{variant}.yaml"
     write_gain_file(path, doc)
@@ -94,7 +95,7 @@ def _measured(scenario: str, seed: int = 3) -> np.ndarray:
 
 def build(gain_file: Path, out_dir: Path, real: str, options: ObserverOptions | None = None) -> Path:
     """Generate, compile with the harness, return the executable."""
-    write_c_observer(load_observer_gains(gain_file), out_dir, real=real, options=options)
+    write_c_observer(pack(read_gain_document(gain_file), options or ObserverOptions()), out_dir, real=real)
     (out_dir / "harness.c").write_text(harness_source(), encoding="utf-8")
     exe = out_dir / "harness"
     subprocess.run([GCC, *CFLAGS, "-o", str(exe), str(out_dir / SOURCE_FILE), str(out_dir / "harness.c"), "-lm"],
@@ -110,7 +111,7 @@ def run_c(exe: Path, data: np.ndarray, mode: int = -1) -> np.ndarray:
 
 def run_numpy(gain_file: Path, data: np.ndarray, mode: str | None = None,
               options: ObserverOptions | None = None) -> np.ndarray:
-    obs = HybridStateObserver(load_observer_gains(gain_file), options)
+    obs = HybridStateObserver.from_gain_file(gain_file, options)
     obs.reset(mode=mode)
     out = np.empty((data.shape[0], 5))
     for k, row in enumerate(data.tolist()):
@@ -142,10 +143,11 @@ def exe_float(gain_file, workdir):
 
 def test_generated_files_are_static(gain_file, workdir):
     out = workdir / "static"
-    write_c_observer(load_observer_gains(gain_file), out)
+    write_c_observer(pack(read_gain_document(gain_file), ObserverOptions()), out)
     text = (out / SOURCE_FILE).read_text() + (out / HEADER_FILE).read_text()
     assert "malloc" not in text
-    n_entry = [len(load_observer_gains(gain_file).estimators[label].G_entry) for label in MODE_LABELS]
+    n_entry = [len(read_gain_document(gain_file).modes[label].estimation_discrete.entry_gains)
+               for label in MODE_LABELS]
     assert min(n_entry) > 0  # the default spec's Kalman design has an entry gain schedule, and it is generated
     assert "static const hc_real ME_ENTRY[3][NE_DIM][" in text and f"#define NE_DIM {max(n_entry)} " in text
     assert "static const int ENTRY_LEN[3] = {" + ", ".join(map(str, n_entry)) + "};" in text
@@ -236,10 +238,10 @@ def test_load_rate_offset(gain_file, workdir, exe_double):
     """The known mean load rate F d0 (the packed matrices' last column, times the constant 1 at the end of vg and
     ve) is generated: the default gain file has one, it changes the estimate by far more than the tolerance, and
     the C build follows the numpy observer (residuals included: the generators carry it too)."""
-    gains = load_observer_gains(gain_file)
-    assert abs(gains.load_rate_offset_N_m_per_s) > 100.0  # ~315 N m/s with the default parameters and spec
-    obs = HybridStateObserver(gains)
-    assert np.any(obs._Mg[:, -1] != 0) and all(np.any(obs._Me[label][:, -1] != 0) for label in MODE_LABELS)
+    gains = read_gain_document(gain_file)
+    assert abs(gains.runtime.load_rate_offset_N_m_per_s) > 100.0  # ~315 N m/s with the default parameters and spec
+    packed = pack(gains, ObserverOptions())
+    assert np.any(packed.Mg[:, -1] != 0) and all(np.any(packed.Me[label][:, -1] != 0) for label in MODE_LABELS)
     data = _measured("tip-out")
     ref = run_numpy(gain_file, data)
     without = run_numpy(_variant_gain_file(str(workdir), "no_offset"), data)
@@ -266,7 +268,7 @@ def test_impact_reset_map(gain_file, exe_double, monkeypatch):
     monkeypatch.setattr(HybridStateObserver, "_impact_torque", recorded)
     ref = run_numpy(gain_file, data)
     assert len(calls) >= 2 and len(calls) % 2 == 0  # (switch, re-run) per back-dated entry
-    assert max(abs(v) for v in calls) * HybridStateObserver(load_observer_gains(gain_file))._S_hs > 5.0  # N m
+    assert max(abs(v) for v in calls) * HybridStateObserver.from_gain_file(gain_file).packed.guard.S_T_hs > 5.0
     off = run_numpy(gain_file, data, options=ObserverOptions(impact_shaft_torque=False))
     assert np.max(np.abs(ref[:, 1] - off[:, 1])) > 1.0  # N m: a C build resetting to 0 would fail
     got = run_c(exe_double, data)
@@ -280,9 +282,9 @@ def _schedule_use(gain_file: Path, data: np.ndarray, monkeypatch) -> tuple[int, 
     finish = HybridStateObserver._finish
 
     def counted(self):
-        if self._sched is not None and self._age >= len(self._Me_entry[self.mode]):
-            i_load, lo, width = self._sched
-            lam = (abs(self._ve.item(i_load)) * self._S_load - lo) / width
+        sched = self.packed.load_schedule
+        if sched is not None and self._age >= len(self._Me_entry[self.mode]):
+            lam = (abs(self._ve.item(sched.i_T_load)) * sched.S_T_load - sched.low_N_m) / sched.width_N_m
             if lam > 0:
                 counts[int(lam >= 1.0)] += 1
         finish(self)
@@ -299,8 +301,8 @@ def test_load_schedule(workdir, monkeypatch):
     changes the estimate, and the double and float builds follow the numpy observer."""
     root = str(workdir)
     scheduled, unscheduled = _variant_gain_file(root, "scheduled"), _variant_gain_file(root, "unscheduled")
-    assert load_observer_gains(scheduled).load_schedule_N_m == (150.0, 300.0)
-    assert load_observer_gains(unscheduled).load_schedule_N_m is None
+    assert read_gain_document(scheduled).runtime.load_schedule_N_m == (150.0, 300.0)
+    assert read_gain_document(unscheduled).runtime.load_schedule_N_m is None
     data = _measured("tip-out")
     blended, loaded = _schedule_use(scheduled, data, monkeypatch)
     assert blended >= 20 and loaded >= 20

@@ -136,17 +136,16 @@ def test_place_lqe_document_has_other_gains_that_the_runtime_runs():
     alt = bl.place_lqe_document(doc, params)
     for label in MODE_LABELS:
         for family, key in (("detection_discrete", "L"), ("estimation_discrete", "G")):
-            new = np.asarray(alt["modes"][label][family][key])
+            new = getattr(getattr(alt.modes[label], family), key)
             old = np.asarray(doc["modes"][label][family][key])
             assert new.shape == old.shape
             assert np.max(np.abs(new - old)) > 1e-3 * np.max(np.abs(old)), (label, key)
-        det = alt["modes"][label]["detection_discrete"]
-        A, C, L = (np.asarray(det[k]) for k in ("A", "C", "L"))
-        assert max(abs(np.linalg.eigvals(A - L @ C))) < 1
-        est = alt["modes"][label]["estimation_discrete"]
-        Ae, Ce, G = (np.asarray(est[k]) for k in ("A", "C", "G"))
-        assert max(abs(np.linalg.eigvals(Ae - G @ Ce))) < 1
-    assert np.asarray(doc["modes"]["traverse"]["detection_discrete"]["L"]).shape == (4, 3)  # the copy is deep
+        det = alt.modes[label].detection_discrete
+        assert max(abs(np.linalg.eigvals(det.A - det.L @ det.C))) < 1
+        est = alt.modes[label].estimation_discrete
+        assert max(abs(np.linalg.eigvals(est.A - est.G @ est.C))) < 1
+    assert np.asarray(doc["modes"]["traverse"]["detection_discrete"]["L"]).shape == (4, 3)  # the input unchanged
+    assert alt.provenance.baseline is not None  # marked: its certificates do not hold for these gains
     gains = gains_from_document(alt)
     cols = measure(cached_simulation("default", "tip-out"), params.sensors, seed=0, noise=False).columns
     out = HybridStateObserver(gains).run(cols)

@@ -13,7 +13,6 @@ from hybridcert.models.parameters import load_params
 from hybridcert.models.scenarios import get_scenario
 from hybridcert.models.sensors import measure, sample_indices
 from hybridcert.models.simulate import simulate
-from hybridcert.observer.gains import gains_from_document
 from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
 from hybridcert.synthesis.gainfile import synthesize
 from hybridcert.synthesis.spec import load_spec
@@ -22,7 +21,7 @@ from tests.conftest import cached_plant
 
 @functools.cache
 def _gains():
-    return gains_from_document(synthesize(load_params(), load_spec()).document)
+    return synthesize(load_params(), load_spec()).gains
 
 
 @functools.cache
@@ -59,14 +58,15 @@ def _theta_b_error_in_gap(r, m, out):
 
 
 def test_runtime_imports_neither_casadi_nor_cvxpy():
-    code = "import sys, observer.runtime, observer.gains; print('casadi' in sys.modules, 'cvxpy' in sys.modules)"
+    code = ("import sys, hybridcert.observer.runtime, hybridcert.observer.gainfile, hybridcert.observer.packed; "
+            "print('casadi' in sys.modules, 'cvxpy' in sys.modules)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert res.stdout.strip() == "False False"
 
 
 def test_generator_update_is_the_certified_recursion():
     """Driven by its own linear model, a generator's error follows e+ = (A - L C) e exactly."""
-    g = _gains().generators["positive_contact"]
+    g = _gains().modes["positive_contact"].detection_discrete
     rng = np.random.default_rng(0)
     x = rng.normal(size=g.A.shape[0])
     z = np.zeros_like(x)
@@ -191,7 +191,8 @@ def test_guard_margin_follows_the_measured_noise():
         for k in range(2500):  # in positive contact, before the tip-out
             obs.step(cols["T_m_ref_N_m"][k], cols["T_m_N_m"][k], cols["omega_m_rad_s"][k],
                      cols["omega_w_rad_s"][k], cols["p_FW_Pa"][k])
-        margin = min(obs._gmax, max(obs._gmin, obs._gfactor * obs._gabs))
+        guard = obs.packed.guard
+        margin = min(guard.max_margin_N_m, max(guard.min_margin_N_m, guard.noise_factor * obs._gabs))
         assert lo <= margin <= hi, (noise, margin)
 
 

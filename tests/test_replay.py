@@ -17,10 +17,10 @@ from numpy.testing import assert_array_equal
 from typer.testing import CliRunner
 
 import hybridcert.cli as cli
+from hybridcert.cmd_replay import TRUTH_COLUMNS, unknown_truth
 from hybridcert.models.parameters import load_params
 from hybridcert.models.sensors import MEASUREMENT_COLUMNS, measure
 from hybridcert.models.trajectory_io import write_measurements_csv
-from hybridcert.observer.gains import load_observer_gains
 from hybridcert.observer.logs import (
     ESTIMATE_COLUMNS,
     LOG_COLUMNS,
@@ -79,14 +79,18 @@ def _replay(gains: Path, log: Path, out: Path, *extra: str):
 
 
 def _direct_run(gains: Path, columns: dict[str, np.ndarray], mode: str | None = None) -> dict[str, np.ndarray]:
-    observer = HybridStateObserver(load_observer_gains(gains))
+    """The observer's run, with the truth columns a replay writes (unknown: nan)."""
+    observer = HybridStateObserver.from_gain_file(gains)
     observer.reset(mode=mode)
-    return observer.run(columns)
+    out = observer.run(columns)
+    return {**out, **unknown_truth(len(out["t_s"]))}
 
 
 def _assert_same_estimates(written: dict[str, np.ndarray], direct: dict[str, np.ndarray]) -> None:
     for name in ESTIMATE_COLUMNS:
-        if name == "mode_hat":
+        if name in TRUTH_COLUMNS:  # a replay has no truth
+            assert np.all(np.isnan(np.asarray(written[name], dtype=float))), name
+        elif name == "mode_hat":
             assert written[name].tolist() == [str(m) for m in direct[name]]
         else:
             assert_array_equal(written[name], np.asarray(direct[name], dtype=written[name].dtype), err_msg=name)
@@ -165,7 +169,7 @@ def test_estimates_file_round_trips_exactly(tmp_path):
         "t_s": np.arange(n) * 1e-3, "mode_hat": np.array(["traverse", "negative_contact"] * 25, dtype=object),
         "T_hs_hat_N_m": rng.normal(size=n) * 300, "theta_b_hat_rad": rng.uniform(-0.02, 0.02, n),
         "residual_contact": rng.exponential(size=n), "residual_traverse": rng.exponential(size=n) * 1e-9,
-        "held": rng.random(n) < 0.3,
+        "held": rng.random(n) < 0.3, **unknown_truth(n),
     }
     write_estimates_csv(tmp_path / "e.csv", estimates)
     back = read_estimates_csv(tmp_path / "e.csv")

@@ -123,7 +123,7 @@ def test_steady_gain_is_the_blend_of_the_schedule(T_load, weight):
     rng = np.random.default_rng(np.random.SeedSequence(4))
     v = obs._ve.copy()
     v[:7] = rng.normal(size=7)
-    v[4] = T_load / obs._S_load
+    v[obs.packed.i_T_load] = T_load / obs.packed.load_schedule.S_T_load
     obs._ve[:] = v
     obs._finish()
     M = (1 - weight) * obs._Me["positive_contact"] + weight * obs._Me_loaded["positive_contact"]

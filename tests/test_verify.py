@@ -146,7 +146,7 @@ def test_tip_out_detection_delay_residuals_and_envelope():
     r, meas, out = _independent("tip-out", False)
     t = meas.t_s
     sw = r.switches
-    sigma_t = gains_from_document(_doc()).generators["traverse"].sigma
+    sigma_t = gains_from_document(_doc()).modes["traverse"].detection_discrete.sigma
     # Prop. 1 in the traverse [t_1, t_2): from 10 samples after the first sample at t_1, to before t_2
     k0 = int(np.searchsorted(t, sw[0].time_s))
     window = (np.arange(t.size) >= k0 + 10) & (t < sw[1].time_s)
@@ -194,7 +194,7 @@ def test_distinguishability_is_measured_not_certified():
     _, meas, out = _independent("tip-out", False)
     # in the traverse the contact generator's residual is compared with the contact sigma
     trav = res.verdict("distinguishability/discrete/traverse")
-    sigma_c = gains_from_document(_doc()).generators["positive_contact"].sigma
+    sigma_c = gains_from_document(_doc()).modes["positive_contact"].detection_discrete.sigma
     entry = trav.details["entries"][0]
     k0 = int(np.searchsorted(meas.t_s, entry["time_s"])) + 10
     k_end = k0 + entry["samples"]

@@ -30,11 +30,10 @@ with a random-walk load. The same ``Q, R`` give the ``dlqe`` gains.
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -42,7 +41,8 @@ import numpy as np
 from hybridcert.base import HybridcertInputError
 from hybridcert.certificates.verification import metrics as mx
 from hybridcert.models.automaton import Mode
-from hybridcert.observer.gains import MODE_LABELS, ObserverGains, gains_from_document
+from hybridcert.observer.gainfile import MODE_LABELS, GainDocument, as_gain_document
+from hybridcert.observer.gains import model_drift
 
 if TYPE_CHECKING:
     from hybridcert.models.parameters import PowertrainParams
@@ -210,45 +210,34 @@ class KalmanOptions:
         return asdict(self)
 
 
-def _mat(doc: dict[str, Any], label: str, family: str, key: str) -> np.ndarray:
-    try:
-        return np.atleast_2d(np.asarray(doc["modes"][label][family][key], dtype=float))
-    except (KeyError, TypeError, ValueError):
-        raise HybridcertInputError(f"gain file: missing or non-numeric 'modes.{label}.{family}.{key}'") from None
-
-
-def noise_covariances(doc: dict[str, Any], params: PowertrainParams, options: KalmanOptions,
-                      traverse: bool = False, gains: ObserverGains | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``(Q, R)`` in the gain file's scaled coordinates (see :class:`KalmanOptions`); ``gains``: ``doc`` already
-    read by :func:`observer.gains.gains_from_document`."""
-    gains = gains or gains_from_document(doc)
-    S_x, S_y = np.diag(gains.S_x), np.diag(gains.S_y)
+def noise_covariances(doc: GainDocument, params: PowertrainParams, options: KalmanOptions,
+                      traverse: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """``(Q, R)`` in the gain file's scaled coordinates (see :class:`KalmanOptions`)."""
+    S_x, S_y = np.diag(doc.S_x), np.diag(doc.S_y)
     if len(S_x) != 5:
         raise HybridcertInputError("gain file: the baselines need the 5 observer states [T_m, omega_m, omega_w, "
                                    "T_hs, T_load]")
     s = params.sensors
     std = np.array([s.T_m_noise_std_N_m, s.omega_m_noise_std_rad_s, s.omega_w_noise_std_rad_s])
     R = np.diag((std / S_y) ** 2)
-    load = (gains.sample_time_s * options.load_rate_rms_N_m_per_s / S_x[gains.state_names.index("T_load_N_m")]) ** 2
+    load = (doc.sample_time_s * options.load_rate_rms_N_m_per_s / S_x[doc.state_index("T_load_N_m")]) ** 2
     q = [*options.q_diag, load]
     if traverse:
-        q[gains.i_T_hs] = options.traverse_T_hs_variance
+        q[doc.state_index("T_hs_N_m")] = options.traverse_T_hs_variance
     return np.diag(q), R
 
 
-def mode_model(doc: dict[str, Any], params: PowertrainParams, label: str, options: KalmanOptions,
-               gains: ObserverGains | None = None) -> LinearModel:
+def mode_model(doc: GainDocument, params: PowertrainParams, label: str, options: KalmanOptions) -> LinearModel:
     """The discrete per-mode model of ``label`` with the baselines' noise model, and the runtime's known drift
     ``F d0`` (the tyre model's mean load rate), so that the baselines run the same model as the observer."""
-    gains = gains or gains_from_document(doc)
-    Q, R = noise_covariances(doc, params, options, traverse=label == "traverse", gains=gains)
-    return LinearModel(_mat(doc, label, "estimation_discrete", "A"), _mat(doc, label, "estimation_discrete", "B"),
-                       _mat(doc, label, "estimation_discrete", "C"), Q, R, gains.model_drift(label))
+    Q, R = noise_covariances(doc, params, options, traverse=label == "traverse")
+    e = doc.modes[label].estimation_discrete
+    return LinearModel(np.array(e.A), np.array(e.B), np.array(e.C), Q, R, model_drift(doc, label))
 
 
-def place_lqe_document(doc: dict[str, Any], params: PowertrainParams,
-                       options: KalmanOptions | None = None) -> dict[str, Any]:
-    """A copy of the gain document with each mode's detection ``L`` by ``control.place`` and estimation ``G`` by
+def place_lqe_document(doc: GainDocument | dict[str, Any], params: PowertrainParams,
+                       options: KalmanOptions | None = None) -> GainDocument:
+    """The gain document with each mode's detection ``L`` by ``control.place`` and estimation ``G`` by
     ``control.dlqe``.
 
     Poles of ``A - L C`` (detection): real, spread geometrically between the smallest and the largest eigenvalue
@@ -258,11 +247,13 @@ def place_lqe_document(doc: dict[str, Any], params: PowertrainParams,
     """
     import control
 
+    doc = as_gain_document(doc)
     options = options or KalmanOptions()
-    out = copy.deepcopy(doc)
-    gains = gains_from_document(doc)
+    modes = {}
     for label in MODE_LABELS:
-        A, C, L = (_mat(doc, label, "detection_discrete", k) for k in ("A", "C", "L"))
+        mode = doc.modes[label]
+        det, est = mode.detection_discrete, mode.estimation_discrete
+        A, C, L = det.A, det.C, det.L
         radii = np.abs(np.linalg.eigvals(A - L @ C))
         lo, hi = max(float(np.min(radii)), 1e-3), min(float(np.max(radii)), 0.999)
         poles = np.geomspace(lo, max(hi, lo * 1.0001), A.shape[0]) if A.shape[0] > 1 else np.array([hi])
@@ -272,16 +263,21 @@ def place_lqe_document(doc: dict[str, Any], params: PowertrainParams,
             L_place = np.asarray(control.place(A.T, C.T, poles)).T
         except ValueError as err:
             raise HybridcertInputError(f"gain file: control.place failed for mode {label} ({err})") from None
-        Ae, Ce = _mat(doc, label, "estimation_discrete", "A"), _mat(doc, label, "estimation_discrete", "C")
-        Q, R = noise_covariances(doc, params, options, traverse=label == "traverse", gains=gains)
-        G, _, _ = control.dlqe(Ae, np.eye(Ae.shape[0]), Ce, Q, R)
-        out["modes"][label]["detection_discrete"]["L"] = L_place.tolist()
-        out["modes"][label]["estimation_discrete"]["G"] = np.asarray(G).tolist()
-    out.setdefault("provenance", {})["baseline"] = {
+        Q, R = noise_covariances(doc, params, options, traverse=label == "traverse")
+        G, _, _ = control.dlqe(est.A, np.eye(est.A.shape[0]), est.C, Q, R)
+        modes[label] = replace(mode, detection_discrete=replace(det, L=_read_only(L_place)),
+                               estimation_discrete=replace(est, G=_read_only(G)))
+    baseline = {
         "detection_L": "control.place, real poles spread over the LMI design's |eig(A - L C)|",
         "estimation_G": "control.dlqe with the KF baseline's Q, R", "kalman_options": options.to_dict(),
         "note": "sigma and the certificates are the gain file's and do not hold for these gains",
     }
+    return replace(doc, modes=modes, provenance=replace(doc.provenance, baseline=baseline))
+
+
+def _read_only(M: Any) -> np.ndarray:
+    out = np.array(M, dtype=float)
+    out.setflags(write=False)
     return out
 
 
@@ -305,53 +301,55 @@ class EstimatorRun:
         return 1e6 * self.compute_s / max(1, len(self.T_hs_hat))
 
 
-def _inputs(gains: ObserverGains, columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def _inputs(doc: GainDocument, columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """``u = [T_m_ref, T_hb]`` (SI, as the models take them) and ``y~`` (scaled) per sample."""
     u = np.column_stack([np.asarray(columns["T_m_ref_N_m"], dtype=float),
-                         gains.T_hb_N_m_per_Pa * np.asarray(columns["p_FW_Pa"], dtype=float)])
-    y = np.column_stack([np.asarray(columns[n], dtype=float) for n in gains.output_names]) / np.diag(gains.S_y)
+                         doc.runtime.T_hb_N_m_per_Pa * np.asarray(columns["p_FW_Pa"], dtype=float)])
+    y = np.column_stack([np.asarray(columns[n], dtype=float) for n in doc.output_names]) / np.diag(doc.S_y)
     return u, y
 
 
-def _start(doc: dict[str, Any], columns: dict[str, np.ndarray], options: KalmanOptions | None
-           ) -> tuple[KalmanOptions, ObserverGains, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """What the KF and the IMM start from: the options, the gain file's runtime data, ``u`` and ``y~`` per sample,
-    and ``(x0, P0)``: the measured states at the first measurement, the others at 0."""
+def _start(doc: GainDocument | dict[str, Any], columns: dict[str, np.ndarray], options: KalmanOptions | None
+           ) -> tuple[KalmanOptions, GainDocument, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What the KF and the IMM start from: the options, the typed gain file, ``u`` and ``y~`` per sample, and
+    ``(x0, P0)``: the measured states at the first measurement, the others at 0."""
     options = options or KalmanOptions()
-    gains = gains_from_document(doc)
-    u, y = _inputs(gains, columns)
-    x0 = np.zeros(len(gains.state_names))
-    for j, name in enumerate(gains.output_names):
-        x0[gains.state_names.index(name)] = y[0, j]
-    return options, gains, u, y, x0, np.diag(options.initial_variance)
+    doc = as_gain_document(doc)
+    u, y = _inputs(doc, columns)
+    x0 = np.zeros(len(doc.state_names))
+    for j, name in enumerate(doc.output_names):
+        x0[doc.state_index(name)] = y[0, j]
+    return options, doc, u, y, x0, np.diag(options.initial_variance)
 
 
-def run_kf(doc: dict[str, Any], params: PowertrainParams, columns: dict[str, np.ndarray],
+def run_kf(doc: GainDocument | dict[str, Any], params: PowertrainParams, columns: dict[str, np.ndarray],
            options: KalmanOptions | None = None) -> EstimatorRun:
     """The single Kalman filter on the contact model (backlash ignored)."""
-    options, gains, u, y, x0, P0 = _start(doc, columns, options)
-    kf = KalmanFilter(mode_model(doc, params, "positive_contact", options, gains), x0, P0)
+    options, doc, u, y, x0, P0 = _start(doc, columns, options)
+    kf = KalmanFilter(mode_model(doc, params, "positive_contact", options), x0, P0)
     n = y.shape[0]
     X = np.empty((n, len(x0)))
     t0 = time.perf_counter()
     for k in range(n):
         X[k] = kf.step(u[k], y[k])
     elapsed = time.perf_counter() - t0
-    T_hs = X[:, gains.i_T_hs] * gains.S_x[gains.i_T_hs, gains.i_T_hs]
+    i_hs = doc.state_index("T_hs_N_m")
+    T_hs = X[:, i_hs] * doc.S_x[i_hs, i_hs]
     sign = np.where(T_hs >= 0, 1.0, -1.0)
     mode = np.where(sign > 0, "positive_contact", "negative_contact").astype(object)
-    return EstimatorRun("kf_contact", mode, T_hs, sign * gains.backlash_half_gap_rad, elapsed)
+    return EstimatorRun("kf_contact", mode, T_hs, sign * doc.runtime.backlash_half_gap_rad, elapsed)
 
 
-def run_imm(doc: dict[str, Any], params: PowertrainParams, columns: dict[str, np.ndarray],
+def run_imm(doc: GainDocument | dict[str, Any], params: PowertrainParams, columns: dict[str, np.ndarray],
             options: KalmanOptions | None = None) -> EstimatorRun:
     """The IMM over the contact and traverse models (module docstring)."""
-    options, gains, u, y, x0, P0 = _start(doc, columns, options)
-    models = [mode_model(doc, params, label, options, gains) for label in ("positive_contact", "traverse")]
+    options, doc, u, y, x0, P0 = _start(doc, columns, options)
+    models = [mode_model(doc, params, label, options) for label in ("positive_contact", "traverse")]
     imm = IMM(models, markov_matrix(2, options.switching_probability), x0, P0, mu0=np.array([0.99, 0.01]))
     n = y.shape[0]
-    S = np.diag(gains.S_x)
-    i_hs, alpha, Ts, ratio = gains.i_T_hs, gains.backlash_half_gap_rad, gains.sample_time_s, gains.gear_ratio
+    S = np.diag(doc.S_x)
+    i_hs, alpha = doc.state_index("T_hs_N_m"), doc.runtime.backlash_half_gap_rad
+    Ts, ratio = doc.sample_time_s, doc.runtime.gear_ratio
     mode = np.empty(n, dtype=object)
     T_hs, theta, mu_t = np.empty(n), np.empty(n), np.empty(n)
     side = 1.0 if y[0, 0] >= 0 else -1.0
@@ -376,11 +374,11 @@ def run_imm(doc: dict[str, Any], params: PowertrainParams, columns: dict[str, np
     return EstimatorRun("imm", mode, T_hs, theta, elapsed, {"mu_traverse": mu_t})
 
 
-def run_runtime(doc: dict[str, Any], columns: dict[str, np.ndarray], name: str) -> EstimatorRun:
+def run_runtime(doc: GainDocument | dict[str, Any], columns: dict[str, np.ndarray], name: str) -> EstimatorRun:
     """The runtime observer on ``doc`` (its ``run``), timed."""
     from hybridcert.observer.runtime import HybridStateObserver
 
-    obs = HybridStateObserver(gains_from_document(doc))
+    obs = HybridStateObserver(as_gain_document(doc))
     t0 = time.perf_counter()
     out = obs.run(columns)
     elapsed = time.perf_counter() - t0
@@ -456,7 +454,7 @@ class Comparison:
                           "options": self.options, "estimators": list(self.rows)})
 
 
-def compare(doc: dict[str, Any], params: PowertrainParams, scenario: Scenario, *, noise: bool, seed: int,
+def compare(doc: GainDocument | dict[str, Any], params: PowertrainParams, scenario: Scenario, *, noise: bool, seed: int,
             options: KalmanOptions | None = None, startup_s: float = 0.5, settle_s: float = 0.015,
             plant: Plant | None = None) -> Comparison:
     """Simulate ``scenario``, measure it, run the gain file's observer and the three baselines, and measure each."""
@@ -469,7 +467,7 @@ def compare(doc: dict[str, Any], params: PowertrainParams, scenario: Scenario, *
         raise HybridcertInputError(f"seed must be a non-negative integer (got {seed})")
     from hybridcert.certificates.verification.verify import observer_gains_for
 
-    observer_gains_for(doc, params)  # the gain file must run on this plant's sensor sample time
+    doc = observer_gains_for(doc, params)  # the typed file, which must run on this plant's sensor sample time
     Ts = params.sensors.sample_time_s
     result = simulate(plant or build_plant(params), scenario)
     cols = measure(result, params.sensors, seed=seed, noise=noise).columns

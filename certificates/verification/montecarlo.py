@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from hybridcert.models.parameters import PowertrainParams
+from hybridcert.observer.gainfile import GainDocument, as_gain_document
 
 PERTURBED: tuple[tuple[str, str], ...] = (
     ("motor", "time_constant_s"),
@@ -85,7 +86,7 @@ def draw_runs(base: PowertrainParams, n: int, fraction: float, seed: int) -> lis
     return runs
 
 
-def run_one(gain_doc: dict[str, Any], base_dict: dict[str, Any], scenario_name: str,
+def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: str,
             scenario_settings: dict[str, float], run: RunSpec, noise: bool) -> dict[str, Any]:
     """Verify one perturbed plant; returns a JSON-able summary (executed in a worker)."""
     from hybridcert.certificates.verification.verify import verify
@@ -171,11 +172,15 @@ def default_executor(workers: int | None = None, scheduler: str | None = None) -
     return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1)
 
 
-def monte_carlo(gain_doc: dict[str, Any], base: PowertrainParams, scenario_name: str, n: int, *,
+def monte_carlo(gain_doc: GainDocument | dict[str, Any], base: PowertrainParams, scenario_name: str, n: int, *,
                 seed: int = 0, fraction: float = 0.10, noise: bool = True,
                 scenario_settings: dict[str, float] | None = None, executor: Executor | None = None,
                 progress: Callable[[int, int], None] | None = None) -> MonteCarloResult:
-    """Run ``n`` perturbed verifications through ``executor`` (a process pool when None)."""
+    """Run ``n`` perturbed verifications through ``executor`` (a process pool when None).
+
+    The gain file is read through the schema once, here; each worker gets the typed document.
+    """
+    gain_doc = as_gain_document(gain_doc)
     runs = draw_runs(base, n, fraction, seed)
     settings = dict(scenario_settings or {})
     own = executor is None

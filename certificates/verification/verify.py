@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -48,12 +48,19 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hybridcert.base import HybridcertInputError, atomic_write, missing_folders, remove_folders
-from hybridcert.certificates.gain_io import GainFileError
 from hybridcert.certificates.records import plain
 from hybridcert.certificates.verification import metrics as mx
 from hybridcert.models.automaton import Mode, contact_side
 from hybridcert.models.parameters import PowertrainParams
-from hybridcert.observer.gains import Generator, ObserverConfigError, ObserverGains, gains_from_document
+from hybridcert.observer.gainfile import (
+    MODE_LABELS,
+    CertificateRecord,
+    DetectionData,
+    GainDocument,
+    GainFileError,
+    as_gain_document,
+)
+from hybridcert.observer.logs import ESTIMATE_COLUMNS
 
 if TYPE_CHECKING:
     from hybridcert.models.plant import Plant
@@ -65,8 +72,6 @@ VERDICTS = (HOLDS, VIOLATED, ASSUMPTION_NOT_MET)
 VERIFIED_TIME = "discrete"
 """The certificate family the runtime observer runs (docs/design.md §4.8)."""
 
-ESTIMATE_COLUMNS = ("t_s", "mode", "mode_hat", "T_hs_N_m", "T_hs_hat_N_m", "theta_b_rad", "theta_b_hat_rad",
-                    "residual_contact", "residual_traverse")
 GENERATOR_OF = {"negative_contact": "contact", "positive_contact": "contact", "traverse": "traverse"}
 """Runtime residual of each mode's generator (the two contact modes share one, docs/design.md §4.2)."""
 WRONG_GENERATOR_OF = {"negative_contact": "traverse", "positive_contact": "traverse", "traverse": "contact"}
@@ -237,15 +242,6 @@ def _num(value: Any) -> float | None:
 # the gain file
 
 
-def _get(doc: dict[str, Any], *path: str) -> Any:
-    node: Any = doc
-    for key in path:
-        if not isinstance(node, dict) or key not in node:
-            raise GainFileError(f"gain file: missing '{'.'.join(path)}'")
-        node = node[key]
-    return node
-
-
 @dataclass(frozen=True)
 class _Spec:
     delta_s: float
@@ -256,23 +252,16 @@ class _Spec:
     noise_radius: float
 
 
-def _spec(doc: dict[str, Any]) -> _Spec:
-    try:
-        return _Spec(
-            delta_s=float(_get(doc, "spec", "detection_delay_s")),
-            dwell_s=float(_get(doc, "spec", "min_dwell_s")),
-            load_rate_bound=float(_get(doc, "spec", "load_rate_bound_N_m_per_s")),
-            convergence_rate_per_s=float(_get(doc, "spec", "convergence_rate_per_s")),
-            envelope={str(k): float(v) for k, v in _get(doc, "spec", "envelope").items()},
-            noise_radius=float(_get(doc, "noise_radius")),
-        )
-    except (TypeError, ValueError, AttributeError):
-        raise GainFileError("gain file: 'spec' or 'noise_radius' is not numeric") from None
+def _spec(doc: GainDocument) -> _Spec:
+    return _Spec(delta_s=doc.spec.detection_delay_s, dwell_s=doc.spec.min_dwell_s,
+                 load_rate_bound=doc.spec.load_rate_bound_N_m_per_s,
+                 convergence_rate_per_s=doc.spec.convergence_rate_per_s, envelope=dict(doc.spec.envelope),
+                 noise_radius=doc.noise_radius)
 
 
-def _gain_parameters_match(doc: dict[str, Any], params: PowertrainParams) -> bool:
+def _gain_parameters_match(doc: GainDocument, params: PowertrainParams) -> bool:
     try:
-        stored = PowertrainParams.model_validate(doc.get("parameters"))
+        stored = PowertrainParams.model_validate(doc.parameters.to_dict())
     except ValueError:
         return False
     return stored.content_hash() == params.content_hash()
@@ -346,54 +335,40 @@ def envelope_measurements(result: SimulationResult, params: PowertrainParams) ->
     }
 
 
-def run_observer(gains: ObserverGains, columns: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray,
-                                                                                  dict[str, Any]]:
-    """The runtime observer over a whole log: its ``run`` outputs, the full estimate ``x^`` per sample, its options.
-
-    ``x^`` (physical observer coordinates) is taken from ``run``'s output ``x_hat`` when it has one, else from a
-    second pass of ``step`` on a fresh observer; the agreement of that pass's ``T_hs^`` with ``run``'s is recorded.
-    """
+def run_observer(doc: GainDocument, columns: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray,
+                                                                            dict[str, Any]]:
+    """The runtime observer over a whole log, run once: its ``run`` outputs, the full estimate ``x^`` per sample
+    (``run``'s ``x_hat``, physical observer coordinates), and its options."""
     from hybridcert.observer.runtime import HybridStateObserver
 
-    observer = HybridStateObserver(gains)
+    observer = HybridStateObserver(doc)
     out = observer.run(columns)
-    info: dict[str, Any] = {"options": asdict(observer.options)}
-    x_hat = out.get("x_hat")
-    if x_hat is None:
-        second = HybridStateObserver(gains, observer.options)
-        names = ("T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa")
-        data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
-        estimates = [second.step(*row) for row in data]
-        x_hat = np.array([e.x_hat for e in estimates])
-        T_hs_step = np.array([e.T_hs_N_m for e in estimates])
-        info["x_hat_source"] = "second pass of step()"
-        info["step_vs_run_T_hs_max_abs_diff_N_m"] = float(np.max(np.abs(T_hs_step - out["T_hs_hat_N_m"])))
-    else:
-        info["x_hat_source"] = "run()"
-    return out, np.asarray(x_hat, dtype=float), info
+    info: dict[str, Any] = {"options": asdict(observer.options), "x_hat_source": "run()"}
+    return out, np.asarray(out["x_hat"], dtype=float), info
 
 
-def sample_run(result: SimulationResult, measurements: Any, params: PowertrainParams, gains: ObserverGains,
+def sample_run(result: SimulationResult, measurements: Any, params: PowertrainParams, doc: GainDocument,
                observed: dict[str, np.ndarray], x_hat: np.ndarray) -> SampledRun:
     """Collect truth, measurements and estimates at the observer's samples."""
     from hybridcert.models.sensors import sample_indices
 
-    rows = sample_indices(result, gains.sample_time_s)
+    rows = sample_indices(result, doc.sample_time_s)
     cols = measurements.columns
     t_s = np.asarray(cols["t_s"], dtype=float)
     if rows.size != t_s.size or not np.allclose(result.t_s[rows], t_s, rtol=0, atol=1e-12):
         raise ValueError("measurements are not at the simulation's sample rows")
     truth = []
-    for name in gains.state_names:
+    for name in doc.state_names:
         if name not in TRUTH_OF_STATE:
-            raise GainFileError(f"gain file: observer state '{name}' has no counterpart in the simulated truth")
+            raise GainFileError(f"{doc.source}: coordinates.states: '{name}' has no counterpart in the simulated "
+                                "truth")
         kind, key = TRUTH_OF_STATE[name]
         truth.append(result.state(key)[rows] if kind == "state" else result.signal(key)[rows])
     x_true = np.column_stack(truth)
-    out_index = [gains.state_names.index(n) for n in gains.output_names]
-    y_meas = np.column_stack([np.asarray(cols[n], dtype=float) for n in gains.output_names])
+    out_index = [doc.state_index(n) for n in doc.output_names]
+    y_meas = np.column_stack([np.asarray(cols[n], dtype=float) for n in doc.output_names])
     u = np.column_stack([np.asarray(cols["T_m_ref_N_m"], dtype=float),
-                         gains.T_hb_N_m_per_Pa * np.asarray(cols["p_FW_Pa"], dtype=float)])
+                         doc.runtime.T_hb_N_m_per_Pa * np.asarray(cols["p_FW_Pa"], dtype=float)])
     switches = result.switches
     return SampledRun(
         t_s=t_s,
@@ -408,7 +383,7 @@ def sample_run(result: SimulationResult, measurements: Any, params: PowertrainPa
         switch_sources=tuple(s.source.label for s in switches),
         switch_targets=tuple(s.target.label for s in switches),
         envelope_measured=envelope_measurements(result, params),
-        end_s=float(t_s[-1]) + gains.sample_time_s,
+        end_s=float(t_s[-1]) + doc.sample_time_s,
     )
 
 
@@ -416,7 +391,7 @@ def sample_run(result: SimulationResult, measurements: Any, params: PowertrainPa
 # pure measurements
 
 
-def generator_recursion(gen: Generator, u: np.ndarray, y_scaled: np.ndarray, z0: np.ndarray,
+def generator_recursion(gen: DetectionData, u: np.ndarray, y_scaled: np.ndarray, z0: np.ndarray,
                         load_rate_offset: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The certified discrete update of one deviation generator, recomputed: residuals and states per sample.
 
@@ -438,7 +413,7 @@ def generator_recursion(gen: Generator, u: np.ndarray, y_scaled: np.ndarray, z0:
     res = np.empty(n)
     zk = np.asarray(z0, dtype=float).copy()
     Acl = gen.A - gen.L @ gen.C
-    offset = np.zeros(gen.A.shape[0]) if gen.F is None else np.asarray(gen.F, dtype=float)[:, 0] * load_rate_offset
+    offset = gen.F[:, 0] * load_rate_offset
     for k in range(n):
         z[k] = zk
         delta = gen.C @ zk - y_scaled[k]
@@ -452,17 +427,9 @@ def scaled_noise_norm(y_meas: np.ndarray, y_true: np.ndarray, S_y: np.ndarray) -
     return np.linalg.norm((y_meas - y_true) / np.diag(S_y), axis=1)
 
 
-def _continuous_rows(doc: dict[str, Any], i_load: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _continuous_rows(doc: GainDocument, i_load: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """{mode: (A row, B row)} of the load state in the gain file's continuous observer models (physical units)."""
-    out = {}
-    for label, entry in (_get(doc, "modes") or {}).items():
-        try:
-            A = np.asarray(entry["continuous"]["A"], dtype=float)
-            B = np.asarray(entry["continuous"]["B"], dtype=float)
-        except (KeyError, TypeError, ValueError):
-            raise GainFileError(f"gain file: 'modes.{label}.continuous' has no usable A, B") from None
-        out[label] = (A[i_load], B[i_load])
-    return out
+    return {label: (m.continuous.A[i_load], m.continuous.B[i_load]) for label, m in doc.modes.items()}
 
 
 def residual_load_rate(run: SampledRun, rows: dict[str, tuple[np.ndarray, np.ndarray]], d0: float, i_load: int,
@@ -548,21 +515,21 @@ def _assumption_note(promise_kept: bool, assumptions: Sequence[Assumption], prom
 class _Evaluation:
     """Shared measurements of one run, from which each record's verdict is made."""
 
-    def __init__(self, doc: dict[str, Any], gains: ObserverGains, run: SampledRun, options: VerifyOptions):
-        self.doc, self.gains, self.run, self.options = doc, gains, run, options
+    def __init__(self, doc: GainDocument, run: SampledRun, options: VerifyOptions):
+        self.doc, self.run, self.options = doc, run, options
         self.spec = _spec(doc)
-        self.Ts = gains.sample_time_s
+        self.Ts = doc.sample_time_s
         self.entries = _entries(run)
-        S_x = np.diag(gains.S_x)
+        S_x = np.diag(doc.S_x)
         self.zeta = (run.x_true - run.x_hat) / S_x
         self.zeta_norm = np.linalg.norm(self.zeta, axis=1)
-        y_s = run.y_meas / np.diag(gains.S_y)
-        self.noise_norm = scaled_noise_norm(run.y_meas, run.y_true, gains.S_y)
-        i_load = gains.state_names.index("T_load_N_m")
+        y_s = run.y_meas / np.diag(doc.S_y)
+        self.noise_norm = scaled_noise_norm(run.y_meas, run.y_true, doc.S_y)
+        d0 = doc.runtime.load_rate_offset_N_m_per_s
+        i_load = doc.state_index("T_load_N_m")
         # the total rate (reported), and the model's unknown input d that the certificates bound (the assumption)
         self.load_rate_total = sampled_rate(run.x_true[:, i_load], self.Ts)
-        self.load_rate = residual_load_rate(run, _continuous_rows(doc, i_load), gains.load_rate_offset_N_m_per_s,
-                                            i_load, self.Ts)
+        self.load_rate = residual_load_rate(run, _continuous_rows(doc, i_load), d0, i_load, self.Ts)
         gaps = np.diff(run.switch_times_s)
         self.min_dwell = float(np.min(gaps)) if gaps.size else math.inf
         self.identification = mx.identify_transitions(run.t_s, run.mode_hat, run.switch_times_s,
@@ -572,16 +539,16 @@ class _Evaluation:
         self.recomputed: dict[str, np.ndarray] = {}
         self.generator_state: dict[str, np.ndarray] = {}
         self.recursion_diff: dict[str, float] = {}
-        x0 = np.zeros(len(gains.state_names))
-        for j, name in enumerate(gains.output_names):
-            x0[gains.state_names.index(name)] = run.y_meas[0, j] / S_x[gains.state_names.index(name)]
+        x0 = np.zeros(len(doc.state_names))
+        for j, name in enumerate(doc.output_names):
+            x0[doc.state_index(name)] = run.y_meas[0, j] / S_x[doc.state_index(name)]
         for key, label in GENERATOR_LABEL.items():
-            g = gains.generators[label]
-            res, z = generator_recursion(g, run.u, y_s, g.W.T @ x0, gains.load_rate_offset_N_m_per_s)
+            g = doc.modes[label].detection_discrete
+            res, z = generator_recursion(g, run.u, y_s, doc.modes[label].W.T @ x0, d0)
             self.recomputed[key], self.generator_state[key] = res, z
             runtime = run.residuals[key]
             self.recursion_diff[key] = float(np.max(np.abs(res - runtime)) / max(1.0, float(np.max(runtime))))
-        self.xi = {key: (run.x_true / S_x) @ gains.generators[label].W for key, label in GENERATOR_LABEL.items()}
+        self.xi = {key: (run.x_true / S_x) @ doc.modes[label].W for key, label in GENERATOR_LABEL.items()}
 
     # -- common assumptions ---------------------------------------------------------------------------------------
 
@@ -614,10 +581,10 @@ class _Evaluation:
         return _assume("min_dwell_s", self.min_dwell, self.spec.dwell_s,
                        "shortest time between consecutive true transitions", at_least=True)
 
-    def runtime_matches(self, record: dict[str, Any], label: str) -> Assumption:
+    def runtime_matches(self, record: CertificateRecord, label: str) -> Assumption:
         """The runtime runs the record's generator: same A, C, gain L and sigma (scaled, observable subspace)."""
-        g = self.gains.generators[label]
-        data = record.get("data", {})
+        g = self.doc.modes[label].detection_discrete
+        data = record.data
         worst = 0.0
         for key, mine in (("A", g.A), ("C", g.C), ("gain", g.L)):
             try:
@@ -647,11 +614,11 @@ class _Evaluation:
 
     # -- records --------------------------------------------------------------------------------------------------
 
-    def detection_delay(self, record: dict[str, Any]) -> CertificateVerdict:
-        mode = str(record.get("mode"))
+    def detection_delay(self, record: CertificateRecord) -> CertificateVerdict:
+        mode = str(record.mode)
         key = GENERATOR_OF[mode]
-        sigma = self.gains.generators[mode].sigma
-        data = record.get("data", {})
+        sigma = self.doc.modes[mode].detection_discrete.sigma
+        data = record.data
         P = np.asarray(data.get("P"), dtype=float) if "P" in data else None
         Z0 = _num(data.get("Z0_P"))
         residual = self.run.residuals[key]
@@ -687,22 +654,22 @@ class _Evaluation:
                    f"{'n/a' if worst is None else f'{worst:.4g}'} vs sigma {sigma:.4g}; identification delays "
                    f"(estimated mode, not part of Prop. 1): {delay_txt}")
         return CertificateVerdict(
-            id=str(record["id"]), kind="detection_delay", time=VERIFIED_TIME, mode=mode, certified=True,
+            id=record.id, kind="detection_delay", time=VERIFIED_TIME, mode=mode, certified=True,
             verdict=_verdict(kept, assumptions), measured=_num(worst), bound=sigma, assumptions=tuple(assumptions),
             note=_assumption_note(kept, assumptions, promise),
             details={"delta_s": self.spec.delta_s, "entries": entries, "identification_delays_s": delays,
                      "generator": key, "runtime_residual_recursion_rel_diff": self.recursion_diff[key]},
         )
 
-    def residual_floor(self, record: dict[str, Any]) -> CertificateVerdict:
+    def residual_floor(self, record: CertificateRecord) -> CertificateVerdict:
         """decay/detection and threshold records: the generator's residual floor in its own mode after Delta."""
-        mode = str(record.get("mode"))
+        mode = str(record.mode)
         key = GENERATOR_OF[mode]
-        sigma = self.gains.generators[mode].sigma
+        sigma = self.doc.modes[mode].detection_discrete.sigma
         idx = [self.window(e) for e in self.entries if e.mode == mode]
         idx = np.concatenate(idx) if idx else np.zeros(0, dtype=int)
         p, worst = mx.percentile_and_max(self.run.residuals[key][idx], self.options.residual_percentile)
-        floor = _num(self.doc.get("modes", {}).get(mode, {}).get("detection_discrete", {}).get("noise_floor"))
+        floor = _num(self.doc.modes[mode].detection_discrete.noise_floor)
         assumptions = [self.noise(), self.load_rate_assumption(), self.runtime_matches(record, mode),
                        Assumption("entries", idx.size > 0, int(idx.size), 1,
                                   "samples in the mode after Delta of an entry")]
@@ -710,8 +677,8 @@ class _Evaluation:
         details: dict[str, Any] = {"residual_percentile": self.options.residual_percentile,
                                    "residual_p": p, "residual_max": worst, "certified_noise_floor": floor,
                                    "samples": int(idx.size), "generator": key}
-        if record.get("kind") == "decay":
-            contraction = _num(record.get("data", {}).get("contraction"))
+        if record.kind == "decay":
+            contraction = _num(record.data.get("contraction"))
             certified_rate = -math.log(contraction) / self.Ts if contraction and 0 < contraction < 1 else None
             fits = []
             for e in (e for e in self.entries if e.mode == mode and not e.start):
@@ -719,13 +686,13 @@ class _Evaluation:
                                         self.options.decay_fit_fall_factor)
                 fits.append(None if fit is None else {"entry_s": e.time_s, **asdict(fit)})
             details.update(certified_rate_per_s=certified_rate, residual_decay_fits=fits)
-        what = "decay inequality (a matrix property: hybridcert check)" if record.get("kind") == "decay" else \
+        what = "decay inequality (a matrix property: hybridcert check)" if record.kind == "decay" else \
             "threshold: sigma above the certified noise floor"
         promise = (f"{what}; residual in its own mode after Delta: p{self.options.residual_percentile:g} "
                    f"{'n/a' if p is None else f'{p:.4g}'}, max {'n/a' if worst is None else f'{worst:.4g}'} "
                    f"vs sigma {sigma:.4g} (certified floor {'n/a' if floor is None else f'{floor:.4g}'})")
         return CertificateVerdict(
-            id=str(record["id"]), kind=str(record.get("kind")), time=VERIFIED_TIME, mode=mode, certified=True,
+            id=record.id, kind=record.kind, time=VERIFIED_TIME, mode=mode, certified=True,
             verdict=_verdict(kept, assumptions), measured=worst, bound=sigma, assumptions=tuple(assumptions),
             note=_assumption_note(kept, assumptions, promise), details=details,
         )
@@ -764,10 +731,9 @@ class _Evaluation:
             fits.append({"entry_s": e.time_s, "mode": e.mode, **(asdict(fit) if fit is not None else {})})
         return fits
 
-    def dwell_time(self, record: dict[str, Any]) -> CertificateVerdict:
-        data = record.get("data", {})
-        Z = _num(data.get("ultimate_bound", self.doc.get("estimation", {}).get(VERIFIED_TIME, {})
-                          .get("ultimate_bound")))
+    def dwell_time(self, record: CertificateRecord) -> CertificateVerdict:
+        data = record.data
+        Z = _num(_datum(record, "ultimate_bound"))
         after = self.run.t_s >= self.options.startup_s
         p, worst = mx.percentile_and_max(self.zeta_norm[after], self.options.residual_percentile)
         assumptions = [self.dwell(), *self.identified_within_delta(), *self.envelope(tuple(self.spec.envelope)),
@@ -782,31 +748,31 @@ class _Evaluation:
                    + (", ".join("n/a" if r is None else f"{r:.4g}/s" for r in rates) or "n/a")
                    + f" (requested {self.spec.convergence_rate_per_s:g}/s, report only)")
         return CertificateVerdict(
-            id=str(record["id"]), kind="dwell_time", time=VERIFIED_TIME, mode=None, certified=True,
+            id=record.id, kind="dwell_time", time=VERIFIED_TIME, mode=None, certified=True,
             verdict=_verdict(kept, assumptions), measured=worst, bound=Z, assumptions=tuple(assumptions),
             note=_assumption_note(kept, assumptions, promise),
             details={"error_norm_p": p, "error_norm_max": worst,
                      "residual_percentile": self.options.residual_percentile,
-                     "error_component_max": dict(zip(self.gains.state_names,
+                     "error_component_max": dict(zip(self.doc.state_names,
                                                      np.max(np.abs(self.zeta[after]), axis=0).tolist(), strict=True))
                      if np.any(after) else {},
                      "convergence_rate_per_s": self.spec.convergence_rate_per_s,
                      "certified_observer_rate_per_s": (-math.log(contraction) / self.Ts
                                                        if contraction and 0 < contraction < 1 else None),
-                     "rho": _num(data.get("rho", self.doc.get("estimation", {}).get(VERIFIED_TIME, {}).get("rho"))),
+                     "rho": _num(self.doc.estimation[VERIFIED_TIME].rho),
                      "decay_fits": fits},
         )
 
-    def estimation_decay(self, record: dict[str, Any]) -> CertificateVerdict:
-        mode = str(record.get("mode"))
-        Z = _num(self.doc.get("estimation", {}).get(VERIFIED_TIME, {}).get("ultimate_bound"))
+    def estimation_decay(self, record: CertificateRecord) -> CertificateVerdict:
+        mode = str(record.mode)
+        Z = _num(self.doc.estimation[VERIFIED_TIME].ultimate_bound)
         sel = (self.run.t_s >= self.options.startup_s) & (self.run.mode_true == mode)
         p, worst = mx.percentile_and_max(self.zeta_norm[sel], self.options.residual_percentile)
         assumptions = [self.noise(), self.load_rate_assumption(),
                        Assumption("entries", bool(np.any(sel)), int(np.sum(sel)), 1,
                                   f"samples in the mode after the {self.options.startup_s:g} s start-up")]
         kept = worst is not None and Z is not None and worst <= Z
-        data = record.get("data", {})
+        data = record.data
         contraction = _num(data.get("contraction"))
         certified = -math.log(contraction) / self.Ts if contraction and 0 < contraction < 1 else None
         fits = self.estimation_fits(mode)
@@ -817,7 +783,7 @@ class _Evaluation:
                    + (", ".join("n/a" if f.get("rate_per_s") is None else f"{f['rate_per_s']:.4g}/s" for f in fits)
                       or "n/a"))
         return CertificateVerdict(
-            id=str(record["id"]), kind="decay", time=VERIFIED_TIME, mode=mode, certified=True,
+            id=record.id, kind="decay", time=VERIFIED_TIME, mode=mode, certified=True,
             verdict=_verdict(kept, assumptions), measured=worst, bound=Z, assumptions=tuple(assumptions),
             note=_assumption_note(kept, assumptions, promise),
             details={"error_norm_p": p, "error_norm_max": worst, "certified_rate_per_s": certified,
@@ -826,7 +792,7 @@ class _Evaluation:
 
     def distinguishability(self, mode: str) -> CertificateVerdict:
         wrong_key = WRONG_GENERATOR_OF[mode]
-        sigma = self.gains.generators[GENERATOR_LABEL[wrong_key]].sigma
+        sigma = self.doc.modes[GENERATOR_LABEL[wrong_key]].detection_discrete.sigma
         residual = self.run.residuals[wrong_key]
         per_entry, above_total, n_total = [], 0, 0
         for e in (e for e in self.entries if e.mode == mode):
@@ -860,7 +826,7 @@ class _Evaluation:
 
     def metrics(self) -> tuple[dict[str, Any], list[dict[str, Any]]]:
         run, o = self.run, self.options
-        i_hs = self.gains.state_names.index("T_hs_N_m")
+        i_hs = self.doc.state_names.index("T_hs_N_m")
         T_hs = run.x_true[:, i_hs]
         err = run.T_hs_hat - T_hs
         peak = float(np.max(np.abs(T_hs)))
@@ -920,11 +886,52 @@ class _Evaluation:
         return metrics, transitions
 
 
-def evaluate(doc: dict[str, Any], gains: ObserverGains, run: SampledRun,
-             options: VerifyOptions | None = None) -> tuple[tuple[CertificateVerdict, ...], tuple[dict[str, str], ...],
-                                                            tuple[dict[str, Any], ...], dict[str, Any],
-                                                            dict[str, float]]:
+def _datum(record: CertificateRecord, key: str) -> Any:
+    """A field of the record's kind-specific ``data``; a missing one is a :class:`GainFileError` naming it."""
+    try:
+        return record.data[key]
+    except KeyError:
+        raise GainFileError(f"gain file: certificate {record.id}: data.{key}: missing") from None
+
+
+def _judge_decay(ev: _Evaluation, record: CertificateRecord) -> CertificateVerdict:
+    """A decay record: of a deviation generator (its residual floor) or of the continuous-state observer (its
+    error against Z), as the record's ``data.gain_family`` says."""
+    family = _datum(record, "gain_family")
+    if family == "detection":
+        return ev.residual_floor(record)
+    if family in ("estimation", "estimation_loaded"):
+        return ev.estimation_decay(record)
+    raise GainFileError(f"gain file: certificate {record.id}: data.gain_family: expected detection, estimation or "
+                        f"estimation_loaded, got {family!r}")
+
+
+Judge = Callable[[_Evaluation, CertificateRecord], CertificateVerdict]
+
+JUDGES: dict[str, Judge] = {
+    "detection_delay": _Evaluation.detection_delay,
+    "threshold": _Evaluation.residual_floor,
+    "decay": _judge_decay,
+    "dwell_time": _Evaluation.dwell_time,
+}
+"""The verdict of each record kind that a simulation can judge (other kinds are listed as not verified)."""
+
+
+def evaluate(doc: GainDocument, run: SampledRun, options: VerifyOptions | None = None
+             ) -> tuple[tuple[CertificateVerdict, ...], tuple[dict[str, str], ...], tuple[dict[str, Any], ...],
+                        dict[str, Any], dict[str, float]]:
     """The verdicts on every record of ``doc`` for one sampled run (no simulation here).
+
+    Each record of the discrete-time family is judged by :data:`JUDGES` of its kind.
+
+    Parameters
+    ----------
+    doc : GainDocument
+        The gain file.
+    run : SampledRun
+        The run (:func:`sample_run`).
+    options : VerifyOptions, optional
+        Settings (default :class:`VerifyOptions`).
 
     Returns
     -------
@@ -934,60 +941,65 @@ def evaluate(doc: dict[str, Any], gains: ObserverGains, run: SampledRun,
         between the runtime's residuals and the recomputed generator recursion.
     """
     options = options or VerifyOptions()
-    ev = _Evaluation(doc, gains, run, options)
+    ev = _Evaluation(doc, run, options)
     verdicts: list[CertificateVerdict] = []
     skipped: list[dict[str, str]] = []
-    records = _get(doc, "certificates")
-    if not isinstance(records, list):
-        raise GainFileError("gain file: 'certificates' is not a list")
-    for record in records:
-        if not isinstance(record, dict) or "id" not in record:
-            raise GainFileError("gain file: a certificate record has no 'id'")
-        rid, kind, time = str(record["id"]), record.get("kind"), record.get("time")
-        mode = record.get("mode")
-        if time != VERIFIED_TIME:
-            skipped.append({"id": rid, "reason": f"{time}-time design: the runtime observer runs the "
-                                                 f"{VERIFIED_TIME}-time family"})
-        elif mode is not None and mode not in GENERATOR_OF:
-            skipped.append({"id": rid, "reason": f"unknown mode '{mode}'"})
-        elif kind == "detection_delay":
-            verdicts.append(ev.detection_delay(record))
-        elif kind == "threshold" or (kind == "decay" and rid.startswith("decay/detection/")):
-            verdicts.append(ev.residual_floor(record))
-        elif kind == "decay" and rid.startswith(("decay/estimation/", "decay/estimation_loaded/")):
-            verdicts.append(ev.estimation_decay(record))
-        elif kind == "dwell_time":
-            verdicts.append(ev.dwell_time(record))
+    for record in doc.certificates:
+        judge = JUDGES.get(record.kind)
+        if record.time != VERIFIED_TIME:
+            skipped.append({"id": record.id, "reason": f"{record.time}-time design: the runtime observer runs the "
+                                                       f"{VERIFIED_TIME}-time family"})
+        elif record.mode is not None and record.mode not in GENERATOR_OF:
+            skipped.append({"id": record.id, "reason": f"unknown mode '{record.mode}'"})
+        elif judge is None:
+            skipped.append({"id": record.id, "reason": f"kind '{record.kind}' has nothing to simulate"})
         else:
-            skipped.append({"id": rid, "reason": f"kind '{kind}' has nothing to simulate"})
-    for label in ("negative_contact", "traverse", "positive_contact"):
+            verdicts.append(judge(ev, record))
+    for label in MODE_LABELS:
         verdicts.append(ev.distinguishability(label))
     metrics, transitions = ev.metrics()
     return tuple(verdicts), tuple(skipped), tuple(transitions), metrics, dict(ev.recursion_diff)
 
 
-def observer_gains_for(gain_doc: dict[str, Any], params: PowertrainParams) -> ObserverGains:
-    """The runtime configuration of a gain file, checked against the sensors' sample time of ``params``."""
-    try:
-        gains = gains_from_document(gain_doc)
-    except ObserverConfigError as err:
-        raise GainFileError(str(err)) from None
+def observer_gains_for(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams) -> GainDocument:
+    """The typed gain file, checked against the sensors' sample time of ``params``.
+
+    Parameters
+    ----------
+    gain_doc : GainDocument or dict
+        The gain file (a plain mapping is read through the schema).
+    params : PowertrainParams
+        The plant whose sensors feed the observer.
+
+    Returns
+    -------
+    GainDocument
+
+    Raises
+    ------
+    GainFileError
+        A mapping that is not a valid gain file.
+    HybridcertInputError
+        The sample times differ.
+    """
+    doc = as_gain_document(gain_doc)
     Ts = params.sensors.sample_time_s
-    if abs(gains.sample_time_s - Ts) > 1e-12 * Ts:
-        raise HybridcertInputError(f"gain file sample time {gains.sample_time_s:g} s differs from the sensor sample "
+    if abs(doc.sample_time_s - Ts) > 1e-12 * Ts:
+        raise HybridcertInputError(f"gain file sample time {doc.sample_time_s:g} s differs from the sensor sample "
                                    f"time {Ts:g} s of the plant parameters")
-    return gains
+    return doc
 
 
-def verify(gain_doc: dict[str, Any], params: PowertrainParams, scenario: Scenario, *, noise: bool, seed: int,
-           settle_s: float = 0.015, options: VerifyOptions | None = None,
+def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, scenario: Scenario, *, noise: bool,
+           seed: int, settle_s: float = 0.015, options: VerifyOptions | None = None,
            plant: Plant | None = None) -> VerificationResult:
     """Simulate ``scenario`` on ``params``, measure it, run the gain file's observer, and judge every certificate.
 
     Parameters
     ----------
     gain_doc
-        A gain file as read by :func:`certificates.gain_io.read_gain_file`.
+        The gain file (:func:`~hybridcert.observer.gainfile.read_gain_document`; a plain mapping is read through
+        the schema).
     params
         The plant to simulate (the gain file's own parameters, or a changed plant to test the guarantees on).
     scenario
@@ -1022,27 +1034,27 @@ def verify(gain_doc: dict[str, Any], params: PowertrainParams, scenario: Scenari
     options = replace(options or VerifyOptions(), settle_s=settle_s)
     if seed < 0:
         raise HybridcertInputError(f"seed must be a non-negative integer (got {seed})")
-    gains = observer_gains_for(gain_doc, params)
+    doc = observer_gains_for(gain_doc, params)
     plant = plant or build_plant(params)
     result = simulate(plant, scenario)
     measurements = measure(result, params.sensors, seed=seed, noise=noise)
-    observed, x_hat, observer_info = run_observer(gains, measurements.columns)
-    run = sample_run(result, measurements, params, gains, observed, x_hat)
-    certs, skipped, transitions, metrics, recursion = evaluate(gain_doc, gains, run, options)
+    observed, x_hat, observer_info = run_observer(doc, measurements.columns)
+    run = sample_run(result, measurements, params, doc, observed, x_hat)
+    certs, skipped, transitions, metrics, recursion = evaluate(doc, run, options)
     observer_info["residual_recursion_rel_diff"] = recursion
-    observer_info["sigma"] = {k: gains.generators[label].sigma for k, label in GENERATOR_LABEL.items()}
+    observer_info["sigma"] = {k: doc.modes[label].detection_discrete.sigma for k, label in GENERATOR_LABEL.items()}
     series = {
         "t_s": run.t_s, "mode": run.mode_true, "mode_hat": run.mode_hat,
-        "T_hs_N_m": run.x_true[:, gains.state_names.index("T_hs_N_m")], "T_hs_hat_N_m": run.T_hs_hat,
+        "T_hs_N_m": run.x_true[:, doc.state_index("T_hs_N_m")], "T_hs_hat_N_m": run.T_hs_hat,
         "theta_b_rad": run.theta_b, "theta_b_hat_rad": run.theta_b_hat,
         "residual_contact": run.residuals["contact"], "residual_traverse": run.residuals["traverse"],
+        "held": np.asarray(observed["held"], dtype=bool),
     }
-    provenance = gain_doc.get("provenance", {}) if isinstance(gain_doc.get("provenance"), dict) else {}
     return VerificationResult(
         scenario=scenario.name, scenario_settings=scenario.settings(), noise=bool(noise), seed=int(seed),
         options=options, certificates=certs, not_verified=skipped, transitions=transitions, metrics=metrics,
-        gain_parameters_sha256=provenance.get("parameters_sha256"), plant_parameters_sha256=params.content_hash(),
-        parameters_match=_gain_parameters_match(gain_doc, params), observer=observer_info, series=series,
+        gain_parameters_sha256=doc.provenance.parameters_sha256, plant_parameters_sha256=params.content_hash(),
+        parameters_match=_gain_parameters_match(doc, params), observer=observer_info, series=series,
     )
 
 
@@ -1051,7 +1063,8 @@ def verify(gain_doc: dict[str, Any], params: PowertrainParams, scenario: Scenari
 
 
 def estimates_csv_text(series: dict[str, np.ndarray]) -> str:
-    """The estimates table (:data:`ESTIMATE_COLUMNS`) as CSV text; floats with 10 significant digits."""
+    """The estimates table (:data:`~hybridcert.observer.logs.ESTIMATE_COLUMNS`, the one column set of every
+    ``estimates.csv``) as CSV text; floats with 10 significant digits, ``held`` as 0 or 1."""
     formatted = []
     for name in ESTIMATE_COLUMNS:
         col = np.asarray(series[name])
