@@ -11,18 +11,240 @@ Error dynamics of a generator (or of the continuous-state observer) in mode ``i`
     \\dot e = (A_i - L_i C) e + M_{ij} x + N_{ij} u - L_i n + F_i d
 
 with ``M_ij, N_ij`` the model mismatch (zero when ``i = j``), ``n`` the sensor noise and ``d`` the load rate.
+
+The functions an engineer calls on a pair ``(A, C)`` (:func:`certified_rate_continuous`,
+:func:`certified_contraction_discrete`, :func:`detection_delay_bound`, :func:`dwell_time_certificate`, and the
+LMI residuals) take the matrices or a ``control.StateSpace`` in their place, python-control style: ``f(A, C, L, P)``
+or ``f(sys, L, P)``; :func:`state_space_matrices` reads either form and :func:`as_matrix` validates every matrix
+argument, naming the bad one. python-control is never imported here: an object is a state-space system only if
+``control`` is already loaded and it is a ``control.StateSpace``.
 """
 
 from __future__ import annotations
 
 import math
+import sys as _sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+
+from hybridcert.base import HybridcertInputError
+
+# ---------------------------------------------------------------------------------------------- input validation
+
+
+class MatrixInputError(HybridcertInputError):
+    """A matrix argument that cannot be used (missing, not real, wrong shape, non-finite); the message names it."""
+
+
+def as_matrix(M: Any, name: str, *, rows: int | None = None, cols: int | None = None, square: bool = False,
+              error: type[MatrixInputError] = MatrixInputError) -> np.ndarray:
+    """The validator of every matrix argument: ``M`` as a new 2-D float array, or one error line naming it.
+
+    Parameters
+    ----------
+    M : array_like
+        The matrix (a nested sequence or an array; 1-D input is refused, not guessed to be a row or a column).
+    name : str
+        Its name in the message, e.g. ``"A"`` or ``"sys.C"``: the message starts with ``"<name>: "``.
+    rows, cols : int, optional
+        The required number of rows and columns.
+    square : bool, default False
+        Require a non-empty square matrix.
+    error : type, default MatrixInputError
+        The :class:`MatrixInputError` subclass to raise.
+
+    Returns
+    -------
+    numpy.ndarray
+        A float64 copy of ``M``.
+
+    Raises
+    ------
+    MatrixInputError
+        Of type ``error``: ``M`` is None, not real, not 2-D, of the wrong shape, or has a non-finite entry.
+    """
+    if M is None:
+        raise error(f"{name}: missing")
+    _refuse_other_systems(M, name, error)
+    try:
+        X = np.array(M, dtype=float)
+    except (TypeError, ValueError):
+        raise error(f"{name}: not a real matrix") from None
+    if X.ndim != 2:
+        raise error(f"{name}: expected a 2-D matrix, got shape {X.shape}")
+    if square and (X.shape[0] != X.shape[1] or X.shape[0] == 0):
+        raise error(f"{name}: expected a non-empty square matrix, got shape {X.shape}")
+    if rows is not None and X.shape[0] != rows:
+        raise error(f"{name}: expected {rows} rows, got shape {X.shape}")
+    if cols is not None and X.shape[1] != cols:
+        raise error(f"{name}: expected {cols} columns, got shape {X.shape}")
+    if not np.all(np.isfinite(X)):
+        raise error(f"{name}: has non-finite entries")
+    return X
+
+
+def _control_module() -> Any:
+    """python-control if it is already imported (a StateSpace cannot exist otherwise), else None."""
+    return _sys.modules.get("control")
+
+
+def is_state_space(obj: Any) -> bool:
+    """Whether ``obj`` is a ``control.StateSpace`` (False whenever python-control is not imported).
+
+    Parameters
+    ----------
+    obj : object
+        Anything.
+
+    Returns
+    -------
+    bool
+    """
+    control = _control_module()
+    return control is not None and isinstance(obj, control.StateSpace)
+
+
+def _refuse_other_systems(obj: Any, name: str, error: type[MatrixInputError]) -> None:
+    control = _control_module()
+    if control is not None and isinstance(obj, control.LTI) and not isinstance(obj, control.StateSpace):
+        raise error(f"{name}: a {type(obj).__name__}, not a matrix or a control.StateSpace (convert it with "
+                    "control.ss)")
+
+
+def state_space_matrices(A: Any, C: Any = None, *rest: Any, prefix: str = "",
+                         error: type[MatrixInputError] = MatrixInputError
+                         ) -> tuple[np.ndarray, np.ndarray, tuple[Any, ...], float | bool | None]:
+    """Read the python-control calling forms ``f(A, C, *rest)`` and ``f(sys, *rest)`` into validated matrices.
+
+    With a ``control.StateSpace`` in the place of ``A``, its ``A`` and ``C`` are used and the arguments after it
+    move up by one place: the slot ``C`` holds the first of ``rest``. Exactly one of ``C, *rest`` must then be
+    None (the one the system freed), whichever form (positional or keyword) the caller used; it is dropped.
+
+    Parameters
+    ----------
+    A : (n, n) array_like or control.StateSpace
+        State matrix, or the system.
+    C : (p, n) array_like, optional
+        Output matrix (with a system: the first further argument).
+    *rest : object
+        The further arguments of the calling function, in its order; returned unchanged (shifted for a system).
+    prefix : str, default ""
+        Put before the matrix names in messages (e.g. ``"modes[1]."``).
+    error : type, default MatrixInputError
+        The :class:`MatrixInputError` subclass to raise.
+
+    Returns
+    -------
+    A : (n, n) numpy.ndarray
+        The state matrix (a validated float copy).
+    C : (p, n) numpy.ndarray
+        The output matrix.
+    rest : tuple
+        The further arguments.
+    dt : float, bool or None
+        The system's sample time as python-control keeps it (0 or None: continuous time; a positive number or
+        True: discrete time), or None for plain matrices.
+
+    Raises
+    ------
+    MatrixInputError
+        Of type ``error``, naming the matrix: ``A`` not square, ``C`` missing or with a column count other than n,
+        a non-finite entry; or a system given together with ``C``.
+    """
+    if is_state_space(A):
+        given = [C, *rest]
+        free = next((k for k, v in enumerate(given) if v is None), None)
+        if free is None:
+            raise error(f"{prefix}sys: a control.StateSpace holds A and C; pass sys and the further arguments "
+                        "(f(sys, L, P)), not sys and C")
+        del given[free]
+        system = A
+        A_m = as_matrix(system.A, f"{prefix}sys.A", square=True, error=error)
+        C_m = as_matrix(system.C, f"{prefix}sys.C", cols=A_m.shape[0], error=error)
+        return A_m, C_m, tuple(given), system.dt
+    A_m = as_matrix(A, f"{prefix}A", square=True, error=error)
+    if C is None:
+        raise error(f"{prefix}C: missing (pass A and C, or a control.StateSpace)")
+    C_m = as_matrix(C, f"{prefix}C", cols=A_m.shape[0], error=error)
+    return A_m, C_m, rest, None
+
+
+def require_time(dt: float | bool | None, time: str, function: str,
+                 error: type[MatrixInputError] = MatrixInputError) -> None:
+    """Refuse a system of the other time domain (plain matrices, ``dt = None`` here, pass).
+
+    Parameters
+    ----------
+    dt : float, bool or None
+        As returned by :func:`state_space_matrices`.
+    time : {"continuous", "discrete"}
+        The time domain ``function`` works in.
+    function : str
+        The caller's name, for the message.
+    error : type, default MatrixInputError
+        The :class:`MatrixInputError` subclass to raise.
+
+    Raises
+    ------
+    MatrixInputError
+        ``dt`` belongs to the other time domain.
+    """
+    if dt is None:
+        return
+    discrete = _is_discrete(dt)
+    if time == "continuous" and discrete:
+        raise error(f"sys: a discrete-time system (dt = {dt}); {function} works in continuous time")
+    if time == "discrete" and not discrete:
+        raise error(f"sys: a continuous-time system; {function} works in discrete time")
+
+
+def _is_discrete(dt: float | bool | None) -> bool:
+    return dt is True or (dt is not None and dt is not False and float(dt) > 0)
+
+
+def _time_and_sample(dt: float | bool | None, sample_time_s: float | None, error: type[MatrixInputError]
+                     ) -> tuple[str, float | None]:
+    """("continuous", None) or ("discrete", T_s) from a system's dt and/or an explicit sample time."""
+    if sample_time_s is not None:
+        sample_time_s = _positive("sample_time_s", sample_time_s, error)
+    if dt is None or not _is_discrete(dt):
+        if dt is not None and sample_time_s is not None:
+            raise error("sample_time_s: given for a continuous-time system")
+        return ("continuous", None) if sample_time_s is None else ("discrete", sample_time_s)
+    if dt is True:
+        if sample_time_s is None:
+            raise error("sys: a discrete-time system with an unspecified sample time (dt = True): give sample_time_s")
+        return "discrete", sample_time_s
+    if sample_time_s is not None and abs(sample_time_s - float(dt)) > 1e-12 * float(dt):
+        raise error(f"sample_time_s: {sample_time_s:g} s differs from the system's dt = {float(dt):g} s")
+    return "discrete", float(dt)
+
+
+def _positive(name: str, value: Any, error: type[MatrixInputError], *, zero_ok: bool = False) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise error(f"{name}: not a number ({value!r})") from None
+    if not (math.isfinite(x) and (x >= 0.0 if zero_ok else x > 0.0)):
+        raise error(f"{name}: must be a finite number {'>=' if zero_ok else '>'} 0 (got {value!r})")
+    return x
+
+
+def _gain_and_lyapunov(A: np.ndarray, C: np.ndarray, L: Any, P: Any, error: type[MatrixInputError],
+                       prefix: str = "") -> tuple[np.ndarray, np.ndarray]:
+    n, p = A.shape[0], C.shape[0]
+    return (as_matrix(L, f"{prefix}L", rows=n, cols=p, error=error),
+            as_matrix(P, f"{prefix}P", rows=n, cols=n, error=error))
+
 
 # ---------------------------------------------------------------------------------------------- matrix helpers
 
 
 def sym(M: np.ndarray) -> np.ndarray:
+    """The symmetric part ``(M + M^T) / 2``."""
     return 0.5 * (M + M.T)
 
 
@@ -35,6 +257,7 @@ def sqrtm_psd(P: np.ndarray) -> np.ndarray:
 
 
 def inv_sqrtm_psd(P: np.ndarray) -> np.ndarray:
+    """``P^-1/2`` of a positive-definite matrix (eigendecomposition)."""
     w, V = np.linalg.eigh(sym(P))
     if np.min(w) <= 0:
         raise ValueError("P is not positive definite")
@@ -42,10 +265,12 @@ def inv_sqrtm_psd(P: np.ndarray) -> np.ndarray:
 
 
 def spectral_norm(M: np.ndarray) -> float:
+    """The largest singular value (0 for an empty matrix)."""
     return float(np.linalg.norm(M, 2)) if M.size else 0.0
 
 
 def condition_number(P: np.ndarray) -> float:
+    """``lambda_max(P) / lambda_min(P)`` of a symmetric positive-definite matrix."""
     w = np.linalg.eigvalsh(sym(P))
     return float(w[-1] / w[0])
 
@@ -53,27 +278,165 @@ def condition_number(P: np.ndarray) -> float:
 # ---------------------------------------------------------------------------------------------- decay
 
 
-def continuous_decay_lmi_max_eig(A, C, L, P, rate_per_s) -> float:
-    """lambda_max of (A - LC)^T P + P (A - LC) + 2 beta P (the decay certificate holds when <= 0)."""
+def continuous_decay_lmi_max_eig(A: Any, C: Any = None, L: Any = None, P: Any = None,
+                                 rate_per_s: float | None = None) -> float:
+    """The residual of the continuous-time decay LMI: ``lambda_max((A - LC)^T P + P (A - LC) + 2 beta P)``.
+
+    The decay certificate holds at ``beta`` when this is <= 0. Called as ``f(A, C, L, P, rate_per_s)`` or
+    ``f(sys, L, P, rate_per_s)``.
+
+    Parameters
+    ----------
+    A : (n, n) array_like or control.StateSpace
+        State matrix of the error dynamics' model, or a continuous-time system holding A and C.
+    C : (p, n) array_like
+        Output matrix.
+    L : (n, p) array_like
+        Observer gain.
+    P : (n, n) array_like
+        Lyapunov matrix (symmetric positive definite).
+    rate_per_s : float
+        The decay rate beta [1/s] to test.
+
+    Returns
+    -------
+    float
+        The largest eigenvalue, in the units of ``P`` per second.
+
+    Raises
+    ------
+    MatrixInputError
+        A matrix is missing, has the wrong shape or a non-finite entry (the message names it), or the system is
+        discrete-time.
+    """
+    A, C, (L, P, rate_per_s), dt = state_space_matrices(A, C, L, P, rate_per_s)
+    require_time(dt, "continuous", "continuous_decay_lmi_max_eig")
+    L, P = _gain_and_lyapunov(A, C, L, P, MatrixInputError)
+    beta = float(rate_per_s) if rate_per_s is not None else _missing("rate_per_s")
     Acl = A - L @ C
-    return float(np.max(np.linalg.eigvalsh(sym(Acl.T @ P + P @ Acl + 2.0 * rate_per_s * P))))
+    return float(np.max(np.linalg.eigvalsh(sym(Acl.T @ P + P @ Acl + 2.0 * beta * P))))
 
 
-def discrete_contraction_lmi_max_eig(A, C, L, P, contraction) -> float:
-    """lambda_max of (A - LC)^T P (A - LC) - r^2 P (the contraction certificate holds when <= 0)."""
+def discrete_contraction_lmi_max_eig(A: Any, C: Any = None, L: Any = None, P: Any = None,
+                                     contraction: float | None = None) -> float:
+    """The residual of the discrete-time contraction LMI: ``lambda_max((A - LC)^T P (A - LC) - r^2 P)``.
+
+    The contraction certificate holds at ``r`` when this is <= 0. Called as ``f(A, C, L, P, contraction)`` or
+    ``f(sys, L, P, contraction)``.
+
+    Parameters
+    ----------
+    A : (n, n) array_like or control.StateSpace
+        State matrix (per sample), or a discrete-time system holding A and C.
+    C : (p, n) array_like
+        Output matrix.
+    L : (n, p) array_like
+        Observer gain.
+    P : (n, n) array_like
+        Lyapunov matrix (symmetric positive definite).
+    contraction : float
+        The contraction factor r per sample (dimensionless) to test.
+
+    Returns
+    -------
+    float
+        The largest eigenvalue, in the units of ``P``.
+
+    Raises
+    ------
+    MatrixInputError
+        A matrix is missing, has the wrong shape or a non-finite entry (the message names it), or the system is
+        continuous-time.
+    """
+    A, C, (L, P, contraction), dt = state_space_matrices(A, C, L, P, contraction)
+    require_time(dt, "discrete", "discrete_contraction_lmi_max_eig")
+    L, P = _gain_and_lyapunov(A, C, L, P, MatrixInputError)
+    r = float(contraction) if contraction is not None else _missing("contraction")
     Acl = A - L @ C
-    return float(np.max(np.linalg.eigvalsh(sym(Acl.T @ P @ Acl - contraction**2 * P))))
+    return float(np.max(np.linalg.eigvalsh(sym(Acl.T @ P @ Acl - r**2 * P))))
 
 
-def certified_rate_continuous(A, C, L, P) -> float:
-    """The best beta that P certifies for A - LC: -lambda_max(P^-1/2 ((A-LC)^T P + P(A-LC)) P^-1/2) / 2."""
+def _missing(name: str) -> float:
+    raise MatrixInputError(f"{name}: missing")
+
+
+def certified_rate_continuous(A: Any, C: Any = None, L: Any = None, P: Any = None) -> float:
+    """The decay certificate in continuous time: the best rate beta that P certifies for ``A - LC``.
+
+    .. math::
+
+        \\beta = -\\tfrac12 \\lambda_{\\max}\\big(P^{-1/2} ((A - LC)^T P + P (A - LC)) P^{-1/2}\\big),
+
+    the largest beta with :math:`(A - LC)^T P + P (A - LC) \\preceq -2 \\beta P`, so that
+    :math:`\\|e(t)\\|_P \\le e^{-\\beta t} \\|e(0)\\|_P` for :math:`\\dot e = (A - LC) e`. Called as
+    ``f(A, C, L, P)`` or ``f(sys, L, P)``.
+
+    Parameters
+    ----------
+    A : (n, n) array_like or control.StateSpace
+        State matrix [1/s] in the coordinates P is stated in, or a continuous-time system holding A and C.
+    C : (p, n) array_like
+        Output matrix.
+    L : (n, p) array_like
+        Observer gain [1/s].
+    P : (n, n) array_like
+        Lyapunov matrix (symmetric positive definite).
+
+    Returns
+    -------
+    float
+        beta [1/s]; negative when P certifies no decay.
+
+    Raises
+    ------
+    MatrixInputError
+        A matrix is missing, has the wrong shape or a non-finite entry (the message names it), or the system is
+        discrete-time.
+    ValueError
+        P is not positive definite.
+    """
+    A, C, (L, P), dt = state_space_matrices(A, C, L, P)
+    require_time(dt, "continuous", "certified_rate_continuous")
+    L, P = _gain_and_lyapunov(A, C, L, P, MatrixInputError)
     Acl = A - L @ C
     R = inv_sqrtm_psd(P)
     return float(-0.5 * np.max(np.linalg.eigvalsh(sym(R @ (Acl.T @ P + P @ Acl) @ R))))
 
 
-def certified_contraction_discrete(A, C, L, P) -> float:
-    """The best r that P certifies for A - LC: ||P^1/2 (A - LC) P^-1/2||."""
+def certified_contraction_discrete(A: Any, C: Any = None, L: Any = None, P: Any = None) -> float:
+    """The decay certificate in discrete time: the contraction factor r that P certifies for ``A - LC``.
+
+    :math:`r = \\|P^{1/2} (A - LC) P^{-1/2}\\|_2`, the smallest r with :math:`(A - LC)^T P (A - LC) \\preceq r^2 P`,
+    so that :math:`\\|e_k\\|_P \\le r^k \\|e_0\\|_P` for :math:`e_{k+1} = (A - LC) e_k`. Called as ``f(A, C, L, P)``
+    or ``f(sys, L, P)``.
+
+    Parameters
+    ----------
+    A : (n, n) array_like or control.StateSpace
+        State matrix per sample, or a discrete-time system holding A and C.
+    C : (p, n) array_like
+        Output matrix.
+    L : (n, p) array_like
+        Observer gain (per sample).
+    P : (n, n) array_like
+        Lyapunov matrix (symmetric positive definite).
+
+    Returns
+    -------
+    float
+        r, per sample (dimensionless); below 1 when P certifies a contraction.
+
+    Raises
+    ------
+    MatrixInputError
+        A matrix is missing, has the wrong shape or a non-finite entry (the message names it), or the system is
+        continuous-time.
+    ValueError
+        P is not positive definite.
+    """
+    A, C, (L, P), dt = state_space_matrices(A, C, L, P)
+    require_time(dt, "discrete", "certified_contraction_discrete")
+    L, P = _gain_and_lyapunov(A, C, L, P, MatrixInputError)
     S, R = sqrtm_psd(P), inv_sqrtm_psd(P)
     return spectral_norm(S @ (A - L @ C) @ R)
 
@@ -198,6 +561,87 @@ def shortest_certified_delay(C, P, Z0_P, floor, time, rate, sigma, sample_time_s
     return math.ceil(math.log(room / Z0_P) / math.log(rate) - 1e-12) * sample_time_s
 
 
+def detection_delay_bound(A: Any, C: Any = None, L: Any = None, P: Any = None, *, sigma: float,
+                          initial_error: float, noise_radius: float = 0.0, F: Any = None,
+                          load_rate_bound: float = 0.0, sample_time_s: float | None = None) -> float:
+    """The detection-delay bound (Prop. 1): the shortest delay after which a deviation generator's residual is
+    certified to stay below its threshold sigma in its own mode.
+
+    For the generator ``e' = (A - LC) e - L n + F d`` (continuous time) or ``e+ = (A - LC) e - L n + F d``
+    (discrete time, sample time ``T_s``) with ``||e(t0)|| <= initial_error``, ``||n|| <= noise_radius`` and
+    ``|d| <= load_rate_bound``, the residual ``delta = C e + n`` obeys (:func:`detection_delay_lhs`)
+
+    .. math::
+
+        \\|\\delta(t_0 + \\Delta)\\| \\le \\|C P^{-1/2}\\| \\, d(\\Delta) \\, \\|P^{1/2}\\| e_0 + \\text{floor},
+
+    ``d(Delta) = e^(-beta Delta)`` or ``r^ceil(Delta / T_s)`` with the rate P certifies
+    (:func:`certified_rate_continuous`, :func:`certified_contraction_discrete`) and the noise floor of
+    :func:`residual_noise_floor`. The function returns the least Delta that brings the bound to sigma. Called as
+    ``f(A, C, L, P, ...)`` or ``f(sys, L, P, ...)``; a discrete-time system gives the sample time.
+
+    Parameters
+    ----------
+    A : (n, n) array_like or control.StateSpace
+        State matrix (continuous time [1/s], or per sample), or a system holding A and C (its ``dt`` decides the
+        time domain).
+    C : (p, n) array_like
+        Output matrix.
+    L : (n, p) array_like
+        The generator's gain.
+    P : (n, n) array_like
+        Lyapunov matrix (symmetric positive definite) certifying the decay of ``A - LC``.
+    sigma : float
+        The residual threshold, in the output's units (> 0).
+    initial_error : float
+        Bound on the Euclidean norm of the error at the entry into the mode, ``||e(t0)||``, in the state's units.
+    noise_radius : float, default 0.0
+        Bound on the Euclidean norm of the sensor noise, in the output's units.
+    F : (n, 1) array_like, optional
+        The load rate's input column (per unit of d); default: no load-rate input.
+    load_rate_bound : float, default 0.0
+        Bound on ``|d|``, the load rate [N m/s in the gain file's coordinates].
+    sample_time_s : float, optional
+        Sample time [s]: with plain matrices it makes the model discrete-time; with a system it must equal
+        ``sys.dt`` (or supply it for ``dt = True``).
+
+    Returns
+    -------
+    float
+        Delta [s]: 0.0 if the bound holds from the entry on; ``inf`` when no delay is certified (P certifies no
+        decay, or the noise floor alone reaches sigma). Discrete time: a whole number of samples.
+
+    Raises
+    ------
+    MatrixInputError
+        A matrix is missing, has the wrong shape or a non-finite entry (the message names it), or a number is out
+        of range.
+    ValueError
+        P is not positive definite.
+    """
+    err = MatrixInputError
+    A, C, (L, P), dt = state_space_matrices(A, C, L, P)
+    L, P = _gain_and_lyapunov(A, C, L, P, err)
+    time, Ts = _time_and_sample(dt, sample_time_s, err)
+    sigma = _positive("sigma", sigma, err)
+    e0 = _positive("initial_error", initial_error, err, zero_ok=True)
+    n_bar = _positive("noise_radius", noise_radius, err, zero_ok=True)
+    d_bar = _positive("load_rate_bound", load_rate_bound, err, zero_ok=True)
+    n = A.shape[0]
+    F = np.zeros((n, 1)) if F is None else as_matrix(F, "F", rows=n, error=err)
+    if time == "continuous":
+        rate = certified_rate_continuous(A, C, L, P)
+        if not rate > 0.0:
+            return math.inf
+    else:
+        rate = certified_contraction_discrete(A, C, L, P)
+        if not rate < 1.0:
+            return math.inf
+    floor = residual_noise_floor(time, A - L @ C, C, L, F, P, rate, n_bar, d_bar)
+    Z0_P = spectral_norm(sqrtm_psd(P)) * e0
+    return float(shortest_certified_delay(C, P, Z0_P, floor, time, rate, sigma, Ts))
+
+
 # ---------------------------------------------------------------------------------------------- the paper's form
 
 
@@ -238,11 +682,6 @@ def log_norm_P(A_cl: np.ndarray, P: np.ndarray) -> float:
     """gamma = lambda_max(P^-1/2 (A^T P + P A) P^-1/2) / 2: d/dt ||e||_P <= gamma ||e||_P for e' = A e."""
     R = inv_sqrtm_psd(P)
     return float(0.5 * np.max(np.linalg.eigvalsh(sym(R @ (A_cl.T @ P + P @ A_cl) @ R))))
-
-
-def induced_norm_P(A_cl: np.ndarray, P: np.ndarray) -> float:
-    """||P^1/2 A P^-1/2||: ||A e||_P <= this ||e||_P."""
-    return spectral_norm(sqrtm_psd(P) @ A_cl @ inv_sqrtm_psd(P))
 
 
 def window_propagation(time: str, A_cl: np.ndarray, P: np.ndarray, delay_s: float, sample_time_s: float,
@@ -395,3 +834,142 @@ def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_for
         return rho, math.inf
     per_cycle = math.sqrt(mu) * (window_growth * J_P + (V_P + W_P) * window_forcing + stay_noise)
     return rho, P_inv_sqrt_norm * per_cycle / (1.0 - rho)
+
+
+@dataclass(frozen=True)
+class DwellTimeCertificate:
+    """What :func:`dwell_time_certificate` certifies for a switched observer with one Lyapunov matrix.
+
+    Attributes
+    ----------
+    time : {"continuous", "discrete"}
+        The time domain.
+    rate : float
+        The slowest decay that P certifies over the modes: beta [1/s] (continuous time) or the contraction r per
+        sample (discrete time, dimensionless).
+    mu : float
+        The switching gain (>= 1): the largest growth of ``||e||_P^2`` at an observer switch.
+    window_growth : float
+        Bound on the P-norm growth while the observer runs the wrong mode, for at most the detection delay.
+    rho : float
+        ``sqrt(mu) d(D - Delta) growth``: the factor by which ``||e||_P`` is certified to shrink over one stay of
+        at least the dwell time D (``inf`` when P certifies no decay); the certificate holds when ``rho < 1``.
+    dwell_s : float
+        The minimum dwell time D [s] it was computed for.
+    """
+
+    time: str
+    rate: float
+    mu: float
+    window_growth: float
+    rho: float
+    dwell_s: float
+
+    @property
+    def convergence_rate_per_s(self) -> float:
+        """The certified convergence rate ``-ln(rho) / D`` [1/s] (negative or ``-inf`` when ``rho >= 1``)."""
+        if self.rho == 0.0:
+            return math.inf
+        return -math.log(self.rho) / self.dwell_s if math.isfinite(self.rho) else -math.inf
+
+    def certifies(self, convergence_rate_per_s: float) -> bool:
+        """Whether the error is certified to converge at least at ``convergence_rate_per_s``.
+
+        Parameters
+        ----------
+        convergence_rate_per_s : float
+            The required rate lambda [1/s] (the design spec's ``convergence_rate_per_s``).
+
+        Returns
+        -------
+        bool
+            ``rho <= exp(-lambda D)``.
+        """
+        return bool(self.rho <= math.exp(-float(convergence_rate_per_s) * self.dwell_s))
+
+
+def dwell_time_certificate(modes: Sequence[Sequence[Any]], P: Any, *, dwell_s: float, delay_s: float,
+                           resets: Sequence[Any] = (), sample_time_s: float | None = None) -> DwellTimeCertificate:
+    """The dwell-time bound of a switched observer: per-mode gains sharing one Lyapunov matrix P.
+
+    The observer runs the gain of the identified mode, ``e' = (A_i - G_i C_i) e`` (or ``e+ = ...``); every plant
+    transition is at least ``dwell_s`` after the previous one and identified within ``delay_s``. Over one stay
+    ``||e||_P`` decays by ``d(D - Delta)`` while the mode is right (the slowest certified rate over the modes), may
+    grow by the window growth of :func:`worst_window` while the observer still runs the previous mode, and jumps by
+    ``sqrt(mu)`` at the observer's switch (:func:`switching_gain_mu` of the resets), so (:func:`dwell_time_bound`)
+
+    .. math::
+
+        \\rho = \\sqrt{\\mu}\\, d(D - \\Delta)\\, g(\\Delta) < 1
+
+    certifies convergence at ``-ln(rho) / D``. The forcing terms (mismatch, noise, impact jumps) set the ultimate
+    bound, not rho; the gain file's ``dwell_time`` records carry them.
+
+    Parameters
+    ----------
+    modes : sequence of (sys, G) or (A, C, G)
+        Each mode's model and gain: a ``control.StateSpace`` and its gain, or the matrices A (n, n), C (p_i, n) and
+        the gain G (n, p_i). All modes share the state dimension n and the time domain.
+    P : (n, n) array_like
+        The common Lyapunov matrix (symmetric positive definite).
+    dwell_s : float
+        The minimum dwell time D [s].
+    delay_s : float
+        The detection delay Delta [s], below D.
+    resets : sequence of (n, n) array_like, default ()
+        The observer's reset maps at a switch (``e+ = R e``); none: the error is continuous at switches (mu = 1).
+    sample_time_s : float, optional
+        Sample time [s]: with matrices it makes the modes discrete-time; with systems it must equal their ``dt``.
+
+    Returns
+    -------
+    DwellTimeCertificate
+        rho, its factors, and the convergence rate it certifies.
+
+    Raises
+    ------
+    MatrixInputError
+        A matrix is missing, has the wrong shape or a non-finite entry (the message names the mode and the
+        matrix), the modes mix time domains or sizes, or a number is out of range.
+    ValueError
+        P is not positive definite.
+    """
+    err = MatrixInputError
+    if len(modes) == 0:
+        raise err("modes: at least one (A, C, G) or (sys, G) is needed")
+    dwell_s = _positive("dwell_s", dwell_s, err)
+    delay_s = _positive("delay_s", delay_s, err)
+    if not delay_s < dwell_s:
+        raise err(f"delay_s: must be below dwell_s ({delay_s:g} s >= {dwell_s:g} s)")
+    blocks, times = [], set()
+    for k, item in enumerate(modes):
+        if isinstance(item, str | bytes) or not isinstance(item, Sequence) or len(item) not in (2, 3):
+            raise err(f"modes[{k}]: expected (sys, G) or (A, C, G)")
+        A, C, (G,), dt = state_space_matrices(*item, *(() if len(item) == 3 else (None,)), prefix=f"modes[{k}].")
+        G = as_matrix(G, f"modes[{k}].G", rows=A.shape[0], cols=C.shape[0], error=err)
+        times.add(_time_and_sample(dt, sample_time_s, err))
+        blocks.append((A, C, G))
+    if len(times) > 1:
+        raise err(f"modes: mixed time domains or sample times {sorted(times, key=str)}")
+    (time, Ts), = times
+    n = blocks[0][0].shape[0]
+    if any(A.shape[0] != n for A, _, _ in blocks):
+        raise err(f"modes: every mode needs the same state dimension ({[A.shape[0] for A, _, _ in blocks]})")
+    P = as_matrix(P, "P", rows=n, cols=n, error=err)
+    Rs = [as_matrix(R, f"resets[{k}]", rows=n, cols=n, error=err) for k, R in enumerate(resets)]
+    if time == "continuous":
+        rate = min(certified_rate_continuous(A, C, G, P) for A, C, G in blocks)
+        decaying = rate > 0.0
+    else:
+        rate = max(certified_contraction_discrete(A, C, G, P) for A, C, G in blocks)
+        decaying = rate < 1.0
+    closed = [A - G @ C for A, C, G in blocks]
+    growth, forcing = worst_window(time, closed, P, delay_s, Ts or 0.0)
+    mu = switching_gain_mu([P], [(0, 0, R) for R in Rs])
+    rho = math.inf
+    if decaying:
+        rho, _ = dwell_time_bound(time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu,
+                                  dwell_s=dwell_s, delay_s=delay_s, sample_time_s=Ts or 0.0, V_P=0.0, W_P=0.0,
+                                  J_P=0.0, P_inv_sqrt_norm=spectral_norm(inv_sqrtm_psd(P)))
+    return DwellTimeCertificate(time=time, rate=float(rate), mu=float(mu), window_growth=float(growth),
+                                rho=float(rho), dwell_s=dwell_s)

@@ -26,6 +26,7 @@ import os
 import time
 import warnings
 from dataclasses import dataclass, field
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
@@ -57,6 +58,12 @@ class LmiOptions:
         ``bisection_rel_tol``.
     check_margin
         The numpy re-check requires the certified inequality to hold with this margin (relative to ||P||).
+    max_iterations
+        Most bisection steps.
+    solver
+        The cvxpy solver name (default Clarabel).
+    solver_options
+        Keyword arguments passed to the solver (default: none, the solver's defaults).
     """
 
     cond_max: float = 1.0e3
@@ -70,6 +77,13 @@ class LmiOptions:
     solver_options: dict = field(default_factory=dict)
 
     def record(self) -> dict:
+        """The options as plain data (the gain file's ``provenance.lmi_options``).
+
+        Returns
+        -------
+        dict
+            Every field but ``max_iterations``, ``solver_options`` copied.
+        """
         return {
             "cond_max": self.cond_max, "gain_norm_max": self.gain_norm_max, "strictness": self.strictness,
             "bisection_rel_tol": self.bisection_rel_tol, "backoff": self.backoff,
@@ -79,14 +93,40 @@ class LmiOptions:
 
 @dataclass(frozen=True)
 class DecayDesign:
-    """A gain with its Lyapunov matrix and the rate they certify."""
+    """A gain with its Lyapunov matrix and the rate they certify (:func:`max_decay_rate`, :func:`min_contraction`).
 
-    time: str  # "continuous" or "discrete"
+    Attributes
+    ----------
+    time : {"continuous", "discrete"}
+        The time domain of the design.
+    gain : (n, p) numpy.ndarray
+        The observer gain L (continuous time [1/s]; discrete time per sample).
+    P : (n, n) numpy.ndarray
+        The Lyapunov matrix, ``I / cond_max <= P <= I``.
+    rate_per_s : float or None
+        Continuous time: the certified decay rate beta [1/s], ``(A - LC)^T P + P (A - LC) <= -2 beta P``
+        (re-checked in numpy); None in discrete time.
+    contraction : float or None
+        Discrete time: the certified contraction r per sample, ``(A - LC)^T P (A - LC) <= r^2 P``; None in
+        continuous time.
+    best_feasible : float
+        The bisection's best value before the backoff (beta [1/s] or r).
+    solves : int
+        Number of SDP solves.
+    non_optimal_statuses : tuple of str
+        Solver statuses other than optimal or infeasible met on the way (never taken as feasible).
+    solve_time_s : float
+        Wall time [s].
+    options : LmiOptions
+        The bounds and tolerances used.
+    """
+
+    time: str
     gain: np.ndarray
     P: np.ndarray
-    rate_per_s: float | None  # continuous: beta
-    contraction: float | None  # discrete: r
-    best_feasible: float  # the bisection's best value before backoff
+    rate_per_s: float | None
+    contraction: float | None
+    best_feasible: float
     solves: int
     non_optimal_statuses: tuple[str, ...]
     solve_time_s: float
@@ -215,15 +255,77 @@ def _bisect(problem: _DecayProblem, lo: float, hi: float, increasing_feasible: b
     return best
 
 
-def max_decay_rate(A: np.ndarray, C: np.ndarray, options: LmiOptions | None = None) -> DecayDesign:
-    """Largest beta such that some L, P (within the bounds) certify (A-LC)^T P + P(A-LC) <= -2 beta P."""
-    design = common_decay_design([ModeBlock(np.asarray(A, float), np.asarray(C, float))], "continuous", options)
+def max_decay_rate(A: Any, C: Any = None, options: LmiOptions | None = None) -> DecayDesign:
+    """The largest decay rate an observer gain can certify: beta with ``(A-LC)^T P + P(A-LC) <= -2 beta P``.
+
+    Bisection on beta over the LMI of the module docstring, within the bounds of ``options`` on cond(P) and on
+    the gain; the answer is backed off, re-solved as optimal and re-checked in numpy before it is returned.
+    Called as ``max_decay_rate(A, C)`` or, python-control style, ``max_decay_rate(sys)`` with a continuous-time
+    ``control.StateSpace`` (discrete time: :func:`min_contraction`).
+
+    Parameters
+    ----------
+    A : (n, n) array_like or control.StateSpace
+        State matrix [1/s], or the system (its ``A`` and ``C``; the arguments after it move up by one place).
+    C : (p, n) array_like
+        Output matrix (omitted with a system).
+    options : LmiOptions, optional
+        Bounds and tolerances (default :class:`LmiOptions`: cond(P) <= 1e3, no gain bound, Clarabel).
+
+    Returns
+    -------
+    DecayDesign
+        The gain L, P and the certified rate ``rate_per_s`` [1/s].
+
+    Raises
+    ------
+    MatrixInputError
+        A matrix is missing, has the wrong shape or a non-finite entry (the message names it), or the system is
+        discrete-time.
+    SynthesisError
+        No gain makes ``A - LC`` stable within the bounds (``(A, C)`` not detectable), the rate is unbounded
+        without a gain bound, or the backed-off rate was not re-solved as optimal.
+    """
+    A, C, (options,), dt = bounds.state_space_matrices(A, C, options)
+    bounds.require_time(dt, "continuous", "max_decay_rate")
+    design = common_decay_design([ModeBlock(A, C)], "continuous", options)
     return design.single()
 
 
-def min_contraction(A: np.ndarray, C: np.ndarray, options: LmiOptions | None = None) -> DecayDesign:
-    """Smallest r such that some L, P (within the bounds) certify (A-LC)^T P (A-LC) <= r^2 P (discrete time)."""
-    design = common_decay_design([ModeBlock(np.asarray(A, float), np.asarray(C, float))], "discrete", options)
+def min_contraction(A: Any, C: Any = None, options: LmiOptions | None = None) -> DecayDesign:
+    """The smallest contraction an observer gain can certify (discrete time): r with
+    ``(A-LC)^T P (A-LC) <= r^2 P``.
+
+    Bisection on the per-step log rate ``-ln r`` (so tolerance and backoff are relative to the decay rate), as
+    :func:`max_decay_rate`. Called as ``min_contraction(A, C)`` or ``min_contraction(sys)`` with a discrete-time
+    ``control.StateSpace``.
+
+    Parameters
+    ----------
+    A : (n, n) array_like or control.StateSpace
+        State matrix per sample, or the system (its ``A`` and ``C``; the arguments after it move up by one place).
+    C : (p, n) array_like
+        Output matrix (omitted with a system).
+    options : LmiOptions, optional
+        Bounds and tolerances (default :class:`LmiOptions`).
+
+    Returns
+    -------
+    DecayDesign
+        The gain L, P and the certified contraction ``contraction`` per sample.
+
+    Raises
+    ------
+    MatrixInputError
+        A matrix is missing, has the wrong shape or a non-finite entry (the message names it), or the system is
+        continuous-time.
+    SynthesisError
+        No gain makes ``A - LC`` a contraction within the bounds, or the backed-off rate was not re-solved as
+        optimal.
+    """
+    A, C, (options,), dt = bounds.state_space_matrices(A, C, options)
+    bounds.require_time(dt, "discrete", "min_contraction")
+    design = common_decay_design([ModeBlock(A, C)], "discrete", options)
     return design.single()
 
 

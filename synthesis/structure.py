@@ -34,7 +34,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from hybridcert.base import HybridcertInputError
+from hybridcert.certificates.bounds import (
+    MatrixInputError,
+    as_matrix,
+    is_state_space,
+    require_time,
+    state_space_matrices,
+)
 from hybridcert.models.automaton import EDGES, MODE_SPECS, MODES, Mode, contact_side
 from hybridcert.models.mode_models import COORDINATES, INPUT_NAMES, OUTPUT_NAMES, mode_models
 from hybridcert.models.parameters import PowertrainParams
@@ -90,8 +96,12 @@ SCALING_CONVENTION = (
 )
 
 
-class StructureInputError(HybridcertInputError):
-    """A matrix or name list that cannot be analysed (wrong shape, not finite); the message names it."""
+class StructureInputError(MatrixInputError):
+    """A matrix or name list that cannot be analysed (wrong shape, not finite); the message names it.
+
+    A :class:`certificates.bounds.MatrixInputError` (and so a ``ValueError``): the matrices are checked by the same
+    validator, :func:`certificates.bounds.as_matrix`, as those of the bounds and the LMIs.
+    """
 
 
 # ----------------------------------------------------------------------------------------------------------------------
@@ -99,27 +109,17 @@ class StructureInputError(HybridcertInputError):
 
 
 def _as_matrix(name: str, M: Any, *, rows: int | None = None, cols: int | None = None) -> np.ndarray:
-    try:
-        X = np.array(M, dtype=float)
-    except (TypeError, ValueError):
-        raise StructureInputError(f"{name}: not a real matrix") from None
-    if X.ndim != 2:
-        raise StructureInputError(f"{name}: expected a 2-D matrix, got shape {X.shape}")
-    if rows is not None and X.shape[0] != rows:
-        raise StructureInputError(f"{name}: expected {rows} rows, got shape {X.shape}")
-    if cols is not None and X.shape[1] != cols:
-        raise StructureInputError(f"{name}: expected {cols} columns, got shape {X.shape}")
-    if not np.all(np.isfinite(X)):
-        raise StructureInputError(f"{name}: has non-finite entries")
-    return X
+    return as_matrix(M, name, rows=rows, cols=cols, error=StructureInputError)
 
 
-def _validate_pair(A: Any, C: Any) -> tuple[np.ndarray, np.ndarray]:
-    A = _as_matrix("A", A)
-    if A.shape[0] != A.shape[1] or A.shape[0] == 0:
-        raise StructureInputError(f"A: expected a non-empty square matrix, got shape {A.shape}")
-    C = _as_matrix("C", C, cols=A.shape[0])
-    return A, C
+def _validate_pair(A: Any, C: Any, *rest: Any, continuous: str | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, tuple[Any, ...]]:
+    """``(A, C, rest)`` from ``f(A, C, *rest)`` or ``f(sys, *rest)`` (a ``control.StateSpace``; continuous-time
+    when ``continuous`` names the function that judges stability in continuous time)."""
+    A, C, rest, dt = state_space_matrices(A, C, *rest, error=StructureInputError)
+    if continuous is not None:
+        require_time(dt, "continuous", continuous, error=StructureInputError)
+    return A, C, rest
 
 
 def _validate_tol(name: str, value: float) -> float:
@@ -253,7 +253,7 @@ class KalmanDecomposition:
         }
 
 
-def kalman_observable_decomposition(A: Any, C: Any, *, tol: float = DEFAULT_RANK_TOL) -> KalmanDecomposition:
+def kalman_observable_decomposition(A: Any, C: Any = None, *, tol: float = DEFAULT_RANK_TOL) -> KalmanDecomposition:
     """Orthogonal Kalman decomposition of ``(A, C)`` into observable and unobservable parts.
 
     The observable subspace :math:`\\operatorname{range}\\mathcal{O}^T`, with
@@ -264,10 +264,10 @@ def kalman_observable_decomposition(A: Any, C: Any, *, tol: float = DEFAULT_RANK
 
     Parameters
     ----------
-    A : (n, n) array_like
-        State matrix.
+    A : (n, n) array_like or control.StateSpace
+        State matrix, or a system (continuous or discrete time) whose A and C are used: ``f(sys)``.
     C : (p, n) array_like
-        Output matrix.
+        Output matrix (omitted with a system).
     tol : float, default :data:`DEFAULT_RANK_TOL` (1e-9)
         A singular value of a staircase block counts as zero if it is at most ``tol * ||[A; C]||_2``.
 
@@ -279,9 +279,10 @@ def kalman_observable_decomposition(A: Any, C: Any, *, tol: float = DEFAULT_RANK
     Raises
     ------
     StructureInputError
-        If ``A`` is not square or ``C`` has the wrong number of columns, or an entry is not finite.
+        If ``A`` is not square or ``C`` has the wrong number of columns, or an entry is not finite (the message
+        names the matrix).
     """
-    A, C = _validate_pair(A, C)
+    A, C, _ = _validate_pair(A, C)
     tol = _validate_tol("tol", tol)
     n = A.shape[0]
     scale = _scale(A, C)
@@ -463,7 +464,7 @@ class PBHReport:
 
 def pbh_observability(
     A: Any,
-    C: Any,
+    C: Any = None,
     state_names: Sequence[str] | None = None,
     *,
     tol: float = DEFAULT_RANK_TOL,
@@ -485,14 +486,18 @@ def pbh_observability(
     2-dimensional one at 0). Each state's weight is the diagonal entry of the orthogonal projector onto that space,
     independent of the basis chosen in it.
 
+    Called as ``pbh_observability(A, C)`` or, python-control style, ``pbh_observability(sys)`` with a
+    continuous-time ``control.StateSpace`` (stability is judged in continuous time, :math:`\\operatorname{Re}\\lambda
+    < 0`; for a discrete-time system pass ``sys.A, sys.C`` to test observability alone).
+
     Parameters
     ----------
-    A : (n, n) array_like
-        State matrix.
+    A : (n, n) array_like or control.StateSpace
+        State matrix [1/s], or the system (its ``A`` and ``C``; the arguments after it move up by one place).
     C : (p, n) array_like
-        Output matrix.
+        Output matrix (omitted with a system).
     state_names : sequence of str, optional
-        Names of the n states (``x0, x1, ...`` if omitted).
+        Names of the n states (with a system: its ``state_labels``; else ``x0, x1, ...``).
     tol : float, default :data:`DEFAULT_RANK_TOL` (1e-9)
         Relative rank tolerance of the PBH matrices and of the observability staircase.
     eig_group_tol : float, default :data:`DEFAULT_EIG_GROUP_TOL` (1e-6)
@@ -510,10 +515,13 @@ def pbh_observability(
     Raises
     ------
     StructureInputError
-        If a matrix has the wrong shape or non-finite entries, ``state_names`` has the wrong length, or a tolerance is
-        not positive.
+        If a matrix has the wrong shape or non-finite entries (the message names it), ``state_names`` has the wrong
+        length, a tolerance is not positive, or the system is discrete-time.
     """
-    A, C = _validate_pair(A, C)
+    labels = tuple(A.state_labels) if is_state_space(A) else None
+    A, C, (state_names,) = _validate_pair(A, C, state_names, continuous="pbh_observability")
+    if state_names is None:
+        state_names = labels
     n = A.shape[0]
     if state_names is None:
         names = tuple(f"x{j}" for j in range(n))
