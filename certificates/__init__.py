@@ -3,8 +3,9 @@
 The mathematics imports numpy and scipy only (no cvxpy, no CasADi, no matplotlib, no Jinja2): :mod:`.bounds` (the
 bound formulas), :mod:`.records` (the certificate records), :mod:`.check` (their independent re-check) and
 :mod:`.closed_form` (the per-mode models in observer coordinates, written out); an import-linter contract in
-``pyproject.toml`` keeps it so. :mod:`.gain_io` reads a gain file (through the runtime observer's YAML reader); with
-it and the mathematics, ``hybridcert check`` re-checks a gain file without a solver.
+``pyproject.toml`` keeps it so. :mod:`.check` reads the gain file through its typed schema,
+:mod:`hybridcert.observer.gainfile` (numpy and PyYAML); :mod:`.gain_io` gives the same document as a plain mapping.
+With these, ``hybridcert check`` re-checks a gain file without a solver.
 
 Sub-packages
 ------------

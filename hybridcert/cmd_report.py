@@ -30,6 +30,8 @@ if TYPE_CHECKING:
 
     from hybridcert.certificates.check import CheckResult
     from hybridcert.certificates.report import Headline, MonteCarloData, Report, ScenarioData
+    from hybridcert.certificates.verification.verify import VerificationResult
+    from hybridcert.observer.gainfile import GainDocument
 
 DEFAULT_SCENARIOS = ("tip-out", "sine")
 """Scenarios the report verifies itself when no ``--verification`` folder is given."""
@@ -172,13 +174,20 @@ def _checked_options(out: Path, verification: list[Path] | None, scenario_names:
     return None if verification else _scenario_names(scenario_names)
 
 
-def _read_and_check(gain_file: Path) -> tuple[dict[str, Any], list[CheckResult]]:
-    """The gain document and the independent re-check of its certificates (a failing re-check is bad input)."""
-    from hybridcert.certificates.check import check_gain_file
-    from hybridcert.certificates.gain_io import read_gain_file
-    from hybridcert.certificates.report import ReportInputError
+def _read_and_check(gain_file: Path) -> tuple[GainDocument, list[CheckResult]]:
+    """The typed gain document and the independent re-check of its certificates (a failing re-check is bad input).
 
-    doc = read_gain_file(gain_file)
+    Raises
+    ------
+    HybridcertInputError
+        The gain file is missing, not of the current schema or malformed (a ``GainFileError`` naming the field), or
+        its certificates cannot be re-checked.
+    """
+    from hybridcert.certificates.check import check_gain_file
+    from hybridcert.certificates.report import ReportInputError
+    from hybridcert.observer.gainfile import read_gain_document
+
+    doc = read_gain_document(gain_file)
     try:
         checks = check_gain_file(doc)
     except (KeyError, TypeError, IndexError, ValueError) as err:
@@ -189,7 +198,7 @@ def _read_and_check(gain_file: Path) -> tuple[dict[str, Any], list[CheckResult]]
     return doc, checks
 
 
-def _render(doc: dict[str, Any], gain_file: Path, scenarios: list[ScenarioData], checks: list[CheckResult],
+def _render(doc: GainDocument, gain_file: Path, scenarios: list[ScenarioData], checks: list[CheckResult],
             mc: MonteCarloData | None, comparisons: list[dict[str, Any]]) -> Report:
     """:func:`certificates.report.build_report`, a malformed input (a missing key, a wrong type) as bad input."""
     from hybridcert.certificates.report import ReportInputError, build_report
@@ -218,18 +227,15 @@ def _print_summary(stdout: Console, gain_file: Path, report: Report, html_path: 
     stdout.print(f"wrote {html_path} ({size_kb:,.0f} KiB) and {md_path}", markup=False, soft_wrap=True)
 
 
-def _run_scenarios(doc: dict[str, Any], gain_file: Path, names: list[str], seed: int, nominal: bool,
-                   duration_s: float | None) -> list[Any]:
+def _run_scenarios(doc: GainDocument, gain_file: Path, names: list[str], seed: int, nominal: bool,
+                   duration_s: float | None) -> list[VerificationResult]:
     """Verify each scenario on the gain file's own plant: with noise (``seed``), then without when ``nominal``."""
     from hybridcert.certificates.verification.verify import verify
     from hybridcert.models.parameters import load_params
     from hybridcert.models.plant import build_plant
     from hybridcert.models.scenarios import get_scenario
 
-    stored = doc.get("parameters")
-    if not isinstance(stored, dict):
-        raise HybridcertInputError(f"{gain_file}: no 'parameters' mapping (give --verification DIR)")
-    params = load_params().with_overrides(stored, source=f"{gain_file}: parameters")
+    params = load_params().with_overrides(doc.parameters.to_dict(), source=f"{gain_file}: parameters")
     overrides = {} if duration_s is None else {"duration_s": duration_s}
     scenarios = [get_scenario(name, **overrides) for name in names]
     runs = [(s, noise) for s in scenarios for noise in ((True, False) if nominal else (True,))]

@@ -21,6 +21,7 @@ from hybridcert.certificates.verification.montecarlo import summarise
 from hybridcert.certificates.verification.verify import VerificationResult, verify, write_verification
 from hybridcert.models.parameters import load_params
 from hybridcert.models.scenarios import get_scenario
+from hybridcert.observer.gainfile import SCHEMA_VERSION, GainDocument, GainFileError
 from hybridcert.synthesis.gainfile import synthesize, write_gain_file
 from hybridcert.synthesis.spec import load_spec
 from tests.conftest import cached_plant
@@ -175,7 +176,7 @@ def _assert_bad_input(result, out_root: Path) -> None:
 
 @pytest.mark.parametrize("case", ["missing_gains", "not_yaml", "not_a_gain_file", "no_verification_json",
                                   "not_a_folder", "unknown_scenario_option", "unknown_scenario_in_json",
-                                  "estimates_missing", "no_monte_carlo_json", "out_is_folder"])
+                                  "estimates_missing", "no_monte_carlo_json", "out_is_folder", "older_schema"])
 def test_bad_input_is_one_line_and_no_file(case, inputs, tmp_path):
     out_root = tmp_path / "out"
     out = out_root / "report.html"
@@ -215,11 +216,30 @@ def test_bad_input_is_one_line_and_no_file(case, inputs, tmp_path):
     elif case == "out_is_folder":
         out_root.mkdir()
         out = out_root
+    elif case == "older_schema":
+        text = inputs["gains"].read_text(encoding="utf-8")
+        assert text.count(f"schema_version: {SCHEMA_VERSION}\n") == 1
+        (tmp_path / "old.yaml").write_text(text.replace(f"schema_version: {SCHEMA_VERSION}\n", "schema_version: 1\n"))
+        gains = str(tmp_path / "old.yaml")
     result = runner.invoke(cli.app, ["report", gains, *args, "--out", str(out)])
     _assert_bad_input(result, out_root)
-    if case in ("no_verification_json", "unknown_scenario_in_json", "estimates_missing"):
-        assert {"no_verification_json": "verification.json", "unknown_scenario_in_json": "no-such-scenario",
-                "estimates_missing": "estimates.csv"}[case] in result.stderr
+    if case in ("no_verification_json", "unknown_scenario_in_json", "estimates_missing", "older_schema"):
+        named = {"no_verification_json": "verification.json", "unknown_scenario_in_json": "no-such-scenario",
+                 "estimates_missing": "estimates.csv", "older_schema": "schema 1: re-run synthesize"}[case]
+        assert named in result.stderr
+
+
+def test_typed_document_and_its_mapping_give_the_same_report():
+    """The report reads the gain file through the typed schema; a plain mapping is validated into it first."""
+    typed = GainDocument.from_dict(_doc(), "test gains")
+    args = ("gains.yaml", [], [])
+    from_typed = rp.build_report(typed, *args, generated_utc="2000-01-01 00:00:00 UTC")
+    from_mapping = rp.build_report(_doc(), *args, generated_utc="2000-01-01 00:00:00 UTC")
+    assert from_typed.html == from_mapping.html and from_typed.markdown == from_mapping.markdown
+    assert from_typed.n_records == len(typed.certificates)
+    broken = {**_doc(), "noise_radius": "wide"}
+    with pytest.raises(GainFileError, match=r"gains\.yaml: noise_radius: expected a number"):
+        rp.build_report(broken, *args)
 
 
 def test_nothing_is_left_when_writing_fails(made, tmp_path):

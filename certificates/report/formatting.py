@@ -88,9 +88,9 @@ def fmt_value(value: Any) -> str:
     return fmt_number(value, 6) if isinstance(value, float) else fmt_number(value)
 
 
-def complex_text(z: Mapping[str, Any]) -> str:
-    """A complex number stored as ``{re, im}``: ``"-3.2"`` when real, else ``"-3.2 + 4.1j"``."""
-    re_, im = float(z.get("re", 0.0)), float(z.get("im", 0.0))
+def complex_text(z: complex) -> str:
+    """A complex number as ``"-3.2"`` when it is real, else ``"-3.2 + 4.1j"`` (4 significant digits)."""
+    re_, im = float(z.real), float(z.imag)
     if abs(im) <= 1e-12 * max(1.0, abs(re_)):
         return f"{re_:.4g}"
     return f"{re_:.4g} {'+' if im >= 0 else '-'} {abs(im):.4g}j"

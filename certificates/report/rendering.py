@@ -22,6 +22,7 @@ if TYPE_CHECKING:
 
     from hybridcert.certificates.check import CheckResult
     from hybridcert.certificates.report.inputs import MonteCarloData, ScenarioData
+    from hybridcert.observer.gainfile import GainDocument
 
 TEMPLATES_PACKAGE = "hybridcert.certificates.report"
 """The package whose ``templates/`` folder holds ``report.html.j2`` and ``report.md.j2``."""
@@ -55,7 +56,7 @@ def _environment(autoescape: bool) -> jinja2.Environment:
     return env
 
 
-def build_report(doc: Mapping[str, Any], gain_file: str, scenarios: Sequence[ScenarioData],
+def build_report(doc: GainDocument | Mapping[str, Any], gain_file: str, scenarios: Sequence[ScenarioData],
                  checks: Sequence[CheckResult], monte_carlo: MonteCarloData | None = None,
                  generated_utc: str | None = None, comparisons: Sequence[dict[str, Any]] = ()) -> Report:
     """Render the HTML report and the Markdown summary.
@@ -63,7 +64,7 @@ def build_report(doc: Mapping[str, Any], gain_file: str, scenarios: Sequence[Sce
     Parameters
     ----------
     doc
-        The gain file (:func:`certificates.gain_io.read_gain_file`).
+        The gain file (:func:`~hybridcert.observer.gainfile.read_gain_document`), or its plain mapping.
     gain_file
         Its path or name, as shown in the report.
     scenarios
@@ -80,6 +81,11 @@ def build_report(doc: Mapping[str, Any], gain_file: str, scenarios: Sequence[Sce
     Returns
     -------
     Report
+
+    Raises
+    ------
+    GainFileError
+        ``doc`` is a mapping that is not a valid gain file of the current schema.
     """
     context = report_context(doc, gain_file, scenarios, checks, monte_carlo, generated_utc, comparisons)
     html = _environment(True).get_template("report.html.j2").render(**context)

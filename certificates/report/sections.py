@@ -4,17 +4,19 @@
 structural analysis, the certificate records beside their independent re-check, the verification of each scenario
 (with its figures as data URIs), the Monte Carlo summary and the compare tables. :class:`Headline` holds the
 numbers the HTML, the Markdown and the terminal summary share.
+
+The gain file is read through its typed schema (:class:`~hybridcert.observer.gainfile.GainDocument`); a plain
+mapping given to :func:`report_context` is validated into one first.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
 
 from hybridcert.certificates.report.figures import (
-    MODE_ORDER,
     MODE_Q,
     ZOOM_MAX_TRANSITIONS,
     embedded_image,
@@ -33,10 +35,12 @@ from hybridcert.certificates.report.formatting import (
     unit_of,
 )
 from hybridcert.certificates.verification.verify import ASSUMPTION_NOT_MET, HOLDS, VERDICTS, VIOLATED
+from hybridcert.observer.gainfile import GainDocument, as_gain_document
 
 if TYPE_CHECKING:
     from hybridcert.certificates.check import CheckResult
     from hybridcert.certificates.report.inputs import MonteCarloData, ScenarioData
+    from hybridcert.observer.gainfile import Analysis, PbhReport
 
 PLANT_GROUP_TITLES = {
     "motor": "electric motor (torque lag, inertia)",
@@ -122,109 +126,85 @@ def headline(data: ScenarioData) -> Headline:
 # the gain file: plant, spec, structural analysis, certificates
 
 
-def _mapping(doc: Mapping[str, Any], key: str) -> Mapping[str, Any]:
-    """``doc[key]`` when it is a mapping, else an empty one."""
-    value = doc.get(key)
-    return value if isinstance(value, Mapping) else {}
-
-
-def parameter_groups(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
+def parameter_groups(doc: GainDocument) -> list[dict[str, Any]]:
     """The gain file's ``parameters`` as groups of ``{key, value, unit}`` rows (units from the key names)."""
-    params = doc.get("parameters")
-    if not isinstance(params, Mapping):
-        return []
     groups = []
-    for group, values in params.items():
-        if isinstance(values, Mapping):
-            rows = [{"key": k, "value": fmt_value(v), "unit": unit_of(k.rsplit(".", 1)[-1])}
-                    for k, v in flatten(values)]
-        else:
-            rows = [{"key": group, "value": fmt_value(values), "unit": unit_of(group)}]
-        groups.append({"name": group, "title": PLANT_GROUP_TITLES.get(group, group), "rows": rows})
+    for group in fields(doc.parameters):
+        values = getattr(doc.parameters, group.name)
+        rows = [{"key": k, "value": fmt_value(v), "unit": unit_of(k)} for k, v in values.items()]
+        groups.append({"name": group.name, "title": PLANT_GROUP_TITLES.get(group.name, group.name), "rows": rows})
     return groups
 
 
-def spec_rows(doc: Mapping[str, Any]) -> list[dict[str, str]]:
+def spec_rows(doc: GainDocument) -> list[dict[str, str]]:
     """The gain file's ``spec`` (nested keys dotted), with the file's ``noise_radius`` and sample time."""
     rows = []
-    spec = doc.get("spec")
-    if isinstance(spec, Mapping):
-        for key, value in flatten(spec):
-            unit = unit_of(key.rsplit(".", 1)[-1])
-            if key.startswith("kalman.process_noise.") and unit not in ("", "-"):
-                unit = f"({unit})^2/s"  # a white-noise intensity
-            elif key == "kalman.loaded.T_load_process_noise":
-                unit = "(N m)^2/s"
-            rows.append({"key": key, "value": fmt_value(value), "unit": unit})
-    for key in ("noise_radius", "sample_time_s"):
-        if key in doc and not isinstance(doc[key], Mapping):
-            rows.append({"key": f"{key} (gain file)", "value": fmt_value(doc[key]),
-                         "unit": "scaled" if key == "noise_radius" else unit_of(key)})
+    for key, value in flatten(doc.spec.to_dict()):
+        unit = unit_of(key.rsplit(".", 1)[-1])
+        if key.startswith("kalman.process_noise.") and unit not in ("", "-"):
+            unit = f"({unit})^2/s"  # a white-noise intensity
+        elif key == "kalman.loaded.T_load_process_noise":
+            unit = "(N m)^2/s"
+        rows.append({"key": key, "value": fmt_value(value), "unit": unit})
+    rows.append({"key": "noise_radius (gain file)", "value": fmt_value(doc.noise_radius), "unit": "scaled"})
+    rows.append({"key": "sample_time_s (gain file)", "value": fmt_value(doc.sample_time_s),
+                 "unit": unit_of("sample_time_s")})
     return rows
 
 
-def _unobservable_rows(pbh: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """The unobservable eigenvalues of one PBH summary: value (with multiplicity), stability, the states it is on."""
+def _unobservable_rows(pbh: PbhReport) -> list[dict[str, Any]]:
+    """The unobservable eigenvalues of one PBH report: value (with multiplicity), stability, the states it is on."""
     unobservable = []
-    for e in pbh.get("unobservable", []):
-        m, k = int(e.get("unobservable_multiplicity", 1)), int(e.get("pbh_nullity", 1))
+    for e in pbh.unobservable:
+        m, k = e.unobservable_multiplicity, e.pbh_nullity
         if m != k:
             mult = f" (×{m}, {k} eigenvector{'s' if k != 1 else ''})"
         else:
             mult = f" (×{m})" if m > 1 else ""
-        on = ", ".join(f"{name} {float(w):.3g}" for name, w in (e.get("states") or {}).items())
-        unobservable.append({"eigenvalue": complex_text(e.get("eigenvalue", {})) + mult,
-                             "stable": bool(e.get("stable")), "states": on})
+        on = ", ".join(f"{name} {float(w):.3g}" for name, w in e.states.items())
+        unobservable.append({"eigenvalue": complex_text(e.eigenvalue) + mult, "stable": e.stable, "states": on})
     return unobservable
 
 
-def _indistinguishable_pairs(analysis: Mapping[str, Any]) -> list[dict[str, Any]]:
+def _indistinguishable_pairs(analysis: Analysis) -> list[dict[str, Any]]:
     """The indistinguishable mode pairs; a pair found in several coordinate sets is one entry naming them all."""
     pairs: list[dict[str, Any]] = []
-    for coords, entries in (analysis.get("indistinguishable_pairs") or {}).items():
+    for coords, entries in analysis.indistinguishable_pairs.items():
         for p in entries:
-            modes, tie_break = " and ".join(p.get("modes", [])), p.get("tie_break", "")
-            same = next((q for q in pairs if q["modes"] == modes and q["tie_break"] == tie_break), None)
+            modes = " and ".join(p.modes)
+            same = next((q for q in pairs if q["modes"] == modes and q["tie_break"] == p.tie_break), None)
             if same is not None:  # the same pair in another coordinate set: one entry
                 same["coordinates"] += f" and {coords}"
                 continue
             pairs.append({"coordinates": coords, "modes": modes,
-                          "relative_difference": fmt_number(p.get("relative_difference")),
-                          "same_F": bool(p.get("same_F")), "tie_break": tie_break})
+                          "relative_difference": fmt_number(p.relative_difference), "same_F": p.same_F,
+                          "tie_break": p.tie_break})
     return pairs
 
 
-def structure_section(doc: Mapping[str, Any]) -> dict[str, Any]:
+def structure_section(doc: GainDocument) -> dict[str, Any]:
     """The gain file's structural ``analysis``: per coordinate set and mode, the PBH summary; the pairs."""
-    analysis = doc.get("analysis")
-    if not isinstance(analysis, Mapping):
-        return {"present": False, "coordinates": [], "pairs": []}
     coordinates = []
-    modes_doc = _mapping(doc, "modes")
-    for coords, per_mode in (analysis.get("coordinates") or {}).items():
+    for coords, per_mode in doc.analysis.coordinates.items():
         rows = []
         for label, entry in per_mode.items():
-            pbh = entry.get("pbh", {})
-            observer_states = None
-            if coords == "observer" and isinstance(modes_doc.get(label), Mapping):
-                observer_states = modes_doc[label].get("observable_states")
+            pbh = entry.pbh
+            observer_states = doc.modes[label].observable_states if coords == "observer" and label in doc.modes else ()
             rows.append({
                 "mode": label, "q": MODE_Q.get(label, ""),
-                "rank": f"{pbh.get('observability_rank', '?')}/{pbh.get('n_x', '?')}",
-                "observable": bool(pbh.get("observable")), "detectable": bool(pbh.get("detectable")),
+                "rank": f"{pbh.observability_rank}/{pbh.n_x}",
+                "observable": pbh.observable, "detectable": pbh.detectable,
                 "unobservable": _unobservable_rows(pbh),
-                "states": ", ".join(pbh.get("state_names", [])),
+                "states": ", ".join(pbh.state_names),
                 "generator_states": ", ".join(observer_states) if observer_states else None,
             })
         coordinates.append({"name": coords, "rows": rows})
-    return {"present": True, "scaled": bool(analysis.get("scaled")), "coordinates": coordinates,
-            "pairs": _indistinguishable_pairs(analysis)}
+    return {"present": True, "scaled": doc.analysis.scaled, "coordinates": coordinates,
+            "pairs": _indistinguishable_pairs(doc.analysis)}
 
 
-def _assumption_text(assumptions: Any) -> str:
+def _assumption_text(assumptions: Mapping[str, Any]) -> str:
     """A record's assumptions on one line: ``key = value`` or ``group: key value, ...``, separated by ``;``."""
-    if not isinstance(assumptions, Mapping):
-        return fmt_number(assumptions)
     parts = []
     for key, value in assumptions.items():
         if isinstance(value, Mapping):
@@ -234,38 +214,31 @@ def _assumption_text(assumptions: Any) -> str:
     return "; ".join(parts)
 
 
-def _sigma_rows(doc: Mapping[str, Any]) -> list[dict[str, str]]:
+def _sigma_rows(doc: GainDocument) -> list[dict[str, str]]:
     """Per mode and time base, the detection threshold sigma with its noise floor, rate and shortest delay."""
     sigmas = []
-    modes = _mapping(doc, "modes")
-    for label in MODE_ORDER:
-        entry = modes.get(label)
-        if not isinstance(entry, Mapping):
-            continue
-        for time, key, rate_key, rate_name in (("discrete", "detection_discrete", "contraction", "contraction r"),
-                                               ("continuous", "detection_continuous", "rate_per_s", "rate β [1/s]")):
-            det = entry.get(key)
-            if isinstance(det, Mapping):
-                sigmas.append({"mode": label, "q": MODE_Q[label], "time": time, "sigma": fmt_number(det.get("sigma")),
-                               "noise_floor": fmt_number(det.get("noise_floor")),
-                               "rate": f"{rate_name} = {fmt_number(det.get(rate_key))}",
-                               "shortest_delay": fmt_ms(det.get("shortest_certified_delay_s"))})
+    for label, mode in doc.modes.items():
+        for time, rate_name in (("discrete", "contraction r"), ("continuous", "rate β [1/s]")):
+            det = mode.detection(time)
+            rate = det.contraction if time == "discrete" else det.rate_per_s
+            sigmas.append({"mode": label, "q": MODE_Q[label], "time": time, "sigma": fmt_number(det.sigma),
+                           "noise_floor": fmt_number(det.noise_floor), "rate": f"{rate_name} = {fmt_number(rate)}",
+                           "shortest_delay": fmt_ms(det.shortest_certified_delay_s)})
     return sigmas
 
 
-def certificate_section(doc: Mapping[str, Any], checks: Sequence[CheckResult]) -> dict[str, Any]:
+def certificate_section(doc: GainDocument, checks: Sequence[CheckResult]) -> dict[str, Any]:
     """The records with their stored ``lhs, rhs, margin, holds`` beside the independent re-check's."""
     by_id = {c.id: c for c in checks}
     rows = []
-    for record in doc.get("certificates", []):
-        rid = str(record.get("id"))
-        check = by_id.get(rid)
+    for record in doc.certificates:
+        check = by_id.get(record.id)
         rows.append({
-            "id": rid, "kind": record.get("kind"), "time": record.get("time"), "mode": record.get("mode") or "all",
-            "statement": record.get("statement", ""),
-            "lhs": fmt_number(record.get("lhs"), 6), "rhs": fmt_number(record.get("rhs"), 6),
-            "margin": fmt_number(record.get("margin"), 4), "holds": bool(record.get("holds")),
-            "assumptions": _assumption_text(record.get("assumptions")),
+            "id": record.id, "kind": record.kind, "time": record.time, "mode": record.mode or "all",
+            "statement": record.statement,
+            "lhs": fmt_number(record.lhs, 6), "rhs": fmt_number(record.rhs, 6),
+            "margin": fmt_number(record.margin, 4), "holds": record.holds,
+            "assumptions": _assumption_text(record.assumptions),
             "check_holds": None if check is None else check.holds,
             "check_margin": None if check is None else fmt_number(check.margin, 4),
             "check_note": "" if check is None else check.note,
@@ -420,17 +393,9 @@ def _package_version() -> str:
         return "0+unknown"
 
 
-def _backlash_half_gap(doc: Mapping[str, Any]) -> float | None:
-    """:math:`\\alpha` from the gain file's ``runtime``, else its ``parameters.driveline`` (None: neither has it)."""
-    runtime = _mapping(doc, "runtime")
-    params = _mapping(doc, "parameters")
-    alpha = runtime.get("backlash_half_gap_rad", (params.get("driveline") or {}).get("backlash_half_gap_rad"))
-    return None if alpha is None else float(alpha)
-
-
-def _plant_summary(doc: Mapping[str, Any]) -> dict[str, str]:
+def _plant_summary(doc: GainDocument) -> dict[str, str]:
     """The driveline numbers the report's header shows: gear ratio, backlash, half-shaft stiffness and damping."""
-    driveline = _mapping(doc, "parameters").get("driveline") or {}
+    driveline = doc.parameters.driveline
     return {
         "gear_ratio": fmt_number(driveline.get("gear_ratio")),
         "alpha": fmt_number(driveline.get("backlash_half_gap_rad")),
@@ -440,7 +405,7 @@ def _plant_summary(doc: Mapping[str, Any]) -> dict[str, str]:
     }
 
 
-def report_context(doc: Mapping[str, Any], gain_file: str, scenarios: Sequence[ScenarioData],
+def report_context(doc: GainDocument | Mapping[str, Any], gain_file: str, scenarios: Sequence[ScenarioData],
                    checks: Sequence[CheckResult], monte_carlo: MonteCarloData | None = None,
                    generated_utc: str | None = None, comparisons: Sequence[dict[str, Any]] = ()) -> dict[str, Any]:
     """Every section of the report, as the templates read them.
@@ -448,9 +413,10 @@ def report_context(doc: Mapping[str, Any], gain_file: str, scenarios: Sequence[S
     Parameters
     ----------
     doc
-        The gain file (:func:`certificates.gain_io.read_gain_file`).
+        The gain file (:func:`~hybridcert.observer.gainfile.read_gain_document`), or its plain mapping (read
+        with :meth:`~hybridcert.observer.gainfile.GainDocument.from_dict`).
     gain_file
-        Its path or name, as shown in the report.
+        Its path or name, as shown in the report (and in the error of a malformed mapping).
     scenarios
         The verifications to show, in order.
     checks
@@ -468,29 +434,32 @@ def report_context(doc: Mapping[str, Any], gain_file: str, scenarios: Sequence[S
         The template context: ``certificates`` (:func:`certificate_section`), ``runs`` (:func:`scenario_section`
         each, whose ``headline`` is also in ``headlines``), ``monte_carlo`` (:func:`monte_carlo_section`) and the
         plant, spec, structure, provenance and verdict names.
+
+    Raises
+    ------
+    GainFileError
+        ``doc`` is a mapping that is not a valid gain file of the current schema.
     """
-    alpha = _backlash_half_gap(doc)
-    certs = certificate_section(doc, checks)
+    gains = as_gain_document(doc, gain_file)
+    alpha = gains.runtime.backlash_half_gap_rad
+    certs = certificate_section(gains, checks)
     runs = [scenario_section(data, i, alpha) for i, data in enumerate(scenarios, start=1)]
     mc = monte_carlo_section(monte_carlo, alpha)
-    provenance = _mapping(doc, "provenance")
-    automaton = _mapping(doc, "automaton")
     return {
         "gain_file": gain_file,
         "generated_utc": generated_utc or datetime.now(UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
         "version": _package_version(),
-        "provenance": [{"key": k, "value": fmt_value(v)} for k, v in flatten(provenance)],
-        "git_revision": provenance.get("git_revision"),
-        "parameters_sha256": provenance.get("parameters_sha256"),
-        "plant": _plant_summary(doc),
-        "parameter_groups": parameter_groups(doc),
-        "automaton_modes": [{"label": k, **{f: v.get(f, "") for f in ("q", "invariant", "description")}}
-                            for k, v in (automaton.get("modes") or {}).items()],
-        "automaton_edges": list(automaton.get("edges") or []),
-        "spec": spec_rows(doc),
-        "scaling": [{"key": k, "value": fmt_number(v), "unit": unit_of(k)}
-                    for k, v in ((doc.get("scaling") or {}).get("states") or {}).items()],
-        "structure": structure_section(doc),
+        "provenance": [{"key": k, "value": fmt_value(v)} for k, v in flatten(gains.provenance.to_dict())],
+        "git_revision": gains.provenance.git_revision,
+        "parameters_sha256": gains.provenance.parameters_sha256,
+        "plant": _plant_summary(gains),
+        "parameter_groups": parameter_groups(gains),
+        "automaton_modes": [{"label": k, "q": m.q, "invariant": m.invariant, "description": m.description}
+                            for k, m in gains.automaton.modes.items()],
+        "automaton_edges": list(gains.automaton.edges),
+        "spec": spec_rows(gains),
+        "scaling": [{"key": k, "value": fmt_number(v), "unit": unit_of(k)} for k, v in gains.scaling.states.items()],
+        "structure": structure_section(gains),
         "certificates": certs,
         "runs": runs,
         "monte_carlo": mc,
