@@ -18,7 +18,7 @@ sample initialises x and z, and the mode from the sign of T_m unless an initial 
 The known mean of the load rate (``runtime.load_rate_offset_N_m_per_s``, d0) is the last column of every packed
 matrix (``Mg``, ``Me``, ``Me_entry``, ``Me_loaded``: F d0, the generators' F and the estimators' W F), which
 multiplies the constant 1 at the end of ``vg``, ``ve`` and the history rows (set in ``hybridcert_observer_init``;
-a zero column for files without F or d0). The impact's reset map: an entry into contact confirmed by the impact
+a zero column when d0 is 0). The impact's reset map: an entry into contact confirmed by the impact
 evidence (``backdate >= 0``) sets T_hs^ to ``IMPACT_C (x~[1] S_x[1] / i - x~[2] S_x[2])``, ``IMPACT_C = c /
 S_T_hs`` (0 with ``impact_shaft_torque`` off: T_hs^ = 0 as before), on the current estimate in ``_switch`` and on
 the re-run's stored start in ``_rerun_from`` (``impact_torque``). The steady gain's tyre-load schedule (``G_loaded``
@@ -224,7 +224,7 @@ static const int SINCE_OPEN_MAX = 1 << 30; /* RELAX_A ** 2^30 is 0 unless c / k 
 
 const char *hybridcert_mode_name(int mode)
 {
-    static const char *const names[3] = {"negative_contact", "traverse", "positive_contact"};
+    static const char *const names[3] = {$mode_names};
     return (mode >= 0 && mode < 3) ? names[mode] : "unknown";
 }
 
@@ -694,7 +694,7 @@ def generate(packed: PackedObserver, real: str = "double") -> dict[str, str]:
         "real": real, "sqrt": "sqrt" if real == "double" else "sqrtf", "pow": "pow" if real == "double" else "powf",
         "ng": ng, "nx": nx, "nc": packed.n_contact, "gN": guard.filter_samples,
         "entry_max": entry_max, "ne_dim": ne_dim, "entry_len": ", ".join(str(n) for n in entry_len),
-        "state_names": ", ".join(packed.state_names),
+        "state_names": ", ".join(packed.state_names), "mode_names": ", ".join(f'"{m}"' for m in MODE_LABELS),
         "options": ", ".join(f"{k}={v}" for k, v in asdict(options).items()),
         "Mg": _matrix("MG", packed.Mg), "Cg": _matrix("CG", packed.Cg),
         "Me": "/* the steady estimator [A - G C | B | G | F d0] per mode (F d0: the known mean load rate) */\n"

@@ -709,11 +709,31 @@ class ModeData(_Record):
     estimation_discrete: EstimationData
 
     def detection(self, time: str) -> DetectionData:
-        """The deviation generator of family ``time`` ("continuous" or "discrete")."""
+        """The deviation generator of one family.
+
+        Parameters
+        ----------
+        time : str
+            ``"continuous"`` or ``"discrete"``.
+
+        Returns
+        -------
+        DetectionData
+        """
         return self.detection_continuous if time == "continuous" else self.detection_discrete
 
     def estimation(self, time: str) -> EstimationData:
-        """The estimator of family ``time`` ("continuous" or "discrete")."""
+        """The continuous-state estimator of one family.
+
+        Parameters
+        ----------
+        time : str
+            ``"continuous"`` or ``"discrete"``.
+
+        Returns
+        -------
+        EstimationData
+        """
         return self.estimation_continuous if time == "continuous" else self.estimation_discrete
 
     @property
@@ -947,7 +967,22 @@ class GainDocument(_Record):
                                 f"the file has {', '.join(self.coordinates.states)})") from None
 
     def record(self, record_id: str) -> CertificateRecord:
-        """The certificate record with this id (KeyError if there is none)."""
+        """The certificate record with this id.
+
+        Parameters
+        ----------
+        record_id : str
+            E.g. ``"dwell_time/discrete"``.
+
+        Returns
+        -------
+        CertificateRecord
+
+        Raises
+        ------
+        KeyError
+            No record has this id.
+        """
         for r in self.certificates:
             if r.id == record_id:
                 return r
