@@ -6,7 +6,6 @@ goes beside it with the same stem. Both are written atomically, both or neither.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -124,14 +123,10 @@ def write_report(html_path: str | Path, report: Report) -> tuple[Path, Path]:
         raise ReportInputError(f"{md_path}: is a folder (the Markdown summary goes there)")
     folder = html_path.parent
     created = missing_folders(folder)
-    umask = os.umask(0)
-    os.umask(umask)
     try:
         with atomic_write(html_path, encoding="utf-8") as fh, atomic_write(md_path, encoding="utf-8") as fm:
             fh.write(report.html)
             fm.write(report.markdown)
-        for path in (html_path, md_path):
-            os.chmod(path, 0o666 & ~umask)  # temporaries are created 0600; a report is an ordinary file
     except OSError as err:
         remove_folders(created)
         raise ReportInputError(f"{html_path}: cannot write the report ({err.strerror or err})") from None
