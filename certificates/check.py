@@ -181,20 +181,26 @@ def check_record(record: CertificateRecord | dict[str, Any]) -> CheckResult:
     Parameters
     ----------
     record : CertificateRecord or dict
-        A record of the gain file (a plain mapping is read through the schema).
+        A record of a gain file (validated by the schema), or a record's plain mapping: only ``kind``, ``time``
+        and ``data`` are needed to recheck it (``id``, ``mode``, ``tolerance``, ``holds`` are reported if given).
 
     Returns
     -------
     CheckResult
         Failed (``lhs = inf``) with the reason when the record's data are missing or malformed.
     """
-    if not isinstance(record, CertificateRecord):
-        record = CertificateRecord.from_dict(record, "certificate record")
-    base = dict(id=record.id, kind=record.kind, time=record.time, mode=record.mode, stored_holds=record.holds)
-    tol = record.tolerance
+    if isinstance(record, CertificateRecord):
+        kind, time, data_in = record.kind, record.time, record.data
+        base = dict(id=record.id, kind=kind, time=time, mode=record.mode, stored_holds=record.holds)
+        tol = record.tolerance
+    else:
+        kind, time, data_in = record.get("kind"), record.get("time"), record.get("data")
+        base = dict(id=str(record.get("id", "?")), kind=str(kind), time=str(time), mode=record.get("mode"),
+                    stored_holds=record.get("holds"))
+        tol = float(record.get("tolerance", 0.0))
     try:
-        fn = CHECKS[record.kind]
-        data = dict(record.data, time=record.time)
+        fn = CHECKS[kind]
+        data = dict(data_in, time=time)
         lhs, rhs, note = fn(data, tol)
     except KeyError as err:
         return CheckResult(lhs=math.inf, rhs=0.0, holds=False, note=f"malformed record: {err}", **base)

@@ -876,13 +876,16 @@ class GainDocument(_Record):
         n_x, n_y, n_u, n_d = len(c.states), len(c.outputs), len(c.inputs), len(c.disturbances)
         if not self.sample_time_s > 0:
             raise _Invalid("sample_time_s", "expected a number > 0")
-        for group, names in (("states", c.states), ("outputs", c.outputs)):
-            if tuple(getattr(self.scaling, group)) != names:
+        for group, names in (("states", c.states), ("outputs", c.outputs)):  # mappings: their order is free
+            if set(getattr(self.scaling, group)) != set(names):
                 raise _Invalid(f"scaling.{group}", f"expected the scales of coordinates.{group}: {', '.join(names)}")
-        if tuple(self.modes) != MODE_LABELS:
+        if set(self.modes) != set(MODE_LABELS):
             raise _Invalid("modes", f"expected the modes {', '.join(MODE_LABELS)} (got {', '.join(self.modes)})")
-        if tuple(self.estimation) != TIMES:
+        if set(self.estimation) != set(TIMES):
             raise _Invalid("estimation", f"expected the families {', '.join(TIMES)}")
+        # kept in the canonical order whatever the file's (a mapping's order carries no meaning)
+        object.__setattr__(self, "modes", {label: self.modes[label] for label in MODE_LABELS})
+        object.__setattr__(self, "estimation", {t: self.estimation[t] for t in TIMES})
         for label, mode in self.modes.items():
             where = f"modes.{label}"
             for key in ("continuous", "sampled"):
