@@ -84,6 +84,8 @@ def test_round_trip_of_the_synthesized_document(document, gain_file):
     back = read_gain_document(gain_file)
     assert back.to_dict() == d and back.source == str(gain_file)
     assert yaml.safe_load(gain_file.read_text()) == d  # the file holds exactly the plain mapping
+    # a mapping's key order carries no meaning: a file dumped with sorted keys reads the same
+    assert GainDocument.from_dict(yaml.safe_load(yaml.safe_dump(d))).to_dict() == d
     # arrays are numpy (read-only) in the dataclasses, lists in the mapping
     L = back.modes["traverse"].detection_discrete.L
     assert isinstance(L, np.ndarray) and L.shape == (4, 3) and not L.flags.writeable
