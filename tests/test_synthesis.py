@@ -215,7 +215,8 @@ def test_cli_synthesize_then_check_and_tamper(tmp_path):
     assert res.returncode == 1 and "FAILED model_consistency/positive_contact" in res.stdout
     # an edited gain turns it red
     doc = yaml.safe_load(gains.read_text())
-    doc["modes"]["traverse"]["detection_discrete"]["L"] = 0.0
+    L = doc["modes"]["traverse"]["detection_discrete"]["L"]
+    doc["modes"]["traverse"]["detection_discrete"]["L"] = (0.0 * np.array(L)).tolist()
     for rec in doc["certificates"]:
         if rec["id"] == "decay/detection/discrete/traverse":
             rec["data"]["gain"] = (0.0 * np.array(rec["data"]["gain"])).tolist()
@@ -224,6 +225,13 @@ def test_cli_synthesize_then_check_and_tamper(tmp_path):
     res = subprocess.run([sys.executable, "-m", "hybridcert", "check", str(bad)], capture_output=True, text=True,
                          timeout=60)
     assert res.returncode == 1 and "FAILED decay/detection/discrete/traverse" in res.stdout
+    # a gain that is not a matrix of the right shape is a malformed file: exit 2, one line naming the field
+    doc["modes"]["traverse"]["detection_discrete"]["L"] = 0.0
+    bad.write_text(yaml.safe_dump(doc))
+    res = subprocess.run([sys.executable, "-m", "hybridcert", "check", str(bad)], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 2 and res.stderr.count("\n") == 1
+    assert "modes.traverse.detection_discrete.L" in res.stderr
     # an unreadable file is exit 2, one line
     res = subprocess.run([sys.executable, "-m", "hybridcert", "check", str(tmp_path / "none.yaml")],
                          capture_output=True, text=True, timeout=60)
