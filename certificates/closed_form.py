@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 
-MODE_LABELS = ("negative_contact", "traverse", "positive_contact")
 GRAVITY_M_PER_S2 = 9.81
 """As in models.parameters (this module must not import the CasADi side)."""
 

@@ -26,12 +26,12 @@ from matplotlib.ticker import MaxNLocator
 from hybridcert.base import atomic_write
 from hybridcert.certificates.report.formatting import fmt_ms
 from hybridcert.models.automaton import MODES, Mode
+from hybridcert.observer.gainfile import MODE_LABELS
 
 if TYPE_CHECKING:
     from hybridcert.certificates.report.inputs import MonteCarloData, ScenarioData
     from hybridcert.models.simulate import SimulationResult
 
-MODE_ORDER = ("negative_contact", "traverse", "positive_contact")
 """Modes from bottom to top of the mode plots (q1, q2, q3 as in §III of the paper)."""
 MODE_Q = {"negative_contact": "q1", "traverse": "q2", "positive_contact": "q3"}
 GENERATORS = (("contact", "residual_contact", "contact generator (q1, q3)", "tab:blue"),
@@ -198,7 +198,7 @@ def trajectory_figure(result: SimulationResult, backlash_half_gap_rad: float, ge
 
 
 def _mode_index(labels: np.ndarray) -> np.ndarray:
-    lookup = {label: float(i) for i, label in enumerate(MODE_ORDER)}
+    lookup = {label: float(i) for i, label in enumerate(MODE_LABELS)}
     return np.array([lookup.get(str(label), np.nan) for label in labels], dtype=float)
 
 
@@ -265,9 +265,9 @@ def _mode_panel(ax: Axes, x: np.ndarray, true: np.ndarray, estimated: np.ndarray
     ax.step(x, _mode_index(true), where="post", color="0.2", linewidth=2.2, label="true mode")
     ax.step(x, _mode_index(estimated), where="post", color="tab:red", linewidth=1.2, linestyle="--",
             label="identified mode")
-    ax.set_yticks(range(len(MODE_ORDER)))
-    ax.set_yticklabels([f"{MODE_Q[m]} {m}" if names else MODE_Q[m] for m in MODE_ORDER], fontsize="small")
-    ax.set_ylim(-0.4, len(MODE_ORDER) - 0.6)
+    ax.set_yticks(range(len(MODE_LABELS)))
+    ax.set_yticklabels([f"{MODE_Q[m]} {m}" if names else MODE_Q[m] for m in MODE_LABELS], fontsize="small")
+    ax.set_ylim(-0.4, len(MODE_LABELS) - 0.6)
     if legend:
         ax.legend(loc="best", fontsize="x-small", framealpha=0.85)
 
