@@ -1,33 +1,33 @@
-"""Shared fixtures: plants and simulations are built once per test session (they are frozen)."""
+"""Session fixtures: the default design and the paper's tip-out are built once (helpers in tests/support.py)."""
 
 from __future__ import annotations
 
-import functools
-
 import pytest
 
-from hybridcert.models.parameters import load_params
-from hybridcert.models.plant import build_plant
-from hybridcert.models.scenarios import get_scenario
-from hybridcert.models.simulate import simulate
-
-PARAM_SETS = {
-    "default": {},
-    "undamped_dead_zone": {"driveline": {"half_shaft_damping_N_m_s_per_rad": 0.0}},
-    "one_shaft": {"driveline": {"half_shaft_count": 1}},
-}
-
-
-@functools.cache
-def cached_plant(param_set: str):
-    return build_plant(load_params().with_overrides(PARAM_SETS[param_set]))
-
-
-@functools.cache
-def cached_simulation(param_set: str, scenario: str):
-    return simulate(cached_plant(param_set), get_scenario(scenario))
+from hybridcert.synthesis.gainfile import write_gain_file
+from tests.support import cached_simulation, default_gain_document, default_synthesis
 
 
 @pytest.fixture(scope="session")
 def tip_out():
     return cached_simulation("default", "tip-out")
+
+
+@pytest.fixture(scope="session")
+def default_design():
+    """The default parameters and spec, synthesized once for the whole session (a ``SynthesisResult``)."""
+    return default_synthesis()
+
+
+@pytest.fixture(scope="session")
+def gain_document(default_design):
+    """The default typed gain document."""
+    return default_gain_document()
+
+
+@pytest.fixture(scope="session")
+def gain_file(tmp_path_factory, default_design):
+    """The default gain document written once to a session folder; tests must not change the file."""
+    path = tmp_path_factory.mktemp("default_design") / "gains.yaml"
+    write_gain_file(path, default_design.gains)
+    return path

@@ -6,7 +6,6 @@ input is one ``error:`` line, exit code 2, no output."""
 
 from __future__ import annotations
 
-import functools
 import math
 import sys
 from pathlib import Path
@@ -34,9 +33,8 @@ from hybridcert.observer.mdf import (
     parse_map_option,
     read_mdf_log,
 )
-from hybridcert.synthesis.gainfile import synthesize, write_gain_file
-from hybridcert.synthesis.spec import load_spec
-from tests.conftest import cached_simulation
+from hybridcert.synthesis.gainfile import write_gain_file
+from tests.support import cached_simulation, default_gain_dict
 
 runner = CliRunner()
 SAMPLE_TIME_S = 1e-3
@@ -59,9 +57,8 @@ p_FW_Pa: {{channel: BrkPrsFL, scale: 1.0e5}}
 """
 
 
-@functools.cache
 def _gain_document() -> dict:
-    return synthesize(load_params(), load_spec()).document
+    return default_gain_dict()
 
 
 def _write_mdf(path: Path, channels: dict[str, tuple[np.ndarray, np.ndarray, str]]) -> Path:

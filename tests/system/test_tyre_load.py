@@ -22,14 +22,13 @@ from hybridcert.observer.gains import gains_from_document
 from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
 from hybridcert.synthesis.gainfile import synthesize
 from hybridcert.synthesis.spec import SpecError, load_spec
-from tests.conftest import cached_plant
+from tests.support import cached_plant, default_gain_dict
 
 SUV = "docs/examples/suv.yaml"
 
 
-@functools.cache
 def _doc() -> dict:
-    return synthesize(load_params(), load_spec()).document
+    return default_gain_dict()
 
 
 @functools.cache

@@ -22,9 +22,8 @@ from hybridcert.certificates.verification.verify import VerificationResult, veri
 from hybridcert.models.parameters import load_params
 from hybridcert.models.scenarios import get_scenario
 from hybridcert.observer.gainfile import SCHEMA_VERSION, GainDocument, GainFileError
-from hybridcert.synthesis.gainfile import synthesize, write_gain_file
-from hybridcert.synthesis.spec import load_spec
-from tests.conftest import cached_plant
+from hybridcert.synthesis.gainfile import write_gain_file
+from tests.support import cached_plant, default_gain_dict
 
 runner = CliRunner()
 SCENARIO = "tip-in"
@@ -32,9 +31,8 @@ DURATION_S = 1.5
 PNG_URI = "data:image/png;base64,"
 
 
-@functools.cache
 def _doc() -> dict:
-    return synthesize(load_params(), load_spec()).document
+    return default_gain_dict()
 
 
 @functools.cache

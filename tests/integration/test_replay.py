@@ -5,7 +5,6 @@ exit code 2 and no output file, and the replay path never imports CasADi or cvxp
 from __future__ import annotations
 
 import csv
-import functools
 import re
 import subprocess
 import sys
@@ -32,17 +31,15 @@ from hybridcert.observer.logs import (
     write_estimates_csv,
 )
 from hybridcert.observer.runtime import HybridStateObserver
-from hybridcert.synthesis.gainfile import synthesize, write_gain_file
-from hybridcert.synthesis.spec import load_spec
-from tests.conftest import cached_simulation
+from hybridcert.synthesis.gainfile import write_gain_file
+from tests.support import cached_simulation, default_gain_dict
 
 runner = CliRunner()
 SAMPLE_TIME_S = 1e-3
 
 
-@functools.cache
 def _gain_document() -> dict:
-    return synthesize(load_params(), load_spec()).document
+    return default_gain_dict()
 
 
 @pytest.fixture(scope="module")

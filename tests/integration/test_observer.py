@@ -14,14 +14,11 @@ from hybridcert.models.scenarios import get_scenario
 from hybridcert.models.sensors import measure, sample_indices
 from hybridcert.models.simulate import simulate
 from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
-from hybridcert.synthesis.gainfile import synthesize
-from hybridcert.synthesis.spec import load_spec
-from tests.conftest import cached_plant
+from tests.support import cached_plant, default_gain_document
 
 
-@functools.cache
 def _gains():
-    return synthesize(load_params(), load_spec()).gains
+    return default_gain_document()
 
 
 @functools.cache

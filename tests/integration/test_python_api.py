@@ -25,7 +25,7 @@ import hybridcert as hc
 from hybridcert.certificates.bounds import MatrixInputError
 from hybridcert.synthesis.structure import StructureInputError
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DOCS_PAGE = ROOT / "docs" / "python-api.md"
 
 

@@ -14,17 +14,14 @@ import pytest
 from hybridcert.certificates.verification import verify as vf
 from hybridcert.models.parameters import load_params
 from hybridcert.models.scenarios import get_scenario
-from hybridcert.synthesis.gainfile import synthesize
-from hybridcert.synthesis.spec import load_spec
-from tests.conftest import cached_plant
+from tests.support import cached_plant, default_gain_dict
 
 DELTA_S = 0.010
 SAMPLE_S = 0.001
 
 
-@functools.cache
 def _doc() -> dict:
-    return synthesize(load_params(), load_spec()).document
+    return default_gain_dict()
 
 
 @functools.cache
@@ -65,6 +62,7 @@ def test_tip_out_with_sensor_noise_meets_its_targets(seed):
     assert all(v == vf.HOLDS for v in verdicts.values()), verdicts
 
 
+@pytest.mark.regression
 @pytest.mark.parametrize("seed, measured", [(0, 0.0126), (1, 0.0303), (2, 0.0184)])
 def test_sine_with_sensor_noise_as_measured(seed, measured):
     """Default sensor noise on the slow sine: the sequence is exact and the steady T_hs^ noise is ~0.5 N m rms, but

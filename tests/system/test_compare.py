@@ -21,9 +21,8 @@ from hybridcert.models.scenarios import get_scenario
 from hybridcert.models.sensors import measure
 from hybridcert.observer.gains import MODE_LABELS, gains_from_document
 from hybridcert.observer.runtime import HybridStateObserver
-from hybridcert.synthesis.gainfile import synthesize, write_gain_file
-from hybridcert.synthesis.spec import load_spec
-from tests.conftest import cached_plant, cached_simulation
+from hybridcert.synthesis.gainfile import write_gain_file
+from tests.support import cached_plant, cached_simulation, default_gain_dict
 
 runner = CliRunner()
 
@@ -34,9 +33,8 @@ contact-model KF and the certified observer both track T_hs to within 0.03 N m (
 without it the KF keeps a steady bias of -0.09 N m (the observer's was -0.29 N m), which this tolerance rejects."""
 
 
-@functools.cache
 def _doc() -> dict:
-    return synthesize(load_params(), load_spec()).document
+    return default_gain_dict()
 
 
 @functools.cache

@@ -15,7 +15,7 @@ from hybridcert.models.automaton import Mode
 from hybridcert.models.parameters import load_params
 from hybridcert.synthesis.spec import load_spec
 
-_PATH = Path(__file__).resolve().parents[1] / "scripts" / "entry_transient.py"
+_PATH = Path(__file__).resolve().parents[2] / "scripts" / "entry_transient.py"
 
 
 @pytest.fixture(scope="module")

@@ -29,9 +29,7 @@ from hybridcert.observer.gainfile import (
 )
 from hybridcert.observer.packed import pack
 from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
-from hybridcert.synthesis.gainfile import synthesize
-from hybridcert.synthesis.spec import load_spec
-from tests.conftest import cached_simulation
+from tests.support import cached_simulation, default_gain_document, default_synthesis
 
 runner = CliRunner()
 STEP_COLUMNS = ("T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_FW_Pa")
@@ -39,10 +37,9 @@ STEP_COLUMNS = ("T_m_ref_N_m", "T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "p_F
 
 @pytest.fixture(scope="module")
 def document() -> GainDocument:
-    """The default synthesized gain document (synthesized once for the module)."""
-    result = synthesize(load_params(), load_spec())
-    assert result.failures == ()
-    return result.gains
+    """The default synthesized gain document (the session's one synthesis)."""
+    assert default_synthesis().failures == ()
+    return default_gain_document()
 
 
 @pytest.fixture(scope="module")

@@ -20,9 +20,8 @@ from hybridcert.observer.codegen import HEADER_FILE, SOURCE_FILE, harness_source
 from hybridcert.observer.gainfile import MODE_LABELS, read_gain_document
 from hybridcert.observer.packed import pack
 from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
-from hybridcert.synthesis.gainfile import synthesize, write_gain_file
-from hybridcert.synthesis.spec import load_spec
-from tests.conftest import cached_plant
+from hybridcert.synthesis.gainfile import write_gain_file
+from tests.support import cached_plant, default_gain_document
 
 GCC = shutil.which("gcc")
 pytestmark = pytest.mark.skipif(GCC is None, reason="gcc is not installed")
@@ -51,7 +50,7 @@ FLOAT_SWITCH_SHIFT_SAMPLES = 1
 @functools.cache
 def _gain_file(tmp_root: str) -> Path:
     path = Path(tmp_root) / "gains.yaml"
-    write_gain_file(path, synthesize(load_params(), load_spec()).gains)
+    write_gain_file(path, default_gain_document())
     return path
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -10,15 +9,13 @@ import pytest
 
 from hybridcert.certificates.verification.montecarlo import PERTURBED, draw_runs, monte_carlo, summarise
 from hybridcert.models.parameters import load_params
-from hybridcert.synthesis.gainfile import synthesize
-from hybridcert.synthesis.spec import load_spec
+from tests.support import default_gain_dict
 
 SHORT = {"duration_s": 1.5}  # tip-in: negative contact -> traverse (~1.06 s) -> positive contact
 
 
-@functools.cache
-def _doc():
-    return synthesize(load_params(), load_spec()).document
+def _doc() -> dict:
+    return default_gain_dict()
 
 
 def test_draws_are_seeded_bounded_and_independent():

@@ -9,7 +9,7 @@ from numpy.testing import assert_allclose
 from hybridcert.models.automaton import Mode
 from hybridcert.models.mode_models import mode_models
 from hybridcert.models.plant import IX
-from tests.conftest import cached_plant, cached_simulation
+from tests.support import cached_plant, cached_simulation
 
 
 def _k_c_alpha_i(plant):

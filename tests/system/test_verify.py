@@ -23,18 +23,16 @@ from hybridcert.models.sensors import measure, sample_indices
 from hybridcert.models.simulate import simulate
 from hybridcert.observer.gains import gains_from_document
 from hybridcert.observer.runtime import HybridStateObserver
-from hybridcert.synthesis.gainfile import synthesize, write_gain_file
-from hybridcert.synthesis.spec import load_spec
-from tests.conftest import cached_plant
+from hybridcert.synthesis.gainfile import write_gain_file
+from tests.support import cached_plant, default_gain_dict
 
 runner = CliRunner()
 DELTA_S = 0.010  # the default spec's detection delay
 TS = 0.001
 
 
-@functools.cache
 def _doc() -> dict:
-    return synthesize(load_params(), load_spec()).document
+    return default_gain_dict()
 
 
 @functools.cache

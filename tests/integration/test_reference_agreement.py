@@ -32,7 +32,7 @@ from hybridcert.models.reference import (
 from hybridcert.models.scenarios import SCENARIOS, get_scenario
 from hybridcert.models.simulate import initial_state, simulate
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 PARAM_OVERRIDES = {
     "default": {},
