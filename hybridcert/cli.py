@@ -521,4 +521,4 @@ def main() -> None:
 
 
 # Commands kept in their own modules register themselves on ``app`` when imported.
-from hybridcert import cmd_codegen, cmd_compare, cmd_replay, cmd_report, cmd_verify  # noqa: E402, F401
+from hybridcert import cmd_channels, cmd_codegen, cmd_compare, cmd_replay, cmd_report, cmd_verify  # noqa: E402, F401

@@ -3,7 +3,8 @@
 The replay path needs the gain file, the log and numpy: it imports the observer (numpy only) and its CSV edge
 (:mod:`observer.logs`), never CasADi, cvxpy or the plant. An MDF log (``.mf4``/``.mdf``/``.dat`` or
 ``--format mdf``) is read by :mod:`observer.mdf` (asammdf, the optional ``mdf`` extra) with a mapping of channels
-to the observer's signals, resampled onto the gain file's sample time; the resampling report is printed first.
+to the observer's signals, resampled onto the gain file's sample time; the resampling report is printed first. A
+bus-logged MDF (raw CAN frames) is decoded with ``--dbc`` databases first (:mod:`observer.can_bus`).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from hybridcert.observer.mdf import (
 from hybridcert.observer.runtime import HybridStateObserver
 
 ESTIMATES_FILE = "estimates.csv"
+"""Name of the estimates file ``replay`` writes into ``--out``."""
 
 TRUTH_COLUMNS = ("mode", "T_hs_N_m", "theta_b_rad")
 """The columns of :data:`~hybridcert.observer.logs.ESTIMATE_COLUMNS` only a simulation knows (nan in a replay)."""
@@ -50,7 +52,7 @@ def unknown_truth(n: int) -> dict[str, np.ndarray]:
     """The truth columns of ``n`` replayed samples: unknown (nan), so that a replay's estimates.csv has the one
     column set of every estimates file."""
     return {name: np.full(n, np.nan) for name in TRUTH_COLUMNS}
-"""Name of the estimates file ``replay`` writes into ``--out``."""
+
 
 LOG_FORMATS = ("auto", "csv", "mdf")
 """``--format``: by the file's suffix (auto), or forced."""
@@ -98,12 +100,13 @@ def _log_format(log_file: Path, fmt: str) -> str:
 
 def _read_log(log_file: Path, fmt: str, sample_time_s: float, *, step_rtol: float, mapping_file: Path | None,
               maps: list[str], resample: str | None, gap_steps: float, start_s: float | None,
-              end_s: float | None) -> MeasurementLog:
+              end_s: float | None, databases: list[Path]) -> MeasurementLog:
     """The log as a :class:`MeasurementLog` (CSV unchanged; MDF mapped and resampled)."""
     if fmt == "csv":
         mdf_only = [name for name, given in (("--mapping", mapping_file is not None), ("--map", bool(maps)),
                                              ("--resample", resample is not None), ("--start-s", start_s is not None),
-                                             ("--end-s", end_s is not None)) if given]
+                                             ("--end-s", end_s is not None), ("--dbc", bool(databases)))
+                    if given]
         if mdf_only:
             raise HybridcertInputError(f"{log_file}: {', '.join(mdf_only)} apply to MDF logs only (this is read as "
                                        f"CSV; use a .mf4/.mdf/.dat file or --format mdf)")
@@ -121,7 +124,7 @@ def _read_log(log_file: Path, fmt: str, sample_time_s: float, *, step_rtol: floa
                                    f"(--mapping FILE.yaml and/or --map SIGNAL=CHANNEL[*SCALE[+OFFSET]])")
     mapping = build_mapping(mapping_file, maps)
     return read_mdf_log(log_file, mapping, sample_time_s, method=method,  # type: ignore[arg-type]
-                        start_s=start_s, end_s=end_s, gap_steps=gap_steps)
+                        start_s=start_s, end_s=end_s, gap_steps=gap_steps, databases=databases)
 
 
 def _rate(samples: int, seconds: float) -> str:
@@ -168,6 +171,11 @@ def replay(
     ] = DEFAULT_GAP_STEPS,
     start_s: Annotated[float | None, typer.Option("--start-s", metavar="S", help="MDF: start of the window.")] = None,
     end_s: Annotated[float | None, typer.Option("--end-s", metavar="S", help="MDF: end of the window.")] = None,
+    dbc: Annotated[
+        list[Path] | None, typer.Option("--dbc", metavar="FILE.dbc",
+                                        help="MDF bus log (raw CAN frames): decode with this DBC first (repeatable); "
+                                             "the mapping then names decoded signals.")
+    ] = None,
 ) -> None:
     """Run the observer over a measurement log: write DIR/estimates.csv, print the estimated mode timeline."""
     stdout = Console(highlight=False)
@@ -183,7 +191,7 @@ def replay(
             gains = read_gain_document(gain_file)  # the schema checks sample_time_s > 0
             log = _read_log(log_file, fmt, gains.sample_time_s, step_rtol=step_rtol, mapping_file=mapping_file,
                             maps=list(maps or []), resample=resample, gap_steps=gap_steps, start_s=start_s,
-                            end_s=end_s)
+                            end_s=end_s, databases=list(dbc or []))
             read_s = time.perf_counter() - started
             if isinstance(log, MdfMeasurementLog):
                 for line in log.report.lines():

@@ -44,6 +44,10 @@ from hybridcert.observer.logs import SIGNAL_COLUMNS, LogError, MeasurementLog
 MDF_SUFFIXES: tuple[str, ...] = (".mf4", ".mdf", ".dat")
 """File suffixes (case-insensitive) that ``replay`` reads as MDF without ``--format mdf``."""
 
+MDF_MAGIC: tuple[bytes, ...] = (b"MDF", b"UnFinMF")
+"""How an MDF file starts: ``MDF`` finalised, ``UnFinMF`` unfinalised (as CAN loggers write while recording;
+asammdf finalises it on reading)."""
+
 RESAMPLE_METHODS: tuple[str, ...] = ("linear", "zoh")
 """Resampling methods: linear interpolation, or zero-order hold (the last native sample)."""
 
@@ -382,8 +386,8 @@ def _open_mdf(path: Path) -> Any:
             magic = handle.read(8)
     except OSError as err:
         raise MdfFileError(f"{path}: cannot read log file ({err.strerror or err.__class__.__name__})") from None
-    if not magic.startswith(b"MDF"):
-        raise MdfFileError(f"{path}: not an ASAM MDF file (it does not start with 'MDF')")
+    if not magic.startswith(MDF_MAGIC):
+        raise MdfFileError(f"{path}: not an ASAM MDF file (it does not start with 'MDF' or, unfinalised, 'UnFinMF')")
     try:
         with _quiet_asammdf():
             return asammdf.MDF(str(path))
@@ -391,23 +395,46 @@ def _open_mdf(path: Path) -> Any:
         raise MdfFileError(f"{path}: not a readable ASAM MDF file ({_first_line(err)})") from None
 
 
-def _unknown_channel(path: Path, entry: ChannelMap, names: list[str]) -> MdfChannelError:
+def _close_names(channel: str, names: list[str]) -> list[str]:
+    """Names of the file close to ``channel``: a case-insensitive match first, then difflib's closest."""
     lowered = {n.lower(): n for n in names}
-    close = [lowered[entry.channel.lower()]] if entry.channel.lower() in lowered else []
-    close += [n for n in difflib.get_close_matches(entry.channel, names, n=_CLOSE_NAMES, cutoff=0.5) if n not in close]
-    if close:
-        hint = f"close names: {', '.join(close)}"
-    else:
-        hint = f"the file has {len(names)} channels: " + ", ".join(names[:_NAMES_SHOWN])
-        hint += ", ..." if len(names) > _NAMES_SHOWN else ""
-    return MdfChannelError(f"{path}: channel '{entry.channel}' (for {entry.signal}) not found; {hint}")
+    close = [lowered[channel.lower()]] if channel.lower() in lowered else []
+    close += [n for n in difflib.get_close_matches(channel, names, n=_CLOSE_NAMES, cutoff=0.5) if n not in close]
+    return close
+
+
+def _unknown_channels(path: Path, entries: Sequence[ChannelMap], names: list[str]) -> MdfChannelError:
+    """The one-line error for mapped channels the file lacks: each with its signal and the close names it has.
+
+    When a channel has no close name, the line ends with the file's channels (the first :data:`_NAMES_SHOWN`).
+    """
+    closes = [_close_names(e.channel, names) for e in entries]
+    listing = f"the file has {len(names)} channels: " + ", ".join(names[:_NAMES_SHOWN])
+    listing += ", ..." if len(names) > _NAMES_SHOWN else ""
+    if len(entries) == 1:
+        entry, close = entries[0], closes[0]
+        hint = f"close names: {', '.join(close)}" if close else listing
+        return MdfChannelError(f"{path}: channel '{entry.channel}' (for {entry.signal}) not found; {hint}")
+    items = "; ".join(f"'{e.channel}' (for {e.signal}" + (f"; close names: {', '.join(c)})" if c else ")")
+                      for e, c in zip(entries, closes, strict=True))
+    tail = f"; {listing}" if not all(closes) else ""
+    return MdfChannelError(f"{path}: {len(entries)} mapped channels not found: {items}{tail}")
+
+
+def _master_names(mdf: Any) -> set[str]:
+    """Names that belong to master (time) channels only."""
+    return set(mdf.channels_db) - set(_channel_names(mdf))
 
 
 def _read_channel(mdf: Any, path: Path, entry: ChannelMap) -> tuple[np.ndarray, np.ndarray, str]:
     """Finite samples of a channel (times, physical values) and its unit."""
-    names = [n for n in mdf.channels_db if n]
-    if entry.channel not in mdf.channels_db:
-        raise _unknown_channel(path, entry, names)
+    if entry.channel not in mdf.channels_db or entry.channel in _master_names(mdf):
+        raise _unknown_channels(path, [entry], _channel_names(mdf))
+    places = mdf.channels_db[entry.channel]
+    if len(places) > 1:
+        groups = ", ".join(str(g) for g, _ in places)
+        raise MdfChannelError(f"{path}: channel '{entry.channel}' (for {entry.signal}) is in {len(places)} channel "
+                              f"groups ({groups}); map a name that is in one only (hybridcert channels lists them)")
     try:
         with _quiet_asammdf():
             signal = mdf.get(entry.channel)
@@ -476,7 +503,56 @@ def _check_read_options(method: str, sample_time_s: float, gap_steps: float) -> 
         raise ValueError(f"gap_steps must be a finite number >= 1 (got {gap_steps})")
 
 
-def _read_mapped_channels(path: Path, entries: Mapping[str, ChannelMap]
+@contextlib.contextmanager
+def open_log(path: str | Path, databases: Sequence[str | Path] = ()) -> Iterator[Any]:
+    """The MDF of a log, decoded with CAN databases when given; closed again on leaving the ``with`` block.
+
+    Parameters
+    ----------
+    path
+        The MDF file.
+    databases
+        DBC files: the file is bus-logged (raw CAN frames), and what is yielded is the decoded MDF
+        (:func:`.can_bus.decode_bus_log`); none: the file's own channels.
+
+    Yields
+    ------
+    asammdf.MDF
+        The channels to read.
+
+    Raises
+    ------
+    MdfError
+        The file cannot be opened, or (:class:`.can_bus.CanBusError`) cannot be decoded with the databases.
+    """
+    path = Path(path)
+    mdf = _open_mdf(path)
+    opened = [mdf]
+    try:
+        if databases:
+            from hybridcert.observer.can_bus import decode_bus_log
+
+            opened.append(decode_bus_log(mdf, path, databases))
+        yield opened[-1]
+    finally:
+        for each in reversed(opened):
+            with contextlib.suppress(Exception), _quiet_asammdf():
+                each.close()
+
+
+def _master_positions(mdf: Any) -> set[tuple[int, int]]:
+    """``(group, index)`` of every master (time) channel."""
+    return {(int(g), int(i)) for g, i in mdf.masters_db.items()}
+
+
+def _channel_names(mdf: Any) -> list[str]:
+    """Every channel name of the file except those of master (time) channels, in the file's order."""
+    masters = _master_positions(mdf)
+    return [n for n, where in mdf.channels_db.items()
+            if n and not all((int(g), int(i)) in masters for g, i in where)]
+
+
+def _read_mapped_channels(path: Path, entries: Mapping[str, ChannelMap], databases: Sequence[str | Path] = ()
                           ) -> dict[str, tuple[np.ndarray, np.ndarray, str]]:
     """Open the MDF file, read every mapped channel (see :func:`_read_channel`) and close the file again.
 
@@ -486,6 +562,8 @@ def _read_mapped_channels(path: Path, entries: Mapping[str, ChannelMap]
         The MDF file.
     entries
         The mapping, per observer signal.
+    databases
+        CAN databases to decode a bus-logged file with (see :func:`open_log`).
 
     Returns
     -------
@@ -499,12 +577,12 @@ def _read_mapped_channels(path: Path, entries: Mapping[str, ChannelMap]
         The file cannot be opened (:class:`MdfFileError`, :class:`MdfUnavailableError`) or a channel cannot be
         used (:class:`MdfChannelError`).
     """
-    mdf = _open_mdf(path)
-    try:
+    with open_log(path, databases) as mdf:
+        names = _channel_names(mdf)
+        unknown = [e for e in entries.values() if e.channel not in names]
+        if unknown:
+            raise _unknown_channels(path, unknown, names)
         return {s: _read_channel(mdf, path, e) for s, e in entries.items()}
-    finally:
-        with contextlib.suppress(Exception), _quiet_asammdf():
-            mdf.close()
 
 
 def _common_grid(path: Path, entries: Mapping[str, ChannelMap],
@@ -635,7 +713,8 @@ def _count_missing_rows(columns: Mapping[str, np.ndarray]) -> int:
 
 def read_mdf_log(path: str | Path, mapping: Mapping[str, ChannelMap | str], sample_time_s: float, *,
                  method: Literal["linear", "zoh"] = "linear", start_s: float | None = None,
-                 end_s: float | None = None, gap_steps: float = DEFAULT_GAP_STEPS) -> MdfMeasurementLog:
+                 end_s: float | None = None, gap_steps: float = DEFAULT_GAP_STEPS,
+                 databases: Sequence[str | Path] = ()) -> MdfMeasurementLog:
     """Read an MDF4 file and resample the mapped channels onto the observer's grid.
 
     Parameters
@@ -655,6 +734,9 @@ def read_mdf_log(path: str | Path, mapping: Mapping[str, ChannelMap | str], samp
     gap_steps
         A native step longer than ``gap_steps`` times the channel's median step is a gap; grid points strictly
         inside it are missing (NaN) and counted in the report (default :data:`DEFAULT_GAP_STEPS`).
+    databases
+        DBC files for a bus-logged file (raw CAN frames): the frames are decoded first (:func:`open_log`) and the
+        mapping names decoded signals (``EngineSpeed`` or ``EEC1.EngineSpeed``); none for a decoded file.
 
     Returns
     -------
@@ -668,7 +750,7 @@ def read_mdf_log(path: str | Path, mapping: Mapping[str, ChannelMap | str], samp
         One line: asammdf missing (:class:`MdfUnavailableError`); file missing or not MDF (:class:`MdfFileError`);
         unknown channel, with close names (:class:`MdfChannelError`); mapping for an unknown signal or none for a
         required one (:class:`MdfMappingError`); no grid point in all channels' time ranges
-        (:class:`MdfTimeRangeError`).
+        (:class:`MdfTimeRangeError`); a database that is unreadable or decodes nothing (:class:`.can_bus.CanBusError`).
 
     Notes
     -----
@@ -681,8 +763,31 @@ def read_mdf_log(path: str | Path, mapping: Mapping[str, ChannelMap | str], samp
     path = Path(path)
     _check_read_options(method, sample_time_s, gap_steps)
     entries = _normalise_mapping(path, mapping)
-    channels = _read_mapped_channels(path, entries)
-    ts = float(sample_time_s)
+    channels = _read_mapped_channels(path, entries, databases)
+    return _onto_grid(path, entries, channels, float(sample_time_s), method, start_s, end_s, gap_steps)
+
+
+def _onto_grid(path: Path, entries: Mapping[str, ChannelMap],
+               channels: Mapping[str, tuple[np.ndarray, np.ndarray, str]], ts: float, method: str,
+               start_s: float | None, end_s: float | None, gap_steps: float) -> MdfMeasurementLog:
+    """The native channels resampled onto the common grid, with the report (the core of every mapped log).
+
+    Parameters
+    ----------
+    path
+        The log file.
+    entries
+        The mapping, per observer signal.
+    channels
+        Per observer signal its finite native times (increasing), physical values and unit.
+    ts, method, start_s, end_s, gap_steps
+        As for :func:`read_mdf_log`.
+
+    Returns
+    -------
+    MdfMeasurementLog
+        The grid columns and the :class:`ResampleReport`.
+    """
     grid = _common_grid(path, entries, channels, ts, start_s, end_s)
 
     columns: dict[str, np.ndarray] = {"t_s": grid}
@@ -703,3 +808,109 @@ def read_mdf_log(path: str | Path, mapping: Mapping[str, ChannelMap | str], samp
 def is_mdf_path(path: str | Path) -> bool:
     """Whether ``path``'s suffix is one of :data:`MDF_SUFFIXES` (case-insensitive)."""
     return Path(path).suffix.lower() in MDF_SUFFIXES
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# listing the channels (to write a mapping)
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    """One channel of a log, as ``hybridcert channels`` lists it.
+
+    Attributes
+    ----------
+    name
+        The channel's name (for a decoded CAN signal its signal name, e.g. ``EngineSpeed``).
+    aliases
+        Further names the mapping may use for it (``EEC1.EngineSpeed``, ``CAN1.EEC1.EngineSpeed``).
+    unit
+        Its stored unit ("" if none).
+    group, index
+        Its channel group and index in the (decoded) file.
+    n_samples
+        Samples (frames, for a bus-logged channel).
+    t_first_s, t_last_s
+        First and last sample time (NaN without samples).
+    median_step_s
+        Median time step (NaN with fewer than two samples); its reciprocal is :attr:`rate_hz`.
+    """
+
+    name: str
+    aliases: tuple[str, ...]
+    unit: str
+    group: int
+    index: int
+    n_samples: int
+    t_first_s: float
+    t_last_s: float
+    median_step_s: float
+
+    @property
+    def rate_hz(self) -> float:
+        """Sample rate from the median step (NaN if unknown)."""
+        step = self.median_step_s
+        return 1.0 / step if math.isfinite(step) and step > 0 else math.nan
+
+    def as_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict (NaN as None)."""
+
+        def num(x: float) -> float | None:
+            return x if math.isfinite(x) else None
+
+        return {"name": self.name, "aliases": list(self.aliases), "unit": self.unit, "group": self.group,
+                "index": self.index, "samples": self.n_samples, "rate_hz": num(self.rate_hz),
+                "median_step_s": num(self.median_step_s), "t_first_s": num(self.t_first_s),
+                "t_last_s": num(self.t_last_s)}
+
+
+def _channel_info(mdf: Any, group: int, index: int, names: list[str]) -> ChannelInfo:
+    """The :class:`ChannelInfo` of channel ``index`` of ``group`` (``names``: every name that points at it)."""
+    channel = mdf.groups[group].channels[index]
+    with _quiet_asammdf():
+        signal = mdf.get(group=group, index=index, raw=True)
+    t = np.asarray(signal.timestamps, dtype=np.float64)
+    name = channel.name if channel.name in names else names[0]
+    step = float(np.median(np.diff(t))) if t.size >= 2 else math.nan
+    return ChannelInfo(name=name, aliases=tuple(n for n in names if n != name),
+                       unit=str(getattr(signal, "unit", "") or ""), group=group, index=index,
+                       n_samples=int(np.asarray(signal.samples).shape[0]),
+                       t_first_s=float(t[0]) if t.size else math.nan, t_last_s=float(t[-1]) if t.size else math.nan,
+                       median_step_s=step)
+
+
+def list_channels(path: str | Path, databases: Sequence[str | Path] = ()) -> list[ChannelInfo]:
+    """Every channel of an MDF log but the time channels: decoded with CAN databases when given, raw otherwise.
+
+    Parameters
+    ----------
+    path
+        The MDF file.
+    databases
+        DBC files to decode a bus-logged file with (:func:`open_log`); none lists the file's own channels (for a
+        bus log, the raw frame channels ``CAN_DataFrame.ID``, ``.DataBytes``, ...).
+
+    Returns
+    -------
+    list of ChannelInfo
+        In the file's order (group, then index).
+
+    Raises
+    ------
+    MdfError
+        The file cannot be opened, or the databases cannot decode it (one line; see :func:`open_log`).
+    """
+    path = Path(path)
+    with open_log(path, databases) as mdf:
+        masters = _master_positions(mdf)
+        names_at: dict[tuple[int, int], list[str]] = {}
+        for name, places in mdf.channels_db.items():
+            for group, index in places:
+                if name and (int(group), int(index)) not in masters:
+                    names_at.setdefault((int(group), int(index)), []).append(name)
+        try:
+            return [_channel_info(mdf, g, i, names_at[(g, i)]) for g, i in sorted(names_at)]
+        except MdfError:
+            raise
+        except Exception as err:
+            raise MdfFileError(f"{path}: channels cannot be read ({_first_line(err)})") from None
