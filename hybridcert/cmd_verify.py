@@ -1,8 +1,12 @@
 """``hybridcert verify``: simulate a scenario, run the gain file's observer on its sensor stream, and judge every
 certificate by what it promises (:mod:`certificates.verification.verify`).
 
-Exit codes: 0 when no certificate is ``violated`` (``assumption not met`` is shown but is not a failure, and the
-measured-only distinguishability never fails a run), 1 when one is, 2 for bad input (one ``error:`` line).
+Exit codes: 1 when a certificate is ``violated``; 0 otherwise: ``assumption not met`` (the promise is not owed:
+an assumption of the record, the re-check, or the plant's parameters failed) and ``not judged`` (the run cannot
+tell) are shown and written but do not fail the run, so ``make demo`` goes on; the measured-only
+distinguishability never fails a run. With ``--strict`` every certified record must be judged and hold: any
+``assumption not met`` or ``not judged`` exits 1 as well (for a CI). 2 for bad input (one ``error:`` line). A Monte
+Carlo exits 1 when any run has a ``violated`` record (with ``--strict``: any record of any run not ``holds``).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from hybridcert.models.parameters import load_params
 from hybridcert.models.scenarios import SCENARIOS, get_scenario
 from hybridcert.observer.gainfile import GainDocument
 
-VERDICT_STYLE = {"holds": "green", "violated": "bold red", "assumption not met": "yellow"}
+VERDICT_STYLE = {"holds": "green", "violated": "bold red", "assumption not met": "yellow", "not judged": "cyan"}
 TABLE_WIDTH = 160
 """Console width when the output is not a terminal (certificate ids must not be cut)."""
 
@@ -44,7 +48,7 @@ def verdict_table(result: Any, title: str) -> Table:
                             ("bound", "right"), ("assumptions not met", "left")):
         table.add_column(column, justify=justify)  # type: ignore[arg-type]
     for c in result.certificates:
-        style = VERDICT_STYLE.get(c.verdict, "") if c.certified else "dim"  # measured only: never fails a run
+        style = VERDICT_STYLE.get(c.verdict, "default") if c.certified else "dim"  # measured only: never fails
         name = c.id if c.certified else f"{c.id} (measured)"
         failed = "; ".join(f"{a.name} {_fmt(a.measured)} vs {_fmt(a.bound)}" if a.measured is not None
                            else f"{a.name}: {a.how}" for a in c.failed_assumptions)
@@ -120,6 +124,10 @@ def verify_command(
     workers: Annotated[
         int | None, typer.Option("--workers", metavar="W", help="Monte Carlo: processes (default: all cores).")
     ] = None,
+    strict: Annotated[
+        bool, typer.Option("--strict", help="Exit 1 unless every certified record is judged and holds ('assumption "
+                                            "not met' and 'not judged' fail too).")
+    ] = False,
 ) -> None:
     """Simulate a scenario with the gain file's observer; print and write a verdict for every certificate."""
     from hybridcert.certificates.verification.verify import verify, write_verification
@@ -151,8 +159,10 @@ def verify_command(
                 raise HybridcertInputError(f"--monte-carlo must be a positive integer (got {monte_carlo})")
             if not (0 <= fraction < 1):
                 raise HybridcertInputError(f"--fraction must be in [0, 1) (got {fraction})")
-            _monte_carlo(stdout, doc, params, scenario, monte_carlo, seed, fraction, noise, scheduler, workers, out,
-                         overrides)
+            failed = _monte_carlo(stdout, doc, params, scenario, monte_carlo, seed, fraction, noise, scheduler, workers,
+                                  out, overrides, strict)
+            if failed:
+                raise typer.Exit(EXIT_FAILURE)
             return
         result = verify(doc, params, scenario, noise=noise, seed=seed, settle_s=settle_s)
         write_verification(out, result)
@@ -161,24 +171,39 @@ def verify_command(
     stdout.print(verdict_table(result, f"verify {gain_file} on {scenario.name} ({noise_text})"))
     for line in metrics_lines(result):
         stdout.print(line, markup=False, soft_wrap=True)
+    pre = result.preconditions
     if not result.parameters_match:
-        stdout.print("note: the simulated plant's parameters differ from the gain file's", markup=False)
-    counts = {v: sum(1 for c in result.certificates if c.certified and c.verdict == v)
-              for v in ("holds", "violated", "assumption not met")}
+        diffs = pre.get("plant_parameter_differences") or []
+        stdout.print("note: the simulated plant's parameters differ from the gain file's ("
+                     + ", ".join(d["name"] for d in diffs) + "): every certified record is 'assumption not met'",
+                     markup=False, soft_wrap=True)
+    for f in pre.get("global_failures") or []:
+        stdout.print(f"ASSUMPTION NOT MET (all records) {f['id']}: {f['note']}", markup=False, soft_wrap=True)
+    for f in pre.get("record_failures") or []:
+        stdout.print(f"ASSUMPTION NOT MET {f['id']}: its re-check fails: {f['note']}", markup=False, soft_wrap=True)
+    counts = result.verdict_counts()
     stdout.print(f"{counts['holds']} hold, {counts['violated']} violated, {counts['assumption not met']} with an "
-                 f"assumption not met; {len(result.not_verified)} records not simulated (see not_verified); "
-                 f"wrote {out}",
+                 f"assumption not met, {counts['not judged']} not judged; {len(result.not_verified)} records not "
+                 f"simulated (see not_verified); wrote {out}",
                  markup=False, soft_wrap=True)
     for c in result.violated:
         stdout.print(f"VIOLATED {c.id}: {c.note}", markup=False, soft_wrap=True)
     if result.violated:
         raise typer.Exit(EXIT_FAILURE)
+    if strict and not result.passed_strict:
+        stdout.print(f"--strict: {len(result.unsettled)} certified records not judged and held: "
+                     + ", ".join(f"{c.id} ({c.verdict})" for c in result.unsettled), markup=False, soft_wrap=True)
+        raise typer.Exit(EXIT_FAILURE)
 
 
 def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any, n: int, seed: int, fraction: float,
                  noise: bool, scheduler: str | None, workers: int | None, out: Path,
-                 settings: dict[str, float]) -> None:
-    """Run the Monte Carlo, write DIR/monte_carlo.json and the worst run (verification + parameters to replay)."""
+                 settings: dict[str, float], strict: bool = False) -> bool:
+    """Run the Monte Carlo, write DIR/monte_carlo.json and the worst run (verification + parameters to replay).
+
+    Returns True when the command must exit 1: a run with a ``violated`` record (``strict``: any record of any run
+    not ``holds``).
+    """
     import json
 
     import yaml
@@ -224,11 +249,16 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
         row = p[key]
         table.add_row(key, *(_fmt(row[c]) for c in ("p5", "p50", "p95", "max")))
     stdout.print(table)
-    counts = Table(title="verdicts over the runs")
-    for column in ("certificate", "holds", "violated", "assumption not met"):
+    from hybridcert.certificates.verification.verify import VERDICTS
+
+    counts = Table(title="verdicts over the runs (measured: what the measurement alone said, before the plant's "
+                         "parameters and the re-check were taken into account)")
+    for column in ("certificate", *VERDICTS, "measured: holds", "measured: violated", "measured: not judged"):
         counts.add_column(column)
     for cid, c in sorted(result.verdict_counts.items()):
-        counts.add_row(escape(cid), *(str(c.get(v, 0)) for v in ("holds", "violated", "assumption not met")))
+        m = result.measured_verdict_counts.get(cid, {})
+        counts.add_row(escape(cid), *(str(c.get(v, 0)) for v in VERDICTS),
+                       *(str(m.get(v, 0)) for v in ("holds", "violated", "not judged")))
     stdout.print(counts)
     stdout.print(
         f"mode sequence exact in {p['mode_sequence_exact_fraction']['value']:.1%} of runs; "
@@ -236,3 +266,6 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
         f"traverse: {result.wrong_side_after_settled_traverse} samples; {len(result.failed_runs)} runs failed; "
         f"{wall:.1f} s wall; worst run #{worst.get('index')} in {out / 'worst_run'}; wrote {out / 'monte_carlo.json'}",
         markup=False, soft_wrap=True)
+    certified = [cid for cid in result.verdict_counts if not cid.startswith("distinguishability/")]
+    bad = ("violated",) if not strict else ("violated", "assumption not met", "not judged")
+    return any(result.verdict_counts[cid].get(v, 0) for cid in certified for v in bad)

@@ -253,3 +253,99 @@ def longest_run(mask: np.ndarray) -> int:
         current = current + 1 if value else 0
         best = max(best, current)
     return best
+
+
+@dataclass(frozen=True)
+class ContractionFit:
+    """A least-squares fit ``log ||e_k|| ~ a + k log(r)`` over one stay's decaying stretch.
+
+    Attributes
+    ----------
+    start_s, end_s
+        The stay.
+    floor
+        The stay's noise floor: given (e.g. the ultimate bound the measured noise and load rate can sustain), or
+        the median of ``||e||`` over the second half of the stay.
+    threshold
+        ``floor_factor * floor``: only samples above it are fitted.
+    peak, peak_time_s
+        The largest ``||e||`` in the first half of the stay (from ``first_index`` on), where the fit starts.
+    samples
+        Consecutive samples from the peak above ``threshold`` (the fit window).
+    contraction_per_sample
+        ``exp(slope)`` of the fit (``None`` when ``samples < min_samples``: the stay is too short to measure one).
+    rate_per_s
+        ``-slope / T_s``.
+    """
+
+    start_s: float
+    end_s: float
+    floor: float
+    threshold: float
+    peak: float
+    peak_time_s: float
+    samples: int
+    contraction_per_sample: float | None
+    rate_per_s: float | None
+
+    @property
+    def long_enough(self) -> bool:
+        return self.contraction_per_sample is not None
+
+
+def fit_contraction(t_s: np.ndarray, norm: np.ndarray, start_s: float, end_s: float, sample_time_s: float, *,
+                    floor_factor: float = 10.0, min_samples: int = 4, first_index: int | None = None,
+                    floor: float | None = None) -> ContractionFit | None:
+    """The per-sample contraction of ``norm`` over the stay ``[start_s, end_s)``, fitted where it is measurable.
+
+    The noise floor is ``floor`` (default: the median of ``norm`` over the stay's second half); the fit runs from
+    the peak of ``norm``
+    in the stay's first half (not before ``first_index``) over the consecutive samples above ``floor_factor``
+    times that floor. Under ``||e_(k+1)|| <= r ||e_k|| + w`` every fitted step is then at most
+    ``r + w / ||e_k||``: the forcing at the floor adds at most ``(1 - r) / floor_factor`` to it.
+
+    Parameters
+    ----------
+    t_s, norm
+        Sample times and the error norm per sample.
+    start_s, end_s
+        The stay.
+    sample_time_s
+        ``T_s``.
+    floor_factor
+        Samples at or below ``floor_factor`` times the floor are not fitted.
+    min_samples
+        Fewest fitted samples (``min_samples - 1`` steps) for a fit.
+    first_index
+        The first sample the fit may start at (e.g. the first sample at which the mode was identified).
+    floor
+        The stay's noise floor (default: measured as above).
+
+    Returns
+    -------
+    ContractionFit or None
+        ``None`` when the stay holds fewer than two samples.
+    """
+    t_s = np.asarray(t_s, dtype=float)
+    norm = np.asarray(norm, dtype=float)
+    k0, k_end = first_sample_at(t_s, start_s), first_sample_at(t_s, end_s)
+    n = k_end - k0
+    if n < 2:
+        return None
+    half = k0 + n // 2
+    floor = float(np.median(norm[half:k_end])) if floor is None else float(floor)
+    threshold = floor_factor * floor
+    k_begin = k0 if first_index is None else max(k0, int(first_index))
+    if k_begin >= half:
+        return ContractionFit(float(start_s), float(end_s), floor, threshold, math.nan, math.nan, 0, None, None)
+    k_p = k_begin + int(np.argmax(norm[k_begin:half]))
+    below = np.flatnonzero(norm[k_p:k_end] <= threshold)
+    k_e = k_p + int(below[0]) if below.size else k_end
+    samples = k_e - k_p
+    peak = float(norm[k_p])
+    if samples < max(2, min_samples) or peak <= 0:
+        return ContractionFit(float(start_s), float(end_s), floor, threshold, peak, float(t_s[k_p]), samples, None,
+                              None)
+    slope = float(np.polyfit(np.arange(samples, dtype=float), np.log(norm[k_p:k_e]), 1)[0])
+    return ContractionFit(float(start_s), float(end_s), floor, threshold, peak, float(t_s[k_p]), samples,
+                          math.exp(slope), -slope / sample_time_s)

@@ -2,8 +2,14 @@
 
 Each run draws every perturbed parameter uniformly within +-``fraction`` of its nominal value and a sensor-noise
 seed, both from one :class:`numpy.random.SeedSequence` (so run k is the same whatever the executor or the number
-of workers), verifies the gain file on that plant, and returns a small picklable summary. The default executor is
-a process pool; a Dask cluster is used when an address is given (``Client(address).get_executor()``).
+of workers), verifies the gain file on that plant, and returns a small picklable summary.
+
+The certificates are for the gain file's parameters only: on a perturbed plant every certified record is
+``assumption not met`` (plant parameters differ, named with the relative change). What the measurement alone
+said is kept per run (``measured_verdicts``) and counted (``measured_verdict_counts``) beside the verdicts.
+
+The default executor is a process pool; a Dask cluster is used when an address is given
+(``Client(address).get_executor()``).
 """
 
 from __future__ import annotations
@@ -58,12 +64,16 @@ class MonteCarloResult:
     scenario: str
     wrong_side_after_settled_traverse: int
     failed_runs: tuple[dict[str, Any], ...] = field(default_factory=tuple)
+    measured_verdict_counts: dict[str, dict[str, int]] = field(default_factory=dict)
+    totals: dict[str, int] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "seed": self.seed, "fraction": self.fraction, "scenario": self.scenario, "runs": len(self.runs),
             "perturbed_parameters": [f"{g}.{k}" for g, k in PERTURBED],
-            "percentiles": self.percentiles, "verdict_counts": self.verdict_counts, "worst_run": self.worst,
+            "percentiles": self.percentiles, "verdict_counts": self.verdict_counts,
+            "measured_verdict_counts": self.measured_verdict_counts, "verdict_totals": self.totals,
+            "worst_run": self.worst,
             "wrong_side_samples_after_settled_traverse_total": self.wrong_side_after_settled_traverse,
             "failed_runs": list(self.failed_runs),
             "per_run": list(self.runs),
@@ -107,6 +117,8 @@ def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: st
         "index": run.index, "noise_seed": run.noise_seed, "overrides": run.overrides,
         "passed": result.passed,
         "verdicts": {c.id: c.verdict for c in result.certificates},
+        "measured_verdicts": {c.id: c.details.get("measured_verdict", c.verdict) for c in result.certificates},
+        "plant_parameter_differences": [d["name"] for d in result.preconditions.get("plant_parameter_differences", [])],
         "metrics": {k: m.get(k) for k in ("T_hs_max_error_fraction_of_peak", "T_hs_rms_error_N_m",
                                           "theta_b_max_error_rad", "convergence_time_s")},
         "detection_delays_s": m.get("detection_delays_s"),
@@ -136,15 +148,22 @@ def summarise(runs: list[dict[str, Any]], seed: int, fraction: float, scenario: 
     percentiles["mode_sequence_exact_fraction"] = {
         "value": (sum(1 for r in ok if r["mode_sequence_exact"]) / len(ok)) if ok else None}
     counts: dict[str, Counter] = {}
+    measured: dict[str, Counter] = {}
+    totals: Counter = Counter()
     for r in ok:
         for cid, verdict in r["verdicts"].items():
             counts.setdefault(cid, Counter())[verdict] += 1
+            if not cid.startswith("distinguishability/"):
+                totals[verdict] += 1
+        for cid, verdict in (r.get("measured_verdicts") or r["verdicts"]).items():
+            measured.setdefault(cid, Counter())[verdict] += 1
     worst = max(ok, key=lambda r: r["metrics"]["T_hs_max_error_fraction_of_peak"] or -1.0, default={})
     return MonteCarloResult(
         runs=tuple(sorted(runs, key=lambda r: r["index"])), percentiles=percentiles,
         verdict_counts={k: dict(v) for k, v in counts.items()}, worst=worst, seed=seed, fraction=fraction,
         scenario=scenario, wrong_side_after_settled_traverse=sum(r["wrong_side_samples"] for r in ok),
-        failed_runs=failed,
+        failed_runs=failed, measured_verdict_counts={k: dict(v) for k, v in measured.items()},
+        totals=dict(totals),
     )
 
 

@@ -8,7 +8,16 @@ Each certificate gets a verdict:
 ``violated``
     every assumption was met and the promise was broken (the measured value is given);
 ``assumption not met``
-    an assumption failed (which one, measured how, is given); whether the promise was kept anyway is in the note.
+    an assumption failed (which one, measured how, is given); whether the promise was kept anyway is in the note
+    and in ``details["measured_verdict"]``. Before any record is judged, the gain file is re-checked in numpy
+    (:func:`~hybridcert.certificates.check.check_gain_file` on the same document, against the simulated plant's
+    parameters), the runtime constants are compared with the simulated plant's parameters, and the plant's
+    parameters with the gain file's: a record whose re-check fails, and every record when a check that is not one
+    record's fails (model or runtime consistency) or when the plant's parameters differ from the gain file's, is
+    "assumption not met" whatever was measured (the measured values are kept);
+``not judged``
+    the run cannot tell: too short, no stay long enough to measure the promise, no entry into the mode. Never
+    ``violated``.
 
 What is measured (samples are the observer's, at the sensor sample time ``T_s``; "after Delta" means from
 ``ceil(Delta / T_s)`` samples after the first sample at the entry, up to the next true transition):
@@ -19,10 +28,16 @@ What is measured (samples are the observer's, at the sensor sample time ``T_s``;
     Prop. 1 promises; and, reported beside it, the identification delay of each true transition into the mode by
     the estimated mode sequence. Assumptions: the declared envelope, the noise radius, the load-rate bound, the
     minimum dwell time, and that the runtime runs the record's generator (same A, C, L, sigma).
-``decay`` / ``threshold`` (per generator)
-    nothing to simulate beyond the residual floor the inequality implies: the 95th percentile and the maximum of
-    the generator's residual in its own mode after Delta, against sigma. For the continuous-state observer's decay
-    records: its error norm in the mode (after start-up) against the dwell-time bound Z, with decay-rate fits.
+``decay`` (per generator and per continuous-state observer gain)
+    the decay itself: the error in the record's own P-norm (the generator's ``W^T S^-1 x - z``, the observer's
+    ``W^T S^-1 (x - x^)``) over every stay of the mode, fitted as a per-sample contraction from its peak over the
+    samples above ``decay_floor_factor`` times the stay's noise floor (at least ``decay_min_samples`` of them;
+    :func:`~.metrics.fit_contraction`); the promise is kept when every fitted contraction is at most
+    ``r + (1 - r) / decay_floor_factor`` (what a forcing at the floor can add to the certified ``r``), i.e. the
+    fitted rate is at least ``-ln(r + (1 - r) / decay_floor_factor) / T_s``. Not judged when no stay is long enough.
+``threshold`` (per generator)
+    the residual floor the inequality implies: the 95th percentile and the maximum of the generator's residual in
+    its own mode after Delta, against sigma.
 ``dwell_time``
     the continuous-state estimation error ``||S^-1 (x - x^)||`` (observer coordinates
     ``[T_m, omega_m, omega_w, T_hs, T_load]``, ``T_load`` the plant's tyre torque per wheel) after start-up against
@@ -48,6 +63,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hybridcert.base import HybridcertInputError, atomic_write, missing_folders, remove_folders
+from hybridcert.certificates import bounds
 from hybridcert.certificates.records import plain
 from hybridcert.certificates.verification import metrics as mx
 from hybridcert.models.automaton import Mode, contact_side
@@ -67,8 +83,8 @@ if TYPE_CHECKING:
     from hybridcert.models.scenarios import Scenario
     from hybridcert.models.simulate import SimulationResult
 
-HOLDS, VIOLATED, ASSUMPTION_NOT_MET = "holds", "violated", "assumption not met"
-VERDICTS = (HOLDS, VIOLATED, ASSUMPTION_NOT_MET)
+HOLDS, VIOLATED, ASSUMPTION_NOT_MET, NOT_JUDGED = "holds", "violated", "assumption not met", "not judged"
+VERDICTS = (HOLDS, VIOLATED, ASSUMPTION_NOT_MET, NOT_JUDGED)
 VERIFIED_TIME = "discrete"
 """The certificate family the runtime observer runs (docs/design.md §4.8)."""
 
@@ -99,8 +115,18 @@ class VerifyOptions:
     residual_percentile
         Percentile reported as the residual floor (beside the maximum).
     runtime_match_rtol
-        Relative tolerance for "the runtime runs the record's generator" (A, C, L, sigma) and for the agreement of
-        the runtime's residuals with the recomputed generator recursion.
+        Relative tolerance for "the runtime runs the record's generator" (A, C, L, sigma), "the runtime runs the
+        record's estimator" (A, C, G, G_loaded, G_entry), the runtime constants against the plant's parameters, and
+        for the agreement of the runtime's residuals with the recomputed generator recursion.
+    decay_floor_factor
+        Decay fits use only the samples above this multiple of the stay's noise floor (the median error over the
+        stay's second half); the certified contraction ``r`` is allowed ``(1 - r) / decay_floor_factor`` for the
+        forcing at that floor.
+    decay_min_samples
+        A stay is long enough to measure a decay when at least this many consecutive samples from the error's peak
+        are above ``decay_floor_factor`` times its floor.
+    parameter_rtol
+        Relative tolerance for "the simulated plant's parameters equal the gain file's".
     """
 
     settle_s: float = 0.015
@@ -110,6 +136,9 @@ class VerifyOptions:
     decay_fit_fall_factor: float = math.e**2
     residual_percentile: float = 95.0
     runtime_match_rtol: float = 1e-9
+    decay_floor_factor: float = 10.0
+    decay_min_samples: int = 4
+    parameter_rtol: float = 1e-9
 
     def __post_init__(self) -> None:
         for name in ("settle_s", "startup_s", "convergence_fraction_of_peak"):
@@ -118,6 +147,10 @@ class VerifyOptions:
                 raise HybridcertInputError(f"{name} must be a finite number >= 0 (got {value})")
         if not self.decay_fit_fall_factor > 1:
             raise HybridcertInputError(f"decay_fit_fall_factor must be > 1 (got {self.decay_fit_fall_factor})")
+        if not self.decay_floor_factor > 1:
+            raise HybridcertInputError(f"decay_floor_factor must be > 1 (got {self.decay_floor_factor})")
+        if self.decay_min_samples < 2:
+            raise HybridcertInputError(f"decay_min_samples must be >= 2 (got {self.decay_min_samples})")
         if self.early_tolerance_samples < 0:
             raise HybridcertInputError(f"early_tolerance_samples must be >= 0 (got {self.early_tolerance_samples})")
 
@@ -184,6 +217,7 @@ class VerificationResult:
     parameters_match: bool
     observer: dict[str, Any]
     series: dict[str, np.ndarray] = field(repr=False, default_factory=dict)
+    preconditions: dict[str, Any] = field(default_factory=dict)
 
     @property
     def violated(self) -> tuple[CertificateVerdict, ...]:
@@ -192,7 +226,22 @@ class VerificationResult:
 
     @property
     def passed(self) -> bool:
+        """No certified entry is ``violated`` (the default exit code of ``hybridcert verify``)."""
         return not self.violated
+
+    @property
+    def unsettled(self) -> tuple[CertificateVerdict, ...]:
+        """Certified entries that are neither ``holds`` nor ``violated``: an assumption not met, or not judged."""
+        return tuple(c for c in self.certificates if c.certified and c.verdict in (ASSUMPTION_NOT_MET, NOT_JUDGED))
+
+    @property
+    def passed_strict(self) -> bool:
+        """Every certified entry judged and ``holds`` (``hybridcert verify --strict``)."""
+        return all(c.verdict == HOLDS for c in self.certificates if c.certified)
+
+    def verdict_counts(self) -> dict[str, int]:
+        """{verdict: number of certified entries with it}, every verdict listed."""
+        return {v: sum(1 for c in self.certificates if c.certified and c.verdict == v) for v in VERDICTS}
 
     def verdict(self, certificate_id: str) -> CertificateVerdict:
         for c in self.certificates:
@@ -206,6 +255,9 @@ class VerificationResult:
             "noise": self.noise,
             "seed": self.seed,
             "passed": self.passed,
+            "passed_strict": self.passed_strict,
+            "verdict_counts": self.verdict_counts(),
+            "preconditions": self.preconditions,
             "gain_file": {"parameters_sha256": self.gain_parameters_sha256,
                           "plant_parameters_sha256": self.plant_parameters_sha256,
                           "plant_parameters_equal_gain_file": self.parameters_match},
@@ -265,6 +317,83 @@ def _gain_parameters_match(doc: GainDocument, params: PowertrainParams) -> bool:
     except ValueError:
         return False
     return stored.content_hash() == params.content_hash()
+
+
+def _relative(a: float, b: float) -> float:
+    """``|a - b| / max(|b|, tiny)``: the relative difference of ``a`` from ``b``."""
+    return abs(a - b) / max(abs(b), 1e-300) if a != b else 0.0
+
+
+def parameter_differences(doc: GainDocument, params: PowertrainParams, rtol: float = 1e-9) -> list[dict[str, Any]]:
+    """The parameters in which the simulated plant differs from the gain file's (relative difference > ``rtol``).
+
+    Returns
+    -------
+    list of dict
+        ``{"name": "group.key", "gain_file": value, "plant": value, "relative": (plant - file) / |file|}``, one per
+        differing parameter (a parameter present on one side only has ``relative`` None).
+    """
+    stored = PowertrainParams.model_validate(doc.parameters.to_dict()).to_dict()
+    plant = params.to_dict()
+    out = []
+    for group in sorted(set(stored) | set(plant)):
+        a, b = stored.get(group), plant.get(group)
+        if not isinstance(a, dict) or not isinstance(b, dict):
+            if a != b and not (isinstance(a, dict) or isinstance(b, dict)):
+                out.append({"name": group, "gain_file": a, "plant": b, "relative": None})
+            continue
+        for key in sorted(set(a) | set(b)):
+            va, vb = a.get(key), b.get(key)
+            if isinstance(va, int | float) and isinstance(vb, int | float) and not isinstance(va, bool):
+                if _relative(float(vb), float(va)) > rtol:
+                    out.append({"name": f"{group}.{key}", "gain_file": va, "plant": vb,
+                                "relative": (float(vb) - float(va)) / abs(float(va)) if va else None})
+            elif va != vb:
+                out.append({"name": f"{group}.{key}", "gain_file": va, "plant": vb, "relative": None})
+    return out
+
+
+def _differences_text(diffs: Sequence[dict[str, Any]], limit: int = 12) -> str:
+    """``group.key 30 -> 33 (+10 %)``, comma separated (the first ``limit``)."""
+    parts = []
+    for d in diffs[:limit]:
+        rel = "" if d["relative"] is None else f" ({100 * d['relative']:+.3g} %)"
+        parts.append(f"{d['name']} {d['gain_file']:.6g} -> {d['plant']:.6g}{rel}"
+                     if isinstance(d["gain_file"], int | float) and isinstance(d["plant"], int | float)
+                     else f"{d['name']} {d['gain_file']!r} -> {d['plant']!r}")
+    more = len(diffs) - limit
+    return ", ".join(parts) + (f" and {more} more" if more > 0 else "")
+
+
+def runtime_constant_differences(doc: GainDocument, params: PowertrainParams,
+                                 rtol: float = 1e-9) -> list[dict[str, Any]]:
+    """The runtime constants of the gain file that are not those of the simulated plant's parameters.
+
+    Compared: gear ratio, backlash half gap, half-shaft stiffness and damping (the plant's driveline) and the brake
+    gain ``T_hb / p = 2 mu pi r_piston^2 r_effective``; the load-rate offset is the re-check's
+    (``model_consistency/load_rate_offset``).
+
+    Returns
+    -------
+    list of dict
+        ``{"name": "runtime.<key>", "runtime": value, "plant": value, "relative": ...}`` for each difference.
+    """
+    d, b = params.driveline, params.brake
+    expected = {
+        "gear_ratio": d.gear_ratio,
+        "backlash_half_gap_rad": d.backlash_half_gap_rad,
+        "half_shaft_stiffness_N_m_per_rad": d.half_shaft_stiffness_N_m_per_rad,
+        "half_shaft_damping_N_m_s_per_rad": d.half_shaft_damping_N_m_s_per_rad,
+        "T_hb_N_m_per_Pa": 2.0 * b.pad_friction_coefficient * math.pi * b.piston_radius_m**2 * b.effective_radius_m,
+    }
+    out = []
+    for key, want in expected.items():
+        have = float(getattr(doc.runtime, key))
+        rel = _relative(have, float(want))
+        if rel > rtol:
+            out.append({"name": f"runtime.{key}", "runtime": have, "plant": float(want),
+                        "relative": (have - float(want)) / abs(float(want)) if want else None})
+    return out
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -434,7 +563,15 @@ def _continuous_rows(doc: GainDocument, i_load: int) -> dict[str, tuple[np.ndarr
 
 def residual_load_rate(run: SampledRun, rows: dict[str, tuple[np.ndarray, np.ndarray]], d0: float, i_load: int,
                        sample_time_s: float) -> float:
-    """``max |d_k|``: the load rate the observer model does not explain, along the true trajectory.
+    """``max |d_k|`` of :func:`load_rate_residuals` (0 when no step counts)."""
+    d = load_rate_residuals(run, rows, d0, i_load, sample_time_s)
+    return float(np.nanmax(d)) if np.any(np.isfinite(d)) else 0.0
+
+
+def load_rate_residuals(run: SampledRun, rows: dict[str, tuple[np.ndarray, np.ndarray]], d0: float, i_load: int,
+                        sample_time_s: float) -> np.ndarray:
+    """``|d_k|`` per step ``k -> k + 1`` (NaN where it does not count): the load rate the observer model does not
+    explain, along the true trajectory.
 
     ``d_k = (T_load[k+1] - T_load[k]) / T_s - (a (x_k + x_(k+1)) / 2 + b u_k + d0)`` with ``(a, b)`` the load row of
     the true mode's continuous model; samples whose interval holds a plant switch (or a change of the true mode) are
@@ -443,7 +580,7 @@ def residual_load_rate(run: SampledRun, rows: dict[str, tuple[np.ndarray, np.nda
     x, u, t = run.x_true, run.u, run.t_s
     n = x.shape[0]
     if n < 2:
-        return 0.0
+        return np.zeros(0)
     rate = np.diff(x[:, i_load]) / sample_time_s
     model = np.full(n - 1, np.nan)
     mid = 0.5 * (x[:-1] + x[1:])
@@ -453,9 +590,7 @@ def residual_load_rate(run: SampledRun, rows: dict[str, tuple[np.ndarray, np.nda
     keep = (run.mode_true[:-1] == run.mode_true[1:]) & np.isfinite(model)
     for ts in run.switch_times_s:
         keep &= ~((t[:-1] <= ts) & (ts < t[1:]))
-    if not np.any(keep):
-        return 0.0
-    return float(np.max(np.abs(rate[keep] - model[keep])))
+    return np.where(keep, np.abs(rate - np.where(np.isfinite(model), model, 0.0)), np.nan)
 
 
 def sampled_rate(values: np.ndarray, sample_time_s: float) -> float:
@@ -493,14 +628,22 @@ def _assume(name: str, measured: float | None, bound: float, how: str, *, at_lea
     return Assumption(name, bool(ok), m, float(bound), how)
 
 
-def _verdict(promise_kept: bool, assumptions: Sequence[Assumption]) -> str:
+def _verdict(promise_kept: bool, assumptions: Sequence[Assumption], judged: bool = True) -> str:
+    """``not judged`` when the run could not measure the promise; else ``assumption not met`` when one failed;
+    else ``holds`` or ``violated``."""
+    if not judged:
+        return NOT_JUDGED
     if any(not a.holds for a in assumptions):
         return ASSUMPTION_NOT_MET
     return HOLDS if promise_kept else VIOLATED
 
 
-def _assumption_note(promise_kept: bool, assumptions: Sequence[Assumption], promise: str) -> str:
+def _assumption_note(promise_kept: bool, assumptions: Sequence[Assumption], promise: str, judged: bool = True,
+                     why_not_judged: str = "") -> str:
     failed = [a for a in assumptions if not a.holds]
+    if not judged:
+        unmet = f" (assumptions not met as well: {', '.join(a.name for a in failed)})" if failed else ""
+        return f"not judged: {why_not_judged}{unmet}; {promise}"
     if not failed:
         return promise
     names = ", ".join(a.name for a in failed)
@@ -529,7 +672,9 @@ class _Evaluation:
         i_load = doc.state_index("T_load_N_m")
         # the total rate (reported), and the model's unknown input d that the certificates bound (the assumption)
         self.load_rate_total = sampled_rate(run.x_true[:, i_load], self.Ts)
-        self.load_rate = residual_load_rate(run, _continuous_rows(doc, i_load), d0, i_load, self.Ts)
+        self.load_rate_steps = load_rate_residuals(run, _continuous_rows(doc, i_load), d0, i_load, self.Ts)
+        finite = np.isfinite(self.load_rate_steps)
+        self.load_rate = float(np.max(self.load_rate_steps[finite])) if np.any(finite) else 0.0
         gaps = np.diff(run.switch_times_s)
         self.min_dwell = float(np.min(gaps)) if gaps.size else math.inf
         self.identification = mx.identify_transitions(run.t_s, run.mode_hat, run.switch_times_s,
@@ -644,9 +789,7 @@ class _Evaluation:
                                        "T_m_ref_N_m", "T_hb_N_m")),
                        self.noise(), self.load_rate_assumption(), self.dwell(), self.runtime_matches(record, mode)]
         counted = sum(1 for e in entries if e["counted"])
-        assumptions.append(Assumption("entries", counted > 0, counted, 1,
-                                      "entries into the mode with samples after Delta (transitions, and the start "
-                                      "when its generator error is within Z0_P)"))
+        judged = counted > 0
         kept = worst is not None and worst <= sigma
         delays = [e.get("identification_delay_s") for e in entries if e["entry"] == "transition"]
         delay_txt = ", ".join("never" if d is None else f"{1e3 * d:.3f} ms" for d in delays) or "no transitions"
@@ -655,14 +798,18 @@ class _Evaluation:
                    f"(estimated mode, not part of Prop. 1): {delay_txt}")
         return CertificateVerdict(
             id=record.id, kind="detection_delay", time=VERIFIED_TIME, mode=mode, certified=True,
-            verdict=_verdict(kept, assumptions), measured=_num(worst), bound=sigma, assumptions=tuple(assumptions),
-            note=_assumption_note(kept, assumptions, promise),
+            verdict=_verdict(kept, assumptions, judged), measured=_num(worst), bound=sigma,
+            assumptions=tuple(assumptions),
+            note=_assumption_note(kept, assumptions, promise, judged,
+                                  "no entry into the mode with samples after Delta (transitions, and the start when "
+                                  "its generator error is within Z0_P)"),
             details={"delta_s": self.spec.delta_s, "entries": entries, "identification_delays_s": delays,
+                     "entries_counted": counted,
                      "generator": key, "runtime_residual_recursion_rel_diff": self.recursion_diff[key]},
         )
 
     def residual_floor(self, record: CertificateRecord) -> CertificateVerdict:
-        """decay/detection and threshold records: the generator's residual floor in its own mode after Delta."""
+        """threshold records: the generator's residual floor in its own mode after Delta against sigma."""
         mode = str(record.mode)
         key = GENERATOR_OF[mode]
         sigma = self.doc.modes[mode].detection_discrete.sigma
@@ -670,32 +817,95 @@ class _Evaluation:
         idx = np.concatenate(idx) if idx else np.zeros(0, dtype=int)
         p, worst = mx.percentile_and_max(self.run.residuals[key][idx], self.options.residual_percentile)
         floor = _num(self.doc.modes[mode].detection_discrete.noise_floor)
-        assumptions = [self.noise(), self.load_rate_assumption(), self.runtime_matches(record, mode),
-                       Assumption("entries", idx.size > 0, int(idx.size), 1,
-                                  "samples in the mode after Delta of an entry")]
+        assumptions = [self.noise(), self.load_rate_assumption(), self.runtime_matches(record, mode)]
+        judged = idx.size > 0
         kept = worst is not None and worst <= sigma
         details: dict[str, Any] = {"residual_percentile": self.options.residual_percentile,
                                    "residual_p": p, "residual_max": worst, "certified_noise_floor": floor,
                                    "samples": int(idx.size), "generator": key}
-        if record.kind == "decay":
-            contraction = _num(record.data.get("contraction"))
-            certified_rate = -math.log(contraction) / self.Ts if contraction and 0 < contraction < 1 else None
-            fits = []
-            for e in (e for e in self.entries if e.mode == mode and not e.start):
-                fit = mx.fit_decay_rate(self.run.t_s, self.run.residuals[key], e.time_s, e.end_s,
-                                        self.options.decay_fit_fall_factor)
-                fits.append(None if fit is None else {"entry_s": e.time_s, **asdict(fit)})
-            details.update(certified_rate_per_s=certified_rate, residual_decay_fits=fits)
-        what = "decay inequality (a matrix property: hybridcert check)" if record.kind == "decay" else \
-            "threshold: sigma above the certified noise floor"
-        promise = (f"{what}; residual in its own mode after Delta: p{self.options.residual_percentile:g} "
-                   f"{'n/a' if p is None else f'{p:.4g}'}, max {'n/a' if worst is None else f'{worst:.4g}'} "
-                   f"vs sigma {sigma:.4g} (certified floor {'n/a' if floor is None else f'{floor:.4g}'})")
+        promise = (f"threshold: sigma above the certified noise floor; residual in its own mode after Delta: "
+                   f"p{self.options.residual_percentile:g} {'n/a' if p is None else f'{p:.4g}'}, max "
+                   f"{'n/a' if worst is None else f'{worst:.4g}'} vs sigma {sigma:.4g} (certified floor "
+                   f"{'n/a' if floor is None else f'{floor:.4g}'})")
         return CertificateVerdict(
             id=record.id, kind=record.kind, time=VERIFIED_TIME, mode=mode, certified=True,
-            verdict=_verdict(kept, assumptions), measured=worst, bound=sigma, assumptions=tuple(assumptions),
-            note=_assumption_note(kept, assumptions, promise), details=details,
+            verdict=_verdict(kept, assumptions, judged), measured=worst, bound=sigma, assumptions=tuple(assumptions),
+            note=_assumption_note(kept, assumptions, promise, judged, "no sample in the mode after Delta of an entry"),
+            details=details,
         )
+
+    def stay_forcing(self, entry: _Entry, P: np.ndarray, gain: np.ndarray, F: np.ndarray) -> dict[str, float]:
+        """The forcing of an error in the P-norm over one stay, from what was measured in it:
+        ``W = ||P^1/2 L|| n_max + ||P^1/2 F|| d_max`` with the stay's largest scaled noise norm and unknown load
+        rate (the certified ``W_P`` with the measured noise and load rate in place of their bounds)."""
+        k0, k_end = mx.first_sample_at(self.run.t_s, entry.time_s), mx.first_sample_at(self.run.t_s, entry.end_s)
+        n_max = float(np.max(self.noise_norm[k0:k_end])) if k_end > k0 else 0.0
+        d = self.load_rate_steps[k0:max(k0, k_end - 1)]
+        d_max = float(np.max(d[np.isfinite(d)])) if np.any(np.isfinite(d)) else 0.0
+        return {"noise_max_scaled": n_max, "load_rate_max_N_m_per_s": d_max,
+                "W_P": float(bounds.noise_forcing_P_norm(P, gain, n_max, F, d_max))}
+
+    def _decay_verdict(self, record: CertificateRecord, error: np.ndarray, P: np.ndarray, gain: np.ndarray,
+                       F: np.ndarray, what: str, assumptions: list[Assumption], first_index: dict[int, int | None],
+                       details: dict[str, Any]) -> CertificateVerdict:
+        """A decay record judged by the fitted per-sample contraction of ``error`` in the P-norm over the stays of
+        the record's mode (``first_index``: per stay number, the first sample a fit may start at). Each stay's
+        noise floor is ``W / (1 - r)``, the ultimate bound its measured forcing (:meth:`stay_forcing`) can
+        sustain."""
+        o = self.options
+        mode = str(record.mode)
+        contraction = _num(_datum(record, "contraction"))
+        norm = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", error, P, error), 0.0))
+        fits = []
+        for j, e in enumerate(self.entries):
+            if e.mode != mode or contraction is None or not 0 < contraction < 1:
+                continue
+            forcing = self.stay_forcing(e, P, gain, F)
+            fit = mx.fit_contraction(self.run.t_s, norm, e.time_s, e.end_s, self.Ts, floor_factor=o.decay_floor_factor,
+                                     min_samples=o.decay_min_samples, first_index=first_index.get(j),
+                                     floor=forcing["W_P"] / (1.0 - contraction))
+            if fit is not None:
+                fits.append({"entry": "start" if e.start else "transition", **asdict(fit),
+                             "long_enough": fit.long_enough, **forcing})
+        measured = [f for f in fits if f["long_enough"]]
+        judged = bool(measured) and contraction is not None and 0 < contraction < 1
+        allowed = None if contraction is None else contraction + (1.0 - contraction) / o.decay_floor_factor
+        certified_rate = -math.log(contraction) / self.Ts if contraction and 0 < contraction < 1 else None
+        allowed_rate = -math.log(allowed) / self.Ts if allowed is not None and 0 < allowed < 1 else None
+        worst_r = max((f["contraction_per_sample"] for f in measured), default=None)
+        worst_rate = min((f["rate_per_s"] for f in measured), default=None)
+        kept = judged and worst_r is not None and allowed is not None and worst_r <= allowed
+        fitted = ", ".join(f"{f['rate_per_s']:.4g}/s ({f['samples']} samples from {f['peak_time_s']:.4g} s)"
+                           for f in measured) or "none"
+        promise = (f"{what} in the record's P-norm: fitted rate {fitted} vs certified "
+                   f"{'n/a' if certified_rate is None else f'{certified_rate:.4g}'}/s (r = "
+                   f"{'n/a' if contraction is None else f'{contraction:.6g}'} per sample; at least "
+                   f"{'n/a' if allowed_rate is None else f'{allowed_rate:.4g}'}/s allowed: r + (1 - r) / "
+                   f"{o.decay_floor_factor:g} for the forcing at the noise floor)")
+        details.update(certified_contraction=contraction, certified_rate_per_s=certified_rate,
+                       allowed_contraction=allowed, allowed_rate_per_s=allowed_rate,
+                       fitted_contraction_worst=worst_r, decay_fits=fits,
+                       decay_floor_factor=o.decay_floor_factor, decay_min_samples=o.decay_min_samples)
+        why = (f"no stay of {mode} long enough to measure a decay (at least {o.decay_min_samples} consecutive "
+               f"samples from the error's peak above {o.decay_floor_factor:g} x the stay's noise floor W / (1 - r), "
+               f"W the forcing of the stay's measured noise and load rate)")
+        return CertificateVerdict(
+            id=record.id, kind="decay", time=VERIFIED_TIME, mode=mode, certified=True,
+            verdict=_verdict(kept, assumptions, judged), measured=_num(worst_rate), bound=_num(allowed_rate),
+            assumptions=tuple(assumptions), note=_assumption_note(kept, assumptions, promise, judged, why),
+            details=details,
+        )
+
+    def detection_decay(self, record: CertificateRecord) -> CertificateVerdict:
+        """decay/detection: the generator's error ``W^T S^-1 x - z`` decays at the certified contraction."""
+        mode = str(record.mode)
+        key = GENERATOR_OF[mode]
+        P = np.asarray(_datum(record, "P"), dtype=float)
+        g = self.doc.modes[GENERATOR_LABEL[key]].detection_discrete
+        error = self.xi[key] - self.generator_state[key]
+        assumptions = [self.noise(), self.load_rate_assumption(), self.runtime_matches(record, mode)]
+        return self._decay_verdict(record, error, P, np.asarray(_datum(record, "gain"), dtype=float), g.F,
+                                   f"the {key} generator's error", assumptions, {}, {"generator": key})
 
     def identified_within_delta(self) -> list[Assumption]:
         """Each true transition identified within Delta, and no wrong estimated mode outside those windows."""
@@ -737,7 +947,8 @@ class _Evaluation:
         after = self.run.t_s >= self.options.startup_s
         p, worst = mx.percentile_and_max(self.zeta_norm[after], self.options.residual_percentile)
         assumptions = [self.dwell(), *self.identified_within_delta(), *self.envelope(tuple(self.spec.envelope)),
-                       self.noise(), self.load_rate_assumption()]
+                       self.noise(), self.load_rate_assumption(), self.estimator_matches(record)]
+        judged = worst is not None
         kept = worst is not None and Z is not None and worst <= Z
         fits = self.estimation_fits()
         rates = [f.get("rate_per_s") for f in fits]
@@ -749,8 +960,9 @@ class _Evaluation:
                    + f" (requested {self.spec.convergence_rate_per_s:g}/s, report only)")
         return CertificateVerdict(
             id=record.id, kind="dwell_time", time=VERIFIED_TIME, mode=None, certified=True,
-            verdict=_verdict(kept, assumptions), measured=worst, bound=Z, assumptions=tuple(assumptions),
-            note=_assumption_note(kept, assumptions, promise),
+            verdict=_verdict(kept, assumptions, judged), measured=worst, bound=Z, assumptions=tuple(assumptions),
+            note=_assumption_note(kept, assumptions, promise, judged,
+                                  f"no sample after the {self.options.startup_s:g} s start-up"),
             details={"error_norm_p": p, "error_norm_max": worst,
                      "residual_percentile": self.options.residual_percentile,
                      "error_component_max": dict(zip(self.doc.state_names,
@@ -764,31 +976,87 @@ class _Evaluation:
         )
 
     def estimation_decay(self, record: CertificateRecord) -> CertificateVerdict:
+        """decay/estimation(_loaded): the observer's error ``W^T S^-1 (x - x^)`` decays at the certified contraction
+        once the mode is identified (the fit of each stay starts at the first sample with the right estimated
+        mode); the error against the dwell-time bound Z is reported beside it."""
         mode = str(record.mode)
+        P = np.asarray(_datum(record, "P"), dtype=float)
+        W = np.asarray(_datum(record, "W"), dtype=float)
         Z = _num(self.doc.estimation[VERIFIED_TIME].ultimate_bound)
         sel = (self.run.t_s >= self.options.startup_s) & (self.run.mode_true == mode)
         p, worst = mx.percentile_and_max(self.zeta_norm[sel], self.options.residual_percentile)
-        assumptions = [self.noise(), self.load_rate_assumption(),
-                       Assumption("entries", bool(np.any(sel)), int(np.sum(sel)), 1,
-                                  f"samples in the mode after the {self.options.startup_s:g} s start-up")]
-        kept = worst is not None and Z is not None and worst <= Z
+        first: dict[int, int | None] = {}
+        for j, e in enumerate(self.entries):
+            k0, k_end = mx.first_sample_at(self.run.t_s, e.time_s), mx.first_sample_at(self.run.t_s, e.end_s)
+            right = np.flatnonzero(self.run.mode_hat[k0:k_end] == e.mode)
+            first[j] = k0 + int(right[0]) if right.size else k_end
+        assumptions = [self.noise(), self.load_rate_assumption(), self.estimator_matches(record)]
+        family = _datum(record, "gain_family")
+        details = {"error_norm_p": p, "error_norm_max": worst, "ultimate_bound": Z, "gain_family": family,
+                   "note": "the runtime blends the steady and loaded gains by |T_load^| and runs the entry schedule "
+                           "after each identified switch: the fit measures the gains in effect"}
+        F = W.T @ np.linalg.solve(self.doc.S_x, self.doc.modes[mode].sampled.F)
+        return self._decay_verdict(record, self.zeta @ W, P, np.asarray(_datum(record, "gain"), dtype=float), F,
+                                   "the continuous-state observer's error", assumptions, first, details)
+
+    def estimator_matches(self, record: CertificateRecord) -> Assumption:
+        """The runtime runs the record's estimator: its A, C and gain (steady or loaded) on the record's subspace
+        (``A = W A_o W^T``, ``C W = C_o``, ``G = W G_o``); for the dwell-time record every block's, with its entry
+        schedule (``G_entry[k] = W entry_gains[k]``)."""
         data = record.data
-        contraction = _num(data.get("contraction"))
-        certified = -math.log(contraction) / self.Ts if contraction and 0 < contraction < 1 else None
-        fits = self.estimation_fits(mode)
-        promise = (f"decay inequality (a matrix property: hybridcert check); estimation error in the mode after "
-                   f"start-up: p{self.options.residual_percentile:g} {'n/a' if p is None else f'{p:.4g}'}, max "
-                   f"{'n/a' if worst is None else f'{worst:.4g}'} vs Z {'n/a' if Z is None else f'{Z:.4g}'}; "
-                   f"certified rate {'n/a' if certified is None else f'{certified:.4g}'}/s, measured after entries "
-                   + (", ".join("n/a" if f.get("rate_per_s") is None else f"{f['rate_per_s']:.4g}/s" for f in fits)
-                      or "n/a"))
-        return CertificateVerdict(
-            id=record.id, kind="decay", time=VERIFIED_TIME, mode=mode, certified=True,
-            verdict=_verdict(kept, assumptions), measured=worst, bound=Z, assumptions=tuple(assumptions),
-            note=_assumption_note(kept, assumptions, promise),
-            details={"error_norm_p": p, "error_norm_max": worst, "certified_rate_per_s": certified,
-                     "decay_fits": fits},
-        )
+        worst, what = 0.0, []
+
+        def compare(name: str, runtime: np.ndarray | None, stored: np.ndarray | None) -> None:
+            nonlocal worst
+            if runtime is None and stored is None:
+                return
+            if runtime is None or stored is None or runtime.shape != stored.shape:
+                worst = math.inf
+                what.append(f"{name}: the runtime has {'none' if runtime is None else runtime.shape}, the record "
+                            f"{'none' if stored is None else stored.shape}")
+                return
+            diff = float(np.max(np.abs(runtime - stored))) / max(1.0, float(np.max(np.abs(stored))))
+            if diff > self.options.runtime_match_rtol:
+                what.append(f"{name} (relative difference {diff:.3g})")
+            worst = max(worst, diff)
+
+        def block(label: str, src: dict[str, Any], gain_key: str, runtime_gain: str) -> None:
+            nonlocal worst
+            est = self.doc.modes[label].estimation_discrete
+            W = np.asarray(src["W"], dtype=float)
+            compare(f"modes.{label}.estimation_discrete.A", est.A, W @ np.asarray(src["A"], dtype=float) @ W.T)
+            compare(f"modes.{label}.estimation_discrete.C", est.C @ W, np.asarray(src["C"], dtype=float))
+            G = getattr(est, runtime_gain)
+            compare(f"modes.{label}.estimation_discrete.{runtime_gain}", G,
+                    W @ np.asarray(src[gain_key], dtype=float) if gain_key in src else None)
+            if record.kind == "dwell_time":
+                if "loaded_gain" in src or est.G_loaded is not None:
+                    compare(f"modes.{label}.estimation_discrete.G_loaded", est.G_loaded,
+                            W @ np.asarray(src["loaded_gain"], dtype=float) if "loaded_gain" in src else None)
+                stored = [W @ np.asarray(g, dtype=float) for g in src.get("entry_gains", [])]
+                runtime = list(est.G_entry or [])
+                if len(stored) != len(runtime):
+                    worst = math.inf
+                    what.append(f"modes.{label}.estimation_discrete.G_entry: the runtime runs {len(runtime)} entry "
+                                f"gains, the record certifies {len(stored)}")
+                else:
+                    for k, (g_rt, g_rec) in enumerate(zip(runtime, stored, strict=True)):
+                        compare(f"modes.{label}.estimation_discrete.G_entry[{k}]", g_rt, g_rec)
+
+        try:
+            if record.kind == "dwell_time":
+                for src in data["blocks"]:
+                    block(str(src["mode"]), src, "gain", "G")
+            else:
+                family = data.get("gain_family")
+                block(str(record.mode), data, "gain", "G_loaded" if family == "estimation_loaded" else "G")
+        except (KeyError, TypeError, ValueError) as err:
+            return Assumption("runtime_runs_record", False, None, self.options.runtime_match_rtol,
+                              f"the record's estimator cannot be compared with the runtime's: {err}")
+        ok = worst <= self.options.runtime_match_rtol
+        how = ("largest relative difference of the runtime's continuous-state observer (A, C, G, G_loaded, G_entry) "
+               "from the record's" + ("" if ok else ": " + "; ".join(what)))
+        return Assumption("runtime_runs_record", bool(ok), _num(worst), self.options.runtime_match_rtol, how)
 
     def distinguishability(self, mode: str) -> CertificateVerdict:
         wrong_key = WRONG_GENERATOR_OF[mode]
@@ -808,8 +1076,8 @@ class _Evaluation:
             n_total += int(idx.size)
         fraction = above_total / n_total if n_total else None
         kept = fraction is not None and fraction == 1.0
-        verdict = (HOLDS if kept else VIOLATED) if n_total else ASSUMPTION_NOT_MET
-        assumptions = (Assumption("entries", n_total > 0, n_total, 1, "samples in the mode after Delta"),)
+        verdict = (HOLDS if kept else VIOLATED) if n_total else NOT_JUDGED
+        assumptions: tuple[Assumption, ...] = ()
         side = (" The two contact modes share one generator: residuals cannot tell them apart, the automaton "
                 "chooses the side (docs/design.md §4.2).") if mode != "traverse" else ""
         note = (f"not certified (docs/design.md §4.6): the {wrong_key} generator's residual is above its sigma "
@@ -895,11 +1163,11 @@ def _datum(record: CertificateRecord, key: str) -> Any:
 
 
 def _judge_decay(ev: _Evaluation, record: CertificateRecord) -> CertificateVerdict:
-    """A decay record: of a deviation generator (its residual floor) or of the continuous-state observer (its
-    error against Z), as the record's ``data.gain_family`` says."""
+    """A decay record: of a deviation generator or of the continuous-state observer, as the record's
+    ``data.gain_family`` says; both judged by the fitted decay of the error in the record's P-norm."""
     family = _datum(record, "gain_family")
     if family == "detection":
-        return ev.residual_floor(record)
+        return ev.detection_decay(record)
     if family in ("estimation", "estimation_loaded"):
         return ev.estimation_decay(record)
     raise GainFileError(f"gain file: certificate {record.id}: data.gain_family: expected detection, estimation or "
@@ -959,6 +1227,129 @@ def evaluate(doc: GainDocument, run: SampledRun, options: VerifyOptions | None =
         verdicts.append(ev.distinguishability(label))
     metrics, transitions = ev.metrics()
     return tuple(verdicts), tuple(skipped), tuple(transitions), metrics, dict(ev.recursion_diff)
+
+
+@dataclass(frozen=True)
+class Preconditions:
+    """What must hold before a record's measurements mean anything, found before judging.
+
+    Attributes
+    ----------
+    record_failures
+        {record id: (lhs, rhs, note)} of the records whose numpy re-check fails.
+    global_failures
+        The failed checks that are no single record's (model and runtime consistency against the simulated
+        plant's parameters, the record set), each ``{"id", "lhs", "rhs", "note"}``, plus the runtime constants
+        that are not the plant's.
+    parameter_differences
+        :func:`parameter_differences` of the plant from the gain file.
+    checks_run
+        How many check results there were (the re-check's and the runtime constants').
+    """
+
+    record_failures: dict[str, tuple[float, float, str]]
+    global_failures: tuple[dict[str, Any], ...]
+    parameter_differences: tuple[dict[str, Any], ...]
+    checks_run: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"recheck": "hybridcert.certificates.check.check_gain_file(gain file, parameters=the plant's)",
+                "checks_run": self.checks_run,
+                "record_failures": [{"id": k, "lhs": v[0], "rhs": v[1], "note": v[2]}
+                                    for k, v in self.record_failures.items()],
+                "global_failures": list(self.global_failures),
+                "plant_parameter_differences": list(self.parameter_differences)}
+
+
+def preconditions(doc: GainDocument, params: PowertrainParams, options: VerifyOptions | None = None
+                  ) -> Preconditions:
+    """Re-check the gain file against the simulated plant before judging (:class:`Preconditions`).
+
+    Parameters
+    ----------
+    doc : GainDocument
+        The gain file the runtime runs.
+    params : PowertrainParams
+        The simulated plant's parameters (``parameters`` of the re-check).
+    options : VerifyOptions, optional
+        Tolerances (``runtime_match_rtol``, ``parameter_rtol``).
+
+    Returns
+    -------
+    Preconditions
+    """
+    from hybridcert.certificates.check import check_gain_file
+
+    options = options or VerifyOptions()
+    record_ids = {r.id for r in doc.certificates}
+    record_failures: dict[str, tuple[float, float, str]] = {}
+    global_failures: list[dict[str, Any]] = []
+    try:
+        results = check_gain_file(doc, params.to_dict())
+    except Exception as err:  # a re-check that cannot run is a failed precondition, not a crash of verify
+        results = []
+        global_failures.append({"id": "recheck", "lhs": None, "rhs": None,
+                                "note": f"the numpy re-check could not run: {err.__class__.__name__}: {err}"})
+    for c in results:
+        if c.holds:
+            continue
+        if c.id in record_ids:
+            record_failures[c.id] = (_num(c.lhs), _num(c.rhs), c.note)
+        else:
+            global_failures.append({"id": c.id, "lhs": _num(c.lhs), "rhs": _num(c.rhs), "note": c.note})
+    constants = runtime_constant_differences(doc, params, options.runtime_match_rtol)
+    for d in constants:
+        global_failures.append({"id": f"runtime_constants/{d['name']}", "lhs": _num(abs(d["relative"] or math.inf)),
+                                "rhs": options.runtime_match_rtol,
+                                "note": f"{d['name']} = {d['runtime']:.6g} in the gain file, the simulated plant's "
+                                        f"parameters give {d['plant']:.6g}"})
+    diffs = parameter_differences(doc, params, options.parameter_rtol)
+    return Preconditions(record_failures, tuple(global_failures), tuple(diffs), len(results) + 5)
+
+
+def apply_preconditions(verdict: CertificateVerdict, pre: Preconditions,
+                        options: VerifyOptions | None = None) -> CertificateVerdict:
+    """The verdict with the preconditions as assumptions: ``assumption not met`` when one fails.
+
+    The measured value, bound and the judge's own assumptions are kept; the judge's verdict goes to
+    ``details["measured_verdict"]`` and stays at the end of the note. Measured-only entries are returned as they are.
+    """
+    if not verdict.certified:
+        return verdict
+    options = options or VerifyOptions()
+    failure = pre.record_failures.get(verdict.id)
+    extra = [Assumption("recheck", failure is None, None if failure is None else failure[0],
+                        None if failure is None else failure[1],
+                        "hybridcert check recomputes the record from the same gain file"
+                        + ("" if failure is None else f": {failure[2]}"))]
+    failed_ids = ", ".join(f["id"] for f in pre.global_failures)
+    extra.append(Assumption(
+        "model_and_runtime_consistency", not pre.global_failures, len(pre.global_failures), 0,
+        "checks of the gain file's models, runtime arrays and constants against the simulated plant's parameters "
+        "that are no single record's" + ("; failed: " + "; ".join(f"{f['id']}: {f['note']}"
+                                                                     for f in pre.global_failures)
+                                         if pre.global_failures else "")))
+    diffs = pre.parameter_differences
+    worst = max((abs(d["relative"]) if d["relative"] is not None else math.inf for d in diffs), default=0.0)
+    extra.append(Assumption(
+        "plant_parameters_equal_gain_file", not diffs, _num(worst), options.parameter_rtol,
+        "largest relative difference of the simulated plant's parameters from the gain file's (the certificates are "
+        "for the gain file's parameters only)" + (f": {_differences_text(diffs)}" if diffs else "")))
+    failed = [a for a in extra if not a.holds]
+    if not failed:
+        return CertificateVerdict(**{**verdict.__dict__, "assumptions": (*verdict.assumptions, *extra)})
+    reasons = []
+    if failure is not None:
+        reasons.append(f"the re-check of this record fails: {failure[2]}")
+    if pre.global_failures:
+        reasons.append(f"the gain file is not consistent with the simulated plant or its runtime ({failed_ids})")
+    if diffs:
+        reasons.append(f"plant parameters differ from the gain file's: {_differences_text(diffs)}")
+    note = (f"assumption not met ({'; '.join(reasons)}); measured, for information: {verdict.verdict}: "
+            f"{verdict.note}")
+    details = {**verdict.details, "measured_verdict": verdict.verdict}
+    return CertificateVerdict(**{**verdict.__dict__, "verdict": ASSUMPTION_NOT_MET,
+                                 "assumptions": (*verdict.assumptions, *extra), "note": note, "details": details})
 
 
 def observer_gains_for(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams) -> GainDocument:
@@ -1040,7 +1431,9 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
     measurements = measure(result, params.sensors, seed=seed, noise=noise)
     observed, x_hat, observer_info = run_observer(doc, measurements.columns)
     run = sample_run(result, measurements, params, doc, observed, x_hat)
+    pre = preconditions(doc, params, options)  # before judging: the re-check and the plant's parameters
     certs, skipped, transitions, metrics, recursion = evaluate(doc, run, options)
+    certs = tuple(apply_preconditions(c, pre, options) for c in certs)
     observer_info["residual_recursion_rel_diff"] = recursion
     observer_info["sigma"] = {k: doc.modes[label].detection_discrete.sigma for k, label in GENERATOR_LABEL.items()}
     series = {
@@ -1055,6 +1448,7 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
         options=options, certificates=certs, not_verified=skipped, transitions=transitions, metrics=metrics,
         gain_parameters_sha256=doc.provenance.parameters_sha256, plant_parameters_sha256=params.content_hash(),
         parameters_match=_gain_parameters_match(doc, params), observer=observer_info, series=series,
+        preconditions=pre.to_dict(),
     )
 
 
