@@ -35,8 +35,10 @@ from hybridcert.observer.mdf import (
     DEFAULT_GAP_STEPS,
     RESAMPLE_METHODS,
     MdfMeasurementLog,
-    build_mapping,
+    _csv_char,
     is_mdf_path,
+    load_mapping_and_csv_options,
+    read_mapped_csv_log,
     read_mdf_log,
 )
 from hybridcert.observer.runtime import HybridStateObserver
@@ -100,17 +102,26 @@ def _log_format(log_file: Path, fmt: str) -> str:
 
 def _read_log(log_file: Path, fmt: str, sample_time_s: float, *, step_rtol: float, mapping_file: Path | None,
               maps: list[str], resample: str | None, gap_steps: float, start_s: float | None,
-              end_s: float | None, databases: list[Path]) -> MeasurementLog:
-    """The log as a :class:`MeasurementLog` (CSV unchanged; MDF mapped and resampled)."""
-    if fmt == "csv":
-        mdf_only = [name for name, given in (("--mapping", mapping_file is not None), ("--map", bool(maps)),
-                                             ("--resample", resample is not None), ("--start-s", start_s is not None),
-                                             ("--end-s", end_s is not None), ("--dbc", bool(databases)))
-                    if given]
-        if mdf_only:
-            raise HybridcertInputError(f"{log_file}: {', '.join(mdf_only)} apply to MDF logs only (this is read as "
-                                       f"CSV; use a .mf4/.mdf/.dat file or --format mdf)")
+              end_s: float | None, databases: list[Path], separator: str | None = None,
+              decimal: str | None = None) -> MeasurementLog:
+    """The log as a :class:`MeasurementLog`: a CSV of our columns unchanged; a CSV with a mapping, or an MDF
+    log, mapped and resampled."""
+    mapped = mapping_file is not None or bool(maps)
+    if fmt == "csv" and not mapped:
+        needs_mapping = [name for name, given in (("--resample", resample is not None),
+                                                  ("--start-s", start_s is not None), ("--end-s", end_s is not None),
+                                                  ("--separator", separator is not None),
+                                                  ("--decimal", decimal is not None)) if given]
+        if databases:
+            raise HybridcertInputError(f"{log_file}: --dbc applies to MDF bus logs only (this is read as CSV)")
+        if needs_mapping:
+            raise HybridcertInputError(f"{log_file}: {', '.join(needs_mapping)} apply to mapped logs only (a CSV of "
+                                       f"our columns is read as it is; give --mapping FILE.yaml for other columns)")
         return read_measurement_log(log_file, sample_time_s, step_rtol=step_rtol)
+    if fmt == "mdf" and (separator is not None or decimal is not None):
+        raise HybridcertInputError(f"{log_file}: --separator and --decimal apply to CSV logs only")
+    if fmt == "csv" and databases:
+        raise HybridcertInputError(f"{log_file}: --dbc applies to MDF bus logs only (this is read as CSV)")
     method = (resample or "linear").strip().lower()
     if method not in RESAMPLE_METHODS:
         raise HybridcertInputError(f"--resample: unknown value '{resample}' (known: {', '.join(RESAMPLE_METHODS)})")
@@ -122,7 +133,13 @@ def _read_log(log_file: Path, fmt: str, sample_time_s: float, *, step_rtol: floa
     if mapping_file is None and not maps:
         raise HybridcertInputError(f"{log_file}: an MDF log needs a mapping of channels to signals "
                                    f"(--mapping FILE.yaml and/or --map SIGNAL=CHANNEL[*SCALE[+OFFSET]])")
-    mapping = build_mapping(mapping_file, maps)
+    mapping, csv_options = load_mapping_and_csv_options(mapping_file, maps)
+    if fmt == "csv":
+        sep = _csv_char(separator, "--separator", "separator") if separator is not None else None
+        dec = _csv_char(decimal, "--decimal", "decimal") if decimal is not None else None
+        return read_mapped_csv_log(log_file, mapping, sample_time_s, separator=sep or csv_options.get("separator"),
+                                   decimal=dec or csv_options.get("decimal"), method=method,  # type: ignore[arg-type]
+                                   start_s=start_s, end_s=end_s, gap_steps=gap_steps)
     return read_mdf_log(log_file, mapping, sample_time_s, method=method,  # type: ignore[arg-type]
                         start_s=start_s, end_s=end_s, gap_steps=gap_steps, databases=databases)
 
@@ -154,23 +171,31 @@ def replay(
     ] = "auto",
     mapping_file: Annotated[
         Path | None, typer.Option("--mapping", metavar="FILE.yaml",
-                                  help="MDF: YAML of observer signal to channel, e.g. "
+                                  help="Mapped log: YAML of observer signal to channel, e.g. "
                                        "'omega_w_rad_s: {channel: WheelSpeedFL, scale: 0.10472}'.")
     ] = None,
     maps: Annotated[
         list[str] | None, typer.Option("--map", metavar="SIGNAL=CHANNEL[*SCALE[+OFFSET]]",
-                                       help="MDF: one signal's channel (repeatable; overrides --mapping).")
+                                       help="Mapped log: one signal's channel (repeatable; overrides --mapping).")
     ] = None,
     resample: Annotated[
         str | None, typer.Option("--resample", metavar="linear|zoh",
-                                 help="MDF: resampling onto the sample time (default linear; zoh holds).")
+                                 help="Mapped log: resampling onto the sample time (default linear; zoh holds).")
     ] = None,
     gap_steps: Annotated[
         float, typer.Option("--gap-steps", metavar="N",
-                            help="MDF: grid points in a native step longer than N median steps are missing.")
+                            help="Mapped log: grid points in a native step longer than N median steps are missing.")
     ] = DEFAULT_GAP_STEPS,
-    start_s: Annotated[float | None, typer.Option("--start-s", metavar="S", help="MDF: start of the window.")] = None,
-    end_s: Annotated[float | None, typer.Option("--end-s", metavar="S", help="MDF: end of the window.")] = None,
+    start_s: Annotated[float | None, typer.Option("--start-s", metavar="S", help="Mapped log: window start.")] = None,
+    end_s: Annotated[float | None, typer.Option("--end-s", metavar="S", help="Mapped log: window end.")] = None,
+    separator: Annotated[
+        str | None, typer.Option("--separator", metavar="CHAR",
+                                 help="Mapped CSV: field separator (',' ';' '\\t' '|'; default: detected).")
+    ] = None,
+    decimal: Annotated[
+        str | None, typer.Option("--decimal", metavar="CHAR",
+                                 help="Mapped CSV: decimal mark ('.' or ','; default: detected).")
+    ] = None,
     dbc: Annotated[
         list[Path] | None, typer.Option("--dbc", metavar="FILE.dbc",
                                         help="MDF bus log (raw CAN frames): decode with this DBC first (repeatable); "
@@ -191,7 +216,8 @@ def replay(
             gains = read_gain_document(gain_file)  # the schema checks sample_time_s > 0
             log = _read_log(log_file, fmt, gains.sample_time_s, step_rtol=step_rtol, mapping_file=mapping_file,
                             maps=list(maps or []), resample=resample, gap_steps=gap_steps, start_s=start_s,
-                            end_s=end_s, databases=list(dbc or []))
+                            end_s=end_s, databases=list(dbc or []),
+                            separator=separator, decimal=decimal)
             read_s = time.perf_counter() - started
             if isinstance(log, MdfMeasurementLog):
                 for line in log.report.lines():

@@ -26,7 +26,9 @@ the file, the channel or the signal.
 from __future__ import annotations
 
 import contextlib
+import csv
 import difflib
+import io
 import logging
 import math
 import re
@@ -104,12 +106,16 @@ class ChannelMap:
         Factor from the channel's physical unit to the signal's SI unit (e.g. ``2*pi/60`` for rpm to rad/s).
     offset
         Added after scaling, in the signal's SI unit.
+    unit
+        The channel's unit as the mapping states it (for a CSV column, which stores none; "" if not given). For
+        the time column :data:`TIME_COLUMN` of a CSV log: ``s``, ``ms``, ``us`` or ``datetime`` (ISO 8601).
     """
 
     signal: str
     channel: str
     scale: float = 1.0
     offset: float = 0.0
+    unit: str = ""
 
 
 @dataclass(frozen=True)
@@ -235,8 +241,15 @@ def _finite_number(value: Any, what: str, where: str) -> float:
     return number
 
 
+TIME_COLUMN = "t_s"
+"""The mapping key of a CSV log's time column (an MDF file's channels carry their own time; there it is unused)."""
+
+TIME_UNITS: dict[str, float] = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
+"""Time column units of a mapped CSV log and their factor to seconds (besides ``datetime``)."""
+
+
 def _check_signal(signal: str, where: str) -> None:
-    if signal not in SIGNAL_COLUMNS:
+    if signal != TIME_COLUMN and signal not in SIGNAL_COLUMNS:
         close = difflib.get_close_matches(signal, SIGNAL_COLUMNS, n=1)
         hint = f"; did you mean '{close[0]}'?" if close else ""
         raise MdfMappingError(f"{where}: mapping for unknown observer signal '{signal}' "
@@ -292,15 +305,20 @@ def mapping_from_document(document: Any, source: str) -> dict[str, ChannelMap]:
     out: dict[str, ChannelMap] = {}
     for signal, entry in document.items():
         signal = str(signal)
+        if signal == CSV_SECTION:
+            continue  # read by csv_options_from_document
         where = f"{source}: '{signal}'"
         _check_signal(signal, source)
         if isinstance(entry, str):
             entry = {"channel": entry}
         if not isinstance(entry, Mapping):
             raise MdfMappingError(f"{where}: expected a channel name or {{channel, scale, offset}} (got {entry!r})")
-        unknown = sorted(set(map(str, entry)) - {"channel", "scale", "offset"})
+        unknown = sorted(set(map(str, entry)) - {"channel", "scale", "offset", "unit"})
         if unknown:
-            raise MdfMappingError(f"{where}: unknown key '{unknown[0]}' (known: channel, scale, offset)")
+            raise MdfMappingError(f"{where}: unknown key '{unknown[0]}' (known: channel, scale, offset, unit)")
+        unit = str(entry.get("unit", "") or "").strip()
+        if signal == TIME_COLUMN and unit and unit not in (*TIME_UNITS, "datetime"):
+            raise MdfMappingError(f"{where}: unknown time unit '{unit}' (known: {', '.join(TIME_UNITS)}, datetime)")
         channel = entry.get("channel")
         if not isinstance(channel, str) or not channel.strip():
             raise MdfMappingError(f"{where}: 'channel' must be a non-empty channel name (got {channel!r})")
@@ -308,8 +326,38 @@ def mapping_from_document(document: Any, source: str) -> dict[str, ChannelMap]:
         if scale == 0.0:
             raise MdfMappingError(f"{where}: 'scale' must not be 0")
         offset = _finite_number(entry.get("offset", 0.0), "'offset'", where)
-        out[signal] = ChannelMap(signal=signal, channel=channel.strip(), scale=scale, offset=offset)
+        out[signal] = ChannelMap(signal=signal, channel=channel.strip(), scale=scale, offset=offset, unit=unit)
     return out
+
+
+CSV_SECTION = "csv"
+"""The mapping file's optional section of CSV options: ``csv: {separator: ";", decimal: ","}``."""
+
+
+def csv_options_from_document(document: Any, source: str) -> dict[str, str]:
+    """The ``csv`` section of a mapping document (``separator``, ``decimal``), checked; {} without one."""
+    section = document.get(CSV_SECTION, {}) if isinstance(document, Mapping) else {}
+    if section is None:
+        return {}
+    if not isinstance(section, Mapping):
+        raise MdfMappingError(f"{source}: 'csv' must be a mapping of separator and decimal (got {section!r})")
+    out: dict[str, str] = {}
+    for key, value in section.items():
+        if key not in ("separator", "decimal"):
+            raise MdfMappingError(f"{source}: 'csv': unknown key '{key}' (known: separator, decimal)")
+        out[str(key)] = _csv_char(value, f"{source}: 'csv.{key}'", str(key))
+    return out
+
+
+def _csv_char(value: Any, where: str, what: str) -> str:
+    """A separator (``,``, ``;``, tab as ``\\t`` or ``tab``, ``|``) or decimal mark (``.``, ``,``), checked."""
+    text = str(value)
+    text = "\t" if text in ("\\t", "tab") else text
+    allowed = CSV_SEPARATORS if what == "separator" else CSV_DECIMALS
+    if text not in allowed:
+        shown = ", ".join(repr(c) for c in allowed)
+        raise MdfMappingError(f"{where}: {what} must be one of {shown} (got {value!r})")
+    return text
 
 
 def load_mapping_file(path: str | Path) -> dict[str, ChannelMap]:
@@ -330,6 +378,8 @@ def build_mapping(mapping_file: str | Path | None = None, options: Sequence[str]
 def _normalise_mapping(path: Path, mapping: Mapping[str, ChannelMap | str]) -> dict[str, ChannelMap]:
     out: dict[str, ChannelMap] = {}
     for signal, entry in mapping.items():
+        if signal == TIME_COLUMN:
+            continue  # a CSV log's time column; MDF channels carry their own time
         _check_signal(signal, f"{path}: mapping")
         if isinstance(entry, str):
             entry = ChannelMap(signal=signal, channel=entry)
@@ -914,3 +964,195 @@ def list_channels(path: str | Path, databases: Sequence[str | Path] = ()) -> lis
             raise
         except Exception as err:
             raise MdfFileError(f"{path}: channels cannot be read ({_first_line(err)})") from None
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# CSV logs with a mapping (other column names, units, separators, rates): resampled as an MDF log
+
+CSV_SEPARATORS: tuple[str, ...] = (",", ";", "\t", "|")
+"""Field separators of a mapped CSV log (detected from the header line unless given)."""
+
+CSV_DECIMALS: tuple[str, ...] = (".", ",")
+"""Decimal marks of a mapped CSV log (``,`` detected when the separator is not ``,`` and a cell has one)."""
+
+_DECIMAL_COMMA = re.compile(r"\d,\d")
+
+
+def detect_csv_format(header_line: str, body: str, separator: str | None = None,
+                      decimal: str | None = None) -> tuple[str, str]:
+    """The separator and decimal mark of a CSV log: those given, else detected.
+
+    The separator is the first of ``;``, tab, ``|`` that the header line holds, else ``,``. The decimal mark is
+    ``,`` when the separator is not ``,`` and a digit-comma-digit appears in the data, else ``.``.
+
+    Parameters
+    ----------
+    header_line
+        The first line.
+    body
+        The rest of the file.
+    separator, decimal
+        Given explicitly (then not detected).
+
+    Returns
+    -------
+    tuple of str
+        ``(separator, decimal)``.
+    """
+    if separator is None:
+        separator = next((c for c in (";", "\t", "|") if c in header_line), ",")
+    if decimal is None:
+        decimal = "," if separator != "," and _DECIMAL_COMMA.search(body[:100_000]) else "."
+    return separator, decimal
+
+
+def _parse_time_cells(path: Path, cells: list[str], lines: list[int], entry: ChannelMap, decimal: str) -> np.ndarray:
+    """The time column in seconds: numbers in ``entry.unit`` (times ``entry.scale``), or ISO 8601 datetimes from the
+    first row."""
+    if entry.unit == "datetime":
+        try:
+            stamps = np.array([np.datetime64(c.strip().replace(" ", "T"), "ns") for c in cells])
+        except ValueError:
+            k = next(i for i, c in enumerate(cells) if not _is_datetime(c))
+            raise LogError(f"{path}: row {k + 1} (line {lines[k]}), column '{entry.channel}': '{cells[k][:40]}' is "
+                           f"not an ISO 8601 date and time") from None
+        return (stamps - stamps[0]).astype(np.float64) * 1e-9
+    t = _parse_number_cells(path, cells, lines, entry.channel, decimal)
+    factor = TIME_UNITS.get(entry.unit or "s", 1.0) * entry.scale
+    return t * factor + entry.offset if (factor != 1.0 or entry.offset) else t
+
+
+def _is_datetime(cell: str) -> bool:
+    try:
+        np.datetime64(cell.strip().replace(" ", "T"), "ns")
+    except ValueError:
+        return False
+    return True
+
+
+def _parse_number_cells(path: Path, cells: list[str], lines: list[int], column: str, decimal: str) -> np.ndarray:
+    """Cells as float64: empty cells are NaN (missing); anything else not a number is a one-line error."""
+    out = np.empty(len(cells), dtype=np.float64)
+    for k, cell in enumerate(cells):
+        text = cell.strip()
+        if not text:
+            out[k] = math.nan
+            continue
+        if decimal == ",":
+            text = text.replace(",", ".")
+        try:
+            out[k] = float(text)
+        except ValueError:
+            raise LogError(f"{path}: row {k + 1} (line {lines[k]}), column '{column}': '{cell[:40]}' is not a "
+                           f"number") from None
+    return out
+
+
+def _unknown_columns(path: Path, entries: Sequence[ChannelMap], names: list[str]) -> LogError:
+    """One line naming each mapped column the header lacks, with the close names it has (else the header)."""
+    parts = []
+    for entry in entries:
+        close = _close_names(entry.channel, names)
+        parts.append(f"'{entry.channel}' (for {entry.signal}" + (f"; close names: {', '.join(close)})" if close
+                                                                 else ")"))
+    shown = ", ".join(names[:_NAMES_SHOWN]) + (", ..." if len(names) > _NAMES_SHOWN else "")
+    what = "column" if len(entries) == 1 else f"{len(entries)} mapped columns"
+    return MdfChannelError(f"{path}: {what} not found in the header: {'; '.join(parts)}; the header has: {shown}")
+
+
+def read_mapped_csv_log(path: str | Path, mapping: Mapping[str, ChannelMap | str], sample_time_s: float, *,
+                        separator: str | None = None, decimal: str | None = None,
+                        method: Literal["linear", "zoh"] = "linear", start_s: float | None = None,
+                        end_s: float | None = None, gap_steps: float = DEFAULT_GAP_STEPS) -> MdfMeasurementLog:
+    """Read a CSV log with a mapping (as for MDF) and resample the mapped columns onto the observer's grid.
+
+    Parameters
+    ----------
+    path
+        The CSV: a header row, then one row per sample, at any (even irregular) rate.
+    mapping
+        Per observer signal a :class:`ChannelMap` (``channel`` is the column name), and optionally the time column
+        as :data:`TIME_COLUMN` (its ``unit`` ``s``, ``ms``, ``us`` or ``datetime``; default: a column ``t_s`` in s).
+    sample_time_s, method, start_s, end_s, gap_steps
+        As for :func:`read_mdf_log`: the grid :math:`t_k = k T_s` inside all columns' ranges, linear or
+        zero-order hold; grid points strictly inside a gap (a step over ``gap_steps`` median steps, empty cells
+        dropped first) are missing (NaN) and held by the observer.
+    separator, decimal
+        The field separator and decimal mark; detected when None (:func:`detect_csv_format`).
+
+    Returns
+    -------
+    MdfMeasurementLog
+        The grid columns in SI and the :class:`ResampleReport` (units as the mapping states them).
+
+    Raises
+    ------
+    LogError
+        One line: file missing or not text; a mapped column not in the header (with close names); a row with too
+        few fields, a cell that is not a number or a time that is missing or does not increase (row, line and
+        column); the mapping errors of :func:`read_mdf_log`.
+    """
+    from hybridcert.observer.logs import _read_text
+
+    path = Path(path)
+    _check_read_options(method, sample_time_s, gap_steps)
+    time_entry = mapping.get(TIME_COLUMN, ChannelMap(signal=TIME_COLUMN, channel=TIME_COLUMN))
+    if isinstance(time_entry, str):
+        time_entry = ChannelMap(signal=TIME_COLUMN, channel=time_entry)
+    entries = _normalise_mapping(path, mapping)
+    text = _read_text(path)
+    header_line, _, body = text.partition("\n")
+    sep, dec = detect_csv_format(header_line, body, separator, decimal)
+    if sep == dec:
+        raise LogError(f"{path}: the separator and the decimal mark are both '{sep}' (give --separator/--decimal)")
+    names = [n.strip() for n in next(csv.reader([header_line], delimiter=sep))] if header_line.strip() else []
+    wanted = [time_entry, *entries.values()]
+    unknown = [e for e in wanted if e.channel not in names]
+    if unknown:
+        raise _unknown_columns(path, unknown, names)
+    index = {e.channel: names.index(e.channel) for e in wanted}
+    need = max(index.values()) + 1
+    cells: dict[str, list[str]] = {c: [] for c in index}
+    lines: list[int] = []
+    reader = csv.reader(io.StringIO(body), delimiter=sep)
+    for fields in reader:
+        line = reader.line_num + 1
+        if not fields or (len(fields) == 1 and not fields[0].strip()):
+            continue
+        if len(fields) < need:
+            raise LogError(f"{path}: row {len(lines) + 1} (line {line}) has {len(fields)} fields, the mapped columns "
+                           f"need {need} (separator '{sep}')")
+        for column, i in index.items():
+            cells[column].append(fields[i])
+        lines.append(line)
+    if not lines:
+        raise LogError(f"{path}: no samples (the file has only a header row)")
+    t = _parse_time_cells(path, cells[time_entry.channel], lines, time_entry, dec)
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        k = int(bad[0])
+        raise LogError(f"{path}: row {k + 1} (line {lines[k]}), column '{time_entry.channel}': the time is missing")
+    back = np.flatnonzero(np.diff(t) <= 0)
+    if back.size:
+        k = int(back[0]) + 1
+        raise LogError(f"{path}: row {k + 1} (line {lines[k]}), column '{time_entry.channel}': time {float(t[k])!r} s "
+                       f"does not increase from the previous row's {float(t[k - 1])!r} s")
+    channels: dict[str, tuple[np.ndarray, np.ndarray, str]] = {}
+    for signal, entry in entries.items():
+        x = _parse_number_cells(path, cells[entry.channel], lines, entry.channel, dec)
+        keep = np.isfinite(x)
+        if np.count_nonzero(keep) < 2:
+            raise MdfChannelError(f"{path}: column '{entry.channel}' (for {signal}) has {np.count_nonzero(keep)} "
+                                  f"number(s); at least 2 are needed")
+        channels[signal] = (t[keep], x[keep], entry.unit)
+    return _onto_grid(path, entries, channels, float(sample_time_s), method, start_s, end_s, gap_steps)
+
+
+def load_mapping_and_csv_options(mapping_file: str | Path | None, options: Sequence[str] = ()
+                                 ) -> tuple[dict[str, ChannelMap], dict[str, str]]:
+    """:func:`build_mapping`, and the mapping file's ``csv`` section (:func:`csv_options_from_document`)."""
+    csv_options: dict[str, str] = {}
+    if mapping_file is not None:
+        document = read_mapping(Path(mapping_file), "mapping file", MdfMappingError)
+        csv_options = csv_options_from_document(document, str(mapping_file))
+    return build_mapping(mapping_file, options), csv_options

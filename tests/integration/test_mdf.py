@@ -277,7 +277,10 @@ def _bad_cases(files) -> dict[str, tuple[list[str], tuple[str, ...]]]:
         "missing mapping file": ([m, "--mapping", str(folder / "nope.yaml")], ("nope.yaml", "not found")),
         "unknown method": ([m, *mapping, "--resample", "cubic"], ("--resample", "cubic")),
         "unknown format": ([m, *mapping, "--format", "parquet"], ("--format", "parquet")),
-        "map on a CSV": ([str(files["csv"]), "--map", "T_m_N_m=MotTrq"], ("--map", "MDF logs only")),
+        "partial map on a CSV": ([str(files["csv"]), "--map", "T_m_N_m=MotTrq"],
+                                 ("measurements.csv", "no channel for required signal 'T_m_ref_N_m'")),
+        "dbc on a CSV": ([str(files["csv"]), "--dbc", str(folder / "bus.dbc")], ("--dbc", "MDF bus logs only")),
+        "resample an unmapped CSV": ([str(files["csv"]), "--resample", "zoh"], ("--resample", "mapped logs only")),
         "CSV forced as MDF": ([str(files["csv"]), *mapping, "--format", "mdf"], ("measurements.csv", "not an ASAM")),
     }
 
@@ -285,7 +288,7 @@ def _bad_cases(files) -> dict[str, tuple[list[str], tuple[str, ...]]]:
 CASES = ("missing file", "not an MDF file", "empty file", "unknown channel", "unknown signal in YAML",
          "unknown signal in --map", "missing mapping", "no mapping at all", "no overlap", "window outside",
          "bad --map syntax", "bad --map scale", "broken YAML", "bad scale", "missing mapping file", "unknown method",
-         "unknown format", "map on a CSV", "CSV forced as MDF")
+         "unknown format", "partial map on a CSV", "dbc on a CSV", "resample an unmapped CSV", "CSV forced as MDF")
 
 
 @pytest.mark.parametrize("case", CASES)

@@ -5,6 +5,7 @@ exit code 2 and no output file, and the replay path never imports CasADi or cvxp
 from __future__ import annotations
 
 import csv
+import math
 import re
 import subprocess
 import sys
@@ -12,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from numpy.testing import assert_array_equal
+from numpy.testing import assert_allclose, assert_array_equal
 from typer.testing import CliRunner
 
 import hybridcert.cli as cli
@@ -344,3 +345,100 @@ def test_mode_timeline():
     mode = np.array(["a", "a", "b", "b", "b", "a"], dtype=object)
     assert mode_timeline(t, mode) == [(0.0, 1.0, "a"), (1.0, 2.5, "b"), (2.5, 2.5, "a")]
     assert mode_timeline(np.zeros(0), np.zeros(0, dtype=object)) == []
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# a CSV log as another tool writes it: other column names and units, ';' separators and ',' decimals, 2 ms, time in ms
+
+RPM = 2 * math.pi / 60
+FOREIGN = {  # observer signal: (column, factor from SI to the column's unit, unit)
+    "T_m_ref_N_m": ("MotMomSoll", 1.0, "N m"),
+    "T_m_N_m": ("MotMom", 1.0, "N m"),
+    "omega_m_rad_s": ("MotDrehzahl", 1 / RPM, "rpm"),
+    "omega_w_rad_s": ("RadDrehzahl", 1.0, "rad/s"),
+    "p_FW_Pa": ("Bremsdruck", 1e-5, "bar"),
+}
+FOREIGN_MAPPING = "t_s: {channel: Zeit, unit: ms}\n" + "".join(
+    f"{signal}: {{channel: {column}, scale: {1 / factor!r}, unit: {unit}}}\n"
+    for signal, (column, factor, unit) in FOREIGN.items())
+
+
+def _decimal_comma(x: float) -> str:
+    return "" if not math.isfinite(x) else repr(float(x)).replace(".", ",")
+
+
+def _write_foreign_csv(path: Path, columns: dict[str, np.ndarray], every: int = 2) -> dict[str, np.ndarray]:
+    """Every ``every``-th row of ``columns`` in the foreign format; returns the native columns as written."""
+    k = np.arange(0, columns["t_s"].size, every)
+    native = {"Zeit": np.round(columns["t_s"][k] * 1e3, 6)}
+    for signal, (column, factor, _) in FOREIGN.items():
+        native[column] = columns[signal][k] * factor
+    lines = [";".join(native)]
+    lines += [";".join(_decimal_comma(native[c][i]) for c in native) for i in range(k.size)]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return {c: np.array([float(_decimal_comma(v).replace(",", ".") or "nan") for v in native[c]]) for c in native}
+
+
+def test_a_foreign_csv_with_a_mapping_is_resampled_like_np_interp_and_replays(files, tmp_path):
+    from hybridcert.observer.mdf import load_mapping_file, read_mapped_csv_log
+
+    ts = 1e-3
+    columns = read_measurement_log(files["log"], ts).columns
+    log = tmp_path / "fremd.csv"
+    native = _write_foreign_csv(log, columns)
+    mapping_file = tmp_path / "mapping.yaml"
+    mapping_file.write_text(FOREIGN_MAPPING)
+
+    # the resampled columns are np.interp of the native ones, scaled (separator and decimal comma detected)
+    resampled = read_mapped_csv_log(log, load_mapping_file(mapping_file), ts, method="linear")
+    t_native = native["Zeit"] * 1e-3
+    grid = resampled.columns["t_s"]
+    assert grid[0] == 0.0 and grid[-1] == pytest.approx(t_native[-1]) and resampled.report.n_missing_rows == 0
+    for signal, (column, factor, unit) in FOREIGN.items():
+        expect = (1 / factor) * np.interp(grid, t_native, native[column])
+        assert_array_equal(resampled.columns[signal], expect if factor != 1.0 else np.interp(grid, t_native,
+                                                                                              native[column]))
+        report = next(c for c in resampled.report.channels if c.map.signal == signal)
+        assert report.unit == unit and report.native_step_s == pytest.approx(2e-3) and report.n_native == t_native.size
+    # every other grid point is a native sample: there the linear resampling gives back the 1 ms log within rounding
+    for signal in FOREIGN:
+        on_native, one_ms = resampled.columns[signal][::2], columns[signal][: grid.size : 2]
+        finite = np.isfinite(one_ms)
+        assert_allclose(on_native[finite], one_ms[finite], rtol=1e-12, atol=1e-6)  # Pa via bar: 5e-9 Pa
+
+    # through the CLI, with the separator and decimal given; the estimates against the 1 ms native replay
+    out = tmp_path / "out"
+    result = _replay(files["gains"], log, out, "--mapping", str(mapping_file), "--separator", ";", "--decimal", ",")
+    assert result.exit_code == 0, result.output
+    assert "resampled by linear" in result.stdout and "MotDrehzahl" in result.stdout
+    mine = read_estimates_csv(out / "estimates.csv")
+    reference = tmp_path / "ref"
+    assert _replay(files["gains"], files["log"], reference).exit_code == 0
+    theirs = read_estimates_csv(reference / "estimates.csv")
+    n = mine["t_s"].size
+    assert_array_equal(mine["t_s"], theirs["t_s"][:n])
+    torque_scale = float(np.max(np.abs(theirs["T_hs_hat_N_m"])))
+    err = np.abs(mine["T_hs_hat_N_m"] - theirs["T_hs_hat_N_m"][:n])
+    print(f"max |T_hs^ 2 ms mapped - 1 ms native| = {err.max():.4g} N m of {torque_scale:.4g} N m; "
+          f"modes agree {np.mean(mine['mode_hat'] == theirs['mode_hat'][:n]):.4f}")
+    assert err.max() <= 0.05 * torque_scale
+    assert np.mean(mine["mode_hat"] == theirs["mode_hat"][:n]) >= 0.99
+
+
+def test_a_foreign_csv_defect_is_one_line_naming_row_and_column(files, tmp_path):
+    columns = read_measurement_log(files["log"], 1e-3).columns
+    log = tmp_path / "fremd.csv"
+    _write_foreign_csv(log, columns)
+    lines = log.read_text().splitlines()
+    fields = lines[4].split(";")
+    fields[2] = "1,2x"
+    lines[4] = ";".join(fields)
+    log.write_text("\n".join(lines) + "\n")
+    mapping_file = tmp_path / "mapping.yaml"
+    mapping_file.write_text(FOREIGN_MAPPING)
+    result = _replay(files["gains"], log, tmp_path / "out", "--mapping", str(mapping_file))
+    _assert_one_error_line(result, tmp_path / "out", "row 4 (line 5), column 'MotMom'", "'1,2x' is not a number")
+    mapping_file.write_text(FOREIGN_MAPPING.replace("MotDrehzahl", "MotDrehzal"))
+    result = _replay(files["gains"], log, tmp_path / "out", "--mapping", str(mapping_file))
+    _assert_one_error_line(result, tmp_path / "out", "column not found in the header: 'MotDrehzal' (for "
+                           "omega_m_rad_s; close names: MotDrehzahl, RadDrehzahl)")
