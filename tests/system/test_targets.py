@@ -35,31 +35,38 @@ def _certified_verdicts(certificates) -> dict[str, str]:
     return {c.id: c.verdict for c in certificates if c.certified}
 
 
+def _hold_or_not_judged(verdicts: dict[str, str]) -> bool:
+    """Every certified record holds, or the run cannot tell (a decay whose error never rises above its noise
+    floor long enough to fit a rate); the Prop. 1 and threshold records are always judged and hold."""
+    return (all(v in (vf.HOLDS, vf.NOT_JUDGED) for v in verdicts.values())
+            and all(v == vf.HOLDS for k, v in verdicts.items() if k.startswith(("detection_delay/", "threshold/"))))
+
+
 @pytest.mark.parametrize("scenario", ["tip-out", "sine"])
 def test_nominal_targets(scenario):
     """Exact mode sequence, every identification within Delta, T_hs^ within 1 % of the peak outside 15 ms after
-    each transition, converged within 10 ms, every certificate holds (measured: tip-out 0.87 %, 5.5 ms; sine
-    0.17 %, 6.7 ms; delays 5.5, 1.7 and 6.3, 2.0, 6.7, 4.0 ms)."""
+    each transition, converged within 10 ms, every certificate holds or is not judged (measured: tip-out 0.87 %,
+    5.5 ms; sine 0.17 %, 6.7 ms; delays 5.5, 1.7 and 6.3, 2.0, 6.7, 4.0 ms)."""
     m, certs = _metrics(scenario, False)
     assert m["mode_sequence_estimated"] == m["mode_sequence_true"]
     assert all(-SAMPLE_S <= d <= DELTA_S for d in m["detection_delays_s"]), m["detection_delays_s"]
     assert m["T_hs_max_error_fraction_of_peak"] <= 0.01
     assert m["convergence_time_s"] is not None and m["convergence_time_s"] <= 0.010
     verdicts = _certified_verdicts(certs)
-    assert verdicts and all(v == vf.HOLDS for v in verdicts.values()), verdicts
+    assert verdicts and _hold_or_not_judged(verdicts), verdicts
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_tip_out_with_sensor_noise_meets_its_targets(seed):
     """Default sensor noise: exact sequence, T_hs^ within 2 % of the peak, converged within 15 ms (measured 1.4-1.7 %,
-    5.5-6.5 ms: the loaded gain, under the tip-out's braking), every certificate holds."""
+    5.5-6.5 ms: the loaded gain, under the tip-out's braking), every certificate holds or is not judged."""
     m, certs = _metrics("tip-out", True, seed)
     assert m["mode_sequence_estimated"] == m["mode_sequence_true"]
     assert m["T_hs_max_error_fraction_of_peak"] <= 0.02
     assert m["convergence_time_s"] is not None and m["convergence_time_s"] <= 0.015
     assert m["T_hs_rms_error_N_m"] < 1.0  # 0.77-0.79 N m (the former least-gain design: 3.6 N m)
     verdicts = _certified_verdicts(certs)
-    assert all(v == vf.HOLDS for v in verdicts.values()), verdicts
+    assert verdicts and _hold_or_not_judged(verdicts), verdicts
 
 
 @pytest.mark.regression

@@ -51,6 +51,15 @@ def _independent(scenario: str, noise: bool, seed: int = 0):
     return r, m, out
 
 
+def _run_of(doc, scenario: str, duration_s: float, noise: bool = False) -> vf.SampledRun:
+    """The sampled run of ``doc``'s observer on the default plant (no judging)."""
+    p = load_params()
+    r = simulate(cached_plant("default"), get_scenario(scenario, duration_s=duration_s))
+    m = measure(r, p.sensors, seed=0, noise=noise)
+    observed, x_hat, _ = vf.run_observer(doc, m.columns)
+    return vf.sample_run(r, m, p, doc, observed, x_hat)
+
+
 def _scaled_sigma(doc: dict, factor: float, *, records: bool, modes: bool) -> dict:
     bad = copy.deepcopy(doc)
     if modes:
@@ -211,13 +220,20 @@ def test_continuous_records_are_listed_not_verified():
 
 
 def test_sigma_scaled_down_violates_detection_delay():
+    """The judge alone says violated; verify, whose re-check finds sigma uncertified, says assumption not met."""
     bad = _scaled_sigma(_doc(), 1e-4, records=True, modes=True)
     res = vf.verify(bad, load_params(), get_scenario("tip-out", duration_s=3.5), noise=False, seed=0,
                     plant=cached_plant("default"))
     rec = res.verdict("detection_delay/discrete/traverse")
-    assert rec.verdict == vf.VIOLATED and rec.measured > rec.bound
-    assert all(a.holds for a in rec.assumptions)
-    assert not res.passed and rec in res.violated
+    assert rec.verdict == vf.ASSUMPTION_NOT_MET and rec.measured > rec.bound
+    assert [a.name for a in rec.failed_assumptions] == ["recheck"]
+    assert rec.details["measured_verdict"] == vf.VIOLATED
+    assert res.passed and not res.passed_strict
+    # the judges alone (no re-check): violated, every measured assumption met
+    doc = vf.observer_gains_for(bad, load_params())
+    certs = vf.evaluate(doc, _run_of(doc, "tip-out", 3.5))[0]
+    judged = next(c for c in certs if c.id == "detection_delay/discrete/traverse")
+    assert judged.verdict == vf.VIOLATED and all(a.holds for a in judged.assumptions)
 
 
 def test_runtime_sigma_differing_from_the_record_is_an_assumption_not_met():
@@ -226,7 +242,7 @@ def test_runtime_sigma_differing_from_the_record_is_an_assumption_not_met():
                     plant=cached_plant("default"))
     rec = res.verdict("detection_delay/discrete/negative_contact")
     assert rec.verdict == vf.ASSUMPTION_NOT_MET
-    assert [a.name for a in rec.failed_assumptions] == ["runtime_runs_record"]
+    assert "runtime_runs_record" in [a.name for a in rec.failed_assumptions]
 
 
 def test_sample_time_mismatch_is_bad_input():
@@ -306,12 +322,46 @@ def test_cli_exit_0_when_nothing_is_violated(gain_files, tmp_path):
     assert (tmp_path / "verification.json").exists() and (tmp_path / "estimates.csv").exists()
 
 
-def test_cli_exit_1_when_a_certificate_is_violated(gain_files, tmp_path):
-    _, bad = gain_files
-    result = _cli(str(bad), "--scenario", "tip-out", "--no-noise", "--duration-s", "3.5", "--out", str(tmp_path))
+def test_cli_exit_1_when_a_certificate_is_violated(gain_files, tmp_path, monkeypatch):
+    good, _ = gain_files
+
+    def broken_promise(ev, record):  # a judge whose promise failed with every assumption met
+        v = vf.JUDGES_DEFAULT["detection_delay"](ev, record)
+        return vf.CertificateVerdict(**{**v.__dict__, "verdict": vf.VIOLATED})
+
+    monkeypatch.setitem(vf.JUDGES, "detection_delay", broken_promise)
+    result = _cli(str(good), "--scenario", "tip-out", "--no-noise", "--duration-s", "3.5", "--out", str(tmp_path))
     assert result.exit_code == 1, result.stdout + result.stderr
     assert "VIOLATED detection_delay/discrete/" in result.stdout
     assert json.loads((tmp_path / "verification.json").read_text())["passed"] is False
+
+
+def test_cli_assumption_not_met_exits_0_and_1_with_strict(gain_files, tmp_path):
+    _, bad = gain_files  # sigma scaled down: the re-check fails the threshold and detection-delay records
+    args = ["--scenario", "tip-out", "--no-noise", "--duration-s", "3.5"]
+    result = _cli(str(bad), *args, "--out", str(tmp_path / "a"))
+    assert result.exit_code == 0, result.stdout + result.stderr
+    assert "ASSUMPTION NOT MET detection_delay/discrete/traverse: its re-check fails" in result.stdout
+    strict = _cli(str(bad), *args, "--strict", "--out", str(tmp_path / "b"))
+    assert strict.exit_code == 1, strict.stdout + strict.stderr
+    assert "--strict:" in strict.stdout
+    assert json.loads((tmp_path / "b" / "verification.json").read_text())["passed_strict"] is False
+
+
+def test_cli_too_short_a_run_is_not_judged_and_exits_0(gain_files, tmp_path):
+    good, _ = gain_files
+    result = _cli(str(good), "--scenario", "tip-out", "--duration-s", "0.1", "--out", str(tmp_path))
+    assert result.exit_code == 0, result.stdout + result.stderr
+    doc = json.loads((tmp_path / "verification.json").read_text())
+    by_id = {c["id"]: c for c in doc["certificates"]}
+    for cid in ("dwell_time/discrete", "detection_delay/discrete/traverse", "decay/estimation/discrete/traverse",
+                "threshold/discrete/negative_contact"):
+        assert by_id[cid]["verdict"] == vf.NOT_JUDGED and by_id[cid]["note"].startswith("not judged: ")
+    assert not any(c["verdict"] == vf.VIOLATED for c in doc["certificates"] if c["certified"])
+    assert doc["verdict_counts"]["not judged"] >= 12
+    assert "not judged" in result.stdout
+    assert _cli(str(good), "--scenario", "tip-out", "--duration-s", "0.1", "--strict",
+                "--out", str(tmp_path / "s")).exit_code == 1
 
 
 @pytest.mark.parametrize(("args", "fragment"), [
@@ -362,3 +412,130 @@ def test_noisy_runs_meet_the_noise_assumption_and_record_the_seed():
         assert res.metrics["mode_sequence_true"][0] == "positive_contact"
         assert res.metrics["mode_sequence_true"][-1] == "negative_contact"
         assert not res.violated
+
+
+# --------------------------------------------------------------------------------------------- verdicts that can fail
+
+
+def test_nominal_tip_out_records_hold_or_are_not_judged():
+    res = _verified("tip-out", False)
+    certified = [c for c in res.certificates if c.certified]
+    assert {c.verdict for c in certified} <= {vf.HOLDS, vf.NOT_JUDGED}, [(c.id, c.verdict) for c in certified]
+    assert res.verdict("detection_delay/discrete/traverse").verdict == vf.HOLDS
+    assert res.verdict("dwell_time/discrete").verdict == vf.HOLDS
+    assert res.preconditions["global_failures"] == [] and res.preconditions["record_failures"] == []
+    for c in certified:
+        names = [a.name for a in c.assumptions]
+        assert {"recheck", "model_and_runtime_consistency", "plant_parameters_equal_gain_file"} <= set(names)
+
+
+def test_decay_fit_on_the_nominal_tip_out_recovers_at_least_the_certified_rate():
+    rec = _verified("tip-out", False).verdict("decay/detection/discrete/positive_contact")
+    assert rec.verdict == vf.HOLDS
+    d = rec.details
+    fits = [f for f in d["decay_fits"] if f["long_enough"]]
+    assert fits and all(f["samples"] >= d["decay_min_samples"] for f in fits)
+    assert rec.measured >= d["certified_rate_per_s"] > rec.bound  # fitted 1386/s >= certified 1181/s > allowed
+    assert d["fitted_contraction_worst"] <= d["certified_contraction"]
+    assert rec.bound == pytest.approx(-math.log(d["certified_contraction"] + (1 - d["certified_contraction"]) / 10)
+                                      / TS)
+
+
+def test_contraction_fit_by_hand():
+    t = np.arange(60) * TS
+    norm = np.where(t < 0.005, 1e-3, 50 * 0.3 ** ((t - 0.005) / TS) + 1e-3)
+    fit = mx.fit_contraction(t, norm, 0.0, 0.06, TS, floor_factor=10, min_samples=4)
+    assert fit.peak_time_s == pytest.approx(0.005) and fit.long_enough
+    assert fit.floor == pytest.approx(1e-3)
+    assert fit.contraction_per_sample == pytest.approx(0.3, rel=0.05)
+    assert all(norm[5:5 + fit.samples] > 10 * fit.floor)
+    short = mx.fit_contraction(t, norm, 0.0, 0.06, TS, floor_factor=10, min_samples=4, floor=5.0)
+    assert not short.long_enough and short.rate_per_s is None  # only 50, 15 above 50: too few samples
+
+
+def test_a_decay_claim_faster_than_the_runtime_is_violated_by_the_judge():
+    """The decay judge fails a record whose contraction the measured error does not reach (no re-check here)."""
+    bad = _doc()
+    rec = next(r for r in bad["certificates"] if r["id"] == "decay/detection/discrete/positive_contact")
+    rec["data"]["contraction"] = 0.1  # the runtime's generator contracts by ~0.25 per sample
+    doc = vf.observer_gains_for(bad, load_params())
+    certs = vf.evaluate(doc, _run_of(doc, "tip-out", 3.5))[0]
+    judged = next(c for c in certs if c.id == rec["id"])
+    assert judged.verdict == vf.VIOLATED and judged.measured < judged.bound
+    res = vf.verify(bad, load_params(), get_scenario("tip-out", duration_s=3.5), noise=False, seed=0,
+                    plant=cached_plant("default"))
+    full = res.verdict(rec["id"])  # the re-check fails the claim too: not owed, the measurement kept
+    assert full.verdict == vf.ASSUMPTION_NOT_MET and full.details["measured_verdict"] == vf.VIOLATED
+
+
+def _broken(change) -> vf.VerificationResult:
+    bad = _doc()
+    change(bad)
+    return vf.verify(bad, load_params(), get_scenario("tip-out", duration_s=3.5), noise=False, seed=0,
+                     plant=cached_plant("default"))
+
+
+def _runtime_mismatch(c: vf.CertificateVerdict) -> str:
+    return next(a.how for a in c.failed_assumptions if a.name == "runtime_runs_record")
+
+
+def test_entry_gains_removed_are_not_what_the_dwell_time_record_certifies():
+    def drop(doc):
+        for entry in doc["modes"].values():
+            entry["estimation_discrete"].pop("G_entry", None)
+
+    res = _broken(drop)
+    dwell = res.verdict("dwell_time/discrete")
+    assert dwell.verdict == vf.ASSUMPTION_NOT_MET
+    assert "G_entry: the runtime runs 0 entry gains, the record certifies 10" in _runtime_mismatch(dwell)
+    assert not res.passed_strict
+
+
+def test_traverse_estimator_running_the_contact_model_is_an_assumption_not_met():
+    def swap(doc):
+        doc["modes"]["traverse"]["estimation_discrete"]["A"] = copy.deepcopy(
+            doc["modes"]["positive_contact"]["estimation_discrete"]["A"])
+
+    res = _broken(swap)
+    for cid in ("decay/estimation/discrete/traverse", "decay/estimation_loaded/discrete/traverse",
+                "dwell_time/discrete"):
+        c = res.verdict(cid)
+        assert c.verdict == vf.ASSUMPTION_NOT_MET, cid
+        assert "modes.traverse.estimation_discrete.A" in _runtime_mismatch(c)
+
+
+def test_shaft_damping_times_ten_in_the_runtime_constants_is_an_assumption_not_met():
+    def damp(doc):
+        doc["runtime"]["half_shaft_damping_N_m_s_per_rad"] *= 10
+
+    res = _broken(damp)
+    certified = [c for c in res.certificates if c.certified]
+    assert all(c.verdict == vf.ASSUMPTION_NOT_MET for c in certified)
+    ids = [f["id"] for f in res.preconditions["global_failures"]]
+    assert "runtime_constants/runtime.half_shaft_damping_N_m_s_per_rad" in ids
+    assert "model_and_runtime_consistency" in [a.name for a in certified[0].failed_assumptions]
+
+
+def test_shaft_damping_times_ten_in_the_gain_files_parameters_is_an_assumption_not_met():
+    def damp(doc):
+        doc["runtime"]["half_shaft_damping_N_m_s_per_rad"] *= 10
+        doc["parameters"]["driveline"]["half_shaft_damping_N_m_s_per_rad"] *= 10
+
+    res = _broken(damp)  # the simulated plant is the nominal one: its parameters are not the file's
+    for c in (c for c in res.certificates if c.certified):
+        assert c.verdict == vf.ASSUMPTION_NOT_MET
+        assert "driveline.half_shaft_damping_N_m_s_per_rad 300 -> 30 (-90 %)" in c.note
+        assert "measured_verdict" in c.details
+
+
+def test_a_perturbed_plant_is_an_assumption_not_met_naming_the_parameter():
+    params = load_params().with_overrides({"wheel": {"inertia_kg_m2": load_params().wheel.inertia_kg_m2 * 1.05}})
+    res = vf.verify(_doc(), params, get_scenario("tip-out", duration_s=3.5), noise=False, seed=0)
+    assert not res.parameters_match
+    assert [d["name"] for d in res.preconditions["plant_parameter_differences"]] == ["wheel.inertia_kg_m2"]
+    for c in (c for c in res.certificates if c.certified):
+        assert c.verdict == vf.ASSUMPTION_NOT_MET, c.id
+        assert "plant parameters differ from the gain file's: wheel.inertia_kg_m2" in c.note and "(+5 %)" in c.note
+        assert c.details["measured_verdict"] in (vf.HOLDS, vf.VIOLATED, vf.NOT_JUDGED)
+    unmet = next(a for a in res.certificates[0].failed_assumptions if a.name == "plant_parameters_equal_gain_file")
+    assert unmet.measured == pytest.approx(0.05)
