@@ -40,22 +40,8 @@ import numpy as np
 
 from hybridcert.models import equations as eq
 from hybridcert.models.automaton import MODES, Mode, contact_side
+from hybridcert.models.coordinates import COORDINATES, INPUT_NAMES, OUTPUT_NAMES, SIGNAL_NAMES
 from hybridcert.models.parameters import PowertrainParams
-
-COORDINATES = ("paper", "observer")
-
-_NAMES = {
-    "paper": {
-        "states": ("T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "theta_d_rad", "theta_b_rad", "T_hs_N_m"),
-        "disturbances": ("T_load_N_m",),
-    },
-    "observer": {
-        "states": ("T_m_N_m", "omega_m_rad_s", "omega_w_rad_s", "T_hs_N_m", "T_load_N_m"),
-        "disturbances": ("T_load_rate_N_m_per_s",),
-    },
-}
-INPUT_NAMES = ("T_m_ref_N_m", "T_hb_N_m")
-OUTPUT_NAMES = ("T_m_N_m", "omega_m_rad_s", "omega_w_rad_s")
 
 
 @dataclass(frozen=True)
@@ -190,7 +176,7 @@ def _affine_model(mode: Mode, coordinates: str, K: eq.Constants, tyre_speed_m_s:
     A, B, C, F, f0 = (np.array(m, dtype=float) for m in fn(*zeros))
     if np.any(f0 != 0.0):
         raise AssertionError(f"{mode.label}: the mode model is not linear (f(0) = {f0.ravel()})")
-    names = _NAMES[coordinates]
+    names = SIGNAL_NAMES[coordinates]
     return ModeModel(
         mode=mode, coordinates=coordinates, state_names=names["states"], input_names=INPUT_NAMES,
         disturbance_names=names["disturbances"], output_names=OUTPUT_NAMES, A=A, B=B, C=C, F=F,

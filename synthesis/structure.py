@@ -42,7 +42,7 @@ from hybridcert.certificates.bounds import (
     state_space_matrices,
 )
 from hybridcert.models.automaton import EDGES, MODE_SPECS, MODES, Mode, contact_side
-from hybridcert.models.mode_models import COORDINATES, INPUT_NAMES, OUTPUT_NAMES, mode_models
+from hybridcert.models.coordinates import COORDINATES, INPUT_NAMES, OUTPUT_NAMES
 from hybridcert.models.parameters import PowertrainParams
 
 __all__ = [
@@ -1042,6 +1042,8 @@ def analyse(
     -------
     StructuralAnalysis
     """
+    from hybridcert.models.mode_models import mode_models  # the CasADi side, only when models are built
+
     scaling = nominal_scaling(params)
     entries = []
     pairs: list[IndistinguishablePair] = []

@@ -448,3 +448,14 @@ def test_unobservable_eigenvalue_clustered_with_an_observable_one():
     assert cluster.pbh_nullity == 1 == cluster.unobservable_multiplicity
     assert [s.name for s in cluster.states] == ["a"]
     assert cluster.states[0].weight == pytest.approx(1.0, abs=1e-12)
+
+
+def test_the_structural_analysis_imports_no_casadi():
+    """pbh_observability on arrays needs no CasADi: the names come from the light coordinates module."""
+    import subprocess
+    import sys
+
+    code = ("import sys, hybridcert.synthesis.structure\n"
+            "print(sorted(m for m in ('casadi', 'control', 'cvxpy') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60)
+    assert out.stdout.strip() == "[]"
