@@ -34,7 +34,7 @@ from hybridcert.certificates.report.formatting import (
     slug,
     unit_of,
 )
-from hybridcert.certificates.verification.verify import ASSUMPTION_NOT_MET, HOLDS, VERDICTS, VIOLATED
+from hybridcert.certificates.verification.verify import ASSUMPTION_NOT_MET, HOLDS, NOT_JUDGED, VERDICTS, VIOLATED
 from hybridcert.observer.gainfile import GainDocument, as_gain_document
 
 if TYPE_CHECKING:
@@ -342,6 +342,7 @@ def scenario_section(data: ScenarioData, index: int, backlash_half_gap_rad: floa
         "metrics": _metric_rows(m, head.mode_sequence_exact),
         "violated": [v for v in verdicts if v["certified"] and v["verdict"] == VIOLATED],
         "unmet_ids": [v["id"] for v in unmet], "unmet_assumptions": unmet_assumptions,
+        "not_judged_ids": [v["id"] for v in verdicts if v["certified"] and v["verdict"] == NOT_JUDGED],
         "excluded_note": excluded.get("note", ""), "not_verified": summary.get("not_verified") or [],
         "overview": None, "zooms": [], "zoom_omitted": max(0, len(summary["transitions"]) - ZOOM_MAX_TRANSITIONS),
     }
@@ -362,7 +363,10 @@ def monte_carlo_section(mc: MonteCarloData | None, backlash_half_gap_rad: float 
         if isinstance(row, Mapping) and "p50" in row:
             percentiles.append({"metric": key, "unit": unit_of(key),
                                 **{c: fmt_number(row.get(c)) for c in ("p5", "p50", "p95", "max", "n")}})
-    counts = [{"id": cid, **{v: int(c.get(v, 0)) for v in VERDICTS}} for cid, c in sorted(s["verdict_counts"].items())]
+    measured = s.get("measured_verdict_counts") or {}
+    counts = [{"id": cid, **{v: int(c.get(v, 0)) for v in VERDICTS},
+               "measured": {v: int((measured.get(cid) or c).get(v, 0)) for v in VERDICTS}}
+              for cid, c in sorted(s["verdict_counts"].items())]
     exact = (p.get("mode_sequence_exact_fraction") or {}).get("value")
     worst = s.get("worst_run") or {}
     worst_metrics = worst.get("metrics") or {}
@@ -466,4 +470,5 @@ def report_context(doc: GainDocument | Mapping[str, Any], gain_file: str, scenar
         "comparisons": list(comparisons),
         "headlines": [r["headline"] for r in runs],
         "verdicts": VERDICTS, "HOLDS": HOLDS, "VIOLATED": VIOLATED, "ASSUMPTION_NOT_MET": ASSUMPTION_NOT_MET,
+        "NOT_JUDGED": NOT_JUDGED,
     }

@@ -49,6 +49,7 @@ def _monte_carlo_summary(result: VerificationResult) -> dict:
         runs.append({
             "index": k, "noise_seed": 100 + k, "overrides": {"vehicle": {"mass_kg": 1360.0 * scale}},
             "passed": result.passed, "verdicts": {c.id: c.verdict for c in result.certificates},
+            "measured_verdicts": {c.id: c.details.get("measured_verdict", c.verdict) for c in result.certificates},
             "metrics": {key: None if m[key] is None else m[key] * scale
                         for key in ("T_hs_max_error_fraction_of_peak", "T_hs_rms_error_N_m", "theta_b_max_error_rad",
                                     "convergence_time_s")},
@@ -294,3 +295,19 @@ def test_compare_tables_are_included(tmp_path):
     assert table["rows"][0][1] == "6.5 ms" and table["rows"][1][7] == "no"
     with pytest.raises(ValueError, match=r"no compare\.json"):
         load_compare_dir(tmp_path)
+
+
+def test_report_shows_not_judged_and_the_measured_monte_carlo_counts(made, inputs):
+    """The tip-in run's decay records that no stay could fit are 'not judged' in the report and its summary; the
+    Monte Carlo table has a not-judged column and the measured verdicts."""
+    html = made["html"]
+    not_judged = [c for c in _verified().certificates if c.certified and c.verdict == "not judged"]
+    assert not_judged, [(c.id, c.verdict) for c in _verified().certificates]
+    assert '<td class="verdict-not-judged">not judged</td>' in html
+    assert "measured: holds / violated / not judged" in html
+    md = made["out"].with_suffix(".md")
+    text = md.read_text(encoding="utf-8") if md.exists() else made["stdout"]
+    assert "not judged" in text
+    summary = json.loads((inputs["mc"] / "monte_carlo.json").read_text())
+    assert set(summary["measured_verdict_counts"]) == set(summary["verdict_counts"])
+    assert summary["verdict_totals"].get("not judged", 0) == 4 * len(not_judged)
