@@ -1183,6 +1183,8 @@ JUDGES: dict[str, Judge] = {
     "dwell_time": _Evaluation.dwell_time,
 }
 """The verdict of each record kind that a simulation can judge (other kinds are listed as not verified)."""
+JUDGES_DEFAULT: dict[str, Judge] = dict(JUDGES)
+"""The registry as shipped (a test that replaces a judge in :data:`JUDGES` can still call the original)."""
 
 
 def evaluate(doc: GainDocument, run: SampledRun, options: VerifyOptions | None = None
