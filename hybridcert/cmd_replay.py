@@ -5,6 +5,10 @@ The replay path needs the gain file, the log and numpy: it imports the observer 
 ``--format mdf``) is read by :mod:`observer.mdf` (asammdf, the optional ``mdf`` extra) with a mapping of channels
 to the observer's signals, resampled onto the gain file's sample time; the resampling report is printed first. A
 bus-logged MDF (raw CAN frames) is decoded with ``--dbc`` databases first (:mod:`observer.can_bus`).
+
+``--engine`` chooses what runs the observer: ``numpy`` (the reference, the default), ``c`` (the generated C step,
+compiled once per gain file and cached, the whole log in one call: :mod:`observer.c_engine`; no compiler is an
+``error:`` line and exit code 2) or ``auto`` (C where it can be built, else numpy, saying why).
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
 from hybridcert.cli import EXIT_BAD_INPUT, TIMELINE_MAX_ROWS, _fail, _user_errors, app, staged_outputs
-from hybridcert.observer.gainfile import MODE_LABELS, GainFileError, read_gain_document
+from hybridcert.observer.c_engine import CEngineError, CObserverEngine
+from hybridcert.observer.gainfile import MODE_LABELS, GainDocument, GainFileError, read_gain_document
 from hybridcert.observer.logs import (
     DEFAULT_STEP_RTOL,
     LogError,
@@ -55,6 +60,9 @@ def unknown_truth(n: int) -> dict[str, np.ndarray]:
     column set of every estimates file."""
     return {name: np.full(n, np.nan) for name in TRUTH_COLUMNS}
 
+
+ENGINES = ("numpy", "c", "auto")
+"""``--engine``: the numpy observer (the reference), the compiled C step, or C where it can be built."""
 
 LOG_FORMATS = ("auto", "csv", "mdf")
 """``--format``: by the file's suffix (auto), or forced."""
@@ -144,6 +152,57 @@ def _read_log(log_file: Path, fmt: str, sample_time_s: float, *, step_rtol: floa
                         start_s=start_s, end_s=end_s, gap_steps=gap_steps, databases=databases)
 
 
+def _engine(name: str) -> str:
+    normalised = name.strip().lower()
+    if normalised not in ENGINES:
+        raise HybridcertInputError(f"--engine: unknown value '{name}' (known: {', '.join(ENGINES)})")
+    return normalised
+
+
+def run_observer(gains: GainDocument, columns: dict[str, np.ndarray], mode: str | None, engine: str
+                 ) -> tuple[dict[str, np.ndarray], str]:
+    """The observer's estimates over a log by ``engine`` (one of :data:`ENGINES`), and what ran them.
+
+    Parameters
+    ----------
+    gains : GainDocument
+        The gain file's document.
+    columns : dict of str to array
+        The log's columns (:data:`~hybridcert.observer.logs.LOG_COLUMNS`).
+    mode : str or None
+        The initial mode (default: from the sign of the first T_m).
+    engine : str
+        ``numpy``, ``c`` or ``auto``.
+
+    Returns
+    -------
+    (dict, str)
+        ``HybridStateObserver.run``'s result, and a few words on the engine that ran (``numpy``, ``C (cached
+        library)``, ``numpy (C engine unavailable: ...)``, ...).
+
+    Raises
+    ------
+    CEngineError
+        With ``engine="c"``: the C engine cannot be built or loaded here.
+    """
+    if engine in ("c", "auto"):
+        try:
+            c_engine = CObserverEngine(gains)
+        except CEngineError as err:
+            if engine == "c":
+                raise
+            fallback = f"numpy ({err})"
+        else:
+            build = c_engine.build
+            how = f"compiled in {build.compile_s:.2f} s" if build.compiled else "cached library"
+            return c_engine.run(columns, mode=mode), f"C ({how})"
+    else:
+        fallback = "numpy"
+    observer = HybridStateObserver(gains)
+    observer.reset(mode=mode)
+    return observer.run(columns), fallback
+
+
 def _rate(samples: int, seconds: float) -> str:
     return f"{samples / seconds:,.0f} samples/s" if seconds > 0 else "-"
 
@@ -201,12 +260,18 @@ def replay(
                                         help="MDF bus log (raw CAN frames): decode with this DBC first (repeatable); "
                                              "the mapping then names decoded signals.")
     ] = None,
+    engine: Annotated[
+        str, typer.Option("--engine", metavar="numpy|c|auto",
+                          help="What runs the observer: numpy (the reference), c (the generated C step, compiled "
+                               "once per gain file and cached), auto (c where a compiler exists, else numpy).")
+    ] = "numpy",
 ) -> None:
     """Run the observer over a measurement log: write DIR/estimates.csv, print the estimated mode timeline."""
     stdout = Console(highlight=False)
     with _user_errors():
         try:
             start_mode = _mode_init(mode_init)
+            engine_name = _engine(engine)
             if not (math.isfinite(step_rtol) and step_rtol >= 0):
                 raise HybridcertInputError(f"--step-rtol must be a finite number >= 0 (got {step_rtol})")
             fmt = _log_format(log_file, log_format)
@@ -223,10 +288,8 @@ def replay(
                 for line in log.report.lines():
                     stdout.print(line, markup=False, soft_wrap=True)
 
-            observer = HybridStateObserver(gains)
-            observer.reset(mode=start_mode)
             t0 = time.perf_counter()
-            estimates = observer.run(log.columns)
+            estimates, engine_used = run_observer(gains, log.columns, start_mode, engine_name)
             run_s = time.perf_counter() - t0
             estimates.update(unknown_truth(len(estimates["t_s"])))
 
@@ -236,6 +299,8 @@ def replay(
             write_s = time.perf_counter() - t0
         except (GainFileError, LogError) as err:
             raise _fail(str(err), EXIT_BAD_INPUT) from None
+        except CEngineError as err:
+            raise _fail(f"--engine c: {err} (--engine numpy or auto runs without it)", EXIT_BAD_INPUT) from None
     total_s = time.perf_counter() - started
 
     n = log.n_samples
@@ -254,6 +319,6 @@ def replay(
     )
     stdout.print(
         f"wall time {total_s:.2f} s ({_rate(n, total_s)}): read {read_s:.2f} s, observer {run_s:.2f} s "
-        f"({_rate(n, run_s)}), write {write_s:.2f} s; wrote {out / ESTIMATES_FILE}",
+        f"({_rate(n, run_s)}; engine {engine_used}), write {write_s:.2f} s; wrote {out / ESTIMATES_FILE}",
         markup=False, soft_wrap=True,
     )

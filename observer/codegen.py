@@ -617,6 +617,70 @@ def harness_source() -> str:
     return _HARNESS
 
 
+_BATCH = r"""/* A whole log in one call: hybridcert_observer_step over n samples, from hybridcert_observer_init.
+ * Inputs: five arrays of n doubles; outputs: n modes, four arrays of n doubles and, unless NULL, the n x NX
+ * estimate x_hat (row major, physical units). Loaded by observer/c_engine.py with ctypes. */
+#include <stddef.h>
+#include "hybridcert_observer.h"
+
+int hybridcert_observer_nx(void);
+void hybridcert_observer_run(int initial_mode, long long n, const double *T_m_ref_N_m, const double *T_m_N_m,
+                             const double *omega_m_rad_s, const double *omega_w_rad_s, const double *p_FW_Pa,
+                             signed char *mode, double *T_hs_N_m, double *theta_b_rad, double *residual_contact,
+                             double *residual_traverse, double *x_hat);
+
+int hybridcert_observer_nx(void)
+{
+    return HYBRIDCERT_NX;
+}
+
+void hybridcert_observer_run(int initial_mode, long long n, const double *T_m_ref_N_m, const double *T_m_N_m,
+                             const double *omega_m_rad_s, const double *omega_w_rad_s, const double *p_FW_Pa,
+                             signed char *mode, double *T_hs_N_m, double *theta_b_rad, double *residual_contact,
+                             double *residual_traverse, double *x_hat)
+{
+    hybridcert_observer_state s;
+    hybridcert_observer_estimate e;
+    long long k;
+    int j;
+    hybridcert_observer_init(&s, initial_mode);
+    for (k = 0; k < n; ++k) {
+        hybridcert_observer_step(&s, (hybridcert_real)T_m_ref_N_m[k], (hybridcert_real)T_m_N_m[k],
+                                 (hybridcert_real)omega_m_rad_s[k], (hybridcert_real)omega_w_rad_s[k],
+                                 (hybridcert_real)p_FW_Pa[k], &e);
+        mode[k] = (signed char)e.mode;
+        T_hs_N_m[k] = e.T_hs_N_m;
+        theta_b_rad[k] = e.theta_b_rad;
+        residual_contact[k] = e.residual_contact;
+        residual_traverse[k] = e.residual_traverse;
+        if (x_hat != NULL) {
+            double *row = x_hat + k * HYBRIDCERT_NX;
+            for (j = 0; j < HYBRIDCERT_NX; ++j) row[j] = e.x_hat[j];
+        }
+    }
+}
+"""
+
+BATCH_FUNCTION = "hybridcert_observer_run"
+"""The C entry point of :func:`batch_source`: the whole log in one call."""
+
+
+def batch_source() -> str:
+    """C99 source of ``hybridcert_observer_run``: the generated step over a whole log, in one call.
+
+    It includes ``hybridcert_observer.h`` and calls only the generated ``hybridcert_observer_init`` and
+    ``hybridcert_observer_step``; compiled with them into a shared library, it is the replay's C engine
+    (:mod:`observer.c_engine`). ``hybridcert_observer_nx()`` returns ``HYBRIDCERT_NX``, the row length of
+    ``x_hat``, for the caller to check.
+
+    Returns
+    -------
+    str
+        The source text (the same for every gain file).
+    """
+    return _BATCH
+
+
 def _rows(M: np.ndarray, indent: str) -> str:
     return ",\n".join(indent + "{" + ", ".join(_num(v) for v in row) + "}" for row in M)
 
