@@ -1,8 +1,22 @@
-"""The independent re-check: every record recomputed from its stored data with numpy/scipy alone.
+"""The independent re-check of a gain file, with numpy/scipy alone: one source of truth, checked whole.
 
-No solver and no CasADi is imported here. A record holds when its recomputed ``lhs <= rhs - tolerance``; the
-stored ``lhs``/``holds`` are never trusted. ``check_gain_file`` also confirms that the stored mode matrices are
-those of the stored (or a given) parameter set, via the closed form of :mod:`certificates.closed_form`.
+No solver and no CasADi is imported here. :func:`check_gain_file` ties everything the runtime reads
+(:func:`hybridcert.observer.packed.pack`) to what is certified:
+
+- every record is recomputed from the arrays it names (``runtime_arrays``: the runtime's generators and estimators,
+  the common ``P``), never from its own copy, with its assumptions (noise radius, load-rate bound, envelope boxes,
+  jump, resets, Delta, D, T_s, threshold factor, required rho) rebuilt from the file's spec and parameters; every
+  copy kept in a record's ``data`` and ``assumptions`` (for readers) must equal the rebuilt value, or the record
+  fails naming the key;
+- the records are complete for the file's spec (:func:`expected_records`) and unique by id;
+- the runtime arrays no record is about are the file's models: the generators' ``B, F`` and the estimators'
+  ``A, B, C`` are the models restricted to the observable basis ``W`` (orthonormal, spanning the observable
+  subspace), and the estimators' gains act on that subspace only;
+- the runtime constants (gear ratio, backlash gap, shaft stiffness and damping, brake gain, load-rate offset) are
+  the closed form of the stored (or given) parameters, and the sample time, scaling, load schedule and noise radius
+  are the spec's.
+
+A record holds when its recomputed ``lhs <= rhs - tolerance``; the stored ``lhs``/``holds`` are never trusted.
 """
 
 from __future__ import annotations
@@ -14,11 +28,37 @@ from typing import Any
 import numpy as np
 
 from hybridcert.certificates import bounds
-from hybridcert.certificates.closed_form import observer_mode_matrices, tyre_load_rate_offset
+from hybridcert.certificates import records as rec
+from hybridcert.certificates.closed_form import (
+    brake_gain,
+    noise_radius,
+    observer_mode_matrices,
+    tyre_load_rate_offset,
+)
 from hybridcert.certificates.records import matrix
-from hybridcert.observer.gainfile import CertificateRecord, GainDocument, as_gain_document
+from hybridcert.observer.gainfile import MODE_LABELS, TIMES, CertificateRecord, GainDocument, as_gain_document
 
 MODEL_TOLERANCE = 1e-9
+"""Largest relative difference of the stored models and load-rate offset from the closed form (CasADi and the
+closed form agree to about 1e-12)."""
+
+COPY_RTOL = 0.0
+"""Entry-wise relative tolerance between a record's copy (or a runtime array) and the value rebuilt from the file:
+``|a - b| <= COPY_RTOL |b| + COPY_ATOL_REL max |b|``. Default 0, bit for bit: both are computed by the same
+operations on the same doubles (YAML round-trips every double), and the gains have entries of rounding size
+(1e-17) whose edit still changes what the runtime outputs."""
+
+COPY_ATOL_REL = 0.0
+"""The absolute part of that tolerance, relative to the array's largest entry (default 0, as ``COPY_RTOL``)."""
+
+SUBSPACE_RTOL = 1e-12
+"""Largest entry of ``(I - W W^T) G`` relative to the largest entry of the gain ``G`` (an estimator's gain acts on
+its mode's observable subspace; exactly 0 when ``W`` is made of coordinate axes, rounding otherwise)."""
+
+BASIS_TOLERANCE = 1e-9
+"""Largest entry of ``W^T W - I``, and of the difference between ``W W^T`` and the projector on the observable
+subspace of the scaled continuous ``(A, C)`` (singular values below ``BASIS_TOLERANCE`` times the largest count as
+zero)."""
 
 
 @dataclass(frozen=True)
@@ -244,6 +284,152 @@ def check_models(doc: GainDocument, parameters: dict | None = None) -> list[Chec
     return out
 
 
+
+def _close(a: Any, b: Any, rtol: float = COPY_RTOL, atol_rel: float = COPY_ATOL_REL) -> bool:
+    """Entry-wise equality to rounding: same shape, ``|a - b| <= rtol |b| + atol_rel max |b|``."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.shape != b.shape:
+        return False
+    if b.size == 0:
+        return True
+    scale = float(np.max(np.abs(b)))
+    return bool(np.all(np.abs(a - b) <= rtol * np.abs(b) + atol_rel * scale))
+
+
+def _differences(stored: Any, rebuilt: Any, path: str, rtol: float = COPY_RTOL,
+                 atol_rel: float = COPY_ATOL_REL) -> list[str]:
+    """The dotted paths where ``stored`` differs from ``rebuilt`` (numbers and arrays to rounding, text exactly).
+
+    Mappings are compared key by key (a key of ``rebuilt`` missing from ``stored`` is a difference; extra stored
+    keys are not compared); lists of mappings with a ``plant_mode`` or ``mode`` key are paired by that label, not
+    by position.
+    """
+    if isinstance(rebuilt, dict):
+        if not isinstance(stored, dict):
+            return [path]
+        out = []
+        for key, value in rebuilt.items():
+            where = f"{path}.{key}" if path else str(key)
+            out += [f"{where} (missing)"] if key not in stored else _differences(stored[key], value, where, rtol,
+                                                                                 atol_rel)
+        return out
+    if isinstance(rebuilt, str | bool) or rebuilt is None:
+        return [] if stored == rebuilt and type(stored) is type(rebuilt) else [path]
+    if isinstance(rebuilt, list | tuple) and rebuilt and all(isinstance(v, dict) for v in rebuilt):
+        if not isinstance(stored, list | tuple) or not all(isinstance(v, dict) for v in stored):
+            return [path]
+        label = next((k for k in ("plant_mode", "mode") if all(k in v for v in rebuilt)), None)
+        if label is None:
+            if len(stored) != len(rebuilt):
+                return [f"{path} (length)"]
+            return [d for j, (a, b) in enumerate(zip(stored, rebuilt, strict=True))
+                    for d in _differences(a, b, f"{path}[{j}]", rtol, atol_rel)]
+        mine = [v.get(label) for v in stored]
+        want = [v[label] for v in rebuilt]
+        if sorted(map(str, mine)) != sorted(map(str, want)):
+            return [f"{path} (the {label}s {', '.join(map(str, mine)) or 'none'} against "
+                    f"{', '.join(map(str, want)) or 'none'})"]
+        return [d for b in rebuilt for d in _differences(stored[mine.index(b[label])], b,
+                                                          f"{path}[{label}={b[label]}]", rtol, atol_rel)]
+    if isinstance(rebuilt, list | tuple) and rebuilt and isinstance(rebuilt[0], list | tuple | np.ndarray) \
+            and np.asarray(rebuilt[0]).ndim == 2:  # a list of matrices (an entry schedule)
+        if not isinstance(stored, list | tuple) or len(stored) != len(rebuilt):
+            return [f"{path} (length)"]
+        return [d for j, (a, b) in enumerate(zip(stored, rebuilt, strict=True))
+                for d in _differences(a, b, f"{path}[{j}]", rtol, atol_rel)]
+    try:
+        a = np.asarray(stored, dtype=float)
+    except (TypeError, ValueError):
+        return [path]
+    b = np.asarray(rebuilt, dtype=float)
+    if a.shape != b.shape:
+        return [f"{path} (shape)"]
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        return [] if np.array_equal(a, b) else [path]
+    return [] if _close(a, b, rtol, atol_rel) else [path]
+
+
+def resolve(doc: GainDocument, path: str) -> Any:
+    """The value at a dotted path of the gain file (``modes.traverse.detection_discrete.L``).
+
+    Parameters
+    ----------
+    doc : GainDocument
+        The gain file.
+    path : str
+        Dotted path: mapping keys and schema field names.
+
+    Returns
+    -------
+    The typed value (an array, a number, a tuple of arrays, or None for an absent optional field).
+
+    Raises
+    ------
+    KeyError
+        No such key or field.
+    """
+    obj: Any = doc
+    for part in path.split("."):
+        if isinstance(obj, dict):
+            obj = obj[part]
+        elif hasattr(obj, "__dataclass_fields__") and part in obj.__dataclass_fields__:
+            obj = getattr(obj, part)
+        else:
+            raise KeyError(f"no '{part}' in {path}")
+    return obj
+
+
+@dataclass(frozen=True)
+class ExpectedRecord:
+    """A record the file's spec requires: its kind, time, mode, gain family and the paths it is about."""
+
+    id: str
+    kind: str
+    time: str
+    mode: str | None
+    family: str | None
+    subjects: dict[str, str]
+
+
+def expected_records(doc: GainDocument) -> dict[str, ExpectedRecord]:
+    """The records a gain file must hold, by id (the list of docs/certificates.md).
+
+    Per time family and mode: ``decay/detection``, ``threshold`` (unless the spec fixes ``threshold``),
+    ``detection_delay``, ``decay/estimation`` and, when the estimators have a loaded gain, ``decay/estimation_loaded``;
+    per time family ``dwell_time``.
+
+    Parameters
+    ----------
+    doc : GainDocument
+        The gain file.
+
+    Returns
+    -------
+    dict
+        ``{id: ExpectedRecord}`` in the order synthesis writes them.
+    """
+    out: dict[str, ExpectedRecord] = {}
+    for time in TIMES:
+        for mode in MODE_LABELS:
+            kinds = ["decay", "threshold", "detection_delay"] if doc.spec.threshold is None else \
+                ["decay", "detection_delay"]
+            for kind in kinds:
+                rid = f"decay/detection/{time}/{mode}" if kind == "decay" else f"{kind}/{time}/{mode}"
+                out[rid] = ExpectedRecord(rid, kind, time, mode, "detection" if kind == "decay" else None,
+                                          rec.detection_subjects(kind, time, mode))
+        for mode in MODE_LABELS:
+            e = doc.modes[mode].estimation(time)
+            for family in ("estimation", "estimation_loaded") if e.G_loaded is not None else ("estimation",):
+                rid = f"decay/{family}/{time}/{mode}"
+                out[rid] = ExpectedRecord(rid, "decay", time, mode, family, rec.estimation_subjects(family, time, mode))
+        est = [doc.modes[m].estimation(time) for m in MODE_LABELS]
+        subjects = rec.dwell_subjects(time, MODE_LABELS, any(e.G_loaded is not None for e in est),
+                                      any(e.G_entry is not None for e in est))
+        out[f"dwell_time/{time}"] = ExpectedRecord(f"dwell_time/{time}", "dwell_time", time, None, None,
+                                                   {p: p for p in subjects})
+    return out
+
+
 def scaled_models(doc: GainDocument) -> dict[str, dict[str, dict[str, np.ndarray]]]:
     """{mode: {time: {A, B, F, C}}} in the scaled observer coordinates, from the stored physical models."""
     S = doc.S_x
@@ -258,47 +444,283 @@ def scaled_models(doc: GainDocument) -> dict[str, dict[str, dict[str, np.ndarray
     return out
 
 
+ENVELOPE_COORDINATES = ("T_m_N_m", "omega_m_rad_s", "twist_rate_rad_s", "T_hs_N_m", "T_load_N_m")
+"""The envelope's coordinates: ``[T_m, omega_m, omega_m / i - omega_w, T_hs, T_load]``."""
+
+
 def _envelope_map(doc: GainDocument) -> np.ndarray:
     """x~ = E xi for the envelope coordinates [T_m, omega_m, omega_m / i - omega_w, T_hs, T_load]."""
     i = float(doc.parameters.driveline["gear_ratio"])
-    E_phys = np.eye(5)
-    E_phys[2] = [0, 1 / i, -1, 0, 0]
+    E_phys = np.array([[1, 0, 0, 0, 0], [0, 1, 0, 0, 0], [0, 1 / i, -1, 0, 0], [0, 0, 0, 1, 0], [0, 0, 0, 0, 1]],
+                      dtype=float)
     return np.linalg.solve(doc.S_x, E_phys)
 
 
-def _close(a: np.ndarray, b: np.ndarray, rtol: float = 1e-9) -> bool:
-    return a.shape == b.shape and bool(np.all(np.abs(a - b) <= rtol * max(1.0, float(np.max(np.abs(b))))))
-
-
-def check_links(doc: GainDocument, record: CertificateRecord,
-                models: dict[str, dict[str, dict[str, np.ndarray]]] | None = None) -> str | None:
-    """None if the record's matrices are those of the file's models (A, C on the stored subspace; mismatches
-    W^T (A_j - A_i) E); else what differs. ``models``: :func:`scaled_models` of ``doc``, if already computed."""
-    data, mode, time = record.data, record.mode, record.time
-    models = models if models is not None else scaled_models(doc)
+def _mismatches(doc: GainDocument, models: dict, mode: str, W: np.ndarray, time: str) -> list[dict[str, Any]]:
+    """The forcing ``W^T (A_j - A_i) E xi + W^T (B_j - B_i) u`` of an error in ``mode`` by a plant in each mode j
+    whose model differs, with the spec's envelope boxes (``T_hs = 0`` in the traverse)."""
+    env = doc.spec.envelope
     E = _envelope_map(doc)
-    if mode is not None and "A" in data and "W" in data:
-        W = matrix(data, "W")
-        m = models[mode][time]
-        if not _close(matrix(data, "A"), W.T @ m["A"] @ W) or not _close(matrix(data, "C"), m["C"] @ W):
-            return f"the record's A or C is not the {time} model of {mode} in the file"
-        for item in data.get("mismatches", []):
-            j = models[item["plant_mode"]][time]
-            if not _close(np.asarray(item["M"], dtype=float), W.T @ (j["A"] - m["A"]) @ E) or not _close(
-                    np.asarray(item["N"], dtype=float), W.T @ (j["B"] - m["B"])):
-                return f"a stored mismatch (plant in {item['plant_mode']}) is not the file's models' difference"
-    if record.kind == "dwell_time":
-        for block in data["blocks"]:
-            W = matrix(block, "W")
-            m = models[block["mode"]][time]
-            if not _close(matrix(block, "A"), W.T @ m["A"] @ W) or not _close(matrix(block, "C"), m["C"] @ W):
-                return f"block {block['mode']}: A or C is not the file's {time} model"
-        for label, items in zip(doc.modes, data["mismatches"], strict=True):
-            for item in items:
-                j = models[item["plant_mode"]][time]
-                if not _close(np.asarray(item["M"], dtype=float), (j["A"] - models[label][time]["A"]) @ E):
-                    return f"a stored mismatch of {label} is not the file's models' difference"
-    return None
+    box = np.array([env[k] for k in ENVELOPE_COORDINATES], dtype=float)
+    u_box = np.array([env["T_m_ref_N_m"], env["T_hb_N_m"]], dtype=float)
+    Ai, Bi = models[mode][time]["A"], models[mode][time]["B"]
+    items = []
+    for j in MODE_LABELS:
+        Aj, Bj = models[j][time]["A"], models[j][time]["B"]
+        M, N = W.T @ (Aj - Ai) @ E, W.T @ (Bj - Bi)
+        if not (np.any(M) or np.any(N)):
+            continue
+        x_box = box.copy()
+        if j == "traverse":
+            x_box[ENVELOPE_COORDINATES.index("T_hs_N_m")] = 0.0
+        items.append({"plant_mode": j, "M": M, "x_box": x_box, "N": N, "u_box": u_box.copy()})
+    return items
+
+
+def _noise_radius(doc: GainDocument) -> float:
+    return noise_radius(doc.parameters.to_dict(), doc.spec.noise_sigmas,
+                        {n: doc.scaling.outputs[n] for n in doc.output_names})
+
+
+def rebuild_record(doc: GainDocument, expected: ExpectedRecord, stored: CertificateRecord,
+                   models: dict[str, dict[str, dict[str, np.ndarray]]] | None = None
+                   ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A record's ``data`` and ``assumptions`` rebuilt from the gain file: the arrays it names, the spec and the
+    parameters (never from the record's copies).
+
+    Parameters
+    ----------
+    doc : GainDocument
+        The gain file.
+    expected : ExpectedRecord
+        What the record must be (:func:`expected_records`).
+    stored : CertificateRecord
+        The stored record; only its claimed ultimate bound is not rebuilt (it is read from ``estimation.<time>``).
+    models : dict, optional
+        :func:`scaled_models` of ``doc``, if already computed.
+
+    Returns
+    -------
+    data, assumptions : dict
+        Matrices as numpy arrays.
+    """
+    models = models if models is not None else scaled_models(doc)
+    spec, time, mode = doc.spec, expected.time, expected.mode
+    n_bar = _noise_radius(doc)
+    d_bar = spec.load_rate_bound_N_m_per_s
+    rk = rec.rate_key(time)
+    get = {key: resolve(doc, path) for key, path in expected.subjects.items()}
+    if expected.family == "detection" or expected.kind in ("threshold", "detection_delay"):
+        data = {k: get[k] for k in ("A", "C", "gain", "P", "W", rk)}
+        if expected.kind == "decay":
+            data["gain_family"] = "detection"
+            return data, rec.decay_assumptions()
+        noise = {"F": get["F"], "noise_radius": n_bar, "load_rate_bound": d_bar}
+        if expected.kind == "threshold":
+            sigma = get["sigma"] * (1 + rec.THRESHOLD_RHS_SLACK)
+            data.update(noise, threshold_factor=spec.threshold_factor, sigma=sigma)
+            return data, rec.threshold_assumptions(n_bar, spec.noise_sigmas, d_bar)
+        data.update(noise, mismatches=_mismatches(doc, models, mode, get["W"], time), delay_s=spec.detection_delay_s,
+                    sample_time_s=spec.sample_time_s, sigma=get["sigma"])
+        return data, rec.detection_delay_assumptions(spec.detection_delay_s, get["sigma"], spec.envelope, n_bar, d_bar)
+    if expected.kind == "decay":  # the continuous-state observer
+        # A and C as synthesis computed them (the model on W); the runtime's A and C are tied to the same model
+        # bit for bit by check_runtime_arrays
+        W, m = get["W"], models[mode][time]
+        data = {"A": W.T @ m["A"] @ W, "C": m["C"] @ W, "gain": W.T @ get["gain"], "P": W.T @ get["P"] @ W,
+                "W": W, rk: get[rk], "gain_family": expected.family}
+        return data, rec.decay_assumptions()
+    # dwell time
+    summary = doc.estimation[time]
+    blocks, closed_loops, resets = [], [], []
+    for label in MODE_LABELS:
+        W = doc.modes[label].W
+        e = doc.modes[label].estimation(time)
+        m = models[label][time]
+        block = {"mode": label, "A": W.T @ m["A"] @ W, "C": m["C"] @ W, "gain": W.T @ e.G, "W": W}
+        if e.G_loaded is not None:
+            block["loaded_gain"] = W.T @ e.G_loaded
+        if e.G_entry is not None:
+            block["entry_gains"] = [W.T @ G for G in e.G_entry]
+        blocks.append(block)
+        closed_loops.append({"mode": label, "A_cl": e.A - e.G @ e.C, "gain": e.G})
+    n = summary.P.shape[0]
+    for a, to in enumerate(MODE_LABELS):  # the observer's switch into ``to`` resets what its subspace excludes
+        W = doc.modes[to].W
+        for b, frm in enumerate(MODE_LABELS):
+            if frm != to:
+                resets.append({"to": a, "from": b, "R": W @ W.T if W.shape[1] < n else np.eye(n)})
+    i_hs = doc.state_index("T_hs_N_m")
+    data = {"P": summary.P, rk: getattr(summary, rk), "blocks": blocks, "closed_loops": closed_loops,
+            "resets": resets, "mismatches": [_mismatches(doc, models, m, np.eye(n), time) for m in MODE_LABELS],
+            "noise_radius": n_bar, "F": models["positive_contact"][time]["F"], "load_rate_bound": d_bar,
+            "jump_direction": np.eye(n)[:, [i_hs]],
+            "jump_magnitude": spec.envelope["T_hs_jump_N_m"] / doc.scaling.states["T_hs_N_m"],
+            "dwell_s": spec.min_dwell_s, "delay_s": spec.detection_delay_s, "sample_time_s": spec.sample_time_s,
+            "rho_required": math.exp(-spec.convergence_rate_per_s * spec.min_dwell_s),
+            "ultimate_bound": summary.ultimate_bound * (1 + rec.ULTIMATE_BOUND_SLACK)
+            if math.isfinite(summary.ultimate_bound) else math.inf}
+    del stored  # the claim is the summary's, not the record's copy (which must equal it)
+    return data, rec.dwell_assumptions(spec.min_dwell_s, spec.detection_delay_s, spec.convergence_rate_per_s,
+                                       spec.envelope, n_bar, d_bar)
+
+
+def _result(rid: str, kind: str, time: str, mode: str | None, problems: list[str], what: str) -> CheckResult:
+    """A consistency result: holds when ``problems`` is empty, else names them."""
+    ok = not problems
+    note = what if ok else f"{what}: differs at " + ", ".join(problems)
+    return CheckResult(id=rid, kind=kind, time=time, mode=mode, lhs=float(len(problems)), rhs=0.0, holds=ok,
+                       stored_holds=None, note=note)
+
+
+def check_record_set(doc: GainDocument) -> list[CheckResult]:
+    """The records are those the file's spec requires (:func:`expected_records`), each once, none unknown."""
+    expected = expected_records(doc)
+    ids = [r.id for r in doc.certificates]
+    missing = [rid for rid in expected if rid not in ids]
+    unknown = [rid for rid in ids if rid not in expected]
+    twice = sorted({rid for rid in ids if ids.count(rid) > 1})
+    return [
+        _result("record_set/complete", "record_set", "both", None,
+                [f"{rid} (missing)" for rid in missing] + [f"{rid} (not a record of this spec)" for rid in unknown],
+                f"the {len(expected)} records the spec requires (kinds x modes x time families)"),
+        _result("record_set/unique", "record_set", "both", None, [f"{rid} (more than once)" for rid in twice],
+                "every record id once"),
+    ]
+
+
+def _observable_projector(A: np.ndarray, C: np.ndarray, rank_rtol: float = BASIS_TOLERANCE) -> np.ndarray:
+    """The orthogonal projector on the observable subspace of ``(A, C)`` (the row space of the observability
+    matrix of ``(A / ||A||, C)``, which has the same subspace and a better conditioning)."""
+    n = A.shape[0]
+    An = A / max(float(np.linalg.norm(A, 2)), 1e-300)
+    blocks, M = [], C
+    for _ in range(n):
+        blocks.append(M / max(float(np.linalg.norm(M, 2)), 1e-300))
+        M = M @ An
+    _, s, Vt = np.linalg.svd(np.vstack(blocks))
+    r = int(np.sum(s > rank_rtol * s[0])) if s.size and s[0] > 0 else 0
+    V = Vt[:r].T
+    return V @ V.T
+
+
+def check_runtime_arrays(doc: GainDocument, models: dict[str, dict[str, dict[str, np.ndarray]]] | None = None,
+                         basis_tolerance: float = BASIS_TOLERANCE, subspace_rtol: float = SUBSPACE_RTOL
+                         ) -> list[CheckResult]:
+    """The runtime arrays that no record is about are the file's models, per mode.
+
+    The observable basis ``W`` is orthonormal and spans the observable subspace of the scaled continuous
+    ``(A, C)``; the generators' ``A, B, F, C`` are the scaled models restricted to ``W``; the estimators' ``A, B,
+    C`` are ``W A_o W^T, W B_o`` and the scaled ``C``; the estimators' gains ``G``, ``G_entry``, ``G_loaded`` act on
+    the observable subspace only (``(I - W W^T) G = 0``). The restrictions are compared entry for entry with
+    :data:`COPY_RTOL` (bit for bit: synthesis wrote them with the same operations).
+
+    Parameters
+    ----------
+    doc : GainDocument
+        The gain file.
+    models : dict, optional
+        :func:`scaled_models` of ``doc``.
+    basis_tolerance : float
+        Tolerance of the basis tests (:data:`BASIS_TOLERANCE`).
+    subspace_rtol : float
+        Largest entry of ``(I - W W^T) G`` relative to the largest of ``G`` (:data:`SUBSPACE_RTOL`).
+
+    Returns
+    -------
+    list of CheckResult
+        One per mode, ``runtime_consistency/<mode>``.
+    """
+    models = models if models is not None else scaled_models(doc)
+    out = []
+    for label, entry in doc.modes.items():
+        W, where, problems = entry.W, f"modes.{label}", []
+        n, k = W.shape
+        if not np.all(np.abs(W.T @ W - np.eye(k)) <= basis_tolerance):
+            problems.append(f"{where}.observable_basis (not orthonormal)")
+        m_c = models[label]["continuous"]
+        if not np.all(np.abs(_observable_projector(m_c["A"], m_c["C"], basis_tolerance) - W @ W.T)
+                      <= basis_tolerance):
+            problems.append(f"{where}.observable_basis (not the observable subspace of the scaled (A, C))")
+        off = np.eye(n) - W @ W.T
+        for time in TIMES:
+            m = models[label][time]
+            A_o, B_o = W.T @ m["A"] @ W, W.T @ m["B"]
+            d, base = entry.detection(time), f"{where}.detection_{time}"
+            for key, want in (("A", A_o), ("B", B_o), ("F", W.T @ m["F"]), ("C", m["C"] @ W)):
+                if not _close(getattr(d, key), want):
+                    problems.append(f"{base}.{key}")
+            e, base = entry.estimation(time), f"{where}.estimation_{time}"
+            for key, want in (("A", W @ A_o @ W.T), ("B", W @ B_o), ("C", m["C"])):
+                if not _close(getattr(e, key), want):
+                    problems.append(f"{base}.{key}")
+            gains = [("G", e.G)] + ([("G_loaded", e.G_loaded)] if e.G_loaded is not None else []) \
+                + [(f"G_entry[{j}]", G) for j, G in enumerate(e.entry_gains)]
+            for key, G in gains:
+                if np.any(np.abs(off @ G) > subspace_rtol * float(np.max(np.abs(G), initial=0.0))):
+                    problems.append(f"{base}.{key} (acts off the observable subspace)")
+        out.append(_result(f"runtime_consistency/{label}", "runtime_consistency", "both", label, problems,
+                           "the runtime's generators and estimators are the file's models on the observable basis"))
+    return out
+
+
+def check_runtime_constants(doc: GainDocument, parameters: dict | None = None,
+                            tolerance: float = MODEL_TOLERANCE) -> list[CheckResult]:
+    """The runtime constants against the parameters, and the sample time, scaling, load schedule, noise radius and
+    required rho against the spec.
+
+    Parameters
+    ----------
+    doc : GainDocument
+        The gain file.
+    parameters : dict, optional
+        The parameter set to compare the constants with (default: the file's).
+    tolerance : float
+        Largest relative difference (:data:`MODEL_TOLERANCE`).
+
+    Returns
+    -------
+    list of CheckResult
+        ``model_consistency/runtime_constants`` (against the parameters) and ``runtime_consistency/spec``.
+    """
+    params = parameters if parameters is not None else doc.parameters.to_dict()
+    source = "the given parameters" if parameters is not None else "the file's parameters"
+    rt, spec, d = doc.runtime, doc.spec, params["driveline"]
+    k, c = "half_shaft_stiffness_N_m_per_rad", "half_shaft_damping_N_m_s_per_rad"
+
+    def differs(a: float, b: float) -> bool:
+        return not abs(a - b) <= tolerance * max(abs(b), 1e-300)
+
+    problems = [f"runtime.{name} ({value:.10g}, expected {want:.10g})" for name, value, want in (
+        ("gear_ratio", rt.gear_ratio, d["gear_ratio"]),
+        ("backlash_half_gap_rad", rt.backlash_half_gap_rad, d["backlash_half_gap_rad"]),
+        (k, rt.half_shaft_stiffness_N_m_per_rad, d[k]),
+        (c, rt.half_shaft_damping_N_m_s_per_rad, d[c]),
+        ("T_hb_N_m_per_Pa", rt.T_hb_N_m_per_Pa, brake_gain(params)),
+    ) if differs(value, want)]
+    out = [_result("model_consistency/runtime_constants", "model_consistency", "continuous", None, problems,
+                   f"the runtime constants (gear ratio, backlash gap, shaft stiffness and damping, brake gain) are "
+                   f"those of {source}")]
+    problems = []
+    if differs(doc.sample_time_s, spec.sample_time_s):
+        problems.append("sample_time_s")
+    for group in ("states", "outputs"):
+        for name, value in getattr(doc.scaling, group).items():
+            if name not in spec.error_scale or differs(value, spec.error_scale[name]):
+                problems.append(f"scaling.{group}.{name}")
+    loaded = spec.kalman.loaded if spec.kalman is not None else None
+    if rt.load_schedule_N_m is not None and (
+            loaded is None or any(differs(a, b) for a, b in zip(rt.load_schedule_N_m, loaded.schedule_N_m,
+                                                                strict=True))):
+        problems.append("runtime.load_schedule_N_m")
+    if differs(doc.noise_radius, _noise_radius(doc)):
+        problems.append("noise_radius")
+    for time in TIMES:
+        if differs(doc.estimation[time].rho_required, math.exp(-spec.convergence_rate_per_s * spec.min_dwell_s)):
+            problems.append(f"estimation.{time}.rho_required")
+    out.append(_result("runtime_consistency/spec", "runtime_consistency", "both", None, problems,
+                       "the sample time, scaling, load schedule, noise radius and required rho are the spec's"))
+    return out
 
 
 def sampled_consistency(doc: GainDocument) -> list[CheckResult]:
@@ -325,10 +747,105 @@ def sampled_consistency(doc: GainDocument) -> list[CheckResult]:
     return out
 
 
-def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict | None = None) -> list[CheckResult]:
-    """Every model-consistency check and every certificate record of a gain file.
+def _sources(expected: ExpectedRecord) -> dict[str, str]:
+    """``{data key path: the gain-file path it is rebuilt from}`` of a record (to name a difference)."""
+    if expected.kind != "dwell_time":
+        return {f"data.{key}": path for key, path in expected.subjects.items()}
+    t = expected.time
+    out = {"data.P": f"estimation.{t}.P", f"data.{rec.rate_key(t)}": f"estimation.{t}.{rec.rate_key(t)}",
+           "data.ultimate_bound": f"estimation.{t}.ultimate_bound"}
+    for mode in MODE_LABELS:
+        e = f"modes.{mode}.estimation_{t}"
+        for key, field in (("A", "A"), ("C", "C"), ("gain", "G"), ("loaded_gain", "G_loaded"),
+                           ("entry_gains", "G_entry")):
+            out[f"data.blocks[mode={mode}].{key}"] = f"{e}.{field}"
+        out[f"data.blocks[mode={mode}].W"] = f"modes.{mode}.observable_basis"
+        out[f"data.closed_loops[mode={mode}].gain"] = f"{e}.G"
+        out[f"data.closed_loops[mode={mode}].A_cl"] = f"{e}.A - {e}.G {e}.C"
+    return out
 
-    A record whose matrices are not those of the file's models fails, whatever its inequality says.
+
+def _named(problems: list[str], sources: dict[str, str]) -> list[str]:
+    """Each difference with the gain-file path its rebuilt value comes from (when it comes from one)."""
+    out = []
+    for p in problems:
+        key = max((k for k in sources if p == k or p.startswith(k + "[") or p.startswith(k + " ")), key=len,
+                  default=None)
+        out.append(f"{p} (from {sources[key]})" if key else p)
+    return out
+
+
+def _failed(result: CheckResult, note: str) -> CheckResult:
+    return CheckResult(id=result.id, kind=result.kind, time=result.time, mode=result.mode, lhs=math.inf,
+                       rhs=result.rhs, holds=False, stored_holds=result.stored_holds, note=note)
+
+
+def check_document_record(doc: GainDocument, record: CertificateRecord,
+                          expected: dict[str, ExpectedRecord] | None = None,
+                          models: dict[str, dict[str, dict[str, np.ndarray]]] | None = None) -> CheckResult:
+    """One record of a gain file, recomputed from the runtime arrays it names and the spec.
+
+    The record fails if it is not one the spec requires, if its kind, time, mode or ``runtime_arrays`` are not
+    those of its id, if a copy in its ``data`` or ``assumptions`` differs from the rebuilt value (naming the key),
+    or if the rebuilt inequality does not hold.
+
+    Parameters
+    ----------
+    doc : GainDocument
+        The gain file.
+    record : CertificateRecord
+        One of its records.
+    expected, models : dict, optional
+        :func:`expected_records` and :func:`scaled_models` of ``doc``, if already computed.
+
+    Returns
+    -------
+    CheckResult
+    """
+    expected = expected if expected is not None else expected_records(doc)
+    base = CheckResult(id=record.id, kind=record.kind, time=record.time, mode=record.mode, lhs=math.inf, rhs=0.0,
+                       holds=False, stored_holds=record.holds, note="")
+    want = expected.get(record.id)
+    if want is None:
+        return _failed(base, "not a record this spec requires")
+    if (record.kind, record.time, record.mode) != (want.kind, want.time, want.mode):
+        return _failed(base, f"kind, time or mode is not that of its id ({want.kind}, {want.time}, {want.mode})")
+    named, wanted = list(record.runtime_arrays), list(want.subjects.values())
+    problems = [] if named == wanted else \
+        [f"runtime_arrays (names {', '.join(p for p in named if p not in wanted) or 'nothing extra'}, lacks "
+         f"{', '.join(p for p in wanted if p not in named) or 'nothing'})"]
+    try:
+        data, assumptions = rebuild_record(doc, want, record, models)
+    except (KeyError, ValueError, TypeError, AttributeError) as err:
+        return _failed(base, f"cannot rebuild the record from the file: {err}")
+    plain_data = rec.plain(data)
+    stored = dict(record.data)
+    if record.kind == "dwell_time":  # one list of mismatches per observer mode, in the automaton's order
+        per_mode = stored.pop("mismatches", None)
+        if not isinstance(per_mode, list) or len(per_mode) != len(MODE_LABELS):
+            problems.append("data.mismatches (expected one list per mode)")
+        else:
+            for label, mine, rebuilt in zip(MODE_LABELS, per_mode, plain_data["mismatches"], strict=True):
+                problems += _differences(mine, rebuilt, f"data.mismatches[{label}]")
+        plain_data = {k: v for k, v in plain_data.items() if k != "mismatches"}
+    problems += _differences(stored, plain_data, "data") \
+        + _differences(dict(record.assumptions), rec.plain(assumptions), "assumptions")
+    plain_data = rec.plain(data)
+    result = check_record({"id": record.id, "kind": record.kind, "time": record.time, "mode": record.mode,
+                           "holds": record.holds, "tolerance": record.tolerance, "data": plain_data})
+    if problems:
+        return _failed(result, "the record's copy differs from the value rebuilt from the file's runtime arrays, "
+                               "spec and parameters: " + ", ".join(_named(problems, _sources(want))))
+    if record.kind == "dwell_time" and result.holds:
+        claimed = doc.estimation[record.time].rho
+        if not abs(claimed - result.lhs) <= MODEL_TOLERANCE * max(1.0, abs(result.lhs)):
+            return _failed(result, f"estimation.{record.time}.rho = {claimed:.10g} is not the recomputed "
+                                   f"{result.lhs:.10g}")
+    return result
+
+
+def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict | None = None) -> list[CheckResult]:
+    """Every consistency check and every certificate record of a gain file, recomputed from what the runtime runs.
 
     Parameters
     ----------
@@ -336,12 +853,13 @@ def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict |
         The gain file (:func:`~hybridcert.observer.gainfile.read_gain_document`; a plain mapping is read through
         the schema).
     parameters : dict, optional
-        A parameter set to check the models against instead of the file's.
+        A parameter set to check the models and runtime constants against instead of the file's.
 
     Returns
     -------
     list of CheckResult
-        The model checks, then one result per record.
+        The model checks (closed form, ZOH, runtime constants), the spec and runtime-array consistency, the record
+        set (complete, unique), then one result per record.
 
     Raises
     ------
@@ -349,17 +867,10 @@ def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict |
         A mapping that is not a valid gain file.
     """
     doc = as_gain_document(gain_file)
-    results = check_models(doc, parameters) + sampled_consistency(doc)
     models = scaled_models(doc)
+    results = (check_models(doc, parameters) + sampled_consistency(doc) + check_runtime_constants(doc, parameters)
+               + check_runtime_arrays(doc, models) + check_record_set(doc))
+    expected = expected_records(doc)
     for record in doc.certificates:
-        result = check_record(record)
-        try:
-            broken = check_links(doc, record, models)
-        except (KeyError, ValueError, TypeError) as err:
-            broken = f"cannot link the record to the file's models: {err}"
-        if broken:
-            result = CheckResult(id=result.id, kind=result.kind, time=result.time, mode=result.mode,
-                                 lhs=math.inf, rhs=result.rhs, holds=False, stored_holds=result.stored_holds,
-                                 note=broken)
-        results.append(result)
+        results.append(check_document_record(doc, record, expected, models))
     return results

@@ -75,3 +75,36 @@ def observer_mode_matrices(parameters: dict, tyre_speed_m_s: float | None = None
     contact = {"A": A_contact, "B": B_contact, "C": C, "F": F}
     traverse = {"A": A_traverse, "B": B_traverse, "C": C.copy(), "F": F.copy()}
     return {"negative_contact": contact, "traverse": traverse, "positive_contact": dict(contact)}
+
+
+def brake_gain(parameters: dict) -> float:
+    """The brake torque per wheel-cylinder pressure ``T_hb / p_FW = 2 mu_pad pi r_piston^2 r_eff`` [N m/Pa]
+    (two pads), as the runtime constant ``runtime.T_hb_N_m_per_Pa`` of a synthesized gain file."""
+    b = parameters["brake"]
+    return 2.0 * b["pad_friction_coefficient"] * np.pi * b["piston_radius_m"] ** 2 * b["effective_radius_m"]
+
+
+def noise_radius(parameters: dict, noise_sigmas: float, output_scales: dict[str, float]) -> float:
+    """n_bar: the Euclidean bound of the scaled measurement noise, ``noise_sigmas`` standard deviations plus half a
+    quantum per measured channel, each over its output scale (as synthesis.design.noise_radius).
+
+    Parameters
+    ----------
+    parameters : dict
+        The parameter mapping (its ``sensors`` group).
+    noise_sigmas : float
+        Standard deviations per channel (the spec's ``noise_sigmas``).
+    output_scales : dict
+        ``{output name: scale}`` of the measured outputs, in the observer's output order.
+
+    Returns
+    -------
+    float
+    """
+    s = parameters["sensors"]
+    per_channel = {
+        "T_m_N_m": noise_sigmas * s["T_m_noise_std_N_m"] + 0.5 * s["T_m_quantum_N_m"],
+        "omega_m_rad_s": noise_sigmas * s["omega_m_noise_std_rad_s"] + 0.5 * s["omega_m_quantum_rad_s"],
+        "omega_w_rad_s": noise_sigmas * s["omega_w_noise_std_rad_s"] + 0.5 * s["omega_w_quantum_rad_s"],
+    }
+    return float(np.linalg.norm([per_channel[name] / S for name, S in output_scales.items()]))

@@ -54,8 +54,9 @@ __all__ = [
     "write_gain_document",
 ]
 
-SCHEMA_VERSION = 2
-"""The version this module reads and writes (1: files before the typed schema; they are refused)."""
+SCHEMA_VERSION = 3
+"""The version this module reads and writes (1: files before the typed schema, 2: records that did not name their
+runtime arrays; they are refused)."""
 
 MODE_LABELS: tuple[str, ...] = ("negative_contact", "traverse", "positive_contact")
 """The discrete modes, in the automaton's order q1, q2, q3 (the one definition every package imports)."""
@@ -766,7 +767,10 @@ class EstimationSummary(_Record):
 class CertificateRecord(_Record):
     """One claimed inequality ``lhs <= rhs - tolerance`` with the data to recheck it.
 
-    The fields every record has are typed and validated; ``assumptions`` and ``data`` (whose keys depend on the
+    ``runtime_arrays`` are the dotted paths into the gain file of the arrays and numbers the record is about
+    (``modes.traverse.detection_discrete.L``, ``estimation.discrete.P``, ...): ``check`` recomputes the inequality
+    from those, and the copies in ``data`` must equal them. The fields every record has are typed and validated;
+    ``assumptions`` and ``data`` (whose keys depend on the
     kind: matrices as nested lists) stay plain mappings, read by the kind's checker.
     """
 
@@ -780,6 +784,7 @@ class CertificateRecord(_Record):
     margin: float = field(metadata=_NON_FINITE_OK)
     holds: bool
     tolerance: float
+    runtime_arrays: tuple[str, ...]
     assumptions: dict[str, Any]
     data: dict[str, Any]
 

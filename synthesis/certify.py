@@ -11,7 +11,18 @@ import math
 import numpy as np
 
 from hybridcert.certificates import bounds
-from hybridcert.certificates.records import Record
+from hybridcert.certificates.records import (
+    THRESHOLD_RHS_SLACK,
+    ULTIMATE_BOUND_SLACK,
+    Record,
+    decay_assumptions,
+    detection_delay_assumptions,
+    detection_subjects,
+    dwell_assumptions,
+    dwell_subjects,
+    estimation_subjects,
+    threshold_assumptions,
+)
 from hybridcert.models.automaton import MODES
 from hybridcert.synthesis.design import DetectionDesign, EstimationDesign
 
@@ -43,7 +54,8 @@ def detection_records(designs: dict, spec, n_bar: float) -> list[Record]:
             id=f"decay/detection/{t}/{mode.label}", kind="decay", time=t, mode=mode.label,
             statement=f"deviation generator of {mode.label}: {rate_txt}, on the mode's observable subspace",
             lhs=lhs, rhs=rhs, tolerance=CHECK_TOLERANCE * max(1.0, abs(rhs)),
-            assumptions={"coordinates": "observer coordinates scaled by error_scale, observable subspace W"},
+            runtime_arrays=tuple(detection_subjects("decay", t, mode.label).values()),
+            assumptions=decay_assumptions(),
             data={**base, "cond_P": bounds.condition_number(d.P), "overshoot_M": bounds.overshoot_constant(d.C, d.P),
                   "lmi_solves": d.lmi.solves, "non_optimal_statuses": list(d.lmi.non_optimal_statuses),
                   "gain_family": "detection"},
@@ -55,11 +67,12 @@ def detection_records(designs: dict, spec, n_bar: float) -> list[Record]:
                 statement=(f"sigma of {mode.label} is {spec.threshold_factor:g} x the certified residual noise "
                            "floor n_bar (1 + peak(L)) + d_bar peak(F) (discrete: l1 norm of the impulse response; "
                            "continuous: Lyapunov form)"),
-                lhs=spec.threshold_factor * d.noise_floor, rhs=d.sigma * (1 + 1e-12),
+                lhs=spec.threshold_factor * d.noise_floor, rhs=d.sigma * (1 + THRESHOLD_RHS_SLACK),
                 tolerance=0.0,
-                assumptions={"noise": f"|n| <= n_bar = {n_bar:.6g} (scaled), {spec.noise_sigmas:g} std + q/2",
-                             "load_rate": f"|dT_load/dt| <= {spec.load_rate_bound_N_m_per_s:g} N m/s"},
-                data={**base, **noise, "threshold_factor": spec.threshold_factor, "sigma": d.sigma * (1 + 1e-12)},
+                runtime_arrays=tuple(detection_subjects("threshold", t, mode.label).values()),
+                assumptions=threshold_assumptions(n_bar, spec.noise_sigmas, spec.load_rate_bound_N_m_per_s),
+                data={**base, **noise, "threshold_factor": spec.threshold_factor,
+                      "sigma": d.sigma * (1 + THRESHOLD_RHS_SLACK)},
             ))
         delay_txt = "e^(-beta Delta)" if t == "continuous" else "r^ceil(Delta / T_s)"
         out.append(Record(
@@ -67,11 +80,9 @@ def detection_records(designs: dict, spec, n_bar: float) -> list[Record]:
             statement=(f"Prop. 1: after the plant enters {mode.label}, ||delta|| <= ||C P^-1/2|| "
                        f"{delay_txt} Z0_P + noise floor <= sigma for t >= Delta (Z0_P from the envelope)"),
             lhs=d.lhs, rhs=d.sigma, tolerance=CHECK_TOLERANCE * d.sigma,
-            assumptions={
-                "delta_s": spec.detection_delay_s, "sigma": d.sigma, "z0_source": "envelope",
-                "envelope": spec.envelope.model_dump(), "noise_radius": n_bar,
-                "load_rate_bound_N_m_per_s": spec.load_rate_bound_N_m_per_s,
-            },
+            runtime_arrays=tuple(detection_subjects("detection_delay", t, mode.label).values()),
+            assumptions=detection_delay_assumptions(spec.detection_delay_s, d.sigma, spec.envelope.model_dump(),
+                                                    n_bar, spec.load_rate_bound_N_m_per_s),
             data={**base, **noise, "mismatches": _mismatch_data(d.mismatches), "delay_s": spec.detection_delay_s,
                   "sample_time_s": spec.sample_time_s, "sigma": d.sigma, "Z0_P": d.Z0_P,
                   "shortest_certified_delay_s": d.shortest_delay_s,
@@ -104,7 +115,8 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
                 statement=(f"continuous-state observer in {mode.label}{what}: common P compressed to the mode's "
                            "subspace"),
                 lhs=lhs, rhs=rhs, tolerance=CHECK_TOLERANCE * max(1.0, abs(rhs)),
-                assumptions={"coordinates": "observer coordinates scaled by error_scale, observable subspace W"},
+                runtime_arrays=tuple(estimation_subjects(family, t, mode.label).values()),
+                assumptions=decay_assumptions(),
                 data={"A": A, "C": C, "gain": gain, "P": Po, "W": sm.W, **_rate_fields(t, est.rate),
                       "cond_P": bounds.condition_number(Po), "gain_family": family},
             ))
@@ -129,10 +141,10 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
                       "so every product of steady closed loops is bounded by the common contraction"
                       if est.loaded_gains is not None else "")),
         lhs=est.rho, rhs=est.rho_required, tolerance=CHECK_TOLERANCE,
-        assumptions={"dwell_s": spec.min_dwell_s, "delta_s": spec.detection_delay_s,
-                     "convergence_rate_per_s": spec.convergence_rate_per_s, "envelope": spec.envelope.model_dump(),
-                     "noise_radius": n_bar, "load_rate_bound_N_m_per_s": spec.load_rate_bound_N_m_per_s,
-                     "common_P": True},
+        runtime_arrays=dwell_subjects(t, tuple(m.label for m in MODES), est.loaded_gains is not None,
+                                      est.entry_gains is not None),
+        assumptions=dwell_assumptions(spec.min_dwell_s, spec.detection_delay_s, spec.convergence_rate_per_s,
+                                      spec.envelope.model_dump(), n_bar, spec.load_rate_bound_N_m_per_s),
         data={"P": est.P, **_rate_fields(t, est.rate), "blocks": blocks,
               "closed_loops": [{"mode": m.label, "A_cl": est.closed_loops[m], "gain": est.gains[m]} for m in MODES],
               "resets": [{"to": i, "from": j, "R": R} for i, j, R in est.resets],
@@ -141,7 +153,7 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
               "jump_direction": jump_dir, "jump_magnitude": spec.envelope.T_hs_jump_N_m / scaling.S_x[i_hs, i_hs],
               "dwell_s": spec.min_dwell_s, "delay_s": spec.detection_delay_s, "sample_time_s": spec.sample_time_s,
               "rho_required": est.rho_required, "mu": est.mu, "window_growth": est.window_growth,
-              "ultimate_bound": est.Z * (1 + 1e-9) if math.isfinite(est.Z) else math.inf,
+              "ultimate_bound": est.Z * (1 + ULTIMATE_BOUND_SLACK) if math.isfinite(est.Z) else math.inf,
               "V_P": est.V_P, "W_P": est.W_P, "J_P": est.J_P, "method": est.method,
               **({"entry_contract": est.entry[0], "entry_noise_sum": est.entry[1]} if est.entry else {})},
     ))

@@ -44,7 +44,8 @@ def test_valid_plants_synthesize_and_check(variant):
     results = check_gain_file(copy.deepcopy(result.document))
     assert all(r.holds for r in results), [r.id for r in results if not r.holds]
     kinds = {r.kind for r in results}
-    assert kinds == {"model_consistency", "decay", "threshold", "detection_delay", "dwell_time"}
+    assert kinds == {"model_consistency", "runtime_consistency", "record_set", "decay", "threshold", "detection_delay",
+                     "dwell_time"}
     # every record's stored verdict is what the checker finds
     for r in results:
         if r.stored_holds is not None:
@@ -112,7 +113,29 @@ def test_edited_record_matrix_is_caught_by_the_link_to_the_models():
     rec["data"]["A"] = A.tolist()
     results = {r.id: r for r in check_gain_file(doc)}
     assert not results["detection_delay/continuous/traverse"].holds
-    assert "not the continuous model" in results["detection_delay/continuous/traverse"].note
+    assert "data.A (from modes.traverse.detection_continuous.A)" in results["detection_delay/continuous/traverse"].note
+    # the same edit of the runtime's array: the model link names it, and every record about it fails
+    doc = copy.deepcopy(synthesized("default").document)
+    doc["modes"]["traverse"]["detection_continuous"]["A"] = A.tolist()
+    results = {r.id: r for r in check_gain_file(doc)}
+    assert "modes.traverse.detection_continuous.A" in results["runtime_consistency/traverse"].note
+    assert not results["runtime_consistency/traverse"].holds
+    assert not results["detection_delay/continuous/traverse"].holds
+
+
+def test_records_are_recomputed_from_the_runtime_arrays_not_their_copies():
+    """A zero gain written consistently into the runtime array and every copy: the inequality itself fails."""
+    doc = copy.deepcopy(synthesized("default").document)
+    L = doc["modes"]["positive_contact"]["detection_discrete"]["L"]
+    zero = (0.0 * np.array(L)).tolist()
+    doc["modes"]["positive_contact"]["detection_discrete"]["L"] = zero
+    for rid in ("decay/detection/discrete/positive_contact", "threshold/discrete/positive_contact",
+                "detection_delay/discrete/positive_contact"):
+        _record(doc, rid)["data"]["gain"] = copy.deepcopy(zero)
+    results = {r.id: r for r in check_gain_file(doc)}
+    decay = results["decay/detection/discrete/positive_contact"]
+    assert not decay.holds and "differs" not in decay.note
+    assert decay.lhs > decay.rhs  # the open loop does not contract at the claimed r
 
 
 def test_changed_parameter_turns_check_red():

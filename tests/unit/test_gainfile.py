@@ -74,7 +74,7 @@ def test_mode_labels_are_the_automatons_modes():
 
 def test_round_trip_of_the_synthesized_document(document, gain_file):
     d = document.to_dict()
-    assert d["schema_version"] == SCHEMA_VERSION == 2
+    assert d["schema_version"] == SCHEMA_VERSION == 3
     again = GainDocument.from_dict(d)
     assert again.to_dict() == d
     assert again == document
@@ -127,6 +127,28 @@ def test_schema_1_is_refused_in_one_line(document):
     d["schema_version"] = 1
     assert _error_line(d) == "gains.yaml: schema 1: re-run synthesize"
     assert _error_line({"schema_version": 1}) == "gains.yaml: schema 1: re-run synthesize"
+
+
+def test_schema_2_records_without_runtime_arrays_are_refused(document):
+    """Schema 2's records did not name the runtime arrays they are about: such a file is refused in one line."""
+    d = copy.deepcopy(document.to_dict())
+    d["schema_version"] = 2
+    for record in d["certificates"]:
+        del record["runtime_arrays"]
+    assert _error_line(d) == "gains.yaml: schema 2: re-run synthesize"
+    d["schema_version"] = 3
+    assert _error_line(d) == "gains.yaml: certificates[0].runtime_arrays: missing"
+
+
+def test_records_name_the_runtime_arrays_they_are_about(document):
+    record = document.record("decay/detection/discrete/traverse")
+    assert record.runtime_arrays == (
+        "modes.traverse.detection_discrete.A", "modes.traverse.detection_discrete.C",
+        "modes.traverse.detection_discrete.L", "modes.traverse.detection_discrete.P",
+        "modes.traverse.detection_discrete.contraction", "modes.traverse.observable_basis")
+    dwell = document.record("dwell_time/discrete")
+    assert "modes.traverse.estimation_discrete.G_entry" in dwell.runtime_arrays
+    assert "estimation.discrete.P" in dwell.runtime_arrays
 
 
 @pytest.mark.parametrize("command", ["check", "verify", "replay"])
