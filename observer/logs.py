@@ -299,9 +299,30 @@ def read_measurement_log(path: str | Path, sample_time_s: float, *,
 # writing
 
 
+DEDUPLICATE_MIN_ROWS = 4096
+"""From this many values on, :func:`_float_texts` formats each distinct value once (see there)."""
+
+
 def _float_texts(values: np.ndarray) -> list[str]:
-    """Shortest round-trip text of each value (``repr``: reading it back gives the same double)."""
-    return list(map(repr, np.asarray(values, dtype=np.float64).tolist()))
+    """Shortest round-trip text of each value (``repr``: reading it back gives the same double).
+
+    ``repr`` is the costly part of writing estimates (about 1 us a value); a column of few distinct values (the
+    truth columns of a replay, all nan; theta_b^ at a flank through every contact stay) is formatted once per
+    distinct value. Values are told apart by their bits, so 0.0 and -0.0 keep their own texts.
+    """
+    array = np.ascontiguousarray(values, dtype=np.float64).ravel()
+    if array.size >= DEDUPLICATE_MIN_ROWS:
+        bits = array.view(np.int64)
+        first = bits[0]
+        if np.all(bits == first):
+            return [repr(float(array[0]))] * array.size
+        sample = bits[:: array.size // DEDUPLICATE_MIN_ROWS]  # a cheap look first: mostly distinct, no sort
+        if np.unique(sample).size <= sample.size // 4:
+            distinct, inverse = np.unique(bits, return_inverse=True)
+            if distinct.size <= array.size // 4:
+                texts = np.array(list(map(repr, distinct.view(np.float64).tolist())), dtype=object)
+                return texts[inverse.ravel()].tolist()
+    return list(map(repr, array.tolist()))
 
 
 def estimates_lines(estimates: Mapping[str, np.ndarray]) -> list[str]:

@@ -265,3 +265,16 @@ def test_no_compiler_on_path(monkeypatch):
     assert c_engine.find_compiler() is None and "no C compiler found" in (c_engine.unavailable_reason() or "")
     monkeypatch.undo()
     assert shutil.which("gcc") is None or c_engine.find_compiler() is not None
+
+
+def test_estimate_texts_are_repr():
+    """The estimates writer formats a column of few distinct values once per value (by its bits): the text is
+    still ``repr`` of every value (0.0 and -0.0 apart, every nan 'nan')."""
+    from hybridcert.observer.logs import DEDUPLICATE_MIN_ROWS, _float_texts
+
+    rng = np.random.default_rng(0)
+    special = np.array([0.0, -0.0, np.nan, -np.nan, np.inf, -np.inf, 1e16, 1e-5, 5e-324, 0.1, 1.0, 2.0 ** 60])
+    n = 3 * DEDUPLICATE_MIN_ROWS
+    for values in (special[rng.integers(0, special.size, n)], np.full(n, -0.0), np.full(n, np.nan),
+                   rng.standard_normal(n), np.where(rng.random(n) < 0.9, 0.0, rng.standard_normal(n)), special):
+        assert _float_texts(values) == [repr(v) for v in values.tolist()]
