@@ -15,6 +15,13 @@ Timed, each as the median of ``--repeats`` runs:
 - the whole ``hybridcert replay`` command in a subprocess (interpreter start and imports included), and, for
   reference, the same interpreter start with ``hybridcert --help``.
 
+Each observer stage is timed for both engines side by side: numpy (``HybridStateObserver.run``, the reference) and
+C (:class:`observer.c_engine.CObserverEngine`: the generated C step compiled once per gain file, the whole log in
+one call; ``replay --engine c``), with the ratio numpy / C, and "read + run + write" (the sum of the three medians:
+the replay's work without interpreter start and imports). The C engine's estimates are checked against numpy's
+(max abs difference per column, modes identical) and its build is timed cold (compiling into an empty cache) and
+warm (from the cache). The C engine's target is read + run + write of 600 000 samples within 0.5 s.
+
 The target is the whole replay of 600 000 samples within 10 s; the ratio printed is replay time / 10 s (<= 1
 meets it; for a shorter ``--duration-s`` the replay time is projected: interpreter start once, the rest per
 sample). ``--profile-samples N`` adds a cProfile of ``run`` over the first N samples.
@@ -52,6 +59,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from hybridcert.cmd_replay import unknown_truth
+from hybridcert.observer.c_engine import CObserverEngine
 from hybridcert.observer.gainfile import read_gain_document
 from hybridcert.observer.logs import mode_timeline, read_measurement_log, write_estimates_csv
 from hybridcert.observer.runtime import HybridStateObserver
@@ -62,6 +70,9 @@ TARGET_S = 10.0
 TARGET_MC_RUNS = 200
 TARGET_MC_S = 120.0
 """Target: a Monte Carlo of :data:`TARGET_MC_RUNS` tip-out runs within this wall time (2 cores)."""
+TARGET_C_IO_S = 0.5
+"""Target: the C engine's read + run + write of :data:`TARGET_SAMPLES` samples within this wall time."""
+COMPARED_COLUMNS = ("T_hs_hat_N_m", "theta_b_hat_rad", "residual_contact", "residual_traverse", "x_hat")
 
 
 def median_time(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
@@ -112,9 +123,16 @@ def make_log(path: Path, scenario_name: str, n_samples: int, seed: int, console:
                   markup=False, soft_wrap=True)
 
 
-def replay_command(gains: Path, log: Path, out: Path) -> list[str]:
+def replay_command(gains: Path, log: Path, out: Path, engine: str = "numpy") -> list[str]:
     """The ``hybridcert replay`` command line, run with this interpreter."""
-    return [sys.executable, "-m", "hybridcert", "replay", str(gains), "--log", str(log), "--out", str(out)]
+    return [sys.executable, "-m", "hybridcert", "replay", str(gains), "--log", str(log), "--out", str(out),
+            "--engine", engine]
+
+
+def engine_differences(ref: dict[str, np.ndarray], got: dict[str, np.ndarray]) -> tuple[bool, dict[str, float]]:
+    """Whether the modes are identical at every sample, and the max abs difference of each compared column."""
+    same = bool(np.array_equal(ref["mode_hat"], got["mode_hat"]) and np.array_equal(ref["held"], got["held"]))
+    return same, {name: float(np.max(np.abs(got[name] - ref[name]), initial=0.0)) for name in COMPARED_COLUMNS}
 
 
 def run_checked(command: Sequence[str]) -> str:
@@ -194,47 +212,83 @@ def main(argv: Sequence[str] | None = None) -> int:
         gains = read_gain_document(gains_path)
         read_s, log = median_time(lambda: read_measurement_log(log_path, gains.sample_time_s), args.repeats)
         n = log.n_samples
-        run_s, estimates = median_time(lambda: HybridStateObserver(gains).run(log.columns), args.repeats)
         gapped = {name: values.copy() for name, values in log.columns.items()}
         gapped["p_FW_Pa"][n // 2] = np.nan  # one missing sample: the observer holds it
+
+        # numpy, the reference
+        build_np_s, _ = median_time(lambda: HybridStateObserver(gains), args.repeats)
+        run_s, estimates = median_time(lambda: HybridStateObserver(gains).run(log.columns), args.repeats)
         held_s, held_estimates = median_time(lambda: HybridStateObserver(gains).run(gapped), args.repeats)
         if int(np.count_nonzero(held_estimates["held"])) != 1:
             raise SystemExit("the missing sample was not flagged as held")
         estimates.update(unknown_truth(n))
         write_s, _ = median_time(lambda: write_estimates_csv(work / "estimates_direct.csv", estimates), args.repeats)
+
+        # the C engine: cold build into an empty cache, then from the cache
+        with tempfile.TemporaryDirectory(prefix="bench_observer_cache.") as empty:
+            t0 = time.perf_counter()
+            CObserverEngine(gains, directory=Path(empty))
+            cold_s = time.perf_counter() - t0
+        CObserverEngine(gains)  # the user cache, as replay uses it
+        build_c_s, engine = median_time(lambda: CObserverEngine(gains), args.repeats)
+        c_run_s, c_estimates = median_time(lambda: engine.run(log.columns), args.repeats)
+        c_held_s, c_held = median_time(lambda: engine.run(gapped), args.repeats)
+        c_estimates.update(unknown_truth(n))
+        c_write_s, _ = median_time(lambda: write_estimates_csv(work / "estimates_c.csv", c_estimates), args.repeats)
+        same, diffs = engine_differences(estimates, c_estimates)
+        same_held, diffs_held = engine_differences(held_estimates, c_held)
+
         start_s, _ = median_time(lambda: run_checked([sys.executable, "-m", "hybridcert", "--help"]), args.repeats)
         out = work / "replay"
         replay_s, stdout = median_time(lambda: run_checked(replay_command(gains_path, log_path, out)),
                                        args.repeats)
+        c_replay_s, c_stdout = median_time(lambda: run_checked(replay_command(gains_path, log_path, work / "replay_c",
+                                                                              "c")), args.repeats)
 
         stays = mode_timeline(estimates["t_s"], estimates["mode_hat"])
         finite = all(np.all(np.isfinite(estimates[k])) for k in ("T_hs_hat_N_m", "theta_b_hat_rad"))
         console.print(f"log {log_path}: {n} samples, {log.t_s[-1] - log.t_s[0]:.3f} s; estimate: {len(stays)} mode "
                       f"stays, estimates finite: {finite}", markup=False, soft_wrap=True)
-        summary = [line for line in stdout.splitlines() if line.startswith("wall time")]
-        if summary:
-            console.print(f"replay's own report: {summary[-1]}", markup=False, soft_wrap=True)
+        for what, ok, d in (("", same, diffs), (" (1 missing sample)", same_held, diffs_held)):
+            shown = ", ".join(f"{name} {value:.2e}" for name, value in d.items())
+            console.print(f"C engine vs numpy{what}: modes identical: {ok}; max abs difference: {shown}",
+                          markup=False, soft_wrap=True)
+        for name, text in (("numpy", stdout), ("c", c_stdout)):
+            summary = [line for line in text.splitlines() if line.startswith("wall time")]
+            if summary:
+                console.print(f"replay --engine {name}, its own report: {summary[-1]}", markup=False, soft_wrap=True)
 
-        table = Table(title=f"observer benchmark, median of {args.repeats} ({n} samples)")
-        for column, justify in (("stage", "left"), (escape("wall [s]"), "right"), ("samples/s", "right"),
-                                ("µs/sample", "right")):
-            table.add_column(column, justify=justify)  # type: ignore[arg-type]
-        for stage, seconds in (("read_measurement_log", read_s), ("HybridStateObserver.run", run_s),
-                               ("HybridStateObserver.run, 1 missing sample", held_s),
-                               ("write_estimates_csv", write_s), ("interpreter + imports (hybridcert --help)", start_s),
-                               ("hybridcert replay (subprocess, all of it)", replay_s)):
-            table.add_row(stage, f"{seconds:.3f}", f"{n / seconds:,.0f}", f"{1e6 * seconds / n:.2f}")
+        table = Table(title=f"observer benchmark, numpy vs C engine, median of {args.repeats} ({n} samples)")
+        for column in (escape("stage"), escape("numpy [s]"), escape("C [s]"), "numpy / C", escape("C [µs/sample]")):
+            table.add_column(column, justify="left" if column == "stage" else "right")
+        io_np, io_c = read_s + run_s + write_s, read_s + c_run_s + c_write_s
+        for stage, a, b in (("read_measurement_log (shared)", read_s, read_s),
+                            ("observer build (C: from the cache)", build_np_s, build_c_s),
+                            ("run", run_s, c_run_s), ("run, 1 missing sample", held_s, c_held_s),
+                            ("write_estimates_csv", write_s, c_write_s),
+                            ("read + run + write", io_np, io_c),
+                            ("interpreter + imports (hybridcert --help)", start_s, start_s),
+                            ("hybridcert replay --engine (subprocess, all of it)", replay_s, c_replay_s)):
+            table.add_row(stage, f"{a:.3f}", f"{b:.3f}", f"{a / b:.1f}" if b > 0 else "-", f"{1e6 * b / n:.2f}")
         console.print(table)
+        csv_s = read_s + c_write_s
+        console.print(f"C engine: cold build (generate + compile + load) {cold_s:.2f} s, cached {build_c_s:.3f} s; "
+                      f"read + run + write {io_c:.3f} s, of which the CSV read and write are {csv_s:.3f} s "
+                      f"({100 * csv_s / io_c:.0f} %) and the C run {c_run_s:.3f} s", markup=False, soft_wrap=True)
 
-        if n == TARGET_SAMPLES:
-            projected_s, how = replay_s, "take"
-        else:  # the interpreter start is paid once; the rest grows with the samples
-            projected_s = start_s + (replay_s - start_s) * TARGET_SAMPLES / n
-            how = f"would take (projected from {n})"
+        def projected(seconds: float, fixed: float = 0.0) -> float:
+            return seconds if n == TARGET_SAMPLES else fixed + (seconds - fixed) * TARGET_SAMPLES / n
+
+        how = "take" if n == TARGET_SAMPLES else f"would take (projected from {n})"
+        projected_s = projected(replay_s, start_s)  # the interpreter start is paid once; the rest grows
         ratio = projected_s / TARGET_S
         verdict = "meets" if ratio <= 1 else "misses"
         console.print(f"replay: {n / replay_s:,.0f} samples/s; {TARGET_SAMPLES} samples {how} {projected_s:.2f} s = "
                       f"{ratio:.2f} x the {TARGET_S:g} s target ({verdict} it)", markup=False, soft_wrap=True)
+        c_ratio = projected(io_c) / TARGET_C_IO_S
+        console.print(f"C engine read + run + write: {TARGET_SAMPLES} samples {how} {projected(io_c):.2f} s = "
+                      f"{c_ratio:.2f} x the {TARGET_C_IO_S:g} s target ({'meets' if c_ratio <= 1 else 'misses'} it); "
+                      f"the run alone {projected(c_run_s):.3f} s", markup=False, soft_wrap=True)
         if args.profile_samples > 0:
             sys.stdout.write(profile_run(gains_path, log.columns, args.profile_samples))
         mc_ratio = bench_monte_carlo(gains_path, args.monte_carlo, max(1, args.mc_repeats), work, console) \
