@@ -478,8 +478,15 @@ def synthesize(
         load = gains.runtime.load_schedule_N_m
         if load:
             schedule += f", the steady gain scheduled on |T_load^| over {load[0]:g}-{load[1]:g} N m"
-        stdout.print(f"estimation gains (discrete): {est.method}{schedule}, rho = {est.rho:.4g} <= "
-                     f"{est.rho_required:.4g}", markup=False, soft_wrap=True)
+        stdout.print(f"estimation gains (discrete): {est.method}{schedule}", markup=False, soft_wrap=True)
+    dwell = next((c for c in gains.certificates if c.id == "dwell_time/discrete"), None)
+    if dwell is not None:
+        from hybridcert.synthesis.certify import cycle_claim, in_stay_claim, in_stay_decay
+
+        stay = in_stay_decay("discrete", dwell.data["P"], dwell.data["blocks"])
+        stdout.print(f"dwell time (discrete): {cycle_claim(dwell.lhs, dwell.rhs)} = "
+                     f"{gains.spec.min_dwell_s * 1e3:g} ms; {in_stay_claim('discrete', stay, gains.sample_time_s)}",
+                     markup=False, soft_wrap=True)
     stdout.print(f"synthesized {len(rows)} certificates in {result.wall_time_s:.2f} s; wrote {out}",
                  markup=False, soft_wrap=True)
 

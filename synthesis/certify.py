@@ -33,6 +33,52 @@ def _rate_fields(time: str, rate: float) -> dict:
     return {"rate_per_s": rate} if time == "continuous" else {"contraction": rate}
 
 
+def in_stay_decay(time: str, P, blocks) -> float:
+    """The slowest decay of the steady gains inside a stay, in the common P compressed to each mode's subspace.
+
+    Discrete: the largest per-sample contraction ``||P_o^1/2 (A_o - G_o C_o) P_o^-1/2||`` over every block's steady
+    gain and loaded gain (every blend of the two contracts by no more: the P-norm is convex in the gain);
+    continuous: the smallest rate beta [1/s] P certifies. ``P_o = W^T P W``. ``blocks`` are a dwell-time record's
+    (``A, C, gain, W``, optionally ``loaded_gain``), as arrays or nested lists.
+    """
+    P = np.asarray(P, dtype=float)
+    values = []
+    for b in blocks:
+        W = np.asarray(b["W"], dtype=float)
+        A, C = np.asarray(b["A"], dtype=float), np.asarray(b["C"], dtype=float)
+        Po = W.T @ P @ W
+        for key in ("gain", "loaded_gain"):
+            if b.get(key) is None:
+                continue
+            G = np.asarray(b[key], dtype=float)
+            values.append(bounds.certified_contraction_discrete(A, C, G, Po) if time == "discrete"
+                          else bounds.certified_rate_continuous(A, C, G, Po))
+    return float(max(values) if time == "discrete" else min(values))
+
+
+def in_stay_rate_per_s(time: str, value: float, sample_time_s: float) -> float:
+    """The in-stay decay as a rate [1/s]: ``-ln(r) / T_s`` (discrete), beta itself (continuous)."""
+    if time != "discrete":
+        return float(value)
+    return -math.log(value) / sample_time_s if value > 0 else math.inf
+
+
+def cycle_claim(rho: float, rho_required: float, formula: str = "") -> str:
+    """What the dwell-time record shows over one cycle, with its numbers (``formula``: how rho is formed)."""
+    rel = "<=" if rho <= rho_required else ">"
+    return (f"per-cycle contraction rho = {formula}{rho:.6g} {rel} e^(-lambda_req D) = {rho_required:.6g} over "
+            "each stay of at least D")
+
+
+def in_stay_claim(time: str, value: float, sample_time_s: float) -> str:
+    """What is shown inside a stay, with its numbers: the steady gains' contraction r (and its rate) in P."""
+    rate = in_stay_rate_per_s(time, value, sample_time_s)
+    if time != "discrete":
+        return f"inside a stay the error decays at beta = {rate:.7g} 1/s in P"
+    verb = "contracts by" if value < 1 else "grows by at most"
+    return f"inside a stay the error {verb} r = {value:.6g} per sample ({rate:.7g} 1/s) in P"
+
+
 def _mismatch_data(items) -> list[dict]:
     return [{"plant_mode": m["plant_mode"], "M": m["M"], "x_box": m["x_box"], "N": m["N"], "u_box": m["u_box"]}
             for m in items]
@@ -92,6 +138,19 @@ def detection_records(designs: dict, spec, n_bar: float) -> list[Record]:
     return out
 
 
+def _estimation_decay_statement(est: EstimationDesign, mode: str, what: str, lhs: float, rhs: float,
+                                sample_time_s: float) -> str:
+    """A decay/estimation record's statement: its gain's in-stay decay in the common P, and the per-cycle claim."""
+    t = est.time
+    if t == "discrete":
+        own = in_stay_claim(t, lhs, sample_time_s) + f" (<= the common r = {rhs:.6g})"
+    else:
+        own = in_stay_claim(t, rhs, sample_time_s) + f" (>= the design rate {lhs:.6g} 1/s)"
+    own += ", once the entry schedule has run" if est.entry is not None else ""
+    return (f"continuous-state observer in {mode}{what}, in the common P compressed to the mode's subspace: {own}; "
+            f"across switches, {cycle_claim(est.rho, est.rho_required)} (dwell_time/{t})")
+
+
 def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float) -> list[Record]:
     t = est.time
     out: list[Record] = []
@@ -112,8 +171,7 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
                 lhs, rhs = bounds.certified_contraction_discrete(A, C, gain, Po), est.rate
             out.append(Record(
                 id=f"decay/{family}/{t}/{mode.label}", kind="decay", time=t, mode=mode.label,
-                statement=(f"continuous-state observer in {mode.label}{what}: common P compressed to the mode's "
-                           "subspace"),
+                statement=_estimation_decay_statement(est, mode.label, what, lhs, rhs, spec.sample_time_s),
                 lhs=lhs, rhs=rhs, tolerance=CHECK_TOLERANCE * max(1.0, abs(rhs)),
                 runtime_arrays=tuple(estimation_subjects(family, t, mode.label).values()),
                 assumptions=decay_assumptions(),
@@ -131,8 +189,16 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
     F = modes[MODES[0]].full(t)[2]
     out.append(Record(
         id=f"dwell_time/{t}", kind="dwell_time", time=t, mode=None,
-        statement=("transitions at least D apart, each identified within Delta: rho = sqrt(mu) decay(D - Delta) "
-                   "growth(Delta) <= e^(-lambda_req D), so ||zeta|| converges at lambda_req to "
+        statement=("transitions at least D apart, each identified within Delta: "
+                   + cycle_claim(est.rho, est.rho_required, "sqrt(mu) decay(D - Delta) growth(Delta) = ")
+                   + " (the stay's entry, the wrong-mode window of at most Delta, the impact jump and the reset "
+                   "counted), for stays of any length; "
+                   + in_stay_claim(t, in_stay_decay(t, est.P, blocks), spec.sample_time_s)
+                   + (" once the entry schedule has run" if est.entry is not None else "")
+                   + (f" (the slowest steady gain, <= the common r = {est.rate:.6g} the bound uses; plus the noise "
+                      "forcing)" if t == "discrete" else " (the slowest steady gain; plus the noise forcing)")
+                   + "; lambda_req sets the per-cycle "
+                   "requirement only; ||zeta|| tends to within "
                    "Z = ||P^-1/2|| sqrt(mu) (J_P + (V_P + W_P) Delta_g + W_P u) / (1 - rho)"
                    + ("; after each identified switch the entry gain schedule runs, so decay(D - Delta) is the "
                       "P-norm of the exact propagator of the schedule and W_P u its noise sum"

@@ -9,8 +9,8 @@ docs/calibration.md ("Design spec defaults"):
   convergence claim.
 - ``min_dwell_s = 0.020`` [s] (D): below the shortest stay the bundled scenarios show, and D > Delta with a
   margin of 2.
-- ``convergence_rate_per_s = 50`` [1/s] (lambda_req): the continuous-state error falls by e^-1 in 20 ms between
-  switches.
+- ``convergence_rate_per_s = 50`` [1/s] (lambda_req): sets the per-cycle requirement rho_required = e^(-lambda_req D)
+  (e^-1 at D = 20 ms) on the dwell-time contraction over each stay of at least D; not a rate inside a stay.
 - ``estimation_rate_per_s = 150`` [1/s]: the design decay rate of the ``least_gain`` method (least gain at that
   rate); above the ~100 1/s the dwell-time certificate needs, and faster would pass more noise.
 - ``noise_sigmas = 5``: the sensor-noise bound n_bar is 5 standard deviations per channel (plus half a quantum).

@@ -11,11 +11,15 @@ mapping given to :func:`report_context` is validated into one first.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
+from hybridcert.certificates import bounds
 from hybridcert.certificates.report.figures import (
     MODE_Q,
     ZOOM_MAX_TRANSITIONS,
@@ -227,6 +231,52 @@ def _sigma_rows(doc: GainDocument) -> list[dict[str, str]]:
     return sigmas
 
 
+def _in_stay_decay(time: str, data: Mapping[str, Any]) -> float | None:
+    """The slowest in-stay decay of a dwell-time record's steady gains in its common P (None: data unreadable).
+
+    Discrete: the largest per-sample contraction ``||P_o^1/2 (A_o - G C_o) P_o^-1/2||`` over every block's steady
+    and loaded gain, ``P_o = W^T P W``; continuous: the smallest rate beta [1/s] P certifies for them.
+    """
+    try:
+        P = np.asarray(data["P"], dtype=float)
+        values = []
+        for b in data["blocks"]:
+            W = np.asarray(b["W"], dtype=float)
+            A, C, Po = np.asarray(b["A"], dtype=float), np.asarray(b["C"], dtype=float), W.T @ P @ W
+            for key in ("gain", "loaded_gain"):
+                if b.get(key) is not None:
+                    G = np.asarray(b[key], dtype=float)
+                    values.append(bounds.certified_contraction_discrete(A, C, G, Po) if time == "discrete"
+                                  else bounds.certified_rate_continuous(A, C, G, Po))
+    except (KeyError, TypeError, ValueError):
+        return None
+    if not values:
+        return None
+    return float(max(values) if time == "discrete" else min(values))
+
+
+def _dwell_rows(doc: GainDocument) -> list[dict[str, str]]:
+    """Per dwell-time record: the per-cycle contraction rho against e^(-lambda_req D), and the in-stay decay in P."""
+    rows = []
+    for record in doc.certificates:
+        if record.kind != "dwell_time":
+            continue
+        stay = _in_stay_decay(record.time, record.data)
+        if stay is None:
+            in_stay, rate = "-", "-"
+        elif record.time == "discrete":
+            rate_value = -math.log(stay) / doc.sample_time_s if stay > 0 else math.inf
+            in_stay, rate = f"r = {stay:.6g} per sample", f"{rate_value:.7g}"
+        else:
+            in_stay, rate = f"β = {stay:.7g} 1/s", f"{stay:.7g}"
+        rows.append({"id": record.id, "time": record.time, "rho": f"{record.lhs:.6g}",
+                     "relation": "≤" if record.lhs <= record.rhs else ">", "rho_required": f"{record.rhs:.6g}",
+                     "dwell": fmt_ms(doc.spec.min_dwell_s), "in_stay": in_stay, "rate": rate,
+                     "after_entry": ", once the entry schedule has run"
+                     if record.time in doc.estimation and doc.estimation[record.time].entry_samples else ""})
+    return rows
+
+
 def certificate_section(doc: GainDocument, checks: Sequence[CheckResult]) -> dict[str, Any]:
     """The records with their stored ``lhs, rhs, margin, holds`` beside the independent re-check's."""
     by_id = {c.id: c for c in checks}
@@ -250,7 +300,8 @@ def certificate_section(doc: GainDocument, checks: Sequence[CheckResult]) -> dic
     n_hold = sum(1 for r in rows if r["holds"])
     n_check = sum(1 for c in checks if c.holds)
     disagree = [r["id"] for r in rows if r["check_holds"] is not None and r["check_holds"] != r["holds"]]
-    return {"rows": rows, "extra": extra, "sigmas": _sigma_rows(doc), "n_records": len(rows), "n_hold": n_hold,
+    return {"rows": rows, "extra": extra, "sigmas": _sigma_rows(doc), "dwell": _dwell_rows(doc),
+            "n_records": len(rows), "n_hold": n_hold,
             "n_checks": len(checks), "n_check_hold": n_check, "disagree": disagree}
 
 
