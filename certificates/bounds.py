@@ -799,23 +799,183 @@ def entry_schedule_terms(P: np.ndarray, entry_closed: list[np.ndarray], steady_c
     return contract, acc
 
 
+EXACT_STEADY_SAMPLES_MAX = 6
+"""A scheduled steady part of at most this many samples is bounded exactly, by the worst product of vertex closed
+loops (2^k products); a longer one by ``r^k`` (:func:`reset_stay_terms`)."""
+
+
+def impact_reset_map(n: int, i_T_hs: int, i_omega_m: int, i_omega_w: int, *, damping_N_m_s_per_rad: float,
+                     gear_ratio: float, S_T_hs: float, S_omega_m: float, S_omega_w: float,
+                     shaft_torque: bool) -> np.ndarray:
+    r"""The runtime's impact reset as a linear map of the scaled estimate: ``x^+ = R x^`` (discrete family).
+
+    On an entry into contact confirmed by the impact, the runtime sets
+    ``T_hs^ := c (omega_m^ / i - omega_w^)`` (twist 0), in scaled coordinates
+
+    .. math::
+
+        \tilde T_{hs}^+ = h \tilde x, \quad h = \frac{c}{S_{T_{hs}}}\Big(\frac{S_{\omega_m}}{i} e_{\omega_m}
+        - S_{\omega_w} e_{\omega_w}\Big)^T, \qquad R = I - e_{T_{hs}} e_{T_{hs}}^T + e_{T_{hs}} h
+
+    (``h = 0`` with ``impact_shaft_torque`` off: ``T_hs^ := 0``). On the error ``e = x - x^`` it acts as
+    ``e^+ = R e + e_{T_hs} (T_hs - h x)``: the reset map plus a forcing by the true shaft torque less ``c`` times the
+    true relative speed, bounded by :func:`impact_forcing_magnitude`.
+
+    Parameters
+    ----------
+    n : int
+        State dimension.
+    i_T_hs, i_omega_m, i_omega_w : int
+        Indices of T_hs, omega_m and omega_w in the state.
+    damping_N_m_s_per_rad, gear_ratio : float
+        The runtime constants ``c`` and ``i``.
+    S_T_hs, S_omega_m, S_omega_w : float
+        The state scales.
+    shaft_torque : bool
+        The runtime option ``impact_shaft_torque``.
+
+    Returns
+    -------
+    (n, n) numpy.ndarray
+        R.
+    """
+    R = np.eye(n)
+    R[i_T_hs, i_T_hs] = 0.0
+    if shaft_torque:
+        c_s = float(damping_N_m_s_per_rad) / float(S_T_hs)
+        R[i_T_hs, i_omega_m] = c_s * (float(S_omega_m) / float(gear_ratio))
+        R[i_T_hs, i_omega_w] = -c_s * float(S_omega_w)
+    return R
+
+
+def impact_forcing_magnitude(*, T_hs_jump_N_m: float, twist_rate_rad_s: float, damping_N_m_s_per_rad: float,
+                             S_T_hs: float, shaft_torque: bool) -> float:
+    """Bound on the scaled forcing ``|T_hs - h x|`` of :func:`impact_reset_map` at the reset (or re-run) sample.
+
+    ``|T_hs| <= T_hs_jump`` (the plant's jump at the impact, the envelope's ``T_hs_jump_N_m``) and
+    ``|c (omega_m / i - omega_w)| <= c twist_rate`` (the closing speed within the envelope's ``twist_rate_rad_s``;
+    0 with ``impact_shaft_torque`` off), by the triangle inequality: ``(T_hs_jump + c twist_rate) / S_T_hs``.
+    """
+    closing = float(damping_N_m_s_per_rad) * float(twist_rate_rad_s) if shaft_torque else 0.0
+    return (float(T_hs_jump_N_m) + closing) / float(S_T_hs)
+
+
+def reset_stay_terms(P: np.ndarray, R: np.ndarray, direction: np.ndarray, entry_closed: list[np.ndarray],
+                     steady_vertices: list[np.ndarray], steady_contraction: float, n_after: int,
+                     steady_varies: bool) -> tuple[float, float]:
+    r"""(contract, forcing gain) of a stay that starts with a reset ``R`` and lasts ``n_after`` samples.
+
+    The stay's propagator is ``Phi = S_{k} \cdots S_1 F_{N-1} \cdots F_0`` (``entry_closed``, then
+    ``k = n_after - N`` steady closed loops ``S_j``), and
+
+    .. math::
+
+        \text{contract} = \sup \|P^{1/2} \Phi R P^{-1/2}\|, \qquad
+        \text{forcing} = \sup \|P^{1/2} \Phi\, d\|
+
+    (``d = direction``, the reset's forcing column). Without ``steady_varies`` every ``S_j`` is
+    ``steady_vertices[0]`` (exact). With it any blend of the vertices may run on each sample; the P-norm of a
+    product is convex in each blended factor, so its supremum is at the vertices: exact over the ``2^k`` vertex
+    sequences for ``k <= EXACT_STEADY_SAMPLES_MAX``, else bounded by ``r^k`` times the schedule's part.
+    """
+    N = len(entry_closed)
+    k = n_after - N
+    if k < 0:
+        raise ValueError(f"the entry schedule ({N} samples) is longer than the stay counted ({n_after})")
+    Ph, Pih = sqrtm_psd(P), inv_sqrtm_psd(P)
+    Phi = np.eye(P.shape[0])
+    for F in entry_closed:
+        Phi = F @ Phi
+    heads = [Phi]
+    if not steady_varies:
+        for _ in range(k):
+            heads = [steady_vertices[0] @ heads[0]]
+        factor = 1.0
+    elif k <= EXACT_STEADY_SAMPLES_MAX:
+        for _ in range(k):
+            heads = [S @ H for H in heads for S in steady_vertices]
+        factor = 1.0
+    else:
+        factor = steady_contraction**k
+    contract = factor * max(spectral_norm(Ph @ H @ R @ Pih) for H in heads)
+    forcing = factor * max(spectral_norm(Ph @ H @ direction) for H in heads)
+    return contract, forcing
+
+
+def impact_stay_terms(P: np.ndarray, R: np.ndarray, direction: np.ndarray, entry_closed: list[np.ndarray],
+                      steady_vertices: list[np.ndarray], steady_contraction: float, n_right: int, backdate: int,
+                      steady_varies: bool) -> tuple[float, float]:
+    """(contract, forcing gain) of the stay after an impact reset, the worst over the re-run's length.
+
+    The runtime re-runs ``min(b, age)`` samples (``b = impact_backdate_samples``, ``age`` the samples since the
+    last identified switch): the reset is applied ``beta`` samples before the confirmation and the stay after it
+    lasts ``n_right + beta`` samples, starting with the entry schedule's ``F_0``. Every ``beta`` in ``0..b`` is
+    covered: the maximum of :func:`reset_stay_terms` over ``n_after = n_right + beta``.
+    """
+    terms = [reset_stay_terms(P, R, direction, entry_closed, steady_vertices, steady_contraction, n_right + beta,
+                              steady_varies) for beta in range(int(backdate) + 1)]
+    return max(t[0] for t in terms), max(t[1] for t in terms)
+
+
+@dataclass(frozen=True)
+class ImpactCycle:
+    """The cycle of an entry into contact confirmed by the impact (discrete family), for :func:`dwell_time_bound`.
+
+    Attributes
+    ----------
+    contract : float
+        ``sup ||P^1/2 Phi R_imp P^-1/2||`` over the contact modes (:func:`reset_stay_terms`): the reset, the
+        back-dated re-run and the stay after it, as one product.
+    noise_sum : float
+        The stay's noise sum (:func:`entry_schedule_terms`' accumulation for the same stay).
+    forcing_gain : float
+        ``sup ||P^1/2 Phi e_T_hs||``: the reset's forcing column carried through the stay, per unit of forcing.
+    forcing_magnitude : float
+        :func:`impact_forcing_magnitude`.
+    reset_gain : float
+        ``||P^1/2 e_T_hs||``: the forcing at the reset itself (the bound after the reset).
+    mu : float
+        :func:`switching_gain_mu` of ``R_imp``.
+    """
+
+    contract: float
+    noise_sum: float
+    forcing_gain: float
+    forcing_magnitude: float
+    reset_gain: float
+    mu: float
+
+
 def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_forcing: float, mu: float,
                      dwell_s: float, delay_s: float, sample_time_s: float, V_P: float, W_P: float, J_P: float,
-                     P_inv_sqrt_norm: float, entry: tuple[float, float] | None = None) -> tuple[float, float]:
+                     P_inv_sqrt_norm: float, entry: tuple[float, float] | None = None,
+                     impact: ImpactCycle | None = None) -> tuple[float, float]:
     r"""(rho, Z) of the dwell-time ultimate bound (docs/design.md §5, the rigorous form of Eqs. 30-35).
 
     Over one cycle between identified switches the P-norm of the error contracts by ``decay(D - Delta)`` while the
     mode is right, is propagated by the wrong observer for at most Delta (``window_growth`` bounds that
     propagator, ``window_forcing`` its integral: :func:`window_propagation`), jumps by ``J_P`` at the plant's
     switch (the impact), is forced by the mismatch ``V_P`` in the window and by noise ``W_P`` always, and is
-    multiplied by sqrt(mu) at the observer's switch:
+    multiplied by sqrt(mu) at the observer's switch. With ``a`` the P-norm of the error just before an observer's
+    switch, one cycle (the reset, the stay, the next window) gives
 
     .. math::
 
-        \|\zeta_{k+1}\|_P \le \rho \|\zeta_k\|_P + \sqrt\mu (g J_P + (V_P + W_P) f + W_P u),
-        \quad \rho = \sqrt\mu\, d(D - \Delta)\, g
+        a_{k+1} \le \rho_c a_k + g (J_P + \sigma_c + K_c) + (V_P + W_P) f, \qquad
+        \rho_s = \sqrt\mu\, d(D - \Delta)\, g
 
-    so ``Z = ||P^-1/2|| sqrt(mu) (g J_P + (V_P + W_P) f + W_P u) / (1 - rho)`` when rho < 1.
+    for every kind of switch c: ``sigma_c`` the stay's noise (``W_P u``), and for an entry confirmed by the impact
+    (``impact``, discrete family) ``rho_i = g contract_i`` (the reset, the re-run and the stay as one product) and
+    ``K_i`` = forcing gain x forcing magnitude (0 otherwise). With ``rho = max_c rho_c < 1``
+
+    .. math::
+
+        Z = \|P^{-1/2}\| \big(\sqrt{\mu^*} \max_c [g (J_P + \sigma_c + K_c) + (V_P + W_P) f] / (1 - \rho)
+        + K_0\big)
+
+    bounds the error just after each observer's switch, ``mu* = max(mu, mu_i)`` and ``K_0 = ||P^1/2 e_T_hs||``
+    x the forcing magnitude (the impact reset's own forcing; 0 without ``impact``). The window growth g multiplies
+    the stay's noise too: it reaches the next switch through the window.
 
     ``entry``: the ``(contract, accumulation)`` of a gain schedule at the start of each stay
     (:func:`entry_schedule_terms`), replacing ``d(D - Delta)`` and ``W_P u``.
@@ -830,10 +990,18 @@ def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_for
     if entry is not None:
         contract, stay_noise = entry
     rho = math.sqrt(mu) * contract * window_growth
+    window = (V_P + W_P) * window_forcing
+    per_cycle = window_growth * (J_P + stay_noise) + window
+    mu_star, after_reset = mu, 0.0
+    if impact is not None:
+        rho = max(rho, window_growth * impact.contract)
+        per_cycle = max(per_cycle, window_growth * (J_P + impact.noise_sum
+                                                    + impact.forcing_gain * impact.forcing_magnitude) + window)
+        mu_star = max(mu, impact.mu)
+        after_reset = impact.reset_gain * impact.forcing_magnitude
     if rho >= 1.0:
         return rho, math.inf
-    per_cycle = math.sqrt(mu) * (window_growth * J_P + (V_P + W_P) * window_forcing + stay_noise)
-    return rho, P_inv_sqrt_norm * per_cycle / (1.0 - rho)
+    return rho, P_inv_sqrt_norm * (math.sqrt(mu_star) * per_cycle / (1.0 - rho) + after_reset)
 
 
 @dataclass(frozen=True)

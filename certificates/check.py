@@ -36,7 +36,14 @@ from hybridcert.certificates.closed_form import (
     tyre_load_rate_offset,
 )
 from hybridcert.certificates.records import matrix
-from hybridcert.observer.gainfile import MODE_LABELS, TIMES, CertificateRecord, GainDocument, as_gain_document
+from hybridcert.observer.gainfile import (
+    MODE_LABELS,
+    TIMES,
+    CertificateRecord,
+    GainDocument,
+    as_gain_document,
+    runtime_impact_settings,
+)
 
 MODEL_TOLERANCE = 1e-9
 """Largest relative difference of the stored models and load-rate offset from the closed form (CasADi and the
@@ -138,7 +145,8 @@ def check_detection_delay(data: dict, tol: float) -> tuple[float, float, str]:
     W_P, _ = _forcing(data, P, G)
     mism = [{k: np.asarray(v, dtype=float) if k != "plant_mode" else v for k, v in m.items()}
             for m in data["mismatches"]]
-    Z0_P = (bounds.mismatch_forcing_P_norm(P, mism) + W_P) * bounds.ultimate_factor(time, rate)
+    Z0_P = (bounds.mismatch_forcing_P_norm(P, mism) + W_P) * bounds.ultimate_factor(time, rate) \
+        + bounds.ball_forcing_P_norm(P, matrix(data, "jump_direction"), float(data["jump_magnitude"]))
     lhs = bounds.detection_delay_lhs(C, P, Z0_P, _floor(data, A, C, G, P), time, rate, float(data["delay_s"]),
                                      float(data["sample_time_s"]))
     return lhs, float(data["sigma"]), "lhs: bound on ||delta_i|| after Delta in mode i; rhs: sigma"
@@ -189,15 +197,49 @@ def check_dwell_time(data: dict, tol: float) -> tuple[float, float, str]:
                                                       W_P, rate, n_right, steady_varies=scheduled)
         except ValueError as err:
             return math.inf, float(data["rho_required"]), f"entry schedule: {err}"
+    impact = None
+    if "impact_resets" in data:
+        try:
+            impact = _impact_cycle(data, P, rate, closed, vertices, entry_closed, scheduled, W_P, entry)
+        except ValueError as err:
+            return math.inf, float(data["rho_required"]), f"impact cycle: {err}"
     rho, Z = bounds.dwell_time_bound(
         time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=float(data["dwell_s"]),
         delay_s=float(data["delay_s"]), sample_time_s=float(data["sample_time_s"]), V_P=V_P, W_P=W_P, J_P=J_P,
-        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)), entry=entry,
+        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)), entry=entry, impact=impact,
     )
     stored_Z = float(data.get("ultimate_bound", math.inf))
     if not math.isfinite(Z) or Z > stored_Z * (1 + 1e-9) + 1e-12:
         return math.inf, float(data["rho_required"]), f"ultimate bound Z = {Z:.6g} exceeds the stored {stored_Z:.6g}"
     return rho, float(data["rho_required"]), f"lhs: rho = sqrt(mu) decay(D - Delta) growth(Delta); Z = {Z:.6g}"
+
+
+def _impact_cycle(data: dict, P: np.ndarray, rate: float, closed: list[np.ndarray], vertices: list[np.ndarray],
+                  entry_closed: list[tuple[list[np.ndarray], list[np.ndarray]]], scheduled: bool, W_P: float,
+                  entry: tuple[float, float] | None) -> bounds.ImpactCycle:
+    """The impact cycle of a discrete dwell-time record, from its resets into contact and the blocks' closed loops:
+    per reset ``R`` into mode ``to``, the stay of ``right_mode_samples + beta`` samples after it for every re-run
+    length ``beta <= impact_backdate_samples`` (:func:`bounds.impact_stay_terms`), the worst over the resets."""
+    if data["time"] != "discrete":
+        raise ValueError("the impact reset and re-run are the discrete runtime's")
+    n_right = bounds.right_mode_samples(float(data["dwell_s"]), float(data["delay_s"]), float(data["sample_time_s"]))
+    per_block = len(vertices) // len(closed)
+    n = P.shape[0]
+    i_hs = int(np.flatnonzero(matrix(data, "jump_direction")[:, 0])[0])
+    e_hs = np.eye(n)[:, [i_hs]]
+    contracts, forcings, mus = [], [], []
+    for r in data["impact_resets"]:
+        to, R = int(r["to"]), matrix(r, "R")
+        steady = vertices[to * per_block:(to + 1) * per_block]
+        c, f = bounds.impact_stay_terms(P, R, e_hs, entry_closed[to][0], steady, rate, n_right,
+                                        int(data["impact_backdate_samples"]), scheduled)
+        contracts.append(c)
+        forcings.append(f)
+        mus.append(bounds.switching_gain_mu([P], [(0, 0, R)]))
+    noise = entry[1] if entry is not None else W_P * bounds.ultimate_factor("discrete", rate)
+    return bounds.ImpactCycle(contract=max(contracts), noise_sum=noise, forcing_gain=max(forcings),
+                              forcing_magnitude=float(data["impact_forcing_magnitude"]),
+                              reset_gain=bounds.spectral_norm(bounds.sqrtm_psd(P) @ e_hs), mu=max(mus))
 
 
 def _positive_definite(P: np.ndarray) -> None:
@@ -520,8 +562,11 @@ def rebuild_record(doc: GainDocument, expected: ExpectedRecord, stored: Certific
             sigma = get["sigma"] * (1 + rec.THRESHOLD_RHS_SLACK)
             data.update(noise, threshold_factor=spec.threshold_factor, sigma=sigma)
             return data, rec.threshold_assumptions(n_bar, spec.noise_sigmas, d_bar)
+        i_hs = doc.state_index("T_hs_N_m")
+        jump = spec.envelope["T_hs_jump_N_m"] / doc.scaling.states["T_hs_N_m"] if mode != "traverse" else 0.0
         data.update(noise, mismatches=_mismatches(doc, models, mode, get["W"], time), delay_s=spec.detection_delay_s,
-                    sample_time_s=spec.sample_time_s, sigma=get["sigma"])
+                    sample_time_s=spec.sample_time_s, sigma=get["sigma"],
+                    jump_direction=get["W"].T @ np.eye(get["W"].shape[0])[:, [i_hs]], jump_magnitude=float(jump))
         return data, rec.detection_delay_assumptions(spec.detection_delay_s, get["sigma"], spec.envelope, n_bar, d_bar)
     if expected.kind == "decay":  # the continuous-state observer
         # A and C as synthesis computed them (the model on W); the runtime's A and C are tied to the same model
@@ -560,9 +605,31 @@ def rebuild_record(doc: GainDocument, expected: ExpectedRecord, stored: Certific
             "rho_required": math.exp(-spec.convergence_rate_per_s * spec.min_dwell_s),
             "ultimate_bound": summary.ultimate_bound * (1 + rec.ULTIMATE_BOUND_SLACK)
             if math.isfinite(summary.ultimate_bound) else math.inf}
+    if time == "discrete":
+        data.update(_impact_rebuilt(doc, n))
     del stored  # the claim is the summary's, not the record's copy (which must equal it)
     return data, rec.dwell_assumptions(spec.min_dwell_s, spec.detection_delay_s, spec.convergence_rate_per_s,
                                        spec.envelope, n_bar, d_bar)
+
+
+def _impact_rebuilt(doc: GainDocument, n: int) -> dict[str, Any]:
+    """The discrete dwell record's impact data from the runtime constants (``c``, ``i``, ``impact_shaft_torque``,
+    ``impact_backdate_samples``), the scaling and the spec's envelope; empty when both settings are off."""
+    rt, env = doc.runtime, doc.spec.envelope
+    if not (rt.impact_shaft_torque or rt.impact_backdate_samples > 0):
+        return {}
+    S = doc.scaling.states
+    i_hs, i_wm, i_ww = (doc.state_index(k) for k in ("T_hs_N_m", "omega_m_rad_s", "omega_w_rad_s"))
+    R = bounds.impact_reset_map(n, i_hs, i_wm, i_ww, damping_N_m_s_per_rad=rt.half_shaft_damping_N_m_s_per_rad,
+                                gear_ratio=rt.gear_ratio, S_T_hs=S["T_hs_N_m"], S_omega_m=S["omega_m_rad_s"],
+                                S_omega_w=S["omega_w_rad_s"], shaft_torque=rt.impact_shaft_torque)
+    frm = MODE_LABELS.index("traverse")
+    return {"impact_shaft_torque": rt.impact_shaft_torque, "impact_backdate_samples": rt.impact_backdate_samples,
+            "impact_resets": [{"to": a, "from": frm, "R": R} for a, m in enumerate(MODE_LABELS) if m != "traverse"],
+            "impact_forcing_magnitude": bounds.impact_forcing_magnitude(
+                T_hs_jump_N_m=env["T_hs_jump_N_m"], twist_rate_rad_s=env["twist_rate_rad_s"],
+                damping_N_m_s_per_rad=rt.half_shaft_damping_N_m_s_per_rad, S_T_hs=S["T_hs_N_m"],
+                shaft_torque=rt.impact_shaft_torque)}
 
 
 def _result(rid: str, kind: str, time: str, mode: str | None, problems: list[str], what: str) -> CheckResult:
@@ -844,7 +911,32 @@ def check_document_record(doc: GainDocument, record: CertificateRecord,
     return result
 
 
-def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict | None = None) -> list[CheckResult]:
+def check_runtime_options(doc: GainDocument, runtime_options: Any) -> CheckResult:
+    """The runtime's impact settings are the gain file's (``runtime.impact_shaft_torque``,
+    ``runtime.impact_backdate_samples``), which the discrete dwell-time record covers.
+
+    Parameters
+    ----------
+    doc : GainDocument
+        The gain file.
+    runtime_options : ObserverOptions or PackedObserver
+        The options the observer runs with (``None`` for a setting: the file's), or the packed observer.
+
+    Returns
+    -------
+    CheckResult
+        ``runtime_consistency/options``, failed naming each setting that differs (``name: file -> run``).
+    """
+    differ = getattr(runtime_options, "runtime_options_differ", None)
+    if differ is None:
+        differ = runtime_impact_settings(doc, runtime_options)[2]
+    return _result("runtime_consistency/options", "runtime_consistency", "discrete", None, list(differ),
+                   "the runtime's impact settings (impact_shaft_torque, impact_backdate_samples) are the gain "
+                   "file's, which the dwell-time certificate covers")
+
+
+def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict | None = None,
+                    runtime_options: Any = None) -> list[CheckResult]:
     """Every consistency check and every certificate record of a gain file, recomputed from what the runtime runs.
 
     Parameters
@@ -854,12 +946,15 @@ def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict |
         the schema).
     parameters : dict, optional
         A parameter set to check the models and runtime constants against instead of the file's.
+    runtime_options : ObserverOptions or PackedObserver, optional
+        The options an observer runs the file with: adds ``runtime_consistency/options``, failed when its impact
+        settings are not the file's (:func:`check_runtime_options`).
 
     Returns
     -------
     list of CheckResult
-        The model checks (closed form, ZOH, runtime constants), the spec and runtime-array consistency, the record
-        set (complete, unique), then one result per record.
+        The model checks (closed form, ZOH, runtime constants), the spec and runtime-array consistency (and the
+        runtime options, if given), the record set (complete, unique), then one result per record.
 
     Raises
     ------
@@ -869,7 +964,9 @@ def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict |
     doc = as_gain_document(gain_file)
     models = scaled_models(doc)
     results = (check_models(doc, parameters) + sampled_consistency(doc) + check_runtime_constants(doc, parameters)
-               + check_runtime_arrays(doc, models) + check_record_set(doc))
+               + check_runtime_arrays(doc, models)
+               + ([check_runtime_options(doc, runtime_options)] if runtime_options is not None else [])
+               + check_record_set(doc))
     expected = expected_records(doc)
     for record in doc.certificates:
         results.append(check_document_record(doc, record, expected, models))

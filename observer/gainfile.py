@@ -366,12 +366,23 @@ class Provenance(_Record):
     baseline: dict[str, Any] | None = field(metadata=_OPTIONAL)  # set when a baseline design replaced the gains
 
 
+DEFAULT_IMPACT_SHAFT_TORQUE = True
+"""The runtime option ``impact_shaft_torque`` synthesis certifies and writes to ``runtime`` (T_hs^ starts at the
+impact's shaft torque on an entry into contact confirmed by the impact)."""
+
+DEFAULT_IMPACT_BACKDATE_SAMPLES = 1
+"""The runtime option ``impact_backdate_samples`` synthesis certifies and writes to ``runtime``."""
+
+
 @dataclass(frozen=True, eq=False)
 class RuntimeConstants(_Record):
     """What the runtime observer needs beyond the matrices, in SI units.
 
     ``load_schedule_N_m`` is ``(low, high)`` of ``|T_load^|`` between which the steady gain blends from ``G`` to
-    ``G_loaded``; absent (None) when the estimators have no ``G_loaded``.
+    ``G_loaded``; absent (None) when the estimators have no ``G_loaded``. ``impact_shaft_torque`` and
+    ``impact_backdate_samples`` are the runtime's impact settings the dwell-time certificate covers (the reset
+    ``T_hs^ := c (omega_m^ / i - omega_w^)`` on an entry into contact confirmed by the impact, and the samples
+    re-run from the stored estimate); the runtime reads them from here.
     """
 
     note: str
@@ -383,8 +394,12 @@ class RuntimeConstants(_Record):
     load_rate_offset_N_m_per_s: float
     load_schedule_N_m: tuple[float, float] | None = field(metadata=_OPTIONAL)
     load_rate_offset_note: str
+    impact_shaft_torque: bool
+    impact_backdate_samples: int
 
     def _validate(self, path: str) -> None:
+        if self.impact_backdate_samples < 0:
+            raise _Invalid(_join(path, "impact_backdate_samples"), "expected an integer >= 0")
         for name in ("T_hb_N_m_per_Pa", "gear_ratio", "backlash_half_gap_rad"):
             if not getattr(self, name) > 0:
                 raise _Invalid(_join(path, name), "expected a number > 0")
@@ -401,6 +416,37 @@ class RuntimeConstants(_Record):
         """``c / k`` of the half-shaft: how its twist relaxes in the gap (Eq. 6); 0 for a rigid shaft."""
         k, c = self.half_shaft_stiffness_N_m_per_rad, self.half_shaft_damping_N_m_s_per_rad
         return c / k if k > 0 else 0.0
+
+
+def runtime_impact_settings(document: GainDocument, options: Any) -> tuple[int, bool, tuple[str, ...]]:
+    """The impact settings the runtime runs: the gain file's runtime constants, unless the options override them.
+
+    Parameters
+    ----------
+    document : GainDocument
+        The gain file (``runtime.impact_backdate_samples``, ``runtime.impact_shaft_torque``).
+    options : ObserverOptions
+        The runtime settings (any object with ``impact_backdate_samples`` and ``impact_shaft_torque``); ``None``
+        (the default) for an impact setting means the file's.
+
+    Returns
+    -------
+    backdate : int
+        The samples re-run on an entry into contact confirmed by the impact (>= 0).
+    shaft_torque : bool
+        Whether that entry starts T_hs^ at the impact's shaft torque.
+    differ : tuple of str
+        ``"name: file -> run"`` for each setting that is not the file's.
+    """
+    rt = document.runtime
+    file_backdate, file_torque = int(rt.impact_backdate_samples), bool(rt.impact_shaft_torque)
+    backdate = file_backdate if options.impact_backdate_samples is None else \
+        max(0, int(options.impact_backdate_samples))
+    shaft_torque = file_torque if options.impact_shaft_torque is None else bool(options.impact_shaft_torque)
+    differ = tuple(f"{name}: {a} -> {b}" for name, a, b in (
+        ("impact_backdate_samples", file_backdate, backdate), ("impact_shaft_torque", file_torque, shaft_torque))
+        if a != b)
+    return backdate, shaft_torque, differ
 
 
 @dataclass(frozen=True, eq=False)

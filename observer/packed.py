@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hybridcert.observer.gainfile import MODE_LABELS, GainDocument, GainFileError
+from hybridcert.observer.gainfile import MODE_LABELS, GainDocument, GainFileError, runtime_impact_settings
 
 if TYPE_CHECKING:
     from hybridcert.observer.runtime import ObserverOptions
@@ -158,7 +158,13 @@ class PackedObserver:
     impact_window_rad, impact_evidence : float
         The impact test's window and evidence.
     impact_timeout_samples, impact_backdate_samples : int
-        Saturated options (timeout >= 1, back-dating >= 0).
+        Saturated options (timeout >= 1, back-dating >= 0); the back-dating is the gain file's
+        ``runtime.impact_backdate_samples`` unless the options override it.
+    impact_shaft_torque : bool
+        The gain file's ``runtime.impact_shaft_torque`` unless the options override it.
+    runtime_options_differ : tuple of str
+        The impact settings the options set to another value than the gain file's runtime constants (the ones
+        its dwell-time certificate covers), as ``"name: file -> run"``; empty when the runtime is the certified one.
     history_rows : int
         ``impact_backdate_samples + 1``: stored estimator vectors for back-dating.
     age_cap : int
@@ -205,6 +211,8 @@ class PackedObserver:
     impact_evidence: float
     impact_timeout_samples: int
     impact_backdate_samples: int
+    impact_shaft_torque: bool
+    runtime_options_differ: tuple[str, ...]
     history_rows: int
     age_cap: int
     guard: GuardConstants
@@ -295,7 +303,7 @@ def pack(document: GainDocument, options: ObserverOptions) -> PackedObserver:
     omega_w = float(Sx[i_omega_w])
     relax_n = rt.shaft_relaxation_s / Ts
     S_hs = float(Sx[i_hs])
-    backdate = max(0, int(options.impact_backdate_samples))
+    backdate, shaft_torque, differ = runtime_impact_settings(document, options)
     g_min = float(options.guard_min_margin_N_m)
     N = max(1, int(options.guard_filter_samples))
     guard = GuardConstants(
@@ -315,8 +323,9 @@ def pack(document: GainDocument, options: ObserverOptions) -> PackedObserver:
         backlash_half_gap_rad=rt.backlash_half_gap_rad, gear_ratio=rt.gear_ratio,
         omega_m_per_gear_scale=omega_m_per_gear, omega_w_scale=omega_w, relax_samples=relax_n,
         relax_decay=math.exp(-1.0 / relax_n) if relax_n > 0 else 0.0,
-        impact_c=(rt.half_shaft_damping_N_m_s_per_rad / S_hs) if options.impact_shaft_torque else 0.0,
+        impact_c=(rt.half_shaft_damping_N_m_s_per_rad / S_hs) if shaft_torque else 0.0,
         impact_window_rad=float(options.impact_window_rad), impact_evidence=float(options.impact_evidence),
         impact_timeout_samples=max(1, int(options.impact_timeout_samples)), impact_backdate_samples=backdate,
+        impact_shaft_torque=shaft_torque, runtime_options_differ=differ,
         history_rows=backdate + 1, age_cap=max(max(len(v) for v in Me_entry.values()), backdate), guard=guard,
     )

@@ -95,12 +95,18 @@ class ObserverOptions:
     impact_backdate_samples : int
         Contact confirmed by the impact's evidence: the impact was about this many samples earlier, so the contact
         estimator (its entry schedule from the start) is run over them again from the stored estimate
-        (:meth:`HybridStateObserver._rerun_from`). Default 1.
+        (:meth:`HybridStateObserver._rerun_from`). Default None: the gain file's
+        ``runtime.impact_backdate_samples`` (1 as synthesized), which the dwell-time certificate covers; another
+        value overrides it for experiments only: the packed observer names it
+        (:attr:`PackedObserver.runtime_options_differ`) and ``check_gain_file(..., runtime_options=...)`` fails
+        ``runtime_consistency/options``.
     impact_shaft_torque : bool
         The reset map of that entry: T_hs^ starts at the shaft torque of the impact, ``c (omega_m^ / i -
         omega_w^)`` (Eq. 3 with the twist at the flank, theta_d - theta_b = 0), not at the gap's 0, because an
         impact carries c times the closing speed at once. Entries declared without the impact's evidence (the
-        timeout, the indicators) keep 0: they may be a sample early, while T_hs is still 0. Default True.
+        timeout, the indicators) keep 0: they may be a sample early, while T_hs is still 0. Default None: the gain
+        file's ``runtime.impact_shaft_torque`` (True as synthesized), which the dwell-time certificate covers;
+        another value overrides it for experiments only, as ``impact_backdate_samples``.
     """
 
     confirm_samples: int = 2
@@ -114,8 +120,8 @@ class ObserverOptions:
     impact_window_rad: float = 1.5e-3
     impact_evidence: float = 3.0
     impact_timeout_samples: int = 5
-    impact_backdate_samples: int = 1
-    impact_shaft_torque: bool = True
+    impact_backdate_samples: int | None = None
+    impact_shaft_torque: bool | None = None
 
 
 @dataclass(frozen=True)

@@ -131,6 +131,7 @@ def detection_records(designs: dict, spec, n_bar: float) -> list[Record]:
                                                     n_bar, spec.load_rate_bound_N_m_per_s),
             data={**base, **noise, "mismatches": _mismatch_data(d.mismatches), "delay_s": spec.detection_delay_s,
                   "sample_time_s": spec.sample_time_s, "sigma": d.sigma, "Z0_P": d.Z0_P,
+                  "jump_direction": d.jump_direction, "jump_magnitude": d.jump_magnitude, "J_P": d.J_P,
                   "shortest_certified_delay_s": d.shortest_delay_s,
                   "paper_form_shortest_delay_s": d.paper_shortest_delay_s,
                   "overshoot_M": bounds.overshoot_constant(d.C, d.P)},
@@ -149,6 +150,19 @@ def _estimation_decay_statement(est: EstimationDesign, mode: str, what: str, lhs
     own += ", once the entry schedule has run" if est.entry is not None else ""
     return (f"continuous-state observer in {mode}{what}, in the common P compressed to the mode's subspace: {own}; "
             f"across switches, {cycle_claim(est.rho, est.rho_required)} (dwell_time/{t})")
+
+
+def _impact_data(est: EstimationDesign, modes) -> dict:
+    """The dwell record's impact cycle (discrete family): the runtime settings it covers, the reset into each
+    contact mode and its terms (:func:`hybridcert.synthesis.design.impact_cycle`)."""
+    if est.impact is None:
+        return {}
+    i = est.impact
+    return {"impact_shaft_torque": est.impact_shaft_torque, "impact_backdate_samples": est.impact_backdate_samples,
+            "impact_resets": [{"to": a, "from": MODES.index(next(m for m in MODES if m.label == "traverse")),
+                               "R": est.impact_reset} for a, m in enumerate(MODES) if m.label != "traverse"],
+            "impact_forcing_magnitude": i.forcing_magnitude, "impact_mu": i.mu, "impact_contract": i.contract,
+            "impact_forcing_gain": i.forcing_gain, "impact_noise_sum": i.noise_sum}
 
 
 def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float) -> list[Record]:
@@ -221,6 +235,7 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
               "rho_required": est.rho_required, "mu": est.mu, "window_growth": est.window_growth,
               "ultimate_bound": est.Z * (1 + ULTIMATE_BOUND_SLACK) if math.isfinite(est.Z) else math.inf,
               "V_P": est.V_P, "W_P": est.W_P, "J_P": est.J_P, "method": est.method,
-              **({"entry_contract": est.entry[0], "entry_noise_sum": est.entry[1]} if est.entry else {})},
+              **({"entry_contract": est.entry[0], "entry_noise_sum": est.entry[1]} if est.entry else {}),
+              **_impact_data(est, modes)},
     ))
     return out

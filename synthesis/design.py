@@ -19,6 +19,7 @@ from hybridcert.certificates import bounds
 from hybridcert.models.automaton import MODES, Mode, contact_side
 from hybridcert.models.mode_models import ModeModel, mode_models
 from hybridcert.models.parameters import PowertrainParams
+from hybridcert.observer.gainfile import DEFAULT_IMPACT_BACKDATE_SAMPLES, DEFAULT_IMPACT_SHAFT_TORQUE
 from hybridcert.synthesis.errors import SynthesisError
 from hybridcert.synthesis.lmi import CommonDecayDesign, LmiOptions, ModeBlock, common_decay_design, decay_design_at
 from hybridcert.synthesis.spec import DesignSpec
@@ -194,6 +195,9 @@ class DetectionDesign:
     noise_forcing_P: float  # W_P
     mismatches: tuple[dict, ...]
     Z0_P: float
+    jump_direction: np.ndarray  # W^T e_T_hs: the plant's T_hs jump in the generator's coordinates
+    jump_magnitude: float  # the jump (scaled) at the plant's entry into this mode (0: entered continuously)
+    J_P: float  # ||P^1/2 W^T e_T_hs|| x jump_magnitude, the part of Z0_P the jump adds
     noise_floor: float
     sigma: float
     lhs: float  # Prop. 1 bound at Delta
@@ -234,7 +238,9 @@ def certify_detection_gain(params: PowertrainParams, spec: DesignSpec, modes: di
     d_bar = spec.load_rate_bound_N_m_per_s
     W_P = bounds.noise_forcing_P_norm(P, L, n_bar, F, d_bar)
     mism = mismatch_items(modes, mode, sm.W, time, E, box, u_box)
-    Z0_P = (bounds.mismatch_forcing_P_norm(P, mism) + W_P) * bounds.ultimate_factor(time, rate)
+    jump_dir, jump = detection_jump(spec, scaling, sm.W, mode)
+    J_P = bounds.ball_forcing_P_norm(P, jump_dir, jump)
+    Z0_P = (bounds.mismatch_forcing_P_norm(P, mism) + W_P) * bounds.ultimate_factor(time, rate) + J_P
     floor = bounds.residual_noise_floor(time, A - L @ C, C, L, F, P, rate, n_bar, d_bar)
     sigma = spec.threshold if spec.threshold is not None else spec.threshold_factor * floor
     lhs = bounds.detection_delay_lhs(C, P, Z0_P, floor, time, rate, spec.detection_delay_s, spec.sample_time_s)
@@ -243,8 +249,27 @@ def certify_detection_gain(params: PowertrainParams, spec: DesignSpec, modes: di
     if time == "continuous" and sigma > floor:
         Z0_euclid = Z0_P * bounds.spectral_norm(bounds.inv_sqrtm_psd(P))
         paper = bounds.paper_shortest_delay(A - L @ C, C, Z0_euclid, sigma - floor)
-    return DetectionDesign(mode, time, sm.W, A, B, C, F, L, P, rate, W_P, tuple(mism), Z0_P, floor, sigma, lhs,
-                           shortest, paper, lmi)
+    return DetectionDesign(mode, time, sm.W, A, B, C, F, L, P, rate, W_P, tuple(mism), Z0_P, jump_dir, jump, J_P,
+                           floor, sigma, lhs, shortest, paper, lmi)
+
+
+def detection_jump(spec: DesignSpec, scaling: Scaling, W: np.ndarray, mode: Mode) -> tuple[np.ndarray, float]:
+    r"""The plant's T_hs jump at its entry into ``mode``, as it reaches the generator's error: (direction, size).
+
+    Entering contact is an impact: T_hs jumps from 0 by at most the envelope's ``T_hs_jump_N_m`` while the
+    generator's estimate does not, so the error at the entry is the ultimate bound in the other mode plus
+    ``W^T e_{T_hs}`` times the scaled jump, and Prop. 1's
+
+    .. math::
+
+        Z_{0,P} = (V_P + W_P)\, u + \|P^{1/2} W^T e_{T_{hs}}\| \, \frac{T_{hs,jump}}{S_{T_{hs}}}
+
+    (``u = 1 / beta`` or ``1 / (1 - r)``). The traverse is entered continuously (T_hs passes through 0): size 0.
+    """
+    i_hs = scaling.state_names.index("T_hs_N_m")
+    direction = W.T @ np.eye(W.shape[0])[:, [i_hs]]
+    size = spec.envelope.T_hs_jump_N_m / scaling.S_x[i_hs, i_hs] if contact_side(mode) != 0 else 0.0
+    return direction, float(size)
 
 
 def _replace_mode(d: DetectionDesign, mode: Mode) -> DetectionDesign:
@@ -298,6 +323,10 @@ class EstimationDesign:
     entry: tuple[float, float] | None = None  # (contract, accumulation) of bounds.entry_schedule_terms
     note: str = ""  # why this method was used when another was asked for
     loaded_gains: dict[Mode, np.ndarray] | None = None  # the steady gain under tyre load (kalman.loaded)
+    impact: bounds.ImpactCycle | None = None  # the entry into contact confirmed by the impact (discrete)
+    impact_reset: np.ndarray | None = None  # R_imp (bounds.impact_reset_map)
+    impact_shaft_torque: bool = DEFAULT_IMPACT_SHAFT_TORQUE  # the runtime options it was certified for
+    impact_backdate_samples: int = DEFAULT_IMPACT_BACKDATE_SAMPLES
 
 
 def measurement_noise_covariance(params: PowertrainParams, scaling: Scaling) -> np.ndarray:
@@ -550,12 +579,14 @@ def _estimation_blocks(params: PowertrainParams, spec: DesignSpec, modes: dict[M
     return blocks, schedules, loaded_o
 
 def certify_dwell_time(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
-                       family: EstimationGains) -> EstimationDesign:
+                       family: EstimationGains, impact_shaft_torque: bool = DEFAULT_IMPACT_SHAFT_TORQUE,
+                       impact_backdate_samples: int = DEFAULT_IMPACT_BACKDATE_SAMPLES) -> EstimationDesign:
     """The dwell-time ultimate bound of a gain family: rho (required: ``rho <= e^(-lambda_req D)``) and Z.
 
     Evaluates the switching gain mu of the observer's resets, the worst growth and forcing over the detection
-    window, the forcing of the mismatch between modes (V_P), of the noise (W_P) and of the T_hs jump (J_P), and
-    the entry schedule's terms, then :func:`certificates.bounds.dwell_time_bound`.
+    window, the forcing of the mismatch between modes (V_P), of the noise (W_P) and of the T_hs jump (J_P), the
+    entry schedule's terms and (discrete) the impact's reset and back-dated re-run (:func:`impact_cycle`), then
+    :func:`certificates.bounds.dwell_time_bound`.
 
     Parameters
     ----------
@@ -565,6 +596,10 @@ def certify_dwell_time(params: PowertrainParams, spec: DesignSpec, modes: dict[M
         The scaled mode models and their scaling (:func:`scaled_modes`).
     family
         The gains (:func:`design_estimation_gains`).
+    impact_shaft_torque, impact_backdate_samples
+        The runtime's impact settings the certificate covers (written to the gain file's runtime constants):
+        discrete family, an entry into contact confirmed by the impact is a cycle of its own
+        (:func:`impact_cycle`).
 
     Returns
     -------
@@ -614,12 +649,70 @@ def certify_dwell_time(params: PowertrainParams, spec: DesignSpec, modes: dict[M
             n_bar, F, spec.load_rate_bound_N_m_per_s, W_P, rate,
             bounds.right_mode_samples(spec.min_dwell_s, spec.detection_delay_s, spec.sample_time_s),
             steady_varies=loaded is not None)
+    impact, R_imp = None, None
+    if time == "discrete" and (impact_shaft_torque or impact_backdate_samples > 0):
+        R_imp, impact = impact_cycle(params, spec, modes, scaling, family, W_P, entry, impact_shaft_torque,
+                                     impact_backdate_samples)
     rho, Z = bounds.dwell_time_bound(
         time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=spec.min_dwell_s,
         delay_s=spec.detection_delay_s, sample_time_s=spec.sample_time_s, V_P=V_P, W_P=W_P, J_P=J_P,
-        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)), entry=entry,
+        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)), entry=entry, impact=impact,
     )
     rho_required = math.exp(-spec.convergence_rate_per_s * spec.min_dwell_s)
     return EstimationDesign(time, P, gains, closed, rate, mu, growth, V_P, W_P, J_P, rho, Z, rho_required,
                             tuple(resets), mism, family.lmi, family.decoupled, family.method,
-                            entry_gains if entry is not None else None, entry, loaded_gains=loaded)
+                            entry_gains if entry is not None else None, entry, loaded_gains=loaded,
+                            impact=impact, impact_reset=R_imp, impact_shaft_torque=impact_shaft_torque,
+                            impact_backdate_samples=impact_backdate_samples)
+
+
+def impact_cycle(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
+                 family: EstimationGains, W_P: float, entry: tuple[float, float] | None, shaft_torque: bool,
+                 backdate: int) -> tuple[np.ndarray, bounds.ImpactCycle]:
+    r"""The cycle of an entry into contact confirmed by the impact, as the runtime runs it (discrete family).
+
+    The runtime resets ``T_hs^ := c (omega_m^ / i - omega_w^)`` (``R_imp``, :func:`bounds.impact_reset_map`) on
+    the estimate stored ``b = impact_backdate_samples`` samples before the confirmation, and re-runs those samples
+    with the contact estimator's entry schedule; the stay after the reset is then ``n_right + beta`` samples of
+    ``F_0, F_1, ...`` (the schedule, then the steady closed loops), ``beta = min(b, age)`` the samples re-run.
+    Every ``beta`` in ``0..b`` is covered (:func:`bounds.impact_stay_terms`); per contact mode:
+
+    .. math::
+
+        \text{contract} = \sup \|P^{1/2} S \cdots F_{b-1} \cdots F_0 R_{imp} P^{-1/2}\|, \quad
+        K = \sup \|P^{1/2} S \cdots F_0 e_{T_{hs}}\| \frac{T_{hs,jump} + c\, \omega_{rel,max}}{S_{T_{hs}}}
+
+    the forcing of the error map ``e^+ = R_imp e + e_T_hs (T_hs - h x)`` carried through the stay.
+
+    Returns
+    -------
+    R_imp : (n, n) numpy.ndarray
+    cycle : bounds.ImpactCycle
+    """
+    P, closed, gains, loaded, rate = family.P, family.closed_loops, family.gains, family.loaded_gains, family.rate
+    n = P.shape[0]
+    names = scaling.state_names
+    i_hs, i_wm, i_ww = (names.index(k) for k in ("T_hs_N_m", "omega_m_rad_s", "omega_w_rad_s"))
+    S = np.diag(scaling.S_x)
+    d = params.driveline
+    R = bounds.impact_reset_map(n, i_hs, i_wm, i_ww, damping_N_m_s_per_rad=d.half_shaft_damping_N_m_s_per_rad,
+                                gear_ratio=d.gear_ratio, S_T_hs=S[i_hs], S_omega_m=S[i_wm], S_omega_w=S[i_ww],
+                                shaft_torque=shaft_torque)
+    e_hs = np.eye(n)[:, [i_hs]]
+    n_right = bounds.right_mode_samples(spec.min_dwell_s, spec.detection_delay_s, spec.sample_time_s)
+    terms = []
+    for m in MODES:
+        if contact_side(m) == 0:
+            continue
+        vertices = [closed[m]] + ([closed[m] + (gains[m] - loaded[m]) @ modes[m].C] if loaded else [])
+        terms.append(bounds.impact_stay_terms(P, R, e_hs, list(family.entry_closed_loops[m]), vertices, rate,
+                                              n_right, backdate, loaded is not None))
+    noise = entry[1] if entry is not None else W_P * bounds.ultimate_factor("discrete", rate)
+    magnitude = bounds.impact_forcing_magnitude(
+        T_hs_jump_N_m=spec.envelope.T_hs_jump_N_m, twist_rate_rad_s=spec.envelope.twist_rate_rad_s,
+        damping_N_m_s_per_rad=d.half_shaft_damping_N_m_s_per_rad, S_T_hs=S[i_hs], shaft_torque=shaft_torque)
+    cycle = bounds.ImpactCycle(
+        contract=max(t[0] for t in terms), noise_sum=noise, forcing_gain=max(t[1] for t in terms),
+        forcing_magnitude=magnitude, reset_gain=bounds.spectral_norm(bounds.sqrtm_psd(P) @ e_hs),
+        mu=bounds.switching_gain_mu([P], [(0, 0, R)]))
+    return R, cycle

@@ -230,6 +230,8 @@ def _runtime(params: PowertrainParams, spec: DesignSpec, estimation: dict) -> Ru
         load_rate_offset_note=("the tyre load row's constant term (drag and rolling resistance at the "
                                "linearisation speed): the known mean of the load rate d; the estimators "
                                "and generators add F d0 per sample"),
+        impact_shaft_torque=estimation["discrete"].impact_shaft_torque,
+        impact_backdate_samples=estimation["discrete"].impact_backdate_samples,
     )
 
 

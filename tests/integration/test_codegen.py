@@ -227,8 +227,9 @@ def test_double_build_with_other_options(gain_file, workdir, monkeypatch, name, 
     got = run_c(exe, data)
     np.testing.assert_array_equal(got[:, 0], ref[:, 0])
     np.testing.assert_allclose(got[:, 1:3], ref[:, 1:3], rtol=1e-9, atol=1e-9)
-    if options.impact_backdate_samples > 0:  # the back-dated entry into contact is compared, not just generated
-        assert reruns and set(reruns) == {options.impact_backdate_samples}
+    backdate = pack(read_gain_document(gain_file), options).impact_backdate_samples
+    if backdate > 0:  # the back-dated entry into contact is compared, not just generated
+        assert reruns and set(reruns) == {backdate}
     else:
         assert not reruns
 

@@ -3,7 +3,9 @@ a re-serialisation that changes nothing (key order, float formatting) keeps it g
 
 The leaves are the numeric values the runtime reads, found by tracing :func:`hybridcert.observer.packed.pack` on the
 default gain document (every attribute and key it reads, with the schema's aliases resolved). Each is edited one at
-a time (scaled by 1.5; a zero gets ``1e-3`` times the largest entry of its array); the edit must change a replay of
+a time (scaled by 1.5; a zero gets ``1e-3`` times the largest entry of its array; a switch such as
+``runtime.impact_shaft_torque`` is negated, a count such as ``runtime.impact_backdate_samples`` gets one more); the
+edit must change a replay of
 0.5 s of a noisy tip-out around its traverse, and ``check`` must fail. ``make test`` runs the first, middle and last
 entry of every array and every scalar; the full enumeration is marked ``slow``.
 """
@@ -103,8 +105,10 @@ def _get(doc: dict, path: str) -> Any:
 
 
 def _is_numeric(value: Any) -> bool:
-    if isinstance(value, bool) or value is None:
+    if value is None:
         return False
+    if isinstance(value, bool):
+        return True  # a runtime switch (runtime.impact_shaft_torque): edited by negation
     if isinstance(value, int | float):
         return True
     if isinstance(value, list):
@@ -139,6 +143,12 @@ def edited(doc: dict, path: str, idx: tuple[int, ...]) -> dict:
     bad = copy.deepcopy(doc)
     parts = path.split(".")
     parent = _get(bad, ".".join(parts[:-1])) if len(parts) > 1 else bad
+    if isinstance(parent[parts[-1]], bool):  # a switch: the other setting
+        parent[parts[-1]] = not parent[parts[-1]]
+        return bad
+    if isinstance(parent[parts[-1]], int):  # a count (runtime.impact_backdate_samples): one more
+        parent[parts[-1]] += 1
+        return bad
     arr = np.asarray(parent[parts[-1]], dtype=float)
     value = arr[idx] if idx else float(arr)
     if value != 0.0:
@@ -238,7 +248,8 @@ def test_the_traced_leaves_are_what_the_runtime_reads():
         for key in ("A", "B", "C", "L", "F", "sigma"):
             assert f"modes.{mode}.detection_discrete.{key}" in paths
     for key in ("T_hb_N_m_per_Pa", "gear_ratio", "backlash_half_gap_rad", "half_shaft_stiffness_N_m_per_rad",
-                "half_shaft_damping_N_m_s_per_rad", "load_rate_offset_N_m_per_s", "load_schedule_N_m"):
+                "half_shaft_damping_N_m_s_per_rad", "load_rate_offset_N_m_per_s", "load_schedule_N_m",
+                "impact_shaft_torque", "impact_backdate_samples"):
         assert f"runtime.{key}" in paths
     assert "sample_time_s" in paths and "scaling.states.T_hs_N_m" in paths and "scaling.outputs.T_m_N_m" in paths
     # the negative-contact generator is not run (the contact generator is the positive flank's); its F is (drift)
@@ -340,6 +351,12 @@ def _named_observers() -> dict[str, tuple[Any, str]]:
         rec["data"]["rho_required"] = 0.99
         rec["rhs"] = 0.99
 
+    def backdate(d):
+        d["runtime"]["impact_backdate_samples"] = 0
+
+    def shaft_torque_off(d):
+        d["runtime"]["impact_shaft_torque"] = False
+
     def input_mismatch(d):
         items = _dwell(d)["data"]["mismatches"][1]
         items[0]["N"] = (2.0 * np.asarray(items[0]["N"], dtype=float)).tolist()
@@ -361,6 +378,8 @@ def _named_observers() -> dict[str, tuple[Any, str]]:
         "record id twice": (twice, "(more than once)"),
         "jump box 0, smaller Z": (jump_zero, "data.jump_magnitude"),
         "rho_required 0.99": (rho_required, "data.rho_required"),
+        "impact back-dating 0": (backdate, "data.impact_backdate_samples"),
+        "impact shaft torque off": (shaft_torque_off, "data.impact_shaft_torque"),
         "dwell input mismatch N": (input_mismatch, "data.mismatches[traverse][plant_mode=negative_contact].N"),
     }
 
