@@ -212,8 +212,11 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
                    + (f" (the slowest steady gain, <= the common r = {est.rate:.6g} the bound uses; plus the noise "
                       "forcing)" if t == "discrete" else " (the slowest steady gain; plus the noise forcing)")
                    + "; lambda_req sets the per-cycle "
-                   "requirement only; ||zeta|| tends to within "
-                   "Z = ||P^-1/2|| sqrt(mu) (J_P + (V_P + W_P) Delta_g + W_P u) / (1 - rho)"
+                   "requirement only; an entry confirmed by the impact (T_hs^ reset to c (omega_m^ / i - omega_w^), "
+                   "the back-dated re-run) is a cycle of its own, and rho is the worse of the two; at the switch "
+                   "instants ||zeta|| tends to within "
+                   "Z = ||P^-1/2|| (sqrt(mu*) max_c [g (J_P + sigma_c + K_c) + (V_P + W_P) f] / (1 - rho) + K_0), "
+                   "mu* = max(mu, the impact reset's mu)"
                    + ("; after each identified switch the entry gain schedule runs, so decay(D - Delta) is the "
                       "P-norm of the exact propagator of the schedule and W_P u its noise sum"
                       if est.entry is not None else "")
