@@ -4,7 +4,7 @@ The mathematics imports numpy and scipy only (no cvxpy, no CasADi, no matplotlib
 bound formulas), :mod:`.records` (the certificate records), :mod:`.check` (their independent re-check) and
 :mod:`.closed_form` (the per-mode models in observer coordinates, written out); an import-linter contract in
 ``pyproject.toml`` keeps it so. :mod:`.check` reads the gain file through its typed schema,
-:mod:`hybridcert.observer.gainfile` (numpy and PyYAML); :mod:`.gain_io` gives the same document as a plain mapping.
+:mod:`hybridcert.observer.gainfile` (numpy and PyYAML), the one module that reads and writes gain files.
 With these, ``hybridcert check`` re-checks a gain file without a solver.
 
 Sub-packages

@@ -25,9 +25,9 @@ import numpy as np
 
 from hybridcert.certificates import bounds
 from hybridcert.certificates.check import check_gain_file
-from hybridcert.certificates.gain_io import read_gain_file
 from hybridcert.models.automaton import Mode
 from hybridcert.models.parameters import load_params
+from hybridcert.observer.gainfile import read_gain_document
 from hybridcert.synthesis import design as dz
 from hybridcert.synthesis.errors import SynthesisError
 from hybridcert.synthesis.gainfile import synthesize, write_gain_file
@@ -129,7 +129,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "gains.yaml"
         write_gain_file(path, result.document)
-        t_check, _ = _median_time(lambda: check_gain_file(read_gain_file(path)), args.repeats)
+        t_check, _ = _median_time(lambda: check_gain_file(read_gain_document(path)), args.repeats)
         t_check_only, _ = _median_time(lambda: check_gain_file(copy.deepcopy(result.document)), args.repeats)
         cli = []
         for _ in range(3):

@@ -17,10 +17,10 @@ from numpy.testing import assert_allclose
 from hybridcert.certificates import bounds
 from hybridcert.certificates.check import check_gain_file
 from hybridcert.certificates.closed_form import observer_mode_matrices
-from hybridcert.certificates.gain_io import read_gain_file
 from hybridcert.models.automaton import MODES
 from hybridcert.models.mode_models import mode_models
 from hybridcert.models.parameters import load_params
+from hybridcert.observer.gainfile import read_gain_document
 from hybridcert.synthesis import design as dz
 from hybridcert.synthesis.gainfile import synthesize, write_gain_file
 from hybridcert.synthesis.spec import load_spec
@@ -65,7 +65,7 @@ def test_gain_file_contents(tmp_path):
     doc = synthesized("default").document
     path = tmp_path / "gains.yaml"
     write_gain_file(path, doc)
-    loaded = read_gain_file(path)
+    loaded = read_gain_document(path).to_dict()
     prov = loaded["provenance"]
     assert prov["solver"] == "CLARABEL" and prov["packages"]["cvxpy"] != "not installed"
     assert prov["parameters_sha256"] == load_params().content_hash()
