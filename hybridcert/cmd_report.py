@@ -57,8 +57,8 @@ def summary_table(headlines: Iterable[Headline], title: str) -> Table:
 
     table = Table(title=title)
     columns = (("scenario", "left"), ("holds", "right"), ("violated", "right"), ("assumption\nnot met", "right"),
-               ("T_hs max err\n(of peak)", "right"), ("T_hs rms\n[N m]", "right"), ("theta_b max\nerr [rad]", "right"),
-               ("worst detection\ndelay", "right"), ("mode seq.\nexact", "center"))
+               ("not\njudged", "right"), ("T_hs max err\n(of peak)", "right"), ("T_hs rms\n[N m]", "right"),
+               ("theta_b max\nerr [rad]", "right"), ("worst detection\ndelay", "right"), ("mode seq.\nexact", "center"))
     for name, justify in columns:
         table.add_column(escape(name), justify=justify)  # type: ignore[arg-type]
     for h in headlines:
@@ -69,6 +69,7 @@ def summary_table(headlines: Iterable[Headline], title: str) -> Table:
             f"[green]{h.counts['holds']}[/green]/{h.certified_total}",
             f"[bold red]{violated}[/bold red]" if violated else "0",
             f"[yellow]{unmet}[/yellow]" if unmet else "0",
+            str(h.counts.get("not judged", 0)),
             fmt_percent(h.T_hs_max_error_fraction_of_peak),
             fmt_number(h.T_hs_rms_error_N_m),
             fmt_number(h.theta_b_max_error_rad),
