@@ -46,8 +46,8 @@ import numpy as np
 
 from hybridcert.observer.codegen import BATCH_FUNCTION, HEADER_FILE, SOURCE_FILE, batch_source, generate
 from hybridcert.observer.gainfile import MODE_LABELS, GainDocument
-from hybridcert.observer.packed import PackedObserver, pack
-from hybridcert.observer.runtime import ObserverOptions, hold_last_valid
+from hybridcert.observer.packed import PackedObserver
+from hybridcert.observer.runtime import ObserverOptions, hold_last_valid, packed_observer
 
 CACHE_DIR_ENV = "HYBRIDCERT_CACHE_DIR"
 COMPILER_ENV = "HYBRIDCERT_CC"
@@ -282,12 +282,7 @@ class CObserverEngine:
 
     def __init__(self, gains: GainDocument | PackedObserver, options: ObserverOptions | None = None, *,
                  directory: Path | None = None):
-        if isinstance(gains, PackedObserver):
-            if options is not None and options != gains.options:
-                raise ValueError("a packed observer carries its options: pack the gain document with these instead")
-            packed = gains
-        else:
-            packed = pack(gains, options or ObserverOptions())
+        packed = packed_observer(gains, options)
         self.packed = packed
         self.options = packed.options
         self._lib, self.build = build_library(packed, directory)

@@ -135,6 +135,33 @@ class Estimate:
     x_hat: np.ndarray  # the full state estimate, physical units, in the gain file's state order
 
 
+
+def packed_observer(gains: GainDocument | PackedObserver, options: ObserverOptions | None = None) -> PackedObserver:
+    """The packed observer of a gain document (or the packed observer itself), as the numpy and C engines take it.
+
+    Parameters
+    ----------
+    gains : GainDocument or PackedObserver
+        The gain file, or a value :func:`~hybridcert.observer.packed.pack` made.
+    options : ObserverOptions, optional
+        The runtime settings (default: :class:`ObserverOptions`, the gain file's impact settings).
+
+    Returns
+    -------
+    PackedObserver
+
+    Raises
+    ------
+    ValueError
+        A packed observer given with other options than it was packed with.
+    """
+    if isinstance(gains, PackedObserver):
+        if options is not None and options != gains.options:
+            raise ValueError("a packed observer carries its options: pack the gain document with these instead")
+        return gains
+    return pack(gains, options or ObserverOptions())
+
+
 class HybridStateObserver:
     """The observer of one gain file. Holds its state; :meth:`reset` starts it again.
 
@@ -164,12 +191,7 @@ class HybridStateObserver:
     """
 
     def __init__(self, gains: GainDocument | PackedObserver, options: ObserverOptions | None = None):
-        if isinstance(gains, PackedObserver):
-            if options is not None and options != gains.options:
-                raise ValueError("a packed observer carries its options: pack the gain document with these instead")
-            packed = gains
-        else:
-            packed = pack(gains, options or ObserverOptions())
+        packed = packed_observer(gains, options)
         self.packed = packed
         self.options = packed.options
         # the packed value's arrays and constants as attributes: the per-sample code reads them often
