@@ -20,24 +20,25 @@ from types import TracebackType
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-import yaml
+import yaml  # the base layer reads YAML too: no cost of its own
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from hybridcert.base import HybridcertInputError, file_mode, missing_folders, remove_folders
-from hybridcert.models.automaton import MODES, describe_automaton
 from hybridcert.models.errors import ScenarioError, SimulationError
-from hybridcert.models.parameters import PowertrainParams, load_params, params_json_schema
-from hybridcert.models.scenarios import SCENARIOS, get_scenario
 
 if TYPE_CHECKING:
+    from rich.progress import Progress
+
     from hybridcert.models.mode_models import ModeModel
+    from hybridcert.models.parameters import PowertrainParams
     from hybridcert.models.simulate import SimulationResult
 
-# CasADi (models.plant, models.simulate), cvxpy (synthesis) and matplotlib are imported inside the commands that
-# need them: `hybridcert check` must run on numpy/scipy alone.
+# Everything past typer, rich.console/table and the base layer is imported inside the commands that need it:
+# pydantic (models.parameters), the scenarios, CasADi (models.plant, models.simulate), cvxpy (synthesis),
+# matplotlib, rich.progress and the other commands' packages. `hybridcert check` needs numpy/scipy alone (Typer
+# itself loads pydantic to coerce the command's parameters).
 
 EXIT_BAD_INPUT = 2
 """Exit code for bad user input (as for Typer's own usage errors)."""
@@ -52,6 +53,9 @@ TIMELINE_MAX_ROWS = 40
 FORMATS = ("json", "yaml")
 COORDINATE_CHOICES = ("paper", "observer", "both")
 """``--coordinates``: one of :data:`models.mode_models.COORDINATES`, or both."""
+SCENARIO_NAMES = ("sine", "tip-in", "tip-in-out", "tip-out")
+"""The names of :data:`models.scenarios.SCENARIOS`, sorted, for help texts without importing the scenarios (a test
+keeps the two equal)."""
 
 app = typer.Typer(
     name="hybridcert",
@@ -145,6 +149,7 @@ def model_document(params: PowertrainParams, coordinates: Sequence[str],
         (``modes[<mode label>][<coordinates>]`` holds ``A, B, C, F`` and the state, input, disturbance and output
         names). Further sections (e.g. a structural analysis) are added as new top-level keys.
     """
+    from hybridcert.models.automaton import MODES, describe_automaton
     from hybridcert.models.mode_models import mode_models  # python-control: imported only for this command
 
     models = {c: mode_models(params, c, tyre_speed_m_s=tyre_speed_m_s if c == "observer" else None)
@@ -199,6 +204,8 @@ class SimulationProgress:
         if self._progress is None:
             if time.perf_counter() - self._started < self.show_after_s:
                 return
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
             self._progress = Progress(
                 TextColumn("simulating"), BarColumn(), TextColumn("{task.completed:.2f} / {task.total:.2f} s"),
                 TimeElapsedColumn(), console=self.console, transient=True,
@@ -324,6 +331,8 @@ def model(
     ] = None,
 ) -> None:
     """Print the resolved parameters, the automaton and every mode's matrices (A, B, C, F)."""
+    from hybridcert.models.parameters import load_params, params_json_schema
+
     with _user_errors():
         if schema:
             typer.echo(json.dumps(params_json_schema(), indent=2))
@@ -355,7 +364,7 @@ def model(
 @app.command(name="simulate")
 def simulate_command(
     scenario_name: Annotated[
-        str, typer.Option("--scenario", metavar="NAME", help=f"One of: {', '.join(sorted(SCENARIOS))}.")
+        str, typer.Option("--scenario", metavar="NAME", help=f"One of: {', '.join(SCENARIO_NAMES)}.")
     ],
     out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Folder for the output files.")],
     params_file: ParamsOption = None,
@@ -370,6 +379,9 @@ def simulate_command(
     ] = None,
 ) -> None:
     """Simulate a scenario: write trajectory.csv, measurements.csv and trajectory.png to DIR."""
+    from hybridcert.models.parameters import load_params
+    from hybridcert.models.scenarios import get_scenario
+
     stdout = Console(highlight=False)
     with _user_errors():
         overrides = parse_settings(settings or [])
@@ -449,6 +461,8 @@ def synthesize(
     ] = None,
 ) -> None:
     """Design detection and estimation gains (continuous and discrete), certify them, write the gain file."""
+    from hybridcert.models.parameters import load_params
+
     stdout = Console(highlight=False)
     with _user_errors():
         for name, value in (("--delta-s", delta_s), ("--dwell-s", dwell_s), ("--sample-time-s", sample_time_s)):
@@ -506,7 +520,12 @@ def check(
 
     with _user_errors():
         doc = read_gain_document(gain_file)
-        override = load_params(params_file).to_dict() if params_file is not None else None
+        if params_file is not None:
+            from hybridcert.models.parameters import load_params  # pydantic: only to read a parameter file
+
+            override = load_params(params_file).to_dict()
+        else:
+            override = None
         results = check_gain_file(doc, override)
     rows = [r.to_dict() for r in results]
     failed = [r for r in results if not r.holds]

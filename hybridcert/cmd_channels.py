@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
@@ -19,7 +19,9 @@ from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
 from hybridcert.cli import _user_errors, app
-from hybridcert.observer.mdf import ChannelInfo, list_channels
+
+if TYPE_CHECKING:
+    from hybridcert.observer.mdf import ChannelInfo
 
 CHANNEL_FORMATS = ("table", "json")
 """``--format`` of ``channels``."""
@@ -60,6 +62,8 @@ def channels(
     out_format: Annotated[str, typer.Option("--format", metavar="table|json", help="Output format.")] = "table",
 ) -> None:
     """List every channel of a log (unit, samples, rate, time span), to write the mapping for replay."""
+    from hybridcert.observer.mdf import list_channels
+
     with _user_errors():
         fmt = out_format.strip().lower()
         if fmt not in CHANNEL_FORMATS:

@@ -13,10 +13,6 @@ import typer
 
 from hybridcert.base import HybridcertInputError
 from hybridcert.cli import EXIT_BAD_INPUT, _choice, _fail, _user_errors, app, staged_outputs
-from hybridcert.observer.codegen import REAL_TYPES, generate
-from hybridcert.observer.gainfile import GainFileError, read_gain_document
-from hybridcert.observer.packed import pack
-from hybridcert.observer.runtime import ObserverOptions
 
 
 @app.command()
@@ -28,6 +24,11 @@ def codegen(
     ] = "double",
 ) -> None:
     """Generate the observer's step in C99 (hybridcert_observer.h/.c) from a gain file."""
+    from hybridcert.observer.codegen import REAL_TYPES, generate
+    from hybridcert.observer.gainfile import GainFileError, read_gain_document
+    from hybridcert.observer.packed import pack
+    from hybridcert.observer.runtime import ObserverOptions
+
     with _user_errors():
         try:
             real_type = _choice(real, REAL_TYPES, "--real")

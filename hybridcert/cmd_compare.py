@@ -18,9 +18,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
-from hybridcert.cli import _user_errors, app
-from hybridcert.models.parameters import load_params
-from hybridcert.models.scenarios import SCENARIOS, get_scenario
+from hybridcert.cli import SCENARIO_NAMES, _user_errors, app
 
 TABLE_WIDTH = 160
 
@@ -55,7 +53,7 @@ def comparison_table(comparison: Any, title: str) -> Table:
 def compare_command(
     gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
     scenario_name: Annotated[
-        str, typer.Option("--scenario", metavar="NAME", help=f"One of: {', '.join(sorted(SCENARIOS))}.")
+        str, typer.Option("--scenario", metavar="NAME", help=f"One of: {', '.join(SCENARIO_NAMES)}.")
     ],
     out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Folder for compare.json and compare.csv.")],
     noise: Annotated[bool, typer.Option("--noise/--no-noise", help="Sensor noise and quantisation.")] = True,
@@ -64,6 +62,8 @@ def compare_command(
     """Compare the gain file's observer with an IMM, a single Kalman filter and place/lqe gains on one scenario."""
     from hybridcert.base import atomic_write
     from hybridcert.certificates.verification.baselines import compare, csv_text
+    from hybridcert.models.parameters import load_params
+    from hybridcert.models.scenarios import get_scenario
     from hybridcert.observer.gainfile import read_gain_document
 
     stdout = Console(highlight=False)

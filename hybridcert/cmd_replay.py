@@ -26,7 +26,6 @@ from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
 from hybridcert.cli import EXIT_BAD_INPUT, TIMELINE_MAX_ROWS, _fail, _user_errors, app, staged_outputs
-from hybridcert.observer.c_engine import CEngineError, CObserverEngine
 from hybridcert.observer.gainfile import MODE_LABELS, GainDocument, GainFileError, read_gain_document
 from hybridcert.observer.logs import (
     DEFAULT_STEP_RTOL,
@@ -36,17 +35,12 @@ from hybridcert.observer.logs import (
     read_measurement_log,
     write_estimates_csv,
 )
-from hybridcert.observer.mdf import (
-    DEFAULT_GAP_STEPS,
-    RESAMPLE_METHODS,
-    MdfMeasurementLog,
-    _csv_char,
-    is_mdf_path,
-    load_mapping_and_csv_options,
-    read_mapped_csv_log,
-    read_mdf_log,
-)
-from hybridcert.observer.runtime import HybridStateObserver
+
+# observer.mdf (the mapped-log reader), observer.c_engine (the C step and its code generator) and the runtime
+# observer are imported where they are used, so that loading the CLI for another command does not pay for them.
+
+DEFAULT_GAP_STEPS = 3.0
+"""Default of ``--gap-steps``: :data:`hybridcert.observer.mdf.DEFAULT_GAP_STEPS` (a test keeps the two equal)."""
 
 ESTIMATES_FILE = "estimates.csv"
 """Name of the estimates file ``replay`` writes into ``--out``."""
@@ -100,6 +94,8 @@ def _mode_init(name: str | None) -> str | None:
 
 def _log_format(log_file: Path, fmt: str) -> str:
     """``csv`` or ``mdf`` for ``--format`` (``auto``: MDF by suffix, else CSV)."""
+    from hybridcert.observer.mdf import is_mdf_path
+
     normalised = fmt.strip().lower()
     if normalised not in LOG_FORMATS:
         raise HybridcertInputError(f"--format: unknown value '{fmt}' (known: {', '.join(LOG_FORMATS)})")
@@ -114,6 +110,14 @@ def _read_log(log_file: Path, fmt: str, sample_time_s: float, *, step_rtol: floa
               decimal: str | None = None) -> MeasurementLog:
     """The log as a :class:`MeasurementLog`: a CSV of our columns unchanged; a CSV with a mapping, or an MDF
     log, mapped and resampled."""
+    from hybridcert.observer.mdf import (
+        RESAMPLE_METHODS,
+        _csv_char,
+        load_mapping_and_csv_options,
+        read_mapped_csv_log,
+        read_mdf_log,
+    )
+
     mapped = mapping_file is not None or bool(maps)
     if fmt == "csv" and not mapped:
         needs_mapping = [name for name, given in (("--resample", resample is not None),
@@ -185,6 +189,9 @@ def run_observer(gains: GainDocument, columns: dict[str, np.ndarray], mode: str 
     CEngineError
         With ``engine="c"``: the C engine cannot be built or loaded here.
     """
+    from hybridcert.observer.c_engine import CEngineError, CObserverEngine
+    from hybridcert.observer.runtime import HybridStateObserver
+
     if engine in ("c", "auto"):
         try:
             c_engine = CObserverEngine(gains)
@@ -267,6 +274,9 @@ def replay(
     ] = "numpy",
 ) -> None:
     """Run the observer over a measurement log: write DIR/estimates.csv, print the estimated mode timeline."""
+    from hybridcert.observer.c_engine import CEngineError
+    from hybridcert.observer.mdf import MdfMeasurementLog
+
     stdout = Console(highlight=False)
     with _user_errors():
         try:

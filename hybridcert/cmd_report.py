@@ -22,8 +22,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
-from hybridcert.cli import _user_errors, app
-from hybridcert.models.scenarios import SCENARIOS
+from hybridcert.cli import SCENARIO_NAMES, _user_errors, app
 
 if TYPE_CHECKING:
     from collections.abc import Iterable
@@ -80,6 +79,8 @@ def summary_table(headlines: Iterable[Headline], title: str) -> Table:
 
 
 def _scenario_names(names: list[str] | None) -> list[str]:
+    from hybridcert.models.scenarios import SCENARIOS
+
     chosen = list(names) if names else list(DEFAULT_SCENARIOS)
     for name in chosen:
         if name not in SCENARIOS:
@@ -110,7 +111,7 @@ def report_command(
         list[str] | None,
         typer.Option("--scenario", metavar="NAME",
                      help=f"Without --verification: scenario to verify (repeatable; default: "
-                          f"{', '.join(DEFAULT_SCENARIOS)}; known: {', '.join(sorted(SCENARIOS))})."),
+                          f"{', '.join(DEFAULT_SCENARIOS)}; known: {', '.join(SCENARIO_NAMES)})."),
     ] = None,
     seed: Annotated[int, typer.Option("--seed", help="Without --verification: seed of the sensor noise.")] = 0,
     nominal: Annotated[

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
@@ -21,10 +21,10 @@ from rich.markup import escape
 from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
-from hybridcert.cli import EXIT_FAILURE, _user_errors, app
-from hybridcert.models.parameters import load_params
-from hybridcert.models.scenarios import SCENARIOS, get_scenario
-from hybridcert.observer.gainfile import GainDocument
+from hybridcert.cli import EXIT_FAILURE, SCENARIO_NAMES, _user_errors, app
+
+if TYPE_CHECKING:
+    from hybridcert.observer.gainfile import GainDocument
 
 VERDICT_STYLE = {"holds": "green", "violated": "bold red", "assumption not met": "yellow", "not judged": "cyan"}
 TABLE_WIDTH = 160
@@ -94,7 +94,7 @@ def metrics_lines(result: Any) -> list[str]:
 def verify_command(
     gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
     scenario_name: Annotated[
-        str, typer.Option("--scenario", metavar="NAME", help=f"One of: {', '.join(sorted(SCENARIOS))}.")
+        str, typer.Option("--scenario", metavar="NAME", help=f"One of: {', '.join(SCENARIO_NAMES)}.")
     ],
     out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Folder for verification.json, estimates.csv.")],
     params_file: Annotated[
@@ -131,6 +131,8 @@ def verify_command(
 ) -> None:
     """Simulate a scenario with the gain file's observer; print and write a verdict for every certificate."""
     from hybridcert.certificates.verification.verify import verify, write_verification
+    from hybridcert.models.parameters import load_params
+    from hybridcert.models.scenarios import get_scenario
     from hybridcert.observer.gainfile import read_gain_document
 
     stdout = Console(highlight=False)

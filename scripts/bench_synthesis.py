@@ -33,6 +33,9 @@ from hybridcert.synthesis.errors import SynthesisError
 from hybridcert.synthesis.gainfile import synthesize, write_gain_file
 from hybridcert.synthesis.spec import load_spec
 
+CHECK_COMMAND_TARGET_S = 0.4
+"""Target wall time of ``hybridcert check GAINS`` as a command (interpreter start-up and imports included)."""
+
 
 def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
     times = []
@@ -132,7 +135,7 @@ def main() -> None:
         t_check, _ = _median_time(lambda: check_gain_file(read_gain_document(path)), args.repeats)
         t_check_only, _ = _median_time(lambda: check_gain_file(copy.deepcopy(result.document)), args.repeats)
         cli = []
-        for _ in range(3):
+        for _ in range(max(args.repeats, 1)):
             t0 = time.perf_counter()
             subprocess.run([sys.executable, "-m", "hybridcert", "check", str(path)], capture_output=True, check=True)
             cli.append(time.perf_counter() - t0)
@@ -142,8 +145,8 @@ def main() -> None:
           f"(runs: {', '.join(f'{t:.3f}' for t in all_syn)}; target < 2 s)")
     print(f"  check in process (read YAML + recheck): {t_check:.3f} s; recheck alone {t_check_only:.3f} s "
           f"(target < 0.5 s)")
-    print(f"  `hybridcert check` as a command, including interpreter start-up and imports: "
-          f"{statistics.median(cli):.3f} s")
+    print(f"  `hybridcert check GAINS` as a subprocess, including interpreter start-up and imports: "
+          f"{statistics.median(cli):.3f} s (median of {len(cli)}; target < {CHECK_COMMAND_TARGET_S:g} s)")
     print()
     rows = baseline_table(params, spec)
     header = (f"{'time':10s} {'mode':17s} {'gain':14s} {'spectral':>9s} {'certified':>9s} {'M':>8s} {'||L||':>10s} "

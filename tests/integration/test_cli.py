@@ -92,6 +92,35 @@ def test_coordinate_choices_follow_mode_models():
     assert cli.COORDINATE_CHOICES == (*COORDINATES, "both")
 
 
+def test_light_option_constants_follow_their_modules():
+    """The help texts and defaults the CLI declares without importing the modules that own them."""
+    from hybridcert.cmd_replay import DEFAULT_GAP_STEPS
+    from hybridcert.models.scenarios import SCENARIOS
+    from hybridcert.observer import mdf
+
+    assert cli.SCENARIO_NAMES == tuple(sorted(SCENARIOS))
+    assert DEFAULT_GAP_STEPS == mdf.DEFAULT_GAP_STEPS
+
+
+# Loaded by no part of `hybridcert check`. pydantic itself is not listed: Typer (0.29) coerces every command
+# parameter through a pydantic TypeAdapter, so any command loads it; hybridcert's own pydantic schema is listed.
+CHECK_NEVER_IMPORTS = ("casadi", "cvxpy", "matplotlib", "rich.progress", "control",
+                       "hybridcert.models.parameters", "hybridcert.models.scenarios", "hybridcert.observer.codegen",
+                       "hybridcert.observer.mdf", "hybridcert.synthesis", "hybridcert.certificates.report")
+
+
+def test_check_command_imports_stay_light(gain_file):
+    probe = ("import sys, runpy; sys.argv = ['hybridcert', 'check', sys.argv[1]];\n"
+             "try:\n    runpy.run_module('hybridcert', run_name='__main__')\n"
+             "except SystemExit as e:\n    code = e.code\n"
+             "print('LOADED', *sorted(m for m in sys.argv[2:] if m in sys.modules), file=sys.stderr); sys.exit(code)")
+    res = subprocess.run([sys.executable, "-c", probe, str(gain_file), *CHECK_NEVER_IMPORTS],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    assert "hold" in res.stdout
+    assert res.stderr.strip().splitlines()[-1] == "LOADED"
+
+
 def test_typer_usage_error_exits_2():
     result = invoke("simulate", "--out", "x")  # --scenario missing
     assert result.exit_code == 2
