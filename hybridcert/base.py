@@ -12,18 +12,29 @@ import contextlib
 import json
 import math
 import os
+import shlex
+import shutil
+import subprocess
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 import yaml
 
 __all__ = [
+    "CACHE_DIR_ENV",
+    "COMPILER_ENV",
+    "COMPILE_ENV",
+    "DEFAULT_COMPILERS",
     "HybridcertInputError",
     "atomic_write",
+    "cache_root",
+    "compilation_enabled",
+    "compile_shared_library",
     "deep_merge",
     "file_mode",
+    "find_compiler",
     "missing_folders",
     "read_mapping",
     "remove_folders",
@@ -249,3 +260,106 @@ def remove_folders(folders: list[Path]) -> None:
             folder.rmdir()
         except OSError:
             break
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# native libraries (the compiled plant and the C engine of the observer share the cache and the compiler)
+
+CACHE_DIR_ENV = "HYBRIDCERT_CACHE_DIR"
+"""Environment variable: the folder of cached compiled libraries (default ``$XDG_CACHE_HOME/hybridcert``)."""
+COMPILER_ENV = "HYBRIDCERT_CC"
+"""Environment variable: the C compiler command (split like a shell would)."""
+COMPILE_ENV = "HYBRIDCERT_COMPILE"
+"""Environment variable: ``0``, ``false``, ``no`` or ``off`` disables compilation."""
+DEFAULT_COMPILERS: tuple[str, ...] = ("gcc", "cc")
+"""Compilers looked up on ``PATH`` when ``HYBRIDCERT_CC`` is not set, in order."""
+
+
+def compilation_enabled() -> bool:
+    """False when the environment variable ``HYBRIDCERT_COMPILE`` is ``0``, ``false``, ``no`` or ``off``.
+
+    Returns
+    -------
+    bool
+    """
+    return os.environ.get(COMPILE_ENV, "1").strip().lower() not in {"0", "false", "no", "off"}
+
+
+def cache_root() -> Path:
+    """The folder of cached compiled libraries: ``HYBRIDCERT_CACHE_DIR``, else ``$XDG_CACHE_HOME/hybridcert``, else
+    ``~/.cache/hybridcert``.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    explicit = os.environ.get(CACHE_DIR_ENV)
+    if explicit:
+        return Path(explicit).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "hybridcert"
+
+
+def find_compiler() -> list[str] | None:
+    """The C compiler command.
+
+    Returns
+    -------
+    list of str or None
+        ``HYBRIDCERT_CC`` split like a shell would (None if its program is not found), else the first of
+        :data:`DEFAULT_COMPILERS` on ``PATH``, else None.
+    """
+    explicit = os.environ.get(COMPILER_ENV)
+    if explicit:
+        command = shlex.split(explicit)
+        return command if command and shutil.which(command[0]) else None
+    for name in DEFAULT_COMPILERS:
+        path = shutil.which(name)
+        if path:
+            return [path]
+    return None
+
+
+def compile_shared_library(compiler: Sequence[str], flags: Sequence[str], source: str, library: Path,
+                           timeout_s: float) -> None:
+    """Compile C ``source`` into the shared library ``library``: temporary files beside it, then an atomic rename.
+
+    A concurrent process never loads a half-written library; the source is kept beside the library
+    (``library.with_suffix(".c")``) for inspection.
+
+    Parameters
+    ----------
+    compiler : sequence of str
+        The compiler command (:func:`find_compiler`).
+    flags : sequence of str
+        Compiler flags (``-shared -fPIC`` among them).
+    source : str
+        The C translation unit.
+    library : pathlib.Path
+        Where the library goes (its folder is created).
+    timeout_s : float
+        The longest the compiler may run [s].
+
+    Raises
+    ------
+    OSError
+        The compiler failed (its first line of output is in the message) or the files cannot be written.
+    """
+    library.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_src = tempfile.mkstemp(prefix=f".{library.stem}-", suffix=".c", dir=library.parent)
+    tmp_lib = tmp_src[:-2] + ".so.tmp"
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(source)
+        cmd = [*compiler, *flags, tmp_src, "-o", tmp_lib, "-lm"]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, check=False)
+        if done.returncode != 0:
+            first = (done.stderr.strip().splitlines() or ["(no output)"])[0]
+            raise OSError(f"{shlex.join(compiler)} exited with {done.returncode}: {first}")
+        os.chmod(tmp_src, file_mode())
+        os.replace(tmp_lib, library)
+        os.replace(tmp_src, library.with_suffix(".c"))
+    finally:
+        for leftover in (tmp_src, tmp_lib):
+            if os.path.exists(leftover):
+                os.unlink(leftover)

@@ -30,9 +30,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shlex
-import shutil
 import subprocess
-import tempfile
 import time
 import warnings
 from collections.abc import Sequence
@@ -41,10 +39,17 @@ from pathlib import Path
 
 import casadi as ca
 
-CACHE_DIR_ENV = "HYBRIDCERT_CACHE_DIR"
-COMPILER_ENV = "HYBRIDCERT_CC"
-COMPILE_ENV = "HYBRIDCERT_COMPILE"
-DEFAULT_COMPILERS: tuple[str, ...] = ("gcc", "cc")
+from hybridcert.base import (  # noqa: F401 - re-exported: the environment's names, as this module documents them
+    CACHE_DIR_ENV,
+    COMPILE_ENV,
+    COMPILER_ENV,
+    DEFAULT_COMPILERS,
+    compilation_enabled,
+    compile_shared_library,
+    find_compiler,
+)
+from hybridcert.base import cache_root as cache_dir
+
 COMPILE_FLAGS: tuple[str, ...] = ("-O2", "-fPIC", "-shared", "-ffp-contract=off")
 """IEEE-preserving optimisation: no -ffast-math (it would reorder sums and flush denormals), no FMA contraction."""
 COMPILE_TIMEOUT_S = 300.0
@@ -73,33 +78,6 @@ class NativeBuild:
     load_s: float = 0.0
 
 
-def compilation_enabled() -> bool:
-    """False when the environment variable ``HYBRIDCERT_COMPILE`` is ``0``, ``false``, ``no`` or ``off``."""
-    return os.environ.get(COMPILE_ENV, "1").strip().lower() not in {"0", "false", "no", "off"}
-
-
-def cache_dir() -> Path:
-    """The folder of cached libraries (see the module's Environment section)."""
-    explicit = os.environ.get(CACHE_DIR_ENV)
-    if explicit:
-        return Path(explicit).expanduser()
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
-    return base / "hybridcert"
-
-
-def find_compiler() -> list[str] | None:
-    """The compiler command (``HYBRIDCERT_CC`` split like a shell would, or the first of gcc, cc on PATH)."""
-    explicit = os.environ.get(COMPILER_ENV)
-    if explicit:
-        return shlex.split(explicit)
-    for name in DEFAULT_COMPILERS:
-        path = shutil.which(name)
-        if path:
-            return [path]
-    return None
-
-
 def generate_source(functions: Sequence[ca.Function], prefix: str, extra_source: str = "") -> str:
     """C source of ``functions`` in one translation unit (internal symbols prefixed with ``prefix``), followed by
     ``extra_source`` (hand-written C that may call the generated functions' exported entry points)."""
@@ -126,28 +104,6 @@ def library_path(source: str, name: str, directory: Path | None = None) -> Path 
 def _load(library: Path, names: Sequence[str]) -> dict[str, ca.Function]:
     importer = ca.Importer(str(library), "dll")
     return {name: ca.external(name, importer) for name in names}
-
-
-def _compile(compiler: list[str], source: str, library: Path) -> None:
-    """Compile ``source`` into ``library``: temporary files in the cache folder, then an atomic rename."""
-    library.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_src = tempfile.mkstemp(prefix=f".{library.stem}-", suffix=".c", dir=library.parent)
-    tmp_lib = tmp_src[:-2] + ".so.tmp"
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(source)
-        cmd = [*compiler, *COMPILE_FLAGS, tmp_src, "-o", tmp_lib, "-lm"]
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S, check=False)
-        if done.returncode != 0:
-            first = (done.stderr.strip().splitlines() or ["(no output)"])[0]
-            raise OSError(f"{shlex.join(compiler)} exited with {done.returncode}: {first}")
-        os.chmod(tmp_src, 0o644)
-        os.replace(tmp_lib, library)
-        os.replace(tmp_src, library.with_suffix(".c"))  # kept beside the library for inspection
-    finally:
-        for leftover in (tmp_src, tmp_lib):
-            if os.path.exists(leftover):
-                os.unlink(leftover)
 
 
 def native_functions(
@@ -195,7 +151,7 @@ def native_functions(
     if not library.exists():
         t0 = time.perf_counter()
         try:
-            _compile(compiler, source, library)
+            compile_shared_library(compiler, COMPILE_FLAGS, source, library, COMPILE_TIMEOUT_S)
         except (OSError, subprocess.SubprocessError) as exc:
             return _fallback(as_is, f"compilation failed: {exc}", codegen_s)
         compiled = True
@@ -209,7 +165,7 @@ def native_functions(
         # a damaged cache entry: compile it again, once
         try:
             t1 = time.perf_counter()
-            _compile(compiler, source, library)
+            compile_shared_library(compiler, COMPILE_FLAGS, source, library, COMPILE_TIMEOUT_S)
             compile_s = time.perf_counter() - t1
             compiled = True
             t0 = time.perf_counter()

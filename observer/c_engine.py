@@ -34,9 +34,7 @@ import ctypes
 import hashlib
 import os
 import shlex
-import shutil
 import subprocess
-import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -44,15 +42,21 @@ from pathlib import Path
 
 import numpy as np
 
+from hybridcert.base import (  # noqa: F401 - re-exported: the environment's names, as this module documents them
+    CACHE_DIR_ENV,
+    COMPILE_ENV,
+    COMPILER_ENV,
+    DEFAULT_COMPILERS,
+    cache_root,
+    compilation_enabled,
+    compile_shared_library,
+    find_compiler,
+)
 from hybridcert.observer.codegen import BATCH_FUNCTION, HEADER_FILE, SOURCE_FILE, batch_source, generate
 from hybridcert.observer.gainfile import MODE_LABELS, GainDocument
 from hybridcert.observer.packed import PackedObserver
 from hybridcert.observer.runtime import ObserverOptions, hold_last_valid, packed_observer
 
-CACHE_DIR_ENV = "HYBRIDCERT_CACHE_DIR"
-COMPILER_ENV = "HYBRIDCERT_CC"
-COMPILE_ENV = "HYBRIDCERT_COMPILE"
-DEFAULT_COMPILERS: tuple[str, ...] = ("gcc", "cc")
 COMPILE_FLAGS: tuple[str, ...] = ("-std=c99", "-O2", "-fPIC", "-shared", "-ffp-contract=off")
 """IEEE-preserving optimisation: no -ffast-math (it would reorder sums and flush denormals), no FMA contraction."""
 COMPILE_TIMEOUT_S = 120.0
@@ -97,34 +101,14 @@ class CBuild:
     load_s: float
 
 
-def compilation_enabled() -> bool:
-    """False when the environment variable ``HYBRIDCERT_COMPILE`` is ``0``, ``false``, ``no`` or ``off``."""
-    return os.environ.get(COMPILE_ENV, "1").strip().lower() not in {"0", "false", "no", "off"}
-
-
 def cache_dir() -> Path:
-    """The folder of the observer's cached libraries (see the module's Environment section)."""
-    explicit = os.environ.get(CACHE_DIR_ENV)
-    if explicit:
-        base = Path(explicit).expanduser()
-    else:
-        xdg = os.environ.get("XDG_CACHE_HOME")
-        base = (Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "hybridcert"
-    return base / CACHE_SUBDIR
+    """The folder of the observer's cached libraries: ``observer`` in :func:`~hybridcert.base.cache_root`.
 
-
-def find_compiler() -> list[str] | None:
-    """The compiler command: ``HYBRIDCERT_CC`` split like a shell would (None if its program is not found), else
-    the first of gcc, cc on ``PATH``, else None."""
-    explicit = os.environ.get(COMPILER_ENV)
-    if explicit:
-        command = shlex.split(explicit)
-        return command if command and shutil.which(command[0]) else None
-    for name in DEFAULT_COMPILERS:
-        path = shutil.which(name)
-        if path:
-            return [path]
-    return None
+    Returns
+    -------
+    pathlib.Path
+    """
+    return cache_root() / CACHE_SUBDIR
 
 
 def unavailable_reason() -> str | None:
@@ -163,28 +147,6 @@ def source_key(source: str, compiler: Sequence[str]) -> str:
     """The cache key of a library: SHA-256 of the C source, the compiler command and the flags."""
     text = "\0".join([source, shlex.join(compiler), *COMPILE_FLAGS])
     return hashlib.sha256(text.encode()).hexdigest()
-
-
-def _compile(compiler: Sequence[str], source: str, library: Path) -> None:
-    """Compile ``source`` into ``library``: temporary files in the cache folder, then an atomic rename."""
-    library.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_src = tempfile.mkstemp(prefix=f".{library.stem}-", suffix=".c", dir=library.parent)
-    tmp_lib = tmp_src[:-2] + ".so.tmp"
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(source)
-        cmd = [*compiler, *COMPILE_FLAGS, tmp_src, "-o", tmp_lib, "-lm"]
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S, check=False)
-        if done.returncode != 0:
-            first = (done.stderr.strip().splitlines() or ["(no output)"])[0]
-            raise OSError(f"{shlex.join(compiler)} exited with {done.returncode}: {first}")
-        os.chmod(tmp_src, 0o644)
-        os.replace(tmp_lib, library)
-        os.replace(tmp_src, library.with_suffix(".c"))  # kept beside the library for inspection
-    finally:
-        for leftover in (tmp_src, tmp_lib):
-            if os.path.exists(leftover):
-                os.unlink(leftover)
 
 
 def _load(library: Path) -> ctypes.CDLL:
@@ -238,7 +200,7 @@ def build_library(packed: PackedObserver, directory: Path | None = None) -> tupl
         if attempt or not library.exists():
             t0 = time.perf_counter()
             try:
-                _compile(compiler, source, library)
+                compile_shared_library(compiler, COMPILE_FLAGS, source, library, COMPILE_TIMEOUT_S)
             except (OSError, subprocess.SubprocessError) as exc:
                 raise CEngineError(f"the C engine could not be compiled: {' '.join(str(exc).split())}") from None
             compiled = True

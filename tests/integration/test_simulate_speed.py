@@ -140,7 +140,7 @@ def test_second_build_loads_the_cached_library_without_compiling(tmp_path, monke
     def no_compiling(*args, **kwargs):
         raise AssertionError("the cached library should have been loaded")
 
-    monkeypatch.setattr(native, "_compile", no_compiling)
+    monkeypatch.setattr(native, "compile_shared_library", no_compiling)
     second = build_plant(load_params())
     assert second.backend == "native" and not second.build.compiled
     assert second.build.library == library and library.stat().st_mtime_ns == stamp
