@@ -2,8 +2,9 @@
 
 It holds what the edges of every package share: the input-error root class, reading a YAML or JSON mapping with
 one-line errors that name the file (and the line), merging a partial document into defaults key by key, the
-one-line form of a pydantic validation error, and writing files atomically. It imports nothing of hybridcert's and
-no third-party package but PyYAML (pydantic errors are read through their ``errors()`` method, not imported).
+one-line form of a pydantic validation error, writing files atomically, and building native libraries (the cache
+folder, the compiler, an atomic compile). It imports nothing of hybridcert's and no third-party package but PyYAML
+(pydantic errors are read through their ``errors()`` method, not imported).
 """
 
 from __future__ import annotations
