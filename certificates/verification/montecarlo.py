@@ -6,7 +6,8 @@ of workers), verifies the gain file on that plant, and returns a small picklable
 
 The certificates are for the gain file's parameters only: on a perturbed plant every certified record is
 ``assumption not met`` (plant parameters differ, named with the relative change). What the measurement alone
-said is kept per run (``measured_verdicts``) and counted (``measured_verdict_counts``) beside the verdicts.
+said is kept per run (``measured_verdicts``) and counted (``measured_verdict_counts``) beside the verdicts; which
+assumptions were not met is kept per run and record (``assumptions_not_met``: record id -> assumption names).
 
 The default executor is a process pool; a Dask cluster is used when an address is given
 (``Client(address).get_executor()``).
@@ -118,6 +119,8 @@ def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: st
         "passed": result.passed,
         "verdicts": {c.id: c.verdict for c in result.certificates},
         "measured_verdicts": {c.id: c.details.get("measured_verdict", c.verdict) for c in result.certificates},
+        "assumptions_not_met": {c.id: [a.name for a in c.failed_assumptions] for c in result.certificates
+                                if c.verdict == "assumption not met"},
         "plant_parameter_differences": [d["name"] for d in result.preconditions.get("plant_parameter_differences", [])],
         "metrics": {k: m.get(k) for k in ("T_hs_max_error_fraction_of_peak", "T_hs_rms_error_N_m",
                                           "theta_b_max_error_rad", "convergence_time_s")},
