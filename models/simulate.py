@@ -39,10 +39,10 @@ import numpy as np
 from scipy.linalg.lapack import dgeev as _dgeev
 from scipy.linalg.lapack import zgetrf as _zgetrf
 from scipy.linalg.lapack import zgetri as _zgetri
-from scipy.optimize import brentq, fsolve
+from scipy.optimize import brentq
 
 from hybridcert.models.automaton import Edge, Mode, contact_side, outgoing_edges
-from hybridcert.models.errors import SimulationError
+from hybridcert.models.errors import ScenarioError, SimulationError
 from hybridcert.models.plant import DRIVER_STEPS, IX, N_W, N_X, SIGNAL_NAMES, Plant, Workspace, spectral_radius
 from hybridcert.models.scenarios import Scenario
 
@@ -161,42 +161,173 @@ def _apply_reset(edge: Edge, x: np.ndarray, alpha: float) -> np.ndarray:
     return x
 
 
-def initial_state(plant: Plant, scenario: Scenario) -> tuple[np.ndarray, Mode]:
-    """Quasi-steady initial state at the scenario's speed and t = 0 command.
+TRIM_TOLERANCE = 1e-6
+"""What :func:`trim` guarantees of its start state (else it refuses): every entry of :func:`trim_residual` is at
+most this, in its unit (N m/s for the torque rates; N m for the twist and slip accelerations, times ``J_w`` and
+``J_w / r``). The bracketed solve reaches ~1e-10; the tolerance leaves room for a stiff or heavy car's rounding."""
 
-    T_m equals the command, p_FW the master-cylinder pressure; the twist and the wheel speed are trimmed so that
-    the twist rate and the slip are stationary, d/dt(omega_m / i - omega_w) = 0 and d/dt(r omega_w - v) = 0.
-    The contact side is the one whose trimmed shaft torque has its sign; if neither, the gear sits mid-gap.
+PEAK_SLIP_CAP = 1.0
+"""The trim looks for the steady slip on the tyre's stable branch, ``|slip| <= min(slip at the peak force, this)``:
+a tyre whose force never peaks (``C <= 1``) is searched up to a slip of 100 % (the wheel at twice the road speed,
+or locked)."""
+
+
+@dataclass(frozen=True)
+class Trim:
+    """A trimmed start state (:func:`trim`).
+
+    Attributes
+    ----------
+    x, mode
+        The state and its contact mode.
+    shaft_torque_N_m
+        T_hs there.
+    slip
+        The tyre's longitudinal slip there.
+    vehicle_acceleration_m_s2
+        dv/dt there; the speeds drift with it (omega_w at a / r, omega_m at i a / r) and nothing else moves.
+    residual
+        :func:`trim_residual` of ``x``.
+    """
+
+    x: np.ndarray
+    mode: Mode
+    shaft_torque_N_m: float
+    slip: float
+    vehicle_acceleration_m_s2: float
+    residual: dict[str, float]
+
+
+def initial_state(plant: Plant, scenario: Scenario) -> tuple[np.ndarray, Mode]:
+    """The steady start state of ``scenario`` on ``plant`` (:func:`trim`) as ``(x, mode)``."""
+    result = trim(plant, scenario)
+    return result.x, result.mode
+
+
+def trim(plant: Plant, scenario: Scenario) -> Trim:
+    """The contact equilibrium at the scenario's initial speed and t = 0 command, or a one-line refusal.
+
+    The start state is a *relative equilibrium* of a contact mode: the car may accelerate (a = dv/dt), but the
+    wheel rolls with the car and the motor with the wheel, so that, with ``omega_m = i omega_w``,
+
+    ``dT_m/dt = 0``, ``d(omega_m / i - omega_w)/dt = 0``, ``d(r omega_w - v)/dt = 0``, ``dT_hs/dt = 0``,
+    ``dtheta_b/dt = 0``, ``dp_FW/dt = 0``:
+
+    T_m the inverter's limited command, p_FW the master-cylinder pressure, theta_b at the flank of the sign of
+    T_hs (T_hs = 0: the positive one). The vector field is the plant's own (its contact mode). The slip acceleration
+    is affine in T_hs, so for each slip the shaft torque is solved exactly, and the twist acceleration, which falls
+    as the slip (and with it the tyre force and T_hs) rises, is bracketed on the tyre's stable branch and solved by
+    Brent's method. There is no root when the tyre cannot carry the start torque (the wheel would spin up or lock):
+    then, and if the residual exceeds :data:`TRIM_TOLERANCE`, a :class:`~.errors.ScenarioError` says why.
     """
     with plant.workspace() as ws:
-        return _initial_state(plant, ws, scenario)
+        return _trim(plant, ws, scenario)
 
 
-def _initial_state(plant: Plant, ws: Workspace, scenario: Scenario) -> tuple[np.ndarray, Mode]:
+def trim_residual(plant: Plant, x: np.ndarray, mode: Mode, w: np.ndarray) -> dict[str, float]:
+    """How far ``x`` is from a relative equilibrium of ``mode`` under the inputs ``w`` (every entry >= 0).
+
+    With ``a`` the vehicle's acceleration at ``x``: ``T_m_rate_N_m_per_s`` and ``T_hs_rate_N_m_per_s`` (the shaft
+    law's rate, k dtheta_d/dt + c d(omega_m/i - omega_w)/dt), ``twist_acceleration_N_m`` (J_w times
+    d(omega_m/i - omega_w)/dt), ``slip_acceleration_N_m`` (J_w / r times d(r omega_w - v)/dt), ``theta_b_rate_rad_s``,
+    ``p_FW_rate_Pa_s``; and ``theta_b_off_flank_rad``, the distance of theta_b from the mode's flank.
+    """
+    K = plant.constants
+    xdot = np.asarray(plant.modes[mode].rhs(x, w), dtype=float).ravel()
+    twist_acc = xdot[IX["omega_m"]] / K.i - xdot[IX["omega_w"]]
+    side = contact_side(mode)
+    return {
+        "T_m_rate_N_m_per_s": abs(float(xdot[IX["T_m"]])),
+        "T_hs_rate_N_m_per_s": abs(float(K.k * xdot[IX["theta_d"]] + K.c * twist_acc)),
+        "twist_acceleration_N_m": abs(float(K.J_w * twist_acc)),
+        "slip_acceleration_N_m": abs(float(K.J_w / K.r * (K.r * xdot[IX["omega_w"]] - xdot[IX["v"]]))),
+        "theta_b_rate_rad_s": abs(float(xdot[IX["theta_b"]])),
+        "p_FW_rate_Pa_s": abs(float(xdot[IX["p_FW"]])),
+        "theta_b_off_flank_rad": abs(float(x[IX["theta_b"]] - side * K.alpha)),
+    }
+
+
+def peak_slip(B: float, C: float, E: float) -> float:
+    """The slip of the magic formula's peak force, ``B k - E (B k - atan(B k)) = tan(pi / (2 C))``, capped at
+    :data:`PEAK_SLIP_CAP` (also for a tyre without a peak, ``C <= 1``). The left side rises with k for E <= 1."""
+    if C <= 1.0:
+        return PEAK_SLIP_CAP
+    target = math.tan(math.pi / (2.0 * C))
+
+    def arg(kappa: float) -> float:
+        return B * kappa - E * (B * kappa - math.atan(B * kappa)) - target
+
+    if arg(PEAK_SLIP_CAP) <= 0.0:
+        return PEAK_SLIP_CAP
+    return float(brentq(arg, 0.0, PEAK_SLIP_CAP, xtol=1e-15, rtol=4 * np.finfo(float).eps))
+
+
+def _trim(plant: Plant, ws: Workspace, scenario: Scenario) -> Trim:
     K = plant.constants
     T_ref0, p_MC0 = (float(np.asarray(a).reshape(-1)[0]) for a in scenario.inputs(np.array([0.0])))
-    v0 = scenario.initial_speed_m_s
+    v0 = float(scenario.initial_speed_m_s)
     w0 = np.array([T_ref0, p_MC0])
+    pos = Mode.POSITIVE_CONTACT
+    rhs, sig = ws.rhs[pos], ws.signals_batch[pos]
+    rhs.args[1][:] = w0
+    sig.args[1][0] = w0
+    limited = SIGNAL_NAMES.index("T_m_ref_limited")
+    slip_speed_scale = math.sqrt(v0 * v0 + K.v_floor * K.v_floor)
+    T_probe = max(1.0, abs(T_ref0) * K.i * K.eta / K.n)  # the shaft torque of the command: a scale
 
-    def state(theta_d: float, omega_w: float, theta_b: float) -> np.ndarray:
-        return np.array([T_ref0, K.i * omega_w, omega_w, theta_d, theta_b, v0, p_MC0])
+    def xdot(x: np.ndarray) -> np.ndarray:
+        rhs.args[0][:] = x
+        return rhs()[0].ravel()
 
-    for mode in (Mode.POSITIVE_CONTACT, Mode.NEGATIVE_CONTACT):
-        side = contact_side(mode)
-        rhs = ws.rhs[mode]
-        rhs.args[1][:] = w0
+    def at(kappa: float) -> tuple[np.ndarray, float, float]:
+        """(state, T_hs, twist acceleration) at slip ``kappa`` with the slip acceleration zero."""
+        omega_w = (v0 + kappa * slip_speed_scale) / K.r
+        x = np.array([0.0, K.i * omega_w, omega_w, K.alpha, K.alpha, v0, p_MC0])
+        sig.args[0][0] = x
+        x[IX["T_m"]] = sig()[0][0, limited]  # T_m at the limited command: dT_m/dt = 0 exactly
+        d0 = xdot(x)
+        s0 = K.r * d0[IX["omega_w"]] - d0[IX["v"]]
+        x[IX["theta_d"]] = K.alpha + T_probe / K.k
+        d1 = xdot(x)
+        s1 = K.r * d1[IX["omega_w"]] - d1[IX["v"]]
+        T_hs = -s0 * T_probe / (s1 - s0)  # the slip acceleration is affine in T_hs
+        x[IX["theta_d"]] = K.alpha + T_hs / K.k
+        d = xdot(x)
+        return x, T_hs, float(d[IX["omega_m"]] / K.i - d[IX["omega_w"]])
 
-        def residual(z, side=side, rhs=rhs):
-            rhs.args[0][:] = state(z[0], z[1], side * K.alpha)
-            xdot = rhs()[0].ravel()
-            return [xdot[IX["omega_m"]] / K.i - xdot[IX["omega_w"]], K.r * xdot[IX["omega_w"]] - xdot[IX["v"]]]
-
-        guess = [side * K.alpha + side * 50.0 / K.k, v0 / K.r]
-        z, _, ok, _ = fsolve(residual, guess, full_output=True, xtol=1e-13)
-        x0 = state(z[0], z[1], side * K.alpha)
-        if ok == 1 and side * plant.contact_shaft_torque(side, x0) >= 0:
-            return x0, mode
-    return state(0.0, v0 / K.r, 0.0), Mode.TRAVERSE
+    kappa_max = peak_slip(K.B, K.C, K.E)
+    r_lo, r_hi = at(-kappa_max)[2], at(kappa_max)[2]
+    if not (math.isfinite(r_lo) and math.isfinite(r_hi)):
+        raise ScenarioError(f"scenario '{scenario.name}': the start state cannot be trimmed on this car (the "
+                            f"vector field is not finite at v = {v0:g} m/s)")
+    if r_lo * r_hi > 0.0:
+        force = K.F_z * K.D
+        raise ScenarioError(
+            f"scenario '{scenario.name}': no steady start on this car: at {v0:g} m/s the t = 0 command "
+            f"T_m_ref = {T_ref0:g} N m (with p_MC = {p_MC0:g} Pa) needs more than the tyre's peak force "
+            f"(F_z D = {force:.4g} N per driven wheel, slip within +-{kappa_max:.3g}): the wheel would "
+            f"{'spin up' if r_lo > 0.0 else 'lock'} from the start; lower the start torque or brake pressure"
+        )
+    if r_lo == 0.0 or r_hi == 0.0:
+        kappa = -kappa_max if r_lo == 0.0 else kappa_max
+    else:
+        kappa = float(brentq(lambda z: at(z)[2], -kappa_max, kappa_max, xtol=1e-16, rtol=4 * np.finfo(float).eps,
+                             maxiter=400))
+    x, T_hs, _ = at(kappa)
+    mode = pos if T_hs >= 0.0 else Mode.NEGATIVE_CONTACT
+    side = contact_side(mode)
+    x[IX["theta_b"]] = side * K.alpha
+    x[IX["theta_d"]] = side * K.alpha + T_hs / K.k
+    residual = trim_residual(plant, x, mode, w0)
+    worst = max(residual[key] for key in ("T_m_rate_N_m_per_s", "T_hs_rate_N_m_per_s", "twist_acceleration_N_m",
+                                          "slip_acceleration_N_m"))
+    if not worst <= TRIM_TOLERANCE or residual["theta_b_rate_rad_s"] != 0.0:
+        raise ScenarioError(f"scenario '{scenario.name}': the start state of this car could not be trimmed to "
+                            f"{TRIM_TOLERANCE:g} (residual {worst:.3g}); the car is outside what the simulator "
+                            "can start")
+    accel = float(np.asarray(plant.modes[mode].rhs(x, w0), dtype=float).ravel()[IX["v"]])
+    return Trim(x=x, mode=mode, shaft_torque_N_m=float(T_hs), slip=kappa, vehicle_acceleration_m_s2=accel,
+                residual=residual)
 
 
 def grid_step(sample_time_s: float, options: SimulationOptions) -> float:
@@ -297,13 +428,14 @@ def simulate(
     progress
         Called with the simulated time after each chunk (for a progress bar).
     initial
-        Initial state and mode; default the quasi-steady :func:`initial_state` of the scenario.
+        Initial state and mode; default the steady start state of the scenario (:func:`trim`).
     """
     options = options or SimulationOptions()
     T_end = float(duration_s if duration_s is not None else scenario.duration_s)
     with plant.workspace() as ws:
         if initial is None:
-            x0, mode0 = _initial_state(plant, ws, scenario)
+            start = _trim(plant, ws, scenario)
+            x0, mode0 = start.x, start.mode
         else:
             x0, mode0 = np.array(initial[0], dtype=float).reshape(N_X), Mode(initial[1])
         return _simulate(plant, ws, scenario, x0, mode0, T_end, options, progress)
