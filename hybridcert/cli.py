@@ -2,7 +2,8 @@
 output.
 
 Bad input (a missing or malformed file, an unknown key or scenario, an out-of-range value, bad option syntax) ends
-the program with exactly one line ``error: <message>`` on stderr and exit code 2, and leaves no output file.
+the program with exactly one line ``error: <message>`` on stderr and exit code 2, and leaves no output file. The
+options several commands share are declared once, in :mod:`hybridcert.options`.
 """
 
 from __future__ import annotations
@@ -24,9 +25,24 @@ import yaml  # the base layer reads YAML too: no cost of its own
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
+from typer.core import TyperGroup
 
 from hybridcert.base import HybridcertInputError, file_mode, missing_folders, remove_folders
 from hybridcert.models.errors import ScenarioError, SimulationError
+from hybridcert.options import (
+    EXIT_BAD_INPUT,
+    EXIT_CODES_HELP,
+    EXIT_FAILURE,
+    SCENARIO_NAMES,
+    DurationOption,
+    GainFileArgument,
+    NoiseOption,
+    OutDirOption,
+    ParamsOption,
+    ScenarioOption,
+    SeedOption,
+    SetOption,
+)
 
 if TYPE_CHECKING:
     from rich.progress import Progress
@@ -40,10 +56,8 @@ if TYPE_CHECKING:
 # matplotlib, rich.progress and the other commands' packages. `hybridcert check` needs numpy/scipy alone (Typer
 # itself loads pydantic to coerce the command's parameters).
 
-EXIT_BAD_INPUT = 2
-"""Exit code for bad user input (as for Typer's own usage errors)."""
-EXIT_FAILURE = 1
-"""Exit code for a run that failed on valid input (e.g. the simulator could not continue)."""
+__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILURE", "SCENARIO_NAMES", "ParamsOption", "app", "main"]
+
 PROGRESS_AFTER_S = 0.5
 """Wall time after which a running simulation shows a progress bar (on a terminal only)."""
 
@@ -53,13 +67,45 @@ TIMELINE_MAX_ROWS = 40
 FORMATS = ("json", "yaml")
 COORDINATE_CHOICES = ("paper", "observer", "both")
 """``--coordinates``: one of :data:`models.mode_models.COORDINATES`, or both."""
-SCENARIO_NAMES = ("sine", "tip-in", "tip-in-out", "tip-out")
-"""The names of :data:`models.scenarios.SCENARIOS`, sorted, for help texts without importing the scenarios (a test
-keeps the two equal)."""
+
+
+class _Group(TyperGroup):
+    """The program's command group: flags are shown without a ``<bool>`` type in every ``--help``.
+
+    Typer (0.29) prints the type of a flag (``--strict <bool>``, ``--help <bool>``) although a flag takes no
+    value; every command's flags, and its ``--help``, get an empty metavar when the command is looked up.
+    """
+
+    def get_command(self, ctx: Any, cmd_name: str) -> Any:
+        command = super().get_command(ctx, cmd_name)
+        if command is not None:
+            _flags_without_type(command, ctx)
+        return command
+
+    def get_help_option(self, ctx: Any) -> Any:
+        for param in self.params:
+            if getattr(param, "is_flag", False) and param.metavar is None:
+                param.metavar = ""
+        option = super().get_help_option(ctx)
+        if option is not None:
+            option.metavar = ""
+        return option
+
+
+def _flags_without_type(command: Any, ctx: Any) -> None:
+    for param in command.params:
+        if getattr(param, "is_flag", False) and param.metavar is None:
+            param.metavar = ""
+    option = command.get_help_option(ctx)
+    if option is not None:
+        option.metavar = ""
+
 
 app = typer.Typer(
     name="hybridcert",
-    help="Certified hybrid-state observers for EV powertrains with gear backlash and flexible half-shafts.",
+    cls=_Group,
+    help="Certified hybrid-state observers for EV powertrains with gear backlash and flexible half-shafts.\n\n"
+         + EXIT_CODES_HELP,
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,
@@ -169,18 +215,110 @@ def model_document(params: PowertrainParams, coordinates: Sequence[str],
 
 
 def parse_settings(items: Sequence[str]) -> dict[str, float]:
-    """``key=value`` strings (``--set``) as a mapping of float scenario settings."""
+    """``key=value`` strings (``--set``) as a mapping of float scenario settings (dotted keys refused)."""
+    settings, overrides = split_settings(items)
+    if overrides:
+        raise ScenarioError(f"--set {next(iter(overrides))}: a parameter override is not accepted here")
+    return settings
+
+
+def split_settings(items: Sequence[str]) -> tuple[dict[str, float], dict[str, dict[str, float]]]:
+    """``--set KEY=VALUE`` strings as (scenario settings, parameter overrides).
+
+    A key without a dot is a scenario setting (``tip_in_time_s=1.2``); ``group.key=value`` overrides a parameter of
+    the simulated car (``driveline.gear_ratio=7.5``), as a nested mapping for
+    :meth:`~hybridcert.models.parameters.PowertrainParams.with_overrides`. Values are numbers.
+
+    Raises
+    ------
+    ScenarioError
+        An item is not ``key=value``, a value is not a number, or a dotted key is not ``group.key``.
+    """
     settings: dict[str, float] = {}
+    overrides: dict[str, dict[str, float]] = {}
     for item in items:
         key, sep, value = item.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise ScenarioError(f"--set '{item}': expected key=value (e.g. tip_in_time_s=1.2)")
+            raise ScenarioError(f"--set '{item}': expected key=value (e.g. tip_in_time_s=1.2 or "
+                                "driveline.gear_ratio=7.5)")
         try:
-            settings[key] = float(value)
+            number = float(value)
         except ValueError:
             raise ScenarioError(f"--set {key}: value must be a number (got '{value.strip()}')") from None
-    return settings
+        if "." in key:
+            group, _, name = key.partition(".")
+            if not group or not name or "." in name:
+                raise ScenarioError(f"--set {key}: a parameter is named group.key (e.g. driveline.gear_ratio)")
+            overrides.setdefault(group, {})[name] = number
+        else:
+            settings[key] = number
+    return settings, overrides
+
+
+def simulation_inputs(params: PowertrainParams, settings: Sequence[str] | None, duration_s: float | None
+                      ) -> tuple[PowertrainParams, dict[str, float]]:
+    """The simulated car and the scenario settings of a simulating command's ``--set`` and ``--duration-s``.
+
+    ``params`` is the car before the ``--set`` parameter overrides (from ``--params`` or the gain file); the
+    returned settings hold ``duration_s`` when it is given.
+    """
+    scenario_settings, overrides = split_settings(settings or [])
+    if duration_s is not None:
+        scenario_settings["duration_s"] = duration_s
+    if overrides:
+        params = params.with_overrides(overrides, source="--set")
+    return params, scenario_settings
+
+
+class WorkProgress:
+    """Progress of counted work on stderr (Monte Carlo runs, a report's verifications).
+
+    On a terminal a transient Rich bar; otherwise (piped, captured, a CI log) one plain line each time another
+    ~10 % of the work is done (``<label>: <done>/<total> <unit> (<percent> %), <elapsed> s``), so that a long
+    run is never silent. Use as a context manager and call :meth:`update` with the count done.
+    """
+
+    def __init__(self, label: str, total: int, unit: str = "runs", console: Console | None = None,
+                 step_fraction: float = 0.1) -> None:
+        self.label = label
+        self.total = max(int(total), 1)
+        self.unit = unit
+        self.console = console or Console(stderr=True, highlight=False)
+        self.step_fraction = step_fraction
+        self._started = time.perf_counter()
+        self._progress: Progress | None = None
+        self._task: Any = None
+        self._printed_steps = 0
+
+    def __enter__(self) -> WorkProgress:
+        if self.console.is_terminal:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._progress = Progress(TextColumn(escape(self.label)), BarColumn(), MofNCompleteColumn(),
+                                      TextColumn("{task.description}"), TimeElapsedColumn(),
+                                      console=self.console, transient=True)
+            self._progress.start()
+            self._task = self._progress.add_task("", total=self.total)
+        return self
+
+    def update(self, done: int, what: str = "") -> None:
+        """``done`` of the total are finished; ``what`` names the step under way (on the bar, and after the count
+        on a printed line)."""
+        if self._progress is not None:
+            self._progress.update(self._task, completed=done, description=escape(what))
+            return
+        steps = math.floor(done / self.total / self.step_fraction + 1e-9)
+        if steps > self._printed_steps:
+            self._printed_steps = steps
+            elapsed = time.perf_counter() - self._started
+            self.console.print(f"{self.label}: {done}/{self.total} {self.unit} ({100 * done / self.total:.0f} %), "
+                               f"{elapsed:.1f} s" + (f"; {what}" if what else ""), markup=False, soft_wrap=True)
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if self._progress is not None:
+            self._progress.stop()
 
 
 class SimulationProgress:
@@ -286,12 +424,6 @@ def timeline_table(result: SimulationResult, max_rows: int = TIMELINE_MAX_ROWS) 
 # commands
 
 
-ParamsOption = Annotated[
-    Path | None,
-    typer.Option("--params", metavar="FILE", help="Parameter YAML (partial files are merged onto the defaults)."),
-]
-
-
 def _version(value: bool) -> None:
     if value:
         # read from the installed metadata, not hybridcert.__version__: an editable install made before
@@ -313,10 +445,30 @@ def _root(
     """Certified hybrid-state observers for EV powertrains with gear backlash and flexible half-shafts."""
 
 
+def stdout_console(width: int | None = None) -> Console:
+    """The console for a command's human output on stdout (``width`` when stdout is not a terminal)."""
+    console = Console(highlight=False)
+    if width is not None and not console.is_terminal:
+        console = Console(highlight=False, width=width)
+    return console
+
+
+def stderr_console(width: int | None = None) -> Console:
+    """The console for human tables beside a machine-readable stdout, and for notes and progress."""
+    console = Console(stderr=True, highlight=False)
+    if width is not None and not console.is_terminal:
+        console = Console(stderr=True, highlight=False, width=width)
+    return console
+
+
 @app.command()
 def model(
     params_file: ParamsOption = None,
-    fmt: Annotated[str, typer.Option("--format", metavar="json|yaml", help="Output format.")] = "yaml",
+    fmt: Annotated[
+        str | None, typer.Option("--format", metavar="json|yaml",
+                                 help="Print the document in this format (default: yaml; with --analysis the "
+                                      "table alone unless a format is given, the table then on stderr).")
+    ] = None,
     schema: Annotated[bool, typer.Option("--schema", help="Print the JSON Schema of the parameter file.")] = False,
     coordinates: Annotated[
         str, typer.Option("--coordinates", metavar="paper|observer|both", help="Coordinate sets to print.")
@@ -330,14 +482,19 @@ def model(
                                        "the tyre at 40 km/h).")
     ] = None,
 ) -> None:
-    """Print the resolved parameters, the automaton and every mode's matrices (A, B, C, F)."""
+    """Print the resolved parameters, the automaton and every mode's matrices (A, B, C, F).
+
+    With --analysis: the table of the structural analysis (PBH per mode); with --analysis --format json|yaml the
+    whole document with its analysis on stdout and the table on stderr.
+    """
     from hybridcert.models.parameters import load_params, params_json_schema
 
     with _user_errors():
         if schema:
             typer.echo(json.dumps(params_json_schema(), indent=2))
             return
-        fmt = _choice(fmt, FORMATS, "--format")
+        document_wanted = fmt is not None or not analysis
+        fmt = _choice(fmt or "yaml", FORMATS, "--format")
         chosen = _choice(coordinates, COORDINATE_CHOICES, "--coordinates")
         coords = ("paper", "observer") if chosen == "both" else (chosen,)
         params = load_params(params_file)
@@ -356,27 +513,23 @@ def model(
             for row in result.summary_rows():
                 summary.add_row(*(escape(str(row[c])) for c in ("mode", "coordinates", "rank", "observable",
                                                                  "detectable", "unobservable")))
-            Console(stderr=True, highlight=False, width=140).print(summary)
+            if not document_wanted:
+                stdout_console(140).print(summary)
+                return
+            stderr_console(140).print(summary)
         text = render_document(document, fmt)
     typer.echo(text, nl=False)
 
 
 @app.command(name="simulate")
 def simulate_command(
-    scenario_name: Annotated[
-        str, typer.Option("--scenario", metavar="NAME", help=f"One of: {', '.join(SCENARIO_NAMES)}.")
-    ],
-    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Folder for the output files.")],
+    scenario_name: ScenarioOption,
+    out: OutDirOption,
     params_file: ParamsOption = None,
-    duration_s: Annotated[
-        float | None, typer.Option("--duration-s", metavar="S", help="Simulated time (default: the scenario's).")
-    ] = None,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the sensor noise.")] = 0,
-    noise: Annotated[bool, typer.Option("--noise/--no-noise", help="Sensor noise and quantisation.")] = True,
-    settings: Annotated[
-        list[str] | None,
-        typer.Option("--set", metavar="KEY=VALUE", help="Override a scenario setting (repeatable)."),
-    ] = None,
+    duration_s: DurationOption = None,
+    seed: SeedOption = 0,
+    noise: NoiseOption = True,
+    settings: SetOption = None,
 ) -> None:
     """Simulate a scenario: write trajectory.csv, measurements.csv and trajectory.png to DIR."""
     from hybridcert.models.parameters import load_params
@@ -384,14 +537,7 @@ def simulate_command(
 
     stdout = Console(highlight=False)
     with _user_errors():
-        overrides = parse_settings(settings or [])
-        if duration_s is not None:
-            if not (math.isfinite(duration_s) and duration_s > 0):
-                raise HybridcertInputError(f"--duration-s must be a finite number > 0 (got {duration_s})")
-            overrides["duration_s"] = duration_s
-        if seed < 0:
-            raise HybridcertInputError(f"--seed must be a non-negative integer (got {seed})")
-        params = load_params(params_file)
+        params, overrides = simulation_inputs(load_params(params_file), settings, duration_s)
         scenario = get_scenario(scenario_name, **overrides)
         if out.exists() and not out.is_dir():
             raise HybridcertInputError(f"{out}: --out must be a folder")
@@ -442,18 +588,26 @@ def certificate_table(rows: Sequence[dict[str, Any]], title: str) -> Table:
 
 @app.command()
 def check(
-    gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
-    params_file: Annotated[
-        Path | None, typer.Option("--params", metavar="FILE",
-                                  help="Check against this parameter file instead of the one stored in the gain file.")
-    ] = None,
+    gain_file: GainFileArgument,
+    params_file: ParamsOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the results as JSON.")] = False,
+    junit: Annotated[
+        Path | None, typer.Option("--junit", metavar="FILE.xml",
+                                  help="Also write the results as JUnit XML: one test case per record and per "
+                                       "consistency check, a failure naming its inequality with lhs, rhs, margin.")
+    ] = None,
 ) -> None:
-    """Recheck every certificate from its stored matrices (numpy only). Exit 0 if all hold, 1 if any fails."""
+    """Recheck every certificate from its stored matrices (numpy only). Exit 0 if all hold, 1 if any fails.
+
+    With --params the models and runtime constants are checked against that car instead of the gain file's own
+    parameters: a CI job turns red when the car no longer matches the gains.
+    """
     from hybridcert.certificates.check import check_gain_file
     from hybridcert.observer.gainfile import read_gain_document
 
     with _user_errors():
+        if junit is not None and (junit.is_dir() or junit.suffix.lower() != ".xml"):
+            raise HybridcertInputError(f"{junit}: --junit must be a file ending in .xml")
         doc = read_gain_document(gain_file)
         if params_file is not None:
             from hybridcert.models.parameters import load_params  # pydantic: only to read a parameter file
@@ -462,6 +616,10 @@ def check(
         else:
             override = None
         results = check_gain_file(doc, override)
+        if junit is not None:
+            from hybridcert.junit import write_check_junit
+
+            write_check_junit(junit, gain_file, doc, results, params_file)
     rows = [r.to_dict() for r in results]
     failed = [r for r in results if not r.holds]
     if as_json:

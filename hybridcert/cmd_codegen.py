@@ -6,24 +6,24 @@ measurements and the estimate, no dynamic memory, constants as ``static const``.
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from hybridcert.base import HybridcertInputError
 from hybridcert.cli import EXIT_BAD_INPUT, _choice, _fail, _user_errors, app, staged_outputs
+from hybridcert.options import GainFileArgument, OutDirOption
 
 
 @app.command()
 def codegen(
-    gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
-    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Folder for the generated .h and .c.")],
+    gain_file: GainFileArgument,
+    out: OutDirOption,
     real: Annotated[
         str, typer.Option("--real", metavar="float|double", help="The C real type of the generated step.")
     ] = "double",
 ) -> None:
-    """Generate the observer's step in C99 (hybridcert_observer.h/.c) from a gain file."""
+    """Generate the observer's step in C99 (hybridcert_observer.h/.c) from a gain file, written to DIR."""
     from hybridcert.observer.codegen import REAL_TYPES, generate
     from hybridcert.observer.gainfile import GainFileError, read_gain_document
     from hybridcert.observer.packed import pack
