@@ -1,12 +1,19 @@
 """``hybridcert verify``: simulate a scenario, run the gain file's observer on its sensor stream, and judge every
 certificate by what it promises (:mod:`certificates.verification.verify`).
 
-Exit codes: 1 when a certificate is ``violated``; 0 otherwise: ``assumption not met`` (the promise is not owed:
-an assumption of the record, the re-check, or the plant's parameters failed) and ``not judged`` (the run cannot
-tell) are shown and written but do not fail the run, so ``make demo`` goes on; the measured-only
-distinguishability never fails a run. With ``--strict`` every certified record must be judged and hold: any
-``assumption not met`` or ``not judged`` exits 1 as well (for a CI). 2 for bad input (one ``error:`` line). A Monte
-Carlo exits 1 when any run has a ``violated`` record (with ``--strict``: any record of any run not ``holds``).
+Exit codes: 1 when a certificate is ``violated`` or a ``--require`` is not met; 0 otherwise: ``assumption not met``
+(the promise is not owed: an assumption of the record, the re-check, or the plant's parameters failed) and ``not
+judged`` (the run cannot tell) are shown and written but do not fail the run, so ``make demo`` goes on; the
+measured-only distinguishability never fails a run. With ``--strict`` every certified record must be judged and
+hold: any ``assumption not met`` or ``not judged`` exits 1 as well (for a CI). 2 for bad input (one ``error:``
+line). A Monte Carlo exits 1 when any run has a ``violated`` record or misses a ``--require`` (with ``--strict``:
+any record of any run not ``holds``).
+
+``--require KEY=VALUE`` (repeatable) sets targets on what the run measured, judged by
+:mod:`hybridcert.certificates.verification.requirements` on the verification document; ``verification.json``
+gets their ``requirements`` list, and its ``passed`` (and ``passed_strict``) hold only when every requirement is
+met (``certificates_passed`` keeps the certificates' own verdict). Every output names the gain file it judged by
+the SHA-256 of its bytes (``gain_file_sha256``), which ``report`` checks.
 """
 
 from __future__ import annotations
@@ -21,10 +28,26 @@ from rich.markup import escape
 from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
-from hybridcert.cli import EXIT_FAILURE, SCENARIO_NAMES, _user_errors, app
+from hybridcert.cli import EXIT_FAILURE, WorkProgress, _user_errors, app, simulation_inputs, staged_outputs
+from hybridcert.options import (
+    DurationOption,
+    GainFileArgument,
+    NoiseOption,
+    OutDirOption,
+    ParamsOption,
+    ScenarioOption,
+    SeedOption,
+    SetOption,
+    WorkersOption,
+)
 
 if TYPE_CHECKING:
+    from hybridcert.certificates.verification.requirements import Requirement, RequirementResult
     from hybridcert.observer.gainfile import GainDocument
+
+REQUIRE_HELP = ("A requirement on the run (repeatable): T_hs_error=2% (max |T_hs^ - T_hs| of peak |T_hs|; or 5Nm), "
+                "mode_sequence=exact, identification_delay=10ms (or =spec: the gain file's Delta), "
+                "certificates=hold|strict. Exit 1 when one is not met.")
 
 VERDICT_STYLE = {"holds": "green", "violated": "bold red", "assumption not met": "yellow", "not judged": "cyan"}
 TABLE_WIDTH = 160
@@ -92,22 +115,15 @@ def metrics_lines(result: Any) -> list[str]:
 
 @app.command(name="verify")
 def verify_command(
-    gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
-    scenario_name: Annotated[
-        str, typer.Option("--scenario", metavar="NAME", help=f"One of: {', '.join(SCENARIO_NAMES)}.")
-    ],
-    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Folder for verification.json, estimates.csv.")],
-    params_file: Annotated[
-        Path | None,
-        typer.Option("--params", metavar="FILE",
-                     help="Plant parameters to simulate (partial files merge onto the defaults); default: the gain "
-                          "file's own."),
-    ] = None,
-    noise: Annotated[bool, typer.Option("--noise/--no-noise", help="Sensor noise and quantisation.")] = True,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the sensor noise.")] = 0,
-    duration_s: Annotated[
-        float | None, typer.Option("--duration-s", metavar="S", help="Simulated time (default: the scenario's).")
-    ] = None,
+    gain_file: GainFileArgument,
+    scenario_name: ScenarioOption,
+    out: OutDirOption,
+    params_file: ParamsOption = None,
+    settings: SetOption = None,
+    noise: NoiseOption = True,
+    seed: SeedOption = 0,
+    duration_s: DurationOption = None,
+    require: Annotated[list[str] | None, typer.Option("--require", metavar="KEY=VALUE", help=REQUIRE_HELP)] = None,
     settle_s: Annotated[
         float, typer.Option("--settle-s", metavar="S", help="Excluded from the T_hs metrics after each transition.")
     ] = 0.015,
@@ -121,16 +137,19 @@ def verify_command(
     scheduler: Annotated[
         str | None, typer.Option("--scheduler", metavar="ADDRESS", help="Monte Carlo on a Dask cluster at ADDRESS.")
     ] = None,
-    workers: Annotated[
-        int | None, typer.Option("--workers", metavar="W", help="Monte Carlo: processes (default: all cores).")
-    ] = None,
+    workers: WorkersOption = None,
     strict: Annotated[
         bool, typer.Option("--strict", help="Exit 1 unless every certified record is judged and holds ('assumption "
                                             "not met' and 'not judged' fail too).")
     ] = False,
 ) -> None:
-    """Simulate a scenario with the gain file's observer; print and write a verdict for every certificate."""
-    from hybridcert.certificates.verification.verify import verify, write_verification
+    """Simulate a scenario with the gain file's observer; print and write a verdict for every certificate.
+
+    Writes verification.json and estimates.csv to DIR (with --monte-carlo: monte_carlo.json and worst_run/).
+    """
+    from hybridcert.certificates.verification.requirements import all_met, evaluate_all, parse_requirements
+    from hybridcert.certificates.verification.verify import verify
+    from hybridcert.junit import file_sha256
     from hybridcert.models.parameters import load_params
     from hybridcert.models.scenarios import get_scenario
     from hybridcert.observer.gainfile import read_gain_document
@@ -139,35 +158,38 @@ def verify_command(
     if not stdout.is_terminal:
         stdout = Console(highlight=False, width=TABLE_WIDTH)
     with _user_errors():
-        overrides: dict[str, float] = {}
-        if duration_s is not None:
-            if not (math.isfinite(duration_s) and duration_s > 0):
-                raise HybridcertInputError(f"--duration-s must be a finite number > 0 (got {duration_s})")
-            overrides["duration_s"] = duration_s
-        if seed < 0:
-            raise HybridcertInputError(f"--seed must be a non-negative integer (got {seed})")
         if not (math.isfinite(settle_s) and settle_s >= 0):
             raise HybridcertInputError(f"--settle-s must be a finite number >= 0 (got {settle_s})")
         if out.exists() and not out.is_dir():
             raise HybridcertInputError(f"{out}: --out must be a folder")
-        scenario = get_scenario(scenario_name, **overrides)
         doc = read_gain_document(gain_file)
+        gain_sha = file_sha256(gain_file)
+        requirements = parse_requirements(require or [], doc.spec.detection_delay_s)
         if params_file is not None:
-            params = load_params(params_file)
+            base = load_params(params_file)
         else:
-            params = load_params().with_overrides(doc.parameters.to_dict(), source=f"{gain_file}: parameters")
+            base = load_params().with_overrides(doc.parameters.to_dict(), source=f"{gain_file}: parameters")
+        params, overrides = simulation_inputs(base, settings, duration_s)
+        scenario = get_scenario(scenario_name, **overrides)
         if monte_carlo is not None:
             if monte_carlo < 1:
                 raise HybridcertInputError(f"--monte-carlo must be a positive integer (got {monte_carlo})")
             if not (0 <= fraction < 1):
                 raise HybridcertInputError(f"--fraction must be in [0, 1) (got {fraction})")
+            if any(r.key == "T_hs_error" and r.unit == "N m" for r in requirements):
+                raise HybridcertInputError("--require T_hs_error in N m: a Monte Carlo records the error as a "
+                                           "percentage of the peak per run (give e.g. T_hs_error=2%)")
+            scenario_settings = {k: v for k, v in overrides.items()}
             failed = _monte_carlo(stdout, doc, params, scenario, monte_carlo, seed, fraction, noise, scheduler, workers,
-                                  out, overrides, strict)
+                                  out, scenario_settings, strict, requirements, gain_sha)
             if failed:
                 raise typer.Exit(EXIT_FAILURE)
             return
         result = verify(doc, params, scenario, noise=noise, seed=seed, settle_s=settle_s)
-        write_verification(out, result)
+        document = verification_document(result, gain_sha)
+        judged = evaluate_all(requirements, document)
+        add_requirements(document, judged)
+        write_verification_folder(out, document, result.series)
 
     noise_text = f"noise seed {seed}" if noise else "no noise"
     stdout.print(verdict_table(result, f"verify {gain_file} on {scenario.name} ({noise_text})"))
@@ -190,7 +212,12 @@ def verify_command(
                  markup=False, soft_wrap=True)
     for c in result.violated:
         stdout.print(f"VIOLATED {c.id}: {c.note}", markup=False, soft_wrap=True)
-    if result.violated:
+    if judged:
+        stdout.print(requirements_table(judged, "requirements"))
+        for r in judged:
+            if not r.met:
+                stdout.print(f"REQUIREMENT NOT MET {r.requirement.label}: {r.note}", markup=False, soft_wrap=True)
+    if result.violated or not all_met(judged):
         raise typer.Exit(EXIT_FAILURE)
     if strict and not result.passed_strict:
         stdout.print(f"--strict: {len(result.unsettled)} certified records not judged and held: "
@@ -198,45 +225,129 @@ def verify_command(
         raise typer.Exit(EXIT_FAILURE)
 
 
-def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any, n: int, seed: int, fraction: float,
-                 noise: bool, scheduler: str | None, workers: int | None, out: Path,
-                 settings: dict[str, float], strict: bool = False) -> bool:
-    """Run the Monte Carlo, write DIR/monte_carlo.json and the worst run (verification + parameters to replay).
+def verification_document(result: Any, gain_sha256: str) -> dict[str, Any]:
+    """``verification.json``'s content: the result's document and the SHA-256 of the gain file's bytes."""
+    document = result.to_dict()
+    document["gain_file_sha256"] = gain_sha256
+    return document
 
-    Returns True when the command must exit 1: a run with a ``violated`` record (``strict``: any record of any run
-    not ``holds``).
-    """
+
+def add_requirements(document: dict[str, Any], judged: list[RequirementResult]) -> None:
+    """Record the judged requirements in the document: ``requirements``, and ``passed``/``passed_strict`` only
+    when every one is met (``certificates_passed`` keeps the certificates' own verdict)."""
+    met = all(r.met for r in judged)
+    document["certificates_passed"] = document["passed"]
+    document["requirements"] = [r.to_dict() for r in judged]
+    document["requirements_met"] = met
+    document["passed"] = bool(document["passed"] and met)
+    document["passed_strict"] = bool(document["passed_strict"] and met)
+
+
+def write_verification_folder(out: Path, document: dict[str, Any], series: dict[str, Any]) -> None:
+    """``verification.json`` (``document``) and ``estimates.csv`` (``series``) in ``out``: both or neither."""
     import json
 
+    from hybridcert.certificates.verification.verify import estimates_csv_text
+
+    json_text = json.dumps(document, indent=2, allow_nan=False) + "\n"
+    csv_text = estimates_csv_text(series)
+    with staged_outputs(out) as stage:
+        stage("verification.json").write_text(json_text, encoding="utf-8")
+        stage("estimates.csv").write_text(csv_text, encoding="utf-8")
+
+
+def requirements_table(judged: list[RequirementResult], title: str) -> Table:
+    """One row per requirement: the requirement, what was measured, the verdict and why."""
+    table = Table(title=title)
+    for column, justify in (("requirement", "left"), ("measured", "right"), ("verdict", "left"), ("why", "left")):
+        table.add_column(column, justify=justify)  # type: ignore[arg-type]
+    for r in judged:
+        verdict = "[green]met[/green]" if r.met else "[bold red]NOT MET[/bold red]"
+        table.add_row(escape(r.requirement.label), escape(r.measured_text), verdict, escape(r.note))
+    return table
+
+
+def _percent(count: int, total: int) -> str:
+    return f"{100 * count / total:.1f} %" if total else "-"
+
+
+def run_document(run: dict[str, Any]) -> dict[str, Any]:
+    """A Monte Carlo run's summary (``per_run`` entry) in the shape the requirements read: its metrics, mode
+    sequences, identification delays and verdicts."""
+    delays = run.get("detection_delays_s") or []
+    return {
+        "metrics": {**(run.get("metrics") or {}), "mode_sequence_true": run.get("mode_sequence_true"),
+                    "mode_sequence_estimated": run.get("mode_sequence_estimated")},
+        "transitions": [{"identification_delay_s": d, "target": "?", "time_s": float("nan")} for d in delays],
+        "certificates": [{"id": cid, "verdict": v, "certified": not cid.startswith("distinguishability/"),
+                          "assumptions": [{"name": n, "holds": False}
+                                          for n in (run.get("assumptions_not_met") or {}).get(cid, [])]}
+                         for cid, v in (run.get("verdicts") or {}).items()],
+    }
+
+
+def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any, n: int, seed: int, fraction: float,
+                 noise: bool, scheduler: str | None, workers: int | None, out: Path,
+                 settings: dict[str, float], strict: bool = False, requirements: list[Requirement] | None = None,
+                 gain_sha256: str | None = None) -> bool:
+    """Run the Monte Carlo, write DIR/monte_carlo.json and the worst run (verification + parameters to replay).
+
+    Returns True when the command must exit 1: a run with a ``violated`` record or a requirement not met
+    (``strict``: any record of any run not ``holds``).
+    """
+    import json
+    import time
+
     import yaml
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from hybridcert.base import atomic_write
     from hybridcert.certificates.verification.montecarlo import default_executor, monte_carlo
-    from hybridcert.certificates.verification.verify import verify, write_verification
+    from hybridcert.certificates.verification.requirements import evaluate_all
+    from hybridcert.certificates.verification.verify import VERDICTS, verify
 
+    requirements = list(requirements or [])
     executor = default_executor(workers, scheduler)
-    import time
-
     started = time.perf_counter()
-    with Progress(TextColumn("Monte Carlo"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=Console(stderr=True), transient=True) as bar:
-        task = bar.add_task("runs", total=n)
+    with WorkProgress("Monte Carlo", n, unit="runs") as bar:
         try:
             result = monte_carlo(doc, params, scenario.name, n, seed=seed, fraction=fraction, noise=noise,
                                  scenario_settings=settings, executor=executor,
-                                 progress=lambda done, total: bar.update(task, completed=done))
+                                 progress=lambda done, total: bar.update(done))
         finally:
             executor.shutdown()
     wall = time.perf_counter() - started
     summary = result.to_dict()
+    summary["gain_file_sha256"] = gain_sha256
     summary["wall_time_s"] = wall
     summary["executor"] = f"dask at {scheduler}" if scheduler else f"process pool ({workers or 'all'} workers)"
+    ok_runs = [r for r in summary["per_run"] if "error" not in r]
+    # which assumption was not met, in how many runs (for at least one certified record of the run)
+    unmet: dict[str, int] = {}
+    for r in ok_runs:
+        for name in sorted({a for names in (r.get("assumptions_not_met") or {}).values() for a in names}):
+            unmet[name] = unmet.get(name, 0) + 1
+    summary["assumptions_not_met_runs"] = dict(sorted(unmet.items(), key=lambda kv: (-kv[1], kv[0])))
+    req_rows = []
+    if requirements:
+        met_counts = [0] * len(requirements)
+        for r in ok_runs:
+            judged = evaluate_all(requirements, run_document(r))
+            r["requirements"] = [{"key": j.requirement.key, "required": j.requirement.text, "met": j.met,
+                                  "measured_text": j.measured_text} for j in judged]
+            r["requirements_met"] = all(j.met for j in judged)
+            for k, j in enumerate(judged):
+                met_counts[k] += int(j.met)
+        for req, met in zip(requirements, met_counts, strict=True):
+            req_rows.append({"requirement": req.label, "runs_met": met, "runs": len(ok_runs),
+                             "fraction_met": met / len(ok_runs) if ok_runs else None})
+        summary["requirements"] = req_rows
     worst = result.worst
     if worst:
         worst_params = params.with_overrides(worst["overrides"], source="worst run")
         replay = verify(doc, worst_params, scenario, noise=noise, seed=worst["noise_seed"])
-        write_verification(out / "worst_run", replay)
+        document = verification_document(replay, gain_sha256 or "")
+        add_requirements(document, evaluate_all(requirements, document))
+        write_verification_folder(out / "worst_run", document, replay.series)
         with atomic_write(out / "worst_run" / "parameters.yaml") as handle:
             yaml.safe_dump(worst_params.to_dict(), handle, sort_keys=False)
     with atomic_write(out / "monte_carlo.json") as handle:
@@ -246,28 +357,47 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
                         f"{'noise' if noise else 'no noise'}, seed {seed}")
     for column in ("metric", "p5", "p50", "p95", "max"):
         table.add_column(column, justify="left" if column == "metric" else "right")
-    for key in ("T_hs_max_error_fraction_of_peak", "T_hs_rms_error_N_m", "theta_b_max_error_rad",
-                "convergence_time_s", "detection_delay_s"):
+    for key, label, scale in (("T_hs_max_error_fraction_of_peak", "T_hs max error [% of peak]", 100.0),
+                              ("T_hs_rms_error_N_m", "T_hs rms error [N m]", 1.0),
+                              ("theta_b_max_error_rad", "theta_b max error [rad]", 1.0),
+                              ("convergence_time_s", "T_hs convergence [ms]", 1e3),
+                              ("detection_delay_s", "identification delay [ms]", 1e3)):
         row = p[key]
-        table.add_row(key, *(_fmt(row[c]) for c in ("p5", "p50", "p95", "max")))
+        table.add_row(escape(label), *(_fmt(None if row[c] is None else scale * row[c]) for c in
+                                       ("p5", "p50", "p95", "max")))
     stdout.print(table)
-    from hybridcert.certificates.verification.verify import VERDICTS
-
-    counts = Table(title="verdicts over the runs (measured: what the measurement alone said, before the plant's "
-                         "parameters and the re-check were taken into account)")
-    for column in ("certificate", *VERDICTS, "measured: holds", "measured: violated", "measured: not judged"):
-        counts.add_column(column)
+    n_ok = len(ok_runs)
+    counts = Table(title=f"verdicts over the {n_ok} completed runs, % of runs (measured: what the measurement alone "
+                         "said, before the plant's parameters and the re-check were taken into account)")
+    counts.add_column("certificate", no_wrap=True)
+    for column in (*VERDICTS, "measured: holds", "measured: violated", "measured: not judged"):
+        counts.add_column(column, justify="right")
     for cid, c in sorted(result.verdict_counts.items()):
         m = result.measured_verdict_counts.get(cid, {})
-        counts.add_row(escape(cid), *(str(c.get(v, 0)) for v in VERDICTS),
-                       *(str(m.get(v, 0)) for v in ("holds", "violated", "not judged")))
+        counts.add_row(escape(cid), *(_percent(c.get(v, 0), n_ok) for v in VERDICTS),
+                       *(_percent(m.get(v, 0), n_ok) for v in ("holds", "violated", "not judged")))
     stdout.print(counts)
+    if unmet:
+        shares = ", ".join(f"{name} {_percent(k, n_ok)}" for name, k in summary["assumptions_not_met_runs"].items())
+        stdout.print(f"assumptions not met (share of runs in which a certified record had it): {shares} (per run "
+                     "and record: per_run[].assumptions_not_met in monte_carlo.json)", markup=False, soft_wrap=True)
+    exact = p["mode_sequence_exact_fraction"]["value"]
     stdout.print(
-        f"mode sequence exact in {p['mode_sequence_exact_fraction']['value']:.1%} of runs; "
+        f"mode sequence exact in {'-' if exact is None else f'{100 * exact:.1f} %'} of runs; "
         f"{p['never_identified_transitions']['count']} transitions never identified; wrong contact side after a "
         f"traverse: {result.wrong_side_after_settled_traverse} samples; {len(result.failed_runs)} runs failed; "
         f"{wall:.1f} s wall; worst run #{worst.get('index')} in {out / 'worst_run'}; wrote {out / 'monte_carlo.json'}",
         markup=False, soft_wrap=True)
+    if req_rows:
+        rt = Table(title="requirements over the runs")
+        for column, justify in (("requirement", "left"), ("runs met", "right"), ("share", "right")):
+            rt.add_column(column, justify=justify)  # type: ignore[arg-type]
+        for row in req_rows:
+            style = "green" if row["runs_met"] == row["runs"] else "bold red"
+            rt.add_row(escape(row["requirement"]), f"{row['runs_met']} of {row['runs']}",
+                       f"[{style}]{_percent(row['runs_met'], row['runs'])}[/{style}]")
+        stdout.print(rt)
     certified = [cid for cid in result.verdict_counts if not cid.startswith("distinguishability/")]
     bad = ("violated",) if not strict else ("violated", "assumption not met", "not judged")
-    return any(result.verdict_counts[cid].get(v, 0) for cid in certified for v in bad)
+    missed = any(row["runs_met"] < row["runs"] for row in req_rows)
+    return missed or any(result.verdict_counts[cid].get(v, 0) for cid in certified for v in bad)
