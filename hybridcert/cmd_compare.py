@@ -1,24 +1,33 @@
 """``hybridcert compare``: the certified observer against baselines (IMM, a backlash-blind Kalman filter, and our
 observer with ``place``/``dlqe`` gains) on one scenario, with the verifier's metrics (:mod:`~.verification.baselines`).
 
-Writes ``DIR/compare.json`` and ``DIR/compare.csv`` (both or neither) and prints a table. Exit codes: 0, or 2 for
-bad input (one ``error:`` line).
+Writes ``DIR/compare.json`` and ``DIR/compare.csv`` (both or neither) and prints a table; ``compare.json`` names the
+gain file by the SHA-256 of its bytes (``gain_file_sha256``), which ``report`` checks. The plant is the gain file's
+own car unless ``--params``/``--set`` change it. Exit codes: 0, or 2 for bad input (one ``error:`` line).
 """
 
 from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
-import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
-from hybridcert.cli import SCENARIO_NAMES, _user_errors, app
+from hybridcert.cli import _user_errors, app, simulation_inputs, staged_outputs
+from hybridcert.options import (
+    DurationOption,
+    GainFileArgument,
+    NoiseOption,
+    OutDirOption,
+    ParamsOption,
+    ScenarioOption,
+    SeedOption,
+    SetOption,
+)
 
 TABLE_WIDTH = 160
 
@@ -51,17 +60,21 @@ def comparison_table(comparison: Any, title: str) -> Table:
 
 @app.command(name="compare")
 def compare_command(
-    gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
-    scenario_name: Annotated[
-        str, typer.Option("--scenario", metavar="NAME", help=f"One of: {', '.join(SCENARIO_NAMES)}.")
-    ],
-    out: Annotated[Path, typer.Option("--out", metavar="DIR", help="Folder for compare.json and compare.csv.")],
-    noise: Annotated[bool, typer.Option("--noise/--no-noise", help="Sensor noise and quantisation.")] = True,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the sensor noise.")] = 0,
+    gain_file: GainFileArgument,
+    scenario_name: ScenarioOption,
+    out: OutDirOption,
+    params_file: ParamsOption = None,
+    settings: SetOption = None,
+    noise: NoiseOption = True,
+    seed: SeedOption = 0,
+    duration_s: DurationOption = None,
 ) -> None:
-    """Compare the gain file's observer with an IMM, a single Kalman filter and place/lqe gains on one scenario."""
-    from hybridcert.base import atomic_write
+    """Compare the gain file's observer with an IMM, a single Kalman filter and place/lqe gains on one scenario.
+
+    Writes compare.json and compare.csv to DIR.
+    """
     from hybridcert.certificates.verification.baselines import compare, csv_text
+    from hybridcert.junit import file_sha256
     from hybridcert.models.parameters import load_params
     from hybridcert.models.scenarios import get_scenario
     from hybridcert.observer.gainfile import read_gain_document
@@ -70,23 +83,23 @@ def compare_command(
     if not stdout.is_terminal:
         stdout = Console(highlight=False, width=TABLE_WIDTH)
     with _user_errors():
-        if seed < 0:
-            raise HybridcertInputError(f"--seed must be a non-negative integer (got {seed})")
         if out.exists() and not out.is_dir():
             raise HybridcertInputError(f"{out}: --out must be a folder")
-        scenario = get_scenario(scenario_name)
         doc = read_gain_document(gain_file)
-        params = load_params().with_overrides(doc.parameters.to_dict(), source=f"{gain_file}: parameters")
+        gain_sha = file_sha256(gain_file)
+        if params_file is not None:
+            base = load_params(params_file)
+        else:
+            base = load_params().with_overrides(doc.parameters.to_dict(), source=f"{gain_file}: parameters")
+        params, overrides = simulation_inputs(base, settings, duration_s)
+        scenario = get_scenario(scenario_name, **overrides)
         result = compare(doc, params, scenario, noise=noise, seed=seed)
-        json_text = json.dumps(result.to_dict(), indent=2, allow_nan=False) + "\n"
+        document = {**result.to_dict(), "gain_file_sha256": gain_sha}
+        json_text = json.dumps(document, indent=2, allow_nan=False) + "\n"
         csv = csv_text(result)
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            with atomic_write(out / "compare.json") as fj, atomic_write(out / "compare.csv") as fc:
-                fj.write(json_text)
-                fc.write(csv)
-        except OSError as err:
-            raise HybridcertInputError(f"{out}: cannot write output ({err.strerror or err})") from None
+        with staged_outputs(out) as stage:
+            stage("compare.json").write_text(json_text, encoding="utf-8")
+            stage("compare.csv").write_text(csv, encoding="utf-8")
     noise_text = f"noise seed {seed}" if noise else "no noise"
     stdout.print(comparison_table(result, f"compare on {scenario.name} ({noise_text})"))
     stdout.print(f"true modes: {' -> '.join(result.mode_sequence_true)}; wrote {out}", markup=False, soft_wrap=True)

@@ -6,13 +6,17 @@ a Monte Carlo summary when a Monte Carlo folder is given (:mod:`certificates.rep
 the command runs the verifications itself (tip-out and sine by default), with sensor noise (seed 0) and, unless
 ``--no-nominal``, once more without noise.
 
+The folders given must come from the same gain file: each ``verification.json``, ``monte_carlo.json`` and
+``compare.json`` names its gain file by the SHA-256 of its bytes (``gain_file_sha256``), and a folder from another
+gain file is refused (a folder written before that field existed is taken, with a note on stderr). A run whose
+time series holds a non-finite sample (an observer that diverged) is refused too, naming the run and the sample.
+
 Exit codes: 0 when the report was written (whatever its verdicts say), 2 for bad input (one ``error:`` line, no
 output file).
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -22,7 +26,17 @@ from rich.markup import escape
 from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
-from hybridcert.cli import SCENARIO_NAMES, _user_errors, app
+from hybridcert.cli import WorkProgress, _user_errors, app, simulation_inputs
+from hybridcert.options import (
+    DurationOption,
+    GainFileArgument,
+    NoiseOption,
+    ParamsOption,
+    ReportOutOption,
+    ScenariosOption,
+    SeedOption,
+    SetOption,
+)
 
 if TYPE_CHECKING:
     from collections.abc import Iterable
@@ -90,10 +104,8 @@ def _scenario_names(names: list[str] | None) -> list[str]:
 
 @app.command(name="report")
 def report_command(
-    gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
-    out: Annotated[
-        Path, typer.Option("--out", metavar="FILE.html", help="The HTML report to write (report.md goes beside it).")
-    ],
+    gain_file: GainFileArgument,
+    out: ReportOutOption,
     verification: Annotated[
         list[Path] | None,
         typer.Option("--verification", metavar="DIR",
@@ -107,23 +119,23 @@ def report_command(
         list[Path] | None,
         typer.Option("--compare", metavar="DIR", help="A folder written by 'hybridcert compare' (repeatable)."),
     ] = None,
-    scenario_names: Annotated[
-        list[str] | None,
-        typer.Option("--scenario", metavar="NAME",
-                     help=f"Without --verification: scenario to verify (repeatable; default: "
-                          f"{', '.join(DEFAULT_SCENARIOS)}; known: {', '.join(SCENARIO_NAMES)})."),
-    ] = None,
-    seed: Annotated[int, typer.Option("--seed", help="Without --verification: seed of the sensor noise.")] = 0,
+    scenario_names: ScenariosOption = None,
+    params_file: ParamsOption = None,
+    settings: SetOption = None,
+    seed: SeedOption = 0,
+    noise: NoiseOption = True,
     nominal: Annotated[
         bool, typer.Option("--nominal/--no-nominal",
                            help="Without --verification: also run each scenario without sensor noise.")
     ] = True,
-    duration_s: Annotated[
-        float | None, typer.Option("--duration-s", metavar="S",
-                                   help="Without --verification: simulated time (default: each scenario's).")
-    ] = None,
+    duration_s: DurationOption = None,
 ) -> None:
-    """Write a self-contained HTML report of a gain file (and report.md beside it); print a summary table."""
+    """Write a self-contained HTML report of a gain file (and report.md beside it); print a summary table.
+
+    Without --verification the report verifies the scenarios itself (--scenario, repeatable; default: tip-out and
+    sine) on the gain file's car (or --params/--set): with sensor noise (--seed; --no-noise leaves it out) and,
+    unless --no-nominal, once more without noise.
+    """
     from hybridcert.certificates.report import (
         load_compare_dir,
         load_monte_carlo_dir,
@@ -131,35 +143,115 @@ def report_command(
         scenario_from_result,
         write_report,
     )
+    from hybridcert.junit import file_sha256
 
     stdout = Console(highlight=False)
     if not stdout.is_terminal:
         stdout = Console(highlight=False, width=REPORT_TABLE_WIDTH)
     with _user_errors():
         # all input is validated before anything runs or is written
-        names = _checked_options(out, verification, scenario_names, seed, duration_s)
+        names = _checked_options(out, verification, scenario_names, duration_s)
+        simulating = (params_file is not None or bool(settings) or not noise or not nominal)
+        if verification and simulating:
+            raise HybridcertInputError("--params, --set, --no-noise and --no-nominal apply only without "
+                                       "--verification")
+        if not noise and not nominal:
+            raise HybridcertInputError("--no-noise with --no-nominal leaves no run to report")
         doc, checks = _read_and_check(gain_file)
+        gain_sha = file_sha256(gain_file)
         mc = load_monte_carlo_dir(monte_carlo) if monte_carlo is not None else None
         comparisons = [load_compare_dir(folder) for folder in (compare or [])]
         if verification:
             scenarios = [load_verification_dir(folder) for folder in verification]
         else:
-            results = _run_scenarios(doc, gain_file, names or [], seed, nominal, duration_s)
-            scenarios = [scenario_from_result(r) for r in results]
-        report = _render(doc, gain_file, scenarios, checks, mc, comparisons)
-        html_path, md_path = write_report(out, report)
+            scenarios = []
+        _same_gain_file(gain_file, gain_sha, scenarios, mc, compare or [])
+        n_runs = 0 if verification else len(names or []) * (int(noise) + int(nominal))
+        with WorkProgress("report", (n_runs + 1 if n_runs else 0) + 1, unit="steps") as progress:
+            if not verification:
+                results = _run_scenarios(doc, gain_file, names or [], seed, noise, nominal, duration_s, params_file,
+                                         settings, progress)
+                scenarios = [scenario_from_result(r) for r in results]
+            for data in [*scenarios, *([mc.worst] if mc is not None and mc.worst is not None else [])]:
+                _finite_series(data)
+            done = n_runs + 1 if n_runs else 0
+            progress.update(done, "drawing the figures and writing the report")
+            report = _render(doc, gain_file, scenarios, checks, mc, comparisons)
+            html_path, md_path = write_report(out, report)
+            progress.update(done + 1)
     _print_summary(stdout, gain_file, report, html_path, md_path)
 
 
-def _checked_options(out: Path, verification: list[Path] | None, scenario_names: list[str] | None, seed: int,
+def _same_gain_file(gain_file: Path, gain_sha: str, scenarios: list[ScenarioData], mc: MonteCarloData | None,
+                    compare_dirs: list[Path]) -> None:
+    """Refuse a folder written for another gain file (``gain_file_sha256`` differs); note one that names none.
+
+    Raises
+    ------
+    ReportInputError
+        One line naming the folder's file and the gain file.
+    """
+    from hybridcert.base import read_mapping
+    from hybridcert.certificates.report import ReportInputError
+
+    written: list[tuple[str, Any]] = [(str(Path(s.source) / "verification.json"), s.summary.get("gain_file_sha256"))
+                                      for s in scenarios]
+    if mc is not None:
+        written.append((str(Path(mc.source) / "monte_carlo.json"), mc.summary.get("gain_file_sha256")))
+        if mc.worst is not None:
+            written.append((str(Path(mc.worst.source) / "verification.json"),
+                            mc.worst.summary.get("gain_file_sha256")))
+    for folder in compare_dirs:
+        data = read_mapping(folder / "compare.json", "compare.json", ReportInputError)
+        written.append((str(folder / "compare.json"), data.get("gain_file_sha256")))
+    unnamed = []
+    for path, sha in written:
+        if sha is None:
+            unnamed.append(path)
+        elif sha != gain_sha:
+            raise ReportInputError(f"{path} was written for another gain file than {gain_file} (gain_file_sha256 "
+                                   f"{str(sha)[:12]}... there, {gain_sha[:12]}... here): re-run it with this gain "
+                                   "file or report the gain file it was written for")
+    if unnamed:
+        Console(stderr=True, highlight=False).print(
+            f"note: {', '.join(unnamed)} name no gain_file_sha256 (written by an older hybridcert or the Python API): "
+            f"not checked against {gain_file}", markup=False, soft_wrap=True)
+
+
+def _finite_series(data: ScenarioData) -> None:
+    """Refuse a run with a non-finite sample in its time series (the figures cannot be drawn), naming the run, the
+    column and the first such sample."""
+    import numpy as np
+
+    from hybridcert.certificates.report import ReportInputError
+
+    t = np.asarray(data.series.get("t_s", []), dtype=float)
+    first: tuple[int, str] | None = None
+    for name, values in data.series.items():
+        column = np.asarray(values)
+        if column.dtype.kind not in "fiu":
+            continue
+        bad = np.flatnonzero(~np.isfinite(column.astype(float)))
+        if bad.size and (first is None or bad[0] < first[0]):
+            first = (int(bad[0]), name)
+    if first is not None:
+        k, name = first
+        when = f"t = {t[k]:.6g} s" if k < t.size and np.isfinite(t[k]) else "its time is not finite"
+        value = np.asarray(data.series[name])[k]
+        raise ReportInputError(f"{data.source} ({data.title}): {name} is {value} at sample {k} ({when}), the first "
+                               "non-finite sample of the run (the observer diverged?): cannot plot it")
+
+
+def _checked_options(out: Path, verification: list[Path] | None, scenario_names: list[str] | None,
                      duration_s: float | None) -> list[str] | None:
-    """The scenarios to run (None with ``--verification``), once the options are known to fit together.
+    """The scenarios to run (None with ``--verification``), once the options are known to fit together (the seed,
+    the duration and the suffix of ``--out`` are checked while the command line is parsed).
 
     Raises
     ------
     HybridcertInputError
-        ``--out`` is a folder or ends in ``.md``, ``--seed`` or ``--duration-s`` is out of range, ``--scenario`` or
-        ``--duration-s`` is given with ``--verification``, or a scenario is unknown.
+        ``--out`` is a folder or ends in ``.md``, ``--scenario`` or ``--duration-s`` is given with
+        ``--verification``, or a scenario is unknown.
     """
     from hybridcert.certificates.report import markdown_path
 
@@ -167,10 +259,6 @@ def _checked_options(out: Path, verification: list[Path] | None, scenario_names:
         raise HybridcertInputError(f"{out}: --out must be a file (e.g. report.html), not a folder")
     if markdown_path(out) == out:
         raise HybridcertInputError(f"{out}: --out must not end in .md (the Markdown summary goes beside it)")
-    if seed < 0:
-        raise HybridcertInputError(f"--seed must be a non-negative integer (got {seed})")
-    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
-        raise HybridcertInputError(f"--duration-s must be a finite number > 0 (got {duration_s})")
     if verification and (scenario_names or duration_s is not None):
         raise HybridcertInputError("--scenario and --duration-s apply only without --verification")
     return None if verification else _scenario_names(scenario_names)
@@ -229,24 +317,30 @@ def _print_summary(stdout: Console, gain_file: Path, report: Report, html_path: 
     stdout.print(f"wrote {html_path} ({size_kb:,.0f} KiB) and {md_path}", markup=False, soft_wrap=True)
 
 
-def _run_scenarios(doc: GainDocument, gain_file: Path, names: list[str], seed: int, nominal: bool,
-                   duration_s: float | None) -> list[VerificationResult]:
-    """Verify each scenario on the gain file's own plant: with noise (``seed``), then without when ``nominal``."""
+def _run_scenarios(doc: GainDocument, gain_file: Path, names: list[str], seed: int, noise: bool, nominal: bool,
+                   duration_s: float | None, params_file: Path | None = None,
+                   settings: list[str] | None = None, progress: WorkProgress | None = None
+                   ) -> list[VerificationResult]:
+    """Verify each scenario on the gain file's own plant (or ``params_file``, with the ``--set`` overrides): with
+    noise (``seed``) when ``noise``, then without when ``nominal``. Progress on stderr, one step per run."""
     from hybridcert.certificates.verification.verify import verify
     from hybridcert.models.parameters import load_params
     from hybridcert.models.plant import build_plant
     from hybridcert.models.scenarios import get_scenario
 
-    params = load_params().with_overrides(doc.parameters.to_dict(), source=f"{gain_file}: parameters")
-    overrides = {} if duration_s is None else {"duration_s": duration_s}
+    if params_file is not None:
+        base = load_params(params_file)
+    else:
+        base = load_params().with_overrides(doc.parameters.to_dict(), source=f"{gain_file}: parameters")
+    params, overrides = simulation_inputs(base, settings, duration_s)
     scenarios = [get_scenario(name, **overrides) for name in names]
-    runs = [(s, noise) for s in scenarios for noise in ((True, False) if nominal else (True,))]
-    stderr = Console(stderr=True, highlight=False)
+    runs = [(s, n) for s in scenarios for n in ((True,) if noise else ()) + ((False,) if nominal else ())]
     results = []
-    with stderr.status("building the plant") as status:
-        plant = build_plant(params)
-        for k, (scenario, noise) in enumerate(runs, start=1):
-            what = f"noise seed {seed}" if noise else "no noise"
-            status.update(f"verifying {scenario.name} ({what}) [{k}/{len(runs)}]")
-            results.append(verify(doc, params, scenario, noise=noise, seed=seed, plant=plant))
+    step = progress.update if progress is not None else (lambda done, what="": None)
+    step(0, "building the plant")
+    plant = build_plant(params)
+    for k, (scenario, with_noise) in enumerate(runs, start=1):
+        what = f"noise seed {seed}" if with_noise else "no noise"
+        step(k, f"verifying {scenario.name} ({what})")
+        results.append(verify(doc, params, scenario, noise=with_noise, seed=seed, plant=plant))
     return results
