@@ -177,20 +177,39 @@ def default_spec() -> DesignSpec:
     return _validate(yaml.safe_load(text), "default spec")
 
 
-def load_spec(path: str | Path | None = None, **overrides: Any) -> DesignSpec:
-    """The default spec, merged with the file at ``path`` and then with top-level ``overrides`` (None skipped)."""
-    data = default_spec().to_dict()
-    if path is not None:
-        path = Path(path)
-        data = deep_merge(data, read_mapping(path, "spec file", SpecError), str(path), SpecError)
-    given = {k: v for k, v in overrides.items() if v is not None}
-    data = deep_merge(data, given, "command line", SpecError)
-    spec = _validate(data, str(path) if path is not None else "spec")
+def spec_from_mapping(data: dict, source: str = "spec") -> DesignSpec:
+    """A complete spec mapping validated, with the cross-key rules (D > Delta; the Kalman section)."""
+    spec = _validate(data, source)
     if spec.min_dwell_s <= spec.detection_delay_s:
         raise SpecError(
             f"min_dwell_s ({spec.min_dwell_s:g} s) must exceed detection_delay_s ({spec.detection_delay_s:g} s): "
             "a transition must be identified before the next one"
         )
     if spec.estimation_method == "kalman" and spec.kalman is None:
-        raise SpecError(f"{path or 'spec'}: estimation_method 'kalman' needs the 'kalman' section")
+        raise SpecError(f"{source}: estimation_method 'kalman' needs the 'kalman' section")
     return spec
+
+
+def read_spec_overrides(path: str | Path | None) -> dict[str, Any]:
+    """The partial spec mapping of the file at ``path`` (empty for None), its keys checked against the spec's."""
+    if path is None:
+        return {}
+    path = Path(path)
+    given = read_mapping(path, "spec file", SpecError)
+    deep_merge(default_spec().to_dict(), given, str(path), SpecError)  # unknown keys are errors here already
+    return given
+
+
+def load_spec(path: str | Path | None = None, base: DesignSpec | dict | None = None, **overrides: Any) -> DesignSpec:
+    """``base`` (default: :func:`default_spec`; e.g. a spec derived from the car), merged with the partial file at
+    ``path`` and then with top-level ``overrides`` (None skipped)."""
+    if base is None:
+        data = default_spec().to_dict()
+    else:
+        data = base.to_dict() if isinstance(base, DesignSpec) else dict(base)
+    if path is not None:
+        path = Path(path)
+        data = deep_merge(data, read_mapping(path, "spec file", SpecError), str(path), SpecError)
+    given = {k: v for k, v in overrides.items() if v is not None}
+    data = deep_merge(data, given, "command line", SpecError)
+    return spec_from_mapping(data, str(path) if path is not None else "spec")
