@@ -42,6 +42,7 @@ from hybridcert.options import (
     ScenarioOption,
     SeedOption,
     SetOption,
+    SpecOption,
 )
 
 if TYPE_CHECKING:
@@ -476,13 +477,12 @@ def model(
     analysis: Annotated[
         bool, typer.Option("--analysis", help="Add the structural analysis (PBH, Kalman, mode pairs, scaling).")
     ] = False,
-    spec_file: Annotated[
-        Path | None, typer.Option("--spec", metavar="FILE",
-                                  help="Design spec whose load model the observer coordinates use (default spec: "
-                                       "the tyre at 40 km/h).")
-    ] = None,
+    spec_file: SpecOption = None,
 ) -> None:
     """Print the resolved parameters, the automaton and every mode's matrices (A, B, C, F).
+
+    The observer coordinates use the load model of the design spec (--spec; default spec: the tyre linearised at
+    40 km/h).
 
     With --analysis: the table of the structural analysis (PBH per mode); with --analysis --format json|yaml the
     whole document with its analysis on stdout and the table on stderr.

@@ -19,6 +19,7 @@ from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
 from hybridcert.cli import _user_errors, app
+from hybridcert.options import DbcOption
 
 if TYPE_CHECKING:
     from hybridcert.observer.mdf import ChannelInfo
@@ -55,10 +56,7 @@ def channels_table(path: Path, infos: list[ChannelInfo], decoded: bool) -> Table
 @app.command()
 def channels(
     log_file: Annotated[Path, typer.Argument(metavar="LOG", help="An ASAM MDF file (.mf4/.mdf/.dat).")],
-    dbc: Annotated[
-        list[Path] | None, typer.Option("--dbc", metavar="FILE.dbc",
-                                        help="Decode a bus-logged file's CAN frames with this DBC (repeatable).")
-    ] = None,
+    dbc: DbcOption = None,
     out_format: Annotated[str, typer.Option("--format", metavar="table|json", help="Output format.")] = "table",
 ) -> None:
     """List every channel of a log (unit, samples, rate, time span), to write the mapping for replay."""

@@ -36,6 +36,7 @@ from hybridcert.options import (
     OutDirOption,
     ParamsOption,
     ScenarioOption,
+    SchedulerOption,
     SeedOption,
     SetOption,
     WorkersOption,
@@ -134,9 +135,7 @@ def verify_command(
     fraction: Annotated[
         float, typer.Option("--fraction", metavar="F", help="Monte Carlo: +-fraction of each perturbed parameter.")
     ] = 0.10,
-    scheduler: Annotated[
-        str | None, typer.Option("--scheduler", metavar="ADDRESS", help="Monte Carlo on a Dask cluster at ADDRESS.")
-    ] = None,
+    scheduler: SchedulerOption = None,
     workers: WorkersOption = None,
     strict: Annotated[
         bool, typer.Option("--strict", help="Exit 1 unless every certified record is judged and holds ('assumption "

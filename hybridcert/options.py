@@ -116,6 +116,16 @@ DurationOption = Annotated[
                                help="Simulated time in seconds (default: the scenario's).")
 ]
 
+SpecOption = Annotated[
+    Path | None, typer.Option("--spec", metavar="FILE", help="Design spec YAML (partial; overrides the default).")
+]
+"""A design spec file (the same text as ``synthesize``'s own declaration)."""
+
+DbcOption = Annotated[
+    list[Path] | None, typer.Option("--dbc", metavar="FILE.dbc",
+                                    help="Decode the CAN frames of a bus-logged MDF file with this DBC (repeatable).")
+]
+
 # ---------------------------------------------------------------------------------------------------------------
 # outputs
 
@@ -138,6 +148,11 @@ GainOutOption = Annotated[
 
 # ---------------------------------------------------------------------------------------------------------------
 # execution
+
+SchedulerOption = Annotated[
+    str | None, typer.Option("--scheduler", metavar="ADDRESS",
+                             help="Run on the Dask cluster at ADDRESS instead of local worker processes (--workers).")
+]
 
 WorkersOption = Annotated[
     int | None, typer.Option("--workers", metavar="W", callback=_workers,
