@@ -400,3 +400,77 @@ def test_plot_thinning_keeps_every_switch(square_wave_result):
     assert set(np.flatnonzero(~result.on_grid)) <= set(rows)
     assert rows[0] == 0 and rows[-1] == result.t_s.size - 1
     assert_allclose(plotted_rows(result, max_points=10**9), np.arange(result.t_s.size))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# model --analysis, progress of long work
+
+
+def test_model_analysis_prints_its_table_and_the_document_only_on_request():
+    table = invoke("model", "--analysis")
+    assert table.exit_code == 0, table.stderr
+    assert "structural analysis (PBH per mode)" in table.stdout and table.stderr == ""
+    assert len(table.stdout.splitlines()) < 40  # the table, not the ~850 lines of the document
+    with pytest.raises(json.JSONDecodeError):
+        json.loads(table.stdout)
+    document = invoke("model", "--analysis", "--format", "json")
+    assert document.exit_code == 0, document.stderr
+    doc = json.loads(document.stdout)  # stdout: the document alone
+    assert {"analysis", "modes", "parameters"} <= set(doc)
+    assert "structural analysis (PBH per mode)" in document.stderr  # the human table beside it
+    assert set(doc["analysis"]["coordinates"]) == {"paper", "observer"}
+    rows = [line for line in table.stdout.splitlines() if line.startswith("│ ")]
+    assert len(rows) >= 6  # three modes in two coordinate sets (a long row wraps onto a second line)
+    observer_rows = [r for r in rows if " observer " in r]
+    assert [r.split("│")[3].strip() for r in observer_rows] == ["5/5", "4/5", "5/5"]  # T_hs unobservable in the gap
+
+
+def test_work_progress_prints_a_line_per_tenth_when_piped():
+    buffer = io.StringIO()
+    console = Console(file=buffer, force_terminal=False, width=200)
+    with cli.WorkProgress("Monte Carlo", 200, unit="runs", console=console) as progress:
+        for done in range(1, 201):
+            progress.update(done)
+    lines = buffer.getvalue().splitlines()
+    assert [line.split(",")[0] for line in lines] == [f"Monte Carlo: {20 * k}/200 runs ({10 * k} %)"
+                                                      for k in range(1, 11)]
+    small = io.StringIO()
+    with cli.WorkProgress("report", 3, unit="steps", console=Console(file=small, width=200)) as progress:
+        progress.update(1, "verifying sine")
+        progress.update(1, "verifying sine")  # the same count again: no second line
+        progress.update(3)
+    assert [line.split(",")[0] for line in small.getvalue().splitlines()] == ["report: 1/3 steps (33 %)",
+                                                                             "report: 3/3 steps (100 %)"]
+    assert small.getvalue().splitlines()[0].endswith("; verifying sine")
+
+
+def test_work_progress_is_a_bar_on_a_terminal():
+    buffer = io.StringIO()
+    console = Console(file=buffer, force_terminal=True, width=100)
+    with cli.WorkProgress("Monte Carlo", 10, console=console) as progress:
+        for done in range(1, 11):
+            progress.update(done)
+    assert "Monte Carlo" in buffer.getvalue() and "runs (" not in buffer.getvalue()
+
+
+@pytest.mark.parametrize(("items", "settings", "overrides"), [
+    (["tip_in_time_s=1.2"], {"tip_in_time_s": 1.2}, {}),
+    (["driveline.gear_ratio=7.5", "vehicle.mass_kg=2100", "regen_torque_N_m=-40"], {"regen_torque_N_m": -40.0},
+     {"driveline": {"gear_ratio": 7.5}, "vehicle": {"mass_kg": 2100.0}}),
+])
+def test_set_splits_scenario_settings_from_parameters(items, settings, overrides):
+    assert cli.split_settings(items) == (settings, overrides)
+
+
+def test_set_parameter_override_reaches_the_simulated_car(tmp_path):
+    out = tmp_path / "heavy"
+    result = invoke("simulate", "--scenario", "tip-in", "--duration-s", "0.05", "--no-noise",
+                    "--set", "driveline.backlash_half_gap_rad=0.05", "-o", str(out))
+    assert result.exit_code == 0, result.stderr
+    _, truth = read_csv(out / "trajectory.csv")
+    assert_allclose(float(truth[0][7]), -0.05)  # theta_b starts at the negative flank of the wider lash
+    assert_one_error_line(invoke("simulate", "--scenario", "tip-in", "--set", "driveline.gear=7", "-o",
+                                 str(tmp_path / "bad")), "driveline.gear")
+    assert_one_error_line(invoke("simulate", "--scenario", "tip-in", "--set", "a.b.c=1", "-o",
+                                 str(tmp_path / "bad")), "--set a.b.c")
+    assert files_in(tmp_path / "bad") == []
