@@ -6,8 +6,8 @@ Exit codes: 1 when a certificate is ``violated`` or a ``--require`` is not met; 
 judged`` (the run cannot tell) are shown and written but do not fail the run, so ``make demo`` goes on; the
 measured-only distinguishability never fails a run. With ``--strict`` every certified record must be judged and
 hold: any ``assumption not met`` or ``not judged`` exits 1 as well (for a CI). 2 for bad input (one ``error:``
-line). A Monte Carlo exits 1 when any run has a ``violated`` record or misses a ``--require`` (with ``--strict``:
-any record of any run not ``holds``).
+line). A Monte Carlo exits 1 when any run has a ``violated`` record, misses a ``--require`` or cannot be
+completed (with ``--strict``: any record of any run not ``holds``).
 
 ``--require KEY=VALUE`` (repeatable) sets targets on what the run measured, judged by
 :mod:`hybridcert.certificates.verification.requirements` on the verification document; ``verification.json``
@@ -291,8 +291,8 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
                  gain_sha256: str | None = None) -> bool:
     """Run the Monte Carlo, write DIR/monte_carlo.json and the worst run (verification + parameters to replay).
 
-    Returns True when the command must exit 1: a run with a ``violated`` record or a requirement not met
-    (``strict``: any record of any run not ``holds``).
+    Returns True when the command must exit 1: a run with a ``violated`` record, a requirement not met, or a run
+    that could not be completed (``strict``: any record of any run not ``holds``).
     """
     import json
     import time
@@ -399,4 +399,9 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
     certified = [cid for cid in result.verdict_counts if not cid.startswith("distinguishability/")]
     bad = ("violated",) if not strict else ("violated", "assumption not met", "not judged")
     missed = any(row["runs_met"] < row["runs"] for row in req_rows)
-    return missed or any(result.verdict_counts[cid].get(v, 0) for cid in certified for v in bad)
+    if result.failed_runs:  # a run that could not be completed is a failure, never a pass
+        first = result.failed_runs[0]
+        stdout.print(f"FAILED RUNS {len(result.failed_runs)} of {n}: run #{first['index']} (noise seed "
+                     f"{first['noise_seed']}): {first['error']}", markup=False, soft_wrap=True)
+    return missed or bool(result.failed_runs) or any(result.verdict_counts[cid].get(v, 0) for cid in certified
+                                                     for v in bad)

@@ -127,3 +127,21 @@ def test_monte_carlo_names_the_assumptions_and_prints_percentages(gain_file, tmp
     assert f"{100 * sum(met) / 3:.1f} %" in _row(result.stdout, "T_hs_error=2%")
     p95 = summary["percentiles"]["T_hs_max_error_fraction_of_peak"]["p95"]
     assert f"{100 * p95:.4g}" in _row(result.stdout, "T_hs max error [% of peak]")
+
+
+def test_monte_carlo_runs_that_fail_are_a_failure(gain_file, tmp_path, monkeypatch):
+    """Runs that could not be completed (an exception in the worker) exit 1 and are named, never a pass."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from hybridcert.certificates.verification import montecarlo
+
+    failed = [{"index": k, "noise_seed": 10 + k, "overrides": {}, "error": "KeyError: 'broken'"} for k in range(2)]
+    monkeypatch.setattr(montecarlo, "default_executor", lambda workers, scheduler: ThreadPoolExecutor(1))
+    monkeypatch.setattr(montecarlo, "monte_carlo",
+                        lambda *a, **k: montecarlo.summarise(failed, 1, 0.1, "tip-out"))
+    result = runner.invoke(cli.app, ["verify", str(gain_file), "--scenario", "tip-out", "--monte-carlo", "2",
+                                     "-o", str(tmp_path / "mc")])
+    assert result.exit_code == 1, result.output
+    assert "FAILED RUNS 2 of 2: run #0 (noise seed 10): KeyError: 'broken'" in " ".join(result.stdout.split())
+    summary = json.loads((tmp_path / "mc" / "monte_carlo.json").read_text())
+    assert [r["error"] for r in summary["failed_runs"]] == ["KeyError: 'broken'"] * 2
