@@ -10,21 +10,22 @@ said is kept per run (``measured_verdicts``) and counted (``measured_verdict_cou
 assumptions were not met is kept per run and record (``assumptions_not_met``: record id -> assumption names).
 
 The default executor is a process pool; a Dask cluster is used when an address is given
-(``Client(address).get_executor()``).
+(``Client(address).get_executor()``): :func:`hybridcert.executors.default_executor`, which the replay of a fleet
+of logs uses too.
 """
 
 from __future__ import annotations
 
 import math
-import os
 from collections import Counter
 from collections.abc import Callable
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from hybridcert.executors import DaskExecutor, default_executor  # noqa: F401 - re-exported: cmd_verify's names
 from hybridcert.models.parameters import PowertrainParams
 from hybridcert.observer.gainfile import GainDocument, as_gain_document
 
@@ -168,30 +169,6 @@ def summarise(runs: list[dict[str, Any]], seed: int, fraction: float, scenario: 
         failed_runs=failed, measured_verdict_counts={k: dict(v) for k, v in measured.items()},
         totals=dict(totals),
     )
-
-
-class DaskExecutor(Executor):
-    """``Client(address).get_executor()``, whose ``shutdown`` also closes the client."""
-
-    def __init__(self, address: str):
-        from distributed import Client  # optional: only when a cluster is asked for
-
-        self._client = Client(address)
-        self._executor = self._client.get_executor()
-
-    def submit(self, fn, /, *args, **kwargs):
-        return self._executor.submit(fn, *args, **kwargs)
-
-    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
-        self._executor.shutdown(wait=wait)
-        self._client.close()
-
-
-def default_executor(workers: int | None = None, scheduler: str | None = None) -> Executor:
-    """A process pool (default), or a Dask cluster's executor when ``scheduler`` is an address."""
-    if scheduler:
-        return DaskExecutor(scheduler)
-    return ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1)
 
 
 def monte_carlo(gain_doc: GainDocument | dict[str, Any], base: PowertrainParams, scenario_name: str, n: int, *,
