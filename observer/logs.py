@@ -9,8 +9,14 @@ Every defect is a :class:`LogError`: one line that names the file and the column
 samples from 1; ``line n`` is the line of the file, the header being line 1).
 
 The estimates file (:data:`ESTIMATE_COLUMNS`) is written atomically (a temporary name in the same folder, then a
-rename), with every float in its shortest round-trip form, so reading it back gives the observer's output bit for
-bit.
+rename), as CSV or as Parquet (:data:`ESTIMATE_FORMATS`), and reading it back gives the observer's output bit for
+bit: in the CSV every float is in its shortest round-trip form, in Parquet every float is stored as it is.
+
+pyarrow (the optional ``parquet`` extra) is used when it is installed, never required: it writes Parquet, and it
+reads the measurement CSV and writes the estimates CSV several times faster than numpy's text routines (its
+parser rounds correctly like them; its float text, e.g. ``1`` and ``0.00001`` where Python writes ``1.0`` and
+``1e-05``, is just as short and exact). Without it the CSV is read by ``np.loadtxt`` and written with ``repr``,
+and Parquet is unavailable (:class:`LogError`).
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -44,8 +51,121 @@ log has none, and they are ``nan`` there."""
 DEFAULT_STEP_RTOL = 0.01
 """Allowed relative deviation of each time step from the sample time (timestamp jitter and CSV rounding)."""
 
+ESTIMATE_FORMATS: tuple[str, ...] = ("csv", "parquet")
+"""Formats of an estimates file: CSV (any machine) or Parquet (needs pyarrow)."""
+
+ESTIMATE_SUFFIXES: dict[str, str] = {"csv": ".csv", "parquet": ".parquet"}
+"""File suffix of each of :data:`ESTIMATE_FORMATS`."""
+
+PARQUET_MAGIC = b"PAR1"
+"""The first (and last) four bytes of every Parquet file: how the estimates reader tells Parquet from CSV."""
+
+PARQUET_EXTRA = "pip install 'hybridcert[parquet]'"
+"""What to install for pyarrow (named in the error of a Parquet file without it)."""
+
 _MISSING_TOKEN = "nan"
 _HEADER_NAMES_SHOWN = 20
+
+
+def pyarrow_modules() -> Any | None:
+    """pyarrow with its ``csv`` and ``parquet`` modules imported, or None when pyarrow is not installed.
+
+    Returns
+    -------
+    module or None
+            ``pyarrow`` (use ``pyarrow.compute``, ``pyarrow.csv`` and ``pyarrow.parquet`` from it).
+    """
+    try:
+        import pyarrow
+        import pyarrow.compute
+        import pyarrow.csv
+        import pyarrow.parquet
+    except ImportError:
+        return None
+    return pyarrow
+
+
+def parquet_available() -> bool:
+    """Whether Parquet estimates can be written and read here (pyarrow is installed)."""
+    return pyarrow_modules() is not None
+
+
+# Between numpy and pyarrow, data goes through buffers (``Array.from_buffers``, ``Array.buffers``): pyarrow's own
+# conversions (``pa.array``, ``to_numpy``, ``pyarrow.parquet.read_table``) import pandas when it is installed, a
+# second of start-up that a replay need not pay.
+
+
+def _arrow_array(pa: Any, values: np.ndarray, arrow_type: Any) -> Any:
+    """A pyarrow array of a contiguous numpy array of fixed-width numbers (no copy; no nulls)."""
+    values = np.ascontiguousarray(values)
+    return pa.Array.from_buffers(arrow_type, values.size, [None, pa.py_buffer(values)])
+
+
+def _arrow_bools(pa: Any, values: np.ndarray) -> Any:
+    """A pyarrow boolean array (bit-packed) of a numpy bool array."""
+    values = np.asarray(values, dtype=bool)
+    return pa.Array.from_buffers(pa.bool_(), values.size, [None, pa.py_buffer(np.packbits(values, bitorder="little"))])
+
+
+def _arrow_strings(pa: Any, labels: list[str]) -> Any:
+    """A pyarrow string array of a few labels."""
+    encoded = [label.encode("utf-8") for label in labels]
+    offsets = np.cumsum([0, *map(len, encoded)], dtype=np.int64).astype(np.int32)
+    buffers = [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(encoded))]
+    return pa.Array.from_buffers(pa.string(), len(labels), buffers)
+
+
+def _arrow_labels(pa: Any, values: np.ndarray) -> Any:
+    """A dictionary-encoded pyarrow array of a sequence of labels (each distinct label stored once)."""
+    distinct = sorted({str(value) for value in values})
+    index = {label: k for k, label in enumerate(distinct)}
+    dtype, arrow_type = (np.int8, pa.int8()) if len(distinct) < 128 else (np.int32, pa.int32())
+    codes = np.fromiter(map(index.__getitem__, map(str, values)), dtype=dtype, count=len(values))
+    return pa.DictionaryArray.from_arrays(_arrow_array(pa, codes, arrow_type), _arrow_strings(pa, distinct))
+
+
+def _valid(chunk: Any) -> np.ndarray | None:
+    """The validity of each value of a pyarrow array (None: no nulls)."""
+    if not chunk.null_count:
+        return None
+    bits = np.frombuffer(chunk.buffers()[0], dtype=np.uint8)
+    return np.unpackbits(bits, bitorder="little", count=chunk.offset + len(chunk))[chunk.offset:].astype(bool)
+
+
+def _numpy_floats(chunk: Any) -> np.ndarray:
+    """A pyarrow float64 array as numpy (a null as NaN)."""
+    data = np.frombuffer(chunk.buffers()[1], dtype=np.float64, count=chunk.offset + len(chunk))[chunk.offset:]
+    valid = _valid(chunk)
+    return data if valid is None else np.where(valid, data, np.nan)
+
+
+def _numpy_column(pa: Any, column: Any, kind: str) -> np.ndarray:
+    """A pyarrow (chunked) column as numpy: ``float`` (float64, a null as NaN), ``bool`` or ``label`` (str)."""
+    parts = []
+    for chunk in column.chunks:
+        if kind == "label":
+            if pa.types.is_dictionary(chunk.type):
+                labels = np.asarray(chunk.dictionary.to_pylist(), dtype=str)
+                indices = chunk.indices
+                dtype = np.dtype(f"{'u' if pa.types.is_unsigned_integer(indices.type) else ''}int"
+                                 f"{indices.type.bit_width}")
+                codes = np.frombuffer(indices.buffers()[1], dtype=dtype,
+                                      count=indices.offset + len(indices))[indices.offset:]
+                parts.append(labels[codes])
+            else:
+                parts.append(np.asarray(chunk.to_pylist(), dtype=str))
+        elif kind == "bool":
+            if pa.types.is_boolean(chunk.type):
+                bits = np.frombuffer(chunk.buffers()[1], dtype=np.uint8)
+                parts.append(np.unpackbits(bits, bitorder="little",
+                                           count=chunk.offset + len(chunk))[chunk.offset:].astype(bool))
+            else:
+                parts.append(_numpy_floats(chunk.cast(pa.float64())) != 0)
+        else:
+            parts.append(_numpy_floats(chunk if pa.types.is_float64(chunk.type) else chunk.cast(pa.float64())))
+    if not parts:
+        return np.array([], dtype=str if kind == "label" else bool if kind == "bool" else np.float64)
+    return np.concatenate(parts)
 
 
 class LogError(HybridcertInputError):
@@ -101,16 +221,24 @@ def _where(row: int, line: int) -> str:
 
 
 def _read_text(path: Path) -> str:
+    """The file's text (UTF-8, a byte-order mark dropped)."""
+    return _read_bytes_and_text(path)[1]
+
+
+def _read_bytes_and_text(path: Path) -> tuple[bytes, str]:
+    """The file's bytes and its text (UTF-8, a byte-order mark dropped)."""
     try:
-        return path.read_text(encoding="utf-8-sig")
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise LogError(f"{path}: log file not found") from None
     except IsADirectoryError:
         raise LogError(f"{path}: is a folder, not a log file") from None
-    except UnicodeDecodeError:
-        raise LogError(f"{path}: not a text (UTF-8) CSV file") from None
     except OSError as err:
         raise LogError(f"{path}: cannot read log file ({err.strerror or err.__class__.__name__})") from None
+    try:
+        return raw, raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise LogError(f"{path}: not a text (UTF-8) CSV file") from None
 
 
 def _header(path: Path, header_line: str) -> list[str]:
@@ -140,6 +268,53 @@ def _fill_empty_cells(body: str) -> str:
         while empty in body:  # ",,," needs two passes: str.replace does not rescan what it wrote
             body = body.replace(empty, filled)
     return body
+
+
+def _parse_arrow(raw: bytes, start: int, n_fields: int, usecols: list[int]) -> np.ndarray | None:
+    """The data block (the file's bytes ``raw`` from offset ``start``) by pyarrow's CSV reader (multi-threaded), or
+    None: no pyarrow, or a file it must leave to np.loadtxt and the csv module (which then read it as without
+    pyarrow, and word any error).
+
+    Taken only when nothing is quoted and every line has the header's number of fields (pyarrow checks that; an
+    empty line is a short one here), so row ``k`` (from 0) is line ``k + 2`` and each used column is the one the
+    header names. Only the used columns are converted; an empty cell is a missing sample (NaN); any other cell
+    that is not a number ends the attempt. pyarrow accepts exactly the number forms np.loadtxt accepts (``nan``,
+    ``inf``, signs, exponents, surrounding spaces) and rounds them correctly like it, so the doubles are the same.
+
+    Returns
+    -------
+    numpy.ndarray or None
+        ``(rows, len(usecols))``, column-major (each column contiguous).
+    """
+    pa = pyarrow_modules()
+    if pa is None or raw.find(b'"', start) >= 0:
+        return None
+    end = len(raw)
+    while end > start and raw[end - 1] == 0x0A:  # trailing newlines, as the text path's rstrip("\n")
+        end -= 1
+    if end <= start:
+        return None
+    names = [f"f{i}" for i in range(n_fields)]
+    wanted = [names[i] for i in usecols]
+    try:
+        table = pa.csv.read_csv(
+            pa.BufferReader(pa.py_buffer(raw)[start:end]),
+            read_options=pa.csv.ReadOptions(column_names=names),
+            parse_options=pa.csv.ParseOptions(quote_char=False, ignore_empty_lines=False),
+            convert_options=pa.csv.ConvertOptions(include_columns=wanted if len(wanted) < n_fields else [],
+                                                  column_types={name: pa.float64() for name in wanted},
+                                                  null_values=[""], strings_can_be_null=False,
+                                                  quoted_strings_can_be_null=False),
+        )
+    except (pa.ArrowException, ValueError):
+        return None
+    data = np.empty((table.num_rows, len(wanted)), dtype=np.float64, order="F")
+    for j, name in enumerate(wanted):
+        row = 0
+        for chunk in table.column(name).chunks:
+            data[row:row + len(chunk), j] = _numpy_floats(chunk)
+            row += len(chunk)
+    return data
 
 
 def _parse_fast(path: Path, body: str, n_fields: int, usecols: list[int]) -> np.ndarray | None:
@@ -267,28 +442,32 @@ def read_measurement_log(path: str | Path, sample_time_s: float, *,
 
     Notes
     -----
-    The common case (no quotes, every line with the header's number of fields) is parsed by the C reader of
-    ``np.loadtxt``; anything else, and every error message, goes through the ``csv`` module. Both convert with
-    correctly rounded decimal-to-binary conversion, so they give identical numbers.
+    The common case (no quotes, every line with the header's number of fields) is parsed by pyarrow's CSV reader
+    when pyarrow is installed, else (or where it declines) by the C reader of ``np.loadtxt``; anything else, and
+    every error message, goes through the ``csv`` module. All three convert with correctly rounded
+    decimal-to-binary conversion, so they give identical numbers.
     """
     path = Path(path)
     if not (math.isfinite(sample_time_s) and sample_time_s > 0):
         raise ValueError(f"sample_time_s must be a finite number > 0 (got {sample_time_s})")
     if not (math.isfinite(step_rtol) and step_rtol >= 0):
         raise ValueError(f"step_rtol must be a finite number >= 0 (got {step_rtol})")
-    text = _read_text(path)
-    header_line, _, body = text.partition("\n")
+    raw, text = _read_bytes_and_text(path)
+    newline = text.find("\n")
+    header_line = text if newline < 0 else text[:newline]
     names = _header(path, header_line)
     usecols = [names.index(name) for name in LOG_COLUMNS]
-    body = body.rstrip("\n")
-    if not body.strip():
-        raise LogError(f"{path}: no samples (the file has only a header row)")
     lines: np.ndarray | None = None
-    data = _parse_fast(path, body, len(names), usecols)
+    data = None if newline < 0 else _parse_arrow(raw, raw.find(b"\n") + 1, len(names), usecols)
     if data is None:
-        data, lines = _parse_careful(path, body, names, usecols)
-        if data.shape[0] == 0:
+        body = "" if newline < 0 else text[newline + 1:].rstrip("\n")
+        if not body.strip():
             raise LogError(f"{path}: no samples (the file has only a header row)")
+        data = _parse_fast(path, body, len(names), usecols)
+        if data is None:
+            data, lines = _parse_careful(path, body, names, usecols)
+            if data.shape[0] == 0:
+                raise LogError(f"{path}: no samples (the file has only a header row)")
     columns = {name: np.ascontiguousarray(data[:, j]) for j, name in enumerate(LOG_COLUMNS)}
     max_dev = _check_time(path, columns["t_s"], lines, float(sample_time_s), float(step_rtol))
     return MeasurementLog(path=path, columns=columns, sample_time_s=float(sample_time_s), step_rtol=float(step_rtol),
@@ -325,17 +504,24 @@ def _float_texts(values: np.ndarray) -> list[str]:
     return list(map(repr, array.tolist()))
 
 
-def estimates_lines(estimates: Mapping[str, np.ndarray]) -> list[str]:
-    """The rows of the estimates CSV (no header, no newlines), from the output of ``HybridStateObserver.run``."""
+def _estimate_columns(estimates: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """The columns of :data:`ESTIMATE_COLUMNS` from ``estimates``, checked: every one there, all of one length."""
     missing = [name for name in ESTIMATE_COLUMNS if name not in estimates]
     if missing:
         raise KeyError(f"estimates lack column(s) {', '.join(missing)}")
     n = len(estimates["t_s"])
-    texts: list[list[str]] = []
     for name in ESTIMATE_COLUMNS:
-        values = estimates[name]
-        if len(values) != n:
-            raise ValueError(f"estimates column '{name}' has {len(values)} rows, t_s has {n}")
+        if len(estimates[name]) != n:
+            raise ValueError(f"estimates column '{name}' has {len(estimates[name])} rows, t_s has {n}")
+    return {name: estimates[name] for name in ESTIMATE_COLUMNS}
+
+
+def estimates_lines(estimates: Mapping[str, np.ndarray]) -> list[str]:
+    """The rows of the estimates CSV (no header, no newlines), from the output of ``HybridStateObserver.run``,
+    every float as its ``repr`` (the writer without pyarrow)."""
+    columns = _estimate_columns(estimates)
+    texts: list[list[str]] = []
+    for name, values in columns.items():
         if name == "mode_hat":
             texts.append([str(m) for m in values])
         elif name == "held":
@@ -343,6 +529,55 @@ def estimates_lines(estimates: Mapping[str, np.ndarray]) -> list[str]:
         else:
             texts.append(_float_texts(values))
     return list(map(",".join, zip(*texts, strict=True)))
+
+
+def estimates_table(estimates: Mapping[str, np.ndarray], *, for_csv: bool = False) -> Any:
+    """The estimates as a ``pyarrow.Table`` of :data:`ESTIMATE_COLUMNS` (needs pyarrow).
+
+    ``mode_hat`` is a dictionary-encoded string column, ``held`` a bool column (for the CSV an int8 of 0 and 1,
+    the CSV's text), every other column float64.
+    """
+    pa = pyarrow_modules()
+    if pa is None:
+        raise LogError(f"writing Parquet needs pyarrow, which is not installed ({PARQUET_EXTRA})")
+    arrays = []
+    for name, values in _estimate_columns(estimates).items():
+        if name == "mode_hat":
+            arrays.append(_arrow_labels(pa, values))
+        elif name == "held":
+            held = np.asarray(values, dtype=bool)
+            arrays.append(_arrow_array(pa, held.view(np.int8), pa.int8()) if for_csv else _arrow_bools(pa, held))
+        else:
+            arrays.append(_arrow_array(pa, np.asarray(values, dtype=np.float64), pa.float64()))
+    return pa.Table.from_arrays(arrays, names=list(ESTIMATE_COLUMNS))
+
+
+ARROW_CSV_PARTS = 4
+"""The estimates CSV is formatted by pyarrow in up to this many slices on as many threads (it releases the GIL)."""
+ARROW_CSV_PART_MIN_ROWS = 50_000
+"""... each of at least this many rows."""
+
+
+def _arrow_csv_body(estimates: Mapping[str, np.ndarray]) -> list[Any]:
+    """The CSV rows (no header) as pyarrow buffers, formatted on several threads for long logs."""
+    pa = pyarrow_modules()
+    table = estimates_table(estimates, for_csv=True)
+    options = pa.csv.WriteOptions(include_header=False, quoting_style="none")
+    n = table.num_rows
+    parts = max(1, min(ARROW_CSV_PARTS, os.cpu_count() or 1, n // ARROW_CSV_PART_MIN_ROWS))
+    bounds = [n * k // parts for k in range(parts + 1)]
+
+    def part(k: int) -> Any:
+        sink = pa.BufferOutputStream()
+        pa.csv.write_csv(table.slice(bounds[k], bounds[k + 1] - bounds[k]), sink, options)
+        return sink.getvalue()
+
+    if parts == 1:
+        return [part(0)]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=parts) as pool:
+        return list(pool.map(part, range(parts)))
 
 
 def write_estimates_csv(path: str | Path, estimates: Mapping[str, np.ndarray]) -> None:
@@ -355,17 +590,74 @@ def write_estimates_csv(path: str | Path, estimates: Mapping[str, np.ndarray]) -
         complete; on any error nothing is left.
     estimates
         ``HybridStateObserver.run``'s result: arrays named by :data:`ESTIMATE_COLUMNS`, of equal length.
+
+    Notes
+    -----
+    The header names the columns; ``mode_hat`` is the mode's label, ``held`` 0 or 1, every other cell the
+    shortest decimal that reads back as the same double (``nan`` for a NaN). With pyarrow it formats the cells
+    (on several threads); without it, ``repr`` does. The texts of a float may differ between the two (``1`` or
+    ``1.0``, ``0.00001`` or ``1e-05``), the numbers read back never do.
     """
     path = Path(path)
+    header = ",".join(ESTIMATE_COLUMNS) + "\n"
+    if pyarrow_modules() is not None:
+        parts = _arrow_csv_body(estimates)
+        with atomic_write(path, "wb") as handle:
+            handle.write(header.encode("utf-8"))
+            for part in parts:
+                handle.write(memoryview(part))
+        return
     body = _estimates_body(estimates)
     with atomic_write(path, "w", encoding="utf-8", newline="\n") as handle:
-        handle.write(",".join(ESTIMATE_COLUMNS) + "\n")
+        handle.write(header)
         handle.write(body)
 
 
+PARQUET_COMPRESSION = "snappy"
+"""Compression of a Parquet estimates file (pyarrow's default codec: about half the CSV's size for the time of a
+copy)."""
+
+
+def write_estimates_parquet(path: str | Path, estimates: Mapping[str, np.ndarray]) -> None:
+    """Write the observer's output as a Parquet file of :data:`ESTIMATE_COLUMNS`, atomically (needs pyarrow).
+
+    Parameters
+    ----------
+    path
+        The file to write (its folder must exist); as :func:`write_estimates_csv`, nothing is left on an error.
+    estimates
+        ``HybridStateObserver.run``'s result: arrays named by :data:`ESTIMATE_COLUMNS`, of equal length.
+
+    Raises
+    ------
+    LogError
+        pyarrow is not installed.
+
+    Notes
+    -----
+    One row group; ``mode_hat`` dictionary-encoded, ``held`` boolean, the floats as they are (float64,
+    ``PLAIN`` encoding: dictionary-encoding them costs more than it saves), snappy-compressed.
+    """
+    pa = pyarrow_modules()
+    table = estimates_table(estimates)
+    with atomic_write(Path(path), "wb") as handle:
+        pa.parquet.write_table(table, handle, compression=PARQUET_COMPRESSION, use_dictionary=["mode_hat"])
+
+
+def write_estimates(path: str | Path, estimates: Mapping[str, np.ndarray], fmt: str = "csv") -> None:
+    """Write the estimates as ``fmt`` (one of :data:`ESTIMATE_FORMATS`): :func:`write_estimates_csv` or
+    :func:`write_estimates_parquet`."""
+    if fmt == "csv":
+        write_estimates_csv(path, estimates)
+    elif fmt == "parquet":
+        write_estimates_parquet(path, estimates)
+    else:
+        raise ValueError(f"unknown estimates format {fmt!r} (known: {', '.join(ESTIMATE_FORMATS)})")
+
+
 PARALLEL_FORMAT_MIN_ROWS = 100_000
-"""From this many rows on, the second half of the estimates is formatted in a forked worker process (the
-shortest round-trip text of every float is the costly part of a long replay: ~4.5 us a row)."""
+"""Without pyarrow, from this many rows on, the second half of the estimates is formatted in a forked worker
+process (the shortest round-trip text of every float is the costly part of a long replay: ~4.5 us a row)."""
 
 
 def _estimates_text(estimates: Mapping[str, np.ndarray]) -> str:
@@ -400,14 +692,40 @@ def _start_methods() -> list[str]:
     return multiprocessing.get_all_start_methods()
 
 
-def read_estimates_csv(path: str | Path) -> dict[str, np.ndarray]:
-    """Read an estimates CSV written by :func:`write_estimates_csv` (``mode_hat`` as str, ``held`` as bool)."""
+def _is_parquet(path: Path) -> bool:
+    try:
+        with path.open("rb") as handle:
+            return handle.read(len(PARQUET_MAGIC)) == PARQUET_MAGIC
+    except OSError as err:
+        raise LogError(f"{path}: cannot read estimates file ({err.strerror or err.__class__.__name__})") from None
+
+
+def _read_estimates_parquet(path: Path) -> dict[str, np.ndarray]:
+    pa = pyarrow_modules()
+    if pa is None:
+        raise LogError(f"{path}: reading Parquet needs pyarrow, which is not installed ({PARQUET_EXTRA})")
+    try:
+        table = pa.parquet.ParquetFile(path).read()
+    except (pa.ArrowException, OSError) as err:
+        raise LogError(f"{path}: cannot read estimates file ({' '.join(str(err).split())})") from None
+    if tuple(table.column_names) != ESTIMATE_COLUMNS:
+        raise LogError(f"{path}: not an estimates file (columns {', '.join(table.column_names)})")
+    kinds = {"mode_hat": "label", "held": "bool"}
+    return {name: _numpy_column(pa, table.column(name), kinds.get(name, "float")) for name in ESTIMATE_COLUMNS}
+
+
+def read_estimates(path: str | Path) -> dict[str, np.ndarray]:
+    """Read an estimates file written by :func:`write_estimates_csv` or :func:`write_estimates_parquet` (told
+    apart by the Parquet magic bytes, not the suffix): ``mode_hat`` as str, ``held`` as bool, the rest float64."""
     path = Path(path)
+    if _is_parquet(path):
+        return _read_estimates_parquet(path)
     try:
         with path.open(encoding="utf-8-sig") as handle:
             names = handle.readline().strip().split(",")
-    except OSError as err:
-        raise LogError(f"{path}: cannot read estimates file ({err.strerror or err.__class__.__name__})") from None
+    except (OSError, UnicodeDecodeError) as err:
+        reason = err.strerror if isinstance(err, OSError) and err.strerror else err.__class__.__name__
+        raise LogError(f"{path}: cannot read estimates file ({reason})") from None
     if tuple(names) != ESTIMATE_COLUMNS:
         raise LogError(f"{path}: not an estimates file (header {', '.join(names)})")
     numeric = [i for i, name in enumerate(names) if name != "mode_hat"]
@@ -418,6 +736,12 @@ def read_estimates_csv(path: str | Path) -> dict[str, np.ndarray]:
     out["held"] = out["held"] != 0
     out["mode_hat"] = np.atleast_1d(mode)
     return {name: out[name] for name in ESTIMATE_COLUMNS}
+
+
+def read_estimates_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Read an estimates file: the CSV of :func:`write_estimates_csv` or, as :func:`read_estimates`, a Parquet
+    file of :func:`write_estimates_parquet` (``mode_hat`` as str, ``held`` as bool)."""
+    return read_estimates(path)
 
 
 # ---------------------------------------------------------------------------------------------------------------
