@@ -1,4 +1,5 @@
-"""``hybridcert replay``: the runtime observer over a logged measurement CSV or MDF4 file (registers itself on the app).
+"""``hybridcert replay``: the runtime observer over a logged measurement CSV or MDF4 file, or a fleet of them
+(registers itself on the app).
 
 The replay path needs the gain file, the log and numpy: it imports the observer (numpy only) and its CSV edge
 (:mod:`observer.logs`), never CasADi, cvxpy or the plant. An MDF log (``.mf4``/``.mdf``/``.dat`` or
@@ -9,14 +10,21 @@ bus-logged MDF (raw CAN frames) is decoded with ``--dbc`` databases first (:mod:
 ``--engine`` chooses what runs the observer: ``numpy`` (the reference, the default), ``c`` (the generated C step,
 compiled once per gain file and cached, the whole log in one call: :mod:`observer.c_engine`; no compiler is an
 ``error:`` line and exit code 2) or ``auto`` (C where it can be built, else numpy, saying why).
+
+One log (``--log FILE``) writes ``DIR/estimates.csv`` (``--estimates-format parquet``: ``estimates.parquet``).
+A folder or a glob pattern (``--log 'logs/**/*.MF4'``) is a fleet (:mod:`hybridcert.fleet`): every log runs on a
+process pool (``--workers``) or a Dask cluster (``--scheduler``), each log's estimates go to their own file in DIR
+(Parquet when pyarrow is installed, else CSV), and ``fleet_summary.json`` / ``fleet_summary.csv`` hold one row per
+log; a log that fails is a row with its reason, and the exit code is 1.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import numpy as np
 import typer
@@ -25,41 +33,54 @@ from rich.markup import escape
 from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
-from hybridcert.cli import EXIT_BAD_INPUT, TIMELINE_MAX_ROWS, _fail, _user_errors, app, staged_outputs
-from hybridcert.observer.gainfile import MODE_LABELS, GainDocument, GainFileError, read_gain_document
-from hybridcert.observer.logs import (
-    DEFAULT_STEP_RTOL,
-    LogError,
-    MeasurementLog,
-    mode_timeline,
-    read_measurement_log,
-    write_estimates_csv,
+from hybridcert.cli import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILURE,
+    TIMELINE_MAX_ROWS,
+    WorkProgress,
+    _fail,
+    _user_errors,
+    app,
+    staged_outputs,
 )
+from hybridcert.fleet import (  # noqa: F401 - ENGINES, LOG_FORMATS, TRUTH_COLUMNS, unknown_truth: this command's names
+    ENGINES,
+    LOG_FORMATS,
+    SUMMARY_CSV,
+    SUMMARY_JSON,
+    TRUTH_COLUMNS,
+    FleetResult,
+    ReadOptions,
+    engine_choice,
+    estimates_format,
+    log_format,
+    read_log,
+    run_observer,
+    unknown_truth,
+)
+from hybridcert.observer.gainfile import MODE_LABELS, GainFileError, read_gain_document
+from hybridcert.observer.logs import DEFAULT_STEP_RTOL, ESTIMATE_SUFFIXES, LogError, mode_timeline, write_estimates
+from hybridcert.options import DbcOption, GainFileArgument, OutDirOption, SchedulerOption, WorkersOption
 
-# observer.mdf (the mapped-log reader), observer.c_engine (the C step and its code generator) and the runtime
-# observer are imported where they are used, so that loading the CLI for another command does not pay for them.
+# observer.mdf (the mapped-log reader), observer.c_engine (the C step and its code generator), the runtime
+# observer and the executors are imported where they are used, so that loading the CLI for another command does
+# not pay for them.
 
 DEFAULT_GAP_STEPS = 3.0
 """Default of ``--gap-steps``: :data:`hybridcert.observer.mdf.DEFAULT_GAP_STEPS` (a test keeps the two equal)."""
 
 ESTIMATES_FILE = "estimates.csv"
-"""Name of the estimates file ``replay`` writes into ``--out``."""
+"""Name of the estimates file ``replay`` of one log writes into ``--out`` (``estimates.parquet`` for Parquet)."""
 
-TRUTH_COLUMNS = ("mode", "T_hs_N_m", "theta_b_rad")
-"""The columns of :data:`~hybridcert.observer.logs.ESTIMATE_COLUMNS` only a simulation knows (nan in a replay)."""
-
-
-def unknown_truth(n: int) -> dict[str, np.ndarray]:
-    """The truth columns of ``n`` replayed samples: unknown (nan), so that a replay's estimates.csv has the one
-    column set of every estimates file."""
-    return {name: np.full(n, np.nan) for name in TRUTH_COLUMNS}
+FLEET_TABLE_MAX_ROWS = 40
+"""Logs in the fleet table on stderr before it elides the middle (failed logs are always shown)."""
+PIPED_TABLE_WIDTH = 180
+"""Width of the fleet table on stderr when it is not a terminal (a log file, CI)."""
 
 
-ENGINES = ("numpy", "c", "auto")
-"""``--engine``: the numpy observer (the reference), the compiled C step, or C where it can be built."""
-
-LOG_FORMATS = ("auto", "csv", "mdf")
-"""``--format``: by the file's suffix (auto), or forced."""
+def estimates_file_name(fmt: str) -> str:
+    """The estimates file of a one-log replay: ``estimates.csv`` or ``estimates.parquet``."""
+    return "estimates" + ESTIMATE_SUFFIXES[fmt]
 
 
 def estimate_timeline_table(stays: list[tuple[float, float, str]], max_rows: int = TIMELINE_MAX_ROWS) -> Table:
@@ -92,137 +113,21 @@ def _mode_init(name: str | None) -> str | None:
     return normalised
 
 
-def _log_format(log_file: Path, fmt: str) -> str:
-    """``csv`` or ``mdf`` for ``--format`` (``auto``: MDF by suffix, else CSV)."""
-    from hybridcert.observer.mdf import is_mdf_path
-
-    normalised = fmt.strip().lower()
-    if normalised not in LOG_FORMATS:
-        raise HybridcertInputError(f"--format: unknown value '{fmt}' (known: {', '.join(LOG_FORMATS)})")
-    if normalised == "auto":
-        return "mdf" if is_mdf_path(log_file) else "csv"
-    return normalised
-
-
-def _read_log(log_file: Path, fmt: str, sample_time_s: float, *, step_rtol: float, mapping_file: Path | None,
-              maps: list[str], resample: str | None, gap_steps: float, start_s: float | None,
-              end_s: float | None, databases: list[Path], separator: str | None = None,
-              decimal: str | None = None) -> MeasurementLog:
-    """The log as a :class:`MeasurementLog`: a CSV of our columns unchanged; a CSV with a mapping, or an MDF
-    log, mapped and resampled."""
-    from hybridcert.observer.mdf import (
-        RESAMPLE_METHODS,
-        _csv_char,
-        load_mapping_and_csv_options,
-        read_mapped_csv_log,
-        read_mdf_log,
-    )
-
-    mapped = mapping_file is not None or bool(maps)
-    if fmt == "csv" and not mapped:
-        needs_mapping = [name for name, given in (("--resample", resample is not None),
-                                                  ("--start-s", start_s is not None), ("--end-s", end_s is not None),
-                                                  ("--separator", separator is not None),
-                                                  ("--decimal", decimal is not None)) if given]
-        if databases:
-            raise HybridcertInputError(f"{log_file}: --dbc applies to MDF bus logs only (this is read as CSV)")
-        if needs_mapping:
-            raise HybridcertInputError(f"{log_file}: {', '.join(needs_mapping)} apply to mapped logs only (a CSV of "
-                                       f"our columns is read as it is; give --mapping FILE.yaml for other columns)")
-        return read_measurement_log(log_file, sample_time_s, step_rtol=step_rtol)
-    if fmt == "mdf" and (separator is not None or decimal is not None):
-        raise HybridcertInputError(f"{log_file}: --separator and --decimal apply to CSV logs only")
-    if fmt == "csv" and databases:
-        raise HybridcertInputError(f"{log_file}: --dbc applies to MDF bus logs only (this is read as CSV)")
-    method = (resample or "linear").strip().lower()
-    if method not in RESAMPLE_METHODS:
-        raise HybridcertInputError(f"--resample: unknown value '{resample}' (known: {', '.join(RESAMPLE_METHODS)})")
-    if not (math.isfinite(gap_steps) and gap_steps >= 1):
-        raise HybridcertInputError(f"--gap-steps must be a finite number >= 1 (got {gap_steps})")
-    for name, value in (("--start-s", start_s), ("--end-s", end_s)):
-        if value is not None and not math.isfinite(value):
-            raise HybridcertInputError(f"{name} must be finite (got {value})")
-    if mapping_file is None and not maps:
-        raise HybridcertInputError(f"{log_file}: an MDF log needs a mapping of channels to signals "
-                                   f"(--mapping FILE.yaml and/or --map SIGNAL=CHANNEL[*SCALE[+OFFSET]])")
-    mapping, csv_options = load_mapping_and_csv_options(mapping_file, maps)
-    if fmt == "csv":
-        sep = _csv_char(separator, "--separator", "separator") if separator is not None else None
-        dec = _csv_char(decimal, "--decimal", "decimal") if decimal is not None else None
-        return read_mapped_csv_log(log_file, mapping, sample_time_s, separator=sep or csv_options.get("separator"),
-                                   decimal=dec or csv_options.get("decimal"), method=method,  # type: ignore[arg-type]
-                                   start_s=start_s, end_s=end_s, gap_steps=gap_steps)
-    return read_mdf_log(log_file, mapping, sample_time_s, method=method,  # type: ignore[arg-type]
-                        start_s=start_s, end_s=end_s, gap_steps=gap_steps, databases=databases)
-
-
-def _engine(name: str) -> str:
-    normalised = name.strip().lower()
-    if normalised not in ENGINES:
-        raise HybridcertInputError(f"--engine: unknown value '{name}' (known: {', '.join(ENGINES)})")
-    return normalised
-
-
-def run_observer(gains: GainDocument, columns: dict[str, np.ndarray], mode: str | None, engine: str
-                 ) -> tuple[dict[str, np.ndarray], str]:
-    """The observer's estimates over a log by ``engine`` (one of :data:`ENGINES`), and what ran them.
-
-    Parameters
-    ----------
-    gains : GainDocument
-        The gain file's document.
-    columns : dict of str to array
-        The log's columns (:data:`~hybridcert.observer.logs.LOG_COLUMNS`).
-    mode : str or None
-        The initial mode (default: from the sign of the first T_m).
-    engine : str
-        ``numpy``, ``c`` or ``auto``.
-
-    Returns
-    -------
-    (dict, str)
-        ``HybridStateObserver.run``'s result, and a few words on the engine that ran (``numpy``, ``C (cached
-        library)``, ``numpy (C engine unavailable: ...)``, ...).
-
-    Raises
-    ------
-    CEngineError
-        With ``engine="c"``: the C engine cannot be built or loaded here.
-    """
-    from hybridcert.observer.c_engine import CEngineError, CObserverEngine
-    from hybridcert.observer.runtime import HybridStateObserver
-
-    if engine in ("c", "auto"):
-        try:
-            c_engine = CObserverEngine(gains)
-        except CEngineError as err:
-            if engine == "c":
-                raise
-            fallback = f"numpy ({err})"
-        else:
-            build = c_engine.build
-            how = f"compiled in {build.compile_s:.2f} s" if build.compiled else "cached library"
-            return c_engine.run(columns, mode=mode), f"C ({how})"
-    else:
-        fallback = "numpy"
-    observer = HybridStateObserver(gains)
-    observer.reset(mode=mode)
-    return observer.run(columns), fallback
-
-
 def _rate(samples: int, seconds: float) -> str:
     return f"{samples / seconds:,.0f} samples/s" if seconds > 0 else "-"
 
 
 @app.command()
 def replay(
-    gain_file: Annotated[Path, typer.Argument(metavar="GAINS.yaml", help="A gain file written by synthesize.")],
-    log_file: Annotated[
-        Path, typer.Option("--log", metavar="FILE",
-                           help="Measurement CSV (columns of measurements.csv; empty cells are missing samples), "
-                                "or an ASAM MDF file (.mf4/.mdf/.dat; needs --mapping and/or --map).")
+    gain_file: GainFileArgument,
+    log_spec: Annotated[
+        str, typer.Option("--log", metavar="FILE|DIR|GLOB",
+                          help="Measurement CSV (columns of measurements.csv; empty cells are missing samples), "
+                               "or an ASAM MDF file (.mf4/.mdf/.dat; needs --mapping and/or --map); or a fleet: a "
+                               "folder (every .csv/.mf4/.mdf/.dat below it) or a quoted glob pattern "
+                               "('logs/**/*.MF4').")
     ],
-    out: Annotated[Path, typer.Option("--out", metavar="DIR", help=f"Folder for {ESTIMATES_FILE}.")],
+    out: OutDirOption,
     mode_init: Annotated[
         str | None, typer.Option("--mode-init", metavar="NAME",
                                  help=f"Initial mode ({', '.join(MODE_LABELS)}; default: from the sign of T_m).")
@@ -231,7 +136,7 @@ def replay(
         float, typer.Option("--step-rtol", metavar="R",
                             help="Allowed relative deviation of each time step from the gain file's sample time.")
     ] = DEFAULT_STEP_RTOL,
-    log_format: Annotated[
+    log_format_name: Annotated[
         str, typer.Option("--format", metavar="auto|csv|mdf",
                           help="Log format (auto: MDF for .mf4/.mdf/.dat, else CSV).")
     ] = "auto",
@@ -262,37 +167,62 @@ def replay(
         str | None, typer.Option("--decimal", metavar="CHAR",
                                  help="Mapped CSV: decimal mark ('.' or ','; default: detected).")
     ] = None,
-    dbc: Annotated[
-        list[Path] | None, typer.Option("--dbc", metavar="FILE.dbc",
-                                        help="MDF bus log (raw CAN frames): decode with this DBC first (repeatable); "
-                                             "the mapping then names decoded signals.")
-    ] = None,
+    dbc: DbcOption = None,
     engine: Annotated[
         str, typer.Option("--engine", metavar="numpy|c|auto",
                           help="What runs the observer: numpy (the reference), c (the generated C step, compiled "
                                "once per gain file and cached), auto (c where a compiler exists, else numpy).")
     ] = "numpy",
+    estimates_format_name: Annotated[
+        str | None, typer.Option("--estimates-format", metavar="csv|parquet|auto",
+                                 help="Format of the estimates: csv, parquet (needs pyarrow) or auto (parquet when "
+                                      "pyarrow is installed, else csv); default csv for one log, auto for a fleet.")
+    ] = None,
+    workers: WorkersOption = None,
+    scheduler: SchedulerOption = None,
 ) -> None:
-    """Run the observer over a measurement log: write DIR/estimates.csv, print the estimated mode timeline."""
+    """Run the observer over a measurement log: write DIR/estimates.csv, print the estimated mode timeline.
+
+    A fleet (a folder or glob as --log): one estimates file per log and fleet_summary.json/.csv in DIR.
+    """
+    from hybridcert.fleet import fleet_logs
+
+    with _user_errors():
+        start_mode = _mode_init(mode_init)
+        engine_name = engine_choice(engine)
+        if not (math.isfinite(step_rtol) and step_rtol >= 0):
+            raise HybridcertInputError(f"--step-rtol must be a finite number >= 0 (got {step_rtol})")
+        if out.exists() and not out.is_dir():
+            raise HybridcertInputError(f"{out}: --out must be a folder")
+        if scheduler is not None and workers is not None:
+            raise HybridcertInputError("--workers applies to the process pool; with --scheduler the Dask cluster's "
+                                       "workers run the logs (give one of the two)")
+        options = ReadOptions(fmt=log_format_name, step_rtol=step_rtol, mapping_file=mapping_file,
+                              maps=tuple(maps or ()), resample=resample, gap_steps=gap_steps, start_s=start_s,
+                              end_s=end_s, databases=tuple(dbc or ()), separator=separator, decimal=decimal)
+        fleet = fleet_logs(log_spec, exclude=out)
+        fmt = estimates_format(estimates_format_name, "auto" if fleet is not None else "csv")
+    if fleet is not None:
+        base, logs = fleet
+        _replay_fleet(gain_file, log_spec, base, logs, out, start_mode, engine_name, options, fmt, workers, scheduler)
+        return
+    _replay_one(gain_file, Path(log_spec), out, start_mode, engine_name, options, fmt)
+
+
+def _replay_one(gain_file: Path, log_file: Path, out: Path, start_mode: str | None, engine_name: str,
+                options: ReadOptions, fmt: str) -> None:
+    """One log: DIR/estimates.csv (or .parquet), the timeline and the timings on stdout."""
     from hybridcert.observer.c_engine import CEngineError
     from hybridcert.observer.mdf import MdfMeasurementLog
 
     stdout = Console(highlight=False)
+    name = estimates_file_name(fmt)
     with _user_errors():
         try:
-            start_mode = _mode_init(mode_init)
-            engine_name = _engine(engine)
-            if not (math.isfinite(step_rtol) and step_rtol >= 0):
-                raise HybridcertInputError(f"--step-rtol must be a finite number >= 0 (got {step_rtol})")
-            fmt = _log_format(log_file, log_format)
-            if out.exists() and not out.is_dir():
-                raise HybridcertInputError(f"{out}: --out must be a folder")
+            log_kind = log_format(log_file, options.fmt)
             started = time.perf_counter()
             gains = read_gain_document(gain_file)  # the schema checks sample_time_s > 0
-            log = _read_log(log_file, fmt, gains.sample_time_s, step_rtol=step_rtol, mapping_file=mapping_file,
-                            maps=list(maps or []), resample=resample, gap_steps=gap_steps, start_s=start_s,
-                            end_s=end_s, databases=list(dbc or []),
-                            separator=separator, decimal=decimal)
+            log = read_log(log_file, log_kind, gains.sample_time_s, options)
             read_s = time.perf_counter() - started
             if isinstance(log, MdfMeasurementLog):
                 for line in log.report.lines():
@@ -305,7 +235,7 @@ def replay(
 
             t0 = time.perf_counter()
             with staged_outputs(out) as stage:
-                write_estimates_csv(stage(ESTIMATES_FILE), estimates)
+                write_estimates(stage(name), estimates, fmt)
             write_s = time.perf_counter() - t0
         except (GainFileError, LogError) as err:
             raise _fail(str(err), EXIT_BAD_INPUT) from None
@@ -329,6 +259,105 @@ def replay(
     )
     stdout.print(
         f"wall time {total_s:.2f} s ({_rate(n, total_s)}): read {read_s:.2f} s, observer {run_s:.2f} s "
-        f"({_rate(n, run_s)}; engine {engine_used}), write {write_s:.2f} s; wrote {out / ESTIMATES_FILE}",
+        f"({_rate(n, run_s)}; engine {engine_used}), write {write_s:.2f} s; wrote {out / name}",
         markup=False, soft_wrap=True,
     )
+
+
+def _number(value: Any, fmt: str) -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def fleet_table(rows: list[dict[str, Any]], base: Path | None = None, max_rows: int = FLEET_TABLE_MAX_ROWS) -> Table:
+    """The fleet summary as a Rich table, one row per log, named below ``base`` (more than ``max_rows`` logs: the
+    first and last halves and every failed log, around rows that say how many are left out; fleet_summary.csv
+    has them all)."""
+    table = Table(title="fleet replay")
+    for column, justify in (("log", "left"), ("status", "left"), (escape("duration [s]"), "right"),
+                            ("samples", "right"), ("held", "right"), ("traverses", "right"),
+                            (escape("traverse min / median / max [ms]"), "right"),
+                            (escape("peak |T_hs^| [N m]"), "right"), ("switches", "right"), ("reason", "left")):
+        table.add_column(column, justify=justify)  # type: ignore[arg-type]
+    keep = set(range(len(rows))) if len(rows) <= max_rows else (
+        set(range(max_rows // 2)) | set(range(len(rows) - max_rows // 2, len(rows)))
+        | {k for k, row in enumerate(rows) if row["status"] != "ok"})
+    left_out = 0
+    for k, row in enumerate(rows):
+        if k not in keep:
+            left_out += 1
+            continue
+        if left_out:
+            table.add_row("…", f"({left_out} logs not shown)", *[""] * 8)
+            left_out = 0
+        name = escape(os.path.relpath(row["file"], base) if base is not None else row["file"])
+        if row["status"] != "ok":
+            table.add_row(name, "[red]failed[/red]", *[""] * 7, escape(row["reason"]))
+            continue
+        spread = ("-" if not row["traverses"] else
+                  " / ".join(_number(1e3 * row[key], ".1f") for key in
+                             ("traverse_min_s", "traverse_median_s", "traverse_max_s")))
+        table.add_row(name, "ok", _number(row["duration_s"], ".3f"), str(row["samples"]),
+                      str(row["held_samples"]), str(row["traverses"]), spread,
+                      _number(row["peak_abs_T_hs_hat_N_m"], ".1f"), str(row["identification_events"]), "")
+    if left_out:
+        table.add_row("…", f"({left_out} logs not shown)", *[""] * 8)
+    return table
+
+
+def _replay_fleet(gain_file: Path, log_spec: str, base: Path, logs: list[Path], out: Path, start_mode: str | None,
+                  engine_name: str, options: ReadOptions, fmt: str, workers: int | None,
+                  scheduler: str | None) -> None:
+    """A fleet: every log on the executor, the estimates files and the summary in DIR; the table on stderr, a
+    short text on stdout; exit code 1 if a log failed."""
+    from hybridcert.executors import default_executor, describe_executor
+    from hybridcert.fleet import FleetSettings, check_read_values, estimates_names, prepare_engine, run_fleet, warm_up
+    from hybridcert.observer.c_engine import CEngineError
+
+    stdout = Console(highlight=False)
+    stderr = Console(stderr=True, highlight=False)
+    if not stderr.is_terminal:
+        stderr = Console(stderr=True, highlight=False, width=PIPED_TABLE_WIDTH)
+    with _user_errors():
+        try:
+            check_read_values(options)
+            if options.fmt != "auto":
+                log_format(logs[0], options.fmt)  # the value itself; each log's own format is judged per log
+            gains = read_gain_document(gain_file)
+            engine_used, note = prepare_engine(gains, engine_name)  # compiled here, loaded from the cache by workers
+        except GainFileError as err:
+            raise _fail(str(err), EXIT_BAD_INPUT) from None
+        except CEngineError as err:
+            raise _fail(f"--engine c: {err} (--engine numpy or auto runs without it)", EXIT_BAD_INPUT) from None
+        settings = FleetSettings(gains=gains, mode=start_mode, engine=engine_used, read=options,
+                                 estimates_format=fmt, engine_note=note)
+        names = estimates_names(logs, base, fmt)
+        warm_up()
+        executor_text = describe_executor(workers, scheduler)
+        executor = default_executor(min(workers or len(logs), len(logs)) if scheduler is None else None, scheduler)
+        context = {"gain_file": str(gain_file), "log": log_spec, "engine": engine_name, "executor": executor_text,
+                   "estimates_format": fmt}
+        try:
+            with WorkProgress("replay", len(logs), unit="logs", console=stderr) as bar:
+                result = run_fleet(settings, logs, names, out, executor, context=context,
+                                   progress=lambda done, total, row: bar.update(done, Path(row["file"]).name))
+        finally:
+            executor.shutdown()
+    _print_fleet(stdout, stderr, result, base, out, fmt, engine_used if note is None else note, executor_text)
+    if result.failed:
+        raise typer.Exit(EXIT_FAILURE)
+
+
+def _print_fleet(stdout: Console, stderr: Console, result: FleetResult, base: Path, out: Path, fmt: str,
+                 engine: str, executor: str) -> None:
+    rows = list(result.rows)
+    stderr.print(fleet_table(rows, base))
+    ok = len(rows) - len(result.failed)
+    hours = result.log_duration_s / 3600
+    per_minute = hours / (result.wall_s / 60) if result.wall_s > 0 else math.inf
+    stdout.print(f"fleet: {len(rows)} logs, {ok} ok, {len(result.failed)} failed; {hours:.3f} h of log "
+                 f"({result.samples:,} samples) in {result.wall_s:.2f} s = {per_minute:.2f} h of log per minute; "
+                 f"engine {engine}; {executor}", markup=False, soft_wrap=True)
+    for row in result.failed:
+        stdout.print(f"FAILED {row['file']}: {row['reason']}", markup=False, soft_wrap=True)
+    stdout.print(f"wrote {ok} estimates files ({fmt}), {out / SUMMARY_JSON} and {out / SUMMARY_CSV}",
+                 markup=False, soft_wrap=True)

@@ -21,14 +21,18 @@ from hybridcert.cmd_replay import TRUTH_COLUMNS, unknown_truth
 from hybridcert.models.parameters import load_params
 from hybridcert.models.sensors import MEASUREMENT_COLUMNS, measure
 from hybridcert.models.trajectory_io import write_measurements_csv
+from hybridcert.observer import logs as logs_module
 from hybridcert.observer.logs import (
     ESTIMATE_COLUMNS,
     LOG_COLUMNS,
     LogError,
     _parse_careful,
     mode_timeline,
+    parquet_available,
+    read_estimates,
     read_estimates_csv,
     read_measurement_log,
+    write_estimates,
     write_estimates_csv,
 )
 from hybridcert.observer.runtime import HybridStateObserver
@@ -169,11 +173,132 @@ def test_estimates_file_round_trips_exactly(tmp_path):
         "residual_contact": rng.exponential(size=n), "residual_traverse": rng.exponential(size=n) * 1e-9,
         "held": rng.random(n) < 0.3, **unknown_truth(n),
     }
+    estimates.update({name: rng.normal(size=n) for name in ESTIMATE_COLUMNS if name not in estimates})
     write_estimates_csv(tmp_path / "e.csv", estimates)
     back = read_estimates_csv(tmp_path / "e.csv")
     _assert_same_estimates(back, estimates)
     assert back["held"].dtype == bool
     assert [p.name for p in tmp_path.iterdir()] == ["e.csv"]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# pyarrow: Parquet estimates, the faster CSV writer and reader, the same numbers without it
+
+needs_pyarrow = pytest.mark.skipif(not parquet_available(), reason="pyarrow is not installed (the parquet extra)")
+
+
+@pytest.fixture
+def no_pyarrow(monkeypatch):
+    """The observer's log edge as on a machine without pyarrow."""
+    monkeypatch.setattr(logs_module, "pyarrow_modules", lambda: None)
+
+
+def _estimates_with_specials(n: int = 200) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(np.random.SeedSequence(11))
+    special = np.array([0.0, -0.0, np.nan, np.inf, -np.inf, 1e16, 1e15, 1e-5, 1e-4, 5e-324, 0.1, 1.0, 2.0 ** 60,
+                        1.7976931348623157e308, 2.5e-7, -123456.789])
+    estimates = {
+        "t_s": np.arange(n) * 1e-3, "mode_hat": np.array(["traverse", "negative_contact", "positive_contact"] * n,
+                                                         dtype=object)[:n],
+        "T_hs_hat_N_m": special[rng.integers(0, special.size, n)], "theta_b_hat_rad": rng.standard_normal(n),
+        "residual_contact": rng.exponential(size=n), "residual_traverse": rng.exponential(size=n) * 1e-9,
+        "held": rng.random(n) < 0.3, **unknown_truth(n),
+    }
+    return {**estimates, **{name: rng.exponential(size=n) for name in ESTIMATE_COLUMNS if name not in estimates}}
+
+
+@needs_pyarrow
+def test_parquet_and_both_csv_writers_read_back_bit_for_bit(tmp_path, monkeypatch):
+    estimates = _estimates_with_specials()
+    write_estimates(tmp_path / "e.parquet", estimates, "parquet")
+    write_estimates_csv(tmp_path / "arrow.csv", estimates)
+    with monkeypatch.context() as patch:
+        patch.setattr(logs_module, "pyarrow_modules", lambda: None)
+        write_estimates_csv(tmp_path / "repr.csv", estimates)
+        with pytest.raises(LogError, match="needs pyarrow"):
+            read_estimates(tmp_path / "e.parquet")
+    assert (tmp_path / "e.parquet").read_bytes()[:4] == b"PAR1"
+    for name in ("e.parquet", "arrow.csv", "repr.csv"):
+        back = read_estimates(tmp_path / name)
+        _assert_same_estimates(back, estimates)
+        assert back["held"].dtype == bool and back["mode_hat"].dtype.kind == "U", name
+        assert_array_equal(back["T_hs_hat_N_m"].view(np.int64), estimates["T_hs_hat_N_m"].view(np.int64))  # -0.0
+    header_a, rows_a = _read_rows(tmp_path / "arrow.csv")
+    header_r, rows_r = _read_rows(tmp_path / "repr.csv")
+    assert header_a == header_r == list(ESTIMATE_COLUMNS) and len(rows_a) == len(rows_r) == 200
+    for row_a, row_r in zip(rows_a, rows_r, strict=True):  # the text of a float may differ, its value does not
+        for name, a, r in zip(header_a, row_a, row_r, strict=True):
+            if name == "mode_hat":
+                assert a == r
+            else:
+                assert np.float64(a).view(np.int64) == np.float64(r).view(np.int64) or (a == r == "nan"), (name, a, r)
+    assert all(r[header_r.index("held")] in ("0", "1") for r in rows_a)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["arrow.csv", "e.parquet", "repr.csv"]
+
+
+@needs_pyarrow
+def test_replay_writes_parquet_on_request(files, tmp_path):
+    result = _replay(files["gains"], files["log"], tmp_path / "out", "--estimates-format", "parquet")
+    assert result.exit_code == 0, result.stderr
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["estimates.parquet"]
+    assert "wrote " + str(tmp_path / "out" / "estimates.parquet") in " ".join(result.stdout.split())
+    direct = _direct_run(files["gains"], _columns_by_csv_module(files["log"]))
+    _assert_same_estimates(read_estimates_csv(tmp_path / "out" / "estimates.parquet"), direct)
+    auto = _replay(files["gains"], files["log"], tmp_path / "auto", "--estimates-format", "auto")
+    assert auto.exit_code == 0 and sorted(p.name for p in (tmp_path / "auto").iterdir()) == ["estimates.parquet"]
+
+
+def test_parquet_without_pyarrow_is_one_error_line(files, tmp_path, no_pyarrow):
+    out = tmp_path / "out"
+    _assert_one_error_line(_replay(files["gains"], files["log"], out, "--estimates-format", "parquet"), out,
+                           "--estimates-format parquet needs pyarrow")
+    result = _replay(files["gains"], files["log"], out, "--estimates-format", "auto")  # auto: CSV, then
+    assert result.exit_code == 0 and sorted(p.name for p in out.iterdir()) == ["estimates.csv"]
+    _assert_same_estimates(read_estimates(out / "estimates.csv"),
+                           _direct_run(files["gains"], _columns_by_csv_module(files["log"])))
+
+
+@needs_pyarrow
+def test_the_pyarrow_reader_gives_the_numbers_and_errors_of_np_loadtxt(files, tmp_path, monkeypatch):
+    header, rows = _read_rows(files["log"])
+    for k in range(100, 120):
+        rows[k][header.index("T_m_N_m")] = ["", "nan", "NaN", " 12.5", "+1e3 ", "-inf"][k % 6]
+    variants = {
+        "odd cells": _write_log(tmp_path / "odd.csv", header, rows),
+        "extra columns, CRLF, BOM": tmp_path / "crlf.csv",
+        "plain": files["log"],
+    }
+    extra = [["note", *header, "mode"], *[["x", *r, "traverse"] for r in rows[:2000]]]
+    variants["extra columns, CRLF, BOM"].write_bytes(("\ufeff" + "\r\n".join(",".join(r) for r in extra) + "\r\n\n")
+                                                     .encode("utf-8"))
+    for path in variants.values():  # each of these is read by pyarrow...
+        raw = path.read_bytes()
+        names = raw[:raw.index(b"\n")].decode("utf-8-sig").strip().split(",")
+        assert logs_module._parse_arrow(raw, raw.index(b"\n") + 1, len(names),
+                                        [names.index(c) for c in LOG_COLUMNS]) is not None, path
+    rows[130][header.index("omega_w_rad_s")] = "  "  # ... this one not (whitespace only: the csv module reads it)
+    variants["whitespace cell"] = _write_log(tmp_path / "blank.csv", header, rows)
+    bad = [r[:] for r in rows]
+    bad[1500][header.index("p_FW_Pa")] = "1.2.3"
+    bad_log = _write_log(tmp_path / "bad.csv", header, bad)
+    for what, path in variants.items():
+        fast = read_measurement_log(path, SAMPLE_TIME_S)
+        with monkeypatch.context() as patch:
+            patch.setattr(logs_module, "pyarrow_modules", lambda: None)
+            plain = read_measurement_log(path, SAMPLE_TIME_S)
+        for name in LOG_COLUMNS:
+            assert_array_equal(fast.columns[name].view(np.int64), plain.columns[name].view(np.int64),
+                               err_msg=f"{what}: {name}")
+    assert read_measurement_log(variants["plain"], SAMPLE_TIME_S).columns["T_m_N_m"].flags.c_contiguous
+    errors = []
+    for patched in (False, True):
+        with monkeypatch.context() as patch:
+            if patched:
+                patch.setattr(logs_module, "pyarrow_modules", lambda: None)
+            with pytest.raises(LogError) as err:
+                read_measurement_log(bad_log, SAMPLE_TIME_S)
+            errors.append(str(err.value))
+    assert errors[0] == errors[1] and "row 1501 (line 1502), column 'p_FW_Pa': '1.2.3' is not a number" in errors[0]
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -331,8 +456,8 @@ def test_replay_path_imports_neither_casadi_nor_cvxpy(files, tmp_path):
         f"    app(['replay', {str(files['gains'])!r}, '--log', {str(files['log'])!r}, '--out', {str(out)!r}])\n"
         "except SystemExit as stop:\n"
         "    assert not stop.code, stop.code\n"
-        "print('heavy:', [m for m in ('casadi', 'cvxpy') if m in sys.modules])\n"
-    )
+        "print('heavy:', [m for m in ('casadi', 'cvxpy', 'pandas') if m in sys.modules])\n"
+    )  # pandas: pyarrow, when installed, is used through buffers, not its conversions that import pandas
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "logs imports: []" in done.stdout
