@@ -935,6 +935,39 @@ def check_runtime_options(doc: GainDocument, runtime_options: Any) -> CheckResul
                    "file's, which the dwell-time certificate covers")
 
 
+ERROR_BAND_ID = "error_band/discrete"
+"""The check of the gain file's ``error_band`` section (the T_hs error band the runtime outputs)."""
+
+
+def check_error_band(doc: GainDocument) -> CheckResult:
+    """``error_band``: rebuilt from the runtime arrays, the parameters and the spec (:mod:`certificates.band`), it
+    must equal the stored section (to :data:`~hybridcert.certificates.band.BAND_RTOL`); lhs is the number of
+    differing entries, rhs 0."""
+    from hybridcert.certificates import band as band_module
+
+    what = "the T_hs error band the runtime outputs (per mode and age)"
+    stored = doc.error_band
+    if stored is None:
+        return CheckResult(ERROR_BAND_ID, "error_band", "discrete", None, 1.0, 0.0, False, None,
+                           "error_band: missing (the runtime outputs no certified band)")
+    try:
+        rebuilt = band_module.error_band_data(doc)
+    except band_module.BandError as err:
+        return CheckResult(ERROR_BAND_ID, "error_band", "discrete", None, 1.0, 0.0, False, None,
+                           f"error_band: not certified for this gain file: {err}")
+    diffs = _differences(stored.to_dict(), rebuilt.to_dict(), "error_band", rtol=band_module.BAND_RTOL,
+                         atol_rel=band_module.BAND_RTOL)
+    for key in ("band_N_m", "std_N_m"):  # the tables' lengths are part of the band
+        for label, table in getattr(rebuilt, key).items():
+            if len(getattr(stored, key).get(label, ())) != len(table):
+                diffs.append(f"error_band.{key}.{label} (length)")
+    note = (f"{what}: equal to the rebuilt band" if not diffs
+            else f"{what}: differs from the band rebuilt from the gain file at " + ", ".join(diffs[:5])
+            + (f" and {len(diffs) - 5} more" if len(diffs) > 5 else ""))
+    return CheckResult(ERROR_BAND_ID, "error_band", "discrete", None, float(len(diffs)), 0.0, not diffs, None,
+                       note)
+
+
 def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict | None = None,
                     runtime_options: Any = None) -> list[CheckResult]:
     """Every consistency check and every certificate record of a gain file, recomputed from what the runtime runs.
@@ -970,4 +1003,5 @@ def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict |
     expected = expected_records(doc)
     for record in doc.certificates:
         results.append(check_document_record(doc, record, expected, models))
+    results.append(check_error_band(doc))
     return results

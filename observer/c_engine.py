@@ -156,7 +156,7 @@ def _load(library: Path) -> ctypes.CDLL:
     lib = ctypes.CDLL(str(library))
     run = getattr(lib, BATCH_FUNCTION)
     run.restype = None
-    run.argtypes = [ctypes.c_int, ctypes.c_longlong, *([ctypes.c_void_p] * 11)]
+    run.argtypes = [ctypes.c_int, ctypes.c_longlong, *([ctypes.c_void_p] * 13)]
     lib.hybridcert_observer_nx.restype = ctypes.c_int
     lib.hybridcert_observer_nx.argtypes = []
     _LOADED[library] = lib
@@ -275,11 +275,12 @@ class CObserverEngine:
         inputs = [np.ascontiguousarray(data[:, j]) for j in range(len(SIGNALS))]
         n = data.shape[0]
         codes = np.empty(n, dtype=np.int8)
-        outputs = [np.empty(n) for _ in range(4)]  # T_hs^, theta_b^, residual_contact, residual_traverse
+        outputs = [np.empty(n) for _ in range(6)]  # T_hs^, theta_b^, residual_contact, residual_traverse, band, std
         x_hat = np.empty((n, self.packed.n_x))
         initial = -1 if mode is None else MODE_LABELS.index(mode)
         getattr(self._lib, BATCH_FUNCTION)(initial, n, *map(_pointer, inputs), _pointer(codes),
                                            *map(_pointer, outputs), _pointer(x_hat))
         return {"t_s": np.asarray(columns["t_s"], dtype=np.float64), "mode_hat": _MODE_OBJECTS[codes],
                 "T_hs_hat_N_m": outputs[0], "theta_b_hat_rad": outputs[1], "residual_contact": outputs[2],
-                "residual_traverse": outputs[3], "held": held, "x_hat": x_hat}
+                "residual_traverse": outputs[3], "held": held, "x_hat": x_hat, "T_hs_band_N_m": outputs[4],
+                "T_hs_std_N_m": outputs[5]}

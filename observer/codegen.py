@@ -52,6 +52,7 @@ import math
 from dataclasses import asdict
 from pathlib import Path
 from string import Template
+from typing import Any
 
 import numpy as np
 
@@ -129,6 +130,8 @@ typedef struct {
     int backdate; /* samples to back-date the coming switch into contact by (set by the impact evidence; -1: none) */
     hybridcert_real hist[HYBRIDCERT_HIST_N][HYBRIDCERT_NX + 6]; /* ring of ve before each sample's update */
     int hi; /* the next hist row to write (the oldest) */
+    hybridcert_real lam; /* the tyre-load blend of the last steady update (the std's blend) */
+    int since_possible; /* samples since the plant may last have lost contact in this stay (2^30: never) */
 } hybridcert_observer_state;
 
 typedef struct {
@@ -137,6 +140,8 @@ typedef struct {
     hybridcert_real theta_b_rad;
     hybridcert_real residual_contact;
     hybridcert_real residual_traverse;
+    hybridcert_real T_hs_band_N_m; /* the certified bound on |T_hs - T_hs^| (INFINITY: the gain file has none) */
+    hybridcert_real T_hs_std_N_m; /* the filter's standard deviation of the T_hs error (NAN: none) */
     hybridcert_real x_hat[HYBRIDCERT_NX]; /* physical: $state_names */
 } hybridcert_observer_estimate;
 
@@ -219,8 +224,20 @@ static const hc_real ALPHA_IMPACT = $alpha_impact; /* alpha - impact_window_rad 
 static const int IMPACT_TIMEOUT = $impact_timeout;
 static const int IMPACT_BACKDATE = $impact_backdate; /* samples the impact precedes its confirmation by evidence */
 static const int ENTRY_LEN[3] = {$entry_len}; /* the entry schedule's length per mode */
-static const int AGE_MAX = $age_max; /* max(NE, IMPACT_BACKDATE): age saturates here, min(backdate, age) is exact */
+static const int AGE_MAX = $age_max; /* max(NE, IMPACT_BACKDATE, BAND_N): age saturates here; min(backdate, age)
+                                      * and the band's age stay exact */
 static const int SINCE_OPEN_MAX = 1 << 30; /* RELAX_A ** 2^30 is 0 unless c / k > 1.4e6 Ts */
+#define HAS_BAND $has_band /* 1: the gain file has the T_hs error band */
+#define BAND_N $band_n /* the longest band table (padded with each table's last entry) */
+static const int BAND_LEN[3] = {$band_len};
+static const hc_real BAND[3][BAND_N] = {$band};
+static const hc_real STD[3][BAND_N] = {$std};
+static const hc_real STD_LOADED[3] = {$std_loaded};
+static const int STEADY_AGE[3] = {$steady_age};
+static const hc_real BAND_TRAVERSE_WINDOW = $band_window; /* the traverse's band once the plant may hit a flank */
+static const int BAND_AFTER = $band_after; /* the age from which the plant may have left the identified mode */
+static const int BAND_WINDOW_N = $band_window_n; /* the detection delay in samples */
+static const hc_real BAND_LOSS_STEP = $band_loss_step; /* the most |T_hs| is at the last sample in contact */
 
 const char *hybridcert_mode_name(int mode)
 {
@@ -256,6 +273,8 @@ void hybridcert_observer_init(hybridcert_observer_state *s, int initial_mode)
     s->vg[NVG - 1] = s->ve[NVE - 1] = 1; /* the constant 1 the offset column F d0 multiplies */
     s->theta_b = 0;
     s->age = 0; /* the entry gain schedule's clock */
+    s->lam = 0;
+    s->since_possible = 1 << 30;
     s->relax = 0;
     s->ev1 = s->ev2 = 0;
     s->flank_count = 0;
@@ -399,9 +418,42 @@ static void switch_to(hybridcert_observer_state *s, int target)
     s->backdate = -1;
     s->mode = target;
     s->age = 0;
+    s->since_possible = 1 << 30;
     s->pending = -1;
     s->pending_count = 0;
     if (back > 0) rerun_from(s, back);
+}
+
+/* The certified T_hs error band and the filter's T_hs standard deviation at this sample (runtime.py _band): the
+ * tables at the age since the identified switch; in contact at least |T_hs^| for the detection delay after a
+ * sample at which the plant may have lost contact; in the traverse the window's bound once the plant may have
+ * hit a flank. */
+static void band_and_std(hybridcert_observer_state *s, hc_real T_hs_hat, hc_real *band_out, hc_real *std_out)
+{
+#if HAS_BAND
+    const int mode = s->mode, age = s->age;
+    const int k = age < BAND_LEN[mode] ? age : BAND_LEN[mode] - 1;
+    hc_real band = BAND[mode][k], std = STD[mode][k];
+    if (mode == TRAV) {
+        if (age >= BAND_AFTER && band < BAND_TRAVERSE_WINDOW) band = BAND_TRAVERSE_WINDOW;
+    } else {
+        const hc_real side_T = mode == POS ? T_hs_hat : -T_hs_hat;
+        if (age >= STEADY_AGE[mode] && s->lam > 0) std += s->lam * (STD_LOADED[mode] - STD[mode][BAND_LEN[mode] - 1]);
+        if (age >= BAND_AFTER && side_T <= band + BAND_LOSS_STEP) s->since_possible = 0;
+        else if (s->since_possible < (1 << 30)) s->since_possible += 1;
+        if (s->since_possible <= BAND_WINDOW_N) {
+            const hc_real a = T_hs_hat >= 0 ? T_hs_hat : -T_hs_hat;
+            if (a > band) band = a;
+        }
+    }
+    *band_out = band;
+    *std_out = std;
+#else
+    (void)s;
+    (void)T_hs_hat;
+    *band_out = (hc_real)INFINITY;
+    *std_out = (hc_real)NAN;
+#endif
 }
 
 static void decide(hybridcert_observer_state *s, hc_real r_c, hc_real r_t)
@@ -502,6 +554,7 @@ void hybridcert_observer_step(hybridcert_observer_state *s, hc_real T_m_ref_N_m,
     out->theta_b_rad = s->theta_b;
     out->residual_contact = r_c;
     out->residual_traverse = r_t;
+    band_and_std(s, out->T_hs_N_m, &out->T_hs_band_N_m, &out->T_hs_std_N_m);
     /* 3. the continuous-state update over the coming sample (the entry gain schedule's, then the steady gain,
      * scheduled on |T_load^| if the gain file has G_loaded), then theta_b integration */
     {
@@ -515,6 +568,7 @@ void hybridcert_observer_step(hybridcert_observer_state *s, hc_real T_m_ref_N_m,
              * LOAD_LO, G_loaded from LOAD_LO + LOAD_WIDTH on, M + lam (M_loaded - M) in between */
             const hc_real load = s->ve[I_LOAD];
             const hc_real lam = ((load >= 0 ? load : -load) * S_LOAD - LOAD_LO) / LOAD_WIDTH;
+            s->lam = lam >= (hc_real)1.0 ? (hc_real)1.0 : (lam > 0 ? lam : (hc_real)0.0);
             if (lam >= (hc_real)1.0) {
                 me = ME_LOADED[s->mode];
             } else if (lam > 0) {
@@ -618,7 +672,7 @@ def harness_source() -> str:
 
 
 _BATCH = r"""/* A whole log in one call: hybridcert_observer_step over n samples, from hybridcert_observer_init.
- * Inputs: five arrays of n doubles; outputs: n modes, four arrays of n doubles and, unless NULL, the n x NX
+ * Inputs: five arrays of n doubles; outputs: n modes, six arrays of n doubles and, unless NULL, the n x NX
  * estimate x_hat (row major, physical units). Loaded by observer/c_engine.py with ctypes. */
 #include <stddef.h>
 #include "hybridcert_observer.h"
@@ -627,7 +681,8 @@ int hybridcert_observer_nx(void);
 void hybridcert_observer_run(int initial_mode, long long n, const double *T_m_ref_N_m, const double *T_m_N_m,
                              const double *omega_m_rad_s, const double *omega_w_rad_s, const double *p_FW_Pa,
                              signed char *mode, double *T_hs_N_m, double *theta_b_rad, double *residual_contact,
-                             double *residual_traverse, double *x_hat);
+                             double *residual_traverse, double *T_hs_band_N_m, double *T_hs_std_N_m,
+                             double *x_hat);
 
 int hybridcert_observer_nx(void)
 {
@@ -637,7 +692,8 @@ int hybridcert_observer_nx(void)
 void hybridcert_observer_run(int initial_mode, long long n, const double *T_m_ref_N_m, const double *T_m_N_m,
                              const double *omega_m_rad_s, const double *omega_w_rad_s, const double *p_FW_Pa,
                              signed char *mode, double *T_hs_N_m, double *theta_b_rad, double *residual_contact,
-                             double *residual_traverse, double *x_hat)
+                             double *residual_traverse, double *T_hs_band_N_m, double *T_hs_std_N_m,
+                             double *x_hat)
 {
     hybridcert_observer_state s;
     hybridcert_observer_estimate e;
@@ -653,6 +709,8 @@ void hybridcert_observer_run(int initial_mode, long long n, const double *T_m_re
         theta_b_rad[k] = e.theta_b_rad;
         residual_contact[k] = e.residual_contact;
         residual_traverse[k] = e.residual_traverse;
+        T_hs_band_N_m[k] = e.T_hs_band_N_m;
+        T_hs_std_N_m[k] = e.T_hs_std_N_m;
         if (x_hat != NULL) {
             double *row = x_hat + k * HYBRIDCERT_NX;
             for (j = 0; j < HYBRIDCERT_NX; ++j) row[j] = e.x_hat[j];
@@ -724,6 +782,34 @@ def _check_packing(packed: PackedObserver) -> None:
         raise ValueError("the packed matrices are not [state | u | y~ | offset]: codegen is out of date")
 
 
+def _band_values(packed: PackedObserver) -> dict[str, Any]:
+    """The template values of the T_hs error band's tables (padded to the longest with each one's last entry)."""
+    b = packed.band
+    if b is None:
+        zeros = ", ".join("{0}" for _ in MODE_LABELS)
+        return {"has_band": 0, "band_n": 1, "band_len": "1, 1, 1", "band": zeros, "std": zeros,
+                "std_loaded": "0, 0, 0", "steady_age": "0, 0, 0", "band_window": "0", "band_after": 0,
+                "band_window_n": 0, "band_loss_step": "0"}
+    n = max(max(len(b.band[k]), len(b.std[k])) for k in MODE_LABELS)
+
+    def padded(tables: dict[str, tuple[float, ...]]) -> str:
+        rows = []
+        for k in MODE_LABELS:
+            t = list(tables[k]) + [tables[k][-1]] * (n - len(tables[k]))
+            rows.append("{" + ", ".join(_num(v) for v in t) + "}")
+        return ", ".join(rows)
+
+    for k in MODE_LABELS:
+        if len(b.band[k]) != len(b.std[k]):
+            raise ValueError(f"error_band: the band and std tables of {k} differ in length")
+    return {"has_band": 1, "band_n": n, "band_len": ", ".join(str(len(b.band[k])) for k in MODE_LABELS),
+            "band": padded(b.band), "std": padded(b.std),
+            "std_loaded": ", ".join(_num(b.std_loaded[k]) for k in MODE_LABELS),
+            "steady_age": ", ".join(str(b.steady_age[k]) for k in MODE_LABELS),
+            "band_window": _num(b.traverse_window_N_m), "band_after": b.after_samples,
+            "band_window_n": b.window_samples, "band_loss_step": _num(b.loss_step_N_m)}
+
+
 def generate(packed: PackedObserver, real: str = "double") -> dict[str, str]:
     """The C99 observer of one packed observer: the generated files' text, by name.
 
@@ -784,7 +870,8 @@ def generate(packed: PackedObserver, real: str = "double") -> dict[str, str]:
         "relax_n": _num(packed.relax_samples), "relax_a": _num(packed.relax_decay),
         "impact_ev": _num(packed.impact_evidence), "alpha_impact": _num(alpha - packed.impact_window_rad),
         "impact_timeout": packed.impact_timeout_samples, "impact_backdate": packed.impact_backdate_samples,
-        "hist_n": packed.history_rows, "age_max": max(entry_max, packed.impact_backdate_samples),
+        "hist_n": packed.history_rows, "age_max": packed.age_cap,
+        **_band_values(packed),
     }
     return {HEADER_FILE: _HEADER.substitute(values), SOURCE_FILE: _SOURCE.substitute(values)}
 

@@ -37,6 +37,7 @@ __all__ = [
     "CertificateRecord",
     "Coordinates",
     "DetectionData",
+    "ErrorBandData",
     "EstimationData",
     "EstimationSummary",
     "GainDocument",
@@ -54,9 +55,9 @@ __all__ = [
     "write_gain_document",
 ]
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 """The version this module reads and writes (1: files before the typed schema, 2: records that did not name their
-runtime arrays; they are refused)."""
+runtime arrays, 3: files without the T_hs error band; they are refused)."""
 
 MODE_LABELS: tuple[str, ...] = ("negative_contact", "traverse", "positive_contact")
 """The discrete modes, in the automaton's order q1, q2, q3 (the one definition every package imports)."""
@@ -805,6 +806,45 @@ class EstimationSummary(_Record):
     entry_samples: int
 
 
+@dataclass(frozen=True, eq=False)
+class ErrorBandData(_Record):
+    """The certified band of the T_hs error the runtime outputs per sample, and its calibrated standard deviation.
+
+    ``band_N_m[mode][age]``: the bound on ``|T_hs - T_hs^|`` [N m] at ``age`` samples after the observer's entry
+    into ``mode`` (the last entry for every later age; the start is an entry into contact). In contact the runtime
+    raises it to ``|T_hs^|`` for ``window_samples`` after a sample at which the plant may have lost contact (an
+    age of at least ``switch_possible_after_samples - 1`` and ``side T_hs^ <= band + loss_step_N_m``); in the
+    traverse the band is 0 before ``switch_possible_after_samples - 1`` and ``traverse_window_N_m`` after.
+    ``std_N_m[mode][age]``: the filter's own T_hs error standard deviation; with a tyre-load schedule the steady
+    part blends towards ``std_loaded_N_m[mode]`` like the gain. ``terms_N_m`` splits the band by its sources
+    (noise, load rate, mismatch, impact, start) at the steady contact, the contact entry and the traverse window.
+    ``check`` rebuilds all of it from the runtime arrays, the parameters and the spec.
+    """
+
+    band_N_m: dict[str, tuple[float, ...]]
+    std_N_m: dict[str, tuple[float, ...]]
+    std_loaded_N_m: dict[str, float]
+    traverse_window_N_m: float
+    window_samples: int
+    switch_possible_after_samples: int
+    loss_step_N_m: float
+    terms_N_m: dict[str, dict[str, float]]
+    entry_box: dict[str, tuple[float, ...]]
+
+    def _validate(self, path: str) -> None:
+        for key in ("band_N_m", "std_N_m"):
+            tables = getattr(self, key)
+            if set(tables) != set(MODE_LABELS):
+                raise _Invalid(_join(path, key), f"expected the modes {', '.join(MODE_LABELS)}")
+            for label, table in tables.items():
+                if not table or any(not v >= 0 for v in table):
+                    raise _Invalid(_join(_join(path, key), label), "expected a list of numbers >= 0")
+        if self.window_samples < 0 or self.switch_possible_after_samples < 1:
+            raise _Invalid(path, "expected window_samples >= 0 and switch_possible_after_samples >= 1")
+        if not (self.traverse_window_N_m >= 0 and self.loss_step_N_m >= 0):
+            raise _Invalid(path, "expected traverse_window_N_m and loss_step_N_m >= 0")
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # certificate records
 
@@ -870,6 +910,7 @@ class GainDocument(_Record):
     modes: dict[str, ModeData]
     estimation: dict[str, EstimationSummary]
     certificates: tuple[CertificateRecord, ...]
+    error_band: ErrorBandData | None = field(default=None, metadata=_OPTIONAL)
     source: str = field(default="gain file", compare=False, repr=False, metadata={"not_in_file": True})
 
     @classmethod

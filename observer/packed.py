@@ -100,6 +100,56 @@ class LoadSchedule:
     width_N_m: float
 
 
+@dataclass(frozen=True)
+class BandConstants:
+    """The gain file's T_hs error band and standard deviation, as the step reads them (``error_band``).
+
+    Attributes
+    ----------
+    band, std : dict of str to tuple of float
+        Per mode, by age since the observer's entry [N m] (the last entry for every later age).
+    std_loaded : dict of str to float
+        Per mode, the steady standard deviation with the loaded gain (the blend's other end).
+    steady_age : dict of str to int
+        Per mode, the age from which the steady gain (and its tyre-load blend) runs: the entry schedule's length.
+    traverse_window_N_m : float
+        The band in the traverse once the plant may have hit a flank.
+    after_samples : int
+        ``switch_possible_after_samples - 1``: the age from which the plant may have left the identified mode.
+    window_samples : int
+        The detection delay in samples: how long after a possible loss of contact ``|T_hs^|`` bounds the error.
+    loss_step_N_m : float
+        The most ``|T_hs|`` can be at the last sample before contact is lost.
+    length : int
+        The longest table.
+    """
+
+    band: dict[str, tuple[float, ...]]
+    std: dict[str, tuple[float, ...]]
+    std_loaded: dict[str, float]
+    steady_age: dict[str, int]
+    traverse_window_N_m: float
+    after_samples: int
+    window_samples: int
+    loss_step_N_m: float
+    length: int
+
+
+def _band_constants(document: GainDocument, entry_lengths: dict[str, int]) -> BandConstants | None:
+    eb = document.error_band
+    if eb is None:
+        return None
+    std_loaded = {label: float(eb.std_loaded_N_m.get(label, eb.std_N_m[label][-1])) for label in MODE_LABELS}
+    return BandConstants(
+        band={k: tuple(float(v) for v in eb.band_N_m[k]) for k in MODE_LABELS},
+        std={k: tuple(float(v) for v in eb.std_N_m[k]) for k in MODE_LABELS}, std_loaded=std_loaded,
+        steady_age=dict(entry_lengths), traverse_window_N_m=float(eb.traverse_window_N_m),
+        after_samples=max(0, int(eb.switch_possible_after_samples) - 1), window_samples=int(eb.window_samples),
+        loss_step_N_m=float(eb.loss_step_N_m),
+        length=max(max(len(eb.band_N_m[k]), len(eb.std_N_m[k])) for k in MODE_LABELS),
+    )
+
+
 @dataclass(frozen=True, eq=False)
 class PackedObserver:
     """Everything the observer's step reads, from one gain document and one set of options.
@@ -168,9 +218,12 @@ class PackedObserver:
     history_rows : int
         ``impact_backdate_samples + 1``: stored estimator vectors for back-dating.
     age_cap : int
-        The longest entry schedule or ``impact_backdate_samples``, whichever is more.
+        The longest entry schedule, ``impact_backdate_samples`` or error-band table, whichever is more.
     guard : GuardConstants
         The guard's constants.
+    band : BandConstants or None
+        The T_hs error band and standard deviation (None: the gain file has none; the step outputs an infinite
+        band and an unknown std).
     """
 
     source: str
@@ -216,6 +269,7 @@ class PackedObserver:
     history_rows: int
     age_cap: int
     guard: GuardConstants
+    band: BandConstants | None
 
     @property
     def entry_lengths(self) -> tuple[int, ...]:
@@ -313,6 +367,7 @@ def pack(document: GainDocument, options: ObserverOptions) -> PackedObserver:
         theta_margin_rad=float(options.guard_theta_margin_rad),
         noise_weight=1.0 / max(1.0, float(options.guard_noise_time_constant_samples)),
     )
+    band = _band_constants(document, {k: len(v) for k, v in Me_entry.items()})
     return PackedObserver(
         source=source, options=options, sample_time_s=Ts, state_names=document.state_names, output_names=outputs,
         n_x=n_x, n_contact=nc, n_generator=ng, i_T_m=i_T_m, i_omega_m=i_omega_m, i_omega_w=i_omega_w, i_T_hs=i_hs,
@@ -327,5 +382,7 @@ def pack(document: GainDocument, options: ObserverOptions) -> PackedObserver:
         impact_window_rad=float(options.impact_window_rad), impact_evidence=float(options.impact_evidence),
         impact_timeout_samples=max(1, int(options.impact_timeout_samples)), impact_backdate_samples=backdate,
         impact_shaft_torque=shaft_torque, runtime_options_differ=differ,
-        history_rows=backdate + 1, age_cap=max(max(len(v) for v in Me_entry.values()), backdate), guard=guard,
+        history_rows=backdate + 1,
+        age_cap=max(max(len(v) for v in Me_entry.values()), backdate, band.length if band is not None else 0),
+        guard=guard, band=band,
     )

@@ -39,6 +39,7 @@ from hybridcert.observer.packed import PackedObserver, pack
 
 CONTACT, TRAVERSE = "contact", "traverse"
 _INV_SQRT6 = 1.0 / math.sqrt(6.0)
+_NEVER = 1 << 30
 
 
 @dataclass(frozen=True)
@@ -133,6 +134,8 @@ class Estimate:
     theta_b_rad: float
     residuals: dict[str, float]
     x_hat: np.ndarray  # the full state estimate, physical units, in the gain file's state order
+    T_hs_band_N_m: float = math.inf  # the certified bound on |T_hs - T_hs^| at this sample (inf: no band)
+    T_hs_std_N_m: float = math.nan  # the filter's standard deviation of the T_hs error at this sample
 
 
 
@@ -230,6 +233,7 @@ class HybridStateObserver:
         self._age_cap = packed.age_cap
         self._gN = packed.guard.filter_samples
         self._gconst = packed.guard.as_tuple()
+        self._bandc = packed.band
         self.reset()
 
     @classmethod
@@ -284,6 +288,8 @@ class HybridStateObserver:
         self._pending_count = 0
         self._started = False
         self._gabs = 0.0
+        self._lam = 0.0  # the tyre-load blend of the last steady update
+        self._since_possible = _NEVER  # samples since the plant may last have lost contact (this stay)
         self._guard_reset()
         if y is not None:
             self._start(np.asarray(y, dtype=float), mode)
@@ -347,6 +353,9 @@ class HybridStateObserver:
             if a > lo or -a > lo:
                 lam = ((a if a >= 0.0 else -a) - lo) * self._sched_inv
                 M = self._Me_loaded[mode] if lam >= 1.0 else M + lam * (self._Me_loaded[mode] - M)
+                self._lam = 1.0 if lam >= 1.0 else lam
+            else:
+                self._lam = 0.0
         if mode == "traverse":
             # [x^ before this sample's update, this sample's inputs], for back-dating the coming contact entry
             # (only traverse samples are ever re-run)
@@ -362,6 +371,36 @@ class HybridStateObserver:
             self._relax = relax * self._relax_a
             theta = self.theta_b + rate * self._Ts + relax * (1.0 - self._relax_a)
             self.theta_b = -self._alpha if theta < -self._alpha else self._alpha if theta > self._alpha else theta
+
+    def _band(self, T_hs_hat_N_m: float) -> tuple[float, float]:
+        """The certified T_hs error band and the filter's T_hs standard deviation at this sample [N m]
+        (:mod:`hybridcert.certificates.band`): the gain file's tables at the age since the identified switch; in
+        contact at least ``|T_hs^|`` for the detection delay after a sample at which the plant may have lost
+        contact (its T_hs is then 0); in the traverse the window's bound once the plant may have hit a flank."""
+        b = self._bandc
+        if b is None:
+            return math.inf, math.nan
+        mode, age = self.mode, self._age
+        table = b.band[mode]
+        band = table[age] if age < len(table) else table[-1]
+        stds = b.std[mode]
+        std = stds[age] if age < len(stds) else stds[-1]
+        if mode == "traverse":
+            if age >= b.after_samples and band < b.traverse_window_N_m:
+                band = b.traverse_window_N_m
+            return band, std
+        if age >= b.steady_age[mode] and self._lam > 0.0:
+            std += self._lam * (b.std_loaded[mode] - stds[-1])
+        side_T = T_hs_hat_N_m if mode == "positive_contact" else -T_hs_hat_N_m
+        if age >= b.after_samples and side_T <= band + b.loss_step_N_m:
+            self._since_possible = 0
+        elif self._since_possible < _NEVER:
+            self._since_possible += 1
+        if self._since_possible <= b.window_samples:
+            a = T_hs_hat_N_m if T_hs_hat_N_m >= 0.0 else -T_hs_hat_N_m
+            if a > band:
+                band = a
+        return band, std
 
     def step(self, T_m_ref_N_m: float, T_m_N_m: float, omega_m_rad_s: float, omega_w_rad_s: float,
              p_FW_Pa: float) -> Estimate:
@@ -385,7 +424,8 @@ class HybridStateObserver:
         r_c, r_t = self._advance(T_m_ref_N_m, T_m_N_m, omega_m_rad_s, omega_w_rad_s, p_FW_Pa)
         x_phys = self.x * self._Sx
         T_hs = 0.0 if self.mode == "traverse" else float(x_phys[self._i_hs])
-        estimate = Estimate(self.mode, T_hs, self.theta_b, {CONTACT: r_c, TRAVERSE: r_t}, x_phys)
+        band, std = self._band(T_hs)
+        estimate = Estimate(self.mode, T_hs, self.theta_b, {CONTACT: r_c, TRAVERSE: r_t}, x_phys, band, std)
         self._finish()
         return estimate
 
@@ -534,6 +574,7 @@ class HybridStateObserver:
         self._backdate = -1
         self.mode = target
         self._age = 0
+        self._since_possible = _NEVER
         self._pending, self._pending_count = None, 0
         if back > 0:
             self._rerun_from(back)
@@ -593,11 +634,14 @@ class HybridStateObserver:
         mode = np.empty(n, dtype=object)
         T_hs = np.empty(n)
         theta_b = np.empty(n)
+        band = np.empty(n)
+        std = np.empty(n)
         X = np.empty((n, self._nx))
         if n == 0:
             empty = np.empty(0)
             return {"t_s": empty, "mode_hat": mode, "T_hs_hat_N_m": T_hs, "theta_b_hat_rad": theta_b,
-                    "residual_contact": empty, "residual_traverse": empty, "held": held, "x_hat": X}
+                    "residual_contact": empty, "residual_traverse": empty, "held": held, "x_hat": X,
+                    "T_hs_band_N_m": band, "T_hs_std_N_m": std}
         if not self._started:
             self._start(data[0, 1:4], self.mode)
         ng, nx = self._ng, self._nx
@@ -616,7 +660,7 @@ class HybridStateObserver:
         r_t = np.sqrt(np.sum((D[:, 3:] - W[:, 2:5]) ** 2, axis=1))
         # pass 2: the automaton and the continuous-state observer
         ve = self._ve
-        decide, finish = self._decide, self._finish
+        decide, finish, band_of = self._decide, self._finish, self._band
         i_hs, S_hs = self._i_hs, self._S_hs
         rc_list, rt_list = r_c.tolist(), r_t.tolist()  # Python floats: cheaper comparisons in the automaton
         for k in range(n):
@@ -624,7 +668,8 @@ class HybridStateObserver:
             decide(rc_list[k], rt_list[k])
             m = self.mode
             mode[k] = m
-            T_hs[k] = 0.0 if m == "traverse" else ve[i_hs] * S_hs
+            t = T_hs[k] = 0.0 if m == "traverse" else ve[i_hs] * S_hs
+            band[k], std[k] = band_of(t)
             theta_b[k] = self.theta_b
             X[k] = ve[:nx]
             finish()
@@ -632,7 +677,7 @@ class HybridStateObserver:
         X *= self._Sx
         return {"t_s": np.asarray(columns["t_s"], dtype=float), "mode_hat": mode, "T_hs_hat_N_m": T_hs,
                 "theta_b_hat_rad": theta_b, "residual_contact": r_c, "residual_traverse": r_t, "held": held,
-                "x_hat": X}
+                "x_hat": X, "T_hs_band_N_m": band, "T_hs_std_N_m": std}
 
 
 def linear_recursion(Phi: np.ndarray, drive: np.ndarray, z0: np.ndarray, block: int = 32

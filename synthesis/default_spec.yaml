@@ -37,6 +37,7 @@ envelope:
   T_m_ref_N_m: 144.0
   T_hb_N_m: 1800.0                # 10 MPa wheel pressure
   T_hs_jump_N_m: 150.0            # c x twist rate at an impact
+  T_hs_loss_rate_N_m_per_s: 10000.0  # |dT_hs/dt| as contact is lost (the default scenarios: at most 2 400)
 error_scale:
   T_m_N_m: 0.5                    # the torque signal's noise level
   omega_m_rad_s: 0.05             # the resolver speed's noise level

@@ -261,7 +261,14 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
         certificates=tuple(CertificateRecord.from_dict(r.to_dict(), "certificate record") for r in records),
         source="synthesized gain file",
     )
-    return GainDocument.from_dict(document.to_dict(), "synthesized gain file")
+    doc = GainDocument.from_dict(document.to_dict(), "synthesized gain file")
+    from hybridcert.certificates.band import BandError, error_band_data
+
+    try:
+        band = error_band_data(doc)
+    except BandError:  # check names the reason (error_band/discrete); the runtime then outputs no band
+        return doc
+    return GainDocument.from_dict({**doc.to_dict(), "error_band": band.to_dict()}, "synthesized gain file")
 
 
 def write_gain_file(path: str | Path, document: GainDocument | dict[str, Any]) -> None:

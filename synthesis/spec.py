@@ -71,6 +71,9 @@ class Envelope(_Group):
     T_m_ref_N_m: Positive
     T_hb_N_m: Positive
     T_hs_jump_N_m: NonNegative  # the shaft torque's jump at an impact, c * (relative speed)
+    # how fast |T_hs| falls as contact is lost: the most it can be at the last sample before the lash opens is this
+    # times T_s (the T_hs error band's test for "the plant may have left contact")
+    T_hs_loss_rate_N_m_per_s: NonNegative = 10000.0
 
 
 class ErrorScale(_Group):

@@ -419,12 +419,15 @@ class SampledRun:
     theta_b: np.ndarray
     theta_b_hat: np.ndarray
     T_hs_hat: np.ndarray
+    T_hs_band: np.ndarray  # the runtime's certified bound on |T_hs - T_hs^| [N m]
+    T_hs_std: np.ndarray  # the runtime's T_hs error standard deviation [N m]
     residuals: dict[str, np.ndarray]  # runtime: "contact", "traverse"
     switch_times_s: tuple[float, ...]
     switch_sources: tuple[str, ...]
     switch_targets: tuple[str, ...]
     envelope_measured: dict[str, float]
     end_s: float
+    T_hs_hat_clean: np.ndarray | None = None  # the same run's T_hs^ on the noise-free measurements (noisy runs)
 
 
 TRUTH_OF_STATE = {
@@ -448,10 +451,19 @@ def envelope_measurements(result: SimulationResult, params: PowertrainParams) ->
     twist = result.state("omega_m") / i - result.state("omega_w")
     c = params.driveline.half_shaft_damping_N_m_s_per_rad
     jumps = [0.0]
+    loss_rates = [0.0]
+    T_hs_all = result.signal("T_hs")
     for s in result.switches:
         if contact_side(s.target) != 0:
             row = int(np.argmin(np.abs(result.t_s - s.time_s)))
             jumps.append(c * abs(float(twist[row])))
+        elif contact_side(s.source) != 0:
+            # |T_hs| at the last sample before contact is lost, per second to the loss (the band's loss step)
+            Ts = params.sensors.sample_time_s
+            k = int(np.floor(s.time_s / Ts + 1e-9))
+            row = int(np.argmin(np.abs(result.t_s - k * Ts)))
+            if s.time_s - result.t_s[row] > 1e-12:
+                loss_rates.append(abs(float(T_hs_all[row])) / (s.time_s - float(result.t_s[row])))
     return {
         "T_m_N_m": float(np.max(np.abs(result.state("T_m")))),
         "omega_m_rad_s": float(np.max(np.abs(result.state("omega_m")))),
@@ -461,6 +473,7 @@ def envelope_measurements(result: SimulationResult, params: PowertrainParams) ->
         "T_m_ref_N_m": float(np.max(np.abs(result.signal("T_m_ref_limited")))),
         "T_hb_N_m": float(np.max(np.abs(result.signal("T_hb")))),
         "T_hs_jump_N_m": float(max(jumps)),
+        "T_hs_loss_rate_N_m_per_s": float(max(loss_rates)),
     }
 
 
@@ -506,6 +519,8 @@ def sample_run(result: SimulationResult, measurements: Any, params: PowertrainPa
         x_true=x_true, x_hat=np.asarray(x_hat, dtype=float), y_true=x_true[:, out_index], y_meas=y_meas, u=u,
         theta_b=result.state("theta_b")[rows], theta_b_hat=np.asarray(observed["theta_b_hat_rad"], dtype=float),
         T_hs_hat=np.asarray(observed["T_hs_hat_N_m"], dtype=float),
+        T_hs_band=np.asarray(observed.get("T_hs_band_N_m", np.full(t_s.size, np.inf)), dtype=float),
+        T_hs_std=np.asarray(observed.get("T_hs_std_N_m", np.full(t_s.size, np.nan)), dtype=float),
         residuals={"contact": np.asarray(observed["residual_contact"], dtype=float),
                    "traverse": np.asarray(observed["residual_traverse"], dtype=float)},
         switch_times_s=tuple(float(s.time_s) for s in switches),
@@ -705,7 +720,10 @@ class _Evaluation:
             how = {"twist_rate_rad_s": "max |omega_m / i - omega_w| over the simulated truth",
                    "T_hs_jump_N_m": "max of c |omega_m / i - omega_w| at the impacts (entries into contact)",
                    "T_m_ref_N_m": "max |T_m_ref| after the motor's torque limit (the observer's input)",
-                   "T_hb_N_m": "max |T_hb| applied to the wheel"}.get(key, f"max |{key}| over the simulated truth")
+                   "T_hb_N_m": "max |T_hb| applied to the wheel",
+                   "T_hs_loss_rate_N_m_per_s": "max over the losses of contact of |T_hs| at the last sample before "
+                                               "the loss, over the time to the loss"
+                   }.get(key, f"max |{key}| over the simulated truth")
             out.append(_assume(f"envelope.{key}", self.run.envelope_measured[key], self.spec.envelope[key], how))
         return out
 
@@ -1058,6 +1076,120 @@ class _Evaluation:
                "from the record's" + ("" if ok else ": " + "; ".join(what)))
         return Assumption("runtime_runs_record", bool(ok), _num(worst), self.options.runtime_match_rtol, how)
 
+    # -- the T_hs error band --------------------------------------------------------------------------------
+
+    def noise_box(self) -> Assumption:
+        """Each measured channel's noise within the band's per-channel bound (``noise_sigmas`` std + half a
+        quantum)."""
+        from hybridcert.certificates.band import channel_noise_bounds
+
+        bounds_ = channel_noise_bounds(self.doc)
+        ratios = [float(np.max(np.abs(self.run.y_meas[:, j] - self.run.y_true[:, j]))) / bounds_[name]
+                  for j, name in enumerate(self.doc.output_names)] if self.run.t_s.size else [0.0]
+        worst = max(ratios)
+        return _assume("noise_per_channel", worst, 1.0,
+                       "largest over the measured channels of max |y_measured - y_true| over its bound ("
+                       + ", ".join(f"{n} {bounds_[n]:.4g}" for n in self.doc.output_names) + ")")
+
+    def stay_age(self) -> np.ndarray:
+        """Samples since the estimated mode last changed (the start: age 0 at the first sample)."""
+        mode = self.run.mode_hat
+        n = mode.size
+        age = np.zeros(n, dtype=int)
+        for k in range(1, n):
+            age[k] = 0 if mode[k] != mode[k - 1] else age[k - 1] + 1
+        return age
+
+    def error_band(self) -> CertificateVerdict | None:
+        """error_band/discrete: every sample's T_hs error within the band the runtime output, under the band's
+        assumptions (noise per channel, load rate, envelope, dwell time, identification within Delta); beside it
+        the certified bound against the largest error, and each term against its measured counterpart."""
+        eb = self.doc.error_band
+        if eb is None:
+            return None
+        run = self.run
+        i_hs = self.doc.state_index("T_hs_N_m")
+        err = np.abs(run.x_true[:, i_hs] - run.T_hs_hat)
+        band = run.T_hs_band
+        inside = err <= band
+        after = run.t_s >= self.options.startup_s
+        certified = max([eb.traverse_window_N_m] + [max(v) for v in eb.band_N_m.values()])
+        worst = float(np.max(err[after])) if np.any(after) else None
+        assumptions = [self.dwell(), *self.identified_within_delta(), *self.envelope(tuple(self.spec.envelope)),
+                       self.noise_box(), self.load_rate_assumption()]
+        judged = run.t_s.size > 0
+        kept = bool(np.all(inside))
+        k_out = int(np.argmax(err - band)) if judged else 0
+        age = self.stay_age()
+        contact = np.array([m != "traverse" for m in run.mode_hat], dtype=bool)
+        table_end = min(len(eb.band_N_m[m]) for m in MODE_LABELS if m != "traverse")
+        right = run.mode_hat == run.mode_true
+        steady = contact & right & (age >= table_end) & after
+        start_stay = (np.arange(run.t_s.size) - age) == 0
+        entry = contact & right & (age < table_end) & after & ~start_stay
+        traverse = ~contact & after
+        clean = run.T_hs_hat_clean
+        err_clean = np.abs(run.x_true[:, i_hs] - clean) if clean is not None else None
+
+        def mx_(values: np.ndarray | None, sel: np.ndarray) -> float | None:
+            return float(np.max(values[sel])) if values is not None and np.any(sel) else None
+
+        t = eb.terms_N_m
+        terms = [
+            {"term": "noise (steady contact)", "certified_N_m": t["noise"]["contact_steady"],
+             "measured_N_m": mx_(np.abs(run.T_hs_hat - clean) if clean is not None else None, steady),
+             "measured_how": "max |T_hs^ - T_hs^ on the noise-free measurements| in the right contact mode, after "
+                             "the table"},
+            {"term": "load rate (steady contact)", "certified_N_m": t["load_rate"]["contact_steady"],
+             "measured_N_m": mx_(err_clean if clean is not None else err, steady),
+             "measured_how": "max |T_hs - T_hs^| without noise in the right contact mode, after the table"},
+            {"term": "mismatch and impact (contact entry)",
+             "certified_N_m": max(eb.band_N_m["positive_contact"]),
+             "measured_N_m": mx_(err, entry),
+             "measured_how": "max |T_hs - T_hs^| in the right contact mode within the table's ages after an "
+                             "identified entry"},
+            {"term": "traverse window (plant at the flank, not yet identified)",
+             "certified_N_m": eb.traverse_window_N_m, "measured_N_m": mx_(err, traverse),
+             "measured_how": "max |T_hs - T_hs^| while the observer is in the traverse"},
+        ]
+        for row in terms:
+            m = row["measured_N_m"]
+            row["ratio"] = (row["certified_N_m"] / m) if m else None
+        details = {
+            "bounds": {"T_hs_error_N_m": {"certified": certified, "measured_max": worst,
+                                          "ratio": (certified / worst) if worst else None}},
+            "coverage": {"band_fraction_inside": float(np.mean(inside)) if judged else None,
+                         **self.std_coverage()},
+            "terms": terms,
+            "certified_terms_N_m": t,
+            "first_outside_s": None if kept or not judged else float(run.t_s[k_out]),
+        }
+        promise = (f"|T_hs - T_hs^| within the runtime's T_hs_band_N_m at every sample: "
+                   f"{float(np.mean(inside)) * 100 if judged else 0:.3f} % inside"
+                   + ("" if kept or not judged else
+                      f", first outside at {run.t_s[k_out]:.4f} s ({err[k_out]:.4g} > {band[k_out]:.4g} N m)")
+                   + f"; certified {certified:.4g} N m against the largest error "
+                   + ("n/a" if worst is None else f"{worst:.4g} N m after the start-up"))
+        return CertificateVerdict(
+            id="error_band/discrete", kind="error_band", time=VERIFIED_TIME, mode=None, certified=True,
+            verdict=_verdict(kept, assumptions, judged), measured=worst, bound=certified,
+            assumptions=tuple(assumptions), note=_assumption_note(kept, assumptions, promise, judged, "no sample"),
+            details=details)
+
+    def std_coverage(self) -> dict[str, Any]:
+        """The T_hs standard deviation's calibration in this run: the fraction of samples within 3 std, the
+        median 3-std half-width and the 99.7th percentile of |error| (after the start-up)."""
+        run = self.run
+        i_hs = self.doc.state_index("T_hs_N_m")
+        err = np.abs(run.x_true[:, i_hs] - run.T_hs_hat)
+        std = run.T_hs_std
+        after = run.t_s >= self.options.startup_s
+        if not np.any(after) or not np.all(np.isfinite(std)):
+            return {"std3_fraction_inside": None, "std3_median_N_m": None, "abs_error_p99_7_N_m": None}
+        return {"std3_fraction_inside": float(np.mean(err[after] <= 3.0 * std[after])),
+                "std3_median_N_m": float(np.median(3.0 * std[after])),
+                "abs_error_p99_7_N_m": float(np.percentile(err[after], 99.7))}
+
     def distinguishability(self, mode: str) -> CertificateVerdict:
         wrong_key = WRONG_GENERATOR_OF[mode]
         sigma = self.doc.modes[GENERATOR_LABEL[wrong_key]].detection_discrete.sigma
@@ -1225,9 +1357,15 @@ def evaluate(doc: GainDocument, run: SampledRun, options: VerifyOptions | None =
             skipped.append({"id": record.id, "reason": f"kind '{record.kind}' has nothing to simulate"})
         else:
             verdicts.append(judge(ev, record))
+    band = ev.error_band()
+    if band is not None:
+        verdicts.append(band)
     for label in MODE_LABELS:
         verdicts.append(ev.distinguishability(label))
     metrics, transitions = ev.metrics()
+    if band is not None:
+        metrics["bounds"] = band.details["bounds"]
+        metrics["coverage"] = band.details["coverage"]
     return tuple(verdicts), tuple(skipped), tuple(transitions), metrics, dict(ev.recursion_diff)
 
 
@@ -1283,7 +1421,7 @@ def preconditions(doc: GainDocument, params: PowertrainParams, options: VerifyOp
     from hybridcert.certificates.check import check_gain_file
 
     options = options or VerifyOptions()
-    record_ids = {r.id for r in doc.certificates}
+    record_ids = {r.id for r in doc.certificates} | ({"error_band/discrete"} if doc.error_band is not None else set())
     record_failures: dict[str, tuple[float, float, str]] = {}
     global_failures: list[dict[str, Any]] = []
     try:
@@ -1433,6 +1571,9 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
     measurements = measure(result, params.sensors, seed=seed, noise=noise)
     observed, x_hat, observer_info = run_observer(doc, measurements.columns)
     run = sample_run(result, measurements, params, doc, observed, x_hat)
+    if noise:  # the same truth without noise: the band's noise term against what noise does to T_hs^
+        clean, _, _ = run_observer(doc, measure(result, params.sensors, seed=seed, noise=False).columns)
+        run = replace(run, T_hs_hat_clean=np.asarray(clean["T_hs_hat_N_m"], dtype=float))
     pre = preconditions(doc, params, options)  # before judging: the re-check and the plant's parameters
     certs, skipped, transitions, metrics, recursion = evaluate(doc, run, options)
     certs = tuple(apply_preconditions(c, pre, options) for c in certs)
@@ -1441,6 +1582,7 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
     series = {
         "t_s": run.t_s, "mode": run.mode_true, "mode_hat": run.mode_hat,
         "T_hs_N_m": run.x_true[:, doc.state_index("T_hs_N_m")], "T_hs_hat_N_m": run.T_hs_hat,
+        "T_hs_band_N_m": run.T_hs_band, "T_hs_std_N_m": run.T_hs_std,
         "theta_b_rad": run.theta_b, "theta_b_hat_rad": run.theta_b_hat,
         "residual_contact": run.residuals["contact"], "residual_traverse": run.residuals["traverse"],
         "held": np.asarray(observed["held"], dtype=bool),

@@ -35,7 +35,8 @@ pytestmark = pytest.mark.skipif(c_engine.find_compiler() is None, reason="no C c
 
 runner = CliRunner()
 ATOL = 1e-9
-FLOAT_COLUMNS = ("T_hs_hat_N_m", "theta_b_hat_rad", "residual_contact", "residual_traverse", "x_hat")
+FLOAT_COLUMNS = ("T_hs_hat_N_m", "theta_b_hat_rad", "residual_contact", "residual_traverse", "x_hat", "T_hs_band_N_m",
+                 "T_hs_std_N_m")
 LONG_SAMPLES = 600_000
 
 

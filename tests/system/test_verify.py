@@ -213,7 +213,7 @@ def test_continuous_records_are_listed_not_verified():
     continuous = [r["id"] for r in _doc()["certificates"] if r["time"] == "continuous"]
     assert sorted(s["id"] for s in res.not_verified) == sorted(continuous)
     discrete = {r["id"] for r in _doc()["certificates"] if r["time"] == "discrete"}
-    assert {c.id for c in res.certificates if c.certified} == discrete
+    assert {c.id for c in res.certificates if c.certified} == discrete | {"error_band/discrete"}
 
 
 # --------------------------------------------------------------------------------------------- broken gain files

@@ -74,7 +74,7 @@ def test_mode_labels_are_the_automatons_modes():
 
 def test_round_trip_of_the_synthesized_document(document, gain_file):
     d = document.to_dict()
-    assert d["schema_version"] == SCHEMA_VERSION == 3
+    assert d["schema_version"] == SCHEMA_VERSION == 4
     again = GainDocument.from_dict(d)
     assert again.to_dict() == d
     assert again == document
@@ -136,8 +136,16 @@ def test_schema_2_records_without_runtime_arrays_are_refused(document):
     for record in d["certificates"]:
         del record["runtime_arrays"]
     assert _error_line(d) == "gains.yaml: schema 2: re-run synthesize"
-    d["schema_version"] = 3
+    d["schema_version"] = 4
     assert _error_line(d) == "gains.yaml: certificates[0].runtime_arrays: missing"
+
+
+def test_schema_3_without_the_error_band_is_refused(document):
+    """Schema 3 files have no T_hs error band (the runtime's band and std): refused in one line."""
+    d = copy.deepcopy(document.to_dict())
+    d["schema_version"] = 3
+    del d["error_band"]
+    assert _error_line(d) == "gains.yaml: schema 3: re-run synthesize"
 
 
 def test_records_name_the_runtime_arrays_they_are_about(document):

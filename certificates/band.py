@@ -1,0 +1,759 @@
+"""The certified T_hs error band: a per-sample bound on ``|T_hs - T_hs^|`` in N m, given the time since the last
+identified switch, for the observer that runs (discrete family; numpy only).
+
+The bound is componentwise and worst case over bounded disturbances (docs/certificates.md, "The T_hs error band").
+The estimation error of the runtime estimator, ``e = x - x^`` in the scaled coordinates, obeys per sample
+
+.. math::
+
+    e_{k+1} = F_k e_k - G_k v_k + f\\,(d_k - d_0) + \\big[(A_j - A_i) x_k + (B_j - B_i) u_k\\big]
+
+with ``F_k = A - G_k C`` the closed loop the runtime uses (the entry schedule ``G_entry[age]``, then a blend
+``(1 - lambda) G + lambda G_loaded`` with ``lambda`` in [0, 1] chosen by the runtime on every sample), the sensor
+noise ``|v_c| <= n_c`` per channel (``noise_sigmas`` standard deviations plus half a quantum), the load-rate
+residual ``|d - d0| <= d_bar`` and, only while the observer runs mode i and the plant is in mode j (at most the
+detection delay), the mismatch with ``x, u`` in the envelope boxes. Every entry of ``e_k`` is then a sum of terms
+``c^T Pi X w`` over products ``Pi`` of closed loops; each is multi-affine in the blends, so its largest magnitude
+over every blend sequence is attained at a sequence of vertices (``lambda`` 0 or 1). For up to ``head`` samples of
+lag the vertex sequences are enumerated exactly; beyond, the product is bounded in the real modal coordinates of
+the mean steady closed loop, ``|T^-1 Pi T| <= Psi_l``, with ``Psi`` the elementwise largest product of up to
+``block`` samples and ``Psi_(l + block) <= Psi_l Psi_block``, whose spectral radius must be below 1 (the tail of
+the infinite sums is then a geometric series of matrices).
+
+Per mode this gives, for every age ``tau`` after the observer's entry, a bound ``|e(tau)| <= T(tau) b0 + h(tau)``
+with ``b0`` the box of the error at the entry. The boxes at the entries are the least fixed point of one cycle:
+the stay (of at least ``D - Delta``), the wrong-mode window (at most ``Delta``: the observer still runs the mode
+the plant has left; the plant's T_hs jump at an impact), and the runtime's reset at the observer's switch
+(``T_hs^ := 0`` into the traverse; into contact ``T_hs^ := c (omega_m^ / i - omega_w^)`` after the impact's
+evidence, or no reset after the timeout). The start is an entry into contact with the error box of the start-up
+(the measured states' noise, the envelope's T_hs and T_load).
+
+What the runtime outputs, per sample (``T_hs_band_N_m``):
+
+- in contact, ``band[mode][age]`` (the last entry for every later age); when the plant may have lost contact in
+  the last ``window_samples`` (an age of at least ``switch_possible_after_samples`` and ``side T_hs^`` within the
+  band plus ``loss_step_N_m``, the most T_hs falls in one sample as contact is lost), at least ``|T_hs^|``: the
+  plant's T_hs is then 0;
+- in the traverse, 0 (T_hs = 0 in the gap) until ``switch_possible_after_samples``, then the window's bound
+  ``traverse_window_N_m`` (the plant may have hit the flank and not yet been identified).
+
+``T_hs_std_N_m`` is the standard deviation of the T_hs error of the filter's own error covariance (its process
+and sensor noise), propagated through the entry schedule from the entry covariance and the resets, steady after;
+with the tyre-load schedule it is blended like the gain. It is a calibrated statistic, not a bound.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from hybridcert.certificates import bounds
+
+HEAD_SAMPLES = 12
+"""Lags enumerated exactly over every blend sequence (2^12 vertex sequences; 14 tightens the steady band by 7 %
+at 3 times the cost)."""
+BLOCK_SAMPLES = 16
+"""Length of the block whose elementwise worst product bounds longer products in modal coordinates."""
+TABLE_SAMPLES_MAX = 400
+"""The longest band table per mode [samples]: after it, its last entry holds for every later age."""
+TABLE_SETTLED_RTOL = 1e-3
+"""A table ends once its transient is below this fraction of its steady value."""
+FIXED_POINT_ITERATIONS = 200
+FIXED_POINT_INFLATION = 1e-9
+"""The entry boxes are inflated by this fraction before the invariance check ``cycle(B) <= B``."""
+BAND_RTOL = 1e-9
+"""``check`` compares a stored band with the rebuilt one to this relative tolerance (rounding of the sums)."""
+
+CONTACT_LABELS = ("negative_contact", "positive_contact")
+TRAVERSE = "traverse"
+
+
+class BandError(ValueError):
+    """The band cannot be certified (a block bound does not contract, or the cycle has no invariant box)."""
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# products over blend sequences
+
+
+def real_modal_basis(F: np.ndarray) -> np.ndarray:
+    """A real basis in which ``F`` is block diagonal (real and imaginary parts of its eigenvectors), columns of
+    unit length; the identity when ``F`` is defective (ill-conditioned eigenvectors)."""
+    w, V = np.linalg.eig(F)
+    n = F.shape[0]
+    cols: list[np.ndarray] = []
+    used: set[int] = set()
+    for k in np.argsort(-np.abs(w), kind="stable"):
+        k = int(k)
+        if k in used:
+            continue
+        used.add(k)
+        if abs(w[k].imag) > 1e-12 * max(1.0, abs(w[k])):
+            partner = min((j for j in range(n) if j not in used), key=lambda j: abs(w[j] - np.conj(w[k])))
+            used.add(partner)
+            cols += [V[:, k].real, V[:, k].imag]
+        else:
+            cols.append(V[:, k].real)
+    T = np.column_stack(cols)
+    T = T / np.linalg.norm(T, axis=0)
+    if np.linalg.cond(T) > 1e8:
+        return np.eye(n)
+    return T
+
+
+def _enumerate(vertices: list[np.ndarray], X: np.ndarray, steps: int) -> list[np.ndarray]:
+    """``[{Pi X}]`` for 0..steps samples: every product of ``steps`` vertex closed loops applied to X (stacked)."""
+    cur = X[None]
+    out = [cur]
+    for _ in range(steps):
+        cur = np.concatenate([V @ cur for V in vertices]) if len(vertices) > 1 else vertices[0] @ cur
+        out.append(cur)
+    return out
+
+
+@dataclass(frozen=True)
+class SteadyPolytope:
+    """The steady closed loops of one mode (one or two vertices) and the block bounds of their products."""
+
+    vertices: tuple[np.ndarray, ...]
+    T: np.ndarray
+    T_abs: np.ndarray
+    T_inv: np.ndarray
+    psi: tuple[np.ndarray, ...]  # Psi_l, l = 0..len-1, bounds of |T^-1 Pi_l T|
+    block: int
+    M_inv_sum: np.ndarray  # (I - Psi_block)^-1
+    block_radius: float
+
+    @classmethod
+    def build(cls, vertices: list[np.ndarray], n_psi: int, block: int = BLOCK_SAMPLES) -> SteadyPolytope:
+        mean = sum(vertices) / len(vertices)
+        T = real_modal_basis(mean)
+        T_inv = np.linalg.inv(T)
+        Z = [T_inv @ V @ T for V in vertices]
+        n = T.shape[0]
+        exact = [np.abs(p).max(axis=0) for p in _enumerate(Z, np.eye(n), block)]
+        psi = list(exact)
+        M = exact[block]
+        half = exact[block // 2]
+        for l_ in range(block + 1, max(n_psi, 2 * block + 1) + 1):
+            cands = [psi[l_ - block] @ M, M @ psi[l_ - block], psi[l_ - 1] @ exact[1],
+                     psi[l_ - block // 2] @ half]
+            psi.append(np.minimum.reduce(cands))
+        radius = float(max(abs(np.linalg.eigvals(M))))
+        if not radius < 1.0:
+            raise BandError(f"the block bound of the steady products does not contract (spectral radius "
+                            f"{radius:.4g} >= 1 over {block} samples)")
+        return cls(tuple(vertices), T, np.abs(T), T_inv, tuple(psi), block,
+                   np.linalg.inv(np.eye(n) - M), radius)
+
+    def lag_bounds(self, Xs: list[np.ndarray], w: np.ndarray, n_lags: int, head: int = HEAD_SAMPLES
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds ``R[L, i] >= sup |e_i^T Pi_L X| w`` over every product ``Pi_L`` of L steady closed loops and
+        every ``X`` of ``Xs`` (the injection at its blend vertices), for L < ``n_lags``, and a bound on
+        ``sum_(L >= n_lags) R[L]`` (:meth:`lag_bounds_many` of one injection)."""
+        return self.lag_bounds_many([(Xs, w)], n_lags, head)[0]
+
+    def lag_bounds_many(self, items: list[tuple[list[np.ndarray], np.ndarray]], n_lags: int,
+                        head: int = HEAD_SAMPLES) -> list[tuple[np.ndarray, np.ndarray]]:
+        """:meth:`lag_bounds` of several injections ``(Xs, w)`` over one enumeration of the vertex sequences.
+
+        For lags up to ``head`` every vertex sequence is enumerated (exact: each entry of ``Pi_L X`` is
+        multi-affine in the blends); beyond, ``|e_i^T Pi_L X| w <= |T| Psi_(L - head) u`` with ``u`` the
+        elementwise largest ``|T^-1 Pi_head X| w``; the sum over ``L >= n_lags`` by the block bound's geometric
+        series.
+        """
+        n = self.T.shape[0]
+        single = len(self.vertices) == 1
+        h = min(n_lags - 1, 4 * n_lags if single else head)
+        variants: list[tuple[int, slice, np.ndarray]] = []
+        blocks = []
+        col = 0
+        for j, (Xs, w) in enumerate(items):
+            for X in Xs:
+                X = np.asarray(X, dtype=float)
+                variants.append((j, slice(col, col + X.shape[1]), np.asarray(w, dtype=float)))
+                blocks.append(X)
+                col += X.shape[1]
+        stacks = _enumerate(list(self.vertices), np.hstack(blocks), h)
+        weights = np.zeros((col, len(variants)))  # column v: the weights of variant v on its columns
+        for v, (_, cols, w) in enumerate(variants):
+            weights[cols, v] = w
+        owner = np.array([j for j, _, _ in variants])
+        R = [np.zeros((n_lags, n)) for _ in items]
+        u = [np.zeros(n) for _ in items]
+        for L, stack in enumerate(stacks):
+            best = (np.abs(stack) @ weights).max(axis=0)  # (n, variants)
+            for v, j in enumerate(owner):
+                R[j][L] = np.maximum(R[j][L], best[:, v])
+        best = (np.abs(np.einsum("ab,sbk->sak", self.T_inv, stacks[h])) @ weights).max(axis=0)
+        for v, j in enumerate(owner):
+            u[j] = np.maximum(u[j], best[:, v])
+        l1 = n_lags - h
+        S = sum(self._psi(l_) for l_ in range(l1, l1 + self.block))
+        tail_map = self.T_abs @ S @ self.M_inv_sum
+        out = []
+        for j in range(len(items)):
+            for L in range(h + 1, n_lags):
+                R[j][L] = self.T_abs @ (self._psi(L - h) @ u[j])
+            out.append((R[j], tail_map @ u[j]))
+        return out
+
+    def _psi(self, l_: int) -> np.ndarray:
+        psi = self.psi
+        if l_ < len(psi):
+            return psi[l_]
+        q, r = divmod(l_ - (len(psi) - 1), self.block)
+        out = psi[-1]
+        M = psi[self.block]
+        for _ in range(q):
+            out = out @ M
+        return out @ psi[r] if r else out
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# one mode's stay and window
+
+
+@dataclass(frozen=True)
+class StayBounds:
+    """``|e(tau)| <= T(tau) b0 + noise(tau) + load(tau)`` for ages ``tau < N``; the last entry bounds every later
+    age. ``T_sup``/``h_sup``: the elementwise largest over ages ``>= n_right`` (the exit, whenever it comes)."""
+
+    transient: np.ndarray  # (N, n, n)
+    noise: np.ndarray  # (N, n)
+    load: np.ndarray  # (N, n)
+    T_sup: np.ndarray  # (n, n)
+    noise_sup: np.ndarray
+    load_sup: np.ndarray
+
+
+@dataclass(frozen=True)
+class ModeSystem:
+    """One mode of the runtime estimator, in the scaled coordinates, with the bounds of its disturbances."""
+
+    label: str
+    A: np.ndarray
+    C: np.ndarray
+    G: np.ndarray
+    G_entry: tuple[np.ndarray, ...]
+    G_loaded: np.ndarray | None
+    f: np.ndarray  # (n,) load-rate input per (N m/s)
+    plant_A: np.ndarray
+    plant_B: np.ndarray
+
+    @property
+    def steady_vertices(self) -> list[np.ndarray]:
+        out = [self.A - self.G @ self.C]
+        if self.G_loaded is not None:
+            out.append(self.A - self.G_loaded @ self.C)
+        return out
+
+    @property
+    def steady_gains(self) -> list[np.ndarray]:
+        return [self.G] + ([self.G_loaded] if self.G_loaded is not None else [])
+
+
+def stay_bounds(mode: ModeSystem, poly: SteadyPolytope, n_bar: np.ndarray, d_bar: float, n_table: int,
+                n_right: int) -> StayBounds:
+    """The bounds of a stay in ``mode`` from the observer's entry (age 0): the entry schedule exactly, then the
+    steady polytope (:meth:`SteadyPolytope.lag_bounds`)."""
+    n = mode.A.shape[0]
+    m = len(mode.G_entry)
+    sched = [mode.A - G @ mode.C for G in mode.G_entry]
+    f = mode.f[:, None]
+    # Phi(tau, s) = F_(tau-1) ... F_s over the schedule
+    def phi(tau: int, s: int) -> np.ndarray:
+        out = np.eye(n)
+        for k in range(s, tau):
+            out = sched[k] @ out
+        return out
+
+    N = n_table
+    trans = np.zeros((N, n, n))
+    noise = np.zeros((N, n))
+    load = np.zeros((N, n))
+    for tau in range(min(m, N - 1) + 1):
+        trans[tau] = np.abs(phi(tau, 0))
+        for s in range(tau):
+            noise[tau] += np.abs(phi(tau, s + 1) @ mode.G_entry[s]) @ n_bar
+            load[tau] += np.abs(phi(tau, s + 1) @ f)[:, 0] * d_bar
+    n_lags = N - m
+    if n_lags > 1:
+        # one enumeration for every injection: the transient's columns of Phi(m, 0), the schedule's injections
+        # carried to the schedule's end, and the steady injections (noise at both blend vertices, the load rate)
+        P0 = phi(m, 0)
+        items: list[tuple[list[np.ndarray], np.ndarray]] = [([P0[:, [j]]], np.ones(1)) for j in range(n)]
+        for s in range(m):
+            Ps = phi(m, s + 1)
+            items += [([Ps @ mode.G_entry[s]], n_bar), ([Ps @ f], np.array([d_bar]))]
+        items += [(mode.steady_gains, n_bar), ([f], np.array([d_bar]))]
+        res = poly.lag_bounds_many(items, n_lags)
+        # the transient; the last entry bounds every age >= N - 1 by the last lag and the tail sum
+        for j in range(n):
+            R, tail = res[j]
+            trans[m:, :, j] = R
+            trans[N - 1, :, j] = R[-1] + tail
+        last_noise = np.zeros(n)
+        last_load = np.zeros(n)
+        # the schedule's injections (tau = m + L, L >= 1)
+        for s in range(m):
+            (Rn, tn), (Rl, tl) = res[n + 2 * s], res[n + 2 * s + 1]
+            noise[m + 1:] += Rn[1:]
+            last_noise += Rn[-1] + tn
+            load[m + 1:] += Rl[1:]
+            last_load += Rl[-1] + tl
+        # the steady injections: lag L = tau - 1 - s, summed over s; every later age by the total
+        (Rn, tn), (Rl, tl) = res[-2], res[-1]
+        noise[m + 1:] += np.cumsum(Rn, axis=0)[: N - m - 1]
+        last_noise += Rn.sum(axis=0) + tn
+        load[m + 1:] += np.cumsum(Rl, axis=0)[: N - m - 1]
+        last_load += Rl.sum(axis=0) + tl
+        noise[N - 1] = np.maximum(noise[N - 1], last_noise)
+        load[N - 1] = np.maximum(load[N - 1], last_load)
+    lo = min(n_right, N - 1)
+    return StayBounds(trans, noise, load, trans[lo:].max(axis=0), noise[lo:].max(axis=0), load[lo:].max(axis=0))
+
+
+@dataclass(frozen=True)
+class WindowBounds:
+    """The wrong-mode window (observer in mode i, plant in j, at most ``W`` samples): the elementwise largest
+    ``|e(w)| <= T b_exit + mismatch + noise + load + jump`` over ``w = 0..W``."""
+
+    T: np.ndarray
+    mismatch: np.ndarray
+    noise: np.ndarray
+    load: np.ndarray
+    jump: np.ndarray
+
+
+def window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPolytope, E: np.ndarray,
+                  x_box: np.ndarray, u_box: np.ndarray, n_bar: np.ndarray, d_bar: float, W: int,
+                  jump: np.ndarray | None) -> WindowBounds:
+    """Bounds of the error over the wrong-mode window: the observer's steady closed loops, forced by the
+    mismatch ``(A_j - A_i) E xi + (B_j - B_i) u`` (``|xi| <= x_box``, ``|u| <= u_box``), the noise, the load rate and
+    (into contact) the plant's T_hs jump at the impact, ``jump`` (a direction times its bound) at the window's
+    start."""
+    n = observer.A.shape[0]
+    lags = W + 2
+    X = np.hstack([(plant.plant_A - observer.plant_A) @ E, plant.plant_B - observer.plant_B])
+    items: list[tuple[list[np.ndarray], np.ndarray]] = [([np.eye(n)[:, [j]]], np.ones(1)) for j in range(n)]
+    items += [([X], np.concatenate([x_box, u_box])), (observer.steady_gains, n_bar),
+              ([observer.f[:, None]], np.array([d_bar]))]
+    if jump is not None:
+        items.append(([jump[:, None]], np.ones(1)))
+    res = poly.lag_bounds_many(items, lags)
+    T = np.column_stack([res[j][0][: W + 1].max(axis=0) for j in range(n)])
+
+    def summed(R: np.ndarray) -> np.ndarray:
+        return np.cumsum(R, axis=0)[:W].max(axis=0) if W > 0 else np.zeros(n)
+
+    mismatch, noise, load = (summed(res[n + k][0]) for k in range(3))
+    jump_b = res[n + 3][0][: W + 1].max(axis=0) if jump is not None else np.zeros(n)
+    return WindowBounds(T, mismatch, noise, load, jump_b)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the whole band
+
+
+TERMS = ("noise", "load_rate", "mismatch", "impact", "start")
+"""The sources of the band, additive: sensor noise, the load-rate residual, the mismatch in the wrong-mode
+window, the plant's T_hs jump and the impact reset's forcing, and the start-up error."""
+
+
+@dataclass(frozen=True)
+class BandInputs:
+    """What the band is computed from (all from the gain file: its runtime arrays, parameters and spec)."""
+
+    modes: dict[str, ModeSystem]
+    S_x: np.ndarray  # (n,)
+    i_T_hs: int
+    n_bar: np.ndarray  # (p,) scaled per-channel noise bounds
+    d_bar: float
+    E: np.ndarray
+    x_box: np.ndarray  # envelope box (contact); T_hs is 0 in the traverse
+    u_box: np.ndarray
+    jump_N_m: float
+    R_impact: np.ndarray
+    impact_forcing: float  # scaled |T_hs - h x| at the impact reset
+    start_box: np.ndarray  # scaled
+    window_samples: int
+    right_samples: int
+    loss_step_N_m: float
+    R_cov: np.ndarray  # sensor-noise covariance (scaled)
+    Q_cov: dict[str, np.ndarray]  # per mode, free and loaded process noise (scaled, per sample)
+    Q_cov_loaded: dict[str, np.ndarray | None]
+    entry_cov: np.ndarray
+
+
+@dataclass(frozen=True)
+class ErrorBand:
+    """The certified T_hs error band of the runtime observer and its calibrated standard deviation."""
+
+    band_N_m: dict[str, tuple[float, ...]]
+    std_N_m: dict[str, tuple[float, ...]]
+    std_loaded_N_m: dict[str, float]
+    traverse_window_N_m: float
+    window_samples: int
+    switch_possible_after_samples: int
+    loss_step_N_m: float
+    terms_N_m: dict[str, dict[str, float]]  # term -> {"contact_steady", "contact_entry", "traverse_window"}
+    entry_box: dict[str, tuple[float, ...]]  # scaled, per mode
+    block_radius: dict[str, float]
+    iterations: int
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def certified_N_m(self) -> float:
+        """The largest value the band can take after the start-up's transient (every entry of every table but the
+        start's; the traverse window)."""
+        return max([self.traverse_window_N_m] + [max(v) for v in self.band_N_m.values()])
+
+
+def _cycle(b: dict[str, np.ndarray], stays: dict[str, StayBounds], windows: dict[tuple[str, str], WindowBounds],
+           inp: BandInputs, forcing: dict[str, float]) -> dict[str, np.ndarray]:
+    """One cycle of the entry boxes: from the boxes at the last entries, through each stay's exit, the window and
+    the reset, the boxes at the next entries; each forcing source scaled by ``forcing[term]`` (1 or 0)."""
+    n = len(inp.S_x)
+    e_hs = np.eye(n)[inp.i_T_hs]
+    fn, fl, fm, fi = forcing["noise"], forcing["load_rate"], forcing["mismatch"], forcing["impact"]
+
+    def exit_box(label: str) -> np.ndarray:
+        s = stays[label]
+        return s.T_sup @ b[label] + fn * s.noise_sup + fl * s.load_sup
+
+    def through(win: WindowBounds, exit_: np.ndarray) -> np.ndarray:
+        return win.T @ exit_ + fm * win.mismatch + fn * win.noise + fl * win.load + fi * win.jump
+
+    keep = np.ones(n) - e_hs  # into the traverse: T_hs^ := 0, and T_hs = 0 in the gap
+    out: dict[str, np.ndarray] = {}
+    into_t = [keep * through(windows[(c, TRAVERSE)], exit_box(c)) for c in CONTACT_LABELS]
+    out[TRAVERSE] = np.maximum(*into_t)
+    t_exit = exit_box(TRAVERSE)
+    for c in CONTACT_LABELS:
+        v = through(windows[(TRAVERSE, c)], t_exit)
+        impact = np.abs(inp.R_impact) @ v + e_hs * (fi * inp.impact_forcing)
+        out[c] = np.maximum(impact, v)  # an entry after the impact's evidence, or after the timeout
+    return out
+
+
+def _fixed_point(stays, windows, inp: BandInputs, forcing: dict[str, float], start: np.ndarray
+                 ) -> tuple[dict[str, np.ndarray], int]:
+    """The least box ``B`` above every entry after the start (``cycle^k(start)``, k >= 1) with ``cycle(B) <= B``:
+    the boxes at every entry of every run that starts in contact within ``start``."""
+    n = len(inp.S_x)
+    b = {c: start.copy() for c in CONTACT_LABELS}
+    b[TRAVERSE] = np.zeros(n)
+    b = _cycle(b, stays, windows, inp, forcing)
+    iterations = 0
+    for _ in range(FIXED_POINT_ITERATIONS):
+        iterations += 1
+        nb = _cycle(b, stays, windows, inp, forcing)
+        nb = {k: np.maximum(nb[k], b[k]) for k in b}
+        done = all(np.all(nb[k] <= b[k] * (1 + 1e-13)) for k in b)
+        b = nb
+        if done:
+            break
+    else:
+        raise BandError(f"the entry boxes did not settle in {FIXED_POINT_ITERATIONS} cycles")
+    # inflated by a fraction of itself and of its largest entry: a component with no forcing of its own is a
+    # fixed point of a homogeneous map, which only a margin on the others makes strict
+    top = max(float(np.max(v)) for v in b.values())
+    b = {k: v * (1 + FIXED_POINT_INFLATION) + FIXED_POINT_INFLATION * top for k, v in b.items()}
+    nb = _cycle(b, stays, windows, inp, forcing)
+    if not all(np.all(nb[k] <= b[k]) for k in b):
+        raise BandError("the entry boxes are not invariant under one cycle")
+    return b, iterations
+
+
+def _same_estimator(a: ModeSystem, b: ModeSystem) -> bool:
+    def same(x: Any, y: Any) -> bool:
+        return (x is None and y is None) or (x is not None and y is not None and np.array_equal(x, y))
+
+    return (all(same(getattr(a, k), getattr(b, k)) for k in ("A", "C", "G", "G_loaded", "f"))
+            and len(a.G_entry) == len(b.G_entry)
+            and all(np.array_equal(x, y) for x, y in zip(a.G_entry, b.G_entry, strict=True)))
+
+
+def _table_length(poly: SteadyPolytope, mode: ModeSystem) -> int:
+    """Ages tabulated: the schedule and enough steady samples for the transient to settle (modal bound)."""
+    m = len(mode.G_entry)
+    n = mode.A.shape[0]
+    x = np.ones(n)
+    for L in range(1, TABLE_SAMPLES_MAX - m):
+        if np.max(poly.T_abs @ (poly._psi(L) @ x)) < TABLE_SETTLED_RTOL:
+            return min(TABLE_SAMPLES_MAX, m + L + 1)
+    return TABLE_SAMPLES_MAX
+
+
+_CACHE: dict[str, ErrorBand] = {}
+_CACHE_SIZE = 16
+
+
+def _digest(inp: BandInputs) -> str:
+    """SHA-256 of every number the band is computed from (its inputs are the whole of its arguments)."""
+    import hashlib
+
+    h = hashlib.sha256()
+
+    def add(value: Any) -> None:
+        if value is None:
+            h.update(b"none")
+        elif isinstance(value, dict):
+            for k in sorted(value):
+                h.update(str(k).encode())
+                add(value[k])
+        elif isinstance(value, tuple | list):
+            h.update(f"seq{len(value)}".encode())
+            for v in value:
+                add(v)
+        elif isinstance(value, ModeSystem):
+            for f_ in ("label", "A", "C", "G", "G_entry", "G_loaded", "f", "plant_A", "plant_B"):
+                add(getattr(value, f_))
+        elif isinstance(value, str):
+            h.update(value.encode())
+        else:
+            a = np.ascontiguousarray(np.asarray(value, dtype=float))
+            h.update(str(a.shape).encode())
+            h.update(a.tobytes())
+
+    for f_ in fields(inp):
+        h.update(f_.name.encode())
+        add(getattr(inp, f_.name))
+    return h.hexdigest()
+
+
+def error_band(inp: BandInputs) -> ErrorBand:
+    """The band tables, their terms, the entry boxes and the std tables (see the module docstring); computed once
+    per set of inputs (a pure function of them: a re-check of an unchanged band reuses it)."""
+    key = _digest(inp)
+    hit = _CACHE.get(key)
+    if hit is None:
+        hit = _error_band(inp)
+        if len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = hit
+    return hit
+
+
+def _error_band(inp: BandInputs) -> ErrorBand:
+    """The band tables, their terms, the entry boxes and the std tables (see the module docstring).
+
+    Raises
+    ------
+    BandError
+        A steady polytope's block bound does not contract, or the cycle has no invariant entry box.
+    """
+    polys: dict[str, SteadyPolytope] = {}
+    stays: dict[str, StayBounds] = {}
+    S_hs = inp.S_x[inp.i_T_hs]
+    lengths = {}
+    for label, mode in inp.modes.items():
+        same = next((o for o in polys if _same_estimator(inp.modes[o], mode)), None)
+        if same is not None:  # the two contact modes share their estimator
+            polys[label], lengths[label], stays[label] = polys[same], lengths[same], stays[same]
+            continue
+        poly = SteadyPolytope.build(mode.steady_vertices, n_psi=TABLE_SAMPLES_MAX + 2 * BLOCK_SAMPLES)
+        polys[label] = poly
+        lengths[label] = _table_length(poly, mode)
+        stays[label] = stay_bounds(mode, poly, inp.n_bar, inp.d_bar, lengths[label], inp.right_samples)
+    n = len(inp.S_x)
+    e_hs = np.eye(n)[:, inp.i_T_hs]
+    jump = e_hs * (inp.jump_N_m / S_hs)
+    windows: dict[tuple[str, str], WindowBounds] = {}
+    for c in CONTACT_LABELS:
+        t_box = inp.x_box.copy()
+        t_box[3] = 0.0  # T_hs = 0 in the gap (envelope coordinates: T_hs is the 4th)
+        windows[(c, TRAVERSE)] = window_bounds(inp.modes[c], inp.modes[TRAVERSE], polys[c], inp.E, t_box,
+                                               inp.u_box, inp.n_bar, inp.d_bar, inp.window_samples, None)
+        windows[(TRAVERSE, c)] = window_bounds(inp.modes[TRAVERSE], inp.modes[c], polys[TRAVERSE], inp.E,
+                                               inp.x_box, inp.u_box, inp.n_bar, inp.d_bar, inp.window_samples,
+                                               jump)
+    all_on = {t: 1.0 for t in TERMS}
+    boxes, iterations = _fixed_point(stays, windows, inp, all_on, inp.start_box)
+    for c in CONTACT_LABELS:  # the start is an entry into contact too
+        boxes[c] = np.maximum(boxes[c], inp.start_box)
+    # the terms, by linearity: each source alone (the start's box alone is the start term)
+    term_boxes = {}
+    for term in TERMS:
+        only = {t: (1.0 if t == term else 0.0) for t in TERMS}
+        start = inp.start_box if term == "start" else np.zeros(n)
+        term_boxes[term], _ = _fixed_point(stays, windows, inp, only, start)
+        if term == "start":
+            for c in CONTACT_LABELS:
+                term_boxes[term][c] = np.maximum(term_boxes[term][c], inp.start_box)
+
+    def table(label: str, b0: dict[str, np.ndarray], fn: float, fl: float) -> np.ndarray:
+        s = stays[label]
+        return (s.transient @ b0[label] + fn * s.noise + fl * s.load)[:, inp.i_T_hs] * S_hs
+
+    band = {label: tuple(float(v) for v in table(label, boxes, 1.0, 1.0)) for label in inp.modes}
+    t_window: float
+    t_window = max(
+        float((windows[(TRAVERSE, c)].T @ (stays[TRAVERSE].T_sup @ boxes[TRAVERSE] + stays[TRAVERSE].noise_sup
+                                             + stays[TRAVERSE].load_sup)
+               + windows[(TRAVERSE, c)].mismatch + windows[(TRAVERSE, c)].noise + windows[(TRAVERSE, c)].load
+               + windows[(TRAVERSE, c)].jump)[inp.i_T_hs] * S_hs)
+        for c in CONTACT_LABELS)
+    terms: dict[str, dict[str, float]] = {}
+    for term in TERMS:
+        fn = 1.0 if term == "noise" else 0.0
+        fl = 1.0 if term == "load_rate" else 0.0
+        tb = term_boxes[term]
+        c_tab = table("positive_contact", tb, fn, fl)
+        tw = max(float((windows[(TRAVERSE, c)].T @ (stays[TRAVERSE].T_sup @ tb[TRAVERSE]
+                                                      + fn * stays[TRAVERSE].noise_sup
+                                                      + fl * stays[TRAVERSE].load_sup)
+                        + (1.0 if term == "mismatch" else 0.0) * windows[(TRAVERSE, c)].mismatch
+                        + fn * windows[(TRAVERSE, c)].noise + fl * windows[(TRAVERSE, c)].load
+                        + (1.0 if term == "impact" else 0.0) * windows[(TRAVERSE, c)].jump)[inp.i_T_hs] * S_hs)
+                 for c in CONTACT_LABELS)
+        terms[term] = {"contact_steady": float(c_tab[-1]), "contact_entry": float(c_tab.max()),
+                       "traverse_window": tw}
+    std, std_loaded = std_tables(inp, lengths)
+    return ErrorBand(
+        band_N_m=band, std_N_m=std, std_loaded_N_m=std_loaded, traverse_window_N_m=t_window,
+        window_samples=inp.window_samples, switch_possible_after_samples=inp.right_samples,
+        loss_step_N_m=float(inp.loss_step_N_m), terms_N_m=terms,
+        entry_box={k: tuple(float(x) for x in v) for k, v in boxes.items()},
+        block_radius={k: p.block_radius for k, p in polys.items()}, iterations=iterations,
+    )
+
+
+def std_tables(inp: BandInputs, lengths: dict[str, int]) -> tuple[dict[str, tuple[float, ...]], dict[str, float]]:
+    """The filter's own error covariance along a stay: from the entry covariance through the schedule, then the
+    steady gain (and, separately, the loaded gain) to convergence; the T_hs standard deviation in N m per age."""
+    S_hs = inp.S_x[inp.i_T_hs]
+    out: dict[str, tuple[float, ...]] = {}
+    loaded: dict[str, float] = {}
+    for label, mode in inp.modes.items():
+        n = mode.A.shape[0]
+        Q = inp.Q_cov[label]
+        P = inp.entry_cov.copy()
+        if label == TRAVERSE:
+            keep = np.eye(n)
+            keep[inp.i_T_hs, inp.i_T_hs] = 0.0
+            P = keep @ P @ keep
+        values = []
+        for age in range(lengths[label]):
+            values.append(float(math.sqrt(max(P[inp.i_T_hs, inp.i_T_hs], 0.0)) * S_hs))
+            G = mode.G_entry[age] if age < len(mode.G_entry) else mode.G
+            F = mode.A - G @ mode.C
+            P = F @ P @ F.T + G @ inp.R_cov @ G.T + Q
+            P = 0.5 * (P + P.T)
+        steady = _steady_cov(mode.A - mode.G @ mode.C, mode.G, inp.R_cov, Q)
+        values[-1] = float(math.sqrt(max(steady[inp.i_T_hs, inp.i_T_hs], 0.0)) * S_hs)
+        out[label] = tuple(values)
+        if mode.G_loaded is not None:
+            Ql = inp.Q_cov_loaded[label]
+            Pl = _steady_cov(mode.A - mode.G_loaded @ mode.C, mode.G_loaded, inp.R_cov, Ql if Ql is not None else Q)
+            loaded[label] = float(math.sqrt(max(Pl[inp.i_T_hs, inp.i_T_hs], 0.0)) * S_hs)
+    return out, loaded
+
+
+def _steady_cov(F: np.ndarray, G: np.ndarray, R: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    from scipy.linalg import solve_discrete_lyapunov
+
+    return solve_discrete_lyapunov(F, G @ R @ G.T + Q)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# from a gain file
+
+
+def channel_noise_bounds(doc: Any) -> dict[str, float]:
+    """The band's noise assumption per measured channel [its unit]: ``noise_sigmas`` standard deviations plus half a
+    quantum (the same per-channel terms as the Euclidean ``noise_radius``)."""
+    k, s = doc.spec.noise_sigmas, doc.parameters.sensors
+    return {
+        "T_m_N_m": k * s["T_m_noise_std_N_m"] + 0.5 * s["T_m_quantum_N_m"],
+        "omega_m_rad_s": k * s["omega_m_noise_std_rad_s"] + 0.5 * s["omega_m_quantum_rad_s"],
+        "omega_w_rad_s": k * s["omega_w_noise_std_rad_s"] + 0.5 * s["omega_w_quantum_rad_s"],
+    }
+
+
+def band_inputs(doc: Any) -> BandInputs:
+    """The band's inputs from a gain document: the runtime arrays, the parameters and the spec."""
+    from hybridcert.certificates.check import ENVELOPE_COORDINATES, _envelope_map, scaled_models
+
+    models = scaled_models(doc)
+    S_x = np.array([doc.scaling.states[n] for n in doc.state_names], dtype=float)
+    S_y = np.array([doc.scaling.outputs[n] for n in doc.output_names], dtype=float)
+    names = doc.state_names
+    i_hs, i_wm, i_ww = (names.index(k) for k in ("T_hs_N_m", "omega_m_rad_s", "omega_w_rad_s"))
+    spec, env, sensors = doc.spec, doc.spec.envelope, doc.parameters.sensors
+    per_channel = channel_noise_bounds(doc)
+    var = {
+        "T_m_N_m": sensors["T_m_noise_std_N_m"] ** 2 + sensors["T_m_quantum_N_m"] ** 2 / 12.0,
+        "omega_m_rad_s": sensors["omega_m_noise_std_rad_s"] ** 2 + sensors["omega_m_quantum_rad_s"] ** 2 / 12.0,
+        "omega_w_rad_s": sensors["omega_w_noise_std_rad_s"] ** 2 + sensors["omega_w_quantum_rad_s"] ** 2 / 12.0,
+    }
+    n_bar = np.array([per_channel[n] for n in doc.output_names]) / S_y
+    R_cov = np.diag([var[n] for n in doc.output_names] / S_y**2)
+    Ts = doc.sample_time_s
+    kal = spec.kalman
+    modes: dict[str, ModeSystem] = {}
+    Q_cov: dict[str, np.ndarray] = {}
+    Q_loaded: dict[str, np.ndarray | None] = {}
+    for label, m in doc.modes.items():
+        e, g = m.estimation_discrete, m.detection_discrete
+        W = m.observable_basis
+        modes[label] = ModeSystem(label, e.A, e.C, e.G, tuple(e.entry_gains), e.G_loaded, (W @ g.F)[:, 0],
+                                  models[label]["discrete"]["A"], models[label]["discrete"]["B"])
+        if kal is not None:
+            q = np.array([kal.process_noise[n] for n in names]) / S_x**2
+            proj = W @ W.T
+            Q_cov[label] = proj @ np.diag(q) @ proj * Ts
+            if kal.loaded is not None:
+                ql = q.copy()
+                ql[names.index("T_load_N_m")] = kal.loaded.T_load_process_noise / S_x[names.index("T_load_N_m")] ** 2
+                Q_loaded[label] = proj @ np.diag(ql) @ proj * Ts
+            else:
+                Q_loaded[label] = None
+        else:
+            Q_cov[label] = np.zeros((len(names), len(names)))
+            Q_loaded[label] = None
+    entry_std = (np.array([kal.entry_std[n] for n in names]) / S_x) if kal is not None else np.zeros(len(names))
+    x_box = np.array([env[k] for k in ENVELOPE_COORDINATES], dtype=float)
+    u_box = np.array([env["T_m_ref_N_m"], env["T_hb_N_m"]], dtype=float)
+    rt = doc.runtime
+    R_imp = bounds.impact_reset_map(len(names), i_hs, i_wm, i_ww,
+                                    damping_N_m_s_per_rad=rt.half_shaft_damping_N_m_s_per_rad,
+                                    gear_ratio=rt.gear_ratio, S_T_hs=S_x[i_hs], S_omega_m=S_x[i_wm],
+                                    S_omega_w=S_x[i_ww], shaft_torque=rt.impact_shaft_torque)
+    forcing = bounds.impact_forcing_magnitude(T_hs_jump_N_m=env["T_hs_jump_N_m"],
+                                              twist_rate_rad_s=env["twist_rate_rad_s"],
+                                              damping_N_m_s_per_rad=rt.half_shaft_damping_N_m_s_per_rad,
+                                              S_T_hs=S_x[i_hs], shaft_torque=rt.impact_shaft_torque)
+    start = np.zeros(len(names))
+    for k, name in enumerate(names):
+        if name in doc.output_names:
+            start[k] = n_bar[doc.output_names.index(name)]
+    start[i_hs] = env["T_hs_N_m"] / S_x[i_hs]
+    start[names.index("T_load_N_m")] = env["T_load_N_m"] / S_x[names.index("T_load_N_m")]
+    W_samples = math.ceil(spec.detection_delay_s / Ts - 1e-9)
+    return BandInputs(
+        modes=modes, S_x=S_x, i_T_hs=i_hs, n_bar=n_bar, d_bar=float(spec.load_rate_bound_N_m_per_s),
+        E=_envelope_map(doc), x_box=x_box, u_box=u_box, jump_N_m=float(env["T_hs_jump_N_m"]), R_impact=R_imp,
+        impact_forcing=float(forcing), start_box=start, window_samples=W_samples,
+        right_samples=bounds.right_mode_samples(spec.min_dwell_s, spec.detection_delay_s, Ts),
+        loss_step_N_m=float(env["T_hs_loss_rate_N_m_per_s"]) * Ts, R_cov=R_cov, Q_cov=Q_cov, Q_cov_loaded=Q_loaded,
+        entry_cov=np.diag(entry_std**2),
+    )
+
+
+def error_band_data(doc: Any) -> Any:
+    """The gain file's ``error_band`` section of a document (its other sections): :func:`error_band` of
+    :func:`band_inputs`, as :class:`~hybridcert.observer.gainfile.ErrorBandData`."""
+    from hybridcert.observer.gainfile import ErrorBandData
+
+    eb = error_band(band_inputs(doc))
+    return ErrorBandData(
+        band_N_m=eb.band_N_m, std_N_m=eb.std_N_m, std_loaded_N_m=eb.std_loaded_N_m,
+        traverse_window_N_m=eb.traverse_window_N_m, window_samples=eb.window_samples,
+        switch_possible_after_samples=eb.switch_possible_after_samples, loss_step_N_m=eb.loss_step_N_m,
+        terms_N_m=eb.terms_N_m, entry_box=eb.entry_box,
+    )

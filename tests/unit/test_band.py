@@ -1,0 +1,234 @@
+"""The T_hs error band (certificates/band.py) against independent recursions.
+
+- the vertex enumeration is exact for lags up to the head (brute force over every blend sequence), and the modal
+  block bound beyond it is never below a response on random blend sequences (continuous blends included);
+- with one vertex the band is the closed-form l1 sum of the impulse response;
+- the band of the default gain file holds for the error recursion of the runtime estimator itself, simulated over
+  many cycles (stays of random length, worst-case-like noise and load rate, the wrong-mode window with the
+  mismatch, the plant's jump, the resets), and the entry boxes hold at every simulated entry;
+- a band computed without the window's mismatch, or without the impact reset's forcing, is broken by that
+  simulation (the plant's T_hs jump is not such a term: the mismatch's T_hs box covers it).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from hybridcert.certificates import band as B
+from hybridcert.certificates.check import check_error_band
+from tests.support import default_gain_document
+
+RNG = np.random.default_rng(20261217)
+
+
+def _stable(n: int, radius: float, rng: np.random.Generator) -> np.ndarray:
+    M = rng.normal(size=(n, n))
+    return radius * M / max(abs(np.linalg.eigvals(M)))
+
+
+def _two_vertices(rng: np.random.Generator, n: int = 3) -> list[np.ndarray]:
+    F0 = _stable(n, 0.8, rng)
+    return [F0, F0 + 0.05 * rng.normal(size=(n, n))]
+
+
+def test_head_is_exact_over_every_blend_sequence():
+    """For L <= head the bound equals the largest |Pi X| w over the 2^L vertex sequences (brute force)."""
+    rng = np.random.default_rng(1)
+    V = _two_vertices(rng)
+    poly = B.SteadyPolytope.build(V, n_psi=64, block=8)
+    X = rng.normal(size=(3, 2))
+    w = np.array([0.7, 1.3])
+    head = 6
+    R, _ = poly.lag_bounds([X], w, 10, head=head)
+    for L in range(head + 1):
+        brute = np.zeros(3)
+        for seq in itertools.product(range(2), repeat=L):
+            P = np.eye(3)
+            for v in seq:
+                P = V[v] @ P
+            brute = np.maximum(brute, np.abs(P @ X) @ w)
+        np.testing.assert_allclose(R[L], brute, rtol=1e-12, atol=1e-15)
+
+
+def test_tail_bounds_random_blend_sequences():
+    """Beyond the head, and summed beyond the table, the bound is never below a response on random blends."""
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        V = _two_vertices(rng)
+        poly = B.SteadyPolytope.build(V, n_psi=256, block=8)
+        X = rng.normal(size=(3, 1))
+        w = np.array([1.0])
+        n_lags = 40
+        R, tail = poly.lag_bounds([X], w, n_lags, head=5)
+        for _ in range(100):
+            lam = rng.uniform(size=n_lags + 200)
+            v = X[:, 0].copy()
+            resp = []
+            for k in range(n_lags + 200):
+                resp.append(np.abs(v))
+                v = ((1 - lam[k]) * V[0] + lam[k] * V[1]) @ v
+            resp = np.array(resp)
+            assert np.all(resp[:n_lags] <= R + 1e-12)
+            assert np.all(resp[n_lags:].sum(axis=0) <= tail + 1e-12)
+
+
+def test_single_vertex_is_the_l1_norm_of_the_impulse_response():
+    rng = np.random.default_rng(3)
+    F = _stable(4, 0.9, rng)
+    G = rng.normal(size=(4, 2))
+    w = np.array([0.5, 2.0])
+    poly = B.SteadyPolytope.build([F], n_psi=64, block=16)
+    R, tail = poly.lag_bounds([G], w, 300)
+    P, exact = np.eye(4), []
+    for _ in range(2000):
+        exact.append(np.abs(P @ G) @ w)
+        P = F @ P
+    exact = np.array(exact)
+    np.testing.assert_allclose(R, exact[:300], rtol=1e-10, atol=1e-14)
+    assert np.all(exact[300:].sum(axis=0) <= tail + 1e-15)
+    assert np.all(tail <= 10 * exact[300:].sum(axis=0) + 1e-12)  # and not far above it
+
+
+def test_a_non_contracting_block_is_refused():
+    with pytest.raises(B.BandError, match="does not contract"):
+        B.SteadyPolytope.build([np.array([[1.01, 0.0], [0.0, 0.5]])], n_psi=40, block=8)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the default gain file's band against the runtime estimator's own error recursion
+
+
+@pytest.fixture(scope="module")
+def inputs() -> B.BandInputs:
+    return B.band_inputs(default_gain_document())
+
+
+@pytest.fixture(scope="module")
+def band(inputs) -> B.ErrorBand:
+    return B.error_band(inputs)
+
+
+def _closed(mode: B.ModeSystem, age: int, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    if age < len(mode.G_entry):
+        G = mode.G_entry[age]
+    elif mode.G_loaded is None:
+        G = mode.G
+    else:
+        G = (1 - lam) * mode.G + lam * mode.G_loaded
+    return mode.A - G @ mode.C, G
+
+
+def _extreme(bound: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A point of the box: mostly its corners (the worst case of an l1 bound), sometimes inside."""
+    signs = rng.choice([-1.0, 1.0], size=bound.shape)
+    scale = np.where(rng.uniform(size=bound.shape) < 0.85, 1.0, rng.uniform(size=bound.shape))
+    return signs * scale * bound
+
+
+def _simulate_cycles(inp: B.BandInputs, eb: B.ErrorBand, rng: np.random.Generator, cycles: int,
+                     jump: bool = True, mismatch: bool = True) -> tuple[float, float]:
+    """The error recursion of the runtime estimator over ``cycles`` stays; returns the worst ratios
+    ``|e_T_hs| / band`` over the samples and ``|e| / entry box`` over the entries."""
+    i_hs = inp.i_T_hs
+    S_hs = inp.S_x[i_hs]
+    label = "positive_contact"
+    e = _extreme(inp.start_box, rng)
+    worst_band, worst_box = 0.0, 0.0
+    first = True
+    for _ in range(cycles):
+        mode = inp.modes[label]
+        box = np.asarray(eb.entry_box[label])
+        if not first:
+            worst_box = max(worst_box, float(np.max(np.abs(e) / np.where(box > 0, box, np.inf))))
+        first = False
+        stay = int(rng.integers(inp.right_samples, inp.right_samples + 120))
+        table = eb.band_N_m[label]
+        lam = float(rng.uniform())
+        for age in range(stay):
+            b = table[min(age, len(table) - 1)]
+            if label != "traverse":
+                worst_band = max(worst_band, abs(e[i_hs]) * S_hs / b)
+            if rng.uniform() < 0.1:
+                lam = float(rng.choice([0.0, 1.0, rng.uniform()]))
+            F, G = _closed(mode, age, lam)
+            v = _extreme(inp.n_bar, rng)
+            d = _extreme(np.array([inp.d_bar]), rng)[0]
+            e = F @ e - G @ v + mode.f * d
+        # the window: the plant is in the next mode, the observer still runs this one (steady, blended)
+        nxt = "traverse" if label != "traverse" else str(rng.choice(B.CONTACT_LABELS))
+        plant = inp.modes[nxt]
+        x_box = inp.x_box.copy()
+        if nxt == "traverse":
+            x_box[3] = 0.0
+        if label == "traverse" and jump:
+            e[i_hs] += rng.choice([-1.0, 1.0]) * inp.jump_N_m / S_hs
+        for _w in range(int(rng.integers(0, inp.window_samples + 1))):
+            F, G = _closed(mode, 10**6, lam)
+            xi = _extreme(x_box, rng)
+            u = _extreme(inp.u_box, rng)
+            forcing = (plant.plant_A - mode.plant_A) @ inp.E @ xi + (plant.plant_B - mode.plant_B) @ u
+            e = F @ e - G @ _extreme(inp.n_bar, rng) + mode.f * _extreme(np.array([inp.d_bar]), rng)[0] \
+                + (forcing if mismatch else 0.0)
+        # the observer's switch and its reset
+        if nxt == "traverse":
+            e[i_hs] = 0.0
+        elif rng.uniform() < 0.5:  # the impact's evidence: T_hs^ := c (omega_m^ / i - omega_w^)
+            e = inp.R_impact @ e
+            e[i_hs] += rng.choice([-1.0, 1.0]) * inp.impact_forcing
+        label = nxt
+    return worst_band, worst_box
+
+
+def test_band_holds_on_the_runtime_error_recursion(inputs, band):
+    """From the start-up box, and from a zero start (so that the cycles' own terms decide the boxes): every
+    simulated sample within the band and every entry within its box, and the simulated worst case reaches a good
+    part of the bound (it is not vacuous)."""
+    worst_band, worst_box = _simulate_cycles(inputs, band, np.random.default_rng(5), cycles=60)
+    assert worst_band <= 1.0 and worst_box <= 1.0
+    zero = replace(inputs, start_box=np.zeros_like(inputs.start_box))
+    for seed in (6, 7):
+        worst_band, worst_box = _simulate_cycles(zero, B.error_band(zero), np.random.default_rng(seed), cycles=40)
+        assert 0.4 < worst_band <= 1.0 and 0.4 < worst_box <= 1.0
+
+
+@pytest.mark.parametrize("mutant", ["no window mismatch", "no impact forcing"])
+def test_a_band_without_a_term_is_broken_by_the_recursion(inputs, mutant):
+    """Mutants of the band's inputs that drop a forcing the runtime meets: the simulated recursion exceeds them."""
+    zero = replace(inputs, start_box=np.zeros_like(inputs.start_box))
+    changed = (replace(zero, x_box=0.0 * zero.x_box, u_box=0.0 * zero.u_box) if mutant == "no window mismatch"
+               else replace(zero, impact_forcing=0.0))
+    worst = max(max(_simulate_cycles(zero, B.error_band(changed), np.random.default_rng(seed), cycles=40))
+                for seed in (6, 7))
+    assert worst > 1.05
+
+
+def test_the_band_is_what_the_gain_file_stores_and_check_holds_it():
+    doc = default_gain_document()
+    stored = doc.error_band
+    rebuilt = B.error_band_data(doc)
+    assert stored.to_dict() == rebuilt.to_dict()
+    assert check_error_band(doc).holds
+    lowered = {k: tuple(v) for k, v in stored.band_N_m.items()}
+    lowered["positive_contact"] = (lowered["positive_contact"][0] * 0.5, *lowered["positive_contact"][1:])
+    bad = replace(doc, error_band=replace(stored, band_N_m=lowered))
+    result = check_error_band(bad)
+    assert not result.holds and "error_band.band_N_m.positive_contact" in result.note
+    assert not check_error_band(replace(doc, error_band=None)).holds
+
+
+def test_default_band_figures(band):
+    """The default gain file's band: the entry and steady values, the window, and the additive terms."""
+    contact = band.band_N_m["positive_contact"]
+    assert band.band_N_m["negative_contact"] == contact
+    assert 150.0 < contact[-1] < 250.0  # the steady band: noise and load-rate terms
+    assert contact[-1] == pytest.approx(band.terms_N_m["noise"]["contact_steady"]
+                                        + band.terms_N_m["load_rate"]["contact_steady"]
+                                        + band.terms_N_m["mismatch"]["contact_steady"]
+                                        + band.terms_N_m["impact"]["contact_steady"], rel=0.02)
+    assert max(band.band_N_m["traverse"]) < 1e-3  # T_hs = 0 in the gap, T_hs^ := 0
+    assert 100.0 < band.traverse_window_N_m < 600.0
+    assert all(r < 1.0 for r in band.block_radius.values())
