@@ -727,7 +727,9 @@ def band_inputs(doc: Any) -> BandInputs:
     forcing = bounds.impact_forcing_magnitude(T_hs_jump_N_m=env["T_hs_jump_N_m"],
                                               twist_rate_rad_s=env["twist_rate_rad_s"],
                                               damping_N_m_s_per_rad=rt.half_shaft_damping_N_m_s_per_rad,
-                                              S_T_hs=S_x[i_hs], shaft_torque=rt.impact_shaft_torque)
+                                              S_T_hs=S_x[i_hs], shaft_torque=rt.impact_shaft_torque,
+                                              stiffness_N_m_per_rad=rt.half_shaft_stiffness_N_m_per_rad,
+                                              delay_s=spec.detection_delay_s, T_hs_max_N_m=env["T_hs_N_m"])
     start = np.zeros(len(names))
     for k, name in enumerate(names):
         if name in doc.output_names:

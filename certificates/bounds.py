@@ -849,15 +849,25 @@ def impact_reset_map(n: int, i_T_hs: int, i_omega_m: int, i_omega_w: int, *, dam
 
 
 def impact_forcing_magnitude(*, T_hs_jump_N_m: float, twist_rate_rad_s: float, damping_N_m_s_per_rad: float,
-                             S_T_hs: float, shaft_torque: bool) -> float:
+                             S_T_hs: float, shaft_torque: bool, stiffness_N_m_per_rad: float, delay_s: float,
+                             T_hs_max_N_m: float) -> float:
     """Bound on the scaled forcing ``|T_hs - h x|`` of :func:`impact_reset_map` at the reset (or re-run) sample.
 
-    ``|T_hs| <= T_hs_jump`` (the plant's jump at the impact, the envelope's ``T_hs_jump_N_m``) and
-    ``|c (omega_m / i - omega_w)| <= c twist_rate`` (the closing speed within the envelope's ``twist_rate_rad_s``;
-    0 with ``impact_shaft_torque`` off), by the triangle inequality: ``(T_hs_jump + c twist_rate) / S_T_hs``.
+    The reset is applied within the detection delay Delta of the impact (the identification assumption; the
+    back-dated re-run moves it earlier, at most to the sample before the impact). Before the impact ``T_hs = 0``
+    and ``|c omega_rel| <= c twist_rate``; at the impact the twist is 0, so ``T_hs - c omega_rel = k twist`` with
+    the twist grown by at most ``twist_rate Delta`` since: ``|T_hs - c omega_rel| <= max(c twist_rate,
+    k twist_rate Delta)``, and never more than ``T_hs_max + c twist_rate`` (the envelope). With
+    ``impact_shaft_torque`` off (``T_hs^ := 0``) the forcing is ``|T_hs| <= min(T_hs_max, T_hs_jump + k twist_rate
+    Delta)``. Scaled by ``S_T_hs``.
     """
-    closing = float(damping_N_m_s_per_rad) * float(twist_rate_rad_s) if shaft_torque else 0.0
-    return (float(T_hs_jump_N_m) + closing) / float(S_T_hs)
+    c, k, w = float(damping_N_m_s_per_rad), float(stiffness_N_m_per_rad), float(twist_rate_rad_s)
+    spring = k * w * float(delay_s)
+    if shaft_torque:
+        value = min(max(c * w, spring), float(T_hs_max_N_m) + c * w)
+    else:
+        value = min(float(T_hs_max_N_m), float(T_hs_jump_N_m) + spring)
+    return value / float(S_T_hs)
 
 
 def reset_stay_terms(P: np.ndarray, R: np.ndarray, direction: np.ndarray, entry_closed: list[np.ndarray],

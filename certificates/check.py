@@ -629,7 +629,8 @@ def _impact_rebuilt(doc: GainDocument, n: int) -> dict[str, Any]:
             "impact_forcing_magnitude": bounds.impact_forcing_magnitude(
                 T_hs_jump_N_m=env["T_hs_jump_N_m"], twist_rate_rad_s=env["twist_rate_rad_s"],
                 damping_N_m_s_per_rad=rt.half_shaft_damping_N_m_s_per_rad, S_T_hs=S["T_hs_N_m"],
-                shaft_torque=rt.impact_shaft_torque)}
+                shaft_torque=rt.impact_shaft_torque, stiffness_N_m_per_rad=rt.half_shaft_stiffness_N_m_per_rad,
+                delay_s=doc.spec.detection_delay_s, T_hs_max_N_m=env["T_hs_N_m"])}
 
 
 def _result(rid: str, kind: str, time: str, mode: str | None, problems: list[str], what: str) -> CheckResult:

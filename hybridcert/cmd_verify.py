@@ -387,6 +387,18 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
         f"traverse: {result.wrong_side_after_settled_traverse} samples; {len(result.failed_runs)} runs failed; "
         f"{wall:.1f} s wall; worst run #{worst.get('index')} in {out / 'worst_run'}; wrote {out / 'monte_carlo.json'}",
         markup=False, soft_wrap=True)
+    band = result.error_band
+    if band:
+        bt, cov = band["bounds"]["T_hs_error_N_m"], band["coverage"]
+        ratio = "-" if bt["ratio"] is None else f"{bt['ratio']:.1f}"
+        std_in = "-" if cov["std3_fraction_inside"] is None else f"{100 * cov['std3_fraction_inside']:.2f} %"
+        stdout.print(
+            f"T_hs error band: certified {bt['certified']:.4g} N m against the worst error {bt['measured_max']:.4g} "
+            f"N m of {band['runs']} runs (ratio {ratio}); {cov['runs_all_inside']} of {band['runs']} runs entirely "
+            f"inside the band; 3 std: {std_in} of the samples inside, median 3 std "
+            f"{_fmt(cov['std3_median_N_m'])} N m against the 99.7th percentile of |error| "
+            f"{_fmt(cov['abs_error_p99_7_N_m'])} N m ({'calibrated' if cov['std3_calibrated'] else 'not calibrated'})",
+            markup=False, soft_wrap=True)
     if req_rows:
         rt = Table(title="requirements over the runs")
         for column, justify in (("requirement", "left"), ("runs met", "right"), ("share", "right")):

@@ -710,7 +710,9 @@ def impact_cycle(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, S
     noise = entry[1] if entry is not None else W_P * bounds.ultimate_factor("discrete", rate)
     magnitude = bounds.impact_forcing_magnitude(
         T_hs_jump_N_m=spec.envelope.T_hs_jump_N_m, twist_rate_rad_s=spec.envelope.twist_rate_rad_s,
-        damping_N_m_s_per_rad=d.half_shaft_damping_N_m_s_per_rad, S_T_hs=S[i_hs], shaft_torque=shaft_torque)
+        damping_N_m_s_per_rad=d.half_shaft_damping_N_m_s_per_rad, S_T_hs=S[i_hs], shaft_torque=shaft_torque,
+        stiffness_N_m_per_rad=d.half_shaft_stiffness_N_m_per_rad, delay_s=spec.detection_delay_s,
+        T_hs_max_N_m=spec.envelope.T_hs_N_m)
     cycle = bounds.ImpactCycle(
         contract=max(t[0] for t in terms), noise_sum=noise, forcing_gain=max(t[1] for t in terms),
         forcing_magnitude=magnitude, reset_gain=bounds.spectral_norm(bounds.sqrtm_psd(P) @ e_hs),

@@ -68,6 +68,7 @@ class MonteCarloResult:
     failed_runs: tuple[dict[str, Any], ...] = field(default_factory=tuple)
     measured_verdict_counts: dict[str, dict[str, int]] = field(default_factory=dict)
     totals: dict[str, int] = field(default_factory=dict)
+    error_band: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -78,6 +79,7 @@ class MonteCarloResult:
             "worst_run": self.worst,
             "wrong_side_samples_after_settled_traverse_total": self.wrong_side_after_settled_traverse,
             "failed_runs": list(self.failed_runs),
+            "error_band": self.error_band,
             "per_run": list(self.runs),
         }
 
@@ -113,6 +115,21 @@ def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: st
         return {"index": run.index, "noise_seed": run.noise_seed, "overrides": run.overrides,
                 "error": f"{err.__class__.__name__}: {err}"}
     m = result.metrics
+    band = next((c for c in result.certificates if c.id == "error_band/discrete"), None)
+    band_summary = None
+    samples: dict[str, Any] = {}
+    if band is not None:
+        d = band.details
+        band_summary = {"verdict": band.verdict, "fraction_inside": d["coverage"]["band_fraction_inside"],
+                        "certified_N_m": d["bounds"]["T_hs_error_N_m"]["certified"],
+                        "measured_max_N_m": d["bounds"]["T_hs_error_N_m"]["measured_max"],
+                        "std3_fraction_inside": d["coverage"].get("std3_fraction_inside")}
+        s = result.series
+        after = np.asarray(s["t_s"]) >= result.options.startup_s
+        err = np.abs(np.asarray(s["T_hs_N_m"], dtype=float) - np.asarray(s["T_hs_hat_N_m"], dtype=float))[after]
+        # pooled over the runs by summarise (then dropped): |error| and 3 std per sample after the start-up
+        samples = {"_abs_error": err.astype(np.float32),
+                   "_std3": (3.0 * np.asarray(s["T_hs_std_N_m"], dtype=float)[after]).astype(np.float32)}
     wrong_side = sum(int(t.get("wrong_side_samples") or 0) for t in result.transitions
                      if t.get("source") == "traverse")  # contact entered after a traverse: the side matters
     return {
@@ -130,6 +147,8 @@ def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: st
         "mode_sequence_estimated": m.get("mode_sequence_estimated"),
         "mode_sequence_exact": m.get("mode_sequence_true") == m.get("mode_sequence_estimated"),
         "wrong_side_samples": wrong_side,
+        "error_band": band_summary,
+        **samples,
     }
 
 
@@ -162,13 +181,54 @@ def summarise(runs: list[dict[str, Any]], seed: int, fraction: float, scenario: 
         for cid, verdict in (r.get("measured_verdicts") or r["verdicts"]).items():
             measured.setdefault(cid, Counter())[verdict] += 1
     worst = max(ok, key=lambda r: r["metrics"]["T_hs_max_error_fraction_of_peak"] or -1.0, default={})
+    band = pooled_error_band(ok)
+    runs = [{k: v for k, v in r.items() if not k.startswith("_")} for r in runs]
+    worst = {k: v for k, v in worst.items() if not k.startswith("_")}
     return MonteCarloResult(
         runs=tuple(sorted(runs, key=lambda r: r["index"])), percentiles=percentiles,
         verdict_counts={k: dict(v) for k, v in counts.items()}, worst=worst, seed=seed, fraction=fraction,
         scenario=scenario, wrong_side_after_settled_traverse=sum(r["wrong_side_samples"] for r in ok),
         failed_runs=failed, measured_verdict_counts={k: dict(v) for k, v in measured.items()},
-        totals=dict(totals),
+        totals=dict(totals), error_band=band,
     )
+
+
+STD3_INSIDE_MIN = 0.995
+"""The T_hs std is calibrated when at least this share of the pooled samples is within 3 std..."""
+STD3_WIDTH_MAX = 2.0
+"""...and the median 3-std half-width is at most this many times the pooled 99.7th percentile of |error|."""
+
+
+def pooled_error_band(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The T_hs error band and std over the runs: samples inside the band, the certified bound against the
+    largest error of any run, and the std's calibration on the pooled samples after each run's start-up."""
+    with_band = [r for r in runs if r.get("error_band") is not None and "_abs_error" in r]
+    if not with_band:
+        return {}
+    err = np.concatenate([np.asarray(r["_abs_error"], dtype=float) for r in with_band])
+    std3 = np.concatenate([np.asarray(r["_std3"], dtype=float) for r in with_band])
+    certified = max(float(r["error_band"]["certified_N_m"]) for r in with_band)
+    measured = max((r["error_band"]["measured_max_N_m"] or 0.0) for r in with_band)
+    inside = [r["error_band"]["fraction_inside"] for r in with_band]
+    p997 = float(np.percentile(err, 99.7)) if err.size else None
+    finite = np.isfinite(std3)
+    std_inside = float(np.mean(err[finite] <= std3[finite])) if np.any(finite) else None
+    median3 = float(np.median(std3[finite])) if np.any(finite) else None
+    verdicts = Counter(r["error_band"]["verdict"] for r in with_band)
+    return {
+        "runs": len(with_band), "verdicts": dict(verdicts),
+        "bounds": {"T_hs_error_N_m": {"certified": certified, "measured_max": measured,
+                                      "ratio": certified / measured if measured else None}},
+        "coverage": {"band_fraction_inside": float(np.mean(inside)), "runs_all_inside": sum(1 for v in inside
+                                                                                             if v == 1.0),
+                     "std3_fraction_inside": std_inside, "std3_median_N_m": median3,
+                     "abs_error_p99_7_N_m": p997,
+                     "std3_calibrated": bool(std_inside is not None and median3 is not None and p997
+                                             and std_inside >= STD3_INSIDE_MIN and median3 <= STD3_WIDTH_MAX * p997),
+                     "calibration": f"at least {STD3_INSIDE_MIN:.1%} of the pooled samples within 3 std, and the "
+                                    f"median 3 std at most {STD3_WIDTH_MAX:g} x the pooled 99.7th percentile of "
+                                    "|error| (after each run's start-up)"},
+    }
 
 
 def monte_carlo(gain_doc: GainDocument | dict[str, Any], base: PowertrainParams, scenario_name: str, n: int, *,
