@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import os
+import secrets
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -323,17 +324,21 @@ def _replay_fleet(gain_file: Path, log_spec: str, base: Path, logs: list[Path], 
             if options.fmt != "auto":
                 log_format(logs[0], options.fmt)  # the value itself; each log's own format is judged per log
             gains = read_gain_document(gain_file)
-            engine_used, note = prepare_engine(gains, engine_name)  # compiled here, loaded from the cache by workers
+            key = secrets.token_hex(8)
+            engine_used, note = prepare_engine(gains, engine_name, key)  # built here; workers load it from the cache
         except GainFileError as err:
             raise _fail(str(err), EXIT_BAD_INPUT) from None
         except CEngineError as err:
             raise _fail(f"--engine c: {err} (--engine numpy or auto runs without it)", EXIT_BAD_INPUT) from None
+        pool_size = min(workers or os.cpu_count() or 1, len(logs))
         settings = FleetSettings(gains=gains, mode=start_mode, engine=engine_used, read=options,
-                                 estimates_format=fmt, engine_note=note)
+                                 estimates_format=fmt, engine_note=note,
+                                 threads=scheduler is None and pool_size == 1,  # else the cores are the workers'
+                                 key=key)
         names = estimates_names(logs, base, fmt)
         warm_up()
-        executor_text = describe_executor(workers, scheduler)
-        executor = default_executor(min(workers or len(logs), len(logs)) if scheduler is None else None, scheduler)
+        executor_text = describe_executor(pool_size if scheduler is None else None, scheduler)
+        executor = default_executor(pool_size if scheduler is None else None, scheduler)
         context = {"gain_file": str(gain_file), "log": log_spec, "engine": engine_name, "executor": executor_text,
                    "estimates_format": fmt}
         try:

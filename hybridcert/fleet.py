@@ -186,9 +186,11 @@ def check_read_values(options: ReadOptions) -> None:
         _csv_char(options.decimal, "--decimal", "decimal")
 
 
-def read_log(log_file: Path, fmt: str, sample_time_s: float, options: ReadOptions) -> MeasurementLog:
+def read_log(log_file: Path, fmt: str, sample_time_s: float, options: ReadOptions, *,
+             threads: bool = True) -> MeasurementLog:
     """The log as a :class:`~hybridcert.observer.logs.MeasurementLog`: a CSV of our columns unchanged; a CSV with
     a mapping, or an MDF log, mapped and resampled (``fmt``: ``csv`` or ``mdf``, from :func:`log_format`).
+    ``threads``: let the CSV reader use several threads (not in a worker among others).
 
     Raises
     ------
@@ -209,7 +211,7 @@ def read_log(log_file: Path, fmt: str, sample_time_s: float, options: ReadOption
         if needs_mapping:
             raise HybridcertInputError(f"{log_file}: {', '.join(needs_mapping)} apply to mapped logs only (a CSV of "
                                        f"our columns is read as it is; give --mapping FILE.yaml for other columns)")
-        return read_measurement_log(log_file, sample_time_s, step_rtol=options.step_rtol)
+        return read_measurement_log(log_file, sample_time_s, step_rtol=options.step_rtol, threads=threads)
     if fmt == "mdf" and (options.separator is not None or options.decimal is not None):
         raise HybridcertInputError(f"{log_file}: --separator and --decimal apply to CSV logs only")
     if fmt == "csv" and options.databases:
@@ -279,9 +281,22 @@ def run_observer(gains: GainDocument, columns: dict[str, np.ndarray], mode: str 
     return observer.run(columns), fallback
 
 
-def prepare_engine(gains: GainDocument, engine: str) -> tuple[str, str | None]:
+_C_ENGINES: dict[str, Any] = {}
+"""The C engines this process has loaded, by fleet key (:attr:`FleetSettings.key`): one per fleet and process,
+not one per log (building an engine generates its C source again, ~30 ms, before it finds the cached library)."""
+_C_ENGINES_KEPT = 4
+
+
+def _keep_engine(key: str, engine: Any) -> None:
+    while len(_C_ENGINES) >= _C_ENGINES_KEPT:
+        _C_ENGINES.pop(next(iter(_C_ENGINES)))
+    _C_ENGINES[key] = engine
+
+
+def prepare_engine(gains: GainDocument, engine: str, key: str | None = None) -> tuple[str, str | None]:
     """Resolve ``--engine`` for a fleet, once, in the parent process: ``c`` and ``auto`` build the C engine here
-    (compiled into the on-disk cache, from which every worker then loads it).
+    (compiled into the on-disk cache, from which every worker then loads it; with ``key``, kept in this process
+    too, so that a forked worker starts with it loaded).
 
     Returns
     -------
@@ -299,12 +314,31 @@ def prepare_engine(gains: GainDocument, engine: str) -> tuple[str, str | None]:
     from hybridcert.observer.c_engine import CEngineError, CObserverEngine
 
     try:
-        CObserverEngine(gains)
+        built = CObserverEngine(gains)
     except CEngineError as err:
         if engine == "c":
             raise
         return "numpy", f"numpy ({err})"
+    if key is not None:
+        _keep_engine(key, built)
     return "c", None
+
+
+def _run_settings_observer(settings: FleetSettings, columns: dict[str, np.ndarray]
+                           ) -> tuple[dict[str, np.ndarray], str]:
+    """:func:`run_observer` for a fleet's log: the C engine built once per process and fleet (by its key)."""
+    if settings.engine != "c" or settings.key is None:
+        return run_observer(settings.gains, columns, settings.mode, settings.engine)
+    engine = _C_ENGINES.get(settings.key)
+    how = "cached library"
+    if engine is None:
+        from hybridcert.observer.c_engine import CObserverEngine
+
+        engine = CObserverEngine(settings.gains)
+        if engine.build.compiled:
+            how = f"compiled in {engine.build.compile_s:.2f} s"
+        _keep_engine(settings.key, engine)
+    return engine.run(columns, mode=settings.mode), f"C ({how})"
 
 
 def warm_up() -> None:
@@ -432,12 +466,17 @@ class FleetSettings:
         The initial mode (None: from the sign of the first T_m).
     engine
         ``numpy`` or ``c`` (:func:`prepare_engine`'s choice).
-    engine_note
-        For ``--engine auto`` without a C engine, what each row's ``engine`` says instead of ``numpy``.
     read
         How to read each log.
     estimates_format
         ``csv`` or ``parquet``.
+    engine_note
+        For ``--engine auto`` without a C engine, what each row's ``engine`` says instead of ``numpy``.
+    threads
+        Whether one log may use several threads to read and write (only when the logs run one at a time: with
+        several workers the cores are theirs).
+    key
+        Names this fleet in a worker's cache of loaded C engines (one per fleet and process); None: no cache.
     """
 
     gains: GainDocument
@@ -446,6 +485,8 @@ class FleetSettings:
     read: ReadOptions
     estimates_format: str = "csv"
     engine_note: str | None = None
+    threads: bool = False
+    key: str | None = None
 
 
 @dataclass(frozen=True)
@@ -517,10 +558,10 @@ def replay_log(settings: FleetSettings, task: LogTask) -> dict[str, Any]:
 
     try:
         log = read_log(task.path, log_format(task.path, settings.read.fmt), settings.gains.sample_time_s,
-                       settings.read)
-        estimates, engine_used = run_observer(settings.gains, log.columns, settings.mode, settings.engine)
+                       settings.read, threads=settings.threads)
+        estimates, engine_used = _run_settings_observer(settings, log.columns)
         estimates.update(unknown_truth(len(estimates["t_s"])))
-        write_estimates(task.staged, estimates, settings.estimates_format)
+        write_estimates(task.staged, estimates, settings.estimates_format, threads=settings.threads)
     except (HybridcertInputError, CEngineError) as err:
         return failed_row(task.path, str(err))
     except OSError as err:

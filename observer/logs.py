@@ -22,6 +22,7 @@ and Parquet is unavailable (:class:`LogError`).
 from __future__ import annotations
 
 import csv
+import ctypes
 import io
 import math
 import os
@@ -115,13 +116,66 @@ def _arrow_strings(pa: Any, labels: list[str]) -> Any:
     return pa.Array.from_buffers(pa.string(), len(labels), buffers)
 
 
+FEW_LABELS = 64
+"""Up to this many distinct label objects, :func:`label_codes` finds them with vectorised comparisons."""
+
+
+def _few_label_codes(values: np.ndarray) -> tuple[np.ndarray, list[str]] | None:
+    """:func:`label_codes` with one vectorised comparison per distinct element, or None past :data:`FEW_LABELS`.
+
+    A numpy string array is compared by value. An object array (what the observers return: every element one of
+    a few label objects) is compared by the elements' addresses, read as integers from the array's own pointer
+    buffer (never dereferenced), and objects of equal text share their code.
+    """
+    if values.dtype.kind in "US":
+        keys = values
+    elif values.dtype == object and values.flags.c_contiguous:
+        keys = np.ctypeslib.as_array((ctypes.c_ssize_t * values.size).from_address(values.ctypes.data))
+    else:
+        return None
+    codes = np.full(values.size, -1, dtype=np.int32)
+    labels: dict[str, int] = {}
+    for _ in range(FEW_LABELS):
+        todo = np.flatnonzero(codes < 0)
+        if not todo.size:
+            return codes, list(labels)
+        first = int(todo[0])
+        code = labels.setdefault(str(values[first]), len(labels))
+        codes[keys == keys[first]] = code
+    return None
+
+
+def label_codes(values: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """The distinct labels of a 1-d array and each element's index among them (int32).
+
+    Parameters
+    ----------
+    values : numpy.ndarray
+        Labels: a numpy string array, or an object array of ``str``.
+
+    Returns
+    -------
+    (numpy.ndarray, list of str)
+        ``codes`` with ``labels[codes[k]] == str(values[k])``; the labels in the order they first occur.
+    """
+    values = np.asarray(values)
+    found = _few_label_codes(values) if values.ndim == 1 else None
+    if found is not None:
+        return found
+    texts = [str(value) for value in values.ravel()]
+    index: dict[str, int] = {}
+    for text in texts:
+        index.setdefault(text, len(index))
+    return np.fromiter(map(index.__getitem__, texts), dtype=np.int32, count=len(texts)), list(index)
+
+
 def _arrow_labels(pa: Any, values: np.ndarray) -> Any:
     """A dictionary-encoded pyarrow array of a sequence of labels (each distinct label stored once)."""
-    distinct = sorted({str(value) for value in values})
-    index = {label: k for k, label in enumerate(distinct)}
-    dtype, arrow_type = (np.int8, pa.int8()) if len(distinct) < 128 else (np.int32, pa.int32())
-    codes = np.fromiter(map(index.__getitem__, map(str, values)), dtype=dtype, count=len(values))
-    return pa.DictionaryArray.from_arrays(_arrow_array(pa, codes, arrow_type), _arrow_strings(pa, distinct))
+    codes, labels = label_codes(values)
+    if len(labels) < 128:
+        return pa.DictionaryArray.from_arrays(_arrow_array(pa, codes.astype(np.int8), pa.int8()),
+                                              _arrow_strings(pa, labels))
+    return pa.DictionaryArray.from_arrays(_arrow_array(pa, codes, pa.int32()), _arrow_strings(pa, labels))
 
 
 def _valid(chunk: Any) -> np.ndarray | None:
@@ -270,7 +324,8 @@ def _fill_empty_cells(body: str) -> str:
     return body
 
 
-def _parse_arrow(raw: bytes, start: int, n_fields: int, usecols: list[int]) -> np.ndarray | None:
+def _parse_arrow(raw: bytes, start: int, n_fields: int, usecols: list[int], threads: bool = True
+                 ) -> np.ndarray | None:
     """The data block (the file's bytes ``raw`` from offset ``start``) by pyarrow's CSV reader (multi-threaded), or
     None: no pyarrow, or a file it must leave to np.loadtxt and the csv module (which then read it as without
     pyarrow, and word any error).
@@ -299,7 +354,7 @@ def _parse_arrow(raw: bytes, start: int, n_fields: int, usecols: list[int]) -> n
     try:
         table = pa.csv.read_csv(
             pa.BufferReader(pa.py_buffer(raw)[start:end]),
-            read_options=pa.csv.ReadOptions(column_names=names),
+            read_options=pa.csv.ReadOptions(column_names=names, use_threads=threads),
             parse_options=pa.csv.ParseOptions(quote_char=False, ignore_empty_lines=False),
             convert_options=pa.csv.ConvertOptions(include_columns=wanted if len(wanted) < n_fields else [],
                                                   column_types={name: pa.float64() for name in wanted},
@@ -412,8 +467,8 @@ def _check_time(path: Path, t: np.ndarray, lines: np.ndarray | None, sample_time
     return float(deviation.max())
 
 
-def read_measurement_log(path: str | Path, sample_time_s: float, *,
-                         step_rtol: float = DEFAULT_STEP_RTOL) -> MeasurementLog:
+def read_measurement_log(path: str | Path, sample_time_s: float, *, step_rtol: float = DEFAULT_STEP_RTOL,
+                         threads: bool = True) -> MeasurementLog:
     """Read and validate a measurement CSV for replay on an observer of sample time ``sample_time_s``.
 
     Parameters
@@ -427,6 +482,8 @@ def read_measurement_log(path: str | Path, sample_time_s: float, *,
         Relative step tolerance: each step must satisfy
         :math:`|t_{k+1} - t_k - T_s| \\le \\mathrm{step\\_rtol} \\cdot T_s` (default :data:`DEFAULT_STEP_RTOL`;
         it absorbs timestamp jitter and the rounding of times written to CSV).
+    threads
+        Let pyarrow parse on several threads (default); False for a worker process among others (a fleet).
 
     Returns
     -------
@@ -458,7 +515,7 @@ def read_measurement_log(path: str | Path, sample_time_s: float, *,
     names = _header(path, header_line)
     usecols = [names.index(name) for name in LOG_COLUMNS]
     lines: np.ndarray | None = None
-    data = None if newline < 0 else _parse_arrow(raw, raw.find(b"\n") + 1, len(names), usecols)
+    data = None if newline < 0 else _parse_arrow(raw, raw.find(b"\n") + 1, len(names), usecols, threads)
     if data is None:
         body = "" if newline < 0 else text[newline + 1:].rstrip("\n")
         if not body.strip():
@@ -558,13 +615,13 @@ ARROW_CSV_PART_MIN_ROWS = 50_000
 """... each of at least this many rows."""
 
 
-def _arrow_csv_body(estimates: Mapping[str, np.ndarray]) -> list[Any]:
+def _arrow_csv_body(estimates: Mapping[str, np.ndarray], threads: bool = True) -> list[Any]:
     """The CSV rows (no header) as pyarrow buffers, formatted on several threads for long logs."""
     pa = pyarrow_modules()
     table = estimates_table(estimates, for_csv=True)
     options = pa.csv.WriteOptions(include_header=False, quoting_style="none")
     n = table.num_rows
-    parts = max(1, min(ARROW_CSV_PARTS, os.cpu_count() or 1, n // ARROW_CSV_PART_MIN_ROWS))
+    parts = max(1, min(ARROW_CSV_PARTS, os.cpu_count() or 1, n // ARROW_CSV_PART_MIN_ROWS)) if threads else 1
     bounds = [n * k // parts for k in range(parts + 1)]
 
     def part(k: int) -> Any:
@@ -580,7 +637,7 @@ def _arrow_csv_body(estimates: Mapping[str, np.ndarray]) -> list[Any]:
         return list(pool.map(part, range(parts)))
 
 
-def write_estimates_csv(path: str | Path, estimates: Mapping[str, np.ndarray]) -> None:
+def write_estimates_csv(path: str | Path, estimates: Mapping[str, np.ndarray], *, threads: bool = True) -> None:
     """Write the observer's output as a CSV of :data:`ESTIMATE_COLUMNS`, atomically.
 
     Parameters
@@ -590,6 +647,9 @@ def write_estimates_csv(path: str | Path, estimates: Mapping[str, np.ndarray]) -
         complete; on any error nothing is left.
     estimates
         ``HybridStateObserver.run``'s result: arrays named by :data:`ESTIMATE_COLUMNS`, of equal length.
+    threads
+        Format long logs on several threads (pyarrow) or in a second process (without it), the default; False
+        for a worker among others (a fleet).
 
     Notes
     -----
@@ -601,13 +661,13 @@ def write_estimates_csv(path: str | Path, estimates: Mapping[str, np.ndarray]) -
     path = Path(path)
     header = ",".join(ESTIMATE_COLUMNS) + "\n"
     if pyarrow_modules() is not None:
-        parts = _arrow_csv_body(estimates)
+        parts = _arrow_csv_body(estimates, threads)
         with atomic_write(path, "wb") as handle:
             handle.write(header.encode("utf-8"))
             for part in parts:
                 handle.write(memoryview(part))
         return
-    body = _estimates_body(estimates)
+    body = _estimates_body(estimates) if threads else _estimates_text(estimates)
     with atomic_write(path, "w", encoding="utf-8", newline="\n") as handle:
         handle.write(header)
         handle.write(body)
@@ -644,11 +704,12 @@ def write_estimates_parquet(path: str | Path, estimates: Mapping[str, np.ndarray
         pa.parquet.write_table(table, handle, compression=PARQUET_COMPRESSION, use_dictionary=["mode_hat"])
 
 
-def write_estimates(path: str | Path, estimates: Mapping[str, np.ndarray], fmt: str = "csv") -> None:
+def write_estimates(path: str | Path, estimates: Mapping[str, np.ndarray], fmt: str = "csv", *,
+                    threads: bool = True) -> None:
     """Write the estimates as ``fmt`` (one of :data:`ESTIMATE_FORMATS`): :func:`write_estimates_csv` or
     :func:`write_estimates_parquet`."""
     if fmt == "csv":
-        write_estimates_csv(path, estimates)
+        write_estimates_csv(path, estimates, threads=threads)
     elif fmt == "parquet":
         write_estimates_parquet(path, estimates)
     else:

@@ -236,6 +236,23 @@ def test_parquet_and_both_csv_writers_read_back_bit_for_bit(tmp_path, monkeypatc
     assert sorted(p.name for p in tmp_path.iterdir()) == ["arrow.csv", "e.parquet", "repr.csv"]
 
 
+def test_label_codes_of_object_and_string_arrays():
+    """The Parquet writer's dictionary: by the label objects' addresses for an observer's object array, by value
+    for a numpy string array, by a dict past FEW_LABELS distinct objects; always labels[codes] == the texts."""
+    rng = np.random.default_rng(5)
+    labels = np.array(["negative_contact", "traverse", "positive_contact"], dtype=object)
+    observed = labels[rng.integers(0, 3, 5000)]
+    same_text = np.array(["".join(["trav", "erse"]) for _ in range(3 * logs_module.FEW_LABELS)] + ["traverse"],
+                         dtype=object)  # distinct objects, one text
+    many = np.array([f"m{k % 500}" for k in range(2000)], dtype=object)
+    for values in (observed, observed.astype(str), observed[::3], same_text, many, np.array([], dtype=object)):
+        codes, found = logs_module.label_codes(values)
+        assert codes.dtype == np.int32 and len(set(found)) == len(found)
+        assert [found[c] for c in codes] == [str(v) for v in values]
+    assert logs_module.label_codes(observed)[1] == [str(v) for v in dict.fromkeys(observed.tolist())]
+    assert logs_module.label_codes(same_text)[1] == ["traverse"] and len(logs_module.label_codes(many)[1]) == 500
+
+
 @needs_pyarrow
 def test_replay_writes_parquet_on_request(files, tmp_path):
     result = _replay(files["gains"], files["log"], tmp_path / "out", "--estimates-format", "parquet")
