@@ -343,8 +343,10 @@ def _replay_fleet(gain_file: Path, log_spec: str, base: Path, logs: list[Path], 
                    "estimates_format": fmt}
         try:
             with WorkProgress("replay", len(logs), unit="logs", console=stderr) as bar:
-                result = run_fleet(settings, logs, names, out, executor, context=context,
-                                   progress=lambda done, total, row: bar.update(done, Path(row["file"]).name))
+                def progress(done: int, total: int, row: dict[str, Any]) -> None:
+                    bar.update(done, os.path.relpath(row["file"], base))
+
+                result = run_fleet(settings, logs, names, out, executor, context=context, progress=progress)
         finally:
             executor.shutdown()
     _print_fleet(stdout, stderr, result, base, out, fmt, engine_used if note is None else note, executor_text)

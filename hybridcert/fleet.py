@@ -640,7 +640,9 @@ def run_fleet(settings: FleetSettings, logs: Sequence[Path], names: Sequence[str
     out_dir : pathlib.Path
         The output folder (created if missing; removed again if this created it and the run fails).
     executor : concurrent.futures.Executor
-        Where the logs run (:func:`hybridcert.executors.default_executor`); not shut down here.
+        Where the logs run (:func:`hybridcert.executors.default_executor`); shut down here only when the run is
+        interrupted (its pending logs cancelled, its running ones waited for, so that no staged file is written
+        after the staged files are removed).
     context : dict, optional
         Written at the top of ``fleet_summary.json``.
     progress : callable, optional
