@@ -289,6 +289,10 @@ class HybridStateObserver:
         self._started = False
         self._gabs = 0.0
         self._lam = 0.0  # the tyre-load blend of the last steady update
+        self._sample = -1  # the sample being decided (counted by _decide)
+        self._why = ""  # the mechanism behind the pending or coming switch
+        self._guard_why = ""
+        self.switch_events: list[dict[str, object]] = []  # every identified switch: sample, from, to, mechanism
         self._since_possible = _NEVER  # samples since the plant may last have lost contact (this stay)
         self._guard_reset()
         if y is not None:
@@ -437,11 +441,13 @@ class HybridStateObserver:
         detects it instead. Entering contact is decided by theta_b^ reaching a flank, or by an impact that lifts
         the traverse generator's residual above its sigma.
         """
+        self._sample += 1
         phi_c = r_c <= self._sigma[CONTACT]
         phi_t = r_t <= self._sigma[TRAVERSE]
         alpha = self._alpha
         target = None
         at_flank = False
+        why = ""
         if self.mode == "traverse":
             # the impact: the contact generator explains the last three samples better than the traverse one
             d = r_t - r_c
@@ -452,20 +458,29 @@ class HybridStateObserver:
                 self._flank_count += 1
                 if evidence > self._impact_ev:
                     target, at_flank, self._backdate = side_hat, True, self._impact_backdate
+                    why = "impact evidence at the flank"
                 elif self._flank_count >= self._impact_timeout:
                     target, at_flank = side_hat, True
+                    why = "flank timeout"
             else:
                 self._flank_count = 0  # the timeout counts consecutive samples at the flank
                 if abs(self.theta_b) >= alpha - self._impact_window and evidence > self._impact_ev:
                     target, at_flank, self._backdate = side_hat, True, self._impact_backdate
+                    why = "impact evidence near the flank"
                 elif phi_c and not phi_t:
                     target = side_hat
+                    why = "residual indicators"
         else:
-            if self._guard(SIDE[self.mode]) or (phi_t and not phi_c):
+            if self._guard(SIDE[self.mode]):
                 target = "traverse"
+                why = self._guard_why
+            elif phi_t and not phi_c:
+                target = "traverse"
+                why = "residual indicators"
         if target is None:
             self._pending, self._pending_count = None, 0
             return
+        self._why = why
         if at_flank:
             self._switch(target)  # the integrated position reached a flank: no confirmation needed
             return
@@ -522,6 +537,7 @@ class HybridStateObserver:
         margin = gfactor * self._gabs
         margin = gmax if margin > gmax else gmin if margin < gmin else margin
         sT = T_f if side > 0 else -T_f
+        self._guard_why = "guard: filtered T_hs^ past zero"
         if sT >= 0.0:
             self._theta_acc = self._glag
             self._open_rate_dt = self._glag / lag_n if lag_n > 0 else rate_dt
@@ -531,6 +547,7 @@ class HybridStateObserver:
         acc = self._theta_acc = self._theta_acc + rate_dt
         if sT < -margin:
             return True
+        self._guard_why = "guard: relative-speed integral"
         return gtheta > 0.0 and (acc if side > 0 else -acc) < -gtheta
 
     def _guard_reset(self) -> None:
@@ -549,6 +566,7 @@ class HybridStateObserver:
         self._since_open = 0
 
     def _switch(self, target: str) -> None:
+        self.switch_events.append({"sample": self._sample, "from": self.mode, "to": target, "mechanism": self._why})
         if target == "traverse":
             side = SIDE[self.mode]
             theta = side * self._alpha

@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -64,6 +65,7 @@ import numpy as np
 
 from hybridcert.base import HybridcertInputError, atomic_write, missing_folders, remove_folders
 from hybridcert.certificates import bounds
+from hybridcert.certificates import identification as idn
 from hybridcert.certificates.records import plain
 from hybridcert.certificates.verification import metrics as mx
 from hybridcert.models.automaton import Mode, contact_side
@@ -428,6 +430,7 @@ class SampledRun:
     envelope_measured: dict[str, float]
     end_s: float
     T_hs_hat_clean: np.ndarray | None = None  # the same run's T_hs^ on the noise-free measurements (noisy runs)
+    switch_events: tuple[dict[str, Any], ...] = ()  # the runtime's identified switches and their mechanisms
 
 
 TRUTH_OF_STATE = {
@@ -485,7 +488,8 @@ def run_observer(doc: GainDocument, columns: dict[str, np.ndarray]) -> tuple[dic
 
     observer = HybridStateObserver(doc)
     out = observer.run(columns)
-    info: dict[str, Any] = {"options": asdict(observer.options), "x_hat_source": "run()"}
+    info: dict[str, Any] = {"options": asdict(observer.options), "x_hat_source": "run()",
+                            "switch_events": [dict(e) for e in observer.switch_events]}
     return out, np.asarray(out["x_hat"], dtype=float), info
 
 
@@ -1190,6 +1194,58 @@ class _Evaluation:
                 "std3_median_N_m": float(np.median(3.0 * std[after])),
                 "abs_error_p99_7_N_m": float(np.percentile(err[after], 99.7))}
 
+    # -- mode identification ------------------------------------------------------------------------------
+
+    def _mechanism(self, events: dict[int, dict[str, Any]], identified_at_s: float | None) -> str | None:
+        """The mechanism of the runtime's switch at the sample a transition was identified (None: not identified
+        or no record of the switch, e.g. a carried-over mode)."""
+        if identified_at_s is None:
+            return None
+        k = mx.first_sample_at(self.run.t_s, identified_at_s)
+        for j in (k, k - 1, k + 1):
+            if j in events:
+                return str(events[j]["mechanism"])
+        return None
+
+    def identification_summary(self, transitions: list[dict[str, Any]]) -> dict[str, Any]:
+        """Per transition kind: the mechanisms that identified it, the delays against Delta and what covers it; per
+        generator: the residual threshold for one false alarm per hour under the sensor noise beside the
+        certified sigma, and how often the generator's residual is above it in its own mode (false alarms) and
+        in the other mode (what the residual bank could decide)."""
+        per_kind: dict[str, Any] = {}
+        for kind in idn.TRANSITION_KINDS:
+            rows = [t for t in transitions if t["kind"] == kind]
+            delays = [t["identification_delay_s"] for t in rows]
+            per_kind[kind] = {
+                "transitions": len(rows),
+                "mechanisms": dict(Counter(str(t["mechanism"]) for t in rows)),
+                "delays_s": delays,
+                "max_delay_s": max((d for d in delays if d is not None), default=None),
+                "detection_delay_s": self.spec.delta_s,
+                "covered_by": idn.COVERAGE,
+            }
+        thresholds = idn.generator_thresholds(self.doc)
+        residual_bank: dict[str, Any] = {}
+        t_after = self.run.t_s >= self.options.startup_s
+        for key, th in thresholds.items():
+            own_mode = np.array([(m == "traverse") == (key == "traverse") for m in self.run.mode_true])
+            settled = np.zeros(self.run.t_s.size, dtype=bool)
+            for e in self.entries:
+                settled[self.window(e)] = True
+            r = self.run.residuals[key]
+            own, other = own_mode & settled & t_after, ~own_mode & settled
+            residual_bank[key] = {
+                **th,
+                "own_mode_fraction_above": float(np.mean(r[own] > th["threshold"])) if np.any(own) else None,
+                "own_mode_max": float(np.max(r[own])) if np.any(own) else None,
+                "other_mode_fraction_above": float(np.mean(r[other] > th["threshold"])) if np.any(other) else None,
+                "other_mode_max": float(np.max(r[other])) if np.any(other) else None,
+            }
+        return {"per_kind": per_kind, "residual_bank": residual_bank,
+                "note": ("the residual indicators use the certified sigma; 'threshold' is what one false alarm per "
+                         "hour needs under the Gaussian sensor noise (Chernoff bound), 'other_mode_fraction_above' "
+                         "how often the generator's residual would then flag the other mode after Delta")}
+
     def distinguishability(self, mode: str) -> CertificateVerdict:
         wrong_key = WRONG_GENERATOR_OF[mode]
         sigma = self.doc.modes[GENERATOR_LABEL[wrong_key]].detection_discrete.sigma
@@ -1241,6 +1297,7 @@ class _Evaluation:
             k_max, max_err, rms, theta_err = None, None, None, None
         threshold = o.convergence_fraction_of_peak * peak
         transitions, conv = [], []
+        events = {int(e["sample"]): e for e in run.switch_events}
         for j, ident in enumerate(self.identification):
             c = mx.convergence_time(run.t_s, err, ident.true_time_s, ident.stay_end_s, threshold)
             conv.append(c)
@@ -1252,6 +1309,9 @@ class _Evaluation:
                 "identification_delay_s": ident.delay_s, "early": ident.early, "carried_over": ident.carried_over,
                 "wrong_side_samples": ident.wrong_side_samples, "T_hs_convergence_time_s": c,
                 "estimation_error_decay_rate_per_s": None if fit is None else fit.rate_per_s,
+                "kind": idn.transition_kind(run.switch_sources[j], ident.target),
+                "mechanism": self._mechanism(events, ident.identified_at_s),
+                "covered_by": idn.COVERAGE,
             })
         worst_conv = None if any(c is None for c in conv) else max(conv, default=None)
         after = run.t_s >= o.startup_s
@@ -1274,6 +1334,7 @@ class _Evaluation:
             "load_rate_unknown_max_N_m_per_s": self.load_rate,
             "min_dwell_s": self.min_dwell if math.isfinite(self.min_dwell) else None,
             "envelope_measured": dict(run.envelope_measured),
+            "identification": self.identification_summary(transitions),
             "excluded_windows": {
                 "startup_s": [0.0, o.startup_s],
                 "after_each_true_transition_s": o.settle_s,
@@ -1571,6 +1632,7 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
     measurements = measure(result, params.sensors, seed=seed, noise=noise)
     observed, x_hat, observer_info = run_observer(doc, measurements.columns)
     run = sample_run(result, measurements, params, doc, observed, x_hat)
+    run = replace(run, switch_events=tuple(observer_info.get("switch_events", ())))
     if noise:  # the same truth without noise: the band's noise term against what noise does to T_hs^
         clean, _, _ = run_observer(doc, measure(result, params.sensors, seed=seed, noise=False).columns)
         run = replace(run, T_hs_hat_clean=np.asarray(clean["T_hs_hat_N_m"], dtype=float))

@@ -1,0 +1,93 @@
+"""Mode identification: which mechanism identifies each kind of transition, and what the residual bank can decide.
+
+The runtime identifies the modes with four mechanisms (:mod:`hybridcert.observer.runtime`): the guard "T_hs would
+change sign" (a filtered T_hs^ past zero by a noise-following margin, or the integrated relative speed) to leave
+contact; the integrated backlash position at a flank with the impact's evidence, or a timeout, to enter it; and the
+residual indicators ``||delta_i|| <= sigma_i`` both ways. ``sigma`` is the certified worst-case threshold (twice
+the noise floor of the generator under bounded noise), far above what a residual reaches under the actual sensor
+noise; this module states the threshold a stated false-alarm rate needs under Gaussian sensor noise instead, so that
+``verify`` can measure whether the residual bank could decide a transition at all.
+
+Under Gaussian sensor noise with covariance ``R`` (per sample, scaled) the right generator's steady residual is
+Gaussian, ``delta ~ N(0, C S C^T + R)`` with ``S`` the steady error covariance of ``z+ = (A - L C) z - L v``. The
+per-sample false-alarm probability of ``||delta|| > t`` is bounded by Chernoff's bound on the weighted chi-square
+``sum_i lambda_i chi2_1``: ``P <= min_theta exp(-theta t^2) prod_i (1 - 2 theta lambda_i)^(-1/2)``; the threshold
+returned is the least ``t`` whose bound is at most the rate per sample asked for (an upper bound on the false-alarm
+rate, so the threshold is safe).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+TRANSITION_KINDS = ("contact -> traverse", "traverse -> contact")
+"""The kinds of transition: leaving contact (either flank) and entering it (either flank)."""
+
+MECHANISMS = {
+    "contact -> traverse": ("guard: filtered T_hs^ past zero", "guard: relative-speed integral", "residual indicators"),
+    "traverse -> contact": ("impact evidence at the flank", "impact evidence near the flank", "flank timeout",
+                            "residual indicators"),
+}
+"""The runtime's mechanisms per kind (the names :attr:`HybridStateObserver.switch_events` records)."""
+
+COVERAGE = ("no certificate: identification within Delta is an assumption of dwell_time/discrete and "
+            "error_band/discrete, measured on every run (identified_within_delta)")
+"""What covers a transition's identification today."""
+
+
+def transition_kind(source: str, target: str) -> str:
+    """``contact -> traverse`` or ``traverse -> contact`` for a pair of mode labels."""
+    return "contact -> traverse" if target == "traverse" else "traverse -> contact"
+
+
+def residual_covariance(A: np.ndarray, C: np.ndarray, L: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The steady covariance of a generator's residual ``C z - y~`` in its own mode under white sensor noise ``R``
+    (the load rate left out): ``C S C^T + R``, ``S = (A - L C) S (A - L C)^T + L R L^T``."""
+    from scipy.linalg import solve_discrete_lyapunov
+
+    S = solve_discrete_lyapunov(A - L @ C, L @ R @ L.T)
+    return C @ S @ C.T + R
+
+
+def chernoff_log_tail(eigenvalues: np.ndarray, t: float, grid: int = 400) -> float:
+    """``log`` of Chernoff's bound on ``P(sum_i lambda_i chi2_1 > t^2)`` (minimised over a grid of theta)."""
+    lam = np.asarray(eigenvalues, dtype=float)
+    top = float(np.max(lam))
+    thetas = np.linspace(1e-6, (0.5 - 1e-6) / top, grid)
+    values = [-th * t * t - 0.5 * float(np.sum(np.log1p(-2.0 * th * lam))) for th in thetas]
+    return min(values)
+
+
+def false_alarm_threshold(covariance: np.ndarray, per_sample: float) -> float:
+    """The least residual-norm threshold whose Chernoff bound on the per-sample false-alarm probability is at most
+    ``per_sample`` (bisection in log space)."""
+    lam = np.linalg.eigvalsh(np.asarray(covariance, dtype=float))
+    target = math.log(per_sample)
+    lo, hi = 1e-3, 1e4
+    for _ in range(100):
+        mid = math.sqrt(lo * hi)
+        if chernoff_log_tail(lam, mid) > target:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+def generator_thresholds(doc: Any, false_alarms_per_hour: float = 1.0) -> dict[str, dict[str, float]]:
+    """Per generator (``contact``, ``traverse``): its certified sigma, the standard deviation of its residual norm
+    under the sensor noise, and the threshold for ``false_alarms_per_hour`` at the gain file's sample time."""
+    from hybridcert.certificates.band import band_inputs
+
+    R = band_inputs(doc).R_cov
+    per_sample = false_alarms_per_hour * doc.sample_time_s / 3600.0
+    out = {}
+    for key, label in (("contact", "positive_contact"), ("traverse", "traverse")):
+        g = doc.modes[label].detection_discrete
+        cov = residual_covariance(g.A, g.C, g.L, R)
+        out[key] = {"sigma": float(g.sigma), "residual_rms": float(math.sqrt(np.trace(cov))),
+                    "threshold": float(false_alarm_threshold(cov, per_sample)),
+                    "false_alarms_per_hour": float(false_alarms_per_hour)}
+    return out
