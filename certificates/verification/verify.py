@@ -268,6 +268,8 @@ class VerificationResult:
             "certificates": [c.to_dict() for c in self.certificates],
             "not_verified": list(self.not_verified),
             "transitions": list(self.transitions),
+            "bounds": self.metrics.get("bounds", {}),
+            "coverage": self.metrics.get("coverage", {}),
             "metrics": self.metrics,
         })
 
@@ -1514,6 +1516,9 @@ def apply_preconditions(verdict: CertificateVerdict, pre: Preconditions,
 
     The measured value, bound and the judge's own assumptions are kept; the judge's verdict goes to
     ``details["measured_verdict"]`` and stays at the end of the note. Measured-only entries are returned as they are.
+    ``plant_parameters_in_box`` holds when every parameter in which the plant differs from the gain file's is inside
+    the file's parameter box (the re-check's ``parameter_box/parameters``, which is not counted among the
+    consistency checks); ``plant_parameters_equal_gain_file`` keeps its meaning.
     """
     if not verdict.certified:
         return verdict
@@ -1523,29 +1528,43 @@ def apply_preconditions(verdict: CertificateVerdict, pre: Preconditions,
                         None if failure is None else failure[1],
                         "hybridcert check recomputes the record from the same gain file"
                         + ("" if failure is None else f": {failure[2]}"))]
-    failed_ids = ", ".join(f["id"] for f in pre.global_failures)
+    box_failure = next((f for f in pre.global_failures if f["id"] == "parameter_box/parameters"), None)
+    consistency = tuple(f for f in pre.global_failures if f["id"] != "parameter_box/parameters")
+    failed_ids = ", ".join(f["id"] for f in consistency)
     extra.append(Assumption(
-        "model_and_runtime_consistency", not pre.global_failures, len(pre.global_failures), 0,
+        "model_and_runtime_consistency", not consistency, len(consistency), 0,
         "checks of the gain file's models, runtime arrays and constants against the simulated plant's parameters "
         "that are no single record's" + ("; failed: " + "; ".join(f"{f['id']}: {f['note']}"
-                                                                     for f in pre.global_failures)
-                                         if pre.global_failures else "")))
+                                                                     for f in consistency)
+                                         if consistency else "")))
     diffs = pre.parameter_differences
     worst = max((abs(d["relative"]) if d["relative"] is not None else math.inf for d in diffs), default=0.0)
     extra.append(Assumption(
         "plant_parameters_equal_gain_file", not diffs, _num(worst), options.parameter_rtol,
         "largest relative difference of the simulated plant's parameters from the gain file's (the certificates are "
         "for the gain file's parameters only)" + (f": {_differences_text(diffs)}" if diffs else "")))
+    box_unknown = any(f["id"] == "recheck" for f in consistency)  # the re-check did not run: the box is not known
+    in_box = not diffs if box_unknown else box_failure is None
+    outside = (box_failure["note"].split("outside the certified box: ", 1)[-1] if box_failure is not None
+               else _differences_text(diffs))
+    extra.append(Assumption(
+        "plant_parameters_in_box", in_box, None if box_failure is None else box_failure["lhs"],
+        None if box_failure is None else box_failure["rhs"],
+        "largest |p - center| / half-width over the parameters in which the simulated plant differs from the gain "
+        "file's, against 1 (the gain file's parameter_box; a parameter the box does not hold is outside)"
+        + ("" if in_box else f": {outside}")))
     failed = [a for a in extra if not a.holds]
     if not failed:
         return CertificateVerdict(**{**verdict.__dict__, "assumptions": (*verdict.assumptions, *extra)})
     reasons = []
     if failure is not None:
         reasons.append(f"the re-check of this record fails: {failure[2]}")
-    if pre.global_failures:
+    if consistency:
         reasons.append(f"the gain file is not consistent with the simulated plant or its runtime ({failed_ids})")
     if diffs:
         reasons.append(f"plant parameters differ from the gain file's: {_differences_text(diffs)}")
+    if not in_box:
+        reasons.append(f"parameter {outside} outside the certified box")
     note = (f"assumption not met ({'; '.join(reasons)}); measured, for information: {verdict.verdict}: "
             f"{verdict.note}")
     details = {**verdict.details, "measured_verdict": verdict.verdict}
