@@ -228,6 +228,8 @@ class StayBounds:
     T_sup: np.ndarray  # (n, n)
     noise_sup: np.ndarray
     load_sup: np.ndarray
+    param: np.ndarray  # (N, n): the plant's parameter error (0 without a box)
+    param_sup: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -243,6 +245,9 @@ class ModeSystem:
     f: np.ndarray  # (n,) load-rate input per (N m/s)
     plant_A: np.ndarray
     plant_B: np.ndarray
+    # the plant's parameter error inside a box, per sample: additive injections (directions at the box's vertices,
+    # amplitude bounds); empty for the nominal plant
+    param_items: tuple[tuple[tuple[np.ndarray, ...], np.ndarray], ...] = ()
 
     @property
     def steady_vertices(self) -> list[np.ndarray]:
@@ -275,11 +280,14 @@ def stay_bounds(mode: ModeSystem, poly: SteadyPolytope, n_bar: np.ndarray, d_bar
     trans = np.zeros((N, n, n))
     noise = np.zeros((N, n))
     load = np.zeros((N, n))
+    param = np.zeros((N, n))
     for tau in range(min(m, N - 1) + 1):
         trans[tau] = np.abs(phi(tau, 0))
         for s in range(tau):
             noise[tau] += np.abs(phi(tau, s + 1) @ mode.G_entry[s]) @ n_bar
             load[tau] += np.abs(phi(tau, s + 1) @ f)[:, 0] * d_bar
+            for Xs, w in mode.param_items:
+                param[tau] += np.max([np.abs(phi(tau, s + 1) @ X) @ w for X in Xs], axis=0)
     n_lags = N - m
     if n_lags > 1:
         # one enumeration for every injection: the transient's columns of Phi(m, 0), the schedule's injections
@@ -290,6 +298,11 @@ def stay_bounds(mode: ModeSystem, poly: SteadyPolytope, n_bar: np.ndarray, d_bar
             Ps = phi(m, s + 1)
             items += [([Ps @ mode.G_entry[s]], n_bar), ([Ps @ f], np.array([d_bar]))]
         items += [(mode.steady_gains, n_bar), ([f], np.array([d_bar]))]
+        n_base = len(items)
+        for s in range(m):  # the parameter error injected in the schedule, then in the steady part
+            Ps = phi(m, s + 1)
+            items += [([Ps @ X for X in Xs], w) for Xs, w in mode.param_items]
+        items += [(list(Xs), w) for Xs, w in mode.param_items]
         res = poly.lag_bounds_many(items, n_lags)
         # the transient; the last entry bounds every age >= N - 1 by the last lag and the tail sum
         for j in range(n):
@@ -306,15 +319,29 @@ def stay_bounds(mode: ModeSystem, poly: SteadyPolytope, n_bar: np.ndarray, d_bar
             load[m + 1:] += Rl[1:]
             last_load += Rl[-1] + tl
         # the steady injections: lag L = tau - 1 - s, summed over s; every later age by the total
-        (Rn, tn), (Rl, tl) = res[-2], res[-1]
+        (Rn, tn), (Rl, tl) = res[n_base - 2], res[n_base - 1]
         noise[m + 1:] += np.cumsum(Rn, axis=0)[: N - m - 1]
         last_noise += Rn.sum(axis=0) + tn
         load[m + 1:] += np.cumsum(Rl, axis=0)[: N - m - 1]
         last_load += Rl.sum(axis=0) + tl
         noise[N - 1] = np.maximum(noise[N - 1], last_noise)
         load[N - 1] = np.maximum(load[N - 1], last_load)
+        q = len(mode.param_items)
+        if q:
+            last_param = np.zeros(n)
+            for s in range(m):
+                for j in range(q):
+                    R, t = res[n_base + s * q + j]
+                    param[m + 1:] += R[1:]
+                    last_param += R[-1] + t
+            for j in range(q):
+                R, t = res[n_base + m * q + j]
+                param[m + 1:] += np.cumsum(R, axis=0)[: N - m - 1]
+                last_param += R.sum(axis=0) + t
+            param[N - 1] = np.maximum(param[N - 1], last_param)
     lo = min(n_right, N - 1)
-    return StayBounds(trans, noise, load, trans[lo:].max(axis=0), noise[lo:].max(axis=0), load[lo:].max(axis=0))
+    return StayBounds(trans, noise, load, trans[lo:].max(axis=0), noise[lo:].max(axis=0), load[lo:].max(axis=0),
+                      param, param[lo:].max(axis=0))
 
 
 @dataclass(frozen=True)
@@ -327,6 +354,7 @@ class WindowBounds:
     noise: np.ndarray
     load: np.ndarray
     jump: np.ndarray
+    param: np.ndarray  # the plant's (mode j's) parameter error
 
 
 def window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPolytope, E: np.ndarray,
@@ -342,8 +370,8 @@ def window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPolytope,
     items: list[tuple[list[np.ndarray], np.ndarray]] = [([np.eye(n)[:, [j]]], np.ones(1)) for j in range(n)]
     items += [([X], np.concatenate([x_box, u_box])), (observer.steady_gains, n_bar),
               ([observer.f[:, None]], np.array([d_bar]))]
-    if jump is not None:
-        items.append(([jump[:, None]], np.ones(1)))
+    items.append(([jump[:, None]] if jump is not None else [np.zeros((n, 1))], np.ones(1)))
+    items += [(list(Xs), w) for Xs, w in plant.param_items]
     res = poly.lag_bounds_many(items, lags)
     T = np.column_stack([res[j][0][: W + 1].max(axis=0) for j in range(n)])
 
@@ -352,16 +380,20 @@ def window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPolytope,
 
     mismatch, noise, load = (summed(res[n + k][0]) for k in range(3))
     jump_b = res[n + 3][0][: W + 1].max(axis=0) if jump is not None else np.zeros(n)
-    return WindowBounds(T, mismatch, noise, load, jump_b)
+    param = sum((summed(res[n + 4 + j][0]) for j in range(len(plant.param_items))), np.zeros(n))
+    return WindowBounds(T, mismatch, noise, load, jump_b, param)
 
 
 # ---------------------------------------------------------------------------------------------------------------
 # the whole band
 
 
-TERMS = ("noise", "load_rate", "mismatch", "impact", "start")
+TERMS = ("noise", "load_rate", "mismatch", "impact", "start", "parameter")
 """The sources of the band, additive: sensor noise, the load-rate residual, the mismatch in the wrong-mode
-window, the plant's T_hs jump and the impact reset's forcing, and the start-up error."""
+window, the plant's T_hs jump and the impact reset's forcing, the start-up error, and (robust band only) the plant's
+parameter error inside the box."""
+NOMINAL_TERMS = TERMS[:-1]
+"""The nominal band's sources: the plant is the gain file's."""
 
 
 @dataclass(frozen=True)
@@ -404,6 +436,7 @@ class ErrorBand:
     entry_box: dict[str, tuple[float, ...]]  # scaled, per mode
     block_radius: dict[str, float]
     iterations: int
+    robust: dict[str, Any] | None = None  # the same over the parameter box (band_N_m, traverse_window_N_m, terms_N_m)
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -420,13 +453,14 @@ def _cycle(b: dict[str, np.ndarray], stays: dict[str, StayBounds], windows: dict
     n = len(inp.S_x)
     e_hs = np.eye(n)[inp.i_T_hs]
     fn, fl, fm, fi = forcing["noise"], forcing["load_rate"], forcing["mismatch"], forcing["impact"]
+    fp = forcing.get("parameter", 0.0)
 
     def exit_box(label: str) -> np.ndarray:
         s = stays[label]
-        return s.T_sup @ b[label] + fn * s.noise_sup + fl * s.load_sup
+        return s.T_sup @ b[label] + fn * s.noise_sup + fl * s.load_sup + fp * s.param_sup
 
     def through(win: WindowBounds, exit_: np.ndarray) -> np.ndarray:
-        return win.T @ exit_ + fm * win.mismatch + fn * win.noise + fl * win.load + fi * win.jump
+        return win.T @ exit_ + fm * win.mismatch + fn * win.noise + fl * win.load + fi * win.jump + fp * win.param
 
     keep = np.ones(n) - e_hs  # into the traverse: T_hs^ := 0, and T_hs = 0 in the gap
     out: dict[str, np.ndarray] = {}
@@ -489,6 +523,47 @@ def _table_length(poly: SteadyPolytope, mode: ModeSystem) -> int:
     return TABLE_SAMPLES_MAX
 
 
+def _tables(stays: dict[str, StayBounds], windows: dict[tuple[str, str], WindowBounds], inp: BandInputs,
+            sources: tuple[str, ...]) -> tuple[dict[str, tuple[float, ...]], float, dict[str, dict[str, float]],
+                                               dict[str, np.ndarray], int]:
+    """The band tables, the traverse window, the terms and the entry boxes with the given sources on."""
+    n = len(inp.S_x)
+    S_hs = inp.S_x[inp.i_T_hs]
+    on = {t: (1.0 if t in sources else 0.0) for t in TERMS}
+    boxes, iterations = _fixed_point(stays, windows, inp, on, inp.start_box)
+    for c in CONTACT_LABELS:  # the start is an entry into contact too
+        boxes[c] = np.maximum(boxes[c], inp.start_box)
+
+    def table(label: str, b0: dict[str, np.ndarray], f: dict[str, float]) -> np.ndarray:
+        s = stays[label]
+        return (s.transient @ b0[label] + f["noise"] * s.noise + f["load_rate"] * s.load
+                + f["parameter"] * s.param)[:, inp.i_T_hs] * S_hs
+
+    def window(b0: dict[str, np.ndarray], f: dict[str, float]) -> float:
+        st = stays[TRAVERSE]
+        exit_ = st.T_sup @ b0[TRAVERSE] + f["noise"] * st.noise_sup + f["load_rate"] * st.load_sup \
+            + f["parameter"] * st.param_sup
+        return max(float((w.T @ exit_ + f["mismatch"] * w.mismatch + f["noise"] * w.noise + f["load_rate"] * w.load
+                          + f["impact"] * w.jump + f["parameter"] * w.param)[inp.i_T_hs] * S_hs)
+                   for w in (windows[(TRAVERSE, c)] for c in CONTACT_LABELS))
+
+    band = {label: tuple(float(v) for v in table(label, boxes, on)) for label in inp.modes}
+    t_window = window(boxes, on)
+    # the terms, by linearity: each source alone (the start's box alone is the start term)
+    terms: dict[str, dict[str, float]] = {}
+    for term in sources:
+        only = {t: (1.0 if t == term else 0.0) for t in TERMS}
+        start = inp.start_box if term == "start" else np.zeros(n)
+        tb, _ = _fixed_point(stays, windows, inp, only, start)
+        if term == "start":
+            for c in CONTACT_LABELS:
+                tb[c] = np.maximum(tb[c], inp.start_box)
+        c_tab = table("positive_contact", tb, only)
+        terms[term] = {"contact_steady": float(c_tab[-1]), "contact_entry": float(c_tab.max()),
+                       "traverse_window": window(tb, only)}
+    return band, t_window, terms, boxes, iterations
+
+
 _CACHE: dict[str, ErrorBand] = {}
 _CACHE_SIZE = 16
 
@@ -511,7 +586,7 @@ def _digest(inp: BandInputs) -> str:
             for v in value:
                 add(v)
         elif isinstance(value, ModeSystem):
-            for f_ in ("label", "A", "C", "G", "G_entry", "G_loaded", "f", "plant_A", "plant_B"):
+            for f_ in ("label", "A", "C", "G", "G_entry", "G_loaded", "f", "plant_A", "plant_B", "param_items"):
                 add(getattr(value, f_))
         elif isinstance(value, str):
             h.update(value.encode())
@@ -572,54 +647,18 @@ def _error_band(inp: BandInputs) -> ErrorBand:
         windows[(TRAVERSE, c)] = window_bounds(inp.modes[TRAVERSE], inp.modes[c], polys[TRAVERSE], inp.E,
                                                inp.x_box, inp.u_box, inp.n_bar, inp.d_bar, inp.window_samples,
                                                jump)
-    all_on = {t: 1.0 for t in TERMS}
-    boxes, iterations = _fixed_point(stays, windows, inp, all_on, inp.start_box)
-    for c in CONTACT_LABELS:  # the start is an entry into contact too
-        boxes[c] = np.maximum(boxes[c], inp.start_box)
-    # the terms, by linearity: each source alone (the start's box alone is the start term)
-    term_boxes = {}
-    for term in TERMS:
-        only = {t: (1.0 if t == term else 0.0) for t in TERMS}
-        start = inp.start_box if term == "start" else np.zeros(n)
-        term_boxes[term], _ = _fixed_point(stays, windows, inp, only, start)
-        if term == "start":
-            for c in CONTACT_LABELS:
-                term_boxes[term][c] = np.maximum(term_boxes[term][c], inp.start_box)
-
-    def table(label: str, b0: dict[str, np.ndarray], fn: float, fl: float) -> np.ndarray:
-        s = stays[label]
-        return (s.transient @ b0[label] + fn * s.noise + fl * s.load)[:, inp.i_T_hs] * S_hs
-
-    band = {label: tuple(float(v) for v in table(label, boxes, 1.0, 1.0)) for label in inp.modes}
-    t_window: float
-    t_window = max(
-        float((windows[(TRAVERSE, c)].T @ (stays[TRAVERSE].T_sup @ boxes[TRAVERSE] + stays[TRAVERSE].noise_sup
-                                             + stays[TRAVERSE].load_sup)
-               + windows[(TRAVERSE, c)].mismatch + windows[(TRAVERSE, c)].noise + windows[(TRAVERSE, c)].load
-               + windows[(TRAVERSE, c)].jump)[inp.i_T_hs] * S_hs)
-        for c in CONTACT_LABELS)
-    terms: dict[str, dict[str, float]] = {}
-    for term in TERMS:
-        fn = 1.0 if term == "noise" else 0.0
-        fl = 1.0 if term == "load_rate" else 0.0
-        tb = term_boxes[term]
-        c_tab = table("positive_contact", tb, fn, fl)
-        tw = max(float((windows[(TRAVERSE, c)].T @ (stays[TRAVERSE].T_sup @ tb[TRAVERSE]
-                                                      + fn * stays[TRAVERSE].noise_sup
-                                                      + fl * stays[TRAVERSE].load_sup)
-                        + (1.0 if term == "mismatch" else 0.0) * windows[(TRAVERSE, c)].mismatch
-                        + fn * windows[(TRAVERSE, c)].noise + fl * windows[(TRAVERSE, c)].load
-                        + (1.0 if term == "impact" else 0.0) * windows[(TRAVERSE, c)].jump)[inp.i_T_hs] * S_hs)
-                 for c in CONTACT_LABELS)
-        terms[term] = {"contact_steady": float(c_tab[-1]), "contact_entry": float(c_tab.max()),
-                       "traverse_window": tw}
+    band, t_window, terms, boxes, iterations = _tables(stays, windows, inp, NOMINAL_TERMS)
+    robust = None
+    if any(m.param_items for m in inp.modes.values()):
+        r_band, r_window, r_terms, _, _ = _tables(stays, windows, inp, TERMS)
+        robust = {"band_N_m": r_band, "traverse_window_N_m": r_window, "terms_N_m": r_terms}
     std, std_loaded = std_tables(inp, lengths)
     return ErrorBand(
         band_N_m=band, std_N_m=std, std_loaded_N_m=std_loaded, traverse_window_N_m=t_window,
         window_samples=inp.window_samples, switch_possible_after_samples=inp.right_samples,
         loss_step_N_m=float(inp.loss_step_N_m), terms_N_m=terms,
         entry_box={k: tuple(float(x) for x in v) for k, v in boxes.items()},
-        block_radius={k: p.block_radius for k, p in polys.items()}, iterations=iterations,
+        block_radius={k: p.block_radius for k, p in polys.items()}, iterations=iterations, robust=robust,
     )
 
 
