@@ -280,20 +280,28 @@ def _read_text(path: Path) -> str:
     return _read_bytes_and_text(path)[1]
 
 
-def _read_bytes_and_text(path: Path) -> tuple[bytes, str]:
-    """The file's bytes and its text (UTF-8, a byte-order mark dropped)."""
+def _read_bytes(path: Path) -> bytes:
     try:
-        raw = path.read_bytes()
+        return path.read_bytes()
     except FileNotFoundError:
         raise LogError(f"{path}: log file not found") from None
     except IsADirectoryError:
         raise LogError(f"{path}: is a folder, not a log file") from None
     except OSError as err:
         raise LogError(f"{path}: cannot read log file ({err.strerror or err.__class__.__name__})") from None
+
+
+def _decode(path: Path, raw: bytes) -> str:
     try:
-        return raw, raw.decode("utf-8-sig")
+        return raw.decode("utf-8-sig")
     except UnicodeDecodeError:
         raise LogError(f"{path}: not a text (UTF-8) CSV file") from None
+
+
+def _read_bytes_and_text(path: Path) -> tuple[bytes, str]:
+    """The file's bytes and its text (UTF-8, a byte-order mark dropped)."""
+    raw = _read_bytes(path)
+    return raw, _decode(path, raw)
 
 
 def _header(path: Path, header_line: str) -> list[str]:
@@ -510,14 +518,21 @@ def read_measurement_log(path: str | Path, sample_time_s: float, *, step_rtol: f
         raise ValueError(f"sample_time_s must be a finite number > 0 (got {sample_time_s})")
     if not (math.isfinite(step_rtol) and step_rtol >= 0):
         raise ValueError(f"step_rtol must be a finite number >= 0 (got {step_rtol})")
-    raw, text = _read_bytes_and_text(path)
-    newline = text.find("\n")
-    header_line = text if newline < 0 else text[:newline]
+    raw = _read_bytes(path)
+    text = None if raw.isascii() else _decode(path, raw)  # ASCII (the common case) is UTF-8: no text needed yet
+    if text is None:
+        newline = raw.find(b"\n")
+        header_line = (raw if newline < 0 else raw[:newline]).decode("ascii")
+    else:
+        newline = text.find("\n")
+        header_line = text if newline < 0 else text[:newline]
     names = _header(path, header_line)
     usecols = [names.index(name) for name in LOG_COLUMNS]
     lines: np.ndarray | None = None
     data = None if newline < 0 else _parse_arrow(raw, raw.find(b"\n") + 1, len(names), usecols, threads)
     if data is None:
+        if text is None:
+            text = raw.decode("ascii")
         body = "" if newline < 0 else text[newline + 1:].rstrip("\n")
         if not body.strip():
             raise LogError(f"{path}: no samples (the file has only a header row)")
