@@ -11,16 +11,19 @@ Timed, each as the median of ``--repeats`` runs:
 - reading the log (:func:`observer.logs.read_measurement_log`, with all its checks);
 - :meth:`observer.runtime.HybridStateObserver.run` over it (a fresh observer each time), and over the same log
   with one missing sample (NaN in the middle: the hold path);
-- writing estimates.csv (:func:`observer.logs.write_estimates_csv`);
+- writing the estimates as CSV (:func:`observer.logs.write_estimates_csv`, pyarrow's formatter when it is
+  installed) and as Parquet (:func:`observer.logs.write_estimates_parquet`, needs pyarrow); for reference, the
+  numpy-only reader (``np.loadtxt``) and CSV writer (``repr``) of a machine without pyarrow;
 - the whole ``hybridcert replay`` command in a subprocess (interpreter start and imports included), and, for
   reference, the same interpreter start with ``hybridcert --help``.
 
 Each observer stage is timed for both engines side by side: numpy (``HybridStateObserver.run``, the reference) and
 C (:class:`observer.c_engine.CObserverEngine`: the generated C step compiled once per gain file, the whole log in
-one call; ``replay --engine c``), with the ratio numpy / C, and "read + run + write" (the sum of the three medians:
-the replay's work without interpreter start and imports). The C engine's estimates are checked against numpy's
-(max abs difference per column, modes identical) and its build is timed cold (compiling into an empty cache) and
-warm (from the cache). The C engine's target is read + run + write of 600 000 samples within 0.5 s.
+one call; ``replay --engine c``), with the ratio numpy / C, and "read + run + write" for CSV and for Parquet
+estimates (the sum of the three medians: the replay's work without interpreter start and imports). The C engine's
+estimates are checked against numpy's (max abs difference per column, modes identical) and its build is timed
+cold (compiling into an empty cache) and warm (from the cache). The C engine's target is read + run + write of
+600 000 samples within 0.5 s; it is printed for both estimate formats.
 
 The target is the whole replay of 600 000 samples within 10 s; the ratio printed is replay time / 10 s (<= 1
 meets it; for a shorter ``--duration-s`` the replay time is projected: interpreter start once, the rest per
@@ -43,6 +46,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
+import math
 import pstats
 import statistics
 import subprocess
@@ -59,9 +63,16 @@ from rich.markup import escape
 from rich.table import Table
 
 from hybridcert.cmd_replay import unknown_truth
+from hybridcert.observer import logs
 from hybridcert.observer.c_engine import CObserverEngine
 from hybridcert.observer.gainfile import read_gain_document
-from hybridcert.observer.logs import mode_timeline, read_measurement_log, write_estimates_csv
+from hybridcert.observer.logs import (
+    mode_timeline,
+    parquet_available,
+    read_measurement_log,
+    write_estimates_csv,
+    write_estimates_parquet,
+)
 from hybridcert.observer.runtime import HybridStateObserver
 
 TARGET_SAMPLES = 600_000
@@ -84,6 +95,20 @@ def median_time(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
         out = fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times), out
+
+
+def without_pyarrow(fn: Callable[[], Any]) -> Callable[[], Any]:
+    """``fn`` as on a machine without pyarrow (the numpy-only reader and writer of :mod:`observer.logs`)."""
+
+    def call() -> Any:
+        saved = logs.pyarrow_modules
+        logs.pyarrow_modules = lambda: None  # type: ignore[assignment]
+        try:
+            return fn()
+        finally:
+            logs.pyarrow_modules = saved  # type: ignore[assignment]
+
+    return call
 
 
 def make_gains(path: Path) -> None:
@@ -195,7 +220,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help=f"also time a Monte Carlo of N tip-out runs (default {TARGET_MC_RUNS}; 0: skip)")
     parser.add_argument("--mc-repeats", type=int, default=1, help="timed Monte Carlo runs (median; default 1)")
     parser.add_argument("--strict", action="store_true",
-                        help="exit 1 if the replay or the Monte Carlo misses its target")
+                        help="exit 1 if the replay, the C engine's read + run + write (in the faster format) or the "
+                             "Monte Carlo misses its target")
     args = parser.parse_args(argv)
     console = Console(highlight=False)
 
@@ -210,10 +236,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             make_log(log_path, args.scenario, round(args.duration_s * 1000), args.seed, console)
 
         gains = read_gain_document(gains_path)
+        parquet = parquet_available()
         read_s, log = median_time(lambda: read_measurement_log(log_path, gains.sample_time_s), args.repeats)
+        read_np_s, log_np = median_time(without_pyarrow(lambda: read_measurement_log(log_path, gains.sample_time_s)),
+                                        args.repeats)
         n = log.n_samples
+        if not all(np.array_equal(log.columns[k].view(np.int64), log_np.columns[k].view(np.int64))
+                   for k in log.columns):
+            raise SystemExit("the pyarrow and np.loadtxt readers disagree")
         gapped = {name: values.copy() for name, values in log.columns.items()}
         gapped["p_FW_Pa"][n // 2] = np.nan  # one missing sample: the observer holds it
+
+        def writes(estimates: dict[str, np.ndarray], tag: str) -> tuple[float, float]:
+            csv_s, _ = median_time(lambda: write_estimates_csv(work / f"estimates_{tag}.csv", estimates), args.repeats)
+            pq_s = median_time(lambda: write_estimates_parquet(work / f"estimates_{tag}.parquet", estimates),
+                               args.repeats)[0] if parquet else math.nan
+            return csv_s, pq_s
 
         # numpy, the reference
         build_np_s, _ = median_time(lambda: HybridStateObserver(gains), args.repeats)
@@ -222,7 +260,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if int(np.count_nonzero(held_estimates["held"])) != 1:
             raise SystemExit("the missing sample was not flagged as held")
         estimates.update(unknown_truth(n))
-        write_s, _ = median_time(lambda: write_estimates_csv(work / "estimates_direct.csv", estimates), args.repeats)
+        write_s, write_pq_s = writes(estimates, "numpy")
 
         # the C engine: cold build into an empty cache, then from the cache
         with tempfile.TemporaryDirectory(prefix="bench_observer_cache.") as empty:
@@ -234,7 +272,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         c_run_s, c_estimates = median_time(lambda: engine.run(log.columns), args.repeats)
         c_held_s, c_held = median_time(lambda: engine.run(gapped), args.repeats)
         c_estimates.update(unknown_truth(n))
-        c_write_s, _ = median_time(lambda: write_estimates_csv(work / "estimates_c.csv", c_estimates), args.repeats)
+        c_write_s, c_write_pq_s = writes(c_estimates, "c")
+        repr_write_s, _ = median_time(without_pyarrow(lambda: write_estimates_csv(work / "estimates_repr.csv",
+                                                                                  c_estimates)), args.repeats)
         same, diffs = engine_differences(estimates, c_estimates)
         same_held, diffs_held = engine_differences(held_estimates, c_held)
 
@@ -258,22 +298,34 @@ def main(argv: Sequence[str] | None = None) -> int:
             if summary:
                 console.print(f"replay --engine {name}, its own report: {summary[-1]}", markup=False, soft_wrap=True)
 
+        def cell(seconds: float, digits: str = ".3f") -> str:
+            return "-" if math.isnan(seconds) else format(seconds, digits)
+
+        def ratio_cell(a: float, b: float) -> str:
+            return "-" if math.isnan(a) or math.isnan(b) or b <= 0 else f"{a / b:.1f}"
+
         table = Table(title=f"observer benchmark, numpy vs C engine, median of {args.repeats} ({n} samples)")
         for column in (escape("stage"), escape("numpy [s]"), escape("C [s]"), "numpy / C", escape("C [µs/sample]")):
             table.add_column(column, justify="left" if column == "stage" else "right")
         io_np, io_c = read_s + run_s + write_s, read_s + c_run_s + c_write_s
-        for stage, a, b in (("read_measurement_log (shared)", read_s, read_s),
+        io_np_pq, io_c_pq = read_s + run_s + write_pq_s, read_s + c_run_s + c_write_pq_s
+        reader = "pyarrow" if parquet else "np.loadtxt"
+        for stage, a, b in ((f"read_measurement_log ({reader}; shared)", read_s, read_s),
+                            ("  for reference: the reader without pyarrow (np.loadtxt)", read_np_s, read_np_s),
                             ("observer build (C: from the cache)", build_np_s, build_c_s),
                             ("run", run_s, c_run_s), ("run, 1 missing sample", held_s, c_held_s),
                             ("write_estimates_csv", write_s, c_write_s),
-                            ("read + run + write", io_np, io_c),
+                            ("  for reference: the CSV writer without pyarrow (repr)", math.nan, repr_write_s),
+                            ("write_estimates_parquet", write_pq_s, c_write_pq_s),
+                            ("read + run + write, CSV", io_np, io_c),
+                            ("read + run + write, Parquet", io_np_pq, io_c_pq),
                             ("interpreter + imports (hybridcert --help)", start_s, start_s),
-                            ("hybridcert replay --engine (subprocess, all of it)", replay_s, c_replay_s)):
-            table.add_row(stage, f"{a:.3f}", f"{b:.3f}", f"{a / b:.1f}" if b > 0 else "-", f"{1e6 * b / n:.2f}")
+                            ("hybridcert replay --engine (subprocess, all of it; CSV)", replay_s, c_replay_s)):
+            table.add_row(stage, cell(a), cell(b), ratio_cell(a, b), cell(1e6 * b / n, ".2f"))
         console.print(table)
         csv_s = read_s + c_write_s
         console.print(f"C engine: cold build (generate + compile + load) {cold_s:.2f} s, cached {build_c_s:.3f} s; "
-                      f"read + run + write {io_c:.3f} s, of which the CSV read and write are {csv_s:.3f} s "
+                      f"read + run + write {io_c:.3f} s with CSV, of which the CSV read and write are {csv_s:.3f} s "
                       f"({100 * csv_s / io_c:.0f} %) and the C run {c_run_s:.3f} s", markup=False, soft_wrap=True)
 
         def projected(seconds: float, fixed: float = 0.0) -> float:
@@ -285,15 +337,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         verdict = "meets" if ratio <= 1 else "misses"
         console.print(f"replay: {n / replay_s:,.0f} samples/s; {TARGET_SAMPLES} samples {how} {projected_s:.2f} s = "
                       f"{ratio:.2f} x the {TARGET_S:g} s target ({verdict} it)", markup=False, soft_wrap=True)
-        c_ratio = projected(io_c) / TARGET_C_IO_S
-        console.print(f"C engine read + run + write: {TARGET_SAMPLES} samples {how} {projected(io_c):.2f} s = "
-                      f"{c_ratio:.2f} x the {TARGET_C_IO_S:g} s target ({'meets' if c_ratio <= 1 else 'misses'} it); "
-                      f"the run alone {projected(c_run_s):.3f} s", markup=False, soft_wrap=True)
+        c_ratios = []
+        for fmt, total in (("CSV", io_c), ("Parquet", io_c_pq)):
+            if math.isnan(total):
+                console.print(f"C engine read + run + write, {fmt}: not measured (pyarrow is not installed)",
+                              markup=False, soft_wrap=True)
+                continue
+            c_ratio = projected(total) / TARGET_C_IO_S
+            c_ratios.append(c_ratio)
+            console.print(f"C engine read + run + write, {fmt} estimates: {TARGET_SAMPLES} samples {how} "
+                          f"{projected(total):.3f} s = {c_ratio:.2f} x the {TARGET_C_IO_S:g} s target "
+                          f"({'meets' if c_ratio <= 1 else 'misses'} it); the run alone {projected(c_run_s):.3f} s",
+                          markup=False, soft_wrap=True)
         if args.profile_samples > 0:
             sys.stdout.write(profile_run(gains_path, log.columns, args.profile_samples))
         mc_ratio = bench_monte_carlo(gains_path, args.monte_carlo, max(1, args.mc_repeats), work, console) \
             if args.monte_carlo > 0 else 0.0
-    return 1 if args.strict and (ratio > 1 or mc_ratio > 1) else 0
+    return 1 if args.strict and (ratio > 1 or mc_ratio > 1 or min(c_ratios, default=0.0) > 1) else 0
 
 
 if __name__ == "__main__":
