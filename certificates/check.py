@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from hybridcert.certificates import bounds
+from hybridcert.certificates import bounds, parameter_box
 from hybridcert.certificates import records as rec
 from hybridcert.certificates.closed_form import (
     brake_gain,
@@ -1005,4 +1005,5 @@ def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict |
     for record in doc.certificates:
         results.append(check_document_record(doc, record, expected, models))
     results.append(check_error_band(doc))
+    results += parameter_box.check_parameter_box(doc, parameters)
     return results

@@ -44,6 +44,7 @@ __all__ = [
     "GainFileError",
     "LinearModel",
     "ModeData",
+    "ParameterBoxData",
     "Parameters",
     "Provenance",
     "RuntimeConstants",
@@ -845,6 +846,58 @@ class ErrorBandData(_Record):
             raise _Invalid(path, "expected traverse_window_N_m and loss_step_N_m >= 0")
 
 
+@dataclass(frozen=True, eq=False)
+class ParameterBoxData(_Record):
+    """The parameter box the gain file is meant to cover, and its per-mode vertex models (``parameter_box``).
+
+    ``uncertainty``: the spec's box as written (per group and parameter a fraction of the nominal value or
+    ``[lower, upper]``); ``box``: the resolved intervals ``[lower, upper]`` of the parameters of positive width
+    (``group.key``), around the file's ``parameters``; ``coordinate_ranges``: the ranges of the coordinates in
+    which the continuous models are multilinear (``1/J_m``, ``k``, ...); ``runtime_ranges``: the runtime constants
+    over the box (brake gain, load-rate offset, backlash half gap). Per mode, ``mode_coordinates[mode]`` orders
+    the vertex index bits, ``A[mode][v]``, ``B[mode][v]`` are the ZOH vertex models in the scaled coordinates, and
+    ``remainder_A[mode]``, ``remainder_B[mode]`` bound entry by entry, and ``remainder[mode]`` in the 2-norm, how
+    far a sampled model in the box is from the convex combination of the vertex models (``remainder_method``).
+    Nothing here is read by the runtime; ``check`` rebuilds all of it
+    from the parameters, the spec and ``uncertainty`` (``parameter_box/vertices``).
+    """
+
+    note: str
+    uncertainty: dict[str, Any]
+    box: dict[str, tuple[float, float]]
+    coordinate_ranges: dict[str, tuple[float, float]]
+    runtime_ranges: dict[str, tuple[float, float]]
+    remainder_method: str
+    mode_coordinates: dict[str, tuple[str, ...]]
+    A: dict[str, tuple[np.ndarray, ...]]
+    B: dict[str, tuple[np.ndarray, ...]]
+    remainder: dict[str, float]
+    remainder_A: dict[str, np.ndarray]
+    remainder_B: dict[str, np.ndarray]
+
+    def _validate(self, path: str) -> None:
+        for key in ("mode_coordinates", "A", "B", "remainder", "remainder_A", "remainder_B"):
+            if set(getattr(self, key)) != set(MODE_LABELS):
+                raise _Invalid(_join(path, key), f"expected the modes {', '.join(MODE_LABELS)}")
+        for name, (lower, upper) in self.box.items():
+            if not lower <= upper:
+                raise _Invalid(_join(_join(path, "box"), name), "expected [lower, upper] with lower <= upper")
+        for label in MODE_LABELS:
+            n_v = 2 ** len(self.mode_coordinates[label])
+            for key in ("A", "B"):
+                mats = getattr(self, key)[label]
+                if len(mats) != n_v:
+                    raise _Invalid(_join(_join(path, key), label), f"expected {n_v} vertex matrices (2^"
+                                                                   f"{len(self.mode_coordinates[label])})")
+                if len({m.shape for m in mats}) > 1:
+                    raise _Invalid(_join(_join(path, key), label), "expected matrices of one shape")
+            if not self.remainder[label] >= 0:
+                raise _Invalid(_join(_join(path, "remainder"), label), "expected a number >= 0")
+            for key in ("remainder_A", "remainder_B"):
+                if np.any(getattr(self, key)[label] < 0):
+                    raise _Invalid(_join(_join(path, key), label), "expected entries >= 0")
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # certificate records
 
@@ -911,6 +964,7 @@ class GainDocument(_Record):
     estimation: dict[str, EstimationSummary]
     certificates: tuple[CertificateRecord, ...]
     error_band: ErrorBandData | None = field(default=None, metadata=_OPTIONAL)
+    parameter_box: ParameterBoxData | None = field(default=None, metadata=_OPTIONAL)
     source: str = field(default="gain file", compare=False, repr=False, metadata={"not_in_file": True})
 
     @classmethod

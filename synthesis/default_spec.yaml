@@ -49,3 +49,25 @@ lmi:
   estimation_cond_max: 100.0
   detection_gain_norm_max: null
   estimation_gain_norm_max: null
+uncertainty:                      # the parameter box the gain file covers: a fraction of the nominal value or [lower, upper]
+  motor:                          # the twelve parameters the Monte Carlo perturbs, +-10 %
+    time_constant_s: 0.10
+    inertia_kg_m2: 0.10
+    viscous_friction_N_m_s_per_rad: 0.10
+  driveline:
+    backlash_half_gap_rad: 0.10
+    half_shaft_stiffness_N_m_per_rad: 0.10
+    half_shaft_damping_N_m_s_per_rad: 0.10
+  wheel:
+    inertia_kg_m2: 0.10
+    viscous_friction_N_m_s_per_rad: 0.10
+  vehicle:
+    mass_kg: 0.10
+  tyre:
+    B: 0.10
+    D: 0.10
+  brake:
+    pad_friction_coefficient: 0.10
+  # also supported, 0 (held at the nominal value) unless given: driveline.efficiency, vehicle.front_axle_load_fraction,
+  # drag_coefficient, frontal_area_m2, rolling_resistance_coefficient, air_density_kg_per_m3, tyre.C,
+  # slip_speed_floor_m_s, brake.piston_radius_m, effective_radius_m

@@ -107,6 +107,11 @@ def synthesize(params: PowertrainParams, spec: DesignSpec, *, params_file: str |
                spec_file: str | Path | None = None) -> SynthesisResult:
     """Design every gain family in continuous and discrete time, certify, and assemble the gain file."""
     t0 = time.perf_counter()
+    from hybridcert.certificates.parameter_box import resolve_box
+
+    # a box that cannot be built is bad input: refused before any design work (one line naming the field)
+    resolve_box(params.to_dict(), spec.uncertainty.model_dump() if spec.uncertainty is not None else None,
+                str(spec_file) if spec_file else "spec")
     modes, scaling, models = dz.scaled_modes(params, spec)
     n_bar = dz.noise_radius(params, spec, scaling)
     records = []
@@ -252,7 +257,7 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
         noise_radius=float(n_bar),
         automaton=Automaton.from_dict(describe_automaton(), "automaton"),
         parameters=Parameters.from_dict(params.to_dict(), "parameters"),
-        spec=Spec.from_dict(spec.to_dict(), "spec"),
+        spec=Spec.from_dict({k: v for k, v in spec.to_dict().items() if k != "uncertainty"}, "spec"),
         analysis=Analysis.from_dict(plain(analyse(params, tyre_speed_m_s=spec.tyre_speed_m_s).to_dict()),
                                     "analysis"),
         modes={mode.label: _mode_data(mode, models[mode], modes[mode], scaling, detection, estimation,
@@ -263,12 +268,16 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
     )
     doc = GainDocument.from_dict(document.to_dict(), "synthesized gain file")
     from hybridcert.certificates.band import BandError, error_band_data
+    from hybridcert.certificates.parameter_box import document_section
 
+    # the parameter box (the spec's uncertainty, which the spec section does not repeat): data and a check, no gain
+    box = document_section(doc, spec.uncertainty.model_dump() if spec.uncertainty is not None else None)
+    extra = {"parameter_box": box} if box is not None else {}
     try:
         band = error_band_data(doc)
     except BandError:  # check names the reason (error_band/discrete); the runtime then outputs no band
-        return doc
-    return GainDocument.from_dict({**doc.to_dict(), "error_band": band.to_dict()}, "synthesized gain file")
+        return GainDocument.from_dict({**doc.to_dict(), **extra}, "synthesized gain file") if extra else doc
+    return GainDocument.from_dict({**doc.to_dict(), "error_band": band.to_dict(), **extra}, "synthesized gain file")
 
 
 def write_gain_file(path: str | Path, document: GainDocument | dict[str, Any]) -> None:

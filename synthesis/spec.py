@@ -35,16 +35,24 @@ docs/calibration.md ("Design spec defaults"):
   - ``kalman.entry_samples = 10`` = (D - Delta) / T_s, so the dwell-time certificate covers the whole schedule.
 - ``error_scale``: the scaled coordinates. Each state error is divided by the magnitude at which it matters: the
   measured ones by their sensor-noise level, T_hs and T_load by 1 % of the nominal shaft torque.
+- ``uncertainty``: the parameter box the gain file is meant to cover (``hybridcert.certificates.parameter_box``),
+  per parameter a fraction ``f`` of the car's nominal value (``[p (1 - f), p (1 + f)]``, ``0`` for a parameter held
+  at its nominal value) or an absolute ``[lower, upper]`` in the parameter's unit that contains the nominal value.
+  Default: +-10 % on the twelve parameters the Monte Carlo has always perturbed (motor time constant, inertia and
+  friction; backlash half gap, shaft stiffness and damping; wheel inertia and friction; vehicle mass; tyre B and D;
+  brake pad friction), the other supported parameters at 0; ``uncertainty: null`` declares no box (the gain file
+  then covers its own parameters only). The box adds data and a check to the gain file; it changes no gain.
 """
 
 from __future__ import annotations
 
+import math
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, PlainValidator, ValidationError, field_validator
 
 from hybridcert.base import HybridcertInputError, deep_merge, read_mapping, validation_error_line
 
@@ -134,6 +142,77 @@ class KalmanSpec(_Group):
     loaded: LoadedGain | None = None
 
 
+def _interval(value: Any) -> float | tuple[float, float]:
+    """A box interval as written in the spec: a fraction in [0, 1) or ``[lower, upper]`` with lower <= upper."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        if not (math.isfinite(value) and 0 <= value < 1):
+            raise ValueError("a fraction must be in [0, 1)")
+        return float(value)
+    if isinstance(value, list | tuple) and len(value) == 2 and all(
+            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+        if not value[0] <= value[1]:
+            raise ValueError("expected [lower, upper] with lower <= upper")
+        return (float(value[0]), float(value[1]))
+    raise ValueError("expected a fraction in [0, 1) or [lower, upper]")
+
+
+Interval = Annotated[float | tuple[float, float], PlainValidator(_interval)]
+"""One parameter's interval in the box: a fraction of its nominal value, or ``[lower, upper]`` in its unit."""
+
+
+class MotorUncertainty(_Group):
+    time_constant_s: Interval = 0.0
+    inertia_kg_m2: Interval = 0.0
+    viscous_friction_N_m_s_per_rad: Interval = 0.0
+
+
+class DrivelineUncertainty(_Group):
+    efficiency: Interval = 0.0
+    backlash_half_gap_rad: Interval = 0.0
+    half_shaft_stiffness_N_m_per_rad: Interval = 0.0
+    half_shaft_damping_N_m_s_per_rad: Interval = 0.0
+
+
+class WheelUncertainty(_Group):
+    inertia_kg_m2: Interval = 0.0
+    viscous_friction_N_m_s_per_rad: Interval = 0.0
+
+
+class VehicleUncertainty(_Group):
+    mass_kg: Interval = 0.0
+    front_axle_load_fraction: Interval = 0.0
+    drag_coefficient: Interval = 0.0
+    frontal_area_m2: Interval = 0.0
+    rolling_resistance_coefficient: Interval = 0.0
+    air_density_kg_per_m3: Interval = 0.0
+
+
+class TyreUncertainty(_Group):
+    B: Interval = 0.0
+    C: Interval = 0.0
+    D: Interval = 0.0
+    slip_speed_floor_m_s: Interval = 0.0
+
+
+class BrakeUncertainty(_Group):
+    pad_friction_coefficient: Interval = 0.0
+    piston_radius_m: Interval = 0.0
+    effective_radius_m: Interval = 0.0
+
+
+class Uncertainty(_Group):
+    """The parameter box (``uncertainty``): per group, the parameters the box supports, each a fraction of its
+    nominal value or ``[lower, upper]`` (0: held at the nominal value). Which parameters can be in a box, and why
+    these: :mod:`hybridcert.certificates.parameter_box`."""
+
+    motor: MotorUncertainty = MotorUncertainty()
+    driveline: DrivelineUncertainty = DrivelineUncertainty()
+    wheel: WheelUncertainty = WheelUncertainty()
+    vehicle: VehicleUncertainty = VehicleUncertainty()
+    tyre: TyreUncertainty = TyreUncertainty()
+    brake: BrakeUncertainty = BrakeUncertainty()
+
+
 class LmiBounds(_Group):
     detection_cond_max: Annotated[float, Field(ge=1)]
     estimation_cond_max: Annotated[float, Field(ge=1)]
@@ -158,6 +237,7 @@ class DesignSpec(_Group):
     envelope: Envelope
     error_scale: ErrorScale
     lmi: LmiBounds
+    uncertainty: Uncertainty | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump()
