@@ -133,8 +133,15 @@ def verify_command(
                                  help="Run N perturbed plants with noise (seeded by --seed) instead of one.")
     ] = None,
     fraction: Annotated[
-        float, typer.Option("--fraction", metavar="F", help="Monte Carlo: +-fraction of each perturbed parameter.")
-    ] = 0.10,
+        float | None, typer.Option("--fraction", metavar="F",
+                                   help="Monte Carlo: +-fraction of each of the twelve perturbed parameters instead of "
+                                        "the gain file's parameter box (default: the box; +-10 % without one).")
+    ] = None,
+    outside: Annotated[
+        float | None, typer.Option("--outside", metavar="F",
+                                   help="Monte Carlo: a share F of the runs with one random parameter 1.5 "
+                                        "half-widths beyond its interval (outside the box; default: none).")
+    ] = None,
     scheduler: SchedulerOption = None,
     workers: WorkersOption = None,
     strict: Annotated[
@@ -173,14 +180,16 @@ def verify_command(
         if monte_carlo is not None:
             if monte_carlo < 1:
                 raise HybridcertInputError(f"--monte-carlo must be a positive integer (got {monte_carlo})")
-            if not (0 <= fraction < 1):
+            if fraction is not None and not (0 <= fraction < 1):
                 raise HybridcertInputError(f"--fraction must be in [0, 1) (got {fraction})")
+            if outside is not None and not (math.isfinite(outside) and 0 <= outside <= 1):
+                raise HybridcertInputError(f"--outside must be in [0, 1] (got {outside})")
             if any(r.key == "T_hs_error" and r.unit == "N m" for r in requirements):
                 raise HybridcertInputError("--require T_hs_error in N m: a Monte Carlo records the error as a "
                                            "percentage of the peak per run (give e.g. T_hs_error=2%)")
             scenario_settings = {k: v for k, v in overrides.items()}
             failed = _monte_carlo(stdout, doc, params, scenario, monte_carlo, seed, fraction, noise, scheduler, workers,
-                                  out, scenario_settings, strict, requirements, gain_sha)
+                                  out, scenario_settings, strict, requirements, gain_sha, outside or 0.0)
             if failed:
                 raise typer.Exit(EXIT_FAILURE)
             return
@@ -285,10 +294,10 @@ def run_document(run: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any, n: int, seed: int, fraction: float,
-                 noise: bool, scheduler: str | None, workers: int | None, out: Path,
+def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any, n: int, seed: int,
+                 fraction: float | None, noise: bool, scheduler: str | None, workers: int | None, out: Path,
                  settings: dict[str, float], strict: bool = False, requirements: list[Requirement] | None = None,
-                 gain_sha256: str | None = None) -> bool:
+                 gain_sha256: str | None = None, outside: float = 0.0) -> bool:
     """Run the Monte Carlo, write DIR/monte_carlo.json and the worst run (verification + parameters to replay).
 
     Returns True when the command must exit 1: a run with a ``violated`` record, a requirement not met, or a run
@@ -300,18 +309,20 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
     import yaml
 
     from hybridcert.base import atomic_write
-    from hybridcert.certificates.verification.montecarlo import default_executor, monte_carlo
+    from hybridcert.certificates.verification.montecarlo import default_executor, draw_intervals, draw_runs, monte_carlo
     from hybridcert.certificates.verification.requirements import evaluate_all
     from hybridcert.certificates.verification.verify import VERDICTS, verify
 
     requirements = list(requirements or [])
+    intervals, _ = draw_intervals(doc, params, fraction)
+    draw_runs(params, 1, fraction, seed, intervals=intervals, outside=outside)  # bad input before any work
     executor = default_executor(workers, scheduler)
     started = time.perf_counter()
     with WorkProgress("Monte Carlo", n, unit="runs") as bar:
         try:
             result = monte_carlo(doc, params, scenario.name, n, seed=seed, fraction=fraction, noise=noise,
                                  scenario_settings=settings, executor=executor,
-                                 progress=lambda done, total: bar.update(done))
+                                 progress=lambda done, total: bar.update(done), outside=outside)
         finally:
             executor.shutdown()
     wall = time.perf_counter() - started
@@ -352,7 +363,9 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
     with atomic_write(out / "monte_carlo.json") as handle:
         json.dump(summary, handle, indent=2, default=float)
     p = result.percentiles
-    table = Table(title=f"Monte Carlo: {n} runs of {scenario.name}, +-{fraction:.0%} parameters, "
+    drawn = result.draw.get("source", "")
+    beyond = f", {outside:.0%} of the runs beyond it" if outside else ""
+    table = Table(title=f"Monte Carlo: {n} runs of {scenario.name}, parameters in {drawn}{beyond}, "
                         f"{'noise' if noise else 'no noise'}, seed {seed}")
     for column in ("metric", "p5", "p50", "p95", "max"):
         table.add_column(column, justify="left" if column == "metric" else "right")
@@ -380,6 +393,23 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
         shares = ", ".join(f"{name} {_percent(k, n_ok)}" for name, k in summary["assumptions_not_met_runs"].items())
         stdout.print(f"assumptions not met (share of runs in which a certified record had it): {shares} (per run "
                      "and record: per_run[].assumptions_not_met in monte_carlo.json)", markup=False, soft_wrap=True)
+    box = result.box
+    if box:
+        def _group(label: str) -> str:
+            g = box[label]
+            pct = g["T_hs_max_error_fraction_of_peak"]
+            err = ("-" if pct["p50"] is None else
+                   f"T_hs error p50 {100 * pct['p50']:.3g} %, p95 {100 * pct['p95']:.3g} %")
+            tot = g["verdict_totals"]
+            unmet = g["assumptions_not_met_runs"].get("plant_parameters_in_box", 0)
+            return (f"{err}; verdicts " + ", ".join(f"{v} {tot.get(v, 0)}" for v in VERDICTS)
+                    + f"; plant_parameters_in_box not met in {unmet}")
+
+        names = ", ".join(f"{k} {v}" for k, v in box["outside_parameters"].items()) or "-"
+        stdout.print(f"parameter box of the gain file: {box['runs_inside']} of {n_ok} runs inside "
+                     f"({_group('inside')}); {box['runs_outside']} outside ({_group('outside')}; parameters "
+                     f"outside: {names}); per run: "
+                     "per_run[].inside_box, outside_parameters in monte_carlo.json", markup=False, soft_wrap=True)
     exact = p["mode_sequence_exact_fraction"]["value"]
     stdout.print(
         f"mode sequence exact in {'-' if exact is None else f'{100 * exact:.1f} %'} of runs; "

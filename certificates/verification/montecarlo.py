@@ -1,8 +1,15 @@
 """Monte Carlo verification: parameter perturbations and sensor noise, run through a ``concurrent.futures.Executor``.
 
-Each run draws every perturbed parameter uniformly within +-``fraction`` of its nominal value and a sensor-noise
-seed, both from one :class:`numpy.random.SeedSequence` (so run k is the same whatever the executor or the number
-of workers), verifies the gain file on that plant, and returns a small picklable summary.
+Each run draws every parameter of the draw's intervals uniformly within its interval and a sensor-noise seed, both
+from one :class:`numpy.random.SeedSequence` (so run k is the same whatever the executor or the number of workers),
+verifies the gain file on that plant, and returns a small picklable summary. The intervals are the gain file's
+parameter box (``parameter_box.box``; a parameter given as a fraction is drawn as ``p (1 + f u)``, as before the
+box) by default, or +-``fraction`` of the twelve :data:`PERTURBED` parameters when a fraction is given or the file
+has no box. ``outside = F`` places a share F of the runs beyond the intervals: in run k when ``floor((k + 1) F) >
+floor(k F)`` (evenly spread, and run k's draw does not depend on the number of runs), one parameter, chosen at random,
+is set to ``center +- OUTSIDE_FACTOR x half-width`` (the side at random; the other side when the first is not a
+valid parameter). Every run says whether its plant was inside the gain file's box (``inside_box``) and which
+parameters were outside (``outside_parameters``; ``drawn_outside``: the one placed outside on purpose).
 
 The certificates are for the gain file's parameters only: on a perturbed plant every certified record is
 ``assumption not met`` (plant parameters differ, named with the relative change). What the measurement alone
@@ -25,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from hybridcert.base import HybridcertInputError
+from hybridcert.certificates.parameter_box import BoxInterval, box_excursions, stored_box
 from hybridcert.executors import DaskExecutor, default_executor  # noqa: F401 - re-exported: cmd_verify's names
 from hybridcert.models.parameters import PowertrainParams
 from hybridcert.observer.gainfile import GainDocument, as_gain_document
@@ -43,7 +52,14 @@ PERTURBED: tuple[tuple[str, str], ...] = (
     ("tyre", "D"),
     ("brake", "pad_friction_coefficient"),
 )
-"""The physical parameters a run perturbs (the sensors, ratio and geometry stay nominal)."""
+"""The physical parameters a run perturbs by +-``fraction`` (the sensors, ratio and geometry stay nominal); the
+parameter box of the default spec is +-10 % on these."""
+
+DEFAULT_FRACTION = 0.10
+"""The fraction drawn when no fraction is given and the gain file has no parameter box."""
+
+OUTSIDE_FACTOR = 1.5
+"""A run drawn outside sets one parameter this many half-widths from its interval's center."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +69,7 @@ class RunSpec:
     index: int
     overrides: dict[str, dict[str, float]]
     noise_seed: int
+    outside_parameter: str | None = None
 
 
 @dataclass(frozen=True)
@@ -62,18 +79,21 @@ class MonteCarloResult:
     verdict_counts: dict[str, dict[str, int]]
     worst: dict[str, Any]
     seed: int
-    fraction: float
+    fraction: float | None  # the fraction drawn (the box's common or largest relative half-width: effective_fraction)
     scenario: str
     wrong_side_after_settled_traverse: int
     failed_runs: tuple[dict[str, Any], ...] = field(default_factory=tuple)
     measured_verdict_counts: dict[str, dict[str, int]] = field(default_factory=dict)
     totals: dict[str, int] = field(default_factory=dict)
     error_band: dict[str, Any] = field(default_factory=dict)
+    draw: dict[str, Any] = field(default_factory=dict)
+    box: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "seed": self.seed, "fraction": self.fraction, "scenario": self.scenario, "runs": len(self.runs),
-            "perturbed_parameters": [f"{g}.{k}" for g, k in PERTURBED],
+            "perturbed_parameters": list(self.draw.get("intervals", {})) or [f"{g}.{k}" for g, k in PERTURBED],
+            "draw": self.draw, "parameter_box": self.box,
             "percentiles": self.percentiles, "verdict_counts": self.verdict_counts,
             "measured_verdict_counts": self.measured_verdict_counts, "verdict_totals": self.totals,
             "worst_run": self.worst,
@@ -84,20 +104,103 @@ class MonteCarloResult:
         }
 
 
-def draw_runs(base: PowertrainParams, n: int, fraction: float, seed: int) -> list[RunSpec]:
-    """The runs' perturbations and noise seeds, from ``SeedSequence(seed).spawn(n)``."""
+def fraction_intervals(base: PowertrainParams, fraction: float) -> tuple[BoxInterval, ...]:
+    """+-``fraction`` of ``base``'s value on each of the :data:`PERTURBED` parameters."""
     if not (0 <= fraction < 1):
         raise ValueError(f"perturbation fraction must be in [0, 1) (got {fraction})")
     nominal = base.to_dict()
+    return tuple(BoxInterval(f"{g}.{k}", float(nominal[g][k]), float(nominal[g][k]) * (1 - fraction),
+                             float(nominal[g][k]) * (1 + fraction), fraction) for g, k in PERTURBED)
+
+
+def draw_intervals(gain_doc: GainDocument, base: PowertrainParams, fraction: float | None = None
+                   ) -> tuple[tuple[BoxInterval, ...], str]:
+    """The intervals a Monte Carlo draws in, and where they come from.
+
+    ``fraction`` given: +-fraction on :data:`PERTURBED` around ``base`` (the override); else the gain file's
+    parameter box (a parameter the spec gave as a fraction keeps it, so that it is drawn as ``p (1 + f u)``); else
+    +-:data:`DEFAULT_FRACTION` on :data:`PERTURBED`.
+    """
+    if fraction is not None:
+        return fraction_intervals(base, fraction), f"+-{fraction:g} of the {len(PERTURBED)} perturbed parameters"
+    box = stored_box(gain_doc)
+    if box is None:
+        return (fraction_intervals(base, DEFAULT_FRACTION),
+                f"+-{DEFAULT_FRACTION:g} of the {len(PERTURBED)} perturbed parameters (the gain file has no box)")
+    given = gain_doc.parameter_box.uncertainty if gain_doc.parameter_box is not None else {}
+    out = []
+    for b in box:
+        f = (given.get(b.group) or {}).get(b.key)
+        exact = isinstance(f, int | float) and not isinstance(f, bool) and \
+            (b.nominal * (1 - f), b.nominal * (1 + f)) == (b.lower, b.upper)
+        out.append(BoxInterval(b.name, b.nominal, b.lower, b.upper, float(f) if exact else None))
+    return tuple(out), f"the gain file's parameter box ({len(out)} parameters)"
+
+
+def draw_runs(base: PowertrainParams, n: int, fraction: float | None, seed: int, *,
+              intervals: tuple[BoxInterval, ...] | None = None, outside: float = 0.0) -> list[RunSpec]:
+    """The runs' perturbations and noise seeds, from ``SeedSequence(seed).spawn(n)``.
+
+    Parameters
+    ----------
+    base : PowertrainParams
+        The plant the overrides apply to.
+    n : int
+        Runs.
+    fraction : float or None
+        +-fraction on :data:`PERTURBED` (used when ``intervals`` is None).
+    seed : int
+        The Monte Carlo's seed.
+    intervals : tuple of BoxInterval, optional
+        The intervals to draw in (:func:`draw_intervals`).
+    outside : float
+        The share of runs with one parameter beyond its interval (module docstring), in [0, 1].
+    """
+    if intervals is None:
+        intervals = fraction_intervals(base, DEFAULT_FRACTION if fraction is None else fraction)
+    if not (0 <= outside <= 1):
+        raise ValueError(f"the share of runs outside must be in [0, 1] (got {outside})")
+    drawn = [b for b in intervals if b.upper > b.lower]
+    if outside > 0 and not drawn:
+        raise HybridcertInputError("--outside: no parameter interval of positive width to draw beyond")
     runs = []
     for k, child in enumerate(np.random.SeedSequence(seed).spawn(n)):
         rng = np.random.default_rng(child)
         overrides: dict[str, dict[str, float]] = {}
-        for group, key in PERTURBED:
-            value = float(nominal[group][key]) * (1.0 + fraction * rng.uniform(-1.0, 1.0))
-            overrides.setdefault(group, {})[key] = value
-        runs.append(RunSpec(k, overrides, int(rng.integers(0, 2**31 - 1))))
+        for b in drawn:
+            u = rng.uniform(-1.0, 1.0)
+            value = b.nominal * (1.0 + b.fraction * u) if b.fraction is not None else b.center + b.half_width * u
+            overrides.setdefault(b.group, {})[b.key] = float(value)
+        noise_seed = int(rng.integers(0, 2**31 - 1))
+        name = None
+        if math.floor((k + 1) * outside) > math.floor(k * outside):
+            out_rng = np.random.default_rng(child.spawn(1)[0])
+            b = drawn[int(out_rng.integers(len(drawn)))]
+            side = 1.0 if out_rng.uniform() < 0.5 else -1.0
+            for sign in (side, -side):
+                value = b.center + sign * OUTSIDE_FACTOR * b.half_width
+                trial = {**overrides, b.group: {**overrides.get(b.group, {}), b.key: float(value)}}
+                try:
+                    base.with_overrides(trial, source=f"run {k}")
+                except ValueError:
+                    continue
+                overrides, name = trial, b.name
+                break
+            else:
+                raise HybridcertInputError(f"--outside: {b.name} cannot be placed {OUTSIDE_FACTOR:g} half-widths "
+                                           f"beyond [{b.lower:.6g}, {b.upper:.6g}] on either side (not a valid "
+                                           "parameter)")
+        runs.append(RunSpec(k, overrides, noise_seed, name))
     return runs
+
+
+def _box_flags(gain_doc: GainDocument, params: dict[str, Any]) -> dict[str, Any]:
+    """Whether a plant is inside the gain file's box, and which parameters are not."""
+    excursions = box_excursions(stored_box(gain_doc) or (), gain_doc.parameters.to_dict(), params)
+    worst = max((e["excursion"] for e in excursions), default=0.0)
+    return {"inside_box": all(e["inside"] for e in excursions),
+            "outside_parameters": [e["name"] for e in excursions if not e["inside"]],
+            "box_excursion": worst if math.isfinite(worst) else None}
 
 
 def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: str,
@@ -109,10 +212,11 @@ def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: st
 
     params = PowertrainParams.model_validate(base_dict).with_overrides(run.overrides, source=f"run {run.index}")
     scenario = get_scenario(scenario_name, **scenario_settings)
+    flags = {**_box_flags(gain_doc, params.to_dict()), "drawn_outside": run.outside_parameter}
     try:
         result = verify(gain_doc, params, scenario, noise=noise, seed=run.noise_seed)
     except Exception as err:  # a run that cannot be completed is reported, not hidden
-        return {"index": run.index, "noise_seed": run.noise_seed, "overrides": run.overrides,
+        return {"index": run.index, "noise_seed": run.noise_seed, "overrides": run.overrides, **flags,
                 "error": f"{err.__class__.__name__}: {err}"}
     m = result.metrics
     band = next((c for c in result.certificates if c.id == "error_band/discrete"), None)
@@ -133,7 +237,7 @@ def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: st
     wrong_side = sum(int(t.get("wrong_side_samples") or 0) for t in result.transitions
                      if t.get("source") == "traverse")  # contact entered after a traverse: the side matters
     return {
-        "index": run.index, "noise_seed": run.noise_seed, "overrides": run.overrides,
+        "index": run.index, "noise_seed": run.noise_seed, "overrides": run.overrides, **flags,
         "passed": result.passed,
         "verdicts": {c.id: c.verdict for c in result.certificates},
         "measured_verdicts": {c.id: c.details.get("measured_verdict", c.verdict) for c in result.certificates},
@@ -160,7 +264,33 @@ def _percentiles(values: list[float]) -> dict[str, float | None]:
             "p95": float(np.percentile(finite, 95)), "max": float(np.max(finite)), "n": int(finite.size)}
 
 
-def summarise(runs: list[dict[str, Any]], seed: int, fraction: float, scenario: str) -> MonteCarloResult:
+def box_summary(ok: list[dict[str, Any]]) -> dict[str, Any]:
+    """Inside against outside the gain file's box over the completed runs: counts, which parameters were outside,
+    the T_hs error percentiles and the verdict totals of each group."""
+    if not ok or not all("inside_box" in r for r in ok):
+        return {}
+    groups = {"inside": [r for r in ok if r["inside_box"]], "outside": [r for r in ok if not r["inside_box"]]}
+    outside_names = Counter(n for r in groups["outside"] for n in r.get("outside_parameters") or [])
+    out: dict[str, Any] = {"runs_inside": len(groups["inside"]), "runs_outside": len(groups["outside"]),
+                           "outside_parameters": dict(sorted(outside_names.items(), key=lambda kv: (-kv[1], kv[0]))),
+                           "drawn_outside": sum(1 for r in ok if r.get("drawn_outside"))}
+    for label, rs in groups.items():
+        totals: Counter = Counter()
+        unmet: Counter = Counter()
+        for r in rs:
+            for cid, verdict in r["verdicts"].items():
+                if not cid.startswith("distinguishability/"):
+                    totals[verdict] += 1
+            for name in {a for names in (r.get("assumptions_not_met") or {}).values() for a in names}:
+                unmet[name] += 1
+        out[label] = {"T_hs_max_error_fraction_of_peak": _percentiles(
+            [r["metrics"]["T_hs_max_error_fraction_of_peak"] for r in rs]), "verdict_totals": dict(totals),
+            "assumptions_not_met_runs": dict(sorted(unmet.items()))}
+    return out
+
+
+def summarise(runs: list[dict[str, Any]], seed: int, fraction: float | None, scenario: str, *,
+              draw: dict[str, Any] | None = None) -> MonteCarloResult:
     ok = [r for r in runs if "error" not in r]
     failed = tuple(r for r in runs if "error" in r)
     keys = ("T_hs_max_error_fraction_of_peak", "T_hs_rms_error_N_m", "theta_b_max_error_rad", "convergence_time_s")
@@ -189,7 +319,7 @@ def summarise(runs: list[dict[str, Any]], seed: int, fraction: float, scenario: 
         verdict_counts={k: dict(v) for k, v in counts.items()}, worst=worst, seed=seed, fraction=fraction,
         scenario=scenario, wrong_side_after_settled_traverse=sum(r["wrong_side_samples"] for r in ok),
         failed_runs=failed, measured_verdict_counts={k: dict(v) for k, v in measured.items()},
-        totals=dict(totals), error_band=band,
+        totals=dict(totals), error_band=band, draw=dict(draw or {}), box=box_summary(ok),
     )
 
 
@@ -232,15 +362,21 @@ def pooled_error_band(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def monte_carlo(gain_doc: GainDocument | dict[str, Any], base: PowertrainParams, scenario_name: str, n: int, *,
-                seed: int = 0, fraction: float = 0.10, noise: bool = True,
+                seed: int = 0, fraction: float | None = None, noise: bool = True,
                 scenario_settings: dict[str, float] | None = None, executor: Executor | None = None,
-                progress: Callable[[int, int], None] | None = None) -> MonteCarloResult:
+                progress: Callable[[int, int], None] | None = None, outside: float = 0.0) -> MonteCarloResult:
     """Run ``n`` perturbed verifications through ``executor`` (a process pool when None).
 
-    The gain file is read through the schema once, here; each worker gets the typed document.
+    The gain file is read through the schema once, here; each worker gets the typed document. The draws are in
+    the gain file's parameter box unless ``fraction`` is given (:func:`draw_intervals`); ``outside`` is the share
+    of runs with one parameter beyond its interval.
     """
     gain_doc = as_gain_document(gain_doc)
-    runs = draw_runs(base, n, fraction, seed)
+    intervals, source = draw_intervals(gain_doc, base, fraction)
+    runs = draw_runs(base, n, fraction, seed, intervals=intervals, outside=outside)
+    draw = {"source": source, "intervals": {b.name: [b.lower, b.upper] for b in intervals if b.upper > b.lower},
+            "outside_share": outside, "outside_factor": OUTSIDE_FACTOR,
+            "runs_drawn_outside": [r.index for r in runs if r.outside_parameter is not None]}
     settings = dict(scenario_settings or {})
     own = executor is None
     pool = executor or default_executor()
@@ -257,4 +393,16 @@ def monte_carlo(gain_doc: GainDocument | dict[str, Any], base: PowertrainParams,
     finally:
         if own:
             pool.shutdown()
-    return summarise(results, seed, fraction, scenario_name)
+    return summarise(results, seed, effective_fraction(intervals) if fraction is None else fraction, scenario_name,
+                     draw=draw)
+
+
+def effective_fraction(intervals: tuple[BoxInterval, ...]) -> float:
+    """The ``fraction`` a summary reports for draws in intervals: their common fraction when every one was given
+    as the same fraction (the default box: 0.10), else the largest ``max(p - lower, upper - p) / p``."""
+    drawn = [b for b in intervals if b.upper > b.lower]
+    given = {b.fraction for b in drawn}
+    if drawn and len(given) == 1 and None not in given:
+        return float(given.pop())
+    return max((max(b.nominal - b.lower, b.upper - b.nominal) / abs(b.nominal) for b in drawn if b.nominal),
+               default=0.0)

@@ -1,5 +1,5 @@
 """The parameter box: its intervals, the per-mode vertex models (against CasADi), the ZOH remainder bound (against
-the measured non-affinity), the gain file's section and its check (red on tampering)."""
+the measured non-affinity), the gain file's section and its check (red on tampering), the Monte Carlo's draws."""
 
 from __future__ import annotations
 
@@ -12,7 +12,12 @@ import pytest
 from hybridcert.certificates import parameter_box as pb
 from hybridcert.certificates.check import check_gain_file
 from hybridcert.certificates.closed_form import observer_mode_matrices
-from hybridcert.certificates.verification.montecarlo import PERTURBED
+from hybridcert.certificates.verification.montecarlo import (
+    OUTSIDE_FACTOR,
+    PERTURBED,
+    draw_intervals,
+    draw_runs,
+)
 from hybridcert.models.automaton import MODES
 from hybridcert.models.mode_models import mode_models
 from hybridcert.models.parameters import load_params
@@ -294,3 +299,47 @@ def test_given_parameters_inside_and_outside_the_box():
     q["driveline"]["gear_ratio"] *= 1.01  # not in the box at all
     r = _box_result(doc, q)[pb.PARAMETERS_ID]
     assert not r.holds and "driveline.gear_ratio" in r.note and "not in the box" in r.note
+
+
+# ------------------------------------------------------------------------------------------ the Monte Carlo
+
+
+def test_box_draws_are_the_former_fraction_draws():
+    """Drawn in the default box, run k is bit for bit what +-10 % on the twelve parameters drew before."""
+    base = load_params()
+    intervals, source = draw_intervals(default_gain_document(), base)
+    assert "parameter box" in source and len(intervals) == 12
+    boxed = draw_runs(base, 6, None, seed=4, intervals=intervals)
+    former = draw_runs(base, 6, 0.10, seed=4)
+    assert [r.overrides for r in boxed] == [r.overrides for r in former]
+    assert [r.noise_seed for r in boxed] == [r.noise_seed for r in former]
+    assert draw_intervals(default_gain_document(), base, 0.05)[1].startswith("+-0.05")
+
+
+def test_outside_draws_are_evenly_spread_seeded_and_beyond_the_box():
+    base = load_params()
+    doc = default_gain_document()
+    intervals, _ = draw_intervals(doc, base)
+    runs = draw_runs(base, 40, None, seed=0, intervals=intervals, outside=0.25)
+    out = [r.index for r in runs if r.outside_parameter is not None]
+    assert out == list(range(3, 40, 4))  # floor((k + 1) F) > floor(k F): exactly a quarter, evenly spread
+    inside_runs = draw_runs(base, 40, None, seed=0, intervals=intervals)
+    by = {b.name: b for b in intervals}
+    nominal = base.to_dict()
+    for r, plain in zip(runs, inside_runs, strict=True):
+        assert r.noise_seed == plain.noise_seed  # the outside draw uses its own stream
+        flags = pb.box_excursions(pb.stored_box(doc), doc.parameters.to_dict(),
+                                  base.with_overrides(r.overrides).to_dict())
+        outside = [e["name"] for e in flags if not e["inside"]]
+        if r.outside_parameter is None:
+            assert r.overrides == plain.overrides and outside == []
+        else:
+            assert outside == [r.outside_parameter]
+            b = by[r.outside_parameter]
+            value = r.overrides[b.group][b.key]
+            assert abs(value - b.center) == pytest.approx(OUTSIDE_FACTOR * b.half_width, rel=1e-12)
+            assert value != nominal[b.group][b.key]
+    assert [r.overrides for r in draw_runs(base, 8, None, seed=0, intervals=intervals, outside=0.25)] == \
+        [r.overrides for r in runs[:8]]  # run k does not depend on how many runs are drawn
+    with pytest.raises(ValueError, match=r"outside must be in \[0, 1\]"):
+        draw_runs(base, 2, None, seed=0, intervals=intervals, outside=1.5)
