@@ -97,10 +97,10 @@ def tour(tmp_path_factory) -> tuple[Path, list[TourRun]]:
     return work, runs
 
 
-def _run(runs: list[TourRun], *fragments: str) -> TourRun:
-    """The one run whose line holds every fragment."""
-    found = [r for r in runs if all(f in r.command.line for f in fragments)]
-    assert len(found) == 1, (fragments, [r.command.line for r in found])
+def _run(runs: list[TourRun], name: str, *fragments: str) -> TourRun:
+    """The one run of the command ``name`` whose line holds every fragment."""
+    found = [r for r in runs if r.command.argv[1] == name and all(f in r.command.line for f in fragments)]
+    assert len(found) == 1, (name, fragments, [r.command.line for r in found])
     assert found[0].returncode is not None, f"not run: {found[0].command.line}"
     return found[0]
 
@@ -187,7 +187,7 @@ def test_the_outputs_are_what_the_tour_says(tour):
     assert suv["requirements_met"] is False and suv["passed"] is False
     assert [r["key"] for r in suv["requirements"]] == ["T_hs_error"]
     monte_carlo = json.loads((out / "mc" / "monte_carlo.json").read_text())
-    line = _run(runs, "--monte-carlo").command.argv
+    line = _run(runs, "verify", "--monte-carlo").command.argv
     assert monte_carlo["runs"] == len(monte_carlo["per_run"]) == int(line[line.index("--monte-carlo") + 1])
     assert monte_carlo["failed_runs"] == []
 
