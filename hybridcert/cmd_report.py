@@ -11,12 +11,21 @@ The folders given must come from the same gain file: each ``verification.json``,
 gain file is refused (a folder written before that field existed is taken, with a note on stderr). A run whose
 time series holds a non-finite sample (an observer that diverged) is refused too, naming the run and the sample.
 
+What the folders do not hold is simulated again (:mod:`certificates.report.rerun`): each run's measured inputs
+(torque command, motor torque, brake pressure), kept when the re-simulated T_hs truth equals the run's
+``estimates.csv``, and each comparison's per-sample errors, kept when the re-run estimators' errors equal its
+``compare.json``; otherwise the figure says why it is missing.
+
 Exit codes: 0 when the report was written (whatever its verdicts say), 2 for bad input (one ``error:`` line, no
 output file).
 """
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import Executor, ProcessPoolExecutor
+from contextlib import nullcontext
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -44,10 +53,13 @@ if TYPE_CHECKING:
     from hybridcert.certificates.check import CheckResult
     from hybridcert.certificates.report import Headline, MonteCarloData, Report, ScenarioData
     from hybridcert.certificates.verification.verify import VerificationResult
+    from hybridcert.models.parameters import PowertrainParams
     from hybridcert.observer.gainfile import GainDocument
 
 DEFAULT_SCENARIOS = ("tip-out", "sine")
 """Scenarios the report verifies itself when no ``--verification`` folder is given."""
+REPORT_WORKERS = 2
+"""At most this many processes run the comparisons again and draw the figures (one per core, up to it)."""
 REPORT_TABLE_WIDTH = 160
 """Console width when the output is not a terminal (the summary table must not be cut)."""
 
@@ -140,6 +152,7 @@ def report_command(
         load_compare_dir,
         load_monte_carlo_dir,
         load_verification_dir,
+        rerun,
         scenario_from_result,
         write_report,
     )
@@ -167,19 +180,50 @@ def report_command(
             scenarios = []
         _same_gain_file(gain_file, gain_sha, scenarios, mc, compare or [])
         n_runs = 0 if verification else len(names or []) * (int(noise) + int(nominal))
-        with WorkProgress("report", (n_runs + 1 if n_runs else 0) + 1, unit="steps") as progress:
+        first = n_runs + 1 if n_runs else 0  # the runs and the plant, when the report verifies itself
+        with WorkProgress("report", first + 2 + len(comparisons), unit="steps") as progress:
+            plants = rerun.Plants()
+            own_car = []
             if not verification:
-                results = _run_scenarios(doc, gain_file, names or [], seed, noise, nominal, duration_s, params_file,
-                                         settings, progress)
+                results, params = _run_scenarios(doc, gain_file, names or [], seed, noise, nominal, duration_s,
+                                                 params_file, settings, progress)
                 scenarios = [scenario_from_result(r) for r in results]
+                own_car = [("the simulated car", params)]
             for data in [*scenarios, *([mc.worst] if mc is not None and mc.worst is not None else [])]:
                 _finite_series(data)
-            done = n_runs + 1 if n_runs else 0
-            progress.update(done, "drawing the figures and writing the report")
-            report = _render(doc, gain_file, scenarios, checks, mc, comparisons)
+            workers = min(REPORT_WORKERS, os.cpu_count() or 1, len(comparisons) + len(scenarios) + int(mc is not None))
+            with ProcessPoolExecutor(max_workers=workers) if workers > 1 else nullcontext() as pool:
+                # the comparisons first (the longest jobs), while the inputs are simulated here
+                tables = [pool.submit(_compare_job, table, doc) for table in comparisons] if pool else comparisons
+                progress.update(first, "simulating the runs' inputs again (verification folders do not hold them)")
+                scenarios = [rerun.measured_inputs(data, doc, plants, own_car) for data in scenarios]
+                if mc is not None and mc.worst is not None:
+                    mc = replace(mc, worst=rerun.measured_inputs(mc.worst, doc, plants))
+                if pool is None:
+                    for k, table in enumerate(comparisons, start=1):
+                        progress.update(first + k, f"running the comparison {table['title']} again for its "
+                                                   "error traces")
+                        tables[k - 1] = _compare_job(table, doc, plants)
+                done = first + 1 + len(comparisons)
+                where = f" ({workers} processes)" if pool else ""
+                progress.update(done - (len(comparisons) if pool else 0),
+                                f"{'running the comparisons again, ' if pool and comparisons else ''}drawing the "
+                                f"figures{where} and writing the report")
+                report = _render(doc, gain_file, scenarios, checks, mc, tables, pool)
             html_path, md_path = write_report(out, report)
             progress.update(done + 1)
     _print_summary(stdout, gain_file, report, html_path, md_path)
+
+
+def _compare_job(table: dict[str, Any], doc: GainDocument, plants: Any = None) -> dict[str, Any]:
+    """One compare folder run again for its per-sample errors (:func:`certificates.report.rerun.comparison_traces`),
+    with its figure drawn: a job of the report's process pool."""
+    from hybridcert.certificates.report import rerun
+    from hybridcert.certificates.report.sections import compare_figure
+
+    traces, note = rerun.comparison_traces(table, doc, plants)
+    done = {**table, "traces": traces, "traces_note": note}
+    return {**done, "figure": compare_figure(done)}
 
 
 def _same_gain_file(gain_file: Path, gain_sha: str, scenarios: list[ScenarioData], mc: MonteCarloData | None,
@@ -289,12 +333,12 @@ def _read_and_check(gain_file: Path) -> tuple[GainDocument, list[CheckResult]]:
 
 
 def _render(doc: GainDocument, gain_file: Path, scenarios: list[ScenarioData], checks: list[CheckResult],
-            mc: MonteCarloData | None, comparisons: list[dict[str, Any]]) -> Report:
+            mc: MonteCarloData | None, comparisons: list[Any], executor: Executor | None = None) -> Report:
     """:func:`certificates.report.build_report`, a malformed input (a missing key, a wrong type) as bad input."""
     from hybridcert.certificates.report import ReportInputError, build_report
 
     try:
-        return build_report(doc, str(gain_file), scenarios, checks, mc, comparisons=comparisons)
+        return build_report(doc, str(gain_file), scenarios, checks, mc, comparisons=comparisons, executor=executor)
     except (KeyError, TypeError, AttributeError, IndexError, ValueError) as err:
         if isinstance(err, HybridcertInputError):
             raise
@@ -320,9 +364,10 @@ def _print_summary(stdout: Console, gain_file: Path, report: Report, html_path: 
 def _run_scenarios(doc: GainDocument, gain_file: Path, names: list[str], seed: int, noise: bool, nominal: bool,
                    duration_s: float | None, params_file: Path | None = None,
                    settings: list[str] | None = None, progress: WorkProgress | None = None
-                   ) -> list[VerificationResult]:
+                   ) -> tuple[list[VerificationResult], PowertrainParams]:
     """Verify each scenario on the gain file's own plant (or ``params_file``, with the ``--set`` overrides): with
-    noise (``seed``) when ``noise``, then without when ``nominal``. Progress on stderr, one step per run."""
+    noise (``seed``) when ``noise``, then without when ``nominal``. Progress on stderr, one step per run. Returns
+    the results and the simulated car's parameters."""
     from hybridcert.certificates.verification.verify import verify
     from hybridcert.models.parameters import load_params
     from hybridcert.models.plant import build_plant
@@ -343,4 +388,4 @@ def _run_scenarios(doc: GainDocument, gain_file: Path, names: list[str], seed: i
         what = f"noise seed {seed}" if with_noise else "no noise"
         step(k, f"verifying {scenario.name} ({what})")
         results.append(verify(doc, params, scenario, noise=with_noise, seed=seed, plant=plant))
-    return results
+    return results, params

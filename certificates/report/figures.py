@@ -21,7 +21,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator
+from matplotlib.ticker import MaxNLocator, NullLocator
 
 from hybridcert.base import atomic_write
 from hybridcert.certificates.report.formatting import fmt_ms
@@ -54,12 +54,30 @@ TRAJECTORY_DPI = 120
 MC_METRICS = (
     ("T_hs_max_error_fraction_of_peak", "T_hs max error [% of peak]", 100.0),
     ("T_hs_rms_error_N_m", "T_hs rms error [N m]", 1.0),
-    ("theta_b_max_error_rad", "theta_b max error [rad]", 1.0),
-    ("convergence_time_s", "T_hs convergence time [s]", 1.0),
+    ("theta_b_max_error_rad", "θ_b max error [mrad]", 1e3),
+    ("convergence_time_s", "T_hs convergence time [ms]", 1e3),
 )
 """Monte Carlo per-run metrics drawn as histograms: key, axis label, display factor."""
 TRAVERSE_SHADE = {"color": "0.85", "alpha": 0.6, "linewidth": 0, "zorder": 0}
 """How the traverse intervals are shaded on every panel of a simulated trajectory."""
+LEGEND_PT = 9.0
+"""Legend text of the report's figures [pt] (at the figure's own size: the page never upscales a figure)."""
+TICK_PT = 9.0
+"""Tick labels and panel titles [pt]."""
+LABEL_PT = 9.5
+"""Axis labels [pt]."""
+TITLE_PT = 10.5
+"""Figure titles [pt]."""
+OVERVIEW_WIDTH_IN = 11.6
+"""Width of the report's wide figures [in]: 1 160 px at :data:`FIGURE_DPI`, the page's column at 1 280 px."""
+BAND_COLOUR = "tab:orange"
+"""Fill of the certified band ``T_hs^ +- T_hs_band_N_m``."""
+BAND_EDGE = "tab:orange"
+"""Edges of the certified band on the error panel."""
+STD_COLOUR = "tab:purple"
+"""Fill of the narrower band ``T_hs^ +- 3 T_hs_std_N_m``."""
+COMPARE_COLOURS = ("tab:red", "tab:green", "tab:blue", "0.35")
+"""Colours of the compared estimators, in the order of ``compare.json``."""
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -194,7 +212,7 @@ def trajectory_figure(result: SimulationResult, backlash_half_gap_rad: float, ge
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# the report's panels: residuals against sigma, identified versus true mode
+# the report's panels: inputs, identified versus true mode, T_hs with its band, the error, theta_b, residuals
 
 
 def _mode_index(labels: np.ndarray) -> np.ndarray:
@@ -216,7 +234,7 @@ def _shade_traverse(ax: Axes, stays: Sequence[tuple[float, float, str]], offset:
                     scale: float = 1.0) -> None:
     for start, end, label in stays:
         if label == "traverse":
-            ax.axvspan((start - offset) * scale, (end - offset) * scale, color="0.88", linewidth=0, zorder=0)
+            ax.axvspan((start - offset) * scale, (end - offset) * scale, color="0.9", linewidth=0, zorder=0)
 
 
 def _thin(t: np.ndarray, labels: np.ndarray, max_points: int) -> np.ndarray:
@@ -240,8 +258,137 @@ def _positive(values: np.ndarray) -> np.ndarray:
     return out
 
 
+def _style(ax: Axes) -> None:
+    """Tick labels of at least :data:`TICK_PT`, a light grid."""
+    ax.tick_params(labelsize=TICK_PT)
+    ax.grid(True, linewidth=0.3, alpha=0.6)
+
+
+def _legend_right(ax: Axes, handles: list[Any] | None = None, labels: list[str] | None = None) -> None:
+    """The panel's legend beside it, on the right (the curves stay clear), at :data:`LEGEND_PT`."""
+    if handles is None or labels is None:
+        handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=LEGEND_PT,
+                  frameon=False, borderaxespad=0.0)
+
+
+def _inputs_panel(ax: Axes, x: np.ndarray, inputs: Mapping[str, np.ndarray], rows: np.ndarray,
+                  legend: bool = True) -> None:
+    """The measured torque command and motor torque [N m], and the brake pressure [bar] on a right axis."""
+    ax.plot(x, inputs["T_m_ref_N_m"][rows], color="tab:blue", linewidth=1.0, linestyle="--",
+            label="T_m,ref (command, limited)")
+    ax.plot(x, inputs["T_m_N_m"][rows], color="tab:cyan", linewidth=0.7, label="T_m (measured)")
+    ax.set_ylabel("motor torque\n[N m]", fontsize=LABEL_PT)
+    right = ax.twinx()
+    right.plot(x, 1e-5 * inputs["p_FW_Pa"][rows], color="tab:brown", linewidth=0.7,
+               label="p_FW brake pressure (measured)")
+    right.set_ylabel("brake [bar]", fontsize=LABEL_PT, color="tab:brown")
+    right.tick_params(labelsize=TICK_PT, colors="tab:brown", axis="y")
+    if legend:
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = right.get_legend_handles_labels()
+        # beside the right axis' tick labels
+        ax.legend(h1 + h2, l1 + l2, loc="upper left", bbox_to_anchor=(1.07, 1.0), fontsize=LEGEND_PT,
+                  frameon=False, borderaxespad=0.0)
+
+
+def _mode_panel(ax: Axes, x: np.ndarray, true: np.ndarray, estimated: np.ndarray, names: bool = True) -> None:
+    ax.step(x, _mode_index(true), where="post", color="0.2", linewidth=2.2, label="true mode")
+    ax.step(x, _mode_index(estimated), where="post", color="tab:red", linewidth=1.2, linestyle="--",
+            label="identified mode")
+    ax.set_yticks(range(len(MODE_LABELS)))
+    ax.set_yticklabels([f"{MODE_Q[m]} {m.replace('_', ' ')}" if names else MODE_Q[m] for m in MODE_LABELS],
+                       fontsize=TICK_PT)
+    ax.set_ylim(-0.4, len(MODE_LABELS) - 0.6)
+
+
+def _band_columns(series: Mapping[str, np.ndarray], rows: np.ndarray
+                  ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The certified band and 3 std at ``rows`` (None where the file has no such column, or no finite value)."""
+    band = series.get("T_hs_band_N_m")
+    std = series.get("T_hs_std_N_m")
+    band = None if band is None else np.asarray(band, dtype=float)[rows]
+    std3 = None if std is None else 3.0 * np.asarray(std, dtype=float)[rows]
+    if band is not None and not np.any(np.isfinite(band)):
+        band = None
+    if std3 is not None and not np.any(np.isfinite(std3)):
+        std3 = None
+    return band, std3
+
+
+def _linear_threshold(std3: np.ndarray | None) -> float:
+    """The symlog error axis is linear up to a power of ten at or above the median 3 std (at least 1 N m)."""
+    if std3 is None:
+        return 10.0
+    positive = std3[np.isfinite(std3) & (std3 > 0)]
+    if positive.size == 0:
+        return 10.0
+    return float(10.0 ** math.ceil(math.log10(max(1.0, float(np.median(positive))))))
+
+
+def _torque_panel(ax: Axes, x: np.ndarray, series: Mapping[str, np.ndarray], rows: np.ndarray,
+                  fit_signals: bool = False) -> None:
+    """``T_hs^`` against ``T_hs`` inside the certified band ``T_hs^ +- T_hs_band`` and the band of 3 std.
+
+    With ``fit_signals`` the axis is fitted to the torques and the 3-std band (the certified band, tens of times
+    wider, then shades the panel and its edges are read on the error panel).
+    """
+    T = np.asarray(series["T_hs_N_m"], dtype=float)[rows]
+    T_hat = np.asarray(series["T_hs_hat_N_m"], dtype=float)[rows]
+    band, std3 = _band_columns(series, rows)
+    if band is not None:
+        ax.fill_between(x, T_hat - band, T_hat + band, color=BAND_COLOUR, alpha=0.35, linewidth=0,
+                        label="certified band T̂_hs ± T_hs_band_N_m")
+    if std3 is not None:
+        ax.fill_between(x, T_hat - std3, T_hat + std3, color=STD_COLOUR, alpha=0.55, linewidth=0,
+                        label="T̂_hs ± 3 T_hs_std_N_m")
+    ax.plot(x, T_hat, color="tab:red", linewidth=0.9, label="T̂_hs estimate")
+    ax.plot(x, T, color="0.05", linewidth=1.0, linestyle="--", label="T_hs (true)", zorder=3)
+    ax.axhline(0.0, color="0.5", linewidth=0.6)
+    if fit_signals and T.size:
+        parts = [T, T_hat] + ([T_hat - std3, T_hat + std3] if std3 is not None else [])
+        low = float(np.nanmin([np.nanmin(p) for p in parts]))
+        high = float(np.nanmax([np.nanmax(p) for p in parts]))
+        pad = 0.12 * max(high - low, 1.0)
+        ax.set_ylim(low - pad, high + pad)
+    ax.set_ylabel("T_hs [N m]", fontsize=LABEL_PT)
+
+
+def _error_panel(ax: Axes, x: np.ndarray, series: Mapping[str, np.ndarray], rows: np.ndarray,
+                 label_bands: bool = True) -> None:
+    """The error ``T_hs^ - T_hs`` between ``+-T_hs_band`` and ``+-3 std``, on a symmetric log axis (the bands
+    unlabelled without ``label_bands``: a figure-wide legend names them once, from the torque panel)."""
+    error = (np.asarray(series["T_hs_hat_N_m"], dtype=float) - np.asarray(series["T_hs_N_m"], dtype=float))[rows]
+    band, std3 = _band_columns(series, rows)
+    if band is not None:
+        ax.fill_between(x, -band, band, color=BAND_COLOUR, alpha=0.35, linewidth=0,
+                        label="± T_hs_band_N_m" if label_bands else None)
+        ax.plot(x, band, color=BAND_EDGE, linewidth=0.7)
+        ax.plot(x, -band, color=BAND_EDGE, linewidth=0.7)
+    if std3 is not None:
+        ax.fill_between(x, -std3, std3, color=STD_COLOUR, alpha=0.55, linewidth=0,
+                        label="± 3 T_hs_std_N_m" if label_bands else None)
+    ax.plot(x, error, color="tab:red", linewidth=0.7, label="error T̂_hs − T_hs")
+    ax.axhline(0.0, color="0.5", linewidth=0.6)
+    ax.set_yscale("symlog", linthresh=_linear_threshold(std3), linscale=0.8)
+    ax.yaxis.set_minor_locator(NullLocator())  # decades only: minor ticks cost drawing time and show nothing
+    ax.set_ylabel("error [N m]\n(symlog)", fontsize=LABEL_PT)
+
+
+def _theta_panel(ax: Axes, x: np.ndarray, series: Mapping[str, np.ndarray], rows: np.ndarray,
+                 backlash_half_gap_rad: float | None) -> None:
+    ax.plot(x, series["theta_b_hat_rad"][rows], color="tab:red", linewidth=1.4, label="θ̂_b estimate")
+    ax.plot(x, series["theta_b_rad"][rows], color="0.05", linewidth=1.0, linestyle="--", label="θ_b (true)",
+            zorder=3)
+    if backlash_half_gap_rad is not None:
+        for sign in (-1.0, 1.0):
+            ax.axhline(sign * backlash_half_gap_rad, color="0.45", linewidth=0.8, linestyle=":")
+    ax.set_ylabel("θ_b [rad]", fontsize=LABEL_PT)
+
+
 def _residual_panel(ax: Axes, x: np.ndarray, series: Mapping[str, np.ndarray], rows: np.ndarray,
-                    sigma: Mapping[str, Any], legend: bool = True) -> None:
+                    sigma: Mapping[str, Any]) -> None:
     top = 0.0
     for key, column, label, colour in GENERATORS:
         values = _positive(series[column][rows])
@@ -253,57 +400,39 @@ def _residual_panel(ax: Axes, x: np.ndarray, series: Mapping[str, np.ndarray], r
             ax.axhline(float(s), color=colour, linestyle="--", linewidth=1.3, label=f"σ {key} = {float(s):.4g}")
             top = max(top, float(s))
     ax.set_yscale("log")
+    ax.yaxis.set_minor_locator(NullLocator())
     if top > 0:
-        ax.set_ylim(top=top * 12.0)  # an empty band above the curves for the legend
-    ax.set_ylabel("residual norm\n(scaled)")
-    if legend:
-        ax.legend(loc="upper left", fontsize="x-small", ncol=4, framealpha=0.9)
+        ax.set_ylim(top=top * 3.0)
+    ax.set_ylabel("residual\n(scaled)", fontsize=LABEL_PT)
 
 
-def _mode_panel(ax: Axes, x: np.ndarray, true: np.ndarray, estimated: np.ndarray, legend: bool = True,
-                names: bool = True) -> None:
-    ax.step(x, _mode_index(true), where="post", color="0.2", linewidth=2.2, label="true mode")
-    ax.step(x, _mode_index(estimated), where="post", color="tab:red", linewidth=1.2, linestyle="--",
-            label="identified mode")
-    ax.set_yticks(range(len(MODE_LABELS)))
-    ax.set_yticklabels([f"{MODE_Q[m]} {m}" if names else MODE_Q[m] for m in MODE_LABELS], fontsize="small")
-    ax.set_ylim(-0.4, len(MODE_LABELS) - 0.6)
-    if legend:
-        ax.legend(loc="best", fontsize="x-small", framealpha=0.85)
+def legend_labels(fig: Figure) -> list[str]:
+    """Every legend entry of ``fig`` (its axes' and its own), in order, once each: what the figure draws, for its
+    alt text."""
+    labels: list[str] = []
+    legends = [ax.get_legend() for ax in fig.axes] + list(fig.legends)
+    for legend in legends:
+        if legend is None:
+            continue
+        for text in legend.get_texts():
+            if text.get_text() not in labels:
+                labels.append(text.get_text())
+    return labels
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# the report's figures: overview of a run, zooms on its transitions, Monte Carlo histograms
-
-
-def _estimate_panels(ax_torque: Axes, ax_theta: Axes, t: np.ndarray, series: Mapping[str, np.ndarray],
-                     rows: np.ndarray, backlash_half_gap_rad: float | None) -> None:
-    """``T_hs`` and ``theta_b``, estimated against true, the latter between :math:`\\pm\\alpha`."""
-    ax_torque.plot(t, series["T_hs_hat_N_m"][rows], color="tab:red", linewidth=0.8, label="T_hs estimate")
-    ax_torque.plot(t, series["T_hs_N_m"][rows], color="0.1", linewidth=1.1, label="T_hs (true)", zorder=3)
-    ax_torque.axhline(0.0, color="0.5", linewidth=0.6)
-    ax_torque.set_ylabel("half-shaft torque\nT_hs [N m]")
-    ax_torque.legend(loc="best", fontsize="x-small", framealpha=0.85)
-
-    ax_theta.plot(t, series["theta_b_hat_rad"][rows], color="tab:red", linewidth=1.6, label="θ_b estimate")
-    ax_theta.plot(t, series["theta_b_rad"][rows], color="0.1", linewidth=1.0, linestyle="--", label="θ_b (true)",
-                  zorder=3)
-    if backlash_half_gap_rad is not None:
-        for sign in (-1.0, 1.0):
-            ax_theta.axhline(sign * backlash_half_gap_rad, color="0.45", linewidth=0.8, linestyle=":")
-    ax_theta.set_ylabel("backlash position\nθ_b [rad]")
-    ax_theta.set_xlabel("time [s]")
-    ax_theta.legend(loc="best", fontsize="x-small", framealpha=0.85)
+# the report's figures: overview of a run, zooms on its transitions, the comparison, Monte Carlo histograms
 
 
 def overview_figure(data: ScenarioData, backlash_half_gap_rad: float | None,
                     max_points: int = MAX_POINTS_PER_LINE) -> Figure:
-    """Residual norms against sigma, identified versus true mode, ``T_hs`` and ``theta_b`` (paper Fig. 11).
+    """One run, panels sharing the time axis: inputs, mode, ``T_hs`` in its band, the error, ``theta_b``, residuals.
 
     Parameters
     ----------
     data
-        One verification.
+        One verification; its ``inputs`` (when known) give the top panel, its ``T_hs_band_N_m`` and
+        ``T_hs_std_N_m`` columns (when the file has them) the certified band and the 3-std band.
     backlash_half_gap_rad
         :math:`\\alpha`, drawn as the limits :math:`\\pm\\alpha` of :math:`\\theta_b` (None: not drawn).
     max_points
@@ -312,64 +441,74 @@ def overview_figure(data: ScenarioData, backlash_half_gap_rad: float | None,
     Returns
     -------
     matplotlib.figure.Figure
-        Four stacked panels sharing the time axis, true traverses shaded, on an Agg canvas.
+        Stacked panels (the paper's Fig. 11 and more), true traverses shaded, legends on the right, on an Agg
+        canvas.
     """
     s = data.series
     rows = _thin(s["t_s"], s["mode"], max_points)
     t = s["t_s"][rows]
     stays = _stays(s["t_s"], s["mode"])
-    fig = _new_figure(11.0, 10.0)
-    axes = fig.subplots(4, 1, sharex=True, height_ratios=(1.3, 0.8, 1.0, 1.0))
-    ax_res, ax_mode, ax_torque, ax_theta = axes
-    _residual_panel(ax_res, t, s, rows, data.summary["observer"]["sigma"])
+    inputs = data.inputs
+    ratios = ((0.9,) if inputs is not None else ()) + (0.6, 1.25, 1.0, 0.75, 0.95)
+    fig = _new_figure(OVERVIEW_WIDTH_IN, 1.5 * sum(ratios) + 0.6)
+    axes = list(fig.subplots(len(ratios), 1, sharex=True, height_ratios=ratios))
+    stacked = list(axes)  # without the brake pressure's twin axis, which must not shade over the torques
+    if inputs is not None:
+        _inputs_panel(axes.pop(0), t, inputs, rows)
+    ax_mode, ax_torque, ax_error, ax_theta, ax_res = axes
     _mode_panel(ax_mode, t, s["mode"][rows], s["mode_hat"][rows])
-    _estimate_panels(ax_torque, ax_theta, t, s, rows, backlash_half_gap_rad)
-    for ax in axes:
+    _torque_panel(ax_torque, t, s, rows)
+    _error_panel(ax_error, t, s, rows)
+    _theta_panel(ax_theta, t, s, rows, backlash_half_gap_rad)
+    _residual_panel(ax_res, t, s, rows, data.summary["observer"]["sigma"])
+    for ax in stacked:
         _shade_traverse(ax, stays)
-        ax.grid(True, linewidth=0.3, alpha=0.6)
+        _style(ax)
+    for ax in axes:
+        _legend_right(ax)
+    ax_res.set_xlabel("time [s]", fontsize=LABEL_PT)
     if t.size:
-        ax_theta.set_xlim(float(t[0]), float(t[-1]))
-    fig.suptitle(f"{data.title}: residuals, mode, T_hs and θ_b (true traverses shaded)", fontsize="medium")
+        ax_res.set_xlim(float(t[0]), float(t[-1]))
+    fig.suptitle(f"{data.title} (true traverses shaded)", fontsize=TITLE_PT)
     return fig
 
 
 def _transition_column(axes: np.ndarray, j: int, number: int, tr: Mapping[str, Any], data: ScenarioData,
                        stays: Sequence[tuple[float, float, str]], half_window_s: float) -> None:
-    """Column ``j`` of a zoom figure: residuals, mode and ``T_hs`` around transition ``tr`` (the ``number``-th)."""
+    """Column ``j`` of a zoom figure around transition ``tr`` (the ``number``-th): mode, ``T_hs`` in its bands,
+    the error, residuals."""
     s = data.series
     t_all = s["t_s"]
     t0 = float(tr["time_s"])
     rows = np.flatnonzero(np.abs(t_all - t0) <= half_window_s)
     x = 1e3 * (t_all[rows] - t0)
-    ax_res, ax_mode, ax_torque = axes[0, j], axes[1, j], axes[2, j]
-    _residual_panel(ax_res, x, s, rows, data.summary["observer"]["sigma"], legend=False)
-    _mode_panel(ax_mode, x, s["mode"][rows], s["mode_hat"][rows], legend=False, names=j == 0)
-    ax_torque.plot(x, s["T_hs_N_m"][rows], color="0.1", linewidth=1.4, label="T_hs (true)")
-    ax_torque.plot(x, s["T_hs_hat_N_m"][rows], color="tab:red", linewidth=1.0, linestyle="--",
-                   label="T_hs estimate")
-    ax_torque.axhline(0.0, color="0.5", linewidth=0.6)
-    ax_torque.set_xlabel(f"t − {t0:.4f} s [ms]")
-    if j == 0:
-        ax_torque.set_ylabel("T_hs [N m]")
-    else:
-        ax_res.set_ylabel("")
+    ax_mode, ax_torque, ax_error, ax_res = axes[:, j]
+    _mode_panel(ax_mode, x, s["mode"][rows], s["mode_hat"][rows], names=j == 0)
+    _torque_panel(ax_torque, x, s, rows, fit_signals=True)
+    _error_panel(ax_error, x, s, rows, label_bands=False)
+    _residual_panel(ax_res, x, s, rows, data.summary["observer"]["sigma"])
+    ax_res.set_xlabel(f"t − {t0:.4f} s [ms]", fontsize=LABEL_PT)
+    if j > 0:
+        for ax in (ax_torque, ax_error, ax_res):
+            ax.set_ylabel("")
     identified = tr.get("identified_at_s")
     delay = tr.get("identification_delay_s")
-    ax_res.set_title(f"#{number}: {tr.get('source')} → {tr.get('target')}\n"
-                     f"at {t0:.4f} s, identified {'never' if delay is None else fmt_ms(delay)}",
-                     fontsize="small")
-    for ax in (ax_res, ax_mode, ax_torque):
+    ax_mode.set_title(f"#{number}: {tr.get('source')} → {tr.get('target')}\n"
+                      f"at {t0:.4f} s, identified {'never' if delay is None else 'after ' + fmt_ms(delay)}",
+                      fontsize=TICK_PT)
+    for ax in (ax_mode, ax_torque, ax_error, ax_res):
         _shade_traverse(ax, stays, offset=t0, scale=1e3)
         ax.axvline(0.0, color="0.3", linewidth=0.8)
         if identified is not None:
             ax.axvline(1e3 * (float(identified) - t0), color="tab:red", linewidth=0.8, linestyle=":")
         ax.set_xlim(-1e3 * half_window_s, 1e3 * half_window_s)
-        ax.grid(True, linewidth=0.3, alpha=0.6)
+        _style(ax)
 
 
 def transition_figures(data: ScenarioData, half_window_s: float = ZOOM_HALF_WINDOW_S,
                        columns: int = ZOOM_COLUMNS, max_transitions: int = ZOOM_MAX_TRANSITIONS) -> list[Figure]:
-    """A zoom of ``+-half_window_s`` on each true transition: residuals, mode and ``T_hs`` (paper Fig. 12).
+    """A zoom of ``+-half_window_s`` on each true transition: mode, ``T_hs`` in its bands, the error with the
+    certified band and 3 std, residuals (the paper's Fig. 12 and more).
 
     Parameters
     ----------
@@ -385,27 +524,120 @@ def transition_figures(data: ScenarioData, half_window_s: float = ZOOM_HALF_WIND
     Returns
     -------
     list of matplotlib.figure.Figure
-        One figure per ``columns`` transitions (empty without transitions).
+        One figure per ``columns`` transitions (empty without transitions), one legend below each.
     """
     stays = _stays(data.series["t_s"], data.series["mode"])
     transitions = list(data.summary["transitions"])[:max_transitions]
     figures = []
     for first in range(0, len(transitions), columns):
         chunk = transitions[first:first + columns]
-        fig = _new_figure(min(11.0, 3.9 * len(chunk) + 1.6), 7.8)
-        axes = fig.subplots(3, len(chunk), squeeze=False, height_ratios=(1.2, 0.8, 1.1))
+        fig = _new_figure(OVERVIEW_WIDTH_IN, 7.4)
+        axes = fig.subplots(4, len(chunk), squeeze=False, height_ratios=(0.7, 1.1, 1.0, 0.9))
         for j, tr in enumerate(chunk):
             _transition_column(axes, j, first + j + 1, tr, data, stays, half_window_s)
         handles, labels = [], []
         for ax in axes[:, 0]:
             h, lab = ax.get_legend_handles_labels()
-            handles += h
-            labels += lab
-        fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize="small", frameon=False)
+            for handle, label in zip(h, lab, strict=True):
+                if label not in labels:
+                    handles.append(handle)
+                    labels.append(label)
+        fig.legend(handles, labels, loc="outside lower center", ncol=min(4, len(labels)), fontsize=LEGEND_PT,
+                   frameon=False)
         fig.suptitle(f"{data.title}: ±{1e3 * half_window_s:.0f} ms around each true transition "
-                     "(solid vertical line: true switch, dotted: identified)", fontsize="medium")
+                     "(solid line: true switch; dotted: identified)", fontsize=TITLE_PT)
         figures.append(fig)
     return figures
+
+
+ESTIMATOR_NAMES = {
+    "certified_observer": "certified observer (this gain file)",
+    "place_lqe_observer": "same observer, place/dlqe gains",
+    "imm": "IMM over per-mode Kalman filters",
+    "kf_contact": "Kalman filter ignoring the backlash",
+}
+"""How the comparison's estimators are named in its figure."""
+
+
+def comparison_figure(table: Mapping[str, Any]) -> Figure:
+    """The comparison of one compare folder: each estimator's ``T_hs`` error on one axis (the whole run, and the
+    transitions), and each one's compute time per sample.
+
+    Parameters
+    ----------
+    table
+        A compare folder (:func:`~.inputs.load_compare_dir`) with its ``traces`` (:func:`~.rerun.comparison_traces`);
+        without them only the compute times are drawn.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    traces = table.get("traces")
+    estimators = list(table.get("estimators") or [])
+    if traces is not None:
+        fig = _new_figure(OVERVIEW_WIDTH_IN, 3.9)
+        ax_run, ax_zoom, ax_cpu = fig.subplots(1, 3, width_ratios=(1.5, 1.0, 0.8))
+        t = np.asarray(traces["t_s"], dtype=float)
+        mode = np.asarray(traces["mode"]).astype(str)
+        change = np.flatnonzero(mode[1:] != mode[:-1]) + 1
+        stays = _stays(t, mode)
+        for k, (name, error) in enumerate(traces["errors"].items()):
+            colour = COMPARE_COLOURS[k % len(COMPARE_COLOURS)]
+            width = 1.1 if name == "certified_observer" else 0.7
+            for ax in (ax_run, ax_zoom):
+                ax.plot(t, error, color=colour, linewidth=width, label=ESTIMATOR_NAMES.get(name, name),
+                        zorder=3 if name == "certified_observer" else 2)
+        for ax in (ax_run, ax_zoom):
+            _shade_traverse(ax, stays)
+            ax.axhline(0.0, color="0.5", linewidth=0.6)
+            _style(ax)
+            ax.set_xlabel("time [s]", fontsize=LABEL_PT)
+        ax_run.set_ylabel("T̂_hs − T_hs [N m]", fontsize=LABEL_PT)
+        startup = float(table.get("startup_s") or 0.0)
+        after = t >= startup
+        if after.any() and t.size:
+            ax_run.set_xlim(float(t[after][0]), float(t[-1]))
+            values = np.concatenate([e[after] for e in traces["errors"].values()])
+            pad = 0.08 * max(float(np.ptp(values)), 1.0)
+            ax_run.set_ylim(float(np.min(values)) - pad, float(np.max(values)) + pad)
+        ax_run.set_title(f"the whole run after the {fmt_ms(startup)} start-up" if startup > 0 else "the whole run",
+                         fontsize=TICK_PT)
+        if change.size and t.size:
+            low, high = float(t[change[0]]) - 0.05, float(t[change[-1]]) + 0.15
+            ax_zoom.set_xlim(max(float(t[0]), low), min(float(t[-1]), high))
+            inside = (t >= low) & (t <= high)
+            values = np.concatenate([e[inside] for e in traces["errors"].values()]) if inside.any() else []
+            if len(values):
+                pad = 0.08 * max(float(np.ptp(values)), 1.0)
+                ax_zoom.set_ylim(float(np.min(values)) - pad, float(np.max(values)) + pad)
+            ax_zoom.set_title("around the transitions", fontsize=TICK_PT)
+        else:
+            ax_zoom.set_title("no transition", fontsize=TICK_PT)
+        handles, labels = ax_run.get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=LEGEND_PT, frameon=False)
+    else:
+        fig = _new_figure(6.5, 2.6)
+        ax_cpu = fig.subplots(1, 1)
+    names = [ESTIMATOR_NAMES.get(e["name"], e["name"]) for e in estimators]
+    values = [e.get("compute_us_per_sample") for e in estimators]
+    y = np.arange(len(names))
+    ax_cpu.barh(y, [v if v is not None else 0.0 for v in values],
+                color=[COMPARE_COLOURS[k % len(COMPARE_COLOURS)] for k in range(len(names))])
+    for k, v in enumerate(values):
+        ax_cpu.annotate("-" if v is None else f"{v:.3g} µs", xy=(0.0 if v is None else v, k), xytext=(3, 0),
+                        textcoords="offset points", va="center", fontsize=TICK_PT)
+    ax_cpu.set_yticks(y, [n.split(" (")[0] if traces is not None else n for n in names] if names else [])
+    ax_cpu.yaxis.set_visible(traces is None)
+    ax_cpu.invert_yaxis()
+    finite = [v for v in values if v is not None]
+    if finite:
+        ax_cpu.set_xlim(0.0, 1.35 * max(finite))
+    ax_cpu.set_xlabel("compute [µs per sample]", fontsize=LABEL_PT)
+    ax_cpu.set_title("compute time (same colours)" if traces is not None else "compute time", fontsize=TICK_PT)
+    _style(ax_cpu)
+    fig.suptitle(f"compare: {table.get('title', '')}", fontsize=TITLE_PT)
+    return fig
 
 
 def _histogram_panel(ax: Axes, label: str, values: Sequence[float]) -> None:
@@ -415,19 +647,20 @@ def _histogram_panel(ax: Axes, label: str, values: Sequence[float]) -> None:
         ax.hist(values, bins=bins, color="tab:blue", edgecolor="white", linewidth=0.5)
         ax.axvline(float(np.percentile(values, 95)), color="tab:red", linestyle="--", linewidth=1.0,
                    label="p95")
-        ax.legend(loc="upper right", fontsize="x-small")
+        ax.legend(loc="upper right", fontsize=LEGEND_PT)
     else:
-        ax.text(0.5, 0.5, "no values", ha="center", va="center", transform=ax.transAxes)
-    ax.set_xlabel(label, fontsize="small")
-    ax.set_ylabel("runs" if "every transition" not in label else "transitions", fontsize="small")
+        ax.text(0.5, 0.5, "no values", ha="center", va="center", transform=ax.transAxes, fontsize=TICK_PT)
+    ax.set_xlabel(label, fontsize=LABEL_PT)
+    ax.set_ylabel("runs" if "every transition" not in label else "transitions", fontsize=LABEL_PT)
     ax.yaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.grid(True, linewidth=0.3, alpha=0.6)
+    _style(ax)
 
 
 def monte_carlo_figure(mc: MonteCarloData) -> Figure:
-    """Histograms of the per-run metrics, the identification delays, and whether the mode sequence was exact."""
+    """Histograms of the per-run metrics, of the identification delays, and of each run's share of samples within
+    3 std of ``T_hs^`` (whether the mode sequence was exact, when the runs carry no ``error_band``)."""
     runs = [r for r in mc.summary["per_run"] if "error" not in r]
-    fig = _new_figure(12.0, 6.6)
+    fig = _new_figure(OVERVIEW_WIDTH_IN, 5.4)
     axes = fig.subplots(2, 3).ravel()
     panels: list[tuple[str, list[float]]] = []
     for key, label, factor in MC_METRICS:
@@ -438,13 +671,29 @@ def monte_carlo_figure(mc: MonteCarloData) -> Figure:
     for ax, (label, values) in zip(axes, panels, strict=False):
         _histogram_panel(ax, label, values)
     ax = axes[len(panels)]
-    exact = sum(1 for r in runs if r.get("mode_sequence_exact"))
-    ax.bar(["exact", "not exact"], [exact, len(runs) - exact], color=["tab:green", "tab:red"])
-    ax.set_ylabel("runs", fontsize="small")
-    ax.set_xlabel("identified mode sequence", fontsize="small")
-    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    coverage = [100.0 * float(r["error_band"]["std3_fraction_inside"]) for r in runs
+                if isinstance(r.get("error_band"), Mapping)
+                and isinstance(r["error_band"].get("std3_fraction_inside"), int | float)]
+    if coverage:  # the band's calibration, run by run
+        _histogram_panel(ax, "samples within ±3 T_hs_std_N_m [% of the run]", coverage)
+        ax.axvline(99.73, color="0.2", linestyle=":", linewidth=1.2, label="99.73 % (Gaussian)")
+        ax.legend(loc="upper left", fontsize=LEGEND_PT)
+    else:
+        exact = sum(1 for r in runs if r.get("mode_sequence_exact"))
+        ax.bar(["exact", "not exact"], [exact, len(runs) - exact], color=["tab:green", "tab:red"])
+        ax.set_ylabel("runs", fontsize=LABEL_PT)
+        ax.set_xlabel("identified mode sequence", fontsize=LABEL_PT)
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+        _style(ax)
     n = mc.summary.get("runs", len(mc.summary["per_run"]))
-    fig.suptitle(f"Monte Carlo: {n} runs of {mc.summary.get('scenario', '?')}, parameters "
-                 f"±{100 * float(mc.summary.get('fraction', 0.0)):.0f} %, seed {mc.summary.get('seed', '?')}",
-                 fontsize="medium")
+    fraction = mc.summary.get("fraction")
+    draw = mc.summary.get("draw")
+    if isinstance(fraction, int | float) and fraction == 0:
+        plant = "the nominal plant"
+    elif isinstance(draw, Mapping) and draw.get("source"):
+        plant = f"plants drawn from {draw['source']}"
+    else:
+        plant = f"parameters ±{100 * float(fraction or 0.0):.0f} %"
+    fig.suptitle(f"Monte Carlo: {n} runs of {mc.summary.get('scenario', 'the scenario')} on {plant}, noise seeds "
+                 f"from master seed {mc.summary.get('seed', '-')}", fontsize=TITLE_PT)
     return fig

@@ -19,10 +19,24 @@ import numpy as np
 
 from hybridcert.base import HybridcertInputError, read_mapping
 from hybridcert.certificates.report.formatting import fmt_ms, fmt_number
-from hybridcert.certificates.verification.verify import ESTIMATE_COLUMNS, VERDICTS
+from hybridcert.certificates.verification.verify import VERDICTS
 
 if TYPE_CHECKING:
     from hybridcert.certificates.verification.verify import VerificationResult
+
+REQUIRED_COLUMNS = (
+    "t_s", "mode", "mode_hat", "T_hs_N_m", "T_hs_hat_N_m", "theta_b_rad", "theta_b_hat_rad", "residual_contact",
+    "residual_traverse",
+)
+"""Columns of ``estimates.csv`` the report needs (truth beside the estimates, and the residuals)."""
+OPTIONAL_COLUMNS = ("T_hs_band_N_m", "T_hs_std_N_m", "held")
+"""Columns read when present: the certified bound on ``|T_hs - T_hs^|`` at each sample and the filter's standard
+deviation of that error (both N m; an older file has neither, and the figures then draw no band), and ``held``."""
+LABEL_COLUMNS = ("mode", "mode_hat")
+"""Columns of mode labels (text); every other column is a number."""
+INPUT_COLUMNS = ("t_s", "T_m_ref_N_m", "T_m_N_m", "p_FW_Pa")
+"""The measured inputs a scenario section draws (the columns of ``measurements.csv``): the torque command, the
+motor torque and the wheel-cylinder brake pressure."""
 
 COMPARE_COLUMNS = (
     ("estimator", "estimator"), ("identification_delay_worst_s", "worst delay"),
@@ -41,11 +55,20 @@ class ReportInputError(HybridcertInputError):
 @dataclass(frozen=True)
 class ScenarioData:
     """One verification as plain data: ``summary`` is what ``verification.json`` holds, ``series`` the columns of
-    ``estimates.csv`` (:data:`~.verify.ESTIMATE_COLUMNS`), ``source`` where it came from."""
+    ``estimates.csv`` (:data:`REQUIRED_COLUMNS` and those of :data:`OPTIONAL_COLUMNS` it has), ``source`` where it
+    came from.
+
+    ``inputs`` are the run's measured inputs (:data:`INPUT_COLUMNS`), which a verification folder does not hold:
+    :func:`~.rerun.measured_inputs` re-simulates them; ``inputs_note`` says how they were obtained, or why not.
+    ``parameters_file`` is the folder's ``parameters.yaml`` (a Monte Carlo worst run's perturbed plant), if any.
+    """
 
     summary: dict[str, Any]
     series: dict[str, np.ndarray] = field(repr=False)
     source: str
+    inputs: dict[str, np.ndarray] | None = field(default=None, repr=False)
+    inputs_note: str = ""
+    parameters_file: str | None = None
 
     @property
     def name(self) -> str:
@@ -83,7 +106,8 @@ def scenario_from_result(result: VerificationResult, source: str = "run for this
     that a report from memory and one from the saved folder are the same.
     """
     summary = json.loads(json.dumps(result.to_dict(), allow_nan=False))
-    series = {name: np.asarray(result.series[name]) for name in ESTIMATE_COLUMNS}
+    series = {name: np.asarray(result.series[name]) for name in (*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS)
+              if name in result.series}
     return ScenarioData(summary=summary, series=series, source=source)
 
 
@@ -119,7 +143,7 @@ def _read_csv_rows(path: Path) -> tuple[list[str], list[list[str]]]:
         raise ReportInputError(f"{path}: cannot read ({err.__class__.__name__})") from None
     if not header:
         raise ReportInputError(f"{path}: empty file")
-    missing = [c for c in ESTIMATE_COLUMNS if c not in header]
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
         raise ReportInputError(f"{path}: missing column(s) {', '.join(missing)}")
     if not rows:
@@ -132,21 +156,21 @@ def _read_csv_rows(path: Path) -> tuple[list[str], list[list[str]]]:
 
 
 def read_estimates_csv(path: str | Path) -> dict[str, np.ndarray]:
-    """The columns of an ``estimates.csv`` written by :func:`~.verify.write_verification`.
+    """The columns of an ``estimates.csv`` written by :func:`~.verify.write_verification` that the report reads.
 
     Raises
     ------
     ReportInputError
-        The file is missing or unreadable, a column of :data:`~.verify.ESTIMATE_COLUMNS` is missing, a
-        numeric cell is not a number, or there are no rows.
+        The file is missing or unreadable, a column of :data:`REQUIRED_COLUMNS` is missing, a numeric cell is
+        not a number, or there are no rows.
     """
     path = Path(path)
     header, rows = _read_csv_rows(path)
     columns = list(zip(*rows, strict=True))
     series: dict[str, np.ndarray] = {}
-    for name in ESTIMATE_COLUMNS:
+    for name in (*REQUIRED_COLUMNS, *(c for c in OPTIONAL_COLUMNS if c in header)):
         raw = columns[header.index(name)]
-        if name in ("mode", "mode_hat"):
+        if name in LABEL_COLUMNS:
             series[name] = np.asarray(raw, dtype=str)
             continue
         try:
@@ -196,7 +220,9 @@ def load_verification_dir(folder: str | Path, known_scenarios: Iterable[str] | N
     _require(summary, where, "transitions", kind=list)
     _require(summary, where, "observer", "sigma", kind=dict)
     series = read_estimates_csv(folder / "estimates.csv")
-    return ScenarioData(summary=summary, series=series, source=str(folder))
+    parameters = folder / "parameters.yaml"
+    return ScenarioData(summary=summary, series=series, source=str(folder),
+                        parameters_file=str(parameters) if parameters.is_file() else None)
 
 
 def load_monte_carlo_dir(folder: str | Path) -> MonteCarloData:
@@ -247,7 +273,11 @@ def load_compare_dir(folder: str | Path) -> dict[str, Any]:
     -------
     dict
         ``title`` (scenario and noise), ``header`` (:data:`COMPARE_COLUMNS`), ``rows`` (one list of cell texts per
-        estimator) and ``source`` (the folder).
+        estimator), ``source`` (the folder), and for the figure: ``scenario`` (name), ``settings``, ``noise``,
+        ``seed``, ``startup_s`` (left out of its metrics) and ``estimators`` (``name``,
+        ``compute_us_per_sample``, ``T_hs_rms_error_N_m``, ``T_hs_max_error_percent_of_peak``, None where the
+        file has no number). ``traces`` is None until :func:`~.rerun.comparison_traces` re-runs the comparison for
+        its per-sample errors.
 
     Raises
     ------
@@ -263,5 +293,19 @@ def load_compare_dir(folder: str | Path) -> dict[str, Any]:
     noise = "noise seed " + str(data.get("seed")) if data.get("noise") else "no noise"
     scenario = data.get("scenario")
     name = scenario.get("name") if isinstance(scenario, Mapping) else scenario
+    settings = scenario.get("settings") if isinstance(scenario, Mapping) else None
+
+    def number(row: Any, key: str) -> float | None:
+        value = row.get(key) if isinstance(row, Mapping) else None
+        return float(value) if isinstance(value, int | float) and not isinstance(value, bool) else None
+
+    estimators = [{"name": str(row.get("estimator", f"estimator {k + 1}")) if isinstance(row, Mapping)
+                   else f"estimator {k + 1}",
+                   **{key: number(row, key) for key in ("compute_us_per_sample", "T_hs_rms_error_N_m",
+                                                        "T_hs_max_error_percent_of_peak")}}
+                  for k, row in enumerate(rows)]
     return {"title": f"{name} ({noise})", "header": [h for _, h in COMPARE_COLUMNS], "rows": table,
-            "source": str(folder)}
+            "source": str(folder), "scenario": name, "settings": dict(settings) if isinstance(settings, Mapping)
+            else {}, "noise": bool(data.get("noise")), "seed": data.get("seed"), "estimators": estimators,
+            "startup_s": (data.get("options") or {}).get("startup_s") if isinstance(data.get("options"), Mapping)
+            else None, "traces": None, "traces_note": ""}

@@ -7,6 +7,7 @@ goes beside it with the same stem. Both are written atomically, both or neither.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -57,7 +58,8 @@ def _environment(autoescape: bool) -> jinja2.Environment:
 
 def build_report(doc: GainDocument | Mapping[str, Any], gain_file: str, scenarios: Sequence[ScenarioData],
                  checks: Sequence[CheckResult], monte_carlo: MonteCarloData | None = None,
-                 generated_utc: str | None = None, comparisons: Sequence[dict[str, Any]] = ()) -> Report:
+                 generated_utc: str | None = None, comparisons: Sequence[dict[str, Any] | Future] = (),
+                 executor: Executor | None = None) -> Report:
     """Render the HTML report and the Markdown summary.
 
     Parameters
@@ -75,7 +77,10 @@ def build_report(doc: GainDocument | Mapping[str, Any], gain_file: str, scenario
     generated_utc
         Time stamp shown in the report (default: now).
     comparisons
-        Compare tables (:func:`~.inputs.load_compare_dir`), in order.
+        Compare tables (:func:`~.inputs.load_compare_dir`), in order, or futures of them
+        (:func:`~.sections.report_context`).
+    executor
+        Where the figures are drawn, several at once; None: one after the other, here.
 
     Returns
     -------
@@ -86,7 +91,7 @@ def build_report(doc: GainDocument | Mapping[str, Any], gain_file: str, scenario
     GainFileError
         ``doc`` is a mapping that is not a valid gain file of the current schema.
     """
-    context = report_context(doc, gain_file, scenarios, checks, monte_carlo, generated_utc, comparisons)
+    context = report_context(doc, gain_file, scenarios, checks, monte_carlo, generated_utc, comparisons, executor)
     html = _environment(True).get_template("report.html.j2").render(**context)
     markdown = _environment(False).get_template("report.md.j2").render(**context)
     certs = context["certificates"]

@@ -12,7 +12,9 @@ mapping given to :func:`report_context` is validated into one first.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+import re
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, fields
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
@@ -23,7 +25,9 @@ from hybridcert.certificates import bounds
 from hybridcert.certificates.report.figures import (
     MODE_Q,
     ZOOM_MAX_TRANSITIONS,
+    comparison_figure,
     embedded_image,
+    legend_labels,
     monte_carlo_figure,
     overview_figure,
     transition_figures,
@@ -124,6 +128,77 @@ def headline(data: ScenarioData) -> Headline:
         mode_sequence_exact=list(m.get("mode_sequence_true") or []) == list(m.get("mode_sequence_estimated") or []),
         passed=not any(c["verdict"] == VIOLATED for c in certified),
     )
+
+
+def prose(text: Any) -> str:
+    """Text from an input file as the page shows it: nothing for None, and the Python word ``None`` that some
+    notes carry (a JSON null named in a sentence) as ``none``."""
+    return "" if text is None else re.sub(r"\bNone\b", "none", str(text))
+
+
+def fmt_share(fraction: Any) -> str:
+    """A fraction as a percentage with 4 significant digits (``0.99844`` -> ``99.84 %``; ``-`` for none)."""
+    if not isinstance(fraction, int | float) or isinstance(fraction, bool) or not math.isfinite(fraction):
+        return "-"
+    return f"{100 * fraction:.4g} %"
+
+
+def fmt_ratio(ratio: Any) -> str:
+    """A ratio as ``12.6×`` (``-`` for none)."""
+    if not isinstance(ratio, int | float) or isinstance(ratio, bool) or not math.isfinite(ratio):
+        return "-"
+    return f"{ratio:.3g}×" if abs(ratio) >= 10 else f"{ratio:.2f}×"
+
+
+def _calibration_text(std3_median: Any, p99_7: Any) -> str:
+    """The median 3 std against the 99.7th percentile of ``|error|``: ``2.93 vs 2.95 N m (0.99×)``."""
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in (std3_median, p99_7)):
+        return "-"
+    ratio = std3_median / p99_7 if p99_7 > 0 else math.inf
+    return f"{fmt_number(std3_median, 3)} vs {fmt_number(p99_7, 3)} N m ({fmt_ratio(ratio)})"
+
+
+def band_summary(summary: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The T_hs error band of one verification: its verdict, the certified bound against the largest measured error,
+    the share of samples inside the band and within 3 std, the std's calibration and the band's terms (None: the
+    verification has no ``error_band`` entry, an older file)."""
+    m = summary.get("metrics") or {}
+    entry = next((c for c in summary.get("certificates") or []
+                  if isinstance(c, Mapping) and str(c.get("id", "")).startswith("error_band/")), None)
+    details = (entry or {}).get("details") or {}
+    bound = (m.get("bounds") or {}).get("T_hs_error_N_m") or (details.get("bounds") or {}).get("T_hs_error_N_m")
+    coverage = m.get("coverage") or details.get("coverage") or {}
+    if entry is None and not bound:
+        return None
+    bound = bound or {}
+    terms = [{"term": prose(t.get("term")), "certified": fmt_number(t.get("certified_N_m")),
+              "measured": fmt_number(t.get("measured_N_m")), "ratio": fmt_ratio(t.get("ratio")),
+              "how": prose(t.get("measured_how"))}
+             for t in details.get("terms") or [] if isinstance(t, Mapping)]
+    first_outside = details.get("first_outside_s")
+    return {
+        "id": (entry or {}).get("id", "error_band"), "verdict": (entry or {}).get("verdict", NOT_JUDGED),
+        "certified": fmt_number(bound.get("certified")), "measured": fmt_number(bound.get("measured_max")),
+        "ratio": fmt_ratio(bound.get("ratio")), "inside": fmt_share(coverage.get("band_fraction_inside")),
+        "std3_inside": fmt_share(coverage.get("std3_fraction_inside")),
+        "calibration": _calibration_text(coverage.get("std3_median_N_m"), coverage.get("abs_error_p99_7_N_m")),
+        "first_outside": None if first_outside is None else fmt_number(first_outside, 6), "terms": terms,
+    }
+
+
+def requirement_rows(summary: Mapping[str, Any]) -> dict[str, Any]:
+    """The requirements a verification was run with (``verify --require``): rows, and ``text`` such as ``2 of 3
+    met`` or ``none stated``; ``met`` is None without requirements."""
+    rows = []
+    for r in summary.get("requirements") or []:
+        if not isinstance(r, Mapping):
+            continue
+        measured = r.get("measured_text") or fmt_number(r.get("measured"))
+        rows.append({"required": prose(r.get("required") or r.get("key")), "measured": prose(measured),
+                     "met": bool(r.get("met")), "note": prose(r.get("note"))})
+    n_met = sum(1 for r in rows if r["met"])
+    text = f"{n_met} of {len(rows)} met" if rows else "none stated"
+    return {"rows": rows, "text": text, "met": None if not rows else n_met == len(rows)}
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -291,7 +366,7 @@ def certificate_section(doc: GainDocument, checks: Sequence[CheckResult]) -> dic
             "assumptions": _assumption_text(record.assumptions),
             "check_holds": None if check is None else check.holds,
             "check_margin": None if check is None else fmt_number(check.margin, 4),
-            "check_note": "" if check is None else check.note,
+            "check_note": "" if check is None else prose(check.note),
         })
     ids = {r["id"] for r in rows}
     extra = [{"id": c.id, "kind": c.kind, "time": c.time, "mode": c.mode or "all", "lhs": fmt_number(c.lhs, 4),
@@ -313,7 +388,7 @@ def _assumption_rows(entry: Mapping[str, Any]) -> list[dict[str, Any]]:
     rows = []
     for a in entry.get("assumptions") or []:
         rows.append({"name": a.get("name"), "holds": bool(a.get("holds")), "measured": fmt_value(a.get("measured")),
-                     "bound": fmt_value(a.get("bound")), "how": a.get("how", "")})
+                     "bound": fmt_value(a.get("bound")), "how": prose(a.get("how"))})
     return rows
 
 
@@ -326,7 +401,7 @@ def _verdict_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
             "id": c["id"], "verdict": c["verdict"], "certified": bool(c.get("certified", True)),
             "measured": fmt_number(c.get("measured")), "bound": fmt_number(c.get("bound")),
             "assumptions": assumptions, "n_met": sum(1 for a in assumptions if a["holds"]),
-            "failed": [a for a in assumptions if not a["holds"]], "note": c.get("note", ""),
+            "failed": [a for a in assumptions if not a["holds"]], "note": prose(c.get("note")),
         })
     return verdicts
 
@@ -370,9 +445,17 @@ def _metric_rows(m: Mapping[str, Any], mode_sequence_exact: bool) -> list[tuple[
     ]
 
 
+def scenario_figures(data: ScenarioData, backlash_half_gap_rad: float | None) -> dict[str, Any]:
+    """The figures of one verification as the page embeds them: ``overview`` and ``zooms`` (a job of its own, so
+    that several can be drawn at once: :func:`report_context`'s ``executor``)."""
+    return {"overview": _figure(overview_figure(data, backlash_half_gap_rad), data.title),
+            "zooms": [_figure(f, f"{data.title}, around the true transitions") for f in transition_figures(data)]}
+
+
 def scenario_section(data: ScenarioData, index: int, backlash_half_gap_rad: float | None,
-                     figures: bool = True) -> dict[str, Any]:
-    """Everything the report shows of one verification, figures rendered to data URIs."""
+                     figures: bool | Mapping[str, Any] = True) -> dict[str, Any]:
+    """Everything the report shows of one verification; ``figures``: draw them (True), leave them out (False), or
+    those :func:`scenario_figures` drew."""
     summary = data.summary
     m = summary["metrics"]
     head = headline(data)
@@ -394,19 +477,43 @@ def scenario_section(data: ScenarioData, index: int, backlash_half_gap_rad: floa
         "violated": [v for v in verdicts if v["certified"] and v["verdict"] == VIOLATED],
         "unmet_ids": [v["id"] for v in unmet], "unmet_assumptions": unmet_assumptions,
         "not_judged_ids": [v["id"] for v in verdicts if v["certified"] and v["verdict"] == NOT_JUDGED],
-        "excluded_note": excluded.get("note", ""), "not_verified": summary.get("not_verified") or [],
+        "excluded_note": prose(excluded.get("note")),
+        "not_verified": [{"id": n.get("id", "-"), "reason": prose(n.get("reason"))}
+                         for n in summary.get("not_verified") or [] if isinstance(n, Mapping)],
         "overview": None, "zooms": [], "zoom_omitted": max(0, len(summary["transitions"]) - ZOOM_MAX_TRANSITIONS),
+        "band": band_summary(summary), "requirements": requirement_rows(summary),
+        "has_band": "T_hs_band_N_m" in data.series, "has_inputs": data.inputs is not None,
+        "inputs_note": data.inputs_note or ("the measured inputs are not drawn: this verification came without "
+                                            "them (hybridcert report simulates them again)"),
     }
     if figures:
-        section["overview"] = embedded_image(overview_figure(data, backlash_half_gap_rad))
-        section["zooms"] = [embedded_image(f) for f in transition_figures(data)]
+        drawn = figures if isinstance(figures, Mapping) else scenario_figures(data, backlash_half_gap_rad)
+        section["overview"], section["zooms"] = drawn["overview"], list(drawn["zooms"])
     return section
 
 
-def monte_carlo_section(mc: MonteCarloData | None, backlash_half_gap_rad: float | None) -> dict[str, Any] | None:
-    """Percentiles, verdict counts, histograms and the worst run of a Monte Carlo folder (None: not run)."""
+def _figure(fig: Any, title: str) -> dict[str, Any]:
+    """A figure as the page embeds it (:func:`~.figures.embedded_image`), its alt text naming what it draws."""
+    image = embedded_image(fig)
+    labels = legend_labels(fig)
+    image["alt"] = f"{title}: " + ("; ".join(labels) if labels else "figure")
+    return image
+
+
+def monte_carlo_figures(mc: MonteCarloData, backlash_half_gap_rad: float | None) -> dict[str, Any]:
+    """The figures of a Monte Carlo folder: ``histograms``, and ``worst`` (:func:`scenario_figures` of the worst
+    run, None without one)."""
+    return {"histograms": _figure(monte_carlo_figure(mc), "Monte Carlo"),
+            "worst": None if mc.worst is None else scenario_figures(mc.worst, backlash_half_gap_rad)}
+
+
+def monte_carlo_section(mc: MonteCarloData | None, backlash_half_gap_rad: float | None,
+                        figures: Mapping[str, Any] | None = None) -> dict[str, Any] | None:
+    """Percentiles, verdict counts, histograms and the worst run of a Monte Carlo folder (None: not run);
+    ``figures`` as :func:`monte_carlo_figures` drew them (default: drawn here)."""
     if mc is None:
         return None
+    figures = figures if figures is not None else monte_carlo_figures(mc, backlash_half_gap_rad)
     s = mc.summary
     p = s["percentiles"]
     percentiles = []
@@ -421,18 +528,102 @@ def monte_carlo_section(mc: MonteCarloData | None, backlash_half_gap_rad: float 
     exact = (p.get("mode_sequence_exact_fraction") or {}).get("value")
     worst = s.get("worst_run") or {}
     worst_metrics = worst.get("metrics") or {}
+    fraction = s.get("fraction")
+    nominal = isinstance(fraction, int | float) and fraction == 0
     return {
-        "source": mc.source, "runs": s.get("runs", len(s["per_run"])), "scenario": s.get("scenario"),
-        "fraction": fmt_percent(s.get("fraction")), "seed": s.get("seed"),
+        "source": mc.source, "runs": s.get("runs", len(s["per_run"])), "scenario": s.get("scenario") or "-",
+        "fraction": fmt_percent(fraction), "nominal": nominal, "seed": fmt_number(s.get("seed")),
+        "drawn_from": prose((s.get("draw") or {}).get("source")) if isinstance(s.get("draw"), Mapping) else "",
         "perturbed": s.get("perturbed_parameters") or [], "percentiles": percentiles, "counts": counts,
-        "exact": fmt_percent(exact), "never": (p.get("never_identified_transitions") or {}).get("count"),
-        "wrong_side": s.get("wrong_side_samples_after_settled_traverse_total"),
-        "failed": s.get("failed_runs") or [], "wall_time_s": fmt_number(s.get("wall_time_s"), 3),
-        "executor": s.get("executor"), "figure": embedded_image(monte_carlo_figure(mc)),
-        "worst_index": worst.get("index"),
+        "headline_percentiles": _headline_percentiles(p),
+        "exact": fmt_percent(exact), "never": fmt_number((p.get("never_identified_transitions") or {}).get("count")),
+        "wrong_side": fmt_number(s.get("wrong_side_samples_after_settled_traverse_total")),
+        "failed": [{"index": fmt_number(f.get("index")), "error": prose(f.get("error"))}
+                   for f in s.get("failed_runs") or [] if isinstance(f, Mapping)],
+        "wall_time_s": fmt_number(s.get("wall_time_s"), 3),
+        "executor": prose(s.get("executor")), "figure": figures["histograms"],
+        "band": _pooled_band(s.get("error_band")),
+        "worst_index": fmt_number(worst.get("index")),
         "worst_error": fmt_percent(worst_metrics.get("T_hs_max_error_fraction_of_peak")),
-        "worst": None if mc.worst is None else scenario_section(mc.worst, 0, backlash_half_gap_rad),
+        "worst": None if mc.worst is None else scenario_section(mc.worst, 0, backlash_half_gap_rad,
+                                                                 figures["worst"] or True),
     }
+
+
+MC_HEADLINES = (
+    ("T_hs_max_error_fraction_of_peak", "T_hs max error", "% of peak", 100.0),
+    ("T_hs_rms_error_N_m", "T_hs rms error", "N m", 1.0),
+    ("theta_b_max_error_rad", "θ_b max error", "mrad", 1e3),
+    ("detection_delay_s", "identification delay, every transition", "ms", 1e3),
+    ("convergence_time_s", "T_hs convergence time", "ms", 1e3),
+)
+"""The Monte Carlo percentiles at a glance: key of ``percentiles``, what, unit, display factor."""
+
+
+def _headline_percentiles(p: Mapping[str, Any]) -> list[dict[str, str]]:
+    """The percentiles of :data:`MC_HEADLINES` in display units (a metric the file lacks is left out)."""
+    rows = []
+    for key, what, unit, factor in MC_HEADLINES:
+        row = p.get(key)
+        if not isinstance(row, Mapping):
+            continue
+
+        def cell(value: Any, factor: float = factor) -> str:
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+            return fmt_number(factor * float(value), 3) if ok else "-"
+
+        rows.append({"what": what, "unit": unit, **{c: cell(row.get(c)) for c in ("p5", "p50", "p95", "max")},
+                     "n": fmt_number(row.get("n"))})
+    return rows
+
+
+def _pooled_band(band: Any) -> dict[str, Any] | None:
+    """The T_hs error band pooled over the Monte Carlo runs (``monte_carlo.json``'s ``error_band``)."""
+    if not isinstance(band, Mapping):
+        return None
+    bound = (band.get("bounds") or {}).get("T_hs_error_N_m") or {}
+    coverage = band.get("coverage") or {}
+    calibrated = coverage.get("std3_calibrated")
+    verdicts = band.get("verdicts") or {}
+    return {
+        "runs": fmt_number(band.get("runs")), "verdicts": ", ".join(f"{n} {v}" for v, n in verdicts.items()) or "-",
+        "certified": fmt_number(bound.get("certified")), "measured": fmt_number(bound.get("measured_max")),
+        "ratio": fmt_ratio(bound.get("ratio")), "inside": fmt_share(coverage.get("band_fraction_inside")),
+        "runs_all_inside": fmt_number(coverage.get("runs_all_inside")),
+        "std3_inside": fmt_share(coverage.get("std3_fraction_inside")),
+        "calibration": _calibration_text(coverage.get("std3_median_N_m"), coverage.get("abs_error_p99_7_N_m")),
+        "calibrated": None if calibrated is None else bool(calibrated),
+        "rule": prose(coverage.get("calibration")),
+    }
+
+
+def compare_figure(table: Mapping[str, Any]) -> dict[str, Any]:
+    """The figure of one compare folder as the page embeds it (:func:`~.figures.comparison_figure`)."""
+    return _figure(comparison_figure(table), f"compare: {table.get('title', '')}")
+
+
+def compare_section(table: Mapping[str, Any]) -> dict[str, Any]:
+    """One compare folder: its table, and its figure (errors of every estimator on one axis when the traces are
+    known, compute time per sample; the table's ``figure`` when :func:`compare_figure` drew it already)."""
+    note = table.get("traces_note") or ("Error traces not drawn: compare.json holds each estimator's metrics, not "
+                                        "its estimates (hybridcert report runs the comparison again).")
+    figure = table.get("figure") or compare_figure(table)
+    return {**{k: v for k, v in table.items() if k != "traces"}, "figure": figure,
+            "has_traces": table.get("traces") is not None, "traces_note": prose(note)}
+
+
+def glance_section(runs: Sequence[Mapping[str, Any]], mc: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The report's first screen: per scenario the verdicts, requirements and headline errors with the T_hs error
+    band; the Monte Carlo's band and percentiles."""
+    rows = []
+    for r in runs:
+        h = r["headline"]
+        rows.append({"anchor": r["anchor"], "title": h.title, "counts": h.counts, "total": h.certified_total,
+                     "requirements": r["requirements"], "exact": h.mode_sequence_exact,
+                     "delay": h.worst_delay_text(), "max_pct": fmt_percent(h.T_hs_max_error_fraction_of_peak),
+                     "max_N_m": fmt_number(h.T_hs_max_error_N_m), "rms": fmt_number(h.T_hs_rms_error_N_m),
+                     "band": r["band"]})
+    return {"rows": rows, "any_band": any(r["band"] is not None for r in rows) or bool(mc and mc["band"])}
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -462,7 +653,8 @@ def _plant_summary(doc: GainDocument) -> dict[str, str]:
 
 def report_context(doc: GainDocument | Mapping[str, Any], gain_file: str, scenarios: Sequence[ScenarioData],
                    checks: Sequence[CheckResult], monte_carlo: MonteCarloData | None = None,
-                   generated_utc: str | None = None, comparisons: Sequence[dict[str, Any]] = ()) -> dict[str, Any]:
+                   generated_utc: str | None = None, comparisons: Sequence[dict[str, Any] | Future] = (),
+                   executor: Executor | None = None) -> dict[str, Any]:
     """Every section of the report, as the templates read them.
 
     Parameters
@@ -481,7 +673,11 @@ def report_context(doc: GainDocument | Mapping[str, Any], gain_file: str, scenar
     generated_utc
         Time stamp shown in the report (default: now).
     comparisons
-        Compare tables (:func:`~.inputs.load_compare_dir`), in order.
+        Compare tables (:func:`~.inputs.load_compare_dir`), in order, or futures of them (the comparisons being
+        run again elsewhere, :func:`~.rerun.comparison_traces`); a table's ``figure``, when it has one, is
+        :func:`compare_figure`'s.
+    executor
+        Where the figures are drawn, several at once (a process pool); None: here, one after the other.
 
     Returns
     -------
@@ -498,8 +694,15 @@ def report_context(doc: GainDocument | Mapping[str, Any], gain_file: str, scenar
     gains = as_gain_document(doc, gain_file)
     alpha = gains.runtime.backlash_half_gap_rad
     certs = certificate_section(gains, checks)
-    runs = [scenario_section(data, i, alpha) for i, data in enumerate(scenarios, start=1)]
-    mc = monte_carlo_section(monte_carlo, alpha)
+    jobs: list[tuple[Callable[..., Any], tuple[Any, ...]]] = [(scenario_figures, (data, alpha)) for data in scenarios]
+    if monte_carlo is not None:
+        jobs.append((monte_carlo_figures, (monte_carlo, alpha)))
+    pending = [executor.submit(fn, *args) for fn, args in jobs] if executor is not None else None
+    tables = [table.result() if isinstance(table, Future) else table for table in comparisons]
+    drawn = [f.result() for f in pending] if pending is not None else [fn(*args) for fn, args in jobs]
+    runs = [scenario_section(data, i, alpha, drawn[i - 1]) for i, data in enumerate(scenarios, start=1)]
+    mc = monte_carlo_section(monte_carlo, alpha, drawn[-1] if monte_carlo is not None else None)
+    compared = [compare_section(table) for table in tables]
     return {
         "gain_file": gain_file,
         "generated_utc": generated_utc or datetime.now(UTC).strftime("%Y-%m-%d %H:%M:%S UTC"),
@@ -518,7 +721,8 @@ def report_context(doc: GainDocument | Mapping[str, Any], gain_file: str, scenar
         "certificates": certs,
         "runs": runs,
         "monte_carlo": mc,
-        "comparisons": list(comparisons),
+        "comparisons": compared,
+        "glance": glance_section(runs, mc),
         "headlines": [r["headline"] for r in runs],
         "verdicts": VERDICTS, "HOLDS": HOLDS, "VIOLATED": VIOLATED, "ASSUMPTION_NOT_MET": ASSUMPTION_NOT_MET,
         "NOT_JUDGED": NOT_JUDGED,

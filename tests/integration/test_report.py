@@ -1,14 +1,17 @@
 """``hybridcert report``: the HTML report and its Markdown summary for a synthesized gain file, from saved
-verification and Monte Carlo folders and from runs of its own; the bad-input contract; the helpers."""
+verification, compare and Monte Carlo folders and from runs of its own; what an engineer mails (the first screen,
+the band drawn, the size and height budget); the bad-input contract; the helpers."""
 
 from __future__ import annotations
 
 import base64
+import dataclasses
 import functools
 import json
 import re
 from pathlib import Path
 
+import markupsafe
 import numpy as np
 import pytest
 from markupsafe import escape
@@ -70,23 +73,28 @@ def inputs(tmp_path_factory) -> dict[str, Path]:
     write_verification(root / "verification", _verified())
     (root / "mc").mkdir()
     (root / "mc" / "monte_carlo.json").write_text(json.dumps(_monte_carlo_summary(_verified())))
-    return {"gains": gains, "verification": root / "verification", "mc": root / "mc", "root": root}
+    done = runner.invoke(cli.app, ["compare", str(gains), "--scenario", SCENARIO, "--duration-s", str(DURATION_S),
+                                   "-o", str(root / "compare")])
+    assert done.exit_code == 0, done.output
+    return {"gains": gains, "verification": root / "verification", "mc": root / "mc", "compare": root / "compare",
+            "root": root}
 
 
 @pytest.fixture(scope="module")
 def made(inputs, tmp_path_factory) -> dict:
     out = tmp_path_factory.mktemp("report_out") / "sub" / "report.html"
     result = runner.invoke(cli.app, ["report", str(inputs["gains"]), "--verification", str(inputs["verification"]),
-                                     "--monte-carlo", str(inputs["mc"]), "--out", str(out)])
+                                     "--monte-carlo", str(inputs["mc"]), "--compare", str(inputs["compare"]),
+                                     "--out", str(out)])
     assert result.exit_code == 0, (result.stdout, result.stderr)
     return {"out": out, "html": out.read_text(encoding="utf-8"), "stdout": result.stdout}
 
 
 def test_report_has_the_sections_and_numbers(made):
     html = made["html"]
-    for heading in ("Plant and parameters", "Design spec", "Structural analysis",
-                    "Certificates and independent re-check", "Verification in simulation", "Monte Carlo",
-                    "Indistinguishable modes and the tie-break"):
+    for heading in ("At a glance", "Plant and parameters", "Design spec", "Structural analysis",
+                    "Certificates and independent re-check", "Scenarios: verification in simulation", "Monte Carlo",
+                    "Indistinguishable modes and the tie-break", "Against the estimators"):
         assert heading in html, heading
     doc = _doc()
     for label in ("traverse", "positive_contact"):
@@ -159,8 +167,13 @@ def test_report_runs_the_scenarios_itself(inputs, tmp_path):
     assert result.exit_code == 0, (result.stdout, result.stderr)
     html = out.read_text(encoding="utf-8")
     assert "tip-in (noise, seed 0)" in html and "tip-in (nominal, no noise)" in html
-    assert "Monte Carlo was not run" in html
+    assert "No Monte Carlo folder was given" in html
     assert html.count(PNG_URI) >= 4
+    # in-memory runs carry the band columns (verify's series): both bands are drawn, and the inputs
+    alts = _alts(html)
+    overview = [a for a in alts if a.startswith("tip-in (noise, seed 0): ")]
+    assert overview and "certified band T̂_hs ± T_hs_band_N_m" in overview[0] and "3 T_hs_std_N_m" in overview[0]
+    assert "T_m,ref (command, limited)" in overview[0] and "p_FW brake pressure (measured)" in overview[0]
     assert "Monte Carlo: not run" in result.stdout
     assert sorted(p.name for p in out.parent.iterdir()) == ["report.html", "report.md"]
 
@@ -311,3 +324,168 @@ def test_report_shows_not_judged_and_the_measured_monte_carlo_counts(made, input
     summary = json.loads((inputs["mc"] / "monte_carlo.json").read_text())
     assert set(summary["measured_verdict_counts"]) == set(summary["verdict_counts"])
     assert summary["verdict_totals"].get("not judged", 0) == 4 * len(not_judged)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the report an engineer mails: the first screen, the band drawn, the size and height budget
+
+SIZE_BUDGET_BYTES = 4 * 1024 * 1024
+"""The report must stay under 4 MB (a mail attachment)."""
+HEIGHT_BUDGET_PX = 12_000
+"""...and under 12 000 px tall at 1 400 px wide, estimated below without a browser."""
+COLUMN_PX = 1184
+"""The page's column at 1 400 px (``main``: 1 240 px less its padding): wider figures are scaled down to it."""
+ROW_PX = 30
+"""A generous height of a table row outside a collapsed ``<details>``."""
+
+
+def _alts(html: str) -> list[str]:
+    return [str(markupsafe.Markup(a).unescape()) for a in re.findall(r'<img [^>]*alt="([^"]*)"', html)]
+
+
+def _png_size(uri: str) -> tuple[int, int]:
+    """Width and height of a base64 PNG data URI (from its IHDR chunk)."""
+    data = base64.b64decode(uri[len(PNG_URI):])
+    assert data[12:16] == b"IHDR"
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def _without_details(html: str) -> str:
+    """The page as it opens: every ``<details>`` block (nested ones inside it) reduced to its summary."""
+    out, depth, k = [], 0, 0
+    for m in re.finditer(r"<details\b[^>]*>|</details>|<summary>.*?</summary>", html, flags=re.S):
+        if depth == 0:
+            out.append(html[k:m.start()])
+        if m.group(0).startswith("<details"):
+            depth += 1
+        elif m.group(0) == "</details>":
+            depth -= 1
+        elif depth == 1:
+            out.append(m.group(0))
+        k = m.end()
+    out.append(html[k:])
+    return "".join(out)
+
+
+def _visible_text(html: str) -> str:
+    text = re.sub(r"data:image/png;base64,[^\"]+", "", html)
+    text = re.sub(r"<style>.*?</style>", " ", text, flags=re.S)
+    return re.sub(r"<[^>]+>", " ", text)
+
+
+def test_report_fits_the_budget(made):
+    """Size, figures and an estimate of the page's height as it opens (figures at their displayed size plus the
+    rows of the tables not collapsed), with the verdict tables collapsed."""
+    html = made["html"]
+    assert made["out"].stat().st_size < SIZE_BUDGET_BYTES
+    uris = re.findall(r'src="(data:image/png;base64,[^"]+)"', _without_details(html))
+    transitions = len(_verified().transitions)
+    # overview and zooms of the run, the comparison, the Monte Carlo histograms
+    assert len(uris) == 1 + -(-transitions // 4) + 1 + 1, len(uris)
+    figures_px = 0
+    for uri in uris:
+        width, height = _png_size(uri)
+        assert width <= COLUMN_PX  # no figure forces a horizontal scroll at 1 280 px
+        figures_px += height
+    opened = _without_details(html)
+    rows = opened.count("<tr")
+    assert rows < 60, rows
+    assert figures_px + ROW_PX * rows < HEIGHT_BUDGET_PX - 2_000, (figures_px, rows)  # room for the prose
+    # the verdict tables, the transitions and the gain file's sections are collapsed
+    for summary in ("verdicts of the ", "true transitions and their identification", "Verdicts over the runs",
+                    "Certificates and independent re-check", "Plant and parameters"):
+        assert re.search(r"<details[^>]*>\s*<summary>[^<]*(<span[^>]*>)?" + re.escape(summary), html), summary
+    assert '<td class="verdict-' not in opened  # no verdict table outside a <details>
+
+
+def test_the_first_screen(made):
+    """At a glance: certificates, verdicts with requirements, the headline error, the band with its coverage and the
+    std's calibration; no Python None anywhere in the prose."""
+    html = made["html"]
+    glance = html[html.index('id="summary"'):html.index('<nav class="toc">')]
+    head = rp.headline(rp.scenario_from_result(_verified()))
+    band = _verified().metrics["bounds"]["T_hs_error_N_m"]
+    coverage = _verified().metrics["coverage"]
+    n = len(_doc()["certificates"])
+    for text in (f"{n} / {n} hold", "none stated", rp.fmt_percent(head.T_hs_max_error_fraction_of_peak),
+                 f"{rp.fmt_number(band['certified'])} N m", f"{rp.fmt_number(band['measured_max'])} N m",
+                 f"{100 * coverage['band_fraction_inside']:.4g} %", f"{100 * coverage['std3_fraction_inside']:.4g} %",
+                 "median 3 std vs 99.7th percentile", "4 runs of tip-in", "p95"):
+        assert text in glance, text
+    assert not re.search(r"\bNone\b", _visible_text(html))
+
+
+def test_the_band_and_the_inputs_are_drawn(made, inputs):
+    """The overview names what it draws in its alt text: the inputs (simulated again), T_hs in its certified band
+    and the 3-std band; the band appears exactly when the estimates file has its columns."""
+    html = made["html"]
+    header = (inputs["verification"] / "estimates.csv").read_text().split("\n", 1)[0].split(",")
+    overview = next(a for a in _alts(html) if a.startswith("tip-in (noise, seed 0): "))
+    assert ("T_hs_band_N_m" in overview) == ("T_hs_band_N_m" in header)
+    assert ("3 T_hs_std_N_m" in overview) == ("T_hs_std_N_m" in header)
+    assert "T_m (measured)" in overview and "θ̂_b estimate" in overview and "σ contact" in overview
+    assert "re-simulated T_hs equals estimates.csv" in html
+    compare = next(a for a in _alts(html) if a.startswith("compare: "))
+    for name in ("certified observer (this gain file)", "IMM over per-mode Kalman filters",
+                 "Kalman filter ignoring the backlash"):
+        assert name in compare, name
+    assert "its T_hs errors equal those of compare.json" in html
+
+
+def test_the_band_in_the_figure_data():
+    """The certified band is drawn as T_hs^ +- T_hs_band_N_m and the 3-std band as T_hs^ +- 3 T_hs_std_N_m, each
+    legend at least 9 pt."""
+    from hybridcert.certificates.report import figures
+
+    data = rp.scenario_from_result(_verified())
+    s = data.series
+    fig = figures.overview_figure(data, 0.02)
+    fills = {c.get_label(): c for ax in fig.axes for c in ax.collections if c.get_label().startswith(("certified",
+                                                                                                       "T̂_hs ±"))}
+    band, std = fills["certified band T̂_hs ± T_hs_band_N_m"], fills["T̂_hs ± 3 T_hs_std_N_m"]
+    for fill, half in ((band, s["T_hs_band_N_m"]), (std, 3 * s["T_hs_std_N_m"])):
+        y = np.concatenate([p.vertices[:, 1] for p in fill.get_paths()])
+        assert_allclose(y.max(), np.max(s["T_hs_hat_N_m"] + half), rtol=1e-9)
+        assert_allclose(y.min(), np.min(s["T_hs_hat_N_m"] - half), rtol=1e-9)
+    for drawn in (fig, *figures.transition_figures(data)):
+        legends = [ax.get_legend() for ax in drawn.axes] + list(drawn.legends)
+        sizes = [t.get_fontsize() for lg in legends if lg is not None for t in lg.get_texts()]
+        assert sizes and min(sizes) >= 9.0
+
+
+def test_inputs_that_do_not_match_the_run_are_not_drawn():
+    """A verification whose truth the re-simulation does not reproduce keeps its report, without the inputs."""
+    from hybridcert.certificates.report import rerun
+
+    data = rp.scenario_from_result(_verified())
+    doc = GainDocument.from_dict(_doc(), "gains")
+    again = rerun.measured_inputs(data, doc)
+    assert again.inputs is not None and set(again.inputs) == set(rp.inputs.INPUT_COLUMNS)
+    changed = {**data.series, "T_hs_N_m": data.series["T_hs_N_m"] + 0.5}
+    bad = rerun.measured_inputs(dataclasses.replace(data, series=changed), doc)
+    assert bad.inputs is None and "differs from estimates.csv by up to 0.5 N m" in bad.inputs_note
+    other = json.loads(json.dumps(data.summary))
+    other["gain_file"]["plant_parameters_sha256"] = "0" * 64
+    unknown = rerun.measured_inputs(dataclasses.replace(data, summary=other), doc)
+    assert unknown.inputs is None and "not the gain file's car" in unknown.inputs_note
+
+
+def test_a_verification_of_another_gain_file_is_refused(inputs, tmp_path):
+    """A folder naming its gain file (as ``hybridcert verify`` writes it) is refused for another one, before
+    anything runs."""
+    import hashlib
+
+    folder = tmp_path / "v"
+    folder.mkdir()
+    summary = json.loads((inputs["verification"] / "verification.json").read_text())
+    summary["gain_file_sha256"] = hashlib.sha256(inputs["gains"].read_bytes()).hexdigest()
+    (folder / "verification.json").write_text(json.dumps(summary))
+    (folder / "estimates.csv").write_text((inputs["verification"] / "estimates.csv").read_text())
+    other = tmp_path / "other.yaml"
+    other.write_bytes(inputs["gains"].read_bytes() + b"# edited\n")
+    out = tmp_path / "r" / "report.html"
+    result = runner.invoke(cli.app, ["report", str(other), "--verification", str(folder), "--out", str(out)])
+    _assert_bad_input(result, tmp_path / "r")
+    assert "was written for another gain file" in result.stderr and str(folder / "verification.json") in result.stderr
+    own = runner.invoke(cli.app, ["report", str(inputs["gains"]), "--verification", str(folder), "--out", str(out)])
+    assert own.exit_code == 0, own.output
