@@ -22,17 +22,30 @@ test: $(STAMP)
 test-all: PYTEST_ARGS =
 test-all: test
 
-# The main job on the bundled EV powertrain: synthesize -> check -> verify (tip-out, sine) -> compare -> report.
-# A violated certificate makes `verify` exit 1; the demo goes on to the report, which shows it.
+# The main job on the bundled EV powertrain: synthesize -> check -> verify (tip-out, sine) -> compare -> a short
+# Monte Carlo (20 noise seeds on the nominal plant) -> report. The runs after the synthesis are independent and run
+# two at a time (demo-runs). A violated certificate makes `verify` exit 1; the demo goes on to the report, which
+# shows it.
+DEMO := out/demo
+DEMO_SCENARIOS := tip-out sine
+DEMO_RUNS := demo-monte-carlo demo-check $(DEMO_SCENARIOS:%=demo-verify-%) $(DEMO_SCENARIOS:%=demo-compare-%)
+.PHONY: $(DEMO_RUNS)
+
 demo: $(STAMP)
-	$(BIN)/hybridcert synthesize -o out/demo/gains.yaml
-	$(BIN)/hybridcert check out/demo/gains.yaml
-	-$(BIN)/hybridcert verify out/demo/gains.yaml --scenario tip-out --out out/demo/verify-tip-out
-	-$(BIN)/hybridcert verify out/demo/gains.yaml --scenario sine --out out/demo/verify-sine
-	$(BIN)/hybridcert compare out/demo/gains.yaml --scenario tip-out --out out/demo/compare-tip-out
-	$(BIN)/hybridcert compare out/demo/gains.yaml --scenario sine --out out/demo/compare-sine
-	$(BIN)/hybridcert report out/demo/gains.yaml --compare out/demo/compare-tip-out --compare out/demo/compare-sine \
-		--out out/demo/report.html
+	$(BIN)/hybridcert synthesize -o $(DEMO)/gains.yaml
+	$(MAKE) --no-print-directory -j2 -O $(DEMO_RUNS)
+	$(BIN)/hybridcert report $(DEMO)/gains.yaml $(DEMO_SCENARIOS:%=--verification $(DEMO)/verify-%) \
+		$(DEMO_SCENARIOS:%=--compare $(DEMO)/compare-%) --monte-carlo $(DEMO)/monte-carlo --out $(DEMO)/report.html
+
+demo-check:
+	$(BIN)/hybridcert check $(DEMO)/gains.yaml
+$(DEMO_SCENARIOS:%=demo-verify-%): demo-verify-%:
+	-$(BIN)/hybridcert verify $(DEMO)/gains.yaml --scenario $* --out $(DEMO)/verify-$*
+$(DEMO_SCENARIOS:%=demo-compare-%): demo-compare-%:
+	$(BIN)/hybridcert compare $(DEMO)/gains.yaml --scenario $* --out $(DEMO)/compare-$*
+demo-monte-carlo:
+	-$(BIN)/hybridcert verify $(DEMO)/gains.yaml --scenario tip-out --monte-carlo 20 --fraction 0 --workers 2 \
+		--out $(DEMO)/monte-carlo
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
