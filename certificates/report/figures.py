@@ -234,7 +234,7 @@ def _shade_traverse(ax: Axes, stays: Sequence[tuple[float, float, str]], offset:
                     scale: float = 1.0) -> None:
     for start, end, label in stays:
         if label == "traverse":
-            ax.axvspan((start - offset) * scale, (end - offset) * scale, color="0.9", linewidth=0, zorder=0)
+            ax.axvspan((start - offset) * scale, (end - offset) * scale, color="0.82", alpha=0.5, linewidth=0, zorder=0)
 
 
 def _thin(t: np.ndarray, labels: np.ndarray, max_points: int) -> np.ndarray:
@@ -281,9 +281,11 @@ def _inputs_panel(ax: Axes, x: np.ndarray, inputs: Mapping[str, np.ndarray], row
     ax.plot(x, inputs["T_m_N_m"][rows], color="tab:cyan", linewidth=0.7, label="T_m (measured)")
     ax.set_ylabel("motor torque\n[N m]", fontsize=LABEL_PT)
     right = ax.twinx()
-    right.plot(x, 1e-5 * inputs["p_FW_Pa"][rows], color="tab:brown", linewidth=0.7,
+    right.plot(x, 1e-5 * inputs["p_FW_Pa"][rows], color="tab:brown", linewidth=0.6, alpha=0.7,
                label="p_FW brake pressure (measured)")
     right.set_ylabel("brake [bar]", fontsize=LABEL_PT, color="tab:brown")
+    ax.set_zorder(right.get_zorder() + 1)  # the torques above the (noisy) pressure
+    ax.patch.set_visible(False)
     right.tick_params(labelsize=TICK_PT, colors="tab:brown", axis="y")
     if legend:
         h1, l1 = ax.get_legend_handles_labels()
