@@ -627,22 +627,31 @@ BOX_NOTE = ("the parameter box the gain file is meant to cover: per mode the ZOH
 
 
 def box_section(params_dict: Mapping[str, Any], spec_uncertainty: Any, scaling: Any, sample_time_s: float, *,
-                tyre_speed_m_s: float | None, source: str = "spec") -> dict[str, Any] | None:
-    """The gain file's ``parameter_box`` section as a plain mapping (None without a box)."""
+                tyre_speed_m_s: float | None, source: str = "spec", with_vertices: bool = False
+                ) -> dict[str, Any] | None:
+    """The gain file's ``parameter_box`` section as a plain mapping (None without a box); the vertex models and
+    remainders only ``with_vertices`` (they cost a ZOH per vertex to build and to re-check)."""
     uncertainty = _plain_uncertainty(spec_uncertainty)
     if uncertainty is None:
         return None
-    models = vertex_models(params_dict, uncertainty, scaling, sample_time_s, tyre_speed_m_s=tyre_speed_m_s,
-                           source=source)
-    return {
+    box = resolve_box(params_dict, uncertainty, source)
+    head = {
         "note": BOX_NOTE,
         "uncertainty": {g: {k: list(v) if isinstance(v, list | tuple) else v for k, v in keys.items()}
                         for g, keys in uncertainty.items()},
-        "box": {b.name: [b.lower, b.upper] for b in models.box},
-        "coordinate_ranges": {c: list(r) for c, r in models.coordinate_ranges.items()},
-        "runtime_ranges": {k: list(r) for k, r in models.runtime_ranges.items()},
+        "box": {b.name: [b.lower, b.upper] for b in box},
+        "coordinate_ranges": {c: list(r) for c, r in
+                              coordinate_ranges(params_dict, box, tyre_speed_m_s).items()},
+        "runtime_ranges": {k: list(r) for k, r in _runtime_ranges(params_dict, box, tyre_speed_m_s).items()},
         "remainder_method": REMAINDER_METHOD,
-        "mode_coordinates": {m: list(v.coordinates) for m, v in models.modes.items()},
+        "mode_coordinates": {m: list(mode_coordinates(box, m, tyre_speed_m_s)) for m in MODE_LABELS},
+    }
+    if not with_vertices:
+        return head
+    models = vertex_models(params_dict, uncertainty, scaling, sample_time_s, tyre_speed_m_s=tyre_speed_m_s,
+                           source=source)
+    return {
+        **head,
         "A": {m: [a.tolist() for a, _ in v.vertices] for m, v in models.modes.items()},
         "B": {m: [b.tolist() for _, b in v.vertices] for m, v in models.modes.items()},
         "remainder": {m: v.remainder for m, v in models.modes.items()},
@@ -651,11 +660,13 @@ def box_section(params_dict: Mapping[str, Any], spec_uncertainty: Any, scaling: 
     }
 
 
-def document_section(doc: Any, uncertainty: Any, source: str = "spec") -> dict[str, Any] | None:
+def document_section(doc: Any, uncertainty: Any, source: str = "spec", with_vertices: bool = False
+                     ) -> dict[str, Any] | None:
     """:func:`box_section` for a gain file: its parameters, state scaling, sample time and tyre speed (what
     synthesis stores and ``check`` rebuilds, by the same call)."""
     return box_section(doc.parameters.to_dict(), uncertainty, [doc.scaling.states[n] for n in doc.state_names],
-                       doc.sample_time_s, tyre_speed_m_s=doc.spec.tyre_speed_m_s, source=source)
+                       doc.sample_time_s, tyre_speed_m_s=doc.spec.tyre_speed_m_s, source=source,
+                       with_vertices=with_vertices)
 
 
 def stored_box(doc: Any) -> tuple[BoxInterval, ...] | None:
@@ -730,6 +741,24 @@ def _close(a: Any, b: Any, rtol: float = VERTEX_RTOL) -> bool:
     return bool(np.all(np.abs(a - b) <= rtol * max(float(np.max(np.abs(b), initial=0.0)), 1e-300)))
 
 
+def _plain_differences(stored: Any, rebuilt: Any, path: str) -> list[str]:
+    """Dotted paths where two plain mappings differ (numbers to :data:`VERTEX_RTOL`, text exactly)."""
+    if isinstance(rebuilt, Mapping):
+        if not isinstance(stored, Mapping) or set(stored) != set(rebuilt):
+            return [path]
+        return [d for k in rebuilt for d in _plain_differences(stored[k], rebuilt[k], f"{path}.{k}")]
+    if isinstance(rebuilt, list | tuple):
+        if not isinstance(stored, list | tuple) or len(stored) != len(rebuilt):
+            return [path]
+        return [d for j, (a, b) in enumerate(zip(stored, rebuilt, strict=True))
+                for d in _plain_differences(a, b, f"{path}[{j}]")]
+    if isinstance(rebuilt, int | float) and not isinstance(rebuilt, bool):
+        ok = isinstance(stored, int | float) and not isinstance(stored, bool) and \
+            abs(float(stored) - float(rebuilt)) <= VERTEX_RTOL * max(abs(float(rebuilt)), 1e-300)
+        return [] if ok else [path]
+    return [] if stored == rebuilt else [path]
+
+
 def section_differences(section: Any, models: BoxModels) -> list[str]:
     """Where a stored ``parameter_box`` (the typed record) differs from the rebuilt :class:`BoxModels`: dotted
     paths, vertex matrices by index (to :data:`VERTEX_RTOL` of each matrix's largest entry)."""
@@ -795,10 +824,15 @@ def check_parameter_box(doc: Any, parameters: Mapping[str, Any] | None = None) -
                            "no parameter box: the gain file covers its own parameters only")]
     else:
         try:
-            models = vertex_models(doc.parameters.to_dict(), section.uncertainty,
-                                   [doc.scaling.states[n] for n in doc.state_names], doc.sample_time_s,
-                                   tyre_speed_m_s=doc.spec.tyre_speed_m_s, source="parameter_box")
-            diffs = section_differences(section, models)
+            if section.has_vertices:
+                models = vertex_models(doc.parameters.to_dict(), section.uncertainty,
+                                       [doc.scaling.states[n] for n in doc.state_names], doc.sample_time_s,
+                                       tyre_speed_m_s=doc.spec.tyre_speed_m_s, source="parameter_box")
+                diffs = section_differences(section, models)
+            else:  # the box without its vertex data: its intervals, coordinates and ranges
+                what = "the parameter box's intervals, coordinates and ranges"
+                rebuilt = document_section(doc, section.uncertainty, "parameter_box") or {}
+                diffs = _plain_differences(section.to_dict(), rebuilt, "parameter_box")
             note = (f"{what}: equal to those rebuilt from the parameters and the box" if not diffs else
                     f"{what}: differ from those rebuilt from the parameters and the box at " + ", ".join(diffs[:5])
                     + (f" and {len(diffs) - 5} more" if len(diffs) > 5 else ""))

@@ -869,19 +869,32 @@ class ParameterBoxData(_Record):
     runtime_ranges: dict[str, tuple[float, float]]
     remainder_method: str
     mode_coordinates: dict[str, tuple[str, ...]]
-    A: dict[str, tuple[np.ndarray, ...]]
-    B: dict[str, tuple[np.ndarray, ...]]
-    remainder: dict[str, float]
-    remainder_A: dict[str, np.ndarray]
-    remainder_B: dict[str, np.ndarray]
+    # the vertex models and remainders, when the file keeps them (512 + 128 + 512 matrices on the default box:
+    # 0.8 MB of YAML that nothing the runtime runs reads; synthesis leaves them out unless asked)
+    A: dict[str, tuple[np.ndarray, ...]] | None = field(default=None, metadata=_OPTIONAL)
+    B: dict[str, tuple[np.ndarray, ...]] | None = field(default=None, metadata=_OPTIONAL)
+    remainder: dict[str, float] | None = field(default=None, metadata=_OPTIONAL)
+    remainder_A: dict[str, np.ndarray] | None = field(default=None, metadata=_OPTIONAL)
+    remainder_B: dict[str, np.ndarray] | None = field(default=None, metadata=_OPTIONAL)
+
+    @property
+    def has_vertices(self) -> bool:
+        return self.A is not None
 
     def _validate(self, path: str) -> None:
-        for key in ("mode_coordinates", "A", "B", "remainder", "remainder_A", "remainder_B"):
+        vertex_keys = ("A", "B", "remainder", "remainder_A", "remainder_B")
+        present = [k for k in vertex_keys if getattr(self, k) is not None]
+        if present and len(present) != len(vertex_keys):
+            missing = [k for k in vertex_keys if getattr(self, k) is None]
+            raise _Invalid(_join(path, missing[0]), "missing (the vertex data come all together)")
+        for key in ("mode_coordinates", *present):
             if set(getattr(self, key)) != set(MODE_LABELS):
                 raise _Invalid(_join(path, key), f"expected the modes {', '.join(MODE_LABELS)}")
         for name, (lower, upper) in self.box.items():
             if not lower <= upper:
                 raise _Invalid(_join(_join(path, "box"), name), "expected [lower, upper] with lower <= upper")
+        if not present:
+            return
         for label in MODE_LABELS:
             n_v = 2 ** len(self.mode_coordinates[label])
             for key in ("A", "B"):

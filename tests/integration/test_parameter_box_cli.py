@@ -41,18 +41,18 @@ def test_synthesize_refuses_a_box_without_the_nominal_value(tmp_path):
     assert result.exit_code == 2 and "uncertainty.driveline.gear_ratio" in result.stderr
 
 
-def test_check_shows_the_box_and_fails_on_a_tampered_vertex(gain_file, tmp_path):
+def test_check_shows_the_box_and_fails_on_a_tampered_interval(gain_file, tmp_path):
     ok = _run("check", str(gain_file), "--json")
     assert ok.exit_code == 0, ok.output
     rows = {r["id"]: r for r in json.loads(ok.stdout)["results"]}
     assert rows["parameter_box/vertices"]["holds"]
     d = yaml.load(gain_file.read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
-    d["parameter_box"]["A"]["negative_contact"][100][1][3] *= 1.001
+    d["parameter_box"]["box"]["motor.inertia_kg_m2"][1] *= 1.001
     bad = tmp_path / "tampered.yaml"
     write_gain_file(bad, d)
     red = _run("check", str(bad))
     assert red.exit_code == 1
-    assert "FAILED parameter_box/vertices" in red.stdout and "parameter_box.A.negative_contact[100]" in red.stdout
+    assert "FAILED parameter_box/vertices" in red.stdout and "parameter_box.box.motor.inertia_kg_m2" in red.stdout
 
 
 def test_check_params_says_whether_the_other_car_is_in_the_box(gain_file, tmp_path):

@@ -223,23 +223,37 @@ def _box_result(doc: dict | GainDocument, parameters: dict | None = None) -> dic
     return {r.id: r for r in results if r.id.startswith("parameter_box/")}
 
 
+def _with_vertices() -> dict:
+    """The default gain file with its box's vertex data kept (synthesis leaves them out by default)."""
+    d = copy.deepcopy(default_gain_dict())
+    doc = default_gain_document()
+    d["parameter_box"] = pb.document_section(doc, doc.parameter_box.uncertainty, with_vertices=True)
+    return d
+
+
 def test_gain_file_stores_the_box_and_check_rebuilds_it():
     doc = default_gain_document()
     section = doc.parameter_box
     assert section is not None
     assert list(section.box) == [f"{g}.{k}" for g, k in PERTURBED]
-    assert [len(section.A[m]) for m in pb.MODE_LABELS] == [512, 128, 512]
-    assert section.remainder["traverse"] == pytest.approx(0.0120431, rel=1e-5)
+    assert section.A is None and not section.has_vertices  # no vertex data by default: nothing runtime reads them
     assert "uncertainty" not in doc.spec.to_dict()  # the spec section is unchanged; the box is its own section
-    models = _models()
-    np.testing.assert_array_equal(section.A["positive_contact"][5], models.modes["positive_contact"].vertices[5][0])
     result = _box_result(doc)
     assert list(result) == [pb.VERTICES_ID]
     assert result[pb.VERTICES_ID].holds, result[pb.VERTICES_ID].note
+    # with the vertex data kept, check rebuilds every vertex model too
+    full = GainDocument.from_dict(_with_vertices())
+    section = full.parameter_box
+    assert [len(section.A[m]) for m in pb.MODE_LABELS] == [512, 128, 512]
+    assert section.remainder["traverse"] == pytest.approx(0.0120431, rel=1e-5)
+    models = _models()
+    np.testing.assert_array_equal(section.A["positive_contact"][5], models.modes["positive_contact"].vertices[5][0])
+    result = _box_result(full)
+    assert result[pb.VERTICES_ID].holds, result[pb.VERTICES_ID].note
 
 
-def _tampered(edit) -> dict:
-    d = copy.deepcopy(default_gain_dict())
+def _tampered(edit, vertices: bool = False) -> dict:
+    d = _with_vertices() if vertices else copy.deepcopy(default_gain_dict())
     edit(d["parameter_box"])
     return d
 
@@ -267,7 +281,8 @@ def test_tampering_with_the_box_turns_check_red(name):
         elif name == "runtime range":
             box["runtime_ranges"]["T_hb_N_m_per_Pa"][1] *= 2
 
-    r = _box_result(_tampered(edit))[pb.VERTICES_ID]
+    vertex_data = name in ("vertex A", "vertex B", "remainder", "remainder entry")
+    r = _box_result(_tampered(edit, vertices=vertex_data))[pb.VERTICES_ID]
     assert not r.holds and r.lhs >= 1
     assert "parameter_box." in r.note
 
