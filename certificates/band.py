@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from hybridcert.certificates import bounds
+from hybridcert.certificates import bounds, closed_form
 
 HEAD_SAMPLES = 12
 """Lags enumerated exactly over every blend sequence (2^12 vertex sequences; 14 tightens the steady band by 7 %
@@ -706,12 +706,7 @@ def _steady_cov(F: np.ndarray, G: np.ndarray, R: np.ndarray, Q: np.ndarray) -> n
 def channel_noise_bounds(doc: Any) -> dict[str, float]:
     """The band's noise assumption per measured channel [its unit]: ``noise_sigmas`` standard deviations plus half a
     quantum (the same per-channel terms as the Euclidean ``noise_radius``)."""
-    k, s = doc.spec.noise_sigmas, doc.parameters.sensors
-    return {
-        "T_m_N_m": k * s["T_m_noise_std_N_m"] + 0.5 * s["T_m_quantum_N_m"],
-        "omega_m_rad_s": k * s["omega_m_noise_std_rad_s"] + 0.5 * s["omega_m_quantum_rad_s"],
-        "omega_w_rad_s": k * s["omega_w_noise_std_rad_s"] + 0.5 * s["omega_w_quantum_rad_s"],
-    }
+    return closed_form.channel_noise_bounds(doc.parameters.to_dict(), doc.spec.noise_sigmas)
 
 
 def band_inputs(doc: Any) -> BandInputs:
@@ -723,13 +718,9 @@ def band_inputs(doc: Any) -> BandInputs:
     S_y = np.array([doc.scaling.outputs[n] for n in doc.output_names], dtype=float)
     names = doc.state_names
     i_hs, i_wm, i_ww = (names.index(k) for k in ("T_hs_N_m", "omega_m_rad_s", "omega_w_rad_s"))
-    spec, env, sensors = doc.spec, doc.spec.envelope, doc.parameters.sensors
+    spec, env = doc.spec, doc.spec.envelope
     per_channel = channel_noise_bounds(doc)
-    var = {
-        "T_m_N_m": sensors["T_m_noise_std_N_m"] ** 2 + sensors["T_m_quantum_N_m"] ** 2 / 12.0,
-        "omega_m_rad_s": sensors["omega_m_noise_std_rad_s"] ** 2 + sensors["omega_m_quantum_rad_s"] ** 2 / 12.0,
-        "omega_w_rad_s": sensors["omega_w_noise_std_rad_s"] ** 2 + sensors["omega_w_quantum_rad_s"] ** 2 / 12.0,
-    }
+    var = closed_form.channel_noise_variances(doc.parameters.to_dict())
     n_bar = np.array([per_channel[n] for n in doc.output_names]) / S_y
     R_cov = np.diag([var[n] for n in doc.output_names] / S_y**2)
     Ts = doc.sample_time_s

@@ -101,10 +101,27 @@ def noise_radius(parameters: dict, noise_sigmas: float, output_scales: dict[str,
     -------
     float
     """
-    s = parameters["sensors"]
-    per_channel = {
-        "T_m_N_m": noise_sigmas * s["T_m_noise_std_N_m"] + 0.5 * s["T_m_quantum_N_m"],
-        "omega_m_rad_s": noise_sigmas * s["omega_m_noise_std_rad_s"] + 0.5 * s["omega_m_quantum_rad_s"],
-        "omega_w_rad_s": noise_sigmas * s["omega_w_noise_std_rad_s"] + 0.5 * s["omega_w_quantum_rad_s"],
-    }
+    per_channel = channel_noise_bounds(parameters, noise_sigmas)
     return float(np.linalg.norm([per_channel[name] / S for name, S in output_scales.items()]))
+
+
+MEASURED_CHANNELS = {"T_m_N_m": "T_m", "omega_m_rad_s": "omega_m", "omega_w_rad_s": "omega_w"}
+"""The measured outputs and the prefix of their sensor fields (``<prefix>_noise_std_<unit>``, ``_quantum_``)."""
+
+
+def _sensor(parameters: dict, output: str, kind: str) -> float:
+    s = parameters["sensors"]
+    prefix, unit = MEASURED_CHANNELS[output], output[len(MEASURED_CHANNELS[output]) + 1:]
+    return float(s[f"{prefix}_{kind}_{unit}"])
+
+
+def channel_noise_bounds(parameters: dict, noise_sigmas: float) -> dict[str, float]:
+    """Per measured channel [its unit]: ``noise_sigmas`` standard deviations plus half a quantum."""
+    return {o: noise_sigmas * _sensor(parameters, o, "noise_std") + 0.5 * _sensor(parameters, o, "quantum")
+            for o in MEASURED_CHANNELS}
+
+
+def channel_noise_variances(parameters: dict) -> dict[str, float]:
+    """Per measured channel [its unit squared]: the noise variance plus the quantisation's ``q^2 / 12``."""
+    return {o: _sensor(parameters, o, "noise_std") ** 2 + _sensor(parameters, o, "quantum") ** 2 / 12.0
+            for o in MEASURED_CHANNELS}
