@@ -18,12 +18,7 @@ from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
 from hybridcert.cli import ParamsOption, _user_errors, app, certificate_table
-
-SpecOption = Annotated[
-    Path | None, typer.Option("--spec", metavar="FILE",
-                              help="Design spec YAML (partial; merges over the derived spec with --params, else over "
-                                   "the default).")
-]
+from hybridcert.options import SpecOption
 
 SHOWN_KEYS = (("detection_delay_s", "s"), ("min_dwell_s", "s"), ("convergence_rate_per_s", "1/s"),
               ("load_rate_bound_N_m_per_s", "N m/s"))

@@ -117,9 +117,11 @@ DurationOption = Annotated[
 ]
 
 SpecOption = Annotated[
-    Path | None, typer.Option("--spec", metavar="FILE", help="Design spec YAML (partial; overrides the default).")
+    Path | None, typer.Option("--spec", metavar="FILE",
+                              help="Design spec YAML (partial: merges over the default spec, or in synthesize "
+                                   "with --params over the spec derived from the car).")
 ]
-"""A design spec file (the same text as ``synthesize``'s own declaration)."""
+"""A design spec file (``model`` and ``synthesize``)."""
 
 DbcOption = Annotated[
     list[Path] | None, typer.Option("--dbc", metavar="FILE.dbc",

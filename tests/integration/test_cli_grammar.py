@@ -144,8 +144,6 @@ def test_the_walk_finds_a_departure(monkeypatch):
     assert "verify: --seed is an integer option with default 0.0" in problems
 
 
-@pytest.mark.xfail(strict=True, reason="replay and synthesize have other owners; they adopt the shared options of "
-                                       "hybridcert.options (--dbc, --scheduler, --spec); then remove this xfail")
 def test_every_command_follows_the_grammar():
     assert grammar_problems(_commands()) == []
 
