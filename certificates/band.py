@@ -45,7 +45,7 @@ with the tyre-load schedule it is blended like the gain. It is a calibrated stat
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -437,7 +437,6 @@ class ErrorBand:
     block_radius: dict[str, float]
     iterations: int
     robust: dict[str, Any] | None = None  # the same over the parameter box (band_N_m, traverse_window_N_m, terms_N_m)
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def certified_N_m(self) -> float:
@@ -709,6 +708,13 @@ def channel_noise_bounds(doc: Any) -> dict[str, float]:
     return closed_form.channel_noise_bounds(doc.parameters.to_dict(), doc.spec.noise_sigmas)
 
 
+def sensor_noise_covariance(doc: Any) -> np.ndarray:
+    """The scaled sensor-noise covariance per sample of the measured outputs (variance plus ``q^2 / 12``)."""
+    var = closed_form.channel_noise_variances(doc.parameters.to_dict())
+    S_y = np.array([doc.scaling.outputs[n] for n in doc.output_names], dtype=float)
+    return np.diag(np.array([var[n] for n in doc.output_names]) / S_y**2)
+
+
 def band_inputs(doc: Any) -> BandInputs:
     """The band's inputs from a gain document: the runtime arrays, the parameters and the spec."""
     from hybridcert.certificates.check import ENVELOPE_COORDINATES, _envelope_map, scaled_models
@@ -720,9 +726,8 @@ def band_inputs(doc: Any) -> BandInputs:
     i_hs, i_wm, i_ww = (names.index(k) for k in ("T_hs_N_m", "omega_m_rad_s", "omega_w_rad_s"))
     spec, env = doc.spec, doc.spec.envelope
     per_channel = channel_noise_bounds(doc)
-    var = closed_form.channel_noise_variances(doc.parameters.to_dict())
     n_bar = np.array([per_channel[n] for n in doc.output_names]) / S_y
-    R_cov = np.diag([var[n] for n in doc.output_names] / S_y**2)
+    R_cov = sensor_noise_covariance(doc)
     Ts = doc.sample_time_s
     kal = spec.kalman
     modes: dict[str, ModeSystem] = {}

@@ -79,9 +79,9 @@ def false_alarm_threshold(covariance: np.ndarray, per_sample: float) -> float:
 def generator_thresholds(doc: Any, false_alarms_per_hour: float = 1.0) -> dict[str, dict[str, float]]:
     """Per generator (``contact``, ``traverse``): its certified sigma, the standard deviation of its residual norm
     under the sensor noise, and the threshold for ``false_alarms_per_hour`` at the gain file's sample time."""
-    from hybridcert.certificates.band import band_inputs
+    from hybridcert.certificates.band import sensor_noise_covariance
 
-    R = band_inputs(doc).R_cov
+    R = sensor_noise_covariance(doc)
     per_sample = false_alarms_per_hour * doc.sample_time_s / 3600.0
     out = {}
     for key, label in (("contact", "positive_contact"), ("traverse", "traverse")):

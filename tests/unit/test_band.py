@@ -232,3 +232,25 @@ def test_default_band_figures(band):
     assert max(band.band_N_m["traverse"]) < 1e-3  # T_hs = 0 in the gap, T_hs^ := 0
     assert 100.0 < band.traverse_window_N_m < 600.0
     assert all(r < 1.0 for r in band.block_radius.values())
+
+
+def test_the_parameter_term_makes_a_robust_band_above_the_nominal_one(inputs, band):
+    """A plant parameter error injected at every sample (a box on the error's rate of each state) gives a robust
+    band beside the nominal one: the nominal tables unchanged, the robust ones larger by the parameter term, which
+    is the robust band's only new source; an injection of zero gives the nominal band again."""
+    def with_param(h: np.ndarray) -> B.BandInputs:
+        modes = {k: replace(m, param_items=(((np.eye(len(inputs.S_x)),), h),)) for k, m in inputs.modes.items()}
+        return replace(inputs, modes=modes)
+
+    h = np.array([0.1, 0.5, 0.5, 0.2, 2.0])
+    eb = B.error_band(with_param(h))
+    assert eb.band_N_m == band.band_N_m  # the nominal band ignores the parameter term
+    robust = eb.robust
+    contact, nominal = robust["band_N_m"]["positive_contact"], band.band_N_m["positive_contact"]
+    assert all(r >= n for r, n in zip(contact, nominal, strict=True)) and contact[-1] > nominal[-1] * 1.01
+    terms = robust["terms_N_m"]
+    assert terms["parameter"]["contact_steady"] > 0
+    total = sum(terms[t]["contact_steady"] for t in B.TERMS)
+    assert contact[-1] == pytest.approx(total, rel=0.02)  # additive, as the nominal terms are
+    zero = B.error_band(with_param(np.zeros_like(h))).robust
+    assert zero["band_N_m"] == band.band_N_m
