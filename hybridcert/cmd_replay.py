@@ -61,7 +61,14 @@ from hybridcert.fleet import (  # noqa: F401 - ENGINES, LOG_FORMATS, TRUTH_COLUM
 )
 from hybridcert.observer.gainfile import MODE_LABELS, GainFileError, read_gain_document
 from hybridcert.observer.logs import DEFAULT_STEP_RTOL, ESTIMATE_SUFFIXES, LogError, mode_timeline, write_estimates
-from hybridcert.options import DbcOption, GainFileArgument, OutDirOption, SchedulerOption, WorkersOption
+from hybridcert.options import (
+    DbcOption,
+    EngineOption,
+    GainFileArgument,
+    OutDirOption,
+    SchedulerOption,
+    WorkersOption,
+)
 
 # observer.mdf (the mapped-log reader), observer.c_engine (the C step and its code generator), the runtime
 # observer and the executors are imported where they are used, so that loading the CLI for another command does
@@ -169,11 +176,7 @@ def replay(
                                  help="Mapped CSV: decimal mark ('.' or ','; default: detected).")
     ] = None,
     dbc: DbcOption = None,
-    engine: Annotated[
-        str, typer.Option("--engine", metavar="numpy|c|auto",
-                          help="What runs the observer: numpy (the reference), c (the generated C step, compiled "
-                               "once per gain file and cached), auto (c where a compiler exists, else numpy).")
-    ] = "numpy",
+    engine: EngineOption = "numpy",
     estimates_format_name: Annotated[
         str | None, typer.Option("--estimates-format", metavar="csv|parquet|auto",
                                  help="Format of the estimates: csv, parquet (needs pyarrow) or auto (parquet when "

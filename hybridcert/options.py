@@ -13,6 +13,7 @@ The module imports Typer and the standard library only (it is loaded for every c
 - outputs: ``-o/--out``: a folder (``DIR``) for a command that writes several files; a file for a command that
   writes one (its suffix is checked);
 - ``--workers W``: processes, at least 1;
+- ``--engine numpy|c|auto``: what runs the observer (``replay`` and ``verify``);
 - exit codes: :data:`EXIT_OK`, :data:`EXIT_FAILURE`, :data:`EXIT_BAD_INPUT` (:data:`EXIT_CODES_HELP`);
 - machine-readable output (``--format json|yaml``, ``--json``) goes to stdout alone; human tables then go to
   stderr; progress and notes always go to stderr.
@@ -38,6 +39,10 @@ syntax); one ``error:`` line on stderr and no output file."""
 EXIT_CODES_HELP = ("Exit codes: 0 fine; 1 a guarantee or requirement fails (check, verify); 2 bad input (one "
                    "'error:' line on stderr, nothing written).")
 """The exit codes in one sentence (the top-level ``--help`` and the README say it)."""
+
+ENGINE_NAMES = ("numpy", "c", "auto")
+"""The values of ``--engine``: :data:`hybridcert.observer.c_engine.ENGINES`, for the option without importing the
+observer (a test keeps the two equal)."""
 
 SCENARIO_NAMES = ("sine", "tip-in", "tip-in-out", "tip-out")
 """The names of :data:`hybridcert.models.scenarios.SCENARIOS`, sorted, for help texts without importing the
@@ -70,6 +75,15 @@ def _workers(value: int | None) -> int | None:
     if value is not None and value < 1:
         raise refuse(f"--workers must be an integer >= 1 (got {value})")
     return value
+
+
+def _engine(value: str | None) -> str | None:
+    if value is None:
+        return value
+    normalised = value.strip().lower()
+    if normalised not in ENGINE_NAMES:
+        raise refuse(f"--engine: unknown value '{value}' (known: {', '.join(ENGINE_NAMES)})")
+    return normalised
 
 
 def _suffix_check(option: str, suffixes: tuple[str, ...], what: str):
@@ -160,3 +174,9 @@ WorkersOption = Annotated[
     int | None, typer.Option("--workers", metavar="W", callback=_workers,
                              help="Worker processes, at least 1 (default: all cores).")
 ]
+
+ENGINE_HELP = ("What runs the observer: numpy (the reference), c (the generated C step, compiled once per gain file "
+               "and cached), auto (c where a compiler exists, else numpy).")
+EngineOption = Annotated[str, typer.Option("--engine", metavar="numpy|c|auto", callback=_engine, help=ENGINE_HELP)]
+"""What runs the observer (``replay``, ``verify`` and its Monte Carlo): the value normalised (lower case), an
+unknown one refused; ``c`` without a compiler is the command's one ``error:`` line, exit code 2."""
