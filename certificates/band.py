@@ -45,6 +45,7 @@ with the tyre-load schedule it is blended like the gain. It is a calibrated stat
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -104,14 +105,109 @@ def real_modal_basis(F: np.ndarray) -> np.ndarray:
     return T
 
 
-def _enumerate(vertices: list[np.ndarray], X: np.ndarray, steps: int) -> list[np.ndarray]:
-    """``[{Pi X}]`` for 0..steps samples: every product of ``steps`` vertex closed loops applied to X (stacked)."""
-    cur = X[None]
-    out = [cur]
+def _enumerate(vertices: list[np.ndarray], X: np.ndarray, steps: int) -> Iterator[np.ndarray]:
+    """``{Pi X}`` for 0..steps samples: every product of that many vertex closed loops applied to ``X``.
+
+    Parameters
+    ----------
+    vertices : list of (n, n) numpy.ndarray
+        The closed loops.
+    X : (n, c) numpy.ndarray
+        What the products act on.
+    steps : int
+        The longest product.
+
+    Yields
+    ------
+    numpy.ndarray
+        Per lag ``L = 0..steps`` the array ``(S, c, n)`` of the ``S = len(vertices)^L`` products, transposed:
+        ``stack[s] = (Pi_s X)^T``. A step is then one matrix product ``stack @ V^T`` per vertex on every sequence at
+        once (:func:`_times_transposed`).
+    """
+    cur = np.array(np.asarray(X, dtype=float).T)[None]
+    yield cur
     for _ in range(steps):
-        cur = np.concatenate([V @ cur for V in vertices]) if len(vertices) > 1 else vertices[0] @ cur
-        out.append(cur)
+        S = cur.shape[0]
+        nxt = np.empty((len(vertices) * S, *cur.shape[1:]))
+        for a, V in enumerate(vertices):
+            _times_transposed(cur, V, nxt[a * S:(a + 1) * S])
+        cur = nxt
+        yield cur
+
+
+PRODUCT_ROWS = 8192
+"""Rows per matrix product in :func:`_times_transposed`: a product ``(8192, n) @ (n, n)`` runs on one BLAS thread
+(OpenBLAS splits one above ``m n k = 262 144``; with the cores busy with other work the threads cost more than they
+save, 2 to 3 times the time of the whole band on two shared cores)."""
+
+
+def _times_transposed(stack: np.ndarray, V: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``out[s] = stack[s] @ V^T`` for a stack ``(S, c, n)`` (``(V Pi_s X)^T``), by blocks of
+    :data:`PRODUCT_ROWS` rows of the flattened ``(S c, n)``: each row of the product is that of the whole one."""
+    n = stack.shape[-1]
+    rows = stack.reshape(-1, n)
+    dest = out.reshape(-1, n)
+    Vt = V.T
+    for a in range(0, rows.shape[0], PRODUCT_ROWS):
+        np.matmul(rows[a:a + PRODUCT_ROWS], Vt, out=dest[a:a + PRODUCT_ROWS])
     return out
+
+
+def _largest_abs(stack: np.ndarray) -> np.ndarray:
+    """The entrywise largest ``|Pi X|`` over the sequences of a stack of :func:`_enumerate`, as ``(n, c)``."""
+    return np.maximum(stack.max(axis=0), -stack.min(axis=0)).T
+
+
+class _Weighting:
+    """The weighted sums ``|Pi X| w`` of several injections ``(Xs, w)`` laid side by side in the columns of ``X``.
+
+    A variant is one ``X`` of an injection's ``Xs`` (the injection at one blend vertex): its bound is
+    ``sum_k |Pi X[:, k]| w[k]`` over its own columns, in their order; an injection's bound is the largest over its
+    variants (which are adjacent).
+    """
+
+    def __init__(self, items: list[tuple[list[np.ndarray], np.ndarray]], n: int):
+        blocks: list[np.ndarray] = []
+        scale: list[np.ndarray] = []
+        owners: list[int] = []
+        for j, (Xs, w) in enumerate(items):
+            for X in Xs:
+                X = np.asarray(X, dtype=float)
+                blocks.append(X)
+                scale.append(np.broadcast_to(np.asarray(w, dtype=float), (X.shape[1],)))
+                owners.append(j)
+        self.n, self.n_items = n, len(items)
+        self.X = np.hstack(blocks) if blocks else np.zeros((n, 0))
+        self.w = np.concatenate(scale)[:, None] if scale else np.zeros((0, 1))
+        widths = [X.shape[1] for X in blocks]
+        starts = np.cumsum([0, *widths[:-1]]).astype(int) if widths else np.zeros(0, dtype=int)
+        # one-column variants are read off the largest weighted column; the others sum their columns first
+        self.single = [v for v, w in enumerate(widths) if w == 1]
+        self.single_columns = [int(starts[v]) for v in self.single]
+        self.wide = [(v, int(starts[v]), w) for v, w in enumerate(widths) if w != 1]
+        self.n_variants = len(widths)
+        self.firsts = [v for v, j in enumerate(owners) if v == 0 or owners[v - 1] != j]
+        self.with_variants = [owners[v] for v in self.firsts]
+
+    def largest(self, stack: np.ndarray) -> np.ndarray:
+        """``(items, n)``: per injection the entrywise largest weighted sum over the sequences of a stack
+        ``(S, c, n)`` of :func:`_enumerate`."""
+        out = np.zeros((self.n_items, self.n))
+        if not self.firsts:
+            return out
+        weighted = np.abs(stack)
+        weighted *= self.w
+        best = np.zeros((self.n_variants, self.n))
+        if self.single:
+            best[self.single] = weighted.max(axis=0)[self.single_columns]
+        for v, start, width in self.wide:
+            if width:
+                total = weighted[:, start].copy()
+                for k in range(start + 1, start + width):
+                    total += weighted[:, k]
+                best[v] = total.max(axis=0)
+        out[self.with_variants] = np.maximum(np.maximum.reduceat(best, self.firsts, axis=0), 0.0)
+        return out
 
 
 @dataclass(frozen=True)
@@ -134,7 +230,7 @@ class SteadyPolytope:
         T_inv = np.linalg.inv(T)
         Z = [T_inv @ V @ T for V in vertices]
         n = T.shape[0]
-        exact = [np.abs(p).max(axis=0) for p in _enumerate(Z, np.eye(n), block)]
+        exact = [_largest_abs(p) for p in _enumerate(Z, np.eye(n), block)]
         psi = list(exact)
         M = exact[block]
         half = exact[block // 2]
@@ -168,38 +264,20 @@ class SteadyPolytope:
         n = self.T.shape[0]
         single = len(self.vertices) == 1
         h = min(n_lags - 1, 4 * n_lags if single else head)
-        variants: list[tuple[int, slice, np.ndarray]] = []
-        blocks = []
-        col = 0
-        for j, (Xs, w) in enumerate(items):
-            for X in Xs:
-                X = np.asarray(X, dtype=float)
-                variants.append((j, slice(col, col + X.shape[1]), np.asarray(w, dtype=float)))
-                blocks.append(X)
-                col += X.shape[1]
-        stacks = _enumerate(list(self.vertices), np.hstack(blocks), h)
-        weights = np.zeros((col, len(variants)))  # column v: the weights of variant v on its columns
-        for v, (_, cols, w) in enumerate(variants):
-            weights[cols, v] = w
-        owner = np.array([j for j, _, _ in variants])
-        R = [np.zeros((n_lags, n)) for _ in items]
-        u = [np.zeros(n) for _ in items]
-        for L, stack in enumerate(stacks):
-            best = (np.abs(stack) @ weights).max(axis=0)  # (n, variants)
-            for v, j in enumerate(owner):
-                R[j][L] = np.maximum(R[j][L], best[:, v])
-        best = (np.abs(np.einsum("ab,sbk->sak", self.T_inv, stacks[h])) @ weights).max(axis=0)
-        for v, j in enumerate(owner):
-            u[j] = np.maximum(u[j], best[:, v])
+        weighting = _Weighting(items, n)
+        R = np.zeros((len(items), n_lags, n))
+        last = weighting.X.T[None]
+        for L, stack in enumerate(_enumerate(list(self.vertices), weighting.X, h)):
+            R[:, L] = weighting.largest(stack)
+            last = stack
+        U = weighting.largest(_times_transposed(last, self.T_inv, np.empty_like(last)))
         l1 = n_lags - h
         S = sum(self._psi(l_) for l_ in range(l1, l1 + self.block))
         tail_map = self.T_abs @ S @ self.M_inv_sum
-        out = []
-        for j in range(len(items)):
-            for L in range(h + 1, n_lags):
-                R[j][L] = self.T_abs @ (self._psi(L - h) @ u[j])
-            out.append((R[j], tail_map @ u[j]))
-        return out
+        for L in range(h + 1, n_lags):
+            R[:, L] = (self.T_abs @ (self._psi(L - h) @ U.T)).T
+        tails = (tail_map @ U.T).T
+        return [(R[j], tails[j]) for j in range(len(items))]
 
     def _psi(self, l_: int) -> np.ndarray:
         psi = self.psi
@@ -269,11 +347,15 @@ def stay_bounds(mode: ModeSystem, poly: SteadyPolytope, n_bar: np.ndarray, d_bar
     m = len(mode.G_entry)
     sched = [mode.A - G @ mode.C for G in mode.G_entry]
     f = mode.f[:, None]
-    # Phi(tau, s) = F_(tau-1) ... F_s over the schedule
+    # Phi(tau, s) = F_(tau-1) ... F_s over the schedule, each product formed once: F_(tau-1) Phi(tau - 1, s)
+    products: dict[tuple[int, int], np.ndarray] = {}
+
     def phi(tau: int, s: int) -> np.ndarray:
-        out = np.eye(n)
-        for k in range(s, tau):
-            out = sched[k] @ out
+        if tau <= s:
+            return np.eye(n)
+        out = products.get((tau, s))
+        if out is None:
+            out = products[(tau, s)] = sched[tau - 1] @ phi(tau - 1, s)
         return out
 
     N = n_table
@@ -502,6 +584,15 @@ def _fixed_point(stays, windows, inp: BandInputs, forcing: dict[str, float], sta
     return b, iterations
 
 
+def _same_plant(a: ModeSystem, b: ModeSystem) -> bool:
+    """Two modes with the same estimator, plant model and parameter injections (their windows are the same)."""
+    return (_same_estimator(a, b) and np.array_equal(a.plant_A, b.plant_A) and np.array_equal(a.plant_B, b.plant_B)
+            and len(a.param_items) == len(b.param_items)
+            and all(len(xa) == len(xb) and np.array_equal(wa, wb)
+                    and all(np.array_equal(p, q) for p, q in zip(xa, xb, strict=True))
+                    for (xa, wa), (xb, wb) in zip(a.param_items, b.param_items, strict=True)))
+
+
 def _same_estimator(a: ModeSystem, b: ModeSystem) -> bool:
     def same(x: Any, y: Any) -> bool:
         return (x is None and y is None) or (x is not None and y is not None and np.array_equal(x, y))
@@ -641,6 +732,13 @@ def _error_band(inp: BandInputs) -> ErrorBand:
     for c in CONTACT_LABELS:
         t_box = inp.x_box.copy()
         t_box[3] = 0.0  # T_hs = 0 in the gap (envelope coordinates: T_hs is the 4th)
+        # the two contact modes usually share their models and estimator: their windows are then the same
+        twin = next((o for o in CONTACT_LABELS if o != c and (o, TRAVERSE) in windows
+                     and polys[o] is polys[c] and _same_plant(inp.modes[o], inp.modes[c])), None)
+        if twin is not None:
+            windows[(c, TRAVERSE)] = windows[(twin, TRAVERSE)]
+            windows[(TRAVERSE, c)] = windows[(TRAVERSE, twin)]
+            continue
         windows[(c, TRAVERSE)] = window_bounds(inp.modes[c], inp.modes[TRAVERSE], polys[c], inp.E, t_box,
                                                inp.u_box, inp.n_bar, inp.d_bar, inp.window_samples, None)
         windows[(TRAVERSE, c)] = window_bounds(inp.modes[TRAVERSE], inp.modes[c], polys[TRAVERSE], inp.E,
@@ -668,6 +766,13 @@ def std_tables(inp: BandInputs, lengths: dict[str, int]) -> tuple[dict[str, tupl
     out: dict[str, tuple[float, ...]] = {}
     loaded: dict[str, float] = {}
     for label, mode in inp.modes.items():
+        twin = next((o for o in out if o != TRAVERSE and label != TRAVERSE and lengths[o] == lengths[label]
+                     and _same_estimator(inp.modes[o], mode) and _same_noise(inp, o, label)), None)
+        if twin is not None:  # the two contact modes usually share their estimator and noise
+            out[label] = out[twin]
+            if twin in loaded:
+                loaded[label] = loaded[twin]
+            continue
         n = mode.A.shape[0]
         Q = inp.Q_cov[label]
         P = inp.entry_cov.copy()
@@ -675,14 +780,19 @@ def std_tables(inp: BandInputs, lengths: dict[str, int]) -> tuple[dict[str, tupl
             keep = np.eye(n)
             keep[inp.i_T_hs, inp.i_T_hs] = 0.0
             P = keep @ P @ keep
+        F_steady = mode.A - mode.G @ mode.C
+        N_steady = mode.G @ inp.R_cov @ mode.G.T
         values = []
         for age in range(lengths[label]):
             values.append(float(math.sqrt(max(P[inp.i_T_hs, inp.i_T_hs], 0.0)) * S_hs))
-            G = mode.G_entry[age] if age < len(mode.G_entry) else mode.G
-            F = mode.A - G @ mode.C
-            P = F @ P @ F.T + G @ inp.R_cov @ G.T + Q
+            if age < len(mode.G_entry):
+                G = mode.G_entry[age]
+                F, N = mode.A - G @ mode.C, G @ inp.R_cov @ G.T
+            else:
+                F, N = F_steady, N_steady
+            P = F @ P @ F.T + N + Q
             P = 0.5 * (P + P.T)
-        steady = _steady_cov(mode.A - mode.G @ mode.C, mode.G, inp.R_cov, Q)
+        steady = _steady_cov(F_steady, mode.G, inp.R_cov, Q)
         values[-1] = float(math.sqrt(max(steady[inp.i_T_hs, inp.i_T_hs], 0.0)) * S_hs)
         out[label] = tuple(values)
         if mode.G_loaded is not None:
@@ -692,10 +802,21 @@ def std_tables(inp: BandInputs, lengths: dict[str, int]) -> tuple[dict[str, tupl
     return out, loaded
 
 
-def _steady_cov(F: np.ndarray, G: np.ndarray, R: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    from scipy.linalg import solve_discrete_lyapunov
+def _same_noise(inp: BandInputs, a: str, b: str) -> bool:
+    """Modes ``a`` and ``b`` have the same process-noise covariances (free and loaded)."""
+    qa, qb = inp.Q_cov_loaded[a], inp.Q_cov_loaded[b]
+    return bool(np.array_equal(inp.Q_cov[a], inp.Q_cov[b])
+                and ((qa is None and qb is None) or (qa is not None and qb is not None and np.array_equal(qa, qb))))
 
-    return solve_discrete_lyapunov(F, G @ R @ G.T + Q)
+
+def _steady_cov(F: np.ndarray, G: np.ndarray, R: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """The steady covariance ``X = F X F^T + G R G^T + Q``: the discrete Lyapunov equation solved in its Kronecker
+    form ``(I - F (x) F) vec X = vec(G R G^T + Q)`` (numpy; ``scipy.linalg.solve_discrete_lyapunov``'s direct
+    method, which it uses below 10 states)."""
+    n = F.shape[0]
+    rhs = G @ R @ G.T + Q
+    lhs = np.eye(n * n) - np.kron(F, F)
+    return np.linalg.solve(lhs, rhs.reshape(-1)).reshape(n, n)
 
 
 # ---------------------------------------------------------------------------------------------------------------
