@@ -14,6 +14,12 @@ completed (with ``--strict``: any record of any run not ``holds``).
 gets their ``requirements`` list, and its ``passed`` (and ``passed_strict``) hold only when every requirement is
 met (``certificates_passed`` keeps the certificates' own verdict). Every output names the gain file it judged by
 the SHA-256 of its bytes (``gain_file_sha256``), which ``report`` checks.
+
+``--engine`` chooses what runs the observer, as in ``replay``: ``numpy`` (the reference, the default), ``c`` (the
+generated C step, :mod:`hybridcert.observer.c_engine`: compiled once per gain file and cached; in a Monte Carlo
+compiled before any run and loaded by every worker from the cache; no compiler is an ``error:`` line and exit code
+2) or ``auto`` (C where it can be built, else numpy, saying why). ``verification.json`` and ``monte_carlo.json``
+record it (``engine``: ``numpy`` or ``c``; ``engine_note``: why ``auto`` ran numpy).
 """
 
 from __future__ import annotations
@@ -28,9 +34,19 @@ from rich.markup import escape
 from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
-from hybridcert.cli import EXIT_FAILURE, WorkProgress, _user_errors, app, simulation_inputs, staged_outputs
+from hybridcert.cli import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILURE,
+    WorkProgress,
+    _fail,
+    _user_errors,
+    app,
+    simulation_inputs,
+    staged_outputs,
+)
 from hybridcert.options import (
     DurationOption,
+    EngineOption,
     GainFileArgument,
     NoiseOption,
     OutDirOption,
@@ -144,6 +160,7 @@ def verify_command(
     ] = None,
     scheduler: SchedulerOption = None,
     workers: WorkersOption = None,
+    engine: EngineOption = "numpy",
     strict: Annotated[
         bool, typer.Option("--strict", help="Exit 1 unless every certified record is judged and holds ('assumption "
                                             "not met' and 'not judged' fail too).")
@@ -158,6 +175,7 @@ def verify_command(
     from hybridcert.junit import file_sha256
     from hybridcert.models.parameters import load_params
     from hybridcert.models.scenarios import get_scenario
+    from hybridcert.observer.c_engine import CEngineError, choose_engine
     from hybridcert.observer.gainfile import read_gain_document
 
     stdout = Console(highlight=False)
@@ -177,6 +195,10 @@ def verify_command(
             base = load_params().with_overrides(doc.parameters.to_dict(), source=f"{gain_file}: parameters")
         params, overrides = simulation_inputs(base, settings, duration_s)
         scenario = get_scenario(scenario_name, **overrides)
+        try:
+            choose_engine(doc, engine)  # before any work: built (or compiled into the cache) once, here
+        except CEngineError as err:
+            raise _fail(f"--engine c: {err} (--engine numpy or auto runs without it)", EXIT_BAD_INPUT) from None
         if monte_carlo is not None:
             if monte_carlo < 1:
                 raise HybridcertInputError(f"--monte-carlo must be a positive integer (got {monte_carlo})")
@@ -189,11 +211,11 @@ def verify_command(
                                            "percentage of the peak per run (give e.g. T_hs_error=2%)")
             scenario_settings = {k: v for k, v in overrides.items()}
             failed = _monte_carlo(stdout, doc, params, scenario, monte_carlo, seed, fraction, noise, scheduler, workers,
-                                  out, scenario_settings, strict, requirements, gain_sha, outside or 0.0)
+                                  out, scenario_settings, strict, requirements, gain_sha, outside or 0.0, engine)
             if failed:
                 raise typer.Exit(EXIT_FAILURE)
             return
-        result = verify(doc, params, scenario, noise=noise, seed=seed, settle_s=settle_s)
+        result = verify(doc, params, scenario, noise=noise, seed=seed, settle_s=settle_s, engine=engine)
         document = verification_document(result, gain_sha)
         judged = evaluate_all(requirements, document)
         add_requirements(document, judged)
@@ -218,6 +240,8 @@ def verify_command(
                  f"assumption not met, {counts['not judged']} not judged; {len(result.not_verified)} records not "
                  f"simulated (see not_verified); wrote {out}",
                  markup=False, soft_wrap=True)
+    if engine != "numpy":
+        stdout.print(engine_line(result.engine, result.engine_note), markup=False, soft_wrap=True)
     for c in result.violated:
         stdout.print(f"VIOLATED {c.id}: {c.note}", markup=False, soft_wrap=True)
     if judged:
@@ -231,6 +255,11 @@ def verify_command(
         stdout.print(f"--strict: {len(result.unsettled)} certified records not judged and held: "
                      + ", ".join(f"{c.id} ({c.verdict})" for c in result.unsettled), markup=False, soft_wrap=True)
         raise typer.Exit(EXIT_FAILURE)
+
+
+def engine_line(engine: str, note: str | None) -> str:
+    """What ran the observer, in a few words: ``observer engine: c (the generated C step)``, or numpy and why."""
+    return f"observer engine: {note or engine + (' (the generated C step)' if engine == 'c' else '')}"
 
 
 def verification_document(result: Any, gain_sha256: str) -> dict[str, Any]:
@@ -297,8 +326,9 @@ def run_document(run: dict[str, Any]) -> dict[str, Any]:
 def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any, n: int, seed: int,
                  fraction: float | None, noise: bool, scheduler: str | None, workers: int | None, out: Path,
                  settings: dict[str, float], strict: bool = False, requirements: list[Requirement] | None = None,
-                 gain_sha256: str | None = None, outside: float = 0.0) -> bool:
-    """Run the Monte Carlo, write DIR/monte_carlo.json and the worst run (verification + parameters to replay).
+                 gain_sha256: str | None = None, outside: float = 0.0, engine: str = "numpy") -> bool:
+    """Run the Monte Carlo, write DIR/monte_carlo.json and the worst run (verification + parameters to replay),
+    every observer run by ``engine``.
 
     Returns True when the command must exit 1: a run with a ``violated`` record, a requirement not met, or a run
     that could not be completed (``strict``: any record of any run not ``holds``).
@@ -322,7 +352,7 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
         try:
             result = monte_carlo(doc, params, scenario.name, n, seed=seed, fraction=fraction, noise=noise,
                                  scenario_settings=settings, executor=executor,
-                                 progress=lambda done, total: bar.update(done), outside=outside)
+                                 progress=lambda done, total: bar.update(done), outside=outside, engine=engine)
         finally:
             executor.shutdown()
     wall = time.perf_counter() - started
@@ -354,7 +384,7 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
     worst = result.worst
     if worst:
         worst_params = params.with_overrides(worst["overrides"], source="worst run")
-        replay = verify(doc, worst_params, scenario, noise=noise, seed=worst["noise_seed"])
+        replay = verify(doc, worst_params, scenario, noise=noise, seed=worst["noise_seed"], engine=engine)
         document = verification_document(replay, gain_sha256 or "")
         add_requirements(document, evaluate_all(requirements, document))
         write_verification_folder(out / "worst_run", document, replay.series)
@@ -417,6 +447,9 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
         f"traverse: {result.wrong_side_after_settled_traverse} samples; {len(result.failed_runs)} runs failed; "
         f"{wall:.1f} s wall; worst run #{worst.get('index')} in {out / 'worst_run'}; wrote {out / 'monte_carlo.json'}",
         markup=False, soft_wrap=True)
+    if engine != "numpy":
+        stdout.print(engine_line(result.engine, result.engine_note) + " in every run", markup=False,
+                     soft_wrap=True)
     band = result.error_band
     if band:
         bt, cov = band["bounds"]["T_hs_error_N_m"], band["coverage"]

@@ -18,7 +18,9 @@ assumptions were not met is kept per run and record (``assumptions_not_met``: re
 
 The default executor is a process pool; a Dask cluster is used when an address is given
 (``Client(address).get_executor()``): :func:`hybridcert.executors.default_executor`, which the replay of a fleet
-of logs uses too.
+of logs uses too. ``engine="c"`` (or ``auto`` with a compiler) runs every run's observer through the C engine
+(:mod:`hybridcert.observer.c_engine`): it is compiled once, here, before any run is submitted, and each worker
+loads it from the on-disk cache (a forked worker finds it loaded already).
 """
 
 from __future__ import annotations
@@ -88,10 +90,13 @@ class MonteCarloResult:
     error_band: dict[str, Any] = field(default_factory=dict)
     draw: dict[str, Any] = field(default_factory=dict)
     box: dict[str, Any] = field(default_factory=dict)
+    engine: str = "numpy"  # what ran the observer in every run: numpy or c
+    engine_note: str | None = None  # engine "auto" without a C engine: why numpy ran
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "seed": self.seed, "fraction": self.fraction, "scenario": self.scenario, "runs": len(self.runs),
+            "engine": self.engine, **({"engine_note": self.engine_note} if self.engine_note is not None else {}),
             "perturbed_parameters": list(self.draw.get("intervals", {})) or [f"{g}.{k}" for g, k in PERTURBED],
             "draw": self.draw, "parameter_box": self.box,
             "percentiles": self.percentiles, "verdict_counts": self.verdict_counts,
@@ -204,8 +209,9 @@ def _box_flags(gain_doc: GainDocument, params: dict[str, Any]) -> dict[str, Any]
 
 
 def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: str,
-            scenario_settings: dict[str, float], run: RunSpec, noise: bool) -> dict[str, Any]:
-    """Verify one perturbed plant; returns a JSON-able summary (executed in a worker)."""
+            scenario_settings: dict[str, float], run: RunSpec, noise: bool, engine: str = "numpy") -> dict[str, Any]:
+    """Verify one perturbed plant (the observer run by ``engine``, ``numpy`` or ``c``); returns a JSON-able summary
+    (executed in a worker)."""
     from hybridcert.certificates.verification.verify import verify
     from hybridcert.models.parameters import PowertrainParams
     from hybridcert.models.scenarios import get_scenario
@@ -214,7 +220,7 @@ def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: st
     scenario = get_scenario(scenario_name, **scenario_settings)
     flags = {**_box_flags(gain_doc, params.to_dict()), "drawn_outside": run.outside_parameter}
     try:
-        result = verify(gain_doc, params, scenario, noise=noise, seed=run.noise_seed)
+        result = verify(gain_doc, params, scenario, noise=noise, seed=run.noise_seed, engine=engine)
     except Exception as err:  # a run that cannot be completed is reported, not hidden
         return {"index": run.index, "noise_seed": run.noise_seed, "overrides": run.overrides, **flags,
                 "error": f"{err.__class__.__name__}: {err}"}
@@ -238,7 +244,7 @@ def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: st
                      if t.get("source") == "traverse")  # contact entered after a traverse: the side matters
     return {
         "index": run.index, "noise_seed": run.noise_seed, "overrides": run.overrides, **flags,
-        "passed": result.passed,
+        "engine": result.engine, "passed": result.passed,
         "verdicts": {c.id: c.verdict for c in result.certificates},
         "measured_verdicts": {c.id: c.details.get("measured_verdict", c.verdict) for c in result.certificates},
         "assumptions_not_met": {c.id: [a.name for a in c.failed_assumptions] for c in result.certificates
@@ -364,14 +370,23 @@ def pooled_error_band(runs: list[dict[str, Any]]) -> dict[str, Any]:
 def monte_carlo(gain_doc: GainDocument | dict[str, Any], base: PowertrainParams, scenario_name: str, n: int, *,
                 seed: int = 0, fraction: float | None = None, noise: bool = True,
                 scenario_settings: dict[str, float] | None = None, executor: Executor | None = None,
-                progress: Callable[[int, int], None] | None = None, outside: float = 0.0) -> MonteCarloResult:
+                progress: Callable[[int, int], None] | None = None, outside: float = 0.0,
+                engine: str = "numpy") -> MonteCarloResult:
     """Run ``n`` perturbed verifications through ``executor`` (a process pool when None).
 
     The gain file is read through the schema once, here; each worker gets the typed document. The draws are in
     the gain file's parameter box unless ``fraction`` is given (:func:`draw_intervals`); ``outside`` is the share
-    of runs with one parameter beyond its interval.
+    of runs with one parameter beyond its interval. ``engine`` (``numpy``, ``c`` or ``auto``) runs the observer;
+    the C engine is built here, once, before any run is submitted (``c`` without a compiler raises
+    :class:`~hybridcert.observer.c_engine.CEngineError` before any work).
     """
+    from dataclasses import replace
+
+    from hybridcert.observer.c_engine import choose_engine
+
     gain_doc = as_gain_document(gain_doc)
+    built, engine_note = choose_engine(gain_doc, engine)  # into the on-disk cache: the workers load it from there
+    engine_used = "numpy" if built is None else "c"
     intervals, source = draw_intervals(gain_doc, base, fraction)
     runs = draw_runs(base, n, fraction, seed, intervals=intervals, outside=outside)
     draw = {"source": source, "intervals": {b.name: [b.lower, b.upper] for b in intervals if b.upper > b.lower},
@@ -382,7 +397,8 @@ def monte_carlo(gain_doc: GainDocument | dict[str, Any], base: PowertrainParams,
     pool = executor or default_executor()
     base_dict = base.to_dict()
     try:
-        futures = [pool.submit(run_one, gain_doc, base_dict, scenario_name, settings, r, noise) for r in runs]
+        futures = [pool.submit(run_one, gain_doc, base_dict, scenario_name, settings, r, noise, engine_used)
+                   for r in runs]
         results = []
         from concurrent.futures import as_completed
 
@@ -393,8 +409,9 @@ def monte_carlo(gain_doc: GainDocument | dict[str, Any], base: PowertrainParams,
     finally:
         if own:
             pool.shutdown()
-    return summarise(results, seed, effective_fraction(intervals) if fraction is None else fraction, scenario_name,
-                     draw=draw)
+    summary = summarise(results, seed, effective_fraction(intervals) if fraction is None else fraction,
+                        scenario_name, draw=draw)
+    return replace(summary, engine=engine_used, engine_note=engine_note)
 
 
 def effective_fraction(intervals: tuple[BoxInterval, ...]) -> float:

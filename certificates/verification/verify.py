@@ -84,6 +84,7 @@ if TYPE_CHECKING:
     from hybridcert.models.plant import Plant
     from hybridcert.models.scenarios import Scenario
     from hybridcert.models.simulate import SimulationResult
+    from hybridcert.observer.c_engine import CObserverEngine
 
 HOLDS, VIOLATED, ASSUMPTION_NOT_MET, NOT_JUDGED = "holds", "violated", "assumption not met", "not judged"
 VERDICTS = (HOLDS, VIOLATED, ASSUMPTION_NOT_MET, NOT_JUDGED)
@@ -220,6 +221,8 @@ class VerificationResult:
     observer: dict[str, Any]
     series: dict[str, np.ndarray] = field(repr=False, default_factory=dict)
     preconditions: dict[str, Any] = field(default_factory=dict)
+    engine: str = "numpy"  # what ran the observer: numpy (the reference) or c (observer.c_engine)
+    engine_note: str | None = None  # --engine auto without a C engine: why numpy ran
 
     @property
     def violated(self) -> tuple[CertificateVerdict, ...]:
@@ -256,6 +259,8 @@ class VerificationResult:
             "scenario": {"name": self.scenario, "settings": self.scenario_settings},
             "noise": self.noise,
             "seed": self.seed,
+            "engine": self.engine,
+            **({"engine_note": self.engine_note} if self.engine_note is not None else {}),
             "passed": self.passed,
             "passed_strict": self.passed_strict,
             "verdict_counts": self.verdict_counts(),
@@ -482,13 +487,18 @@ def envelope_measurements(result: SimulationResult, params: PowertrainParams) ->
     }
 
 
-def run_observer(doc: GainDocument, columns: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray,
-                                                                            dict[str, Any]]:
+def run_observer(doc: GainDocument, columns: dict[str, np.ndarray], engine: CObserverEngine | None = None
+                 ) -> tuple[dict[str, np.ndarray], np.ndarray, dict[str, Any]]:
     """The runtime observer over a whole log, run once: its ``run`` outputs, the full estimate ``x^`` per sample
-    (``run``'s ``x_hat``, physical observer coordinates), and its options."""
+    (``run``'s ``x_hat``, physical observer coordinates), and its options and identified switches.
+
+    ``engine``: the C engine of ``doc`` (:func:`~hybridcert.observer.c_engine.choose_engine`) runs it instead of
+    numpy's :class:`~hybridcert.observer.runtime.HybridStateObserver` (the same outputs to rounding, the same
+    switch events).
+    """
     from hybridcert.observer.runtime import HybridStateObserver
 
-    observer = HybridStateObserver(doc)
+    observer = HybridStateObserver(doc) if engine is None else engine
     out = observer.run(columns)
     info: dict[str, Any] = {"options": asdict(observer.options), "x_hat_source": "run()",
                             "switch_events": [dict(e) for e in observer.switch_events]}
@@ -1603,7 +1613,7 @@ def observer_gains_for(gain_doc: GainDocument | dict[str, Any], params: Powertra
 
 def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, scenario: Scenario, *, noise: bool,
            seed: int, settle_s: float = 0.015, options: VerifyOptions | None = None,
-           plant: Plant | None = None) -> VerificationResult:
+           plant: Plant | None = None, engine: str = "numpy") -> VerificationResult:
     """Simulate ``scenario`` on ``params``, measure it, run the gain file's observer, and judge every certificate.
 
     Parameters
@@ -1624,6 +1634,10 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
         Further settings (:class:`VerifyOptions`).
     plant
         A plant built from ``params`` to reuse (default: built here).
+    engine
+        What runs the observer: ``numpy`` (the reference), ``c`` (the generated C step,
+        :mod:`~hybridcert.observer.c_engine`, built once here for both runs of a noisy scenario) or ``auto`` (C
+        where it can be built); recorded as the result's ``engine``.
 
     Returns
     -------
@@ -1635,25 +1649,29 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
         The gain file is not one the runtime can run, or lacks what a record needs.
     HybridcertInputError
         The gain file's sample time differs from the sensors', or an option is out of range.
+    CEngineError
+        ``engine="c"`` and the C engine cannot be built here.
     """
     from dataclasses import replace
 
     from hybridcert.models.plant import build_plant
     from hybridcert.models.sensors import measure
     from hybridcert.models.simulate import simulate
+    from hybridcert.observer.c_engine import choose_engine
 
     options = replace(options or VerifyOptions(), settle_s=settle_s)
     if seed < 0:
         raise HybridcertInputError(f"seed must be a non-negative integer (got {seed})")
     doc = observer_gains_for(gain_doc, params)
+    c_engine, engine_note = choose_engine(doc, engine)
     plant = plant or build_plant(params)
     result = simulate(plant, scenario)
     measurements = measure(result, params.sensors, seed=seed, noise=noise)
-    observed, x_hat, observer_info = run_observer(doc, measurements.columns)
+    observed, x_hat, observer_info = run_observer(doc, measurements.columns, c_engine)
     run = sample_run(result, measurements, params, doc, observed, x_hat)
     run = replace(run, switch_events=tuple(observer_info.get("switch_events", ())))
     if noise:  # the same truth without noise: the band's noise term against what noise does to T_hs^
-        clean, _, _ = run_observer(doc, measure(result, params.sensors, seed=seed, noise=False).columns)
+        clean, _, _ = run_observer(doc, measure(result, params.sensors, seed=seed, noise=False).columns, c_engine)
         run = replace(run, T_hs_hat_clean=np.asarray(clean["T_hs_hat_N_m"], dtype=float))
     pre = preconditions(doc, params, options)  # before judging: the re-check and the plant's parameters
     certs, skipped, transitions, metrics, recursion = evaluate(doc, run, options)
@@ -1673,7 +1691,7 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
         options=options, certificates=certs, not_verified=skipped, transitions=transitions, metrics=metrics,
         gain_parameters_sha256=doc.provenance.parameters_sha256, plant_parameters_sha256=params.content_hash(),
         parameters_match=_gain_parameters_match(doc, params), observer=observer_info, series=series,
-        preconditions=pre.to_dict(),
+        preconditions=pre.to_dict(), engine="numpy" if c_engine is None else "c", engine_note=engine_note,
     )
 
 
