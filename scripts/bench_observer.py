@@ -30,10 +30,12 @@ meets it; for a shorter ``--duration-s`` the replay time is projected: interpret
 sample). ``--profile-samples N`` adds a cProfile of ``run`` over the first N samples.
 
 Then the Monte Carlo: ``hybridcert verify GAINS --scenario tip-out --monte-carlo N --seed 0`` (``N = 200`` by
-default, ``--monte-carlo 0`` skips it) in a subprocess on the default process pool, timed once (it takes about a
-minute; ``--mc-repeats`` for a median), against its target of 200 runs within 120 s on 2 cores: the ratio printed is
-wall time / 120 s, projected linearly in the runs for another ``N``. Its percentiles come from the command's
-monte_carlo.json.
+default, ``--monte-carlo 0`` skips it) in a subprocess on the default process pool, with ``--engine numpy`` and
+``--engine c`` side by side (C when a compiler exists), each timed once (``--mc-repeats`` for a median; the engines
+alternate, so that both see the same load, and the load average is printed with each run), against its target of
+200 runs within 120 s on 2 cores: the ratio printed is wall time / 120 s, projected linearly in the runs for another
+``N``, and numpy / C. Its percentiles come from the command's monte_carlo.json; the two engines' percentiles and
+verdict counts are compared (equal to 1e-9 relative).
 
 Usage::
 
@@ -168,29 +170,69 @@ def run_checked(command: Sequence[str]) -> str:
     return done.stdout
 
 
-def monte_carlo_command(gains: Path, runs: int, out: Path) -> list[str]:
+def monte_carlo_command(gains: Path, runs: int, out: Path, engine: str = "numpy") -> list[str]:
     """The ``hybridcert verify --monte-carlo`` command line of the benchmark (tip-out, seed 0)."""
     return [sys.executable, "-m", "hybridcert", "verify", str(gains), "--scenario", "tip-out", "--monte-carlo",
-            str(runs), "--seed", "0", "--out", str(out)]
+            str(runs), "--seed", "0", "--out", str(out), "--engine", engine]
+
+
+def _close(a: Any, b: Any, rtol: float = 1e-9) -> bool:
+    """Two JSON values equal, numbers to ``rtol`` relative (at least 1 absolute)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return set(a) == set(b) and all(_close(a[k], b[k], rtol) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(x, y, rtol) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) or isinstance(b, float):
+        return a is not None and b is not None and abs(a - b) <= rtol * max(1.0, abs(a), abs(b))
+    return a == b
 
 
 def bench_monte_carlo(gains: Path, runs: int, repeats: int, work: Path, console: Console) -> float:
-    """Time the Monte Carlo command; print its throughput, percentiles and the ratio to its target."""
+    """Time the Monte Carlo command with each engine; print the throughput, percentiles, the ratio to its target
+    and numpy / C. Returns the ratio to the target of the faster engine."""
     import json
+    import os
 
-    out = work / "monte_carlo"
-    wall_s, _ = median_time(lambda: run_checked(monte_carlo_command(gains, runs, out)), repeats)
-    summary = json.loads((out / "monte_carlo.json").read_text(encoding="utf-8"))
-    p = summary["percentiles"]["T_hs_max_error_fraction_of_peak"]
-    projected_s = wall_s * TARGET_MC_RUNS / runs
-    ratio = projected_s / TARGET_MC_S
+    from hybridcert.observer.c_engine import unavailable_reason
+
+    reason = unavailable_reason()
+    engines = ("numpy", "c") if reason is None else ("numpy",)
+    if reason is not None:
+        console.print(f"Monte Carlo with the C engine: not measured ({reason})", markup=False, soft_wrap=True)
+    times: dict[str, list[float]] = {engine: [] for engine in engines}
+    loads: dict[str, list[str]] = {engine: [] for engine in engines}
+    for _ in range(repeats):
+        for engine in engines:  # alternating: both engines see the same load
+            before = os.getloadavg()[0]
+            t0 = time.perf_counter()
+            run_checked(monte_carlo_command(gains, runs, work / f"monte_carlo_{engine}", engine))
+            times[engine].append(time.perf_counter() - t0)
+            loads[engine].append(f"{before:.1f}-{os.getloadavg()[0]:.1f}")
+    summaries = {engine: json.loads((work / f"monte_carlo_{engine}" / "monte_carlo.json").read_text(encoding="utf-8"))
+                 for engine in engines}
+    wall = {engine: statistics.median(t) for engine, t in times.items()}
+    ratios = {}
     how = "take" if runs == TARGET_MC_RUNS else f"would take (projected from {runs})"
-    console.print(f"Monte Carlo ({summary.get('executor', 'process pool')}): {runs} tip-out runs in {wall_s:.1f} s "
-                  f"(median of {repeats}) = {runs / wall_s:.2f} runs/s; T_hs max error p50 {100 * p['p50']:.2f} %, "
-                  f"p95 {100 * p['p95']:.2f} % of peak; {TARGET_MC_RUNS} runs {how} {projected_s:.1f} s = "
-                  f"{ratio:.2f} x the {TARGET_MC_S:g} s target ({'meets' if ratio <= 1 else 'misses'} it)",
-                  markup=False, soft_wrap=True)
-    return ratio
+    for engine in engines:
+        summary = summaries[engine]
+        p = summary["percentiles"]["T_hs_max_error_fraction_of_peak"]
+        projected_s = wall[engine] * TARGET_MC_RUNS / runs
+        ratios[engine] = ratio = projected_s / TARGET_MC_S
+        shown = ", ".join(f"{t:.1f}" for t in times[engine])
+        executor = summary.get("executor", "process pool")
+        console.print(f"Monte Carlo --engine {summary.get('engine', engine)} ({executor}): "
+                      f"{runs} tip-out runs in {wall[engine]:.1f} s (median of {repeats}: {shown} s; load average "
+                      f"{', '.join(loads[engine])} on {os.cpu_count()} cores) = {runs / wall[engine]:.2f} runs/s; "
+                      f"T_hs max error p50 {100 * p['p50']:.2f} %, p95 {100 * p['p95']:.2f} % of peak; "
+                      f"{TARGET_MC_RUNS} runs {how} {projected_s:.1f} s = {ratio:.2f} x the {TARGET_MC_S:g} s target "
+                      f"({'meets' if ratio <= 1 else 'misses'} it)", markup=False, soft_wrap=True)
+    if "c" in engines:
+        keys = ("percentiles", "verdict_counts", "measured_verdict_counts", "verdict_totals", "error_band")
+        same = all(_close(summaries["numpy"][k], summaries["c"][k]) for k in keys)
+        console.print(f"Monte Carlo numpy / C: {wall['numpy'] / wall['c']:.2f} ({wall['numpy']:.1f} s against "
+                      f"{wall['c']:.1f} s); the same percentiles, verdict counts and error band: {same}",
+                      markup=False, soft_wrap=True)
+    return min(ratios.values())
 
 
 def profile_run(gains_path: Path, columns: dict[str, np.ndarray], n: int, top: int = 15) -> str:
@@ -218,10 +260,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="also profile run() over this many samples (cProfile; 0: off)")
     parser.add_argument("--monte-carlo", type=int, default=TARGET_MC_RUNS, metavar="N",
                         help=f"also time a Monte Carlo of N tip-out runs (default {TARGET_MC_RUNS}; 0: skip)")
-    parser.add_argument("--mc-repeats", type=int, default=1, help="timed Monte Carlo runs (median; default 1)")
+    parser.add_argument("--mc-repeats", type=int, default=1,
+                        help="timed Monte Carlo runs per engine (median; default 1)")
     parser.add_argument("--strict", action="store_true",
                         help="exit 1 if the replay, the C engine's read + run + write (in the faster format) or the "
-                             "Monte Carlo misses its target")
+                             "Monte Carlo (with the faster engine) misses its target")
     args = parser.parse_args(argv)
     console = Console(highlight=False)
 
