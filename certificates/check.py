@@ -1006,4 +1006,7 @@ def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict |
         results.append(check_document_record(doc, record, expected, models))
     results.append(check_error_band(doc))
     results += parameter_box.check_parameter_box(doc, parameters)
+    from hybridcert.certificates.motor_inertia import check_motor_inertia
+
+    results += check_motor_inertia(doc)
     return results

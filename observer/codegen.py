@@ -834,6 +834,9 @@ def generate(packed: PackedObserver, real: str = "double") -> dict[str, str]:
     if real not in REAL_TYPES:
         raise ValueError(f"real type must be one of {', '.join(REAL_TYPES)} (got {real!r})")
     _check_packing(packed)
+    if packed.inertia is not None:
+        raise ValueError(f"{packed.source}: motor_inertia: the generated C step does not identify the motor inertia "
+                         "yet (synthesize without motor_inertia_identification, or run the numpy engine)")
     nx, ng, options, guard = packed.n_x, packed.n_generator, packed.options, packed.guard
     entry_len = packed.entry_lengths
     entry_max = max(entry_len)

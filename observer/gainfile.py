@@ -44,6 +44,7 @@ __all__ = [
     "GainFileError",
     "LinearModel",
     "ModeData",
+    "MotorInertiaData",
     "ParameterBoxData",
     "Parameters",
     "Provenance",
@@ -567,6 +568,8 @@ class Spec(_Record):
     envelope: dict[str, float]
     error_scale: dict[str, float]
     lmi: LmiBounds
+    # identify the motor inertia in the traverse and run its model (the ``motor_inertia`` section); absent: no
+    motor_inertia_identification: bool | None = field(default=None, metadata=_OPTIONAL)
 
     def _validate(self, path: str) -> None:
         if self.load_model not in ("tyre", "constant"):
@@ -911,6 +914,56 @@ class ParameterBoxData(_Record):
                     raise _Invalid(_join(_join(path, key), label), "expected entries >= 0")
 
 
+@dataclass(frozen=True, eq=False)
+class MotorInertiaData(_Record):
+    """The motor inertia the runtime identifies in the traverse, and the estimator models it blends (``motor_inertia``).
+
+    In the traverse the shaft carries no torque, so ``J_m omega_m' = T_m - b_m omega_m`` exactly. Over each
+    identified traverse the runtime fits ``omega_m[k] = a + theta I[k]``, ``I`` the trapezoidal integral of the
+    measured ``T_m - b_m omega_m`` (``viscous_friction_N_m_s_per_rad``), by least squares for ``theta = 1 / J_m``,
+    leaving out the first ``trim_start_samples`` and the last ``trim_end_samples`` samples (the guard's lead and
+    the impact's confirmation), and only with at least ``min_samples`` left. Its information ``S / sigma^2`` (``S``
+    the regressor's centred sum of squares, ``sigma`` = ``omega_m_noise_std_rad_s``) is added to the earlier
+    estimate's, weighted by ``forgetting`` per traverse; the prior is the nominal ``1 / J_m`` with the variance of
+    a uniform draw in ``[lower_kg_m2, upper_kg_m2]``; the estimate is clipped to that interval. The estimators then
+    run the model of the estimated inertia: per mode ``A + s (A_low - A)`` (``B`` likewise) when ``1 / J^`` lies
+    between ``1 / nominal`` and ``1 / lower`` (``s`` its fraction of the way), ``A + s (A_high - A)`` towards
+    ``1 / upper``: ``A_low``, ``A_high`` are the estimator models (scaled, sampled, on the observable subspace like
+    ``estimation_discrete.A``) at the interval's ends, every other parameter nominal. The gains are the file's.
+    ``check`` rebuilds the models from the parameters and the interval from the parameter box.
+    """
+
+    note: str
+    nominal_kg_m2: float
+    lower_kg_m2: float
+    upper_kg_m2: float
+    viscous_friction_N_m_s_per_rad: float
+    omega_m_noise_std_rad_s: float
+    forgetting: float
+    trim_start_samples: int
+    trim_end_samples: int
+    min_samples: int
+    A_low: dict[str, np.ndarray]
+    B_low: dict[str, np.ndarray]
+    A_high: dict[str, np.ndarray]
+    B_high: dict[str, np.ndarray]
+
+    def _validate(self, path: str) -> None:
+        if not 0 < self.lower_kg_m2 <= self.nominal_kg_m2 <= self.upper_kg_m2:
+            raise _Invalid(path, "expected 0 < lower_kg_m2 <= nominal_kg_m2 <= upper_kg_m2")
+        if not 0 < self.forgetting <= 1:
+            raise _Invalid(_join(path, "forgetting"), "expected a number in (0, 1]")
+        if not self.omega_m_noise_std_rad_s > 0:
+            raise _Invalid(_join(path, "omega_m_noise_std_rad_s"), "expected a number > 0")
+        if self.viscous_friction_N_m_s_per_rad < 0:
+            raise _Invalid(_join(path, "viscous_friction_N_m_s_per_rad"), "expected a number >= 0")
+        if min(self.trim_start_samples, self.trim_end_samples) < 0 or self.min_samples < 2:
+            raise _Invalid(path, "expected trim_start_samples, trim_end_samples >= 0 and min_samples >= 2")
+        for key in ("A_low", "B_low", "A_high", "B_high"):
+            if set(getattr(self, key)) != set(MODE_LABELS):
+                raise _Invalid(_join(path, key), f"expected the modes {', '.join(MODE_LABELS)}")
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # certificate records
 
@@ -978,6 +1031,7 @@ class GainDocument(_Record):
     certificates: tuple[CertificateRecord, ...]
     error_band: ErrorBandData | None = field(default=None, metadata=_OPTIONAL)
     parameter_box: ParameterBoxData | None = field(default=None, metadata=_OPTIONAL)
+    motor_inertia: MotorInertiaData | None = field(default=None, metadata=_OPTIONAL)
     source: str = field(default="gain file", compare=False, repr=False, metadata={"not_in_file": True})
 
     @classmethod
@@ -1079,6 +1133,11 @@ class GainDocument(_Record):
             raise _Invalid("runtime.load_schedule_N_m", "missing (the estimators have G_loaded)")
         if not any(loaded) and self.runtime.load_schedule_N_m is not None:
             raise _Invalid("runtime.load_schedule_N_m", "no estimator has G_loaded to schedule")
+        if self.motor_inertia is not None:
+            for key, shape in (("A_low", (n_x, n_x)), ("B_low", (n_x, n_u)), ("A_high", (n_x, n_x)),
+                               ("B_high", (n_x, n_u))):
+                for label, M in getattr(self.motor_inertia, key).items():
+                    _expect(M, shape, f"motor_inertia.{key}.{label}")
         for time, est in self.estimation.items():
             _expect(est.P, (n_x, n_x), f"estimation.{time}.P")
             _rate_key(est, time, f"estimation.{time}")

@@ -135,6 +135,63 @@ class BandConstants:
     length: int
 
 
+@dataclass(frozen=True)
+class InertiaConstants:
+    """The motor inertia's identification in the traverse and the estimator models it blends (``motor_inertia``).
+
+    Attributes
+    ----------
+    dMe_low, dMe_high : dict of str to array
+        Per mode, the packed change of the estimator at the interval's ends, ``[A_end - A | B_end - B | 0 | 0]``
+        (n_x, n_x + 6): the estimator of the estimated inertia is the file's packed matrix plus ``s`` times it.
+    theta_nominal, theta_low, theta_high : float
+        ``1 / J_m`` nominal and at the interval's ends (``theta_low = 1 / lower`` is the largest).
+    prior_information : float
+        ``1 / var`` of the prior on ``1 / J_m`` (a uniform draw in the interval).
+    b_m : float
+        The motor's viscous friction [N m s/rad].
+    information_per_sum : float
+        ``1 / sigma^2``: the fit's information is the regressor's centred sum of squares times this.
+    forgetting : float
+        Weight of the earlier information per traverse.
+    trim_start, trim_end, min_samples : int
+        Samples left out at the start and the end of a traverse, and the fewest a fit uses.
+    """
+
+    dMe_low: dict[str, np.ndarray]
+    dMe_high: dict[str, np.ndarray]
+    theta_nominal: float
+    theta_low: float
+    theta_high: float
+    prior_information: float
+    b_m: float
+    information_per_sum: float
+    forgetting: float
+    trim_start: int
+    trim_end: int
+    min_samples: int
+
+
+def _inertia_constants(document: GainDocument) -> InertiaConstants | None:
+    mi = document.motor_inertia
+    if mi is None:
+        return None
+    dlow, dhigh = {}, {}
+    for label in MODE_LABELS:
+        e = document.modes[label].estimation_discrete
+        n_x, n_u = e.B.shape
+        pad = np.zeros((n_x, 6 - n_u))
+        dlow[label] = _frozen(np.hstack([mi.A_low[label] - e.A, mi.B_low[label] - e.B, pad]))
+        dhigh[label] = _frozen(np.hstack([mi.A_high[label] - e.A, mi.B_high[label] - e.B, pad]))
+    t_low, t_high = 1.0 / mi.lower_kg_m2, 1.0 / mi.upper_kg_m2
+    width = t_low - t_high
+    return InertiaConstants(
+        dMe_low=dlow, dMe_high=dhigh, theta_nominal=1.0 / mi.nominal_kg_m2, theta_low=t_low, theta_high=t_high,
+        prior_information=12.0 / (width * width) if width > 0 else math.inf, b_m=mi.viscous_friction_N_m_s_per_rad,
+        information_per_sum=1.0 / mi.omega_m_noise_std_rad_s**2, forgetting=mi.forgetting,
+        trim_start=mi.trim_start_samples, trim_end=mi.trim_end_samples, min_samples=mi.min_samples)
+
+
 def _band_constants(document: GainDocument, entry_lengths: dict[str, int]) -> BandConstants | None:
     eb = document.error_band
     if eb is None:
@@ -224,6 +281,9 @@ class PackedObserver:
     band : BandConstants or None
         The T_hs error band and standard deviation (None: the gain file has none; the step outputs an infinite
         band and an unknown std).
+    inertia : InertiaConstants or None
+        The motor inertia's identification (None: the gain file has no ``motor_inertia``; the estimators run the
+        file's model).
     """
 
     source: str
@@ -270,6 +330,7 @@ class PackedObserver:
     age_cap: int
     guard: GuardConstants
     band: BandConstants | None
+    inertia: InertiaConstants | None = None
 
     @property
     def entry_lengths(self) -> tuple[int, ...]:
@@ -384,5 +445,5 @@ def pack(document: GainDocument, options: ObserverOptions) -> PackedObserver:
         impact_shaft_torque=shaft_torque, runtime_options_differ=differ,
         history_rows=backdate + 1,
         age_cap=max(max(len(v) for v in Me_entry.values()), backdate, band.length if band is not None else 0),
-        guard=guard, band=band,
+        guard=guard, band=band, inertia=_inertia_constants(document),
     )

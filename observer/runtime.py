@@ -136,6 +136,7 @@ class Estimate:
     x_hat: np.ndarray  # the full state estimate, physical units, in the gain file's state order
     T_hs_band_N_m: float = math.inf  # the certified bound on |T_hs - T_hs^| at this sample (inf: no band)
     T_hs_std_N_m: float = math.nan  # the filter's standard deviation of the T_hs error at this sample
+    J_m_hat_kg_m2: float = math.nan  # the motor inertia the estimators run (nan: the file identifies none)
 
 
 
@@ -234,6 +235,7 @@ class HybridStateObserver:
         self._gN = packed.guard.filter_samples
         self._gconst = packed.guard.as_tuple()
         self._bandc = packed.band
+        self._inertia = packed.inertia
         self.reset()
 
     @classmethod
@@ -283,6 +285,10 @@ class HybridStateObserver:
         self._flank_count = 0
         self._backdate = -1  # set by the impact evidence: the samples to back-date the coming contact entry by
         self._hist = np.zeros((self._H, self._nx + 6))
+        # with the motor inertia identified: the estimator of the file's own model beside it (its certified band
+        # holds for that one; the band output adds the two estimates' difference)
+        self._ven = np.zeros(self._nx + 6) if self._inertia is not None else None
+        self._hist_n = np.zeros((self._H, self._nx)) if self._inertia is not None else None
         self._hi = 0
         self._pending: str | None = None
         self._pending_count = 0
@@ -295,6 +301,7 @@ class HybridStateObserver:
         self.switch_events: list[dict[str, object]] = []  # every identified switch: sample, from, to, mechanism
         self._since_possible = _NEVER  # samples since the plant may last have lost contact (this stay)
         self._guard_reset()
+        self._inertia_reset()
         if y is not None:
             self._start(np.asarray(y, dtype=float), mode)
 
@@ -307,6 +314,8 @@ class HybridStateObserver:
         x0 = np.zeros(self._nx)
         x0[self._out_idx] = y * self._Sy_inv  # the measured states, by name
         self._ve[: self._nx] = x0
+        if self._ven is not None:
+            self._ven[: self._nx] = x0
         self._vg[: self._nc] = self._Wc.T @ x0
         self._vg[self._nc : self._ng] = self._Wt.T @ x0
         if mode is None:
@@ -345,18 +354,26 @@ class HybridStateObserver:
         nx, ve, mode = self._nx, self._ve, self.mode
         age = self._age
         M = None
+        shadow = self._ven is not None
         if age < self._age_cap:  # the clock stops once neither the schedule nor the back-dating needs it
-            entry = self._Me_entry[mode]
+            entry = self._Me_entry_now[mode]
             if age < len(entry):
                 M = entry[age]
+                Mn = self._Me_entry[mode][age] if shadow else None
             self._age = age + 1
         if M is None:  # the steady gain, scheduled on |T_load^| (scaled units)
-            M = self._Me[mode]
+            M = Mn = self._Me_now[mode]
+            if shadow:
+                Mn = self._Me[mode]
             a = ve.item(self._sched_i)
             lo = self._sched_lo
             if a > lo or -a > lo:
                 lam = ((a if a >= 0.0 else -a) - lo) * self._sched_inv
-                M = self._Me_loaded[mode] if lam >= 1.0 else M + lam * (self._Me_loaded[mode] - M)
+                loaded = self._Me_loaded_now[mode]
+                M = loaded if lam >= 1.0 else M + lam * (loaded - M)
+                if shadow:
+                    loaded_n = self._Me_loaded[mode]
+                    Mn = loaded_n if lam >= 1.0 else Mn + lam * (loaded_n - Mn)
                 self._lam = 1.0 if lam >= 1.0 else lam
             else:
                 self._lam = 0.0
@@ -365,7 +382,15 @@ class HybridStateObserver:
             # (only traverse samples are ever re-run)
             i = self._hi
             self._hist[i] = ve
+            if shadow:
+                self._hist_n[i] = self._ven[:nx]
             self._hi = i + 1 if i + 1 < self._H else 0
+            if self._inertia is not None:
+                self._inertia_sample(ve.item(nx + 2), ve.item(nx + 3))
+        if shadow:
+            ven = self._ven
+            ven[nx:] = ve[nx:]
+            ven[:nx] = Mn.dot(ven)
         ve[:nx] = M.dot(ve)
         if mode == "traverse":
             # the measured relative speed (unbiased; the estimator's speeds follow its model), plus what remains
@@ -406,6 +431,19 @@ class HybridStateObserver:
                 band = a
         return band, std
 
+    def _band_out(self, T_hs_hat_N_m: float) -> tuple[float, float]:
+        """The band and std this sample outputs: :meth:`_band`; with the motor inertia identified, the band of the
+        file's own-model estimator (run beside it) plus the two T_hs^'s difference, ``|T_hs - T_hs^| <= |T_hs -
+        T_hs^_nominal| + |T_hs^_nominal - T_hs^|`` (the triangle inequality: the certified band holds for the
+        nominal-model estimator, and the difference is known at every sample)."""
+        ven = self._ven
+        if ven is None:
+            return self._band(T_hs_hat_N_m)
+        T_n = 0.0 if self.mode == "traverse" else ven.item(self._i_hs) * self._S_hs
+        band, std = self._band(T_n)
+        d = T_hs_hat_N_m - T_n
+        return band + (d if d >= 0.0 else -d), std
+
     def step(self, T_m_ref_N_m: float, T_m_N_m: float, omega_m_rad_s: float, omega_w_rad_s: float,
              p_FW_Pa: float) -> Estimate:
         """One sample: residuals, mode decision, then the continuous-state update over the coming sample.
@@ -428,8 +466,9 @@ class HybridStateObserver:
         r_c, r_t = self._advance(T_m_ref_N_m, T_m_N_m, omega_m_rad_s, omega_w_rad_s, p_FW_Pa)
         x_phys = self.x * self._Sx
         T_hs = 0.0 if self.mode == "traverse" else float(x_phys[self._i_hs])
-        band, std = self._band(T_hs)
-        estimate = Estimate(self.mode, T_hs, self.theta_b, {CONTACT: r_c, TRAVERSE: r_t}, x_phys, band, std)
+        band, std = self._band_out(T_hs)
+        estimate = Estimate(self.mode, T_hs, self.theta_b, {CONTACT: r_c, TRAVERSE: r_t}, x_phys, band, std,
+                            self.motor_inertia_kg_m2)
         self._finish()
         return estimate
 
@@ -581,6 +620,8 @@ class HybridStateObserver:
             alpha = self._alpha
             self.theta_b = -alpha if theta < -alpha else alpha if theta > alpha else theta
             self._ve[self._i_hs] = 0.0  # reset map: no torque in the gap
+            if self._ven is not None:
+                self._ven[self._i_hs] = 0.0
             self._ev1 = self._ev2 = 0.0
             self._flank_count = 0
         else:
@@ -588,6 +629,12 @@ class HybridStateObserver:
             self._guard_reset()
             if self._backdate >= 0:  # the impact showed: T_hs^ starts at its shaft torque (reset map)
                 self._ve[self._i_hs] = self._impact_torque(self._ve)
+                if self._ven is not None:
+                    self._ven[self._i_hs] = self._impact_torque(self._ven)
+        if self._inertia is not None:
+            if self.mode == "traverse":
+                self._inertia_fit()
+            self._inertia_traverse_reset()
         back = min(self._backdate, self._age) if target != "traverse" and self._backdate > 0 else 0
         self._backdate = -1
         self.mode = target
@@ -596,6 +643,103 @@ class HybridStateObserver:
         self._pending, self._pending_count = None, 0
         if back > 0:
             self._rerun_from(back)
+
+    # ------------------------------------------------------------------------------------------------ inertia
+
+    def _inertia_reset(self) -> None:
+        """Start the motor inertia at its nominal value, with the prior's information, and the file's models."""
+        self._Me_now, self._Me_entry_now, self._Me_loaded_now = self._Me, self._Me_entry, self._Me_loaded
+        c = self._inertia
+        self.inertia_events: list[dict[str, object]] = []  # every traverse fit: sample, samples, fit, estimate
+        if c is None:
+            self._jm_theta = math.nan
+            return
+        self._jm_theta = c.theta_nominal
+        self._jm_info = c.prior_information
+        self._jm_s = 0.0
+        self._inertia_traverse_reset()
+
+    def _inertia_traverse_reset(self) -> None:
+        self._jm_count = 0
+        self._jm_I = 0.0
+        self._jm_prev = (0.0, 0.0)
+        self._jm_fifo: list[tuple[float, float, int]] = []
+        self._jm_sums = [0, 0.0, 0.0, 0.0, 0.0, 0.0]  # n, sum I, sum I^2, sum w, sum w I, sum w^2
+
+    def _inertia_sample(self, T_m_scaled: float, omega_m_scaled: float) -> None:
+        """One traverse sample of the fit ``omega_m = a + theta I``: the trapezoidal integral ``I`` of the measured
+        ``T_m - b_m omega_m``; a sample enters the sums once ``trim_end`` later samples are in the traverse too."""
+        c = self._inertia
+        T = T_m_scaled / self._sy[0]
+        w = omega_m_scaled / self._sy[1]
+        k = self._jm_count
+        if k > 0:
+            T0, w0 = self._jm_prev
+            self._jm_I += self._Ts * (0.5 * (T + T0) - c.b_m * 0.5 * (w + w0))
+        self._jm_prev = (T, w)
+        self._jm_count = k + 1
+        fifo = self._jm_fifo
+        fifo.append((w, self._jm_I, k))
+        if len(fifo) > c.trim_end:
+            wo, Io, ko = fifo.pop(0)
+            if ko >= c.trim_start:
+                S = self._jm_sums
+                S[0] += 1
+                S[1] += Io
+                S[2] += Io * Io
+                S[3] += wo
+                S[4] += wo * Io
+                S[5] += wo * wo
+
+    def _inertia_fit(self) -> None:
+        """The end of a traverse: the least-squares ``theta = 1 / J_m`` of its samples, its information added to
+        the earlier estimate's (weighted by ``forgetting``), clipped to the interval; a fit whose residuals are
+        not the sensor noise (more than 3 sigma rms: a sample in contact) is left out. Then the estimators' models
+        move to the estimated inertia."""
+        c = self._inertia
+        n, sI, sII, sw, swI, sww = self._jm_sums
+        if n < c.min_samples:
+            return
+        Sxx = sII - sI * sI / n
+        if not Sxx > 0.0:
+            return
+        Sxy = swI - sI * sw / n
+        Syy = sww - sw * sw / n
+        theta_fit = Sxy / Sxx
+        sse = max(0.0, Syy - Sxy * theta_fit)
+        info_fit = Sxx * c.information_per_sum
+        rms_ok = sse * c.information_per_sum <= 9.0 * (n - 2)
+        event = {"sample": self._sample, "samples": n, "J_m_fit_kg_m2": 1.0 / theta_fit if theta_fit > 0 else math.inf,
+                 "std_fraction": 1.0 / (math.sqrt(info_fit) * abs(theta_fit)) if theta_fit != 0 else math.inf,
+                 "used": bool(rms_ok and theta_fit > 0)}
+        if event["used"]:
+            prior = c.forgetting * self._jm_info
+            theta = (prior * self._jm_theta + info_fit * theta_fit) / (prior + info_fit)
+            theta = c.theta_high if theta < c.theta_high else c.theta_low if theta > c.theta_low else theta
+            self._jm_theta, self._jm_info = theta, prior + info_fit
+            self._inertia_models()
+        event["J_m_hat_kg_m2"] = 1.0 / self._jm_theta
+        self.inertia_events.append(event)
+
+    def _inertia_models(self) -> None:
+        """The estimators of the estimated inertia: the file's packed matrices plus ``s`` times the change to the
+        interval's end on the estimate's side (``s`` the fraction of the way in ``1 / J_m``)."""
+        c, theta = self._inertia, self._jm_theta
+        if theta >= c.theta_nominal:
+            span, dM = c.theta_low - c.theta_nominal, c.dMe_low
+            s = (theta - c.theta_nominal) / span if span > 0 else 0.0
+        else:
+            span, dM = c.theta_nominal - c.theta_high, c.dMe_high
+            s = (c.theta_nominal - theta) / span if span > 0 else 0.0
+        self._jm_s = s if theta >= c.theta_nominal else -s
+        self._Me_now = {m: self._Me[m] + s * dM[m] for m in self._Me}
+        self._Me_entry_now = {m: tuple(E + s * dM[m] for E in self._Me_entry[m]) for m in self._Me_entry}
+        self._Me_loaded_now = {m: self._Me_loaded[m] + s * dM[m] for m in self._Me_loaded}
+
+    @property
+    def motor_inertia_kg_m2(self) -> float:
+        """The motor inertia the estimators run [kg m^2] (nan: the gain file identifies none)."""
+        return 1.0 / self._jm_theta if self._inertia is not None else math.nan
 
     def _impact_torque(self, v: np.ndarray) -> float:
         """Scaled T_hs^ at an impact: c times the estimated relative speed of ``v = [x~, ...]`` (twist 0)."""
@@ -609,14 +753,21 @@ class HybridStateObserver:
         nx, H = self._nx, self._H
         j = self._hi - back
         j = j + H if j < 0 else j
-        v = self._hist[j].copy()
-        v[self._i_hs] = self._impact_torque(v)
-        entry, steady = self._Me_entry[self.mode], self._Me[self.mode]
-        for a in range(back):
-            v[nx:] = self._hist[j, nx:]
-            v[:nx] = (entry[a] if a < len(entry) else steady).dot(v)
-            j = j + 1 if j + 1 < H else 0
-        self._ve[:nx] = v[:nx]
+        runs = [(self._ve, self._hist, self._Me_entry_now[self.mode], self._Me_now[self.mode])]
+        if self._ven is not None:  # the nominal-model estimator, the same re-run from its own stored estimate
+            runs.append((self._ven, None, self._Me_entry[self.mode], self._Me[self.mode]))
+        for target, own, entry, steady in runs:
+            j = self._hi - back
+            j = j + H if j < 0 else j
+            v = self._hist[j].copy()
+            if own is None:
+                v[:nx] = self._hist_n[j]
+            v[self._i_hs] = self._impact_torque(v)
+            for a in range(back):
+                v[nx:] = self._hist[j, nx:]
+                v[:nx] = (entry[a] if a < len(entry) else steady).dot(v)
+                j = j + 1 if j + 1 < H else 0
+            target[:nx] = v[:nx]
         self._age = back
 
     # ------------------------------------------------------------------------------------------------ batch
@@ -654,12 +805,13 @@ class HybridStateObserver:
         theta_b = np.empty(n)
         band = np.empty(n)
         std = np.empty(n)
+        J_m = np.empty(n)
         X = np.empty((n, self._nx))
         if n == 0:
             empty = np.empty(0)
             return {"t_s": empty, "mode_hat": mode, "T_hs_hat_N_m": T_hs, "theta_b_hat_rad": theta_b,
                     "residual_contact": empty, "residual_traverse": empty, "held": held, "x_hat": X,
-                    "T_hs_band_N_m": band, "T_hs_std_N_m": std}
+                    "T_hs_band_N_m": band, "T_hs_std_N_m": std, "J_m_hat_kg_m2": J_m}
         if not self._started:
             self._start(data[0, 1:4], self.mode)
         ng, nx = self._ng, self._nx
@@ -678,7 +830,7 @@ class HybridStateObserver:
         r_t = np.sqrt(np.sum((D[:, 3:] - W[:, 2:5]) ** 2, axis=1))
         # pass 2: the automaton and the continuous-state observer
         ve = self._ve
-        decide, finish, band_of = self._decide, self._finish, self._band
+        decide, finish, band_of = self._decide, self._finish, self._band_out
         i_hs, S_hs = self._i_hs, self._S_hs
         rc_list, rt_list = r_c.tolist(), r_t.tolist()  # Python floats: cheaper comparisons in the automaton
         for k in range(n):
@@ -689,13 +841,15 @@ class HybridStateObserver:
             t = T_hs[k] = 0.0 if m == "traverse" else ve[i_hs] * S_hs
             band[k], std[k] = band_of(t)
             theta_b[k] = self.theta_b
+            J_m[k] = self._jm_theta
             X[k] = ve[:nx]
             finish()
         self._vg[ng:] = W[-1]
         X *= self._Sx
+        J_m = 1.0 / J_m
         return {"t_s": np.asarray(columns["t_s"], dtype=float), "mode_hat": mode, "T_hs_hat_N_m": T_hs,
                 "theta_b_hat_rad": theta_b, "residual_contact": r_c, "residual_traverse": r_t, "held": held,
-                "x_hat": X, "T_hs_band_N_m": band, "T_hs_std_N_m": std}
+                "x_hat": X, "T_hs_band_N_m": band, "T_hs_std_N_m": std, "J_m_hat_kg_m2": J_m}
 
 
 def linear_recursion(Phi: np.ndarray, drive: np.ndarray, z0: np.ndarray, block: int = 32

@@ -273,6 +273,16 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
     # the parameter box (the spec's uncertainty, which the spec section does not repeat): data and a check, no gain
     box = document_section(doc, spec.uncertainty.model_dump() if spec.uncertainty is not None else None)
     extra = {"parameter_box": box} if box is not None else {}
+    if box is not None and spec.motor_inertia_identification:  # identified in the traverse, within the box
+        from hybridcert.certificates.motor_inertia import section
+
+        inertia = section(GainDocument.from_dict({**doc.to_dict(), **extra}, "synthesized gain file"))
+        if inertia is None:
+            from hybridcert.base import HybridcertInputError
+
+            raise HybridcertInputError("spec: motor_inertia_identification needs motor.inertia_kg_m2 in uncertainty "
+                                       "(the interval the runtime identifies it in)")
+        extra["motor_inertia"] = inertia
     try:
         band = error_band_data(doc)
     except BandError:  # check names the reason (error_band/discrete); the runtime then outputs no band

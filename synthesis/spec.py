@@ -238,6 +238,9 @@ class DesignSpec(_Group):
     error_scale: ErrorScale
     lmi: LmiBounds
     uncertainty: Uncertainty | None = None
+    # the runtime identifies the motor inertia in every traverse (the shaft carries no torque there) and runs the
+    # estimators on its model; needs motor.inertia_kg_m2 in the uncertainty box
+    motor_inertia_identification: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return self.model_dump()

@@ -48,3 +48,10 @@ def default_gain_document() -> GainDocument:
 def default_gain_dict() -> dict[str, Any]:
     """The default design's gain file as a plain mapping, a new copy on every call."""
     return default_synthesis().gains.to_dict()
+
+
+@functools.cache
+def inertia_synthesis() -> SynthesisResult:
+    """The default design with the motor inertia identified in the traverse (``motor_inertia_identification``)."""
+    spec = load_spec().model_copy(update={"motor_inertia_identification": True})
+    return synthesize(load_params(), spec)

@@ -1,0 +1,158 @@
+"""The motor inertia identified in the traverse: the least-squares fit, the blended models, the nominal-model
+estimator beside it and the band it gives, and the check of the gain file's ``motor_inertia`` section."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hybridcert.certificates.check import check_gain_file
+from hybridcert.certificates.motor_inertia import MODELS_ID, estimator_models
+from hybridcert.models.parameters import load_params
+from hybridcert.models.plant import build_plant
+from hybridcert.models.scenarios import get_scenario
+from hybridcert.models.sensors import measure
+from hybridcert.models.simulate import simulate
+from hybridcert.observer.gainfile import GainDocument
+from hybridcert.observer.runtime import HybridStateObserver
+from tests.support import default_gain_document, inertia_synthesis
+
+J_FACTOR = 1.08  # the simulated car's motor inertia against the gain file's
+
+
+@pytest.fixture(scope="module")
+def doc() -> GainDocument:
+    return inertia_synthesis().gains
+
+
+@pytest.fixture(scope="module")
+def heavy_rotor_run():
+    """A noisy tip-out of the default car with an 8 % heavier rotor (one traverse)."""
+    params = load_params()
+    J = params.motor.inertia_kg_m2 * J_FACTOR
+    params = params.with_overrides({"motor": {"inertia_kg_m2": J}})
+    result = simulate(build_plant(params), get_scenario("tip-out"))
+    return params, measure(result, params.sensors, seed=3, noise=True)
+
+
+def test_section_is_what_synthesis_writes_and_check_holds(doc):
+    assert inertia_synthesis().failures == ()
+    mi = doc.motor_inertia
+    J = load_params().motor.inertia_kg_m2
+    assert (mi.lower_kg_m2, mi.nominal_kg_m2, mi.upper_kg_m2) == pytest.approx((0.9 * J, J, 1.1 * J), rel=1e-12)
+    # the end models are the estimator models at the interval's ends, and at the nominal inertia the file's own
+    for label, m in doc.modes.items():
+        A, B = estimator_models(doc, J)[label]
+        assert np.max(np.abs(A - m.estimation_discrete.A)) < 1e-14
+        assert np.max(np.abs(B - m.estimation_discrete.B)) < 1e-14
+    results = {r.id: r for r in check_gain_file(doc)}
+    assert results[MODELS_ID].holds
+    assert all(r.holds for r in results.values())
+    assert default_gain_document().motor_inertia is None  # off unless the spec asks for it
+    assert MODELS_ID not in {r.id for r in check_gain_file(default_gain_document())}
+
+
+@pytest.mark.parametrize("edit", ["A_low", "forgetting", "spec_off", "lower"])
+def test_check_red_on_an_edited_section(doc, edit):
+    d = doc.to_dict()
+    mi = d["motor_inertia"]
+    if edit == "A_low":
+        mi["A_low"]["positive_contact"][1][3] *= 1.001
+    elif edit == "forgetting":
+        mi["forgetting"] = 0.5
+    elif edit == "lower":
+        mi["lower_kg_m2"] *= 0.99
+    else:
+        d["spec"]["motor_inertia_identification"] = False
+    results = {r.id: r for r in check_gain_file(GainDocument.from_dict(d))}
+    assert not results[MODELS_ID].holds
+
+
+def _traverse_fit(out, meas, mi, Ts):
+    """An independent least-squares fit of 1 / J_m over the identified traverse, trimmed as the section says."""
+    mode = np.asarray(out["mode_hat"])
+    idx = np.flatnonzero(mode == "traverse")
+    assert idx.size and np.all(np.diff(idx) == 1)  # one traverse
+    T = np.asarray(meas.columns["T_m_N_m"])[idx]
+    w = np.asarray(meas.columns["omega_m_rad_s"])[idx]
+    f = T - mi.viscous_friction_N_m_s_per_rad * w
+    I = np.concatenate([[0.0], np.cumsum(0.5 * Ts * (f[1:] + f[:-1]))])
+    keep = slice(mi.trim_start_samples, idx.size - mi.trim_end_samples)
+    X = np.column_stack([np.ones(idx.size), I])[keep]
+    theta = np.linalg.lstsq(X, w[keep], rcond=None)[0][1]
+    return theta, X
+
+
+def test_fit_equals_least_squares_and_finds_the_inertia(doc, heavy_rotor_run):
+    params, meas = heavy_rotor_run
+    obs = HybridStateObserver(doc)
+    out = obs.run(meas.columns)
+    mi = doc.motor_inertia
+    theta, X = _traverse_fit(out, meas, mi, doc.sample_time_s)
+    (event,) = obs.inertia_events
+    assert event["used"] and event["samples"] == X.shape[0]
+    assert event["J_m_fit_kg_m2"] == pytest.approx(1.0 / theta, rel=1e-9)
+    # the information-weighted combination with the prior (forgetting once), by hand
+    t_nom, t_lo, t_hi = 1 / mi.nominal_kg_m2, 1 / mi.lower_kg_m2, 1 / mi.upper_kg_m2
+    prior = mi.forgetting * 12.0 / (t_lo - t_hi) ** 2
+    Xc = X[:, 1] - X[:, 1].mean()
+    info = float(Xc @ Xc) / mi.omega_m_noise_std_rad_s**2
+    expected = (prior * t_nom + info * theta) / (prior + info)
+    assert obs.motor_inertia_kg_m2 == pytest.approx(1.0 / expected, rel=1e-9)
+    J_true = params.motor.inertia_kg_m2
+    assert abs(obs.motor_inertia_kg_m2 / J_true - 1.0) < 0.02  # within 2 % after one traverse
+    assert abs(mi.nominal_kg_m2 / J_true - 1.0) > 0.07  # where it started
+    J_out = np.asarray(out["J_m_hat_kg_m2"])
+    assert J_out[0] == pytest.approx(mi.nominal_kg_m2) and J_out[-1] == pytest.approx(obs.motor_inertia_kg_m2)
+
+
+def test_blended_models_are_the_model_of_the_estimate(doc, heavy_rotor_run):
+    _, meas = heavy_rotor_run
+    obs = HybridStateObserver(doc)
+    obs.run(meas.columns)
+    J = obs.motor_inertia_kg_m2
+    rebuilt = estimator_models(doc, J)
+    for label in doc.modes:
+        n_x = doc.modes[label].estimation_discrete.A.shape[0]
+        A_now = obs._Me_now[label][:, :n_x] + doc.modes[label].estimation_discrete.G @ \
+            doc.modes[label].estimation_discrete.C
+        # linear in 1 / J_m between the nominal model and the interval's end: equal to the sampled model of the
+        # estimate up to the sampling's curvature, far smaller than the change itself
+        change = np.max(np.abs(rebuilt[label][0] - doc.modes[label].estimation_discrete.A))
+        assert np.max(np.abs(A_now - rebuilt[label][0])) < 0.02 * change
+
+
+def test_band_is_the_nominal_estimators_band_plus_the_difference(doc, heavy_rotor_run):
+    _, meas = heavy_rotor_run
+    adapted = HybridStateObserver(doc).run(meas.columns)
+    plain_doc = GainDocument.from_dict({k: v for k, v in doc.to_dict().items() if k != "motor_inertia"})
+    plain = HybridStateObserver(plain_doc).run(meas.columns)
+    same = np.asarray(adapted["mode_hat"]) == np.asarray(plain["mode_hat"])
+    assert same.all()  # the same mode sequence: the nominal-model estimator beside it is the plain observer
+    d = np.abs(np.asarray(adapted["T_hs_hat_N_m"]) - np.asarray(plain["T_hs_hat_N_m"]))
+    np.testing.assert_allclose(adapted["T_hs_band_N_m"], np.asarray(plain["T_hs_band_N_m"]) + d, rtol=1e-12,
+                               atol=1e-9)
+    assert d.max() > 1.0  # the identified model does change the estimate
+    assert math.isnan(plain["J_m_hat_kg_m2"][0])
+
+
+def test_identified_inertia_lowers_the_error_after_the_traverse(doc, heavy_rotor_run):
+    params, meas = heavy_rotor_run
+    result = simulate(build_plant(params), get_scenario("tip-out"))
+    from hybridcert.models.sensors import sample_indices
+
+    rows = sample_indices(result, doc.sample_time_s)
+    T_hs = result.signal("T_hs")[rows]
+    t = np.asarray(meas.columns["t_s"])
+    plain_doc = GainDocument.from_dict({k: v for k, v in doc.to_dict().items() if k != "motor_inertia"})
+    errors = {}
+    for name, gains in (("adapted", doc), ("plain", plain_doc)):
+        out = HybridStateObserver(gains).run(meas.columns)
+        e = np.abs(T_hs - np.asarray(out["T_hs_hat_N_m"]))
+        last = t[np.flatnonzero(np.asarray(out["mode_hat"]) == "traverse")[-1]]
+        after = t > last + 0.015
+        errors[name] = e[after].max()
+        assert np.all(e <= np.asarray(out["T_hs_band_N_m"]) + 1e-9)  # inside the certified band, every sample
+    assert errors["adapted"] < 0.6 * errors["plain"]
