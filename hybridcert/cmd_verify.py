@@ -403,7 +403,13 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
                               ("T_hs_rms_error_N_m", "T_hs rms error [N m]", 1.0),
                               ("theta_b_max_error_rad", "theta_b max error [rad]", 1.0),
                               ("convergence_time_s", "T_hs convergence [ms]", 1e3),
-                              ("detection_delay_s", "identification delay [ms]", 1e3)):
+                              ("detection_delay_s", "identification delay [ms]", 1e3),
+                              ("J_m_nominal_error", "|J_m file / plant - 1| [%]", 100.0),
+                              ("J_m_estimate_error_after_first_update", "|J_m^ / J_m - 1| after 1 traverse [%]",
+                               100.0),
+                              ("J_m_estimate_error_final", "|J_m^ / J_m - 1| at the end [%]", 100.0)):
+        if key not in p:
+            continue
         row = p[key]
         table.add_row(escape(label), *(_fmt(None if row[c] is None else scale * row[c]) for c in
                                        ("p5", "p50", "p95", "max")))

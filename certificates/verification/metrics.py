@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -349,3 +350,34 @@ def fit_contraction(t_s: np.ndarray, norm: np.ndarray, start_s: float, end_s: fl
     slope = float(np.polyfit(np.arange(samples, dtype=float), np.log(norm[k_p:k_e]), 1)[0])
     return ContractionFit(float(start_s), float(end_s), floor, threshold, peak, float(t_s[k_p]), samples,
                           math.exp(slope), -slope / sample_time_s)
+
+
+def motor_inertia_metrics(J_hat_kg_m2: np.ndarray, nominal_kg_m2: float, plant_kg_m2: float) -> dict[str, Any]:
+    """The motor inertia the observer identified, against the simulated plant's.
+
+    Parameters
+    ----------
+    J_hat_kg_m2 : array
+        The estimate per sample (the runtime's ``J_m_hat_kg_m2``: it changes only at the end of a traverse).
+    nominal_kg_m2, plant_kg_m2 : float
+        The gain file's inertia (where the estimate starts) and the plant's.
+
+    Returns
+    -------
+    dict
+        ``plant_kg_m2``, ``nominal_error_fraction`` (the file's against the plant's), ``updates`` (how often the
+        estimate moved), ``after_first_update_kg_m2`` and its ``..._error_fraction`` (after the first traverse
+        that changed it), ``final_kg_m2`` and ``final_error_fraction``; errors as ``J^ / J - 1``.
+    """
+    J = np.asarray(J_hat_kg_m2, dtype=float)
+    changes = np.flatnonzero(np.diff(J) != 0.0) + 1 if J.size > 1 else np.empty(0, dtype=int)
+    first = float(J[changes[0]]) if changes.size else None
+    final = float(J[-1]) if J.size else None
+
+    def err(v: float | None) -> float | None:
+        return None if v is None else v / plant_kg_m2 - 1.0
+
+    return {"plant_kg_m2": float(plant_kg_m2), "nominal_kg_m2": float(nominal_kg_m2),
+            "nominal_error_fraction": err(float(nominal_kg_m2)), "updates": int(changes.size),
+            "after_first_update_kg_m2": first, "after_first_update_error_fraction": err(first),
+            "final_kg_m2": final, "final_error_fraction": err(final)}

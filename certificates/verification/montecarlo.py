@@ -253,6 +253,7 @@ def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: st
         "metrics": {k: m.get(k) for k in ("T_hs_max_error_fraction_of_peak", "T_hs_rms_error_N_m",
                                           "theta_b_max_error_rad", "convergence_time_s")},
         "detection_delays_s": m.get("detection_delays_s"),
+        "motor_inertia": m.get("motor_inertia"),
         "mode_sequence_true": m.get("mode_sequence_true"),
         "mode_sequence_estimated": m.get("mode_sequence_estimated"),
         "mode_sequence_exact": m.get("mode_sequence_true") == m.get("mode_sequence_estimated"),
@@ -306,6 +307,12 @@ def summarise(runs: list[dict[str, Any]], seed: int, fraction: float | None, sce
     percentiles["never_identified_transitions"] = {"count": sum(1 for d in delays if d is None)}
     percentiles["mode_sequence_exact_fraction"] = {
         "value": (sum(1 for r in ok if r["mode_sequence_exact"]) / len(ok)) if ok else None}
+    inertia = [r["motor_inertia"] for r in ok if r.get("motor_inertia")]
+    if inertia:  # |J^ / J - 1| after the first traverse that moved the estimate, and at the end of the run
+        for key in ("after_first_update", "final"):
+            percentiles[f"J_m_estimate_error_{key}"] = _percentiles(
+                [abs(v) for v in (i[f"{key}_error_fraction"] for i in inertia) if v is not None])
+        percentiles["J_m_nominal_error"] = _percentiles([abs(i["nominal_error_fraction"]) for i in inertia])
     counts: dict[str, Counter] = {}
     measured: dict[str, Counter] = {}
     totals: Counter = Counter()

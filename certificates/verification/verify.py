@@ -1675,6 +1675,10 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
         run = replace(run, T_hs_hat_clean=np.asarray(clean["T_hs_hat_N_m"], dtype=float))
     pre = preconditions(doc, params, options)  # before judging: the re-check and the plant's parameters
     certs, skipped, transitions, metrics, recursion = evaluate(doc, run, options)
+    if doc.motor_inertia is not None and "J_m_hat_kg_m2" in observed:
+        metrics["motor_inertia"] = mx.motor_inertia_metrics(np.asarray(observed["J_m_hat_kg_m2"]),
+                                                            doc.motor_inertia.nominal_kg_m2,
+                                                            params.motor.inertia_kg_m2)
     certs = tuple(apply_preconditions(c, pre, options) for c in certs)
     observer_info["residual_recursion_rel_diff"] = recursion
     observer_info["sigma"] = {k: doc.modes[label].detection_discrete.sigma for k, label in GENERATOR_LABEL.items()}

@@ -156,3 +156,28 @@ def test_identified_inertia_lowers_the_error_after_the_traverse(doc, heavy_rotor
         errors[name] = e[after].max()
         assert np.all(e <= np.asarray(out["T_hs_band_N_m"]) + 1e-9)  # inside the certified band, every sample
     assert errors["adapted"] < 0.6 * errors["plain"]
+
+
+def test_inertia_metrics_closed_form():
+    from hybridcert.certificates.verification.metrics import motor_inertia_metrics
+
+    J = np.array([0.05] * 4 + [0.054] * 3 + [0.0545] * 2)
+    m = motor_inertia_metrics(J, 0.05, 0.055)
+    assert m["updates"] == 2
+    assert m["after_first_update_error_fraction"] == pytest.approx(0.054 / 0.055 - 1, rel=1e-12)
+    assert m["final_error_fraction"] == pytest.approx(0.0545 / 0.055 - 1, rel=1e-12)
+    assert m["nominal_error_fraction"] == pytest.approx(0.05 / 0.055 - 1, rel=1e-12)
+    none = motor_inertia_metrics(np.full(5, 0.05), 0.05, 0.05)
+    assert none["updates"] == 0 and none["after_first_update_kg_m2"] is None and none["final_error_fraction"] == 0
+
+
+def test_verify_reports_the_identified_inertia(doc):
+    from hybridcert.certificates.verification.verify import verify
+
+    params = load_params()
+    params = params.with_overrides({"motor": {"inertia_kg_m2": params.motor.inertia_kg_m2 * J_FACTOR}})
+    result = verify(doc, params, get_scenario("tip-out"), noise=True, seed=3)
+    m = result.metrics["motor_inertia"]
+    assert m["updates"] == 1
+    assert m["nominal_error_fraction"] == pytest.approx(1 / J_FACTOR - 1, rel=1e-9)
+    assert abs(m["after_first_update_error_fraction"]) < 0.02
