@@ -129,19 +129,22 @@ int hybridcert_observer_run_switches(int initial_mode, long long n, const double
                                      const double *omega_w_rad_s, const double *p_FW_Pa, signed char *mode,
                                      double *T_hs_N_m, double *theta_b_rad, double *residual_contact,
                                      double *residual_traverse, double *T_hs_band_N_m, double *T_hs_std_N_m,
-                                     double *x_hat, signed char *switch_mechanism);
+                                     double *x_hat, signed char *switch_mechanism, double *J_m_hat_kg_m2);
 
 int hybridcert_observer_run_switches(int initial_mode, long long n, const double *T_m_ref_N_m,
                                      const double *T_m_N_m, const double *omega_m_rad_s,
                                      const double *omega_w_rad_s, const double *p_FW_Pa, signed char *mode,
                                      double *T_hs_N_m, double *theta_b_rad, double *residual_contact,
                                      double *residual_traverse, double *T_hs_band_N_m, double *T_hs_std_N_m,
-                                     double *x_hat, signed char *switch_mechanism)
+                                     double *x_hat, signed char *switch_mechanism, double *J_m_hat_kg_m2)
 {
     hybridcert_observer_state s;
     hybridcert_observer_estimate e;
     long long k;
     int j, start_mode = initial_mode;
+#ifndef HYBRIDCERT_MOTOR_INERTIA
+    (void)J_m_hat_kg_m2; /* no motor_inertia: the caller's NaN stay */
+#endif
     hybridcert_observer_init(&s, initial_mode);
     if (n > 0) {
         start(&s, (hc_real)T_m_N_m[0], (hc_real)omega_m_rad_s[0], (hc_real)omega_w_rad_s[0]);
@@ -163,6 +166,9 @@ int hybridcert_observer_run_switches(int initial_mode, long long n, const double
             double *row = x_hat + k * HYBRIDCERT_NX;
             for (j = 0; j < HYBRIDCERT_NX; ++j) row[j] = e.x_hat[j];
         }
+#ifdef HYBRIDCERT_MOTOR_INERTIA
+        J_m_hat_kg_m2[k] = e.J_m_hat_kg_m2;
+#endif
         switch_mechanism[k] = s.mode == before ? 0 : hc_switch_mechanism(&s, before, theta_before, ev1, ev2,
                                                                            e.residual_contact,
                                                                            e.residual_traverse);
@@ -267,7 +273,7 @@ def _load(library: Path) -> ctypes.CDLL:
     run.argtypes = [ctypes.c_int, ctypes.c_longlong, *([ctypes.c_void_p] * 13)]
     switches = getattr(lib, SWITCHES_FUNCTION)
     switches.restype = ctypes.c_int
-    switches.argtypes = [ctypes.c_int, ctypes.c_longlong, *([ctypes.c_void_p] * 14)]
+    switches.argtypes = [ctypes.c_int, ctypes.c_longlong, *([ctypes.c_void_p] * 15)]
     lib.hybridcert_observer_nx.restype = ctypes.c_int
     lib.hybridcert_observer_nx.argtypes = []
     _LOADED[library] = lib
@@ -420,8 +426,10 @@ class CObserverEngine:
         -------
         dict of str to array
             Per sample: ``t_s``, ``mode_hat`` (labels), ``T_hs_hat_N_m``, ``theta_b_hat_rad``,
-            ``residual_contact``, ``residual_traverse``, ``held`` (bool) and ``x_hat`` (N, n_x, physical units).
-            The identified switches are in :attr:`switch_events` afterwards.
+            ``residual_contact``, ``residual_traverse``, ``held`` (bool), ``x_hat`` (N, n_x, physical units),
+            ``T_hs_band_N_m``, ``T_hs_std_N_m`` and ``J_m_hat_kg_m2`` (the motor inertia the estimators run; NaN
+            without the gain file's ``motor_inertia``). The identified switches are in :attr:`switch_events`
+            afterwards.
         """
         if mode is not None and mode not in MODE_LABELS:
             raise ValueError(f"unknown mode {mode!r} (known: {', '.join(MODE_LABELS)})")
@@ -435,14 +443,16 @@ class CObserverEngine:
         outputs = [np.empty(n) for _ in range(6)]  # T_hs^, theta_b^, residual_contact, residual_traverse, band, std
         x_hat = np.empty((n, self.packed.n_x))
         mechanisms = np.empty(n, dtype=np.int8)
+        J_m = np.full(n, np.nan)  # written by the step of a gain file with motor_inertia (else NaN, as numpy's)
         initial = -1 if mode is None else MODE_LABELS.index(mode)
         start = getattr(self._lib, SWITCHES_FUNCTION)(initial, n, *map(_pointer, inputs), _pointer(codes),
-                                                      *map(_pointer, outputs), _pointer(x_hat), _pointer(mechanisms))
+                                                      *map(_pointer, outputs), _pointer(x_hat), _pointer(mechanisms),
+                                                      _pointer(J_m))
         self.switch_events = switch_events(codes, mechanisms, start)
         return {"t_s": np.asarray(columns["t_s"], dtype=np.float64), "mode_hat": _MODE_OBJECTS[codes],
                 "T_hs_hat_N_m": outputs[0], "theta_b_hat_rad": outputs[1], "residual_contact": outputs[2],
                 "residual_traverse": outputs[3], "held": held, "x_hat": x_hat, "T_hs_band_N_m": outputs[4],
-                "T_hs_std_N_m": outputs[5]}
+                "T_hs_std_N_m": outputs[5], "J_m_hat_kg_m2": J_m}
 
 
 def switch_events(modes: np.ndarray, mechanisms: np.ndarray, start: int) -> list[dict[str, object]]:

@@ -29,6 +29,19 @@ and the re-run's steady samples are not scheduled (as the runtime). ``HYBRIDCERT
 1 then, and 0 for gain files without ``G_loaded``, whose generated code has neither ``ME_LOADED`` nor the schedule
 (``#if``).
 
+The motor inertia identified in the traverse (the gain file's ``motor_inertia``, ``packed.inertia``) is emitted only
+for such a file (``HYBRIDCERT_MOTOR_INERTIA`` 1 in the header; without the section the generated files are what they
+were, byte for byte): ``inertia_sample`` on every traverse sample before the update (the trapezoidal integral of the
+measured ``T_m - b_m omega_m``, a delay line of ``trim_end + 1`` samples, the six running sums), ``inertia_fit`` in
+``switch_to`` out of the traverse, before the back-dated re-run (least squares for ``1 / J_m``, the residual gate,
+the information-weighted combination with the earlier estimate, the clip), and ``inertia_models``, which forms the
+estimator matrices of the estimate in the state (``me_now``, ``me_entry_now``, ``me_loaded_now``: the packed ones
+plus ``s`` times ``DME_LOW`` or ``DME_HIGH``, element by element as numpy) at a fit only, not per sample. The
+estimator of the file's own model runs beside it (``ven`` and its history ``hist_n``: the same gain schedule and
+``lam``, the same resets, its own re-run from the packed matrices); the band output is that estimator's band
+(``band_and_std`` on its T_hs^) plus ``|T_hs^ - T_hs^_nominal|``, and the estimate's ``J_m_hat_kg_m2`` is ``1 /
+jm_theta``. The samples in the sums (``jm_n``, the fit's n) are a ``long``, not saturated.
+
 The constant matrices and options are ``static const`` arrays and scalars (the entry schedule is padded to the
 longest mode's, with its length per mode); all state is in the caller's ``hybridcert_observer_state`` (no dynamic
 memory, no non-const globals). The operations keep the runtime's order, so the double build equals the numpy
@@ -93,7 +106,7 @@ typedef $real hybridcert_real;
 #define HYBRIDCERT_ENTRY_MAX $entry_max /* the longest entry gain schedule (samples) */
 #define HYBRIDCERT_HIST_N $hist_n /* impact_backdate_samples + 1: stored samples for back-dating an impact */
 #define HYBRIDCERT_LOAD_SCHEDULE $load_schedule /* 1: the steady gain is scheduled on |T_load^| (G_loaded) */
-
+${inertia_defines}
 enum {
     HYBRIDCERT_MODE_AUTO = -1, /* initial mode from the sign of the first T_m */
     HYBRIDCERT_NEGATIVE_CONTACT = 0,
@@ -132,7 +145,7 @@ typedef struct {
     int hi; /* the next hist row to write (the oldest) */
     hybridcert_real lam; /* the tyre-load blend of the last steady update (the std's blend) */
     int since_possible; /* samples since the plant may last have lost contact in this stay (2^30: never) */
-} hybridcert_observer_state;
+${inertia_state}} hybridcert_observer_state;
 
 typedef struct {
     int mode;
@@ -142,7 +155,7 @@ typedef struct {
     hybridcert_real residual_traverse;
     hybridcert_real T_hs_band_N_m; /* the certified bound on |T_hs - T_hs^| (INFINITY: the gain file has none) */
     hybridcert_real T_hs_std_N_m; /* the filter's standard deviation of the T_hs error (NAN: none) */
-    hybridcert_real x_hat[HYBRIDCERT_NX]; /* physical: $state_names */
+${inertia_estimate}    hybridcert_real x_hat[HYBRIDCERT_NX]; /* physical: $state_names */
 } hybridcert_observer_estimate;
 
 /* Start again; initial_mode is HYBRIDCERT_MODE_AUTO or a mode (applied at the first sample). */
@@ -238,14 +251,14 @@ static const hc_real BAND_TRAVERSE_WINDOW = $band_window; /* the traverse's band
 static const int BAND_AFTER = $band_after; /* the age from which the plant may have left the identified mode */
 static const int BAND_WINDOW_N = $band_window_n; /* the detection delay in samples */
 static const hc_real BAND_LOSS_STEP = $band_loss_step; /* the most |T_hs| is at the last sample in contact */
-
+${inertia_constants}
 const char *hybridcert_mode_name(int mode)
 {
     static const char *const names[3] = {$mode_names};
     return (mode >= 0 && mode < 3) ? names[mode] : "unknown";
 }
 
-static void guard_reset(hybridcert_observer_state *s)
+${inertia_functions}static void guard_reset(hybridcert_observer_state *s)
 {
     int k;
     for (k = 0; k < GN; ++k) {
@@ -286,7 +299,7 @@ void hybridcert_observer_init(hybridcert_observer_state *s, int initial_mode)
     s->pending_count = 0;
     s->gabs = 0;
     guard_reset(s);
-}
+${inertia_init}}
 
 static void start(hybridcert_observer_state *s, hc_real T_m, hc_real omega_m, hc_real omega_w)
 {
@@ -297,7 +310,7 @@ static void start(hybridcert_observer_state *s, hc_real T_m, hc_real omega_m, hc
     x0[$i_y1] = omega_m * SY_INV[1];
     x0[$i_y2] = omega_w * SY_INV[2];
     for (r = 0; r < NX; ++r) s->ve[r] = x0[r];
-    for (c = 0; c < NC; ++c) {
+${inertia_start}    for (c = 0; c < NC; ++c) {
         hc_real acc = 0;
         for (r = 0; r < NX; ++r) acc += WC[r][c] * x0[r];
         s->vg[c] = acc;
@@ -368,28 +381,7 @@ static hc_real impact_torque(const hc_real *v)
 /* Contact confirmed by the impact evidence: the impact was `back` samples ago, so run the new mode's estimator
  * (its entry schedule from age 0, then the steady gain, not load-scheduled, as runtime.py) over those samples
  * again from the stored estimate, with the impact's shaft torque as T_hs^ (0 if impact_shaft_torque is off). */
-static void rerun_from(hybridcert_observer_state *s, int back)
-{
-    hc_real v[NVE], tmp[NX];
-    int j = s->hi - back, a, r, c;
-    j = j < 0 ? j + HIST_N : j;
-    for (c = 0; c < NVE; ++c) v[c] = s->hist[j][c];
-    v[I_HS] = impact_torque(v);
-    for (a = 0; a < back; ++a) {
-        const hc_real (*me)[NVE] = a < ENTRY_LEN[s->mode] ? ME_ENTRY[s->mode][a] : ME[s->mode];
-        for (c = NX; c < NVE; ++c) v[c] = s->hist[j][c]; /* that sample's inputs (and the 1) */
-        for (r = 0; r < NX; ++r) {
-            hc_real acc = 0;
-            for (c = 0; c < NVE; ++c) acc += me[r][c] * v[c];
-            tmp[r] = acc;
-        }
-        for (r = 0; r < NX; ++r) v[r] = tmp[r];
-        j = j + 1 < HIST_N ? j + 1 : 0;
-    }
-    for (r = 0; r < NX; ++r) s->ve[r] = v[r];
-    s->age = back;
-}
-
+${rerun_from}
 static void switch_to(hybridcert_observer_state *s, int target)
 {
     int back;
@@ -407,14 +399,14 @@ static void switch_to(hybridcert_observer_state *s, int target)
         }
         s->theta_b = theta < -ALPHA ? -ALPHA : (theta > ALPHA ? ALPHA : theta);
         s->ve[I_HS] = 0; /* reset map: no torque in the gap */
-        s->ev1 = s->ev2 = 0;
+${inertia_gap}        s->ev1 = s->ev2 = 0;
         s->flank_count = 0;
     } else {
         s->theta_b = (hc_real)(target - 1) * ALPHA;
         guard_reset(s);
         if (s->backdate >= 0) s->ve[I_HS] = impact_torque(s->ve); /* the impact showed: reset map to its torque */
-    }
-    back = (target != TRAV && s->backdate > 0) ? (s->backdate < s->age ? s->backdate : s->age) : 0;
+${inertia_impact}    }
+${inertia_switch}    back = (target != TRAV && s->backdate > 0) ? (s->backdate < s->age ? s->backdate : s->age) : 0;
     s->backdate = -1;
     s->mode = target;
     s->age = 0;
@@ -554,9 +546,49 @@ void hybridcert_observer_step(hybridcert_observer_state *s, hc_real T_m_ref_N_m,
     out->theta_b_rad = s->theta_b;
     out->residual_contact = r_c;
     out->residual_traverse = r_t;
-    band_and_std(s, out->T_hs_N_m, &out->T_hs_band_N_m, &out->T_hs_std_N_m);
+${band_out}
     /* 3. the continuous-state update over the coming sample (the entry gain schedule's, then the steady gain,
      * scheduled on |T_load^| if the gain file has G_loaded), then theta_b integration */
+${update}    for (r = 0; r < NX; ++r) s->ve[r] = tmp[r];
+    if (s->mode == TRAV) {
+        /* the measured relative speed (unbiased; the estimator's speeds follow its model), plus what remains
+         * of the shaft's relaxation after the lash opened */
+        const hc_real rate = s->ve[NX + 3] * SX1_OVER_I - s->ve[NX + 4] * SX2;
+        const hc_real relax = s->relax;
+        hc_real theta;
+        s->relax = relax * RELAX_A;
+        theta = s->theta_b + rate * TS + relax * ((hc_real)1.0 - RELAX_A);
+        s->theta_b = theta < -ALPHA ? -ALPHA : (theta > ALPHA ? ALPHA : theta);
+    }
+}
+""")
+
+_RERUN_FROM = """\
+static void rerun_from(hybridcert_observer_state *s, int back)
+{
+    hc_real v[NVE], tmp[NX];
+    int j = s->hi - back, a, r, c;
+    j = j < 0 ? j + HIST_N : j;
+    for (c = 0; c < NVE; ++c) v[c] = s->hist[j][c];
+    v[I_HS] = impact_torque(v);
+    for (a = 0; a < back; ++a) {
+        const hc_real (*me)[NVE] = a < ENTRY_LEN[s->mode] ? ME_ENTRY[s->mode][a] : ME[s->mode];
+        for (c = NX; c < NVE; ++c) v[c] = s->hist[j][c]; /* that sample's inputs (and the 1) */
+        for (r = 0; r < NX; ++r) {
+            hc_real acc = 0;
+            for (c = 0; c < NVE; ++c) acc += me[r][c] * v[c];
+            tmp[r] = acc;
+        }
+        for (r = 0; r < NX; ++r) v[r] = tmp[r];
+        j = j + 1 < HIST_N ? j + 1 : 0;
+    }
+    for (r = 0; r < NX; ++r) s->ve[r] = v[r];
+    s->age = back;
+}
+"""
+"""``rerun_from`` of a gain file without ``motor_inertia``."""
+
+_UPDATE = """\
     {
         const int i = s->hi;
         const int age = s->age;
@@ -589,19 +621,343 @@ void hybridcert_observer_step(hybridcert_observer_state *s, hc_real T_m_ref_N_m,
         }
         if (age < AGE_MAX) s->age = age + 1; /* saturates: from NE on every mode uses its steady gain */
     }
-    for (r = 0; r < NX; ++r) s->ve[r] = tmp[r];
-    if (s->mode == TRAV) {
-        /* the measured relative speed (unbiased; the estimator's speeds follow its model), plus what remains
-         * of the shaft's relaxation after the lash opened */
-        const hc_real rate = s->ve[NX + 3] * SX1_OVER_I - s->ve[NX + 4] * SX2;
-        const hc_real relax = s->relax;
-        hc_real theta;
-        s->relax = relax * RELAX_A;
-        theta = s->theta_b + rate * TS + relax * ((hc_real)1.0 - RELAX_A);
-        s->theta_b = theta < -ALPHA ? -ALPHA : (theta > ALPHA ? ALPHA : theta);
+"""
+"""The step's estimator update (the ``$update`` block) of a gain file without ``motor_inertia``."""
+
+_BAND_OUT = "    band_and_std(s, out->T_hs_N_m, &out->T_hs_band_N_m, &out->T_hs_std_N_m);"
+
+# ---------------------------------------------------------------------------------------------------------------
+# the motor inertia identified in the traverse (``motor_inertia``): emitted only for a packed observer with
+# ``inertia``, so the C of a gain file without the section is what it was
+
+_INERTIA_DEFINES = Template("""\
+#define HYBRIDCERT_MOTOR_INERTIA 1 /* the motor inertia is identified in the traverse (motor_inertia) */
+#define HYBRIDCERT_ENTRY_DIM $ne_dim /* HYBRIDCERT_ENTRY_MAX, at least 1 */
+#define HYBRIDCERT_JM_FIFO $fifo /* trim_end_samples + 1: the fit's delay line */
+""")
+
+_INERTIA_STATE = Template("""\
+    /* the motor inertia identified in the traverse (motor_inertia) */
+    hybridcert_real ven[HYBRIDCERT_NX + 6]; /* the estimator of the gain file's own (nominal) model, [x~, u, y~, 1] */
+    hybridcert_real hist_n[HYBRIDCERT_HIST_N][HYBRIDCERT_NX]; /* ring of its x~ before each sample's update */
+    hybridcert_real jm_theta; /* 1 / J_m^, the inertia the estimators run */
+    hybridcert_real jm_info; /* its information */
+    int jm_count; /* samples of this traverse (saturates at 2^30) */
+    hybridcert_real jm_I; /* the trapezoidal integral of the measured T_m - b_m omega_m over this traverse */
+    hybridcert_real jm_T0; /* the last traverse sample's T_m and omega_m */
+    hybridcert_real jm_w0;
+    hybridcert_real jm_fifo_w[HYBRIDCERT_JM_FIFO]; /* the last trim_end + 1 samples' omega_m and I */
+    hybridcert_real jm_fifo_I[HYBRIDCERT_JM_FIFO];
+    int jm_fifo_in[HYBRIDCERT_JM_FIFO]; /* 1: the sample is past the trim at the traverse's start */
+    int jm_fi; /* the next slot to write (then the oldest) */
+    long jm_n; /* samples in the sums */
+    hybridcert_real jm_sI; /* sum I, sum I^2, sum omega_m, sum omega_m I, sum omega_m^2 */
+    hybridcert_real jm_sII;
+    hybridcert_real jm_sw;
+    hybridcert_real jm_swI;
+    hybridcert_real jm_sww;
+    /* the estimator of J_m^: the packed matrices plus s times their change to the interval's end (at each fit) */
+    hybridcert_real me_now[3][HYBRIDCERT_NX][HYBRIDCERT_NX + 6];
+    hybridcert_real me_entry_now[3][HYBRIDCERT_ENTRY_DIM][HYBRIDCERT_NX][HYBRIDCERT_NX + 6];
+$loaded_now""")
+
+_INERTIA_LOADED_STATE = "    hybridcert_real me_loaded_now[3][HYBRIDCERT_NX][HYBRIDCERT_NX + 6];\n"
+
+_INERTIA_ESTIMATE = "    hybridcert_real J_m_hat_kg_m2; /* the motor inertia the estimators run [kg m^2] */\n"
+
+_INERTIA_CONSTANTS = Template("""\
+/* the motor inertia (motor_inertia): the packed change of each mode's estimator to the interval's ends,
+ * [A_end - A | B_end - B | 0 | 0], and the fit's constants */
+static const hc_real DME_LOW[3][NX][NVE] = {
+$dme_low
+};
+static const hc_real DME_HIGH[3][NX][NVE] = {
+$dme_high
+};
+static const hc_real THETA_NOMINAL = $theta_nominal; /* 1 / J_m, nominal */
+static const hc_real THETA_LOW = $theta_low; /* 1 / J_m at the interval's lower end (the largest) */
+static const hc_real THETA_HIGH = $theta_high; /* 1 / J_m at its upper end */
+static const hc_real PRIOR_INFORMATION = $prior_information; /* 1 / var of the prior on 1 / J_m */
+static const hc_real B_M = $b_m; /* the motor's viscous friction [N m s/rad] */
+static const hc_real INFO_PER_SUM = $information_per_sum; /* 1 / sigma_omega_m^2 */
+static const hc_real FORGETTING = $forgetting; /* the earlier information's weight per traverse */
+static const int TRIM_START = $trim_start; /* samples left out at a traverse's start */
+static const int TRIM_END = $trim_end; /* and at its end (the FIFO's delay) */
+static const long MIN_SAMPLES = $min_samples; /* the fewest a fit uses */
+#define JM_FIFO HYBRIDCERT_JM_FIFO
+""")
+
+_INERTIA_FUNCTIONS = Template("""\
+/* The motor inertia identified in the traverse (runtime.py _inertia_*): per traverse the least-squares fit
+ * omega_m = a + theta I, I the trapezoidal integral of the measured T_m - B_M omega_m, over the samples past the
+ * first TRIM_START, each once TRIM_END later samples are in the traverse too; at the switch out of the traverse
+ * its information is added to the earlier estimate's (weighted by FORGETTING), the estimate clipped to
+ * [THETA_HIGH, THETA_LOW]; a fit whose residuals are not the sensor noise is left out. */
+static void inertia_traverse_reset(hybridcert_observer_state *s)
+{
+    int k;
+    s->jm_count = 0;
+    s->jm_I = 0;
+    s->jm_T0 = 0;
+    s->jm_w0 = 0;
+    for (k = 0; k < JM_FIFO; ++k) {
+        s->jm_fifo_w[k] = 0;
+        s->jm_fifo_I[k] = 0;
+        s->jm_fifo_in[k] = 0;
+    }
+    s->jm_fi = 0;
+    s->jm_n = 0;
+    s->jm_sI = 0;
+    s->jm_sII = 0;
+    s->jm_sw = 0;
+    s->jm_swI = 0;
+    s->jm_sww = 0;
+}
+
+/* The estimators of 1 / J_m^ = jm_theta (runtime.py _inertia_models): every packed estimator matrix plus frac
+ * times its change to the interval's end on the estimate's side (frac its fraction of the way in 1 / J_m),
+ * formed element by element as numpy does; only at a fit (and the start), not per sample. */
+static void inertia_models(hybridcert_observer_state *s)
+{
+    const hc_real theta = s->jm_theta;
+    const hc_real (*dm)[NX][NVE];
+    hc_real span, frac;
+    int m, j, r, c;
+    if (theta >= THETA_NOMINAL) {
+        span = THETA_LOW - THETA_NOMINAL;
+        dm = DME_LOW;
+        frac = span > 0 ? (theta - THETA_NOMINAL) / span : (hc_real)0.0;
+    } else {
+        span = THETA_NOMINAL - THETA_HIGH;
+        dm = DME_HIGH;
+        frac = span > 0 ? (THETA_NOMINAL - theta) / span : (hc_real)0.0;
+    }
+    for (m = 0; m < 3; ++m)
+        for (r = 0; r < NX; ++r)
+            for (c = 0; c < NVE; ++c) {
+                const hc_real d = dm[m][r][c];
+                s->me_now[m][r][c] = ME[m][r][c] + frac * d;
+                for (j = 0; j < NE_DIM; ++j) s->me_entry_now[m][j][r][c] = ME_ENTRY[m][j][r][c] + frac * d;
+$loaded_models            }
+}
+
+/* The start: the nominal inertia with the prior's information, the file's models, the nominal-model estimator
+ * at 0 (set by start() at the first sample). */
+static void inertia_reset(hybridcert_observer_state *s)
+{
+    int r, c;
+    for (c = 0; c < NVE; ++c) s->ven[c] = 0;
+    s->ven[NVE - 1] = 1; /* the constant 1 the offset column F d0 multiplies */
+    for (r = 0; r < HIST_N; ++r)
+        for (c = 0; c < NX; ++c) s->hist_n[r][c] = 0;
+    s->jm_theta = THETA_NOMINAL;
+    s->jm_info = PRIOR_INFORMATION;
+    inertia_models(s); /* at the nominal inertia: frac = 0, the packed matrices */
+    inertia_traverse_reset(s);
+}
+
+/* One traverse sample of the fit (before the update, on the sample's scaled measurements in ve): the integral,
+ * then the sample into the delay line of TRIM_END + 1; the oldest leaves it into the sums. */
+static void inertia_sample(hybridcert_observer_state *s)
+{
+    const hc_real T = s->ve[NX + 2] / SY_INV[0];
+    const hc_real w = s->ve[NX + 3] / SY_INV[1];
+    const int k = s->jm_count;
+    const int p = s->jm_fi;
+    if (k > 0) s->jm_I += TS * ((hc_real)0.5 * (T + s->jm_T0) - B_M * (hc_real)0.5 * (w + s->jm_w0));
+    s->jm_T0 = T;
+    s->jm_w0 = w;
+    if (k < (1 << 30)) s->jm_count = k + 1;
+    s->jm_fifo_w[p] = w;
+    s->jm_fifo_I[p] = s->jm_I;
+    s->jm_fifo_in[p] = k >= TRIM_START;
+    s->jm_fi = p + 1 < JM_FIFO ? p + 1 : 0;
+    if (k >= TRIM_END) { /* TRIM_END + 1 samples in the line: the oldest (sample k - TRIM_END) leaves it */
+        const int o = s->jm_fi;
+        if (s->jm_fifo_in[o]) {
+            const hc_real wo = s->jm_fifo_w[o], Io = s->jm_fifo_I[o];
+            s->jm_n += 1;
+            s->jm_sI += Io;
+            s->jm_sII += Io * Io;
+            s->jm_sw += wo;
+            s->jm_swI += wo * Io;
+            s->jm_sww += wo * wo;
+        }
     }
 }
+
+/* The end of a traverse (runtime.py _inertia_fit): the least-squares 1 / J_m of its samples, combined with the
+ * earlier estimate by information, clipped; then the estimators' models move to the estimate. */
+static void inertia_fit(hybridcert_observer_state *s)
+{
+    const long n = s->jm_n;
+    hc_real nr, Sxx, Sxy, Syy, theta_fit, sse, info_fit;
+    if (n < MIN_SAMPLES) return;
+    nr = (hc_real)n;
+    Sxx = s->jm_sII - s->jm_sI * s->jm_sI / nr;
+    if (!(Sxx > 0)) return;
+    Sxy = s->jm_swI - s->jm_sI * s->jm_sw / nr;
+    Syy = s->jm_sww - s->jm_sw * s->jm_sw / nr;
+    theta_fit = Sxy / Sxx;
+    sse = Syy - Sxy * theta_fit;
+    sse = sse > 0 ? sse : (hc_real)0.0;
+    info_fit = Sxx * INFO_PER_SUM;
+    /* residuals of the sensor noise (at most 3 sigma rms: no sample in contact) and a positive 1 / J_m */
+    if (sse * INFO_PER_SUM <= (hc_real)9.0 * (hc_real)(n - 2) && theta_fit > 0) {
+        const hc_real prior = FORGETTING * s->jm_info;
+        hc_real theta = (prior * s->jm_theta + info_fit * theta_fit) / (prior + info_fit);
+        theta = theta < THETA_HIGH ? THETA_HIGH : (theta > THETA_LOW ? THETA_LOW : theta);
+        s->jm_theta = theta;
+        s->jm_info = prior + info_fit;
+        inertia_models(s);
+    }
+}
+
 """)
+
+_INERTIA_LOADED_MODELS = ("                s->me_loaded_now[m][r][c] = ME_LOADED[m][r][c] + frac * d;\n")
+
+_INERTIA_INIT = "    inertia_reset(s);\n"
+_INERTIA_START = "    for (r = 0; r < NX; ++r) s->ven[r] = x0[r];\n"
+_INERTIA_GAP = "        s->ven[I_HS] = 0;\n"
+_INERTIA_IMPACT = "        if (s->backdate >= 0) s->ven[I_HS] = impact_torque(s->ven);\n"
+_INERTIA_SWITCH = """\
+    if (s->mode == TRAV) inertia_fit(s); /* the end of a traverse: the inertia's fit */
+    inertia_traverse_reset(s);
+"""
+
+_INERTIA_BAND_OUT = """\
+    {
+        /* the band of the file's own-model estimator (beside it) plus the two T_hs^'s difference: |T_hs - T_hs^| <=
+         * |T_hs - T_hs^_nominal| + |T_hs^_nominal - T_hs^| (runtime.py _band_out) */
+        const hc_real T_n = s->mode == TRAV ? (hc_real)0.0 : s->ven[I_HS] * SX[I_HS];
+        const hc_real d = out->T_hs_N_m - T_n;
+        band_and_std(s, T_n, &out->T_hs_band_N_m, &out->T_hs_std_N_m);
+        out->T_hs_band_N_m += d >= 0 ? d : -d;
+    }
+    out->J_m_hat_kg_m2 = (hc_real)1.0 / s->jm_theta;"""
+
+_INERTIA_RERUN_FROM = """\
+static void rerun_from(hybridcert_observer_state *s, int back)
+{
+    hc_real v[NVE], tmp[NX];
+    int run, j, a, r, c;
+    /* run 0: the estimator of J_m^ (its matrices now); run 1: the nominal model's, from its own stored x~ */
+    for (run = 0; run < 2; ++run) {
+        hc_real *target = run ? s->ven : s->ve;
+        j = s->hi - back;
+        j = j < 0 ? j + HIST_N : j;
+        for (c = 0; c < NVE; ++c) v[c] = s->hist[j][c];
+        if (run)
+            for (c = 0; c < NX; ++c) v[c] = s->hist_n[j][c];
+        v[I_HS] = impact_torque(v);
+        for (a = 0; a < back; ++a) {
+            const int steady = a >= ENTRY_LEN[s->mode];
+            const hc_real (*me)[NVE] = run ? (steady ? ME[s->mode] : ME_ENTRY[s->mode][a])
+                                           : (const hc_real (*)[NVE])(steady ? s->me_now[s->mode]
+                                                                            : s->me_entry_now[s->mode][a]);
+            for (c = NX; c < NVE; ++c) v[c] = s->hist[j][c]; /* that sample's inputs (and the 1) */
+            for (r = 0; r < NX; ++r) {
+                hc_real acc = 0;
+                for (c = 0; c < NVE; ++c) acc += me[r][c] * v[c];
+                tmp[r] = acc;
+            }
+            for (r = 0; r < NX; ++r) v[r] = tmp[r];
+            j = j + 1 < HIST_N ? j + 1 : 0;
+        }
+        for (r = 0; r < NX; ++r) target[r] = v[r];
+    }
+    s->age = back;
+}
+"""
+
+_INERTIA_UPDATE = """\
+    {
+        const int i = s->hi;
+        const int age = s->age;
+        const int mode = s->mode;
+        hc_real tmp_n[NX];
+        /* the estimator of J_m^ (the matrices inertia_models formed at the last fit) and the nominal model's */
+        const hc_real (*me)[NVE] = (const hc_real (*)[NVE])(age < ENTRY_LEN[mode] ? s->me_entry_now[mode][age]
+                                                                                  : s->me_now[mode]);
+        const hc_real (*mn)[NVE] = age < ENTRY_LEN[mode] ? ME_ENTRY[mode][age] : ME[mode];
+#if HYBRIDCERT_LOAD_SCHEDULE
+        hc_real blend[NX][NVE], blend_n[NX][NVE];
+        if (age >= ENTRY_LEN[mode]) {
+            /* the steady gain's tyre-load schedule on the estimate before this update: G below |T_load^| =
+             * LOAD_LO, G_loaded from LOAD_LO + LOAD_WIDTH on, M + lam (M_loaded - M) in between; the same lam
+             * (of the J_m^ estimate, as runtime.py) for the nominal model's */
+            const hc_real load = s->ve[I_LOAD];
+            const hc_real lam = ((load >= 0 ? load : -load) * S_LOAD - LOAD_LO) / LOAD_WIDTH;
+            s->lam = lam >= (hc_real)1.0 ? (hc_real)1.0 : (lam > 0 ? lam : (hc_real)0.0);
+            if (lam >= (hc_real)1.0) {
+                me = (const hc_real (*)[NVE])s->me_loaded_now[mode];
+                mn = ME_LOADED[mode];
+            } else if (lam > 0) {
+                const hc_real (*ml)[NVE] = (const hc_real (*)[NVE])s->me_loaded_now[mode];
+                const hc_real (*mln)[NVE] = ME_LOADED[mode];
+                for (r = 0; r < NX; ++r)
+                    for (c = 0; c < NVE; ++c) {
+                        blend[r][c] = me[r][c] + lam * (ml[r][c] - me[r][c]);
+                        blend_n[r][c] = mn[r][c] + lam * (mln[r][c] - mn[r][c]);
+                    }
+                me = (const hc_real (*)[NVE])blend;
+                mn = (const hc_real (*)[NVE])blend_n;
+            }
+        }
+#endif
+        /* [x^ before this sample's update, this sample's inputs], and the nominal model's x^: for back-dating */
+        for (c = 0; c < NVE; ++c) s->hist[i][c] = s->ve[c];
+        for (c = 0; c < NX; ++c) s->hist_n[i][c] = s->ven[c];
+        s->hi = i + 1 < HIST_N ? i + 1 : 0;
+        if (mode == TRAV) inertia_sample(s); /* the inertia's fit: this traverse sample's T_m and omega_m */
+        for (c = NX; c < NVE; ++c) s->ven[c] = s->ve[c]; /* the nominal model's update, on the same inputs */
+        for (r = 0; r < NX; ++r) {
+            hc_real acc = 0;
+            for (c = 0; c < NVE; ++c) acc += mn[r][c] * s->ven[c];
+            tmp_n[r] = acc;
+        }
+        for (r = 0; r < NX; ++r) s->ven[r] = tmp_n[r];
+        for (r = 0; r < NX; ++r) {
+            hc_real acc = 0;
+            for (c = 0; c < NVE; ++c) acc += me[r][c] * s->ve[c];
+            tmp[r] = acc;
+        }
+        if (age < AGE_MAX) s->age = age + 1; /* saturates: from NE on every mode uses its steady gain */
+    }
+"""
+
+
+def _real_or_inf(value: float) -> str:
+    """:func:`_num`, and ``(hc_real)INFINITY`` for +inf (the prior's information of a zero-width interval)."""
+    return "(hc_real)INFINITY" if value == math.inf else _num(value)
+
+
+def _inertia_values(packed: PackedObserver, ne_dim: int) -> dict[str, str]:
+    """The template values of the motor inertia's identification: empty (and the plain estimator update, re-run
+    and band) without ``motor_inertia``, so that gain file's C is unchanged."""
+    c = packed.inertia
+    if c is None:
+        return {"inertia_defines": "", "inertia_state": "", "inertia_estimate": "", "inertia_constants": "",
+                "inertia_functions": "", "inertia_init": "", "inertia_start": "", "inertia_gap": "",
+                "inertia_impact": "", "inertia_switch": "", "band_out": _BAND_OUT, "rerun_from": _RERUN_FROM,
+                "update": _UPDATE}
+    loaded = packed.load_schedule is not None
+    return {
+        "inertia_defines": _INERTIA_DEFINES.substitute(ne_dim=ne_dim, fifo=c.trim_end + 1),
+        "inertia_state": _INERTIA_STATE.substitute(loaded_now=_INERTIA_LOADED_STATE if loaded else ""),
+        "inertia_estimate": _INERTIA_ESTIMATE,
+        "inertia_constants": _INERTIA_CONSTANTS.substitute(
+            dme_low=_per_mode(c.dMe_low), dme_high=_per_mode(c.dMe_high), theta_nominal=_num(c.theta_nominal),
+            theta_low=_num(c.theta_low), theta_high=_num(c.theta_high),
+            prior_information=_real_or_inf(c.prior_information), b_m=_num(c.b_m),
+            information_per_sum=_num(c.information_per_sum), forgetting=_num(c.forgetting),
+            trim_start=int(c.trim_start), trim_end=int(c.trim_end), min_samples=int(c.min_samples)),
+        "inertia_functions": _INERTIA_FUNCTIONS.substitute(loaded_models=_INERTIA_LOADED_MODELS if loaded else ""),
+        "inertia_init": _INERTIA_INIT, "inertia_start": _INERTIA_START, "inertia_gap": _INERTIA_GAP,
+        "inertia_impact": _INERTIA_IMPACT, "inertia_switch": _INERTIA_SWITCH, "band_out": _INERTIA_BAND_OUT,
+        "rerun_from": _INERTIA_RERUN_FROM, "update": _INERTIA_UPDATE,
+    }
 
 _HARNESS = r"""/* Test/benchmark harness: stdin = n x 5 doubles [T_m_ref, T_m, omega_m, omega_w, p_FW] (native binary),
  * stdout = n x 5 doubles [mode, T_hs, theta_b, residual_contact, residual_traverse].
@@ -778,6 +1134,8 @@ def _check_packing(packed: PackedObserver) -> None:
     """The C loops' bounds: every packed matrix is [state | u | y~ | offset]."""
     nx, ng = packed.n_x, packed.n_generator
     mats = [*packed.Me.values(), *(M for e in packed.Me_entry.values() for M in e), *packed.Me_loaded.values()]
+    if packed.inertia is not None:
+        mats += [*packed.inertia.dMe_low.values(), *packed.inertia.dMe_high.values()]
     if packed.Mg.shape != (ng, ng + 6) or any(M.shape != (nx, nx + 6) for M in mats):
         raise ValueError("the packed matrices are not [state | u | y~ | offset]: codegen is out of date")
 
@@ -834,9 +1192,6 @@ def generate(packed: PackedObserver, real: str = "double") -> dict[str, str]:
     if real not in REAL_TYPES:
         raise ValueError(f"real type must be one of {', '.join(REAL_TYPES)} (got {real!r})")
     _check_packing(packed)
-    if packed.inertia is not None:
-        raise ValueError(f"{packed.source}: motor_inertia: the generated C step does not identify the motor inertia "
-                         "yet (synthesize without motor_inertia_identification, or run the numpy engine)")
     nx, ng, options, guard = packed.n_x, packed.n_generator, packed.options, packed.guard
     entry_len = packed.entry_lengths
     entry_max = max(entry_len)
@@ -874,7 +1229,7 @@ def generate(packed: PackedObserver, real: str = "double") -> dict[str, str]:
         "impact_ev": _num(packed.impact_evidence), "alpha_impact": _num(alpha - packed.impact_window_rad),
         "impact_timeout": packed.impact_timeout_samples, "impact_backdate": packed.impact_backdate_samples,
         "hist_n": packed.history_rows, "age_max": packed.age_cap,
-        **_band_values(packed),
+        **_band_values(packed), **_inertia_values(packed, ne_dim),
     }
     return {HEADER_FILE: _HEADER.substitute(values), SOURCE_FILE: _SOURCE.substitute(values)}
 
