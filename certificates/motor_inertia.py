@@ -43,6 +43,13 @@ after it happened, and a sample in contact carries the shaft's torque."""
 MIN_SAMPLES = 8
 """The fewest samples a traverse fit uses."""
 
+MARGIN = 1e-6
+"""The stored in-stay contraction is the synthesis's feasible ``r`` plus this; ``check`` recomputes the vertices'
+largest P-norm in numpy and holds it against the stored value."""
+
+DECAY_ID = "motor_inertia/decay"
+"""The check of the in-stay contraction over the interval, per mode (``motor_inertia/decay/<mode>``)."""
+
 MODEL_RTOL = 1e-12
 """``check`` compares the stored end models with the rebuilt ones to this times the array's largest entry."""
 
@@ -104,6 +111,27 @@ def section(doc: Any) -> dict[str, Any] | None:
     }
 
 
+def closed_loops(mode: Any, A_low: Any, A_high: Any) -> list[np.ndarray]:
+    """The vertex closed loops of one mode's steady estimator over the inertia's interval and the load blend:
+    ``A_v - G C`` for ``A_v`` in ``{A, A_low, A_high}`` and ``G`` in ``{G, G_loaded}``. Every update the runtime
+    runs in a steady stay (any blend ``lambda``, any inertia in the interval) is a convex combination of them."""
+    e = mode.estimation_discrete
+    gains = [e.G] + ([e.G_loaded] if e.G_loaded is not None else [])
+    models = [e.A, np.asarray(A_low, dtype=float), np.asarray(A_high, dtype=float)]
+    return [A - G @ e.C for A in models for G in gains]
+
+
+def vertex_contraction(P: np.ndarray, Ms: list[np.ndarray]) -> float:
+    """``max_v ||P^(1/2) M_v P^(-1/2)||_2``, from the generalised eigenvalues of ``(M_v^T P M_v, P)``."""
+    L = np.linalg.cholesky(P)
+    Li = np.linalg.inv(L)
+    worst = 0.0
+    for M in Ms:
+        X = Li @ M.T @ P @ M @ Li.T
+        worst = max(worst, float(np.max(np.linalg.eigvalsh(0.5 * (X + X.T)))))
+    return float(np.sqrt(max(worst, 0.0)))
+
+
 def _differs(stored: np.ndarray, rebuilt: np.ndarray) -> float:
     """The largest entry difference relative to the larger array's largest entry."""
     scale = max(float(np.max(np.abs(rebuilt))), float(np.max(np.abs(stored))), 1e-300)
@@ -162,4 +190,23 @@ def check_motor_inertia(doc: Any) -> list[Any]:
     what = "the motor inertia's identification and the estimator models at its interval's ends"
     note = (f"{what}: equal to the ones rebuilt from the parameters and the box" if not diffs
             else f"{what}: " + "; ".join(diffs[:4]) + (f" and {len(diffs) - 4} more" if len(diffs) > 4 else ""))
-    return [CheckResult(MODELS_ID, "motor_inertia", "discrete", None, float(len(diffs)), 0.0, not diffs, None, note)]
+    out = [CheckResult(MODELS_ID, "motor_inertia", "discrete", None, float(len(diffs)), 0.0, not diffs, None, note)]
+    mi = doc.motor_inertia
+    if mi is None or mi.P is None:
+        return out
+    for label, mode in doc.modes.items():
+        claimed = float(mi.contraction[label])
+        P = np.asarray(mi.P[label], dtype=float)
+        what = (f"the steady estimator of {label} contracts by {claimed:.6g} per sample in motor_inertia.P at every "
+                "motor inertia of the interval and every load blend (the vertices A, A_low, A_high x G, G_loaded)")
+        try:
+            value = vertex_contraction(P, closed_loops(mode, mi.A_low[label], mi.A_high[label]))
+            problem = "" if np.allclose(P, P.T, rtol=0, atol=0) else "P is not symmetric"
+        except np.linalg.LinAlgError:
+            value, problem = math.inf, "P is not positive definite"
+        holds = not problem and value <= claimed < 1.0
+        note = f"{what}: {problem}" if problem else (f"{what}: largest {value:.9g}" + ("" if holds else
+                                                     f" > {claimed:.9g}" if value > claimed else "; not < 1"))
+        out.append(CheckResult(f"{DECAY_ID}/{label}", "motor_inertia_decay", "discrete", label, value, claimed,
+                               holds, None, note))
+    return out

@@ -947,8 +947,15 @@ class MotorInertiaData(_Record):
     B_low: dict[str, np.ndarray]
     A_high: dict[str, np.ndarray]
     B_high: dict[str, np.ndarray]
+    # the in-stay decay over the interval: per mode a P and the contraction r every steady closed loop the runtime
+    # may run (any load blend, any inertia in the interval) has in it; absent when the synthesis found none
+    P: dict[str, np.ndarray] | None = field(default=None, metadata=_OPTIONAL)
+    contraction: dict[str, float] | None = field(default=None, metadata=_OPTIONAL)
 
     def _validate(self, path: str) -> None:
+        if (self.P is None) != (self.contraction is None):
+            raise _Invalid(_join(path, "P" if self.P is None else "contraction"), "missing (P and contraction come "
+                                                                                  "together)")
         if not 0 < self.lower_kg_m2 <= self.nominal_kg_m2 <= self.upper_kg_m2:
             raise _Invalid(path, "expected 0 < lower_kg_m2 <= nominal_kg_m2 <= upper_kg_m2")
         if not 0 < self.forgetting <= 1:
@@ -959,7 +966,7 @@ class MotorInertiaData(_Record):
             raise _Invalid(_join(path, "viscous_friction_N_m_s_per_rad"), "expected a number >= 0")
         if min(self.trim_start_samples, self.trim_end_samples) < 0 or self.min_samples < 2:
             raise _Invalid(path, "expected trim_start_samples, trim_end_samples >= 0 and min_samples >= 2")
-        for key in ("A_low", "B_low", "A_high", "B_high"):
+        for key in ("A_low", "B_low", "A_high", "B_high", *(("P", "contraction") if self.P is not None else ())):
             if set(getattr(self, key)) != set(MODE_LABELS):
                 raise _Invalid(_join(path, key), f"expected the modes {', '.join(MODE_LABELS)}")
 
@@ -1135,7 +1142,7 @@ class GainDocument(_Record):
             raise _Invalid("runtime.load_schedule_N_m", "no estimator has G_loaded to schedule")
         if self.motor_inertia is not None:
             for key, shape in (("A_low", (n_x, n_x)), ("B_low", (n_x, n_u)), ("A_high", (n_x, n_x)),
-                               ("B_high", (n_x, n_u))):
+                               ("B_high", (n_x, n_u)), *((("P", (n_x, n_x)),) if self.motor_inertia.P else ())):
                 for label, M in getattr(self.motor_inertia, key).items():
                     _expect(M, shape, f"motor_inertia.{key}.{label}")
         for time, est in self.estimation.items():

@@ -282,6 +282,12 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
 
             raise HybridcertInputError("spec: motor_inertia_identification needs motor.inertia_kg_m2 in uncertainty "
                                        "(the interval the runtime identifies it in)")
+        from hybridcert.synthesis.inertia_decay import inertia_decay
+
+        decay = inertia_decay(doc, inertia)
+        if decay is not None:
+            inertia["P"] = {k: v["P"] for k, v in decay.items()}
+            inertia["contraction"] = {k: v["contraction"] for k, v in decay.items()}
         extra["motor_inertia"] = inertia
     try:
         band = error_band_data(doc)

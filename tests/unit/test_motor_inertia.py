@@ -181,3 +181,43 @@ def test_verify_reports_the_identified_inertia(doc):
     assert m["updates"] == 1
     assert m["nominal_error_fraction"] == pytest.approx(1 / J_FACTOR - 1, rel=1e-9)
     assert abs(m["after_first_update_error_fraction"]) < 0.02
+
+
+def test_in_stay_decay_holds_at_every_blend_and_inertia(doc):
+    from hybridcert.certificates.motor_inertia import DECAY_ID
+
+    mi = doc.motor_inertia
+    results = {r.id: r for r in check_gain_file(doc)}
+    rng = np.random.default_rng(7)
+    for label, mode in doc.modes.items():
+        r = float(mi.contraction[label])
+        assert results[f"{DECAY_ID}/{label}"].holds and r < 0.98
+        P = np.asarray(mi.P[label])
+        e = mode.estimation_discrete
+        L = np.linalg.cholesky(P)
+        # the runtime's steady updates at random inertias and load blends, one after another: the P-norm of the
+        # error falls by at least r per sample (an independent sampling of the convex hull the check bounds)
+        x = rng.normal(size=P.shape[0])
+        x = mode.W @ (mode.W.T @ x)
+        for _ in range(200):
+            s, lam = rng.uniform(-1, 1), rng.uniform(0, 1)
+            A = e.A + abs(s) * ((mi.A_low if s > 0 else mi.A_high)[label] - e.A)
+            G = e.G if e.G_loaded is None else (1 - lam) * e.G + lam * e.G_loaded
+            y = (A - G @ e.C) @ x
+            assert np.linalg.norm(L.T @ y) <= r * np.linalg.norm(L.T @ x) * (1 + 1e-12)
+            x = y / np.linalg.norm(L.T @ y)
+
+
+@pytest.mark.parametrize("edit", ["contraction", "P"])
+def test_in_stay_decay_red_when_its_claim_is_false(doc, edit):
+    from hybridcert.certificates.motor_inertia import DECAY_ID
+
+    d = doc.to_dict()
+    if edit == "contraction":
+        d["motor_inertia"]["contraction"]["traverse"] = 0.95  # below the traverse loop's own spectral radius 0.9718
+    else:
+        P = np.eye(len(d["motor_inertia"]["P"]["traverse"]))  # the identity: the closed loops do not contract in it
+        d["motor_inertia"]["P"]["traverse"] = P.tolist()
+    results = {r.id: r for r in check_gain_file(GainDocument.from_dict(d))}
+    assert not results[f"{DECAY_ID}/traverse"].holds
+    assert results[f"{DECAY_ID}/positive_contact"].holds
