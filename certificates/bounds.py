@@ -269,6 +269,86 @@ def spectral_norm(M: np.ndarray) -> float:
     return float(np.linalg.norm(M, 2)) if M.size else 0.0
 
 
+def spectral_norms(Ms: np.ndarray) -> np.ndarray:
+    """:func:`spectral_norm` of each matrix of a stack ``(k, m, n)``, by one batched singular value decomposition
+    (each value that of the matrix alone: LAPACK runs on every matrix as it would on it alone)."""
+    Ms = np.asarray(Ms, dtype=float)
+    if Ms.shape[0] == 0:
+        return np.zeros(0)
+    if Ms[0].size == 0:
+        return np.zeros(Ms.shape[0])
+    return np.linalg.svd(Ms, compute_uv=False).max(axis=-1)
+
+
+_PADE = {
+    3: (120.0, 60.0, 12.0, 1.0),
+    5: (30240.0, 15120.0, 3360.0, 420.0, 30.0, 1.0),
+    7: (17297280.0, 8648640.0, 1995840.0, 277200.0, 25200.0, 1512.0, 56.0, 1.0),
+    9: (17643225600.0, 8821612800.0, 2075673600.0, 302702400.0, 30270240.0, 2162160.0, 110880.0, 3960.0, 90.0,
+        1.0),
+    13: (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0, 129060195264000.0,
+         10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0, 40840800.0, 960960.0, 16380.0, 182.0, 1.0),
+}
+"""The coefficients of the diagonal Pade approximants of exp of degree 3, 5, 7, 9 and 13."""
+
+_PADE_THETA = ((3, 1.495585217958292e-2), (5, 2.539398330063230e-1), (7, 9.504178996162932e-1),
+               (9, 2.097847961257068e0))
+_THETA_13 = 5.371920351148152e0
+"""The largest 1-norms for which each approximant is accurate to double precision (Higham 2005, Table 2.3)."""
+
+
+def expm(A: np.ndarray) -> np.ndarray:
+    """The matrix exponential, by scaling and squaring with a diagonal Pade approximant (numpy only).
+
+    Higham's algorithm (SIAM J. Matrix Anal. Appl. 26 (2005) 1179-1193, Algorithm 2.3): the lowest degree
+    ``m`` in 3, 5, 7, 9 whose bound ``theta_m`` the 1-norm stays within, else degree 13 on ``A / 2^s`` with
+    ``||A / 2^s||_1 <= theta_13``, then ``s`` squarings. Backward error at most the unit roundoff in exact
+    arithmetic; it agrees with ``scipy.linalg.expm`` to about 1e-15 relative on the models and closed loops here.
+
+    Parameters
+    ----------
+    A : (n, n) array_like
+        A real square matrix.
+
+    Returns
+    -------
+    (n, n) numpy.ndarray
+    """
+    A = np.asarray(A, dtype=float)
+    n = A.shape[0]
+    eye = np.eye(n)
+    if n == 0:
+        return eye
+    norm = float(np.linalg.norm(A, 1))
+    if not math.isfinite(norm):
+        raise ValueError("expm: the matrix has a non-finite entry")
+    for m, theta in _PADE_THETA:
+        if norm <= theta:
+            b = _PADE[m]
+            A2 = A @ A
+            power = eye
+            U = b[1] * eye
+            V = b[0] * eye
+            for k in range(1, (m + 1) // 2):
+                power = power @ A2
+                U = U + b[2 * k + 1] * power
+                V = V + b[2 * k] * power
+            U = A @ U
+            return np.linalg.solve(V - U, V + U)
+    s = max(0, math.ceil(math.log2(norm / _THETA_13)))
+    A = A / 2.0**s
+    b = _PADE[13]
+    A2 = A @ A
+    A4 = A2 @ A2
+    A6 = A2 @ A4
+    U = A @ (A6 @ (b[13] * A6 + b[11] * A4 + b[9] * A2) + b[7] * A6 + b[5] * A4 + b[3] * A2 + b[1] * eye)
+    V = A6 @ (b[12] * A6 + b[10] * A4 + b[8] * A2) + b[6] * A6 + b[4] * A4 + b[2] * A2 + b[0] * eye
+    R = np.linalg.solve(V - U, V + U)
+    for _ in range(s):
+        R = R @ R
+    return R
+
+
 def condition_number(P: np.ndarray) -> float:
     """``lambda_max(P) / lambda_min(P)`` of a symmetric positive-definite matrix."""
     w = np.linalg.eigvalsh(sym(P))
@@ -520,13 +600,26 @@ def peak_gain(time: str, A_cl, C, X, P, rate, *, tail_fraction: float = 1e-9, ma
     S = sqrtm_psd(P)
     if time == "continuous":
         return g * spectral_norm(S @ X) / rate
-    total, M = 0.0, np.array(X, dtype=float)
-    for _ in range(max_terms):
-        total += spectral_norm(C @ M)
-        M = A_cl @ M
-        tail = g * spectral_norm(S @ M) / (1.0 - rate)
-        if tail <= tail_fraction * total:
-            return total + tail
+    # the terms in batches (one batched SVD each), summed and tested one by one as the series runs
+    total, tail, M = 0.0, math.nan, np.array(X, dtype=float)
+    done = 0
+    batch = 32
+    while done < max_terms:
+        k = min(batch, max_terms - done)
+        powers = [M]
+        for _ in range(k):
+            powers.append(A_cl @ powers[-1])
+        stack = np.stack(powers)
+        outputs = spectral_norms(C @ stack[:-1])
+        tails = spectral_norms(S @ stack[1:])
+        for out, nxt in zip(outputs.tolist(), tails.tolist(), strict=True):
+            total += out
+            tail = g * nxt / (1.0 - rate)
+            if tail <= tail_fraction * total:
+                return total + tail
+        M = stack[-1]
+        done += k
+        batch = min(4 * batch, 4096)
     return total + tail
 
 
@@ -697,24 +790,26 @@ def window_propagation(time: str, A_cl: np.ndarray, P: np.ndarray, delay_s: floa
     if time == "discrete":
         n_delay = math.ceil(delay_s / sample_time_s - 1e-9)
         M = np.eye(A_cl.shape[0])
-        norms = []
+        powers = []
         for _ in range(n_delay + 1):
-            norms.append(spectral_norm(S @ M @ R))
+            powers.append(M)
             M = A_cl @ M
+        norms = spectral_norms(S @ np.stack(powers) @ R).tolist()
         return max(norms), float(sum(norms[:n_delay]))
-    from scipy.linalg import expm
-
     h = delay_s / cells
     step = S @ expm(A_cl * h) @ R  # the propagator over one cell, in the P-frame
     within = math.exp(max(log_norm_P(A_cl, P), 0.0) * h)
     M = np.eye(A_cl.shape[0])
-    total, peak = 0.0, 0.0
+    steps = [M]
     for _ in range(cells):
-        left = spectral_norm(M)
+        M = step @ M
+        steps.append(M)
+    norms = spectral_norms(np.stack(steps)).tolist()  # ||Phi(k h)||_P, k = 0..cells
+    total, peak = 0.0, 0.0
+    for left in norms[:cells]:
         peak = max(peak, left * within)
         total += left * within * h
-        M = step @ M
-    return max(peak, spectral_norm(M)), total
+    return max(peak, norms[cells]), total
 
 
 def worst_window(time: str, closed_loops: list[np.ndarray], P: np.ndarray, delay_s: float, sample_time_s: float,

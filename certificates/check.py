@@ -792,9 +792,8 @@ def check_runtime_constants(doc: GainDocument, parameters: dict | None = None,
 
 
 def sampled_consistency(doc: GainDocument) -> list[CheckResult]:
-    """The stored sampled models are the ZOH of the stored continuous ones at the file's sample time."""
-    from scipy.linalg import expm
-
+    """The stored sampled models are the ZOH of the stored continuous ones at the file's sample time (the
+    exponential by :func:`bounds.expm`, numpy only)."""
     Ts = doc.sample_time_s
     out = []
     for label, entry in doc.modes.items():
@@ -803,7 +802,7 @@ def sampled_consistency(doc: GainDocument) -> list[CheckResult]:
         n, m = A.shape[0], BF.shape[1]
         Mx = np.zeros((n + m, n + m))
         Mx[:n, :n], Mx[:n, n:] = A, BF
-        Ex = expm(Mx * Ts)
+        Ex = bounds.expm(Mx * Ts)
         Ad = entry.sampled.A
         BFd = np.hstack([entry.sampled.B, entry.sampled.F])
         worst = max(float(np.max(np.abs(Ad - Ex[:n, :n]))), float(np.max(np.abs(BFd - Ex[:n, n:]))))

@@ -75,7 +75,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 
 from hybridcert.base import HybridcertInputError
 from hybridcert.certificates.closed_form import (
@@ -109,6 +108,14 @@ REMAINDER_METHOD = ("proven: |[A_d, B_d](theta) - sum_v w_v(theta) [A_dv, B_dv]|
                     "majorant of X = T [[S^-1 A S, S^-1 B], [0, 0]] over the vertices, Y_j its largest |change| along "
                     "an edge in coordinate j), plus 64 ulps of rounding; remainder: the 2-norm bound, the smaller of "
                     "||that||_2 and e^mu* / 8 sum_j eps_j^2 (certificates/parameter_box.py)")
+
+
+def expm(A: np.ndarray) -> np.ndarray:
+    """``scipy.linalg.expm`` (of a matrix or a stack), imported on first use: checking a box stored without its
+    vertex models needs no scipy."""
+    from scipy.linalg import expm as scipy_expm
+
+    return scipy_expm(A)
 
 
 class ParameterBoxError(HybridcertInputError):
