@@ -4,6 +4,14 @@ output.
 Bad input (a missing or malformed file, an unknown key or scenario, an out-of-range value, bad option syntax) ends
 the program with exactly one line ``error: <message>`` on stderr and exit code 2, and leaves no output file. The
 options several commands share are declared once, in :mod:`hybridcert.options`.
+
+What a command does not need is not imported. Typer, the shared options and the commands kept in their own
+modules are loaded when :data:`app`, the Typer program, is first used (:func:`_commands`: the command modules
+register themselves on it); Rich only where a table or a progress bar is drawn. A plain ``hybridcert check
+GAINS.yaml [--params FILE] [--json] [--junit FILE.xml]`` runs the command's function without the Typer program
+(:func:`main`): Typer converts every parameter through a pydantic adapter, about a quarter of a second that a
+check does not need. Any other form of ``check`` (``--help``, an unknown option, a path Typer would refuse) goes
+through Typer as before, with the same output and exit code.
 """
 
 from __future__ import annotations
@@ -12,52 +20,56 @@ import contextlib
 import json
 import math
 import os
+import sys
 import tempfile
 import time
 from collections.abc import Iterator, Sequence
-from importlib import metadata
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Annotated, Any
 
-import typer
 import yaml  # the base layer reads YAML too: no cost of its own
-from rich.console import Console
-from rich.markup import escape
-from rich.table import Table
-from typer.core import TyperGroup
 
 from hybridcert.base import HybridcertInputError, file_mode, missing_folders, remove_folders
 from hybridcert.models.errors import ScenarioError, SimulationError
-from hybridcert.options import (
-    EXIT_BAD_INPUT,
-    EXIT_CODES_HELP,
-    EXIT_FAILURE,
-    SCENARIO_NAMES,
-    DurationOption,
-    GainFileArgument,
-    NoiseOption,
-    OutDirOption,
-    ParamsOption,
-    ScenarioOption,
-    SeedOption,
-    SetOption,
-    SpecOption,
-)
 
 if TYPE_CHECKING:
+    import typer
+    from rich.console import Console
     from rich.progress import Progress
+    from rich.table import Table
 
     from hybridcert.models.mode_models import ModeModel
     from hybridcert.models.parameters import PowertrainParams
     from hybridcert.models.simulate import SimulationResult
+    from hybridcert.options import (
+        DurationOption,
+        GainFileArgument,
+        NoiseOption,
+        OutDirOption,
+        ParamsOption,
+        ScenarioOption,
+        SeedOption,
+        SetOption,
+        SpecOption,
+    )
 
-# Everything past typer, rich.console/table and the base layer is imported inside the commands that need it:
-# pydantic (models.parameters), the scenarios, CasADi (models.plant, models.simulate), cvxpy (synthesis),
-# matplotlib, rich.progress and the other commands' packages. `hybridcert check` needs numpy/scipy alone (Typer
-# itself loads pydantic to coerce the command's parameters).
+# Everything past PyYAML and the base layer is imported where it is used: Typer and the shared options with the
+# Typer program (_commands), Rich, pydantic (models.parameters), the scenarios, CasADi (models.plant,
+# models.simulate), cvxpy (synthesis), matplotlib and the other commands' modules. A plain `hybridcert check`
+# needs numpy and PyYAML alone (and Rich for its table).
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILURE", "SCENARIO_NAMES", "ParamsOption", "app", "main"]
+
+_OPTION_NAMES = ("EXIT_BAD_INPUT", "EXIT_CODES_HELP", "EXIT_FAILURE", "SCENARIO_NAMES", "DurationOption",
+                 "GainFileArgument", "NoiseOption", "OutDirOption", "ParamsOption", "ScenarioOption", "SeedOption",
+                 "SetOption", "SpecOption")
+"""The names of :mod:`hybridcert.options` this module offers (and its commands' signatures use), read from there on
+first use (it imports Typer)."""
+
+EXIT_BAD_INPUT: int
+EXIT_FAILURE: int
+SCENARIO_NAMES: tuple[str, ...]
 
 PROGRESS_AFTER_S = 0.5
 """Wall time after which a running simulation shows a progress bar (on a terminal only)."""
@@ -70,27 +82,33 @@ COORDINATE_CHOICES = ("paper", "observer", "both")
 """``--coordinates``: one of :data:`models.mode_models.COORDINATES`, or both."""
 
 
-class _Group(TyperGroup):
-    """The program's command group: flags are shown without a ``<bool>`` type in every ``--help``.
+def _group_class() -> type:
+    """The program's command group (a ``TyperGroup``; Typer is imported here, with the program)."""
+    from typer.core import TyperGroup
 
-    Typer (0.29) prints the type of a flag (``--strict <bool>``, ``--help <bool>``) although a flag takes no
-    value; every command's flags, and its ``--help``, get an empty metavar when the command is looked up.
-    """
+    class _Group(TyperGroup):
+        """The program's command group: flags are shown without a ``<bool>`` type in every ``--help``.
 
-    def get_command(self, ctx: Any, cmd_name: str) -> Any:
-        command = super().get_command(ctx, cmd_name)
-        if command is not None:
-            _flags_without_type(command, ctx)
-        return command
+        Typer (0.29) prints the type of a flag (``--strict <bool>``, ``--help <bool>``) although a flag takes no
+        value; every command's flags, and its ``--help``, get an empty metavar when the command is looked up.
+        """
 
-    def get_help_option(self, ctx: Any) -> Any:
-        for param in self.params:
-            if getattr(param, "is_flag", False) and param.metavar is None:
-                param.metavar = ""
-        option = super().get_help_option(ctx)
-        if option is not None:
-            option.metavar = ""
-        return option
+        def get_command(self, ctx: Any, cmd_name: str) -> Any:
+            command = super().get_command(ctx, cmd_name)
+            if command is not None:
+                _flags_without_type(command, ctx)
+            return command
+
+        def get_help_option(self, ctx: Any) -> Any:
+            for param in self.params:
+                if getattr(param, "is_flag", False) and param.metavar is None:
+                    param.metavar = ""
+            option = super().get_help_option(ctx)
+            if option is not None:
+                option.metavar = ""
+            return option
+
+    return _Group
 
 
 def _flags_without_type(command: Any, ctx: Any) -> None:
@@ -102,23 +120,14 @@ def _flags_without_type(command: Any, ctx: Any) -> None:
         option.metavar = ""
 
 
-app = typer.Typer(
-    name="hybridcert",
-    cls=_Group,
-    help="Certified hybrid-state observers for EV powertrains with gear backlash and flexible half-shafts.\n\n"
-         + EXIT_CODES_HELP,
-    add_completion=False,
-    no_args_is_help=True,
-    pretty_exceptions_show_locals=False,
-)
-
-
 # ---------------------------------------------------------------------------------------------------------------
 # errors
 
 
 def _fail(message: str, code: int) -> typer.Exit:
     """Print ``error: <message>`` as one line on stderr and return the exit to raise."""
+    import typer
+
     one_line = " ".join(str(message).split())
     typer.echo(f"error: {one_line}", err=True)
     return typer.Exit(code)
@@ -130,8 +139,12 @@ def _user_errors() -> Iterator[None]:
     try:
         yield
     except HybridcertInputError as err:
+        from hybridcert.options import EXIT_BAD_INPUT
+
         raise _fail(str(err), EXIT_BAD_INPUT) from None
     except SimulationError as err:
+        from hybridcert.options import EXIT_FAILURE
+
         raise _fail(f"simulation failed: {err}", EXIT_FAILURE) from None
 
 
@@ -282,6 +295,8 @@ class WorkProgress:
 
     def __init__(self, label: str, total: int, unit: str = "runs", console: Console | None = None,
                  step_fraction: float = 0.1) -> None:
+        from rich.console import Console
+
         self.label = label
         self.total = max(int(total), 1)
         self.unit = unit
@@ -294,6 +309,7 @@ class WorkProgress:
 
     def __enter__(self) -> WorkProgress:
         if self.console.is_terminal:
+            from rich.markup import escape
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
             self._progress = Progress(TextColumn(escape(self.label)), BarColumn(), MofNCompleteColumn(),
@@ -307,6 +323,8 @@ class WorkProgress:
         """``done`` of the total are finished; ``what`` names the step under way (on the bar, and after the count
         on a printed line)."""
         if self._progress is not None:
+            from rich.markup import escape
+
             self._progress.update(self._task, completed=done, description=escape(what))
             return
         steps = math.floor(done / self.total / self.step_fraction + 1e-9)
@@ -405,6 +423,9 @@ def timeline_table(result: SimulationResult, max_rows: int = TIMELINE_MAX_ROWS) 
     With more than ``max_rows`` stays, the first and last ``max_rows // 2`` are shown around one row that says how
     many are left out (trajectory.csv has them all).
     """
+    from rich.markup import escape
+    from rich.table import Table
+
     table = Table(title="mode timeline")
     table.add_column(escape("start [s]"), justify="right")
     table.add_column(escape("end [s]"), justify="right")
@@ -426,9 +447,13 @@ def timeline_table(result: SimulationResult, max_rows: int = TIMELINE_MAX_ROWS) 
 
 
 def _version(value: bool) -> None:
+    import typer
+
     if value:
         # read from the installed metadata, not hybridcert.__version__: an editable install made before
         # hybridcert/__init__.py existed maps the package as a namespace, which never runs __init__.py
+        from importlib import metadata
+
         try:
             version = metadata.version("hybridcert")
         except metadata.PackageNotFoundError:
@@ -437,7 +462,6 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
-@app.callback()
 def _root(
     version: Annotated[
         bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
@@ -448,6 +472,8 @@ def _root(
 
 def stdout_console(width: int | None = None) -> Console:
     """The console for a command's human output on stdout (``width`` when stdout is not a terminal)."""
+    from rich.console import Console
+
     console = Console(highlight=False)
     if width is not None and not console.is_terminal:
         console = Console(highlight=False, width=width)
@@ -456,13 +482,14 @@ def stdout_console(width: int | None = None) -> Console:
 
 def stderr_console(width: int | None = None) -> Console:
     """The console for human tables beside a machine-readable stdout, and for notes and progress."""
+    from rich.console import Console
+
     console = Console(stderr=True, highlight=False)
     if width is not None and not console.is_terminal:
         console = Console(stderr=True, highlight=False, width=width)
     return console
 
 
-@app.command()
 def model(
     params_file: ParamsOption = None,
     fmt: Annotated[
@@ -487,6 +514,8 @@ def model(
     With --analysis: the table of the structural analysis (PBH per mode); with --analysis --format json|yaml the
     whole document with its analysis on stdout and the table on stderr.
     """
+    import typer
+
     from hybridcert.models.parameters import load_params, params_json_schema
 
     with _user_errors():
@@ -503,6 +532,9 @@ def model(
         tyre_speed = load_spec(spec_file).tyre_speed_m_s
         document = model_document(params, coords, tyre_speed)
         if analysis:
+            from rich.markup import escape
+            from rich.table import Table
+
             from hybridcert.synthesis.structure import analyse
 
             result = analyse(params, coordinates=coords, tyre_speed_m_s=tyre_speed)
@@ -521,7 +553,6 @@ def model(
     typer.echo(text, nl=False)
 
 
-@app.command(name="simulate")
 def simulate_command(
     scenario_name: ScenarioOption,
     out: OutDirOption,
@@ -532,6 +563,8 @@ def simulate_command(
     settings: SetOption = None,
 ) -> None:
     """Simulate a scenario: write trajectory.csv, measurements.csv and trajectory.png to DIR."""
+    from rich.console import Console
+
     from hybridcert.models.parameters import load_params
     from hybridcert.models.scenarios import get_scenario
 
@@ -576,6 +609,9 @@ def simulate_command(
 
 def certificate_table(rows: Sequence[dict[str, Any]], title: str) -> Table:
     """Certificates with lhs, rhs, margin and verdict (rows: id, lhs, rhs, margin, holds)."""
+    from rich.markup import escape
+    from rich.table import Table
+
     table = Table(title=title, show_lines=False)
     for column, justify in (("certificate", "left"), ("lhs", "right"), ("rhs", "right"), ("margin", "right"),
                             ("holds", "center")):
@@ -586,7 +622,6 @@ def certificate_table(rows: Sequence[dict[str, Any]], title: str) -> Table:
     return table
 
 
-@app.command()
 def check(
     gain_file: GainFileArgument,
     params_file: ParamsOption = None,
@@ -622,30 +657,148 @@ def check(
             write_check_junit(junit, gain_file, doc, results, params_file)
     rows = [r.to_dict() for r in results]
     failed = [r for r in results if not r.holds]
-    if as_json:
-        typer.echo(json.dumps({"gain_file": str(gain_file), "all_hold": not failed, "results": rows}, indent=2))
+    if as_json:  # what typer.echo writes (one line, flushed), without importing Typer
+        print(json.dumps({"gain_file": str(gain_file), "all_hold": not failed, "results": rows}, indent=2),
+              flush=True)
     else:
+        from rich.console import Console
+
         stdout = Console(highlight=False)
         stdout.print(certificate_table(rows, f"check {gain_file}"))
         for r in failed:
             stdout.print(f"FAILED {r.id}: {r.note}", markup=False, soft_wrap=True)
         stdout.print(f"{len(results) - len(failed)} of {len(results)} hold", markup=False)
     if failed:
+        import typer
+
+        from hybridcert.options import EXIT_FAILURE
+
         raise typer.Exit(EXIT_FAILURE)
 
 
+# ---------------------------------------------------------------------------------------------------------------
+# the program
+
+
+_CHECK_FLAGS = {"--json": "as_json"}
+_CHECK_OPTIONS = {"--params": "params_file", "--junit": "junit"}
+
+
+def _plain_check(argv: Sequence[str]) -> dict[str, Any] | None:
+    """The arguments of :func:`check` when ``argv`` (after the program name) is a plain ``check`` command line
+    Typer would take as given: ``check GAINS.yaml`` with at most one each of ``--params FILE``, ``--json``,
+    ``--junit FILE.xml`` (``--opt=value`` too), in any order, every path non-empty and readable if it exists
+    (Typer's checks of a path). None for anything else (``--help``, another option, ``--``, a second argument, a
+    repeated option), which then goes through Typer."""
+    if not argv or argv[0] != "check":
+        return None
+    out: dict[str, Any] = {}
+    positional: list[str] = []
+    rest = list(argv[1:])
+    while rest:
+        token = rest.pop(0)
+        name, eq, value = token.partition("=")
+        if token in _CHECK_FLAGS:
+            key = _CHECK_FLAGS[token]
+            if key in out:
+                return None
+            out[key] = True
+        elif name in _CHECK_OPTIONS:
+            key = _CHECK_OPTIONS[name]
+            if key in out:
+                return None
+            if not eq:
+                if not rest:
+                    return None
+                value = rest.pop(0)
+            out[key] = value
+        elif token.startswith("-"):
+            return None
+        else:
+            positional.append(token)
+    if len(positional) != 1:
+        return None
+    out["gain_file"] = positional[0]
+    for key in ("gain_file", "params_file", "junit"):
+        if key not in out:
+            continue
+        path = out[key]
+        if not path or "\0" in path or (os.path.exists(path) and not os.access(path, os.R_OK)):
+            return None
+        out[key] = Path(path)
+    return out
+
+
 def main() -> None:
-    """Console-script entry point."""
-    app()
+    """Console-script entry point.
+
+    A plain ``check`` command line (:func:`_plain_check`) calls :func:`check` directly; every other runs the Typer
+    program, :data:`app`, with every command registered.
+    """
+    plain = _plain_check(sys.argv[1:])
+    if plain is not None:  # as the Typer program, it always ends with SystemExit
+        try:
+            check(**plain)
+        except Exception as err:
+            import typer  # loaded already if the command raised its exit
+
+            if isinstance(err, typer.Exit):
+                sys.exit(err.exit_code)
+            raise
+        sys.exit(0)
+    _commands()()
 
 
-# Commands kept in their own modules register themselves on ``app`` when imported.
-from hybridcert import (  # noqa: E402, F401
-    cmd_channels,
-    cmd_codegen,
-    cmd_compare,
-    cmd_replay,
-    cmd_report,
-    cmd_synthesize,
-    cmd_verify,
-)
+app: typer.Typer
+"""The Typer program with every command, built on first use (:func:`_commands`, through the module's
+``__getattr__``)."""
+
+_COMMAND_MODULES = ("cmd_channels", "cmd_codegen", "cmd_compare", "cmd_replay", "cmd_report", "cmd_synthesize",
+                    "cmd_verify")
+"""The modules of the commands kept in their own modules, in the order they register themselves on the app."""
+
+
+def _commands() -> typer.Typer:
+    """The Typer program with every command.
+
+    The first call imports Typer and the shared options (into this module's namespace, where Typer reads the
+    commands' annotations), builds the program with this module's commands, then imports the command modules,
+    which register themselves on it.
+    """
+    if "app" in globals():
+        return globals()["app"]
+    import importlib
+
+    import typer
+
+    from hybridcert import options
+
+    globals().update({name: getattr(options, name) for name in _OPTION_NAMES}, typer=typer)
+    program = typer.Typer(
+        name="hybridcert",
+        cls=_group_class(),
+        help="Certified hybrid-state observers for EV powertrains with gear backlash and flexible half-shafts.\n\n"
+             + options.EXIT_CODES_HELP,
+        add_completion=False,
+        no_args_is_help=True,
+        pretty_exceptions_show_locals=False,
+    )
+    program.callback()(_root)
+    program.command()(model)
+    program.command(name="simulate")(simulate_command)
+    program.command()(check)
+    globals()["app"] = program  # the command modules import it from here while they load
+    for name in _COMMAND_MODULES:
+        importlib.import_module(f"hybridcert.{name}")
+    return program
+
+
+def __getattr__(name: str) -> Any:
+    """``app`` (:func:`_commands`) and the names of :mod:`hybridcert.options` this module offers, on first use."""
+    if name == "app":
+        return _commands()
+    if name in _OPTION_NAMES:
+        from hybridcert import options
+
+        return getattr(options, name)
+    raise AttributeError(f"module 'hybridcert.cli' has no attribute '{name}'")
