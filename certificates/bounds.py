@@ -307,14 +307,17 @@ def expm(A: np.ndarray) -> np.ndarray:
 
     Parameters
     ----------
-    A : (n, n) array_like
-        A real square matrix.
+    A : (n, n) or (k, n, n) array_like
+        A real square matrix, or a stack of them (each exponentiated on its own).
 
     Returns
     -------
-    (n, n) numpy.ndarray
+    numpy.ndarray
+        Of the shape of ``A``.
     """
     A = np.asarray(A, dtype=float)
+    if A.ndim > 2:
+        return np.stack([expm(M) for M in A.reshape(-1, *A.shape[-2:])]).reshape(A.shape) if A.size else A.copy()
     n = A.shape[0]
     eye = np.eye(n)
     if n == 0:

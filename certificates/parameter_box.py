@@ -1,4 +1,4 @@
-"""The parameter box: the set of cars a gain file is meant to cover, and its per-mode vertex models (numpy/scipy).
+"""The parameter box: the set of cars a gain file is meant to cover, and its per-mode vertex models (numpy).
 
 The spec's ``uncertainty`` names parameters and their intervals, per parameter a fraction ``f`` of the nominal value
 (``[p (1 - f), p (1 + f)]``) or an absolute ``[lower, upper]`` in the parameter's unit; the nominal value must lie
@@ -77,6 +77,7 @@ from typing import Any
 import numpy as np
 
 from hybridcert.base import HybridcertInputError
+from hybridcert.certificates.bounds import expm
 from hybridcert.certificates.closed_form import (
     brake_gain,
     observer_mode_matrices,
@@ -108,14 +109,6 @@ REMAINDER_METHOD = ("proven: |[A_d, B_d](theta) - sum_v w_v(theta) [A_dv, B_dv]|
                     "majorant of X = T [[S^-1 A S, S^-1 B], [0, 0]] over the vertices, Y_j its largest |change| along "
                     "an edge in coordinate j), plus 64 ulps of rounding; remainder: the 2-norm bound, the smaller of "
                     "||that||_2 and e^mu* / 8 sum_j eps_j^2 (certificates/parameter_box.py)")
-
-
-def expm(A: np.ndarray) -> np.ndarray:
-    """``scipy.linalg.expm`` (of a matrix or a stack), imported on first use: checking a box stored without its
-    vertex models needs no scipy."""
-    from scipy.linalg import expm as scipy_expm
-
-    return scipy_expm(A)
 
 
 class ParameterBoxError(HybridcertInputError):
@@ -409,7 +402,7 @@ def zoh_scaled(A: np.ndarray, B: np.ndarray, scaling: np.ndarray, sample_time_s:
 
 def zoh_scaled_many(models: Sequence[tuple[np.ndarray, np.ndarray]], scaling: np.ndarray, sample_time_s: float
                     ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """:func:`zoh_scaled` of many models, by one ``scipy.linalg.expm`` of their stack."""
+    """:func:`zoh_scaled` of many models, by :func:`~hybridcert.certificates.bounds.expm` of their stack."""
     if not models:
         return []
     n = models[0][0].shape[0]
