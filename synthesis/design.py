@@ -399,6 +399,7 @@ def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mo
     candidates = []
     errors = []
     fallback_note = ""
+    kalman_cache: dict = {}  # the Kalman gains do not depend on the P structure tried: solved once per mode
     if spec.estimation_method == "kalman" and time == "discrete":
         # the runtime's family; the continuous family (the paper's setting, not run) keeps the LMI design. With a
         # tyre-load schedule first: its loaded gains share P with the free-rolling ones, which can cost the entry
@@ -410,7 +411,8 @@ def design_estimation(params: PowertrainParams, spec: DesignSpec, modes: dict[Mo
             for decouple in (True, False):
                 try:
                     family = design_estimation_gains(params, spec, modes, scaling, time, decouple, True,
-                                                     kalman=True, load_schedule=scheduled)
+                                                     kalman=True, load_schedule=scheduled,
+                                                     kalman_cache=kalman_cache)
                     tried.append(certify_dwell_time(params, spec, modes, scaling, family))
                 except SynthesisError as err:
                     errors.append(str(err))
@@ -479,7 +481,7 @@ class EstimationGains:
 
 def design_estimation_gains(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode],
                             scaling: Scaling, time: str, decouple: bool, fastest: bool, kalman: bool = False,
-                            load_schedule: bool = True) -> EstimationGains:
+                            load_schedule: bool = True, kalman_cache: dict | None = None) -> EstimationGains:
     """Design one family of estimation gains G_i with a common P (one gain per distinct model).
 
     Parameters
@@ -499,6 +501,9 @@ def design_estimation_gains(params: PowertrainParams, spec: DesignSpec, modes: d
         gains (an analysis LMI in P only).
     load_schedule
         With ``kalman`` in discrete time and ``spec.kalman.loaded``: add the loaded gains, sharing P.
+    kalman_cache
+        Kalman gains already solved for these ``params, spec, modes, scaling`` (by mode, time and T_load
+        intensity), shared by the families a design tries; filled with those solved here.
 
     Returns
     -------
@@ -514,7 +519,7 @@ def design_estimation_gains(params: PowertrainParams, spec: DesignSpec, modes: d
     rep = _distinct_models(modes)
     distinct = [m for m in MODES if rep[m] == m]
     blocks, schedules, loaded_o = _estimation_blocks(params, spec, modes, scaling, time, distinct, kalman,
-                                                     load_schedule)
+                                                     load_schedule, {} if kalman_cache is None else kalman_cache)
     # coordinates outside some mode's subspace (T_hs: reset to 0 in the traverse) are decoupled in P, so that the
     # reset is non-expansive (mu = 1) and the T_hs error neither grows nor shrinks while it is held
     covered = np.min([np.sum(modes[m].W**2, axis=1) for m in MODES], axis=0)
@@ -554,11 +559,18 @@ def design_estimation_gains(params: PowertrainParams, spec: DesignSpec, modes: d
 
 
 def _estimation_blocks(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
-                       time: str, distinct: list[Mode], kalman: bool, load_schedule: bool
+                       time: str, distinct: list[Mode], kalman: bool, load_schedule: bool, cache: dict
                        ) -> tuple[list[ModeBlock], dict[Mode, tuple[np.ndarray, ...]], dict[Mode, np.ndarray]]:
     """The LMI's blocks of :func:`design_estimation_gains`, one per ``distinct`` mode (with its steady Kalman
     gain fixed if ``kalman``), then one per loaded gain; and the entry schedules and loaded gains on the modes'
-    subspaces."""
+    subspaces. ``cache``: the Kalman gains by ``(mode, time, T_load intensity)``, read and filled."""
+
+    def kalman_of(mode: Mode, T_load_process_noise: float | None = None) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+        key = (mode, time, T_load_process_noise)
+        if key not in cache:
+            cache[key] = kalman_gains(params, spec, modes[mode], scaling, time, T_load_process_noise)
+        return cache[key]
+
     blocks = []
     schedules: dict[Mode, tuple[np.ndarray, ...]] = {}
     loaded_o: dict[Mode, np.ndarray] = {}
@@ -567,10 +579,9 @@ def _estimation_blocks(params: PowertrainParams, spec: DesignSpec, modes: dict[M
         A, _, _, C = modes[mode].restricted(time)
         gain = None
         if kalman:
-            gain, schedules[mode] = kalman_gains(params, spec, modes[mode], scaling, time)
+            gain, schedules[mode] = kalman_of(mode)
             if loaded_spec is not None:
-                loaded_o[mode], _ = kalman_gains(params, spec, modes[mode], scaling, time,
-                                                 loaded_spec.T_load_process_noise)
+                loaded_o[mode], _ = kalman_of(mode, loaded_spec.T_load_process_noise)
         blocks.append(ModeBlock(A, C, modes[mode].W, gain=gain))
     # the loaded gains share P with the free-rolling ones: every blend of the two is then certified as well
     for mode in loaded_o:
