@@ -195,16 +195,17 @@ class _Weighting:
         out = np.zeros((self.n_items, self.n))
         if not self.firsts:
             return out
-        weighted = np.abs(stack)
-        weighted *= self.w
+        w = self.w[:, 0]
         best = np.zeros((self.n_variants, self.n))
-        if self.single:
-            best[self.single] = weighted.max(axis=0)[self.single_columns]
+        if self.single:  # max_s |x_s| w = (max_s |x_s|) w for w >= 0, in floating point too (rounding is monotone)
+            cols = self.single_columns
+            top = np.maximum(stack.max(axis=0), -stack.min(axis=0))
+            best[self.single] = top[cols] * w[cols, None]
         for v, start, width in self.wide:
             if width:
-                total = weighted[:, start].copy()
+                total = np.abs(stack[:, start]) * w[start]
                 for k in range(start + 1, start + width):
-                    total += weighted[:, k]
+                    total += np.abs(stack[:, k]) * w[k]
                 best[v] = total.max(axis=0)
         out[self.with_variants] = np.maximum(np.maximum.reduceat(best, self.firsts, axis=0), 0.0)
         return out
