@@ -78,6 +78,16 @@ def estimator_models(doc: Any, J: float) -> dict[str, tuple[np.ndarray, np.ndarr
     return out
 
 
+def friction_uncertainty(doc: Any) -> float:
+    """The largest distance of the motor's viscous friction from its nominal value in the parameter box [N m s/rad]
+    (0 when the box holds it at the nominal value)."""
+    b = float(doc.parameters.to_dict()["motor"]["viscous_friction_N_m_s_per_rad"])
+    for item in stored_box(doc) or ():
+        if item.name == "motor.viscous_friction_N_m_s_per_rad":
+            return float(max(b - item.lower, item.upper - b))
+    return 0.0
+
+
 def inertia_interval(doc: Any) -> tuple[float, float] | None:
     """``(lower, upper)`` of the motor inertia in the file's parameter box (None: not in the box, or no box)."""
     box = stored_box(doc)
@@ -102,6 +112,7 @@ def section(doc: Any) -> dict[str, Any] | None:
         "nominal_kg_m2": float(p["motor"]["inertia_kg_m2"]),
         "lower_kg_m2": lower, "upper_kg_m2": upper,
         "viscous_friction_N_m_s_per_rad": float(p["motor"]["viscous_friction_N_m_s_per_rad"]),
+        "viscous_friction_uncertainty_N_m_s_per_rad": friction_uncertainty(doc),
         "omega_m_noise_std_rad_s": float(p["sensors"]["omega_m_noise_std_rad_s"]),
         "forgetting": FORGETTING, "trim_start_samples": TRIM_START_SAMPLES, "trim_end_samples": TRIM_END_SAMPLES,
         "min_samples": MIN_SAMPLES,
@@ -152,6 +163,7 @@ def section_differences(doc: Any) -> list[str]:
     expected = {"nominal_kg_m2": p["motor"]["inertia_kg_m2"], "lower_kg_m2": interval[0],
                 "upper_kg_m2": interval[1],
                 "viscous_friction_N_m_s_per_rad": p["motor"]["viscous_friction_N_m_s_per_rad"],
+                "viscous_friction_uncertainty_N_m_s_per_rad": friction_uncertainty(doc),
                 "omega_m_noise_std_rad_s": p["sensors"]["omega_m_noise_std_rad_s"]}
     for key, value in expected.items():
         got = float(getattr(mi, key))

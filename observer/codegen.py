@@ -637,25 +637,29 @@ _INERTIA_DEFINES = Template("""\
 """)
 
 _INERTIA_STATE = Template("""\
-    /* the motor inertia identified in the traverse (motor_inertia) */
+    /* the motor inertia identified in the traverse (motor_inertia); the fit in double whatever the
+     * real type (its centred sums cancel) */
     hybridcert_real ven[HYBRIDCERT_NX + 6]; /* the estimator of the gain file's own (nominal) model, [x~, u, y~, 1] */
     hybridcert_real hist_n[HYBRIDCERT_HIST_N][HYBRIDCERT_NX]; /* ring of its x~ before each sample's update */
-    hybridcert_real jm_theta; /* 1 / J_m^, the inertia the estimators run */
-    hybridcert_real jm_info; /* its information */
+    double jm_theta; /* 1 / J_m^, the inertia the estimators run */
+    double jm_info; /* its information */
     int jm_count; /* samples of this traverse (saturates at 2^30) */
-    hybridcert_real jm_I; /* the trapezoidal integral of the measured T_m - b_m omega_m over this traverse */
-    hybridcert_real jm_T0; /* the last traverse sample's T_m and omega_m */
-    hybridcert_real jm_w0;
-    hybridcert_real jm_fifo_w[HYBRIDCERT_JM_FIFO]; /* the last trim_end + 1 samples' omega_m and I */
-    hybridcert_real jm_fifo_I[HYBRIDCERT_JM_FIFO];
+    double jm_I; /* the trapezoidal integral of the measured T_m - b_m omega_m over this traverse */
+    double jm_T0; /* the last traverse sample's T_m and omega_m */
+    double jm_w0;
+    double jm_fifo_w[HYBRIDCERT_JM_FIFO]; /* the last trim_end + 1 samples' omega_m and I */
+    double jm_fifo_I[HYBRIDCERT_JM_FIFO];
+    double jm_fifo_t[HYBRIDCERT_JM_FIFO]; /* and the sample's time since the traverse's start [s] */
     int jm_fifo_in[HYBRIDCERT_JM_FIFO]; /* 1: the sample is past the trim at the traverse's start */
     int jm_fi; /* the next slot to write (then the oldest) */
     long jm_n; /* samples in the sums */
-    hybridcert_real jm_sI; /* sum I, sum I^2, sum omega_m, sum omega_m I, sum omega_m^2 */
-    hybridcert_real jm_sII;
-    hybridcert_real jm_sw;
-    hybridcert_real jm_swI;
-    hybridcert_real jm_sww;
+    double jm_sI; /* sum I, sum I^2, sum omega_m, sum omega_m I, sum omega_m^2 */
+    double jm_sII;
+    double jm_sw;
+    double jm_swI;
+    double jm_sww;
+    double jm_st; /* sum t, sum t^2 (the friction's bias bound) */
+    double jm_stt;
     /* the estimator of J_m^: the packed matrices plus s times their change to the interval's end (at each fit) */
     hybridcert_real me_now[3][HYBRIDCERT_NX][HYBRIDCERT_NX + 6];
     hybridcert_real me_entry_now[3][HYBRIDCERT_ENTRY_DIM][HYBRIDCERT_NX][HYBRIDCERT_NX + 6];
@@ -679,6 +683,7 @@ static const hc_real THETA_LOW = $theta_low; /* 1 / J_m at the interval's lower 
 static const hc_real THETA_HIGH = $theta_high; /* 1 / J_m at its upper end */
 static const hc_real PRIOR_INFORMATION = $prior_information; /* 1 / var of the prior on 1 / J_m */
 static const hc_real B_M = $b_m; /* the motor's viscous friction [N m s/rad] */
+static const hc_real B_M_UNCERTAINTY = $b_m_uncertainty; /* the most it may be off [N m s/rad] */
 static const hc_real INFO_PER_SUM = $information_per_sum; /* 1 / sigma_omega_m^2 */
 static const hc_real FORGETTING = $forgetting; /* the earlier information's weight per traverse */
 static const int TRIM_START = $trim_start; /* samples left out at a traverse's start */
@@ -703,6 +708,7 @@ static void inertia_traverse_reset(hybridcert_observer_state *s)
     for (k = 0; k < JM_FIFO; ++k) {
         s->jm_fifo_w[k] = 0;
         s->jm_fifo_I[k] = 0;
+        s->jm_fifo_t[k] = 0;
         s->jm_fifo_in[k] = 0;
     }
     s->jm_fi = 0;
@@ -712,6 +718,8 @@ static void inertia_traverse_reset(hybridcert_observer_state *s)
     s->jm_sw = 0;
     s->jm_swI = 0;
     s->jm_sww = 0;
+    s->jm_st = 0;
+    s->jm_stt = 0;
 }
 
 /* The estimators of 1 / J_m^ = jm_theta (runtime.py _inertia_models): every packed estimator matrix plus frac
@@ -760,28 +768,31 @@ static void inertia_reset(hybridcert_observer_state *s)
  * then the sample into the delay line of TRIM_END + 1; the oldest leaves it into the sums. */
 static void inertia_sample(hybridcert_observer_state *s)
 {
-    const hc_real T = s->ve[NX + 2] / SY_INV[0];
-    const hc_real w = s->ve[NX + 3] / SY_INV[1];
+    const double T = (double)s->ve[NX + 2] / (double)SY_INV[0];
+    const double w = (double)s->ve[NX + 3] / (double)SY_INV[1];
     const int k = s->jm_count;
     const int p = s->jm_fi;
-    if (k > 0) s->jm_I += TS * ((hc_real)0.5 * (T + s->jm_T0) - B_M * (hc_real)0.5 * (w + s->jm_w0));
+    if (k > 0) s->jm_I += (double)TS * (0.5 * (T + s->jm_T0) - (double)B_M * 0.5 * (w + s->jm_w0));
     s->jm_T0 = T;
     s->jm_w0 = w;
     if (k < (1 << 30)) s->jm_count = k + 1;
     s->jm_fifo_w[p] = w;
     s->jm_fifo_I[p] = s->jm_I;
+    s->jm_fifo_t[p] = (double)k * (double)TS;
     s->jm_fifo_in[p] = k >= TRIM_START;
     s->jm_fi = p + 1 < JM_FIFO ? p + 1 : 0;
     if (k >= TRIM_END) { /* TRIM_END + 1 samples in the line: the oldest (sample k - TRIM_END) leaves it */
         const int o = s->jm_fi;
         if (s->jm_fifo_in[o]) {
-            const hc_real wo = s->jm_fifo_w[o], Io = s->jm_fifo_I[o];
+            const double wo = s->jm_fifo_w[o], Io = s->jm_fifo_I[o];
             s->jm_n += 1;
             s->jm_sI += Io;
             s->jm_sII += Io * Io;
             s->jm_sw += wo;
             s->jm_swI += wo * Io;
             s->jm_sww += wo * wo;
+            s->jm_st += s->jm_fifo_t[o];
+            s->jm_stt += s->jm_fifo_t[o] * s->jm_fifo_t[o];
         }
     }
 }
@@ -791,22 +802,27 @@ static void inertia_sample(hybridcert_observer_state *s)
 static void inertia_fit(hybridcert_observer_state *s)
 {
     const long n = s->jm_n;
-    hc_real nr, Sxx, Sxy, Syy, theta_fit, sse, info_fit;
+    double nr, Sxx, Sxy, Syy, Stt, theta_fit, sse, info_fit, bias;
     if (n < MIN_SAMPLES) return;
-    nr = (hc_real)n;
+    nr = (double)n;
     Sxx = s->jm_sII - s->jm_sI * s->jm_sI / nr;
     if (!(Sxx > 0)) return;
     Sxy = s->jm_swI - s->jm_sI * s->jm_sw / nr;
     Syy = s->jm_sww - s->jm_sw * s->jm_sw / nr;
     theta_fit = Sxy / Sxx;
     sse = Syy - Sxy * theta_fit;
-    sse = sse > 0 ? sse : (hc_real)0.0;
-    info_fit = Sxx * INFO_PER_SUM;
+    sse = sse > 0 ? sse : (double)0.0;
+    /* the sensor noise's information and the friction's uncertainty as a bias bound */
+    Stt = s->jm_stt - s->jm_st * s->jm_st / nr;
+    Stt = Stt > 0 ? Stt : (double)0.0;
+    bias = theta_fit * B_M_UNCERTAINTY * s->jm_sw / nr;
+    info_fit = (double)1.0 / ((double)1.0 / (Sxx * INFO_PER_SUM) + bias * bias * Stt / Sxx);
     /* residuals of the sensor noise (at most 3 sigma rms: no sample in contact) and a positive 1 / J_m */
-    if (sse * INFO_PER_SUM <= (hc_real)9.0 * (hc_real)(n - 2) && theta_fit > 0) {
-        const hc_real prior = FORGETTING * s->jm_info;
-        hc_real theta = (prior * s->jm_theta + info_fit * theta_fit) / (prior + info_fit);
-        theta = theta < THETA_HIGH ? THETA_HIGH : (theta > THETA_LOW ? THETA_LOW : theta);
+    if (sse * INFO_PER_SUM <= (double)9.0 * (double)(n - 2) && theta_fit > 0) {
+        const double prior = (double)FORGETTING * s->jm_info;
+        double theta = (prior * s->jm_theta + info_fit * theta_fit) / (prior + info_fit);
+        if (theta < (double)THETA_HIGH) theta = (double)THETA_HIGH;
+        if (theta > (double)THETA_LOW) theta = (double)THETA_LOW;
         s->jm_theta = theta;
         s->jm_info = prior + info_fit;
         inertia_models(s);
@@ -951,6 +967,7 @@ def _inertia_values(packed: PackedObserver, ne_dim: int) -> dict[str, str]:
             dme_low=_per_mode(c.dMe_low), dme_high=_per_mode(c.dMe_high), theta_nominal=_num(c.theta_nominal),
             theta_low=_num(c.theta_low), theta_high=_num(c.theta_high),
             prior_information=_real_or_inf(c.prior_information), b_m=_num(c.b_m),
+            b_m_uncertainty=_num(c.b_m_uncertainty),
             information_per_sum=_num(c.information_per_sum), forgetting=_num(c.forgetting),
             trim_start=int(c.trim_start), trim_end=int(c.trim_end), min_samples=int(c.min_samples)),
         "inertia_functions": _INERTIA_FUNCTIONS.substitute(loaded_models=_INERTIA_LOADED_MODELS if loaded else ""),

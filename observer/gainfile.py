@@ -922,8 +922,10 @@ class MotorInertiaData(_Record):
     identified traverse the runtime fits ``omega_m[k] = a + theta I[k]``, ``I`` the trapezoidal integral of the
     measured ``T_m - b_m omega_m`` (``viscous_friction_N_m_s_per_rad``), by least squares for ``theta = 1 / J_m``,
     leaving out the first ``trim_start_samples`` and the last ``trim_end_samples`` samples (the guard's lead and
-    the impact's confirmation), and only with at least ``min_samples`` left. Its information ``S / sigma^2`` (``S``
-    the regressor's centred sum of squares, ``sigma`` = ``omega_m_noise_std_rad_s``) is added to the earlier
+    the impact's confirmation), and only with at least ``min_samples`` left. Its information is ``1 / (sigma^2 / S +
+    (theta db |mean omega_m|)^2 S_t / S)`` (``S``, ``S_t`` the centred sums of squares of the regressor and of the
+    time, ``sigma`` = ``omega_m_noise_std_rad_s``, ``db`` = ``viscous_friction_uncertainty_N_m_s_per_rad``: the bias
+    an unmodelled friction torque may cause, as a variance); it is added to the earlier
     estimate's, weighted by ``forgetting`` per traverse; the prior is the nominal ``1 / J_m`` with the variance of
     a uniform draw in ``[lower_kg_m2, upper_kg_m2]``; the estimate is clipped to that interval. The estimators then
     run the model of the estimated inertia: per mode ``A + s (A_low - A)`` (``B`` likewise) when ``1 / J^`` lies
@@ -938,6 +940,7 @@ class MotorInertiaData(_Record):
     lower_kg_m2: float
     upper_kg_m2: float
     viscous_friction_N_m_s_per_rad: float
+    viscous_friction_uncertainty_N_m_s_per_rad: float
     omega_m_noise_std_rad_s: float
     forgetting: float
     trim_start_samples: int
@@ -962,8 +965,9 @@ class MotorInertiaData(_Record):
             raise _Invalid(_join(path, "forgetting"), "expected a number in (0, 1]")
         if not self.omega_m_noise_std_rad_s > 0:
             raise _Invalid(_join(path, "omega_m_noise_std_rad_s"), "expected a number > 0")
-        if self.viscous_friction_N_m_s_per_rad < 0:
-            raise _Invalid(_join(path, "viscous_friction_N_m_s_per_rad"), "expected a number >= 0")
+        for key in ("viscous_friction_N_m_s_per_rad", "viscous_friction_uncertainty_N_m_s_per_rad"):
+            if getattr(self, key) < 0:
+                raise _Invalid(_join(path, key), "expected a number >= 0")
         if min(self.trim_start_samples, self.trim_end_samples) < 0 or self.min_samples < 2:
             raise _Invalid(path, "expected trim_start_samples, trim_end_samples >= 0 and min_samples >= 2")
         for key in ("A_low", "B_low", "A_high", "B_high", *(("P", "contraction") if self.P is not None else ())):

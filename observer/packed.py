@@ -150,6 +150,8 @@ class InertiaConstants:
         ``1 / var`` of the prior on ``1 / J_m`` (a uniform draw in the interval).
     b_m : float
         The motor's viscous friction [N m s/rad].
+    b_m_uncertainty : float
+        The most it may be off [N m s/rad] (the parameter box's half width; 0 outside it).
     information_per_sum : float
         ``1 / sigma^2``: the fit's information is the regressor's centred sum of squares times this.
     forgetting : float
@@ -165,6 +167,7 @@ class InertiaConstants:
     theta_high: float
     prior_information: float
     b_m: float
+    b_m_uncertainty: float
     information_per_sum: float
     forgetting: float
     trim_start: int
@@ -174,7 +177,7 @@ class InertiaConstants:
 
 def _inertia_constants(document: GainDocument) -> InertiaConstants | None:
     mi = document.motor_inertia
-    if mi is None:
+    if mi is None or not mi.upper_kg_m2 > mi.lower_kg_m2:  # nothing to identify in an interval of zero width
         return None
     dlow, dhigh = {}, {}
     for label in MODE_LABELS:
@@ -188,6 +191,7 @@ def _inertia_constants(document: GainDocument) -> InertiaConstants | None:
     return InertiaConstants(
         dMe_low=dlow, dMe_high=dhigh, theta_nominal=1.0 / mi.nominal_kg_m2, theta_low=t_low, theta_high=t_high,
         prior_information=12.0 / (width * width) if width > 0 else math.inf, b_m=mi.viscous_friction_N_m_s_per_rad,
+        b_m_uncertainty=mi.viscous_friction_uncertainty_N_m_s_per_rad,
         information_per_sum=1.0 / mi.omega_m_noise_std_rad_s**2, forgetting=mi.forgetting,
         trim_start=mi.trim_start_samples, trim_end=mi.trim_end_samples, min_samples=mi.min_samples)
 

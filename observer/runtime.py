@@ -664,7 +664,7 @@ class HybridStateObserver:
         self._jm_I = 0.0
         self._jm_prev = (0.0, 0.0)
         self._jm_fifo: list[tuple[float, float, int]] = []
-        self._jm_sums = [0, 0.0, 0.0, 0.0, 0.0, 0.0]  # n, sum I, sum I^2, sum w, sum w I, sum w^2
+        self._jm_sums = [0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # n, sum I, I^2, w, w I, w^2, t, t^2
 
     def _inertia_sample(self, T_m_scaled: float, omega_m_scaled: float) -> None:
         """One traverse sample of the fit ``omega_m = a + theta I``: the trapezoidal integral ``I`` of the measured
@@ -690,6 +690,9 @@ class HybridStateObserver:
                 S[3] += wo
                 S[4] += wo * Io
                 S[5] += wo * wo
+                to = ko * self._Ts
+                S[6] += to
+                S[7] += to * to
 
     def _inertia_fit(self) -> None:
         """The end of a traverse: the least-squares ``theta = 1 / J_m`` of its samples, its information added to
@@ -697,7 +700,7 @@ class HybridStateObserver:
         not the sensor noise (more than 3 sigma rms: a sample in contact) is left out. Then the estimators' models
         move to the estimated inertia."""
         c = self._inertia
-        n, sI, sII, sw, swI, sww = self._jm_sums
+        n, sI, sII, sw, swI, sww, st, stt = self._jm_sums
         if n < c.min_samples:
             return
         Sxx = sII - sI * sI / n
@@ -707,7 +710,11 @@ class HybridStateObserver:
         Syy = sww - sw * sw / n
         theta_fit = Sxy / Sxx
         sse = max(0.0, Syy - Sxy * theta_fit)
-        info_fit = Sxx * c.information_per_sum
+        # the information of the fit: the sensor noise's, and the friction's uncertainty as a bias bound (an
+        # unmodelled torque db omega_m moves theta by at most theta db |mean omega_m| ||t_c|| / ||I_c||)
+        Stt = max(0.0, stt - st * st / n)
+        bias = theta_fit * c.b_m_uncertainty * abs(sw / n)
+        info_fit = 1.0 / (1.0 / (Sxx * c.information_per_sum) + bias * bias * Stt / Sxx)
         rms_ok = sse * c.information_per_sum <= 9.0 * (n - 2)
         event = {"sample": self._sample, "samples": n, "J_m_fit_kg_m2": 1.0 / theta_fit if theta_fit > 0 else math.inf,
                  "std_fraction": 1.0 / (math.sqrt(info_fit) * abs(theta_fit)) if theta_fit != 0 else math.inf,

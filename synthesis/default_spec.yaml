@@ -49,7 +49,7 @@ lmi:
   estimation_cond_max: 100.0
   detection_gain_norm_max: null
   estimation_gain_norm_max: null
-motor_inertia_identification: false  # true: the runtime fits J_m over every traverse (no shaft torque there) and
+motor_inertia_identification: true   # the runtime fits J_m over every traverse (no shaft torque there) and
                                     # runs the estimators on its model; needs motor.inertia_kg_m2 in uncertainty
 uncertainty:                      # the parameter box the gain file covers: a fraction of the nominal value or [lower, upper]
   motor:                          # the twelve parameters the Monte Carlo perturbs, +-10 %

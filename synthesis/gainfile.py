@@ -280,8 +280,9 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
         if inertia is None:
             from hybridcert.base import HybridcertInputError
 
-            raise HybridcertInputError("spec: motor_inertia_identification needs motor.inertia_kg_m2 in uncertainty "
-                                       "(the interval the runtime identifies it in)")
+            raise HybridcertInputError("spec: motor_inertia_identification needs an interval of positive width for "
+                                       "motor.inertia_kg_m2 in uncertainty (the runtime identifies the inertia in "
+                                       "it); give one, or set motor_inertia_identification: false")
         from hybridcert.synthesis.inertia_decay import inertia_decay
 
         decay = inertia_decay(doc, inertia)

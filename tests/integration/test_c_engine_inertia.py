@@ -112,8 +112,8 @@ def test_equals_numpy_run(engine, plant, scenario):
     changes = set((np.flatnonzero(np.diff(J) != 0) + 1).tolist())  # J_m^ moves only at a fit, the traverse's end
     assert changes and changes <= {e["sample"] for e in observer.inertia_events}
     assert reruns and any(moved for _, moved in reruns)
-    if plant == "heavy":
-        assert abs(J[-1] / _params("heavy").motor.inertia_kg_m2 - 1.0) < 0.02 < abs(nominal / J[-1] - 1.0)
+    if plant == "heavy":  # from 7.4 % off to within 2.5 % (the sine's slow crossings weigh little: friction)
+        assert abs(J[-1] / _params("heavy").motor.inertia_kg_m2 - 1.0) < 0.025 < abs(nominal / J[-1] - 1.0)
     # the moved models change the estimate by far more than the tolerance (against the C observer of the file's
     # own model, while the automaton, which reads the estimate of J_m^, decides the same modes)
     plain = CObserverEngine(dataclasses.replace(engine.packed, inertia=None), directory=engine.build.library.parent)

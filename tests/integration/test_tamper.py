@@ -27,7 +27,7 @@ import hybridcert.cli as cli
 from hybridcert.certificates.check import check_gain_file
 from hybridcert.models.parameters import load_params
 from hybridcert.models.sensors import measure
-from hybridcert.observer.gainfile import GainDocument
+from hybridcert.observer.gainfile import GainDocument, GainFileError
 from hybridcert.observer.packed import pack
 from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
 from tests.support import cached_simulation, default_gain_dict, default_gain_document
@@ -202,10 +202,15 @@ def failures(doc: dict) -> list[str]:
 def _run_leaves(cases: tuple[tuple[str, tuple[int, ...]], ...]) -> dict[str, Any]:
     """Each edit: whether it changes the replay, and whether check then fails."""
     doc = default_gain_dict()
-    changed, no_effect, green, red_anyway = [], [], [], []
+    changed, no_effect, green, red_anyway, refused = [], [], [], [], []
     for path, idx in cases:
         name = f"{path}{list(idx) if idx else ''}"
         bad = edited(doc, path, idx)
+        try:
+            GainDocument.from_dict(bad, "tampered gain file")
+        except GainFileError:  # the schema refuses it: every reader (check: exit 2) and the runtime reject the file
+            refused.append(name)
+            continue
         red = bool(failures(bad))
         if not replay_changes(bad):
             no_effect.append(name)
@@ -215,7 +220,8 @@ def _run_leaves(cases: tuple[tuple[str, tuple[int, ...]], ...]) -> dict[str, Any
         changed.append(name)
         if not red:
             green.append(name)
-    return {"n": len(cases), "changed": changed, "no_effect": no_effect, "green": green, "red_anyway": red_anyway}
+    return {"n": len(cases), "changed": changed, "no_effect": no_effect, "green": green, "red_anyway": red_anyway,
+            "refused": refused}
 
 
 @functools.cache

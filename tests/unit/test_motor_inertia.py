@@ -50,8 +50,13 @@ def test_section_is_what_synthesis_writes_and_check_holds(doc):
     results = {r.id: r for r in check_gain_file(doc)}
     assert results[MODELS_ID].holds
     assert all(r.holds for r in results.values())
-    assert default_gain_document().motor_inertia is None  # off unless the spec asks for it
-    assert MODELS_ID not in {r.id for r in check_gain_file(default_gain_document())}
+    assert default_gain_document().motor_inertia is not None  # the default spec asks for it
+    off = default_gain_document().to_dict()
+    off.pop("motor_inertia")
+    off["spec"]["motor_inertia_identification"] = False
+    assert MODELS_ID not in {r.id for r in check_gain_file(GainDocument.from_dict(off))}
+    b = load_params().motor.viscous_friction_N_m_s_per_rad
+    assert mi.viscous_friction_uncertainty_N_m_s_per_rad == pytest.approx(0.1 * b, rel=1e-12)
 
 
 @pytest.mark.parametrize("edit", ["A_low", "forgetting", "spec_off", "lower"])
@@ -98,7 +103,12 @@ def test_fit_equals_least_squares_and_finds_the_inertia(doc, heavy_rotor_run):
     t_nom, t_lo, t_hi = 1 / mi.nominal_kg_m2, 1 / mi.lower_kg_m2, 1 / mi.upper_kg_m2
     prior = mi.forgetting * 12.0 / (t_lo - t_hi) ** 2
     Xc = X[:, 1] - X[:, 1].mean()
-    info = float(Xc @ Xc) / mi.omega_m_noise_std_rad_s**2
+    t = np.arange(idx_start := mi.trim_start_samples, idx_start + X.shape[0]) * doc.sample_time_s
+    tc = t - t.mean()
+    w_mean = float(np.mean(np.asarray(meas.columns["omega_m_rad_s"])[np.asarray(out["mode_hat"]) == "traverse"]
+                           [mi.trim_start_samples:mi.trim_start_samples + X.shape[0]]))
+    bias = theta * mi.viscous_friction_uncertainty_N_m_s_per_rad * abs(w_mean)
+    info = 1.0 / (mi.omega_m_noise_std_rad_s**2 / float(Xc @ Xc) + bias**2 * float(tc @ tc) / float(Xc @ Xc))
     expected = (prior * t_nom + info * theta) / (prior + info)
     assert obs.motor_inertia_kg_m2 == pytest.approx(1.0 / expected, rel=1e-9)
     J_true = params.motor.inertia_kg_m2
