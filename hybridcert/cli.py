@@ -17,6 +17,7 @@ through Typer as before, with the same output and exit code.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import math
 import os
@@ -736,9 +737,16 @@ def main() -> None:
     program, :data:`app`, with every command registered.
     """
     plain = _plain_check(sys.argv[1:])
-    if plain is not None:  # as the Typer program, it always ends with SystemExit
+    if plain is not None:  # ends as the Typer program does: SystemExit with its codes (130, and 1 on a closed pipe)
         try:
             check(**plain)
+        except KeyboardInterrupt:
+            sys.exit(130)
+        except OSError as err:
+            if err.errno != errno.EPIPE:
+                raise
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nothing more to flush to the pipe
+            sys.exit(1)
         except Exception as err:
             import typer  # loaded already if the command raised its exit
 
