@@ -5,7 +5,15 @@ intensity (lqe) that gives the same decay rate as ours; every gain is then certi
 LMI for P under the same cond(P) bound, the same envelope, noise and threshold rule — and the table shows the
 certified rate, the overshoot constant M = ||C P^-1/2|| ||P^1/2||, sigma and the shortest Delta each can certify.
 
-    .venv/bin/python scripts/bench_synthesis.py [--repeats 5]
+The start-up figures (``--startup``, also printed first by default) time the commands as a user runs them, each
+a median of ``--repeats`` fresh processes beside the load average: ``hybridcert check GAINS`` (its table and
+``--json``) on the plain path and through the Typer program (which parses the command line, and converts every
+parameter through pydantic), the floor of any check (the interpreter, numpy and PyYAML, reading the file), and
+``hybridcert synthesize`` on the default car beside the floor of its imports (cvxpy, python-control, CasADi,
+pydantic). The subprocesses keep their byte code in a temporary folder (``PYTHONPYCACHEPREFIX``), as an installed
+package has it, also when ``PYTHONDONTWRITEBYTECODE`` is set here.
+
+    .venv/bin/python scripts/bench_synthesis.py [--repeats 5] [--startup]
 """
 
 from __future__ import annotations
@@ -13,6 +21,7 @@ from __future__ import annotations
 import argparse
 import copy
 import math
+import os
 import statistics
 import subprocess
 import sys
@@ -35,6 +44,8 @@ from hybridcert.synthesis.spec import load_spec
 
 CHECK_COMMAND_TARGET_S = 0.4
 """Target wall time of ``hybridcert check GAINS`` as a command (interpreter start-up and imports included)."""
+SYNTHESIZE_COMMAND_TARGET_S = 1.0
+"""Target wall time of ``hybridcert synthesize`` on the default car as a command."""
 
 
 def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
@@ -44,6 +55,90 @@ def _median_time(fn, repeats: int) -> tuple[float, list[float]]:
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times), times
+
+
+def _load() -> str:
+    return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
+
+
+def _subprocess_env(cache: Path) -> dict[str, str]:
+    """The environment of a timed command: byte code cached in ``cache`` (an installed package has it)."""
+    env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    env["PYTHONPYCACHEPREFIX"] = str(cache)
+    return env
+
+
+def _command_times(argv: list[str], repeats: int, env: dict[str, str], ok_codes: tuple[int, ...] = (0,)
+                   ) -> tuple[list[float], list[float]]:
+    """Wall and CPU (user + system) times of ``repeats`` runs of ``argv`` (after one untimed run that writes the
+    byte code)."""
+    import resource
+
+    subprocess.run(argv, capture_output=True, env=env)
+    walls, cpus = [], []
+    for _ in range(repeats):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        done = subprocess.run(argv, capture_output=True, env=env)
+        walls.append(time.perf_counter() - t0)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+        if done.returncode not in ok_codes:
+            raise RuntimeError(f"{' '.join(argv)} exited {done.returncode}: {done.stderr.decode()[-400:]}")
+    return walls, cpus
+
+
+def _row(label: str, times: tuple[list[float], list[float]], target: float | None = None) -> str:
+    walls, cpus = times
+    aim = f"; target < {target:g} s" if target is not None else ""
+    return (f"  {label:62s} {statistics.median(walls):6.3f} s wall, {statistics.median(cpus):6.3f} s CPU  "
+            f"(medians of {len(walls)}; wall {min(walls):.2f}-{max(walls):.2f}{aim})")
+
+
+TYPER_PATH = "import sys; from hybridcert.cli import app; sys.argv[0] = 'hybridcert'; app()"
+"""The Typer program run as such (``python -c TYPER_PATH check ...``): the command line parsed by Typer."""
+
+
+def startup_figures(repeats: int) -> None:
+    """The start-up figures of the module docstring, printed."""
+    py = sys.executable
+    exe = str(Path(py).with_name("hybridcert"))
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        env = _subprocess_env(root / "pycache")
+        gains = root / "gains.yaml"
+        subprocess.run([exe, "synthesize", "-o", str(gains)], capture_output=True, check=True, env=env)
+        where = repr(str(gains))
+        floor_read = f"import numpy, yaml; yaml.load(open({where}).read(), Loader=yaml.CSafeLoader)"
+        schema_read = f"from hybridcert.observer.gainfile import read_gain_document; read_gain_document({where})"
+        print(f"Start-up (commands as run by a user; {_load()} before)")
+        rows = [
+            ("hybridcert check GAINS", [exe, "check", str(gains)], CHECK_COMMAND_TARGET_S),
+            ("hybridcert check GAINS --json", [exe, "check", str(gains), "--json"], CHECK_COMMAND_TARGET_S),
+            ("  the same through Typer (the old path): check GAINS", [py, "-c", TYPER_PATH, "check", str(gains)],
+             None),
+            ("  the same through Typer: check GAINS --json", [py, "-c", TYPER_PATH, "check", str(gains), "--json"],
+             None),
+            ("floor: python -c pass", [py, "-c", "pass"], None),
+            ("floor: import numpy, yaml; load the file (CSafeLoader)", [py, "-c", floor_read], None),
+            ("floor: ... and read it through the schema (read_gain_document)", [py, "-c", schema_read], None),
+        ]
+        for label, argv, target in rows:
+            print(_row(label, _command_times(argv, repeats, env), target))
+        no_cache = {**env, "PYTHONDONTWRITEBYTECODE": "1"}
+        no_cache.pop("PYTHONPYCACHEPREFIX")
+        print(_row("check GAINS --json, every module compiled (PYTHONDONTWRITEBYTECODE=1)",
+                   _command_times([exe, "check", str(gains), "--json"], repeats, no_cache), None))
+        out = root / "again.yaml"
+        syn = _command_times([exe, "synthesize", "-o", str(out)], max(3, repeats // 2), env)
+        print(_row("hybridcert synthesize -o FILE (default car)", syn, SYNTHESIZE_COMMAND_TARGET_S))
+        floor_imports = ("import numpy, cvxpy, control, casadi, pydantic, hybridcert.synthesis.gainfile, "
+                         "hybridcert.models.parameters")
+        print(_row("floor: its imports (cvxpy, python-control, CasADi, pydantic, ...)",
+                   _command_times([py, "-c", floor_imports], max(3, repeats // 2), env), None))
+        print(f"  ({_load()} after)")
+    print()
 
 
 def _place_gain(A, C, time_kind, rate, Ts):
@@ -123,7 +218,11 @@ def baseline_table(params, spec) -> list[dict]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--startup", action="store_true", help="Print the start-up figures only.")
     args = parser.parse_args()
+    startup_figures(args.repeats)
+    if args.startup:
+        return
     params, spec = load_params(), load_spec()
 
     synthesize(params, spec)  # warm-up: cvxpy's first canonicalisation, lazy imports
