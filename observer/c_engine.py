@@ -13,7 +13,7 @@ imported here: it needs CasADi, and the runtime observer imports no design-time 
 :class:`CObserverEngine` loads the library with :mod:`ctypes` and runs a log through it in one C call, so the
 Python overhead is per log, not per sample. Its :meth:`~CObserverEngine.run` returns what
 :meth:`observer.runtime.HybridStateObserver.run` returns (the same keys, the same missing-sample hold), equal to it
-to rounding: the flags are IEEE-preserving (``-O2 -ffp-contract=off``, no ``-ffast-math``), and the only
+to rounding: the flags are IEEE-preserving (``-O3 -ffp-contract=off``, no ``-ffast-math``), and the only
 differences are the summation order of the matrix-vector products (numpy's, and the numpy run's blocked
 generator recursion).
 
@@ -72,8 +72,12 @@ from hybridcert.observer.gainfile import MODE_LABELS, GainDocument
 from hybridcert.observer.packed import PackedObserver
 from hybridcert.observer.runtime import ObserverOptions, hold_last_valid, packed_observer
 
-COMPILE_FLAGS: tuple[str, ...] = ("-std=c99", "-O2", "-fPIC", "-shared", "-ffp-contract=off")
-"""IEEE-preserving optimisation: no -ffast-math (it would reorder sums and flush denormals), no FMA contraction."""
+COMPILE_FLAGS: tuple[str, ...] = ("-std=c99", "-O3", "-fPIC", "-shared", "-ffp-contract=off")
+"""IEEE-preserving optimisation: no -ffast-math (it would reorder sums and flush denormals), no FMA contraction.
+``-O3`` (unrolling, inlining, vectorised copies; without -ffast-math GCC reorders no floating-point sum) gives the
+estimates of ``-O2`` bit for bit in a half to a third of its time (600 000 samples: 0.13 s against 0.43 s in
+``scripts/bench_observer.py`` on 2 busy cores); no ``-march=native``, so that a cached library also loads on another
+machine's workers."""
 COMPILE_TIMEOUT_S = 120.0
 ENGINES: tuple[str, ...] = ("numpy", "c", "auto")
 """What may run the observer: numpy (the reference), the C engine, or C where it can be built (else numpy)."""
@@ -433,12 +437,15 @@ class CObserverEngine:
         """
         if mode is not None and mode not in MODE_LABELS:
             raise ValueError(f"unknown mode {mode!r} (known: {', '.join(MODE_LABELS)})")
-        data = np.column_stack([np.asarray(columns[name], dtype=np.float64) for name in SIGNALS])
-        held = ~np.all(np.isfinite(data), axis=1)
-        if held.any():
-            data = hold_last_valid(data)
-        inputs = [np.ascontiguousarray(data[:, j]) for j in range(len(SIGNALS))]
-        n = data.shape[0]
+        inputs = [np.ascontiguousarray(columns[name], dtype=np.float64).reshape(-1) for name in SIGNALS]
+        n = inputs[0].size
+        if any(column.size != n for column in inputs):
+            raise ValueError(f"the columns {', '.join(SIGNALS)} differ in length")
+        missing = [~np.isfinite(column) for column in inputs]
+        held = np.logical_or.reduce(missing)
+        # the log's own arrays, unless a signal has a missing sample: that one is held (a copy)
+        inputs = [hold_last_valid(column[:, None])[:, 0] if gaps.any() else column
+                  for column, gaps in zip(inputs, missing, strict=True)]
         codes = np.empty(n, dtype=np.int8)
         outputs = [np.empty(n) for _ in range(6)]  # T_hs^, theta_b^, residual_contact, residual_traverse, band, std
         x_hat = np.empty((n, self.packed.n_x))
