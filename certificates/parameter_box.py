@@ -70,6 +70,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -77,7 +78,7 @@ from typing import Any
 import numpy as np
 
 from hybridcert.base import HybridcertInputError
-from hybridcert.certificates.bounds import expm
+from hybridcert.certificates import bounds
 from hybridcert.certificates.closed_form import (
     brake_gain,
     observer_mode_matrices,
@@ -109,6 +110,22 @@ REMAINDER_METHOD = ("proven: |[A_d, B_d](theta) - sum_v w_v(theta) [A_dv, B_dv]|
                     "majorant of X = T [[S^-1 A S, S^-1 B], [0, 0]] over the vertices, Y_j its largest |change| along "
                     "an edge in coordinate j), plus 64 ulps of rounding; remainder: the 2-norm bound, the smaller of "
                     "||that||_2 and e^mu* / 8 sum_j eps_j^2 (certificates/parameter_box.py)")
+
+
+def expm(A: np.ndarray) -> np.ndarray:
+    """The exponential of the ZOHs and remainders here (a matrix or a stack): ``scipy.linalg.expm`` when scipy is
+    loaded, else :func:`~hybridcert.certificates.bounds.expm` (numpy).
+
+    A synthesis always has scipy loaded (python-control), so the models it writes, and the solutions of the LMIs
+    built on them, are those of ``scipy.linalg.expm`` bit for bit. A check of a gain file (numpy only) rebuilds the
+    same models with numpy's exponential: they agree to about 1e-16 of their largest entry, which the comparisons
+    (``VERTEX_RTOL``, the motor inertia's ``MODEL_RTOL``: 1e-12) do not see.
+    """
+    if "scipy.linalg" in sys.modules:
+        from scipy.linalg import expm as scipy_expm
+
+        return scipy_expm(A)
+    return bounds.expm(A)
 
 
 class ParameterBoxError(HybridcertInputError):
@@ -402,7 +419,7 @@ def zoh_scaled(A: np.ndarray, B: np.ndarray, scaling: np.ndarray, sample_time_s:
 
 def zoh_scaled_many(models: Sequence[tuple[np.ndarray, np.ndarray]], scaling: np.ndarray, sample_time_s: float
                     ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """:func:`zoh_scaled` of many models, by :func:`~hybridcert.certificates.bounds.expm` of their stack."""
+    """:func:`zoh_scaled` of many models, by one :func:`expm` of their stack."""
     if not models:
         return []
     n = models[0][0].shape[0]
