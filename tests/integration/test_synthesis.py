@@ -45,7 +45,7 @@ def test_valid_plants_synthesize_and_check(variant):
     assert all(r.holds for r in results), [r.id for r in results if not r.holds]
     kinds = {r.kind for r in results}
     assert kinds == {"model_consistency", "runtime_consistency", "record_set", "decay", "threshold", "detection_delay",
-                     "dwell_time", "error_band"}
+                     "dwell_time", "error_band", "motor_inertia", "motor_inertia_decay"}
     # every record's stored verdict is what the checker finds
     for r in results:
         if r.stored_holds is not None:

@@ -70,13 +70,14 @@ def test_tip_out_with_sensor_noise_meets_its_targets(seed):
 
 
 @pytest.mark.regression
-@pytest.mark.parametrize("seed, measured", [(0, 0.0126), (1, 0.0303), (2, 0.0184)])
+@pytest.mark.parametrize("seed, measured", [(0, 0.0126), (1, 0.0277), (2, 0.0184)])
 def test_sine_with_sensor_noise_as_measured(seed, measured):
     """Default sensor noise on the slow sine: the sequence is exact and the steady T_hs^ noise is ~0.5 N m rms, but
     the 2 % target (2.5 N m of the 125 N m peak) is met on 10 of 15 seeds (0-14), not on all: the largest errors are
     16-19 ms after a contact entry, just past the 15 ms window, where the Kalman filter's own T_hs standard deviation
     is still 1.3 N m (Riccati recursion from the entry uncertainty). Seeds 0 and 2 meet it, seed 1 does not (an entry
-    declared by the timeout, then the speed noise of the entry schedule)."""
+    declared by the timeout, then the speed noise of the entry schedule; 3.03 % before the motor inertia was
+    identified in the traverse, 2.77 % with it)."""
     m, _ = _metrics("sine", True, seed)
     assert m["mode_sequence_estimated"] == m["mode_sequence_true"]
     assert m["T_hs_max_error_fraction_of_peak"] == pytest.approx(measured, abs=0.001)

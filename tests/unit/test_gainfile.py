@@ -209,6 +209,11 @@ def _permuted(document: GainDocument, perm: list[int]) -> GainDocument:
                 e["G_loaded"] = rows(e["G_loaded"])
     for est in d["estimation"].values():
         est["P"] = both(est["P"])
+    mi = d.get("motor_inertia")
+    if mi is not None:
+        for key, how in (("A_low", both), ("A_high", both), ("B_low", rows), ("B_high", rows), ("P", both)):
+            if mi.get(key) is not None:
+                mi[key] = {label: how(M) for label, M in mi[key].items()}
     return GainDocument.from_dict(d, "permuted.yaml")
 
 
