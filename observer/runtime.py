@@ -656,7 +656,6 @@ class HybridStateObserver:
             return
         self._jm_theta = c.theta_nominal
         self._jm_info = c.prior_information
-        self._jm_s = 0.0
         self._inertia_traverse_reset()
 
     def _inertia_traverse_reset(self) -> None:
@@ -738,7 +737,6 @@ class HybridStateObserver:
         else:
             span, dM = c.theta_nominal - c.theta_high, c.dMe_high
             s = (c.theta_nominal - theta) / span if span > 0 else 0.0
-        self._jm_s = s if theta >= c.theta_nominal else -s
         self._Me_now = {m: self._Me[m] + s * dM[m] for m in self._Me}
         self._Me_entry_now = {m: tuple(E + s * dM[m] for E in self._Me_entry[m]) for m in self._Me_entry}
         self._Me_loaded_now = {m: self._Me_loaded[m] + s * dM[m] for m in self._Me_loaded}
