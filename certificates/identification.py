@@ -18,6 +18,7 @@ rate, so the threshold is safe).
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -53,41 +54,143 @@ def residual_covariance(A: np.ndarray, C: np.ndarray, L: np.ndarray, R: np.ndarr
 
 
 def chernoff_log_tail(eigenvalues: np.ndarray, t: float, grid: int = 400) -> float:
-    """``log`` of Chernoff's bound on ``P(sum_i lambda_i chi2_1 > t^2)`` (minimised over a grid of theta)."""
+    """``log`` of Chernoff's bound on ``P(sum_i lambda_i chi2_1 > t^2)`` (minimised over a grid of theta).
+
+    Parameters
+    ----------
+    eigenvalues : (n,) array
+        The weights ``lambda_i`` (the residual covariance's eigenvalues), all > 0.
+    t : float
+        The residual-norm threshold.
+    grid : int
+        Points of the theta grid over ``(0, 1 / (2 max lambda))``.
+
+    Returns
+    -------
+    float
+        ``min_theta -theta t^2 - 1/2 sum_i log(1 - 2 theta lambda_i)`` over the grid.
+    """
     lam = np.asarray(eigenvalues, dtype=float)
-    top = float(np.max(lam))
-    thetas = np.linspace(1e-6, (0.5 - 1e-6) / top, grid)
-    values = [-th * t * t - 0.5 * float(np.sum(np.log1p(-2.0 * th * lam))) for th in thetas]
-    return min(values)
+    thetas = theta_grid(lam, grid)
+    return grid_log_tail(thetas, half_log_determinant(lam, thetas), t)
+
+
+def theta_grid(eigenvalues: np.ndarray, grid: int = 400) -> np.ndarray:
+    """The grid of theta Chernoff's bound is minimised over: ``grid`` points in ``(0, 1 / (2 max lambda))``."""
+    top = float(np.max(eigenvalues))
+    return np.linspace(1e-6, (0.5 - 1e-6) / top, grid)
+
+
+def half_log_determinant(eigenvalues: np.ndarray, thetas: np.ndarray) -> np.ndarray:
+    """``1/2 sum_i log(1 - 2 theta lambda_i)`` per theta of the grid (the part of the bound that is free of t)."""
+    return 0.5 * np.sum(np.log1p((-2.0 * thetas)[:, None] * np.asarray(eigenvalues, dtype=float)[None, :]), axis=1)
+
+
+def grid_log_tail(thetas: np.ndarray, half_log_det: np.ndarray, t: float) -> float:
+    """``min`` over the grid of ``-theta t^2 - half_log_det``: the log of Chernoff's bound at threshold ``t``."""
+    return float(np.min(-thetas * t * t - half_log_det))
 
 
 def false_alarm_threshold(covariance: np.ndarray, per_sample: float) -> float:
     """The least residual-norm threshold whose Chernoff bound on the per-sample false-alarm probability is at most
-    ``per_sample`` (bisection in log space)."""
+    ``per_sample`` (bisection in log space).
+
+    Parameters
+    ----------
+    covariance : (n, n) array
+        The residual's covariance.
+    per_sample : float
+        The false-alarm probability allowed per sample, in (0, 1).
+
+    Returns
+    -------
+    float
+        The threshold (the bisection's upper end after 100 halvings of ``[1e-3, 1e4]`` in log space).
+    """
     lam = np.linalg.eigvalsh(np.asarray(covariance, dtype=float))
+    thetas = theta_grid(lam)
+    half_log_det = half_log_determinant(lam, thetas)  # computed once: the bisection only moves t
     target = math.log(per_sample)
     lo, hi = 1e-3, 1e4
     for _ in range(100):
         mid = math.sqrt(lo * hi)
-        if chernoff_log_tail(lam, mid) > target:
+        if grid_log_tail(thetas, half_log_det, mid) > target:
             lo = mid
         else:
             hi = mid
     return hi
 
 
+THRESHOLD_CACHE_SIZE = 8
+"""Gain files whose generator thresholds are kept (per process; a Monte Carlo run of one file reuses one entry)."""
+
+_Frozen = tuple[tuple[int, ...], bytes]
+_GeneratorKey = tuple[str, float, _Frozen, _Frozen, _Frozen]
+_Rows = tuple[tuple[str, tuple[tuple[str, float], ...]], ...]
+
+
 def generator_thresholds(doc: Any, false_alarms_per_hour: float = 1.0) -> dict[str, dict[str, float]]:
     """Per generator (``contact``, ``traverse``): its certified sigma, the standard deviation of its residual norm
-    under the sensor noise, and the threshold for ``false_alarms_per_hour`` at the gain file's sample time."""
+    under the sensor noise, and the threshold for ``false_alarms_per_hour`` at the gain file's sample time.
+
+    The result depends only on the generators' ``A``, ``C``, ``L`` and ``sigma``, the sensor-noise covariance, the
+    sample time and the rate; it is cached on exactly those values (:data:`THRESHOLD_CACHE_SIZE` entries), so
+    repeated calls for one gain file (each Monte Carlo run rebuilds its document) do the search once.
+
+    Parameters
+    ----------
+    doc : GainDocument
+        The gain file.
+    false_alarms_per_hour : float
+        The false-alarm rate the thresholds are for.
+
+    Returns
+    -------
+    dict
+        ``{"contact": {...}, "traverse": {...}}``, each with ``sigma``, ``residual_rms``, ``threshold`` and
+        ``false_alarms_per_hour``; a new dict on every call (the caller may change it).
+    """
     from hybridcert.certificates.band import sensor_noise_covariance
 
-    R = sensor_noise_covariance(doc)
-    per_sample = false_alarms_per_hour * doc.sample_time_s / 3600.0
-    out = {}
-    for key, label in (("contact", "positive_contact"), ("traverse", "traverse")):
-        g = doc.modes[label].detection_discrete
-        cov = residual_covariance(g.A, g.C, g.L, R)
-        out[key] = {"sigma": float(g.sigma), "residual_rms": float(math.sqrt(np.trace(cov))),
-                    "threshold": float(false_alarm_threshold(cov, per_sample)),
-                    "false_alarms_per_hour": float(false_alarms_per_hour)}
-    return out
+    generators = tuple(_generator_key(key, doc.modes[label].detection_discrete)
+                       for key, label in (("contact", "positive_contact"), ("traverse", "traverse")))
+    rows = _thresholds(generators, _freeze(sensor_noise_covariance(doc)), float(doc.sample_time_s),
+                       float(false_alarms_per_hour))
+    return {key: dict(row) for key, row in rows}
+
+
+def clear_threshold_cache() -> None:
+    """Forget the cached generator thresholds (:func:`generator_thresholds`)."""
+    _thresholds.cache_clear()
+
+
+def _freeze(array: np.ndarray) -> _Frozen:
+    """An array as a hashable ``(shape, float64 bytes)``."""
+    a = np.ascontiguousarray(array, dtype=float)
+    return a.shape, a.tobytes()
+
+
+def _thaw(frozen: _Frozen) -> np.ndarray:
+    """The array of :func:`_freeze` (read-only)."""
+    shape, data = frozen
+    return np.frombuffer(data, dtype=float).reshape(shape)
+
+
+def _generator_key(key: str, g: Any) -> _GeneratorKey:
+    """What :func:`generator_thresholds` reads of one generator: its sigma and ``A``, ``C``, ``L``."""
+    return key, float(g.sigma), _freeze(g.A), _freeze(g.C), _freeze(g.L)
+
+
+@functools.lru_cache(maxsize=THRESHOLD_CACHE_SIZE)
+def _thresholds(generators: tuple[_GeneratorKey, ...], R: _Frozen, sample_time_s: float,
+                false_alarms_per_hour: float) -> _Rows:
+    """The rows of :func:`generator_thresholds` from its frozen inputs (immutable, so a cached value stays as is)."""
+    R_cov = _thaw(R)
+    per_sample = false_alarms_per_hour * sample_time_s / 3600.0
+    rows = []
+    for key, sigma, A, C, L in generators:
+        cov = residual_covariance(_thaw(A), _thaw(C), _thaw(L), R_cov)
+        rows.append((key, (("sigma", sigma), ("residual_rms", float(math.sqrt(np.trace(cov)))),
+                           ("threshold", float(false_alarm_threshold(cov, per_sample))),
+                           ("false_alarms_per_hour", false_alarms_per_hour))))
+    return tuple(rows)
