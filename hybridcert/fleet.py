@@ -83,13 +83,16 @@ assert TRAVERSE in MODE_LABELS
 SUMMARY_COLUMNS: tuple[str, ...] = (
     "file", "status", "reason", "estimates", "engine", "duration_s", "samples", "held_samples", "traverses",
     "traverse_min_s", "traverse_median_s", "traverse_max_s", "peak_abs_T_hs_hat_N_m",
-    *(f"time_{mode}_s" for mode in MODE_LABELS), "identification_events",
+    *(f"time_{mode}_s" for mode in MODE_LABELS), "identification_events", "J_m_hat_final_kg_m2",
 )
 """One row of the fleet summary per log, in this order (``fleet_summary.csv``'s header). ``duration_s`` is the
 last minus the first sample time; ``held_samples`` the samples with a missing value (held by the observer);
 ``traverses`` the estimated traverse stays, with their shortest, median and longest duration; ``time_<mode>_s``
 the estimated time in each mode (the stays' durations, as in the mode timeline); ``identification_events`` the
-identified mode switches. A failed log has its ``reason`` and no numbers (empty, ``null`` in the JSON)."""
+identified mode switches; ``J_m_hat_final_kg_m2`` the motor inertia the estimators run at the last sample (the
+runtime's ``J_m_hat_kg_m2``: the gain file's nominal inertia until a traverse's fit moves it; empty, ``null`` in
+the JSON, when the gain file identifies none). A failed log has its ``reason`` and no numbers (empty, ``null`` in
+the JSON)."""
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -513,6 +516,23 @@ def failed_row(path: Path, reason: str) -> dict[str, Any]:
     return row
 
 
+def final_motor_inertia(J_m_hat: np.ndarray) -> float | None:
+    """The motor inertia the estimators run at the last sample of a log, or None.
+
+    Parameters
+    ----------
+    J_m_hat : array
+        The runtime's ``J_m_hat_kg_m2`` per sample (nan throughout when the gain file identifies none).
+
+    Returns
+    -------
+    float or None
+        Its last value [kg m^2]; None for an empty log or a non-finite last value (no inertia identified).
+    """
+    J = np.asarray(J_m_hat, dtype=np.float64)
+    return float(J[-1]) if J.size and math.isfinite(J[-1]) else None
+
+
 def log_summary(path: Path, estimates: dict[str, np.ndarray], engine: str, name: str | None) -> dict[str, Any]:
     """The summary row (:data:`SUMMARY_COLUMNS`) of one replayed log, from its estimates.
 
@@ -521,7 +541,7 @@ def log_summary(path: Path, estimates: dict[str, np.ndarray], engine: str, name:
     path : pathlib.Path
         The log.
     estimates : dict of str to array
-        The observer's output over it (``t_s``, ``mode_hat``, ``T_hs_hat_N_m``, ``held``).
+        The observer's output over it (``t_s``, ``mode_hat``, ``T_hs_hat_N_m``, ``held``, ``J_m_hat_kg_m2``).
     engine : str
         What ran the observer.
     name : str or None
@@ -547,6 +567,7 @@ def log_summary(path: Path, estimates: dict[str, np.ndarray], engine: str, name:
         "peak_abs_T_hs_hat_N_m": float(finite.max()) if finite.size else None,
         **{f"time_{mode}_s": float(time_in[mode]) for mode in MODE_LABELS},
         "identification_events": max(len(stays) - 1, 0),
+        "J_m_hat_final_kg_m2": final_motor_inertia(estimates["J_m_hat_kg_m2"]),
     }
     return {name: row[name] for name in SUMMARY_COLUMNS}
 

@@ -15,11 +15,19 @@ from numpy.testing import assert_array_equal
 from typer.testing import CliRunner
 
 import hybridcert.cli as cli
-from hybridcert.fleet import SUMMARY_COLUMNS, estimates_names, fleet_logs, glob_base
+from hybridcert.fleet import SUMMARY_COLUMNS, estimates_names, final_motor_inertia, fleet_logs, glob_base, log_summary
 from hybridcert.models.parameters import load_params
 from hybridcert.models.sensors import measure
 from hybridcert.models.trajectory_io import write_measurements_csv
-from hybridcert.observer.logs import ESTIMATE_COLUMNS, mode_timeline, parquet_available, read_estimates
+from hybridcert.observer.gainfile import read_gain_document
+from hybridcert.observer.logs import (
+    ESTIMATE_COLUMNS,
+    mode_timeline,
+    parquet_available,
+    read_estimates,
+    read_measurement_log,
+)
+from hybridcert.observer.runtime import HybridStateObserver
 from hybridcert.synthesis.gainfile import write_gain_file
 from tests.support import cached_simulation, default_gain_dict
 
@@ -149,6 +157,7 @@ def test_dask_cluster_and_process_pool_give_the_same_summary(fleet, pool_run, tm
 
 
 def test_broken_logs_fail_with_their_reason_and_the_others_are_replayed(fleet, pool_run):
+    inertia = read_gain_document(fleet["gains"]).motor_inertia
     result = pool_run["result"]
     summary = _summary(pool_run["out"])
     rows = {row["file"]: row for row in summary["rows"]}
@@ -178,6 +187,11 @@ def test_broken_logs_fail_with_their_reason_and_the_others_are_replayed(fleet, p
             assert row["traverses"] >= 1 and row["identification_events"] >= 2
             assert 0.02 < row["traverse_min_s"] <= row["traverse_median_s"] <= row["traverse_max_s"] < 0.1
         assert 100 < row["peak_abs_T_hs_hat_N_m"] < 2000
+        if row["traverses"] == 0:  # no fit yet: the estimators run the gain file's inertia
+            assert row["J_m_hat_final_kg_m2"] == inertia.nominal_kg_m2
+        elif t[-1] > TRAVERSE_OVER_S:  # the traverse's fit moved it, within the box
+            assert row["J_m_hat_final_kg_m2"] != inertia.nominal_kg_m2
+            assert inertia.lower_kg_m2 <= row["J_m_hat_final_kg_m2"] <= inertia.upper_kg_m2
     assert any(row["traverses"] == 0 for row in rows.values() if row["status"] == "ok")
     assert sum(row["status"] == "ok" and row["traverses"] >= 1 for row in rows.values()) >= N_LOGS // 2
 
@@ -209,6 +223,22 @@ def test_each_estimates_file_is_the_one_log_replay(fleet, pool_run, tmp_path):
     assert row["traverse_median_s"] == float(np.median(traverses))
     assert row["peak_abs_T_hs_hat_N_m"] == float(np.max(np.abs(alone["T_hs_hat_N_m"])))
     assert row["time_traverse_s"] == pytest.approx(sum(traverses), abs=1e-12)
+    observer = HybridStateObserver.from_gain_file(fleet["gains"])
+    direct = observer.run(read_measurement_log(log, read_gain_document(fleet["gains"]).sample_time_s).columns)
+    assert row["J_m_hat_final_kg_m2"] == float(direct["J_m_hat_kg_m2"][-1])
+
+
+def test_final_motor_inertia_is_none_without_one():
+    """A gain file that identifies no inertia (J_m^ nan throughout) and an empty log: None, which the JSON writes
+    as null (it allows no nan)."""
+    assert final_motor_inertia(np.full(4, np.nan)) is None and final_motor_inertia(np.empty(0)) is None
+    assert final_motor_inertia(np.array([0.05, 0.05, 0.0512])) == 0.0512
+    n = 4
+    estimates = {"t_s": np.arange(n) * 1e-3, "mode_hat": np.array(["positive_contact"] * n, dtype=object),
+                 "T_hs_hat_N_m": np.ones(n), "held": np.zeros(n, dtype=bool), "J_m_hat_kg_m2": np.full(n, np.nan)}
+    row = log_summary(Path("run.csv"), estimates, "numpy", "run.estimates.csv")
+    assert row["J_m_hat_final_kg_m2"] is None and tuple(row) == SUMMARY_COLUMNS
+    json.dumps(row, allow_nan=False)
 
 
 def test_fleet_on_the_c_engine_builds_it_once_in_the_parent(fleet, pool_run, tmp_path, monkeypatch):
@@ -231,6 +261,7 @@ def test_fleet_on_the_c_engine_builds_it_once_in_the_parent(fleet, pool_run, tmp
         for name in ("samples", "held_samples", "traverses", "identification_events"):
             assert row[name] == ref[name], (row["file"], name)
         assert row["peak_abs_T_hs_hat_N_m"] == pytest.approx(ref["peak_abs_T_hs_hat_N_m"], rel=1e-9)
+        assert row["J_m_hat_final_kg_m2"] == pytest.approx(ref["J_m_hat_final_kg_m2"], rel=1e-12)
 
 
 def test_bad_fleet_input_is_one_error_line_and_writes_nothing(fleet, tmp_path):
