@@ -295,6 +295,7 @@ class HybridStateObserver:
         self._started = False
         self._gabs = 0.0
         self._lam = 0.0  # the tyre-load blend of the last steady update
+        self._entry_update = True  # the last update ran the entry schedule's gain
         self._sample = -1  # the sample being decided (counted by _decide)
         self._why = ""  # the mechanism behind the pending or coming switch
         self._guard_why = ""
@@ -309,6 +310,28 @@ class HybridStateObserver:
     def x(self) -> np.ndarray:
         """The continuous-state estimate in scaled coordinates."""
         return self._ve[: self._nx]
+
+    def recursion_states(self) -> dict[str, np.ndarray]:
+        """Views of the states the certified linear recursions update, in scaled coordinates.
+
+        ``estimate`` is the output estimator's ``x~``; ``nominal_estimate`` the estimator of the gain file's own
+        model run beside it when the motor inertia is identified (else the same view as ``estimate``);
+        ``contact_generator`` and ``traverse_generator`` the deviation generators' ``z``. Writing into a view
+        changes the observer: verification follows the difference of two copies of one observer through them
+        (:mod:`hybridcert.certificates.verification.twin`).
+        """
+        nx, nc, ng = self._nx, self._nc, self._ng
+        ven = self._ve if self._ven is None else self._ven
+        return {"estimate": self._ve[:nx], "nominal_estimate": ven[:nx], "contact_generator": self._vg[:nc],
+                "traverse_generator": self._vg[nc:ng]}
+
+    @property
+    def last_update(self) -> tuple[str | None, bool, float]:
+        """The continuous-state update of the last sample: its mode, whether the entry schedule's gain ran
+        (else the steady gain), and the tyre-load blend ``lambda`` of the steady gain (0 with the entry
+        schedule)."""
+        entry = self._entry_update
+        return self.mode, entry, 0.0 if entry else self._lam
 
     def _start(self, y: np.ndarray, mode: str | None) -> None:
         x0 = np.zeros(self._nx)
@@ -361,6 +384,7 @@ class HybridStateObserver:
                 M = entry[age]
                 Mn = self._Me_entry[mode][age] if shadow else None
             self._age = age + 1
+        self._entry_update = M is not None
         if M is None:  # the steady gain, scheduled on |T_load^| (scaled units)
             M = Mn = self._Me_now[mode]
             if shadow:

@@ -28,13 +28,17 @@ What is measured (samples are the observer's, at the sensor sample time ``T_s``;
     Prop. 1 promises; and, reported beside it, the identification delay of each true transition into the mode by
     the estimated mode sequence. Assumptions: the declared envelope, the noise radius, the load-rate bound, the
     minimum dwell time, and that the runtime runs the record's generator (same A, C, L, sigma).
-``decay`` (per generator and per continuous-state observer gain)
-    the decay itself: the error in the record's own P-norm (the generator's ``W^T S^-1 x - z``, the observer's
-    ``W^T S^-1 (x - x^)``) over every stay of the mode, fitted as a per-sample contraction from its peak over the
-    samples above ``decay_floor_factor`` times the stay's noise floor (at least ``decay_min_samples`` of them;
-    :func:`~.metrics.fit_contraction`); the promise is kept when every fitted contraction is at most
-    ``r + (1 - r) / decay_floor_factor`` (what a forcing at the floor can add to the certified ``r``), i.e. the
-    fitted rate is at least ``-ln(r + (1 - r) / decay_floor_factor) / T_s``. Not judged when no stay is long enough.
+``decay`` (per generator and per continuous-state observer gain; ``motor_inertia/decay/<mode>`` too)
+    the decay itself, twice. On two copies of the runtime observer run on the same measurements from estimates a
+    little apart (:mod:`.twin`): their difference carries no noise or load rate, so each of its steps in the
+    record's mode and gain is the certified linear step, and its ratio in the record's P-norm must be at most
+    ``r`` (plus the copies' rounding): judged with noise or without. And on the error in the record's own P-norm
+    (the generator's ``W^T S^-1 x - z``, the observer's ``W^T S^-1 (x - x^)``) over every stay of the mode, fitted as
+    a per-sample contraction from its peak over the samples above ``decay_floor_factor`` times the stay's noise
+    floor (at least ``decay_min_samples`` of them; :func:`~.metrics.fit_contraction`); kept when every fitted
+    contraction is at most ``r + (1 - r) / decay_floor_factor`` (what a forcing at the floor can add to the
+    certified ``r``). Not judged when neither measures (no step of the copies in the mode and gain, no stay long
+    enough).
 ``threshold`` (per generator)
     the residual floor the inequality implies: the 95th percentile and the maximum of the generator's residual in
     its own mode after Delta, against sigma.
@@ -68,6 +72,7 @@ from hybridcert.certificates import bounds
 from hybridcert.certificates import identification as idn
 from hybridcert.certificates.records import plain
 from hybridcert.certificates.verification import metrics as mx
+from hybridcert.certificates.verification.twin import ROUNDING_ALLOWANCE, TwinSteps, twin_steps
 from hybridcert.models.automaton import Mode, contact_side
 from hybridcert.models.parameters import PowertrainParams
 from hybridcert.observer.gainfile import (
@@ -438,6 +443,7 @@ class SampledRun:
     end_s: float
     T_hs_hat_clean: np.ndarray | None = None  # the same run's T_hs^ on the noise-free measurements (noisy runs)
     switch_events: tuple[dict[str, Any], ...] = ()  # the runtime's identified switches and their mechanisms
+    twin: TwinSteps | None = None  # two copies of the observer on the same measurements (:mod:`.twin`)
 
 
 TRUTH_OF_STATE = {
@@ -879,16 +885,56 @@ class _Evaluation:
         return {"noise_max_scaled": n_max, "load_rate_max_N_m_per_s": d_max,
                 "W_P": float(bounds.noise_forcing_P_norm(P, gain, n_max, F, d_max))}
 
+    def twin_ratios(self, name: str, P: np.ndarray, select: np.ndarray | None = None,
+                    basis: np.ndarray | None = None) -> np.ndarray | None:
+        """The step ratios of recursion ``name`` of the run's two observer copies in the P-norm
+        (:meth:`~.twin.TwinSteps.ratios`), at the comparable samples in ``select`` (default all); None when the run
+        has no copies."""
+        twin = self.run.twin
+        if twin is None:
+            return None
+        select = np.ones(twin.mode.size, dtype=bool) if select is None else select
+        return twin.ratios(name, P, select, basis)
+
+    def estimator_steps(self, mode: str, loaded: bool) -> np.ndarray | None:
+        """The copies' estimator steps in ``mode`` with the steady gain (``loaded``: the loaded gain, blend 1;
+        else blend 0), after the entry schedule."""
+        twin = self.run.twin
+        if twin is None:
+            return None
+        return (twin.mode == mode) & ~twin.entry & (twin.blend == (1.0 if loaded else 0.0))
+
+    @staticmethod
+    def twin_summary(ratios: np.ndarray | None, contraction: float | None, Ts: float) -> dict[str, Any]:
+        """The steps' verdict against ``contraction``: judged when there is a step, kept when the largest ratio is
+        at most ``r (1 + a) + a`` (``a`` = :data:`~.twin.ROUNDING_ALLOWANCE`, the copies' rounding)."""
+        if ratios is None or contraction is None or not 0 < contraction < 1:
+            return {"twin_judged": False, "twin_steps": 0 if ratios is None else int(ratios.size)}
+        allowed = contraction * (1.0 + ROUNDING_ALLOWANCE) + ROUNDING_ALLOWANCE
+        worst = float(np.max(ratios)) if ratios.size else None
+        return {"twin_judged": ratios.size > 0, "twin_steps": int(ratios.size), "twin_worst_ratio": worst,
+                "twin_median_ratio": float(np.median(ratios)) if ratios.size else None,
+                "twin_allowed_ratio": allowed,
+                "twin_kept": worst is not None and worst <= allowed,
+                "twin_worst_rate_per_s": (-math.log(worst) / Ts if worst is not None and worst > 0 else None)}
+
     def _decay_verdict(self, record: CertificateRecord, error: np.ndarray, P: np.ndarray, gain: np.ndarray,
                        F: np.ndarray, what: str, assumptions: list[Assumption], first_index: dict[int, int | None],
-                       details: dict[str, Any]) -> CertificateVerdict:
-        """A decay record judged by the fitted per-sample contraction of ``error`` in the P-norm over the stays of
-        the record's mode (``first_index``: per stay number, the first sample a fit may start at). Each stay's
-        noise floor is ``W / (1 - r)``, the ultimate bound its measured forcing (:meth:`stay_forcing`) can
-        sustain."""
+                       details: dict[str, Any], ratios: np.ndarray | None = None) -> CertificateVerdict:
+        """A decay record judged on the run's two observer copies and on the error's fitted decay.
+
+        The copies (``ratios``, :mod:`.twin`): every step of their difference in the record's mode and gain is the
+        record's linear step with no forcing, so each step's ratio in the P-norm must be at most the certified
+        ``r`` (noise or not). The fit: the per-sample contraction of ``error`` in the P-norm over the stays of the
+        record's mode (``first_index``: per stay number, the first sample a fit may start at), where the error is
+        above its noise floor ``W / (1 - r)``, the ultimate bound the stay's measured forcing
+        (:meth:`stay_forcing`) can sustain. Judged when either can measure; kept when each that measured keeps
+        the promise. ``measured`` and ``bound``: the copies' slowest step as a rate against the certified rate
+        when the copies measured, else the fit's slowest rate against the rate allowed at the noise floor."""
         o = self.options
         mode = str(record.mode)
         contraction = _num(_datum(record, "contraction"))
+        twin = self.twin_summary(ratios, contraction, self.Ts)
         norm = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", error, P, error), 0.0))
         fits = []
         for j, e in enumerate(self.entries):
@@ -902,30 +948,41 @@ class _Evaluation:
                 fits.append({"entry": "start" if e.start else "transition", **asdict(fit),
                              "long_enough": fit.long_enough, **forcing})
         measured = [f for f in fits if f["long_enough"]]
-        judged = bool(measured) and contraction is not None and 0 < contraction < 1
+        fit_judged = bool(measured) and contraction is not None and 0 < contraction < 1
         allowed = None if contraction is None else contraction + (1.0 - contraction) / o.decay_floor_factor
         certified_rate = -math.log(contraction) / self.Ts if contraction and 0 < contraction < 1 else None
         allowed_rate = -math.log(allowed) / self.Ts if allowed is not None and 0 < allowed < 1 else None
         worst_r = max((f["contraction_per_sample"] for f in measured), default=None)
         worst_rate = min((f["rate_per_s"] for f in measured), default=None)
-        kept = judged and worst_r is not None and allowed is not None and worst_r <= allowed
+        fit_kept = fit_judged and worst_r is not None and allowed is not None and worst_r <= allowed
+        judged = fit_judged or twin["twin_judged"]
+        kept = judged and (fit_kept or not fit_judged) and (twin.get("twin_kept", False) or not twin["twin_judged"])
         fitted = ", ".join(f"{f['rate_per_s']:.4g}/s ({f['samples']} samples from {f['peak_time_s']:.4g} s)"
                            for f in measured) or "none"
-        promise = (f"{what} in the record's P-norm: fitted rate {fitted} vs certified "
-                   f"{'n/a' if certified_rate is None else f'{certified_rate:.4g}'}/s (r = "
-                   f"{'n/a' if contraction is None else f'{contraction:.6g}'} per sample; at least "
+        r_text = "n/a" if contraction is None else f"{contraction:.6g}"
+        copies = (f"the two observer copies' difference: largest step ratio {twin['twin_worst_ratio']:.6g} over "
+                  f"{twin['twin_steps']} steps (median {twin['twin_median_ratio']:.4g}) vs certified r = {r_text} "
+                  f"per sample" if twin["twin_judged"] else "the two observer copies: no step in the record's mode "
+                                                             "and gain")
+        promise = (f"{what} in the record's P-norm: {copies}; fitted rate {fitted} vs certified "
+                   f"{'n/a' if certified_rate is None else f'{certified_rate:.4g}'}/s (at least "
                    f"{'n/a' if allowed_rate is None else f'{allowed_rate:.4g}'}/s allowed: r + (1 - r) / "
                    f"{o.decay_floor_factor:g} for the forcing at the noise floor)")
         details.update(certified_contraction=contraction, certified_rate_per_s=certified_rate,
                        allowed_contraction=allowed, allowed_rate_per_s=allowed_rate,
-                       fitted_contraction_worst=worst_r, decay_fits=fits,
-                       decay_floor_factor=o.decay_floor_factor, decay_min_samples=o.decay_min_samples)
-        why = (f"no stay of {mode} long enough to measure a decay (at least {o.decay_min_samples} consecutive "
-               f"samples from the error's peak above {o.decay_floor_factor:g} x the stay's noise floor W / (1 - r), "
-               f"W the forcing of the stay's measured noise and load rate)")
+                       fitted_contraction_worst=worst_r, decay_fits=fits, fit_judged=fit_judged,
+                       decay_floor_factor=o.decay_floor_factor, decay_min_samples=o.decay_min_samples, **twin)
+        why = (f"no step of the two observer copies in the record's mode and gain, and no stay of {mode} long "
+               f"enough to measure a decay (at least {o.decay_min_samples} consecutive samples from the error's "
+               f"peak above {o.decay_floor_factor:g} x the stay's noise floor W / (1 - r), W the forcing of the "
+               f"stay's measured noise and load rate)")
+        if twin["twin_judged"]:
+            value, bound = twin["twin_worst_rate_per_s"], certified_rate
+        else:
+            value, bound = worst_rate, allowed_rate
         return CertificateVerdict(
             id=record.id, kind="decay", time=VERIFIED_TIME, mode=mode, certified=True,
-            verdict=_verdict(kept, assumptions, judged), measured=_num(worst_rate), bound=_num(allowed_rate),
+            verdict=_verdict(kept, assumptions, judged), measured=_num(value), bound=_num(bound),
             assumptions=tuple(assumptions), note=_assumption_note(kept, assumptions, promise, judged, why),
             details=details,
         )
@@ -939,7 +996,8 @@ class _Evaluation:
         error = self.xi[key] - self.generator_state[key]
         assumptions = [self.noise(), self.load_rate_assumption(), self.runtime_matches(record, mode)]
         return self._decay_verdict(record, error, P, np.asarray(_datum(record, "gain"), dtype=float), g.F,
-                                   f"the {key} generator's error", assumptions, {}, {"generator": key})
+                                   f"the {key} generator's error", assumptions, {}, {"generator": key},
+                                   self.twin_ratios(f"{key}_generator", P))
 
     def identified_within_delta(self) -> list[Assumption]:
         """Each true transition identified within Delta, and no wrong estimated mode outside those windows."""
@@ -1030,8 +1088,38 @@ class _Evaluation:
                    "note": "the runtime blends the steady and loaded gains by |T_load^| and runs the entry schedule "
                            "after each identified switch: the fit measures the gains in effect"}
         F = W.T @ np.linalg.solve(self.doc.S_x, self.doc.modes[mode].sampled.F)
+        # the copies' estimator of the file's own model (the estimator itself when no motor inertia is identified)
+        select = self.estimator_steps(mode, family == "estimation_loaded")
+        ratios = None if select is None else self.twin_ratios("nominal_estimate", P, select, W)
         return self._decay_verdict(record, self.zeta @ W, P, np.asarray(_datum(record, "gain"), dtype=float), F,
-                                   "the continuous-state observer's error", assumptions, first, details)
+                                   "the continuous-state observer's error", assumptions, first, details, ratios)
+
+    def motor_inertia_decay(self, mode: str) -> CertificateVerdict | None:
+        """``motor_inertia/decay/<mode>``: the output estimator, running the model of the identified motor
+        inertia, contracts in the section's P by its stored ``r`` per steady sample: each step of the two observer
+        copies' difference in that mode, with the steady or the loaded gain, after the entry schedule. None
+        without the section's decay or without copies."""
+        mi = self.doc.motor_inertia
+        twin = self.run.twin
+        if mi is None or mi.P is None or mi.contraction is None or twin is None:
+            return None
+        P = np.asarray(mi.P[mode], dtype=float)
+        r = float(mi.contraction[mode])
+        select = (twin.mode == mode) & ~twin.entry & np.isin(twin.blend, (0.0, 1.0))
+        summary = self.twin_summary(self.twin_ratios("estimate", P, select), r, self.Ts)
+        judged, kept = summary["twin_judged"], summary.get("twin_kept", False)
+        promise = (f"the output estimator (the identified inertia's model) in motor_inertia.P: largest step ratio "
+                   f"of the two observer copies' difference {summary.get('twin_worst_ratio') or float('nan'):.6g} "
+                   f"over {summary['twin_steps']} steady steps vs certified r = {r:.6g} per sample")
+        assumptions: list[Assumption] = []  # the section and its P: the re-check (motor_inertia/...)
+        return CertificateVerdict(
+            id=f"motor_inertia/decay/{mode}", kind="decay", time=VERIFIED_TIME, mode=mode, certified=True,
+            verdict=_verdict(kept, assumptions, judged), measured=_num(summary.get("twin_worst_rate_per_s")),
+            bound=-math.log(r) / self.Ts if 0 < r < 1 else None, assumptions=tuple(assumptions),
+            note=_assumption_note(kept, assumptions, promise, judged, f"no steady step of the estimator in {mode} "
+                                                                      "(after the entry schedule, blend 0 or 1)"),
+            details={"certified_contraction": r, **summary},
+        )
 
     def estimator_matches(self, record: CertificateRecord) -> Assumption:
         """The runtime runs the record's estimator: its A, C and gain (steady or loaded) on the record's subspace
@@ -1430,6 +1518,10 @@ def evaluate(doc: GainDocument, run: SampledRun, options: VerifyOptions | None =
             skipped.append({"id": record.id, "reason": f"kind '{record.kind}' has nothing to simulate"})
         else:
             verdicts.append(judge(ev, record))
+    for label in MODE_LABELS:
+        inertia = ev.motor_inertia_decay(label)
+        if inertia is not None:
+            verdicts.append(inertia)
     band = ev.error_band()
     if band is not None:
         verdicts.append(band)
@@ -1495,6 +1587,8 @@ def preconditions(doc: GainDocument, params: PowertrainParams, options: VerifyOp
 
     options = options or VerifyOptions()
     record_ids = {r.id for r in doc.certificates} | ({"error_band/discrete"} if doc.error_band is not None else set())
+    if doc.motor_inertia is not None and doc.motor_inertia.P is not None:  # judged as verdicts of their own
+        record_ids |= {f"motor_inertia/decay/{label}" for label in doc.motor_inertia.P}
     record_failures: dict[str, tuple[float, float, str]] = {}
     global_failures: list[dict[str, Any]] = []
     try:
@@ -1658,6 +1752,7 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
     from hybridcert.models.sensors import measure
     from hybridcert.models.simulate import simulate
     from hybridcert.observer.c_engine import choose_engine
+    from hybridcert.observer.runtime import HybridStateObserver
 
     options = replace(options or VerifyOptions(), settle_s=settle_s)
     if seed < 0:
@@ -1669,7 +1764,9 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
     measurements = measure(result, params.sensors, seed=seed, noise=noise)
     observed, x_hat, observer_info = run_observer(doc, measurements.columns, c_engine)
     run = sample_run(result, measurements, params, doc, observed, x_hat)
-    run = replace(run, switch_events=tuple(observer_info.get("switch_events", ())))
+    run = replace(run, switch_events=tuple(observer_info.get("switch_events", ())),
+                  twin=twin_steps(HybridStateObserver(doc), measurements.columns, seed=seed,
+                                  bases={label: doc.modes[label].W for label in doc.modes}))
     if noise:  # the same truth without noise: the band's noise term against what noise does to T_hs^
         clean, _, _ = run_observer(doc, measure(result, params.sensors, seed=seed, noise=False).columns, c_engine)
         run = replace(run, T_hs_hat_clean=np.asarray(clean["T_hs_hat_N_m"], dtype=float))
@@ -1686,6 +1783,7 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
         "t_s": run.t_s, "mode": run.mode_true, "mode_hat": run.mode_hat,
         "T_hs_N_m": run.x_true[:, doc.state_index("T_hs_N_m")], "T_hs_hat_N_m": run.T_hs_hat,
         "T_hs_band_N_m": run.T_hs_band, "T_hs_std_N_m": run.T_hs_std,
+        "J_m_hat_kg_m2": np.asarray(observed.get("J_m_hat_kg_m2", np.full(run.t_s.size, np.nan)), dtype=float),
         "theta_b_rad": run.theta_b, "theta_b_hat_rad": run.theta_b_hat,
         "residual_contact": run.residuals["contact"], "residual_traverse": run.residuals["traverse"],
         "held": np.asarray(observed["held"], dtype=bool),

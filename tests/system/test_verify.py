@@ -213,7 +213,8 @@ def test_continuous_records_are_listed_not_verified():
     continuous = [r["id"] for r in _doc()["certificates"] if r["time"] == "continuous"]
     assert sorted(s["id"] for s in res.not_verified) == sorted(continuous)
     discrete = {r["id"] for r in _doc()["certificates"] if r["time"] == "discrete"}
-    assert {c.id for c in res.certificates if c.certified} == discrete | {"error_band/discrete"}
+    inertia = {f"motor_inertia/decay/{label}" for label in _doc()["motor_inertia"]["P"]}  # the section's decay
+    assert {c.id for c in res.certificates if c.certified} == discrete | {"error_band/discrete"} | inertia
 
 
 # --------------------------------------------------------------------------------------------- broken gain files
@@ -435,10 +436,14 @@ def test_decay_fit_on_the_nominal_tip_out_recovers_at_least_the_certified_rate()
     d = rec.details
     fits = [f for f in d["decay_fits"] if f["long_enough"]]
     assert fits and all(f["samples"] >= d["decay_min_samples"] for f in fits)
-    assert rec.measured >= d["certified_rate_per_s"] > rec.bound  # fitted 1386/s >= certified 1181/s > allowed
+    worst_fit = min(f["rate_per_s"] for f in fits)
+    assert worst_fit >= d["certified_rate_per_s"] > d["allowed_rate_per_s"]  # fitted 1386/s >= 1181/s > allowed
     assert d["fitted_contraction_worst"] <= d["certified_contraction"]
-    assert rec.bound == pytest.approx(-math.log(d["certified_contraction"] + (1 - d["certified_contraction"]) / 10)
-                                      / TS)
+    assert d["allowed_rate_per_s"] == pytest.approx(
+        -math.log(d["certified_contraction"] + (1 - d["certified_contraction"]) / 10) / TS)
+    # measured and bound: the two observer copies' slowest step against the certified rate
+    assert rec.bound == pytest.approx(d["certified_rate_per_s"])
+    assert rec.measured == pytest.approx(-math.log(d["twin_worst_ratio"]) / TS) and rec.measured >= rec.bound
 
 
 def test_contraction_fit_by_hand():
