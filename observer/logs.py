@@ -42,13 +42,15 @@ SIGNAL_COLUMNS: tuple[str, ...] = LOG_COLUMNS[1:]
 """The columns in which an empty or non-finite cell is a missing sample."""
 
 ESTIMATE_COLUMNS: tuple[str, ...] = (
-    "t_s", "mode", "mode_hat", "T_hs_N_m", "T_hs_hat_N_m", "T_hs_band_N_m", "T_hs_std_N_m", "theta_b_rad",
-    "theta_b_hat_rad", "residual_contact", "residual_traverse", "held",
+    "t_s", "mode", "mode_hat", "T_hs_N_m", "T_hs_hat_N_m", "T_hs_band_N_m", "T_hs_std_N_m", "J_m_hat_kg_m2",
+    "theta_b_rad", "theta_b_hat_rad", "residual_contact", "residual_traverse", "held",
 )
 """Columns of every estimates file, ``replay``'s and ``verify``'s, in order (``held`` is 1 where a missing sample
 was held, else 0). ``mode``, ``T_hs_N_m`` and ``theta_b_rad`` are the simulated truth in ``verify``; a replayed
 log has none, and they are ``nan`` there. ``T_hs_band_N_m`` is the certified bound on ``|T_hs - T_hs^|`` at the
-sample, ``T_hs_std_N_m`` the filter's standard deviation of that error (docs/certificates.md)."""
+sample, ``T_hs_std_N_m`` the filter's standard deviation of that error (docs/certificates.md). ``J_m_hat_kg_m2``
+is the motor inertia the estimators run at the sample (the gain file's nominal inertia until a traverse's fit
+moves it; ``nan`` throughout when the gain file identifies none)."""
 
 DEFAULT_STEP_RTOL = 0.01
 """Allowed relative deviation of each time step from the sample time (timestamp jitter and CSV rounding)."""

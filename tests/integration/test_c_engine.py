@@ -25,7 +25,7 @@ from hybridcert.observer import c_engine
 from hybridcert.observer.c_engine import CEngineError, CObserverEngine, build_library, engine_source
 from hybridcert.observer.codegen import HEADER_FILE, SOURCE_FILE, generate
 from hybridcert.observer.gainfile import MODE_LABELS
-from hybridcert.observer.logs import ESTIMATE_COLUMNS, read_estimates_csv
+from hybridcert.observer.logs import ESTIMATE_COLUMNS, read_estimates_csv, read_measurement_log
 from hybridcert.observer.packed import pack
 from hybridcert.observer.runtime import HybridStateObserver, ObserverOptions
 from hybridcert.synthesis.gainfile import write_gain_file
@@ -233,12 +233,18 @@ def test_replay_engines_write_the_same_estimates(gain_file, log_file, tmp_path, 
     assert "engine C (cached library)" in again.stdout, again.stdout  # compiled by the first C replay above
     assert len(list((tmp_path / "cache" / "observer").glob("*.so"))) == 1
     ref = results["numpy"]
+    observer = HybridStateObserver.from_gain_file(gain_file)
+    observer.reset(mode="positive_contact")
+    J_direct = observer.run(read_measurement_log(log_file, observer.packed.sample_time_s).columns)["J_m_hat_kg_m2"]
+    assert np.all(np.isfinite(J_direct)) and J_direct[0] != J_direct[-1]  # the fit moved it
+    np.testing.assert_array_equal(ref["J_m_hat_kg_m2"], J_direct)
     for engine_name in ("c", "auto"):
         got = results[engine_name]
         np.testing.assert_array_equal(got["mode_hat"], ref["mode_hat"])
         for name in ESTIMATE_COLUMNS:
             if name != "mode_hat":
                 np.testing.assert_allclose(got[name], ref[name], rtol=0, atol=ATOL, equal_nan=True, err_msg=name)
+        np.testing.assert_allclose(got["J_m_hat_kg_m2"], J_direct, rtol=1e-12, atol=0)
     default = _replay(gain_file, log_file, tmp_path / "default")
     assert default.exit_code == 0 and "engine numpy)" in default.stdout
     assert (tmp_path / "default" / "estimates.csv").read_text() == (tmp_path / "numpy" / "estimates.csv").read_text()

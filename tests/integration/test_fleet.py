@@ -225,7 +225,7 @@ def test_each_estimates_file_is_the_one_log_replay(fleet, pool_run, tmp_path):
     assert row["time_traverse_s"] == pytest.approx(sum(traverses), abs=1e-12)
     observer = HybridStateObserver.from_gain_file(fleet["gains"])
     direct = observer.run(read_measurement_log(log, read_gain_document(fleet["gains"]).sample_time_s).columns)
-    assert row["J_m_hat_final_kg_m2"] == float(direct["J_m_hat_kg_m2"][-1])
+    assert row["J_m_hat_final_kg_m2"] == float(direct["J_m_hat_kg_m2"][-1]) == float(alone["J_m_hat_kg_m2"][-1])
 
 
 def test_final_motor_inertia_is_none_without_one():

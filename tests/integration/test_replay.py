@@ -130,6 +130,27 @@ def test_replay_of_tip_out_equals_direct_run(files, tmp_path):
     assert "traverse" in result.stdout and "estimated mode timeline" in result.stdout
 
 
+def test_replayed_motor_inertia_is_the_runtimes(files, tmp_path):
+    """The estimates file's J_m_hat_kg_m2 is the runtime's run() output (numpy): the gain file's nominal inertia
+    until the tip-out's traverse, then the fit's, bit for bit in the CSV and in Parquet."""
+    from hybridcert.observer.gainfile import read_gain_document
+
+    direct = _direct_run(files["gains"], _columns_by_csv_module(files["log"]))["J_m_hat_kg_m2"]
+    inertia = read_gain_document(files["gains"]).motor_inertia
+    assert np.all(np.isfinite(direct)) and direct[0] == inertia.nominal_kg_m2 != direct[-1]
+    formats = ("csv", "parquet") if parquet_available() else ("csv",)
+    for fmt in formats:
+        out = tmp_path / fmt
+        result = _replay(files["gains"], files["log"], out, "--estimates-format", fmt)
+        assert result.exit_code == 0, result.stderr
+        written = read_estimates(out / f"estimates.{fmt}")["J_m_hat_kg_m2"]
+        assert_array_equal(written, direct, err_msg=fmt)
+    header, rows = _read_rows(tmp_path / "csv" / "estimates.csv")
+    i = header.index("J_m_hat_kg_m2")
+    assert header[i - 1] == "T_hs_std_N_m"  # after the band and its std
+    assert_array_equal(np.array([float(r[i]) for r in rows]), direct)
+
+
 def test_mode_init_starts_the_observer_there(files, tmp_path):
     result = _replay(files["gains"], files["log"], tmp_path / "out", "--mode-init", "traverse")
     assert result.exit_code == 0, result.stderr
