@@ -942,19 +942,25 @@ ERROR_BAND_ID = "error_band/discrete"
 def check_error_band(doc: GainDocument) -> CheckResult:
     """``error_band``: rebuilt from the runtime arrays, the parameters and the spec (:mod:`certificates.band`), it
     must equal the stored section (to :data:`~hybridcert.certificates.band.BAND_RTOL`); lhs is the number of
-    differing entries, rhs 0."""
+    differing entries, rhs 0.
+
+    A missing section is rebuilt all the same, so that the note says why: the band cannot be certified for this
+    file (the rebuild's reason), or it can and the section was removed or never written. Both fail (lhs 1): a
+    file without its band is not a file whose every runtime output is certified."""
     from hybridcert.certificates import band as band_module
 
     what = "the T_hs error band the runtime outputs (per mode and age)"
     stored = doc.error_band
-    if stored is None:
-        return CheckResult(ERROR_BAND_ID, "error_band", "discrete", None, 1.0, 0.0, False, None,
-                           "error_band: missing (the runtime outputs no certified band)")
     try:
         rebuilt = band_module.error_band_data(doc)
     except band_module.BandError as err:
+        outputs = "the runtime outputs no band" if stored is None else "the stored band is not certified"
         return CheckResult(ERROR_BAND_ID, "error_band", "discrete", None, 1.0, 0.0, False, None,
-                           f"error_band: not certified for this gain file: {err}")
+                           f"error_band: not certified for this gain file: {err} ({outputs})")
+    if stored is None:  # red all the same: a file without its band is not certified in every output
+        return CheckResult(ERROR_BAND_ID, "error_band", "discrete", None, 1.0, 0.0, False, None,
+                           "error_band: missing, although a band can be certified for this gain file (removed from "
+                           "it or never written; synthesize writes it)")
     diffs = _differences(stored.to_dict(), rebuilt.to_dict(), "error_band", rtol=band_module.BAND_RTOL,
                          atol_rel=band_module.BAND_RTOL)
     for key in ("band_N_m", "std_N_m"):  # the tables' lengths are part of the band

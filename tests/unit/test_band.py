@@ -217,7 +217,29 @@ def test_the_band_is_what_the_gain_file_stores_and_check_holds_it():
     bad = replace(doc, error_band=replace(stored, band_N_m=lowered))
     result = check_error_band(bad)
     assert not result.holds and "error_band.band_N_m.positive_contact" in result.note
-    assert not check_error_band(replace(doc, error_band=None)).holds
+
+
+def test_check_fails_a_removed_band_that_could_be_certified():
+    """The section removed from the default file: rebuilt, a band is certified, and check names that it is gone."""
+    result = check_error_band(replace(default_gain_document(), error_band=None))
+    assert not result.holds and (result.lhs, result.rhs) == (1.0, 0.0)
+    assert result.note.startswith("error_band: missing, although a band can be certified for this gain file")
+    assert "removed from it or never written" in result.note
+
+
+@pytest.mark.parametrize("stored", [False, True])
+def test_check_names_why_a_band_is_not_certified(monkeypatch, stored):
+    """A rebuild that raises: the reason in the note, red whether or not the file holds a band."""
+    def refuse(doc):
+        raise B.BandError("the entry boxes are not invariant under one cycle")
+
+    doc = default_gain_document()
+    monkeypatch.setattr(B, "error_band_data", refuse)
+    result = check_error_band(doc if stored else replace(doc, error_band=None))
+    assert not result.holds and (result.lhs, result.rhs) == (1.0, 0.0)
+    outputs = "the stored band is not certified" if stored else "the runtime outputs no band"
+    assert result.note == ("error_band: not certified for this gain file: the entry boxes are not invariant under "
+                           f"one cycle ({outputs})")
 
 
 def test_default_band_figures(band):
