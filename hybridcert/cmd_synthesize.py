@@ -17,7 +17,7 @@ from rich.console import Console
 from rich.table import Table
 
 from hybridcert.base import HybridcertInputError
-from hybridcert.cli import ParamsOption, _user_errors, app, certificate_table
+from hybridcert.cli import ParamsOption, _user_errors, app, certificate_table, stderr_console
 from hybridcert.options import SpecOption
 
 SHOWN_KEYS = (("detection_delay_s", "s"), ("min_dwell_s", "s"), ("convergence_rate_per_s", "1/s"),
@@ -128,6 +128,8 @@ def synthesize(
         levers = nearest_feasible(params, spec, result)
         stdout.print(f"warning: estimation gains (discrete): {_without_advice(est.note)}"
                      + ("; nearest feasible: " + "; ".join(levers) if levers else ""), markup=False, soft_wrap=True)
+    for warning in result.warnings:  # what the file is written without (the band): on stderr, one line each
+        stderr_console().print(f"warning: {warning}", markup=False, soft_wrap=True)
     if est.method:
         schedule = f" with an entry schedule of {est.entry_samples} samples" if est.entry_samples else ""
         load = gains.runtime.load_schedule_N_m

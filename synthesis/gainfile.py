@@ -56,7 +56,7 @@ PACKAGES = ("hybridcert", "numpy", "scipy", "casadi", "cvxpy", "clarabel", "cont
 
 @dataclass(frozen=True)
 class SynthesisResult:
-    """A synthesis: the typed gain file, why any inequality failed, and how long it took.
+    """A synthesis: the typed gain file, why any inequality failed, what it writes uncertified, and how long it took.
 
     Attributes
     ----------
@@ -66,11 +66,15 @@ class SynthesisResult:
         One explanation per failed inequality (empty: everything certified).
     wall_time_s : float
         The synthesis's wall time [s].
+    warnings : tuple of str, default ()
+        What the written file lacks although every inequality holds, one line each, without the ``warning:``
+        prefix (``synthesize`` prints them on stderr): a band that cannot be certified (:func:`band_warning`).
     """
 
     gains: GainDocument
     failures: tuple[str, ...]
     wall_time_s: float
+    warnings: tuple[str, ...] = ()
 
     @functools.cached_property
     def document(self) -> dict[str, Any]:
@@ -138,11 +142,11 @@ def synthesize(params: PowertrainParams, spec: DesignSpec, *, params_file: str |
     unexplained = [r for r in records if not r.holds]
     if unexplained and not failures:  # never write a gain file with a record that does not hold
         failures += [f"{r.id}: lhs {r.lhs:.6g} > rhs {r.rhs:.6g} - tolerance" for r in unexplained]
-    doc = _document(params, spec, modes, scaling, models, detection, estimation, records, n_bar,
-                    params_file, spec_file)
+    doc, warnings = _document(params, spec, modes, scaling, models, detection, estimation, records, n_bar,
+                              params_file, spec_file)
     doc = replace(doc, provenance=replace(doc.provenance, synthesis_wall_time_s=time.perf_counter() - t0),
                   source="synthesized gain file")
-    return SynthesisResult(doc, tuple(failures), time.perf_counter() - t0)
+    return SynthesisResult(doc, tuple(failures), time.perf_counter() - t0, warnings)
 
 
 def _matrix(value: Any) -> np.ndarray:
@@ -240,9 +244,37 @@ def _runtime(params: PowertrainParams, spec: DesignSpec, estimation: dict) -> Ru
     )
 
 
+def band_warning(reason: str) -> str:
+    """The warning of a gain file written without its error band.
+
+    Parameters
+    ----------
+    reason : str
+        Why the band cannot be certified (the :class:`~hybridcert.certificates.band.BandError`).
+
+    Returns
+    -------
+    str
+        One line, without the ``warning:`` prefix: the reason, and what it means for the runtime and for check.
+    """
+    return (f"error band (discrete): not certified for this gain file: {reason}; the file is written without it, "
+            "so the runtime outputs no certified T_hs band and check fails error_band/discrete")
+
+
+def _error_band(doc: GainDocument) -> tuple[dict[str, Any] | None, tuple[str, ...]]:
+    """The ``error_band`` section of a synthesized file, or None and the warning that says why it is not there."""
+    from hybridcert.certificates.band import BandError, error_band_data
+
+    try:
+        return error_band_data(doc).to_dict(), ()
+    except BandError as err:
+        return None, (band_warning(str(err)),)
+
+
 def _document(params, spec, modes, scaling, models, detection, estimation, records, n_bar, params_file,
-              spec_file) -> GainDocument:
-    """The typed gain file of one synthesis, validated by reading its own mapping back (docs/design.md §6)."""
+              spec_file) -> tuple[GainDocument, tuple[str, ...]]:
+    """The typed gain file of one synthesis, validated by reading its own mapping back (docs/design.md §6), and
+    the warnings of what it is written without (:func:`_error_band`)."""
     first = models[MODES[0]]
     document = GainDocument(
         schema_version=SCHEMA_VERSION,
@@ -267,7 +299,6 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
         source="synthesized gain file",
     )
     doc = GainDocument.from_dict(document.to_dict(), "synthesized gain file")
-    from hybridcert.certificates.band import BandError, error_band_data
     from hybridcert.certificates.parameter_box import document_section
 
     # the parameter box (the spec's uncertainty, which the spec section does not repeat): data and a check, no gain
@@ -290,11 +321,12 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
             inertia["P"] = {k: v["P"] for k, v in decay.items()}
             inertia["contraction"] = {k: v["contraction"] for k, v in decay.items()}
         extra["motor_inertia"] = inertia
-    try:
-        band = error_band_data(doc)
-    except BandError:  # check names the reason (error_band/discrete); the runtime then outputs no band
-        return GainDocument.from_dict({**doc.to_dict(), **extra}, "synthesized gain file") if extra else doc
-    return GainDocument.from_dict({**doc.to_dict(), "error_band": band.to_dict(), **extra}, "synthesized gain file")
+    band, warnings = _error_band(doc)  # none: the runtime outputs no band, check names the reason too
+    if band is not None:
+        extra = {"error_band": band, **extra}
+    if not extra:
+        return doc, warnings
+    return GainDocument.from_dict({**doc.to_dict(), **extra}, "synthesized gain file"), warnings
 
 
 def write_gain_file(path: str | Path, document: GainDocument | dict[str, Any]) -> None:

@@ -13,7 +13,10 @@ import numpy as np
 import pytest
 import yaml
 from numpy.testing import assert_allclose
+from typer.testing import CliRunner
 
+import hybridcert.certificates.band as band_module
+import hybridcert.cli as cli
 from hybridcert.certificates import bounds
 from hybridcert.certificates.check import check_gain_file
 from hybridcert.certificates.closed_form import observer_mode_matrices
@@ -22,8 +25,9 @@ from hybridcert.models.mode_models import mode_models
 from hybridcert.models.parameters import load_params
 from hybridcert.observer.gainfile import read_gain_document
 from hybridcert.synthesis import design as dz
-from hybridcert.synthesis.gainfile import synthesize, write_gain_file
+from hybridcert.synthesis.gainfile import band_warning, synthesize, write_gain_file
 from hybridcert.synthesis.spec import load_spec
+from tests.support import default_synthesis
 
 VARIANTS = {
     "default": {},
@@ -272,3 +276,25 @@ def test_model_analysis_is_printed_and_structured():
     assert len(zero) == 1 and zero[0]["eigenvalue"] == {"re": 0.0, "im": 0.0} and zero[0]["states"] == {"T_hs_N_m": 1.0}
     assert "positive_contact" in json.dumps(doc["analysis"]["indistinguishable_pairs"])
     assert "structural analysis" in res.stderr
+
+
+def _refuse_band(doc):
+    raise band_module.BandError("the entry boxes are not invariant under one cycle")
+
+
+def test_a_band_that_cannot_be_certified_is_a_warning(monkeypatch, tmp_path):
+    """No band certified: the file is written without it, the result and synthesize (on stderr) say why."""
+    assert default_synthesis().warnings == () and default_synthesis().gains.error_band is not None
+    monkeypatch.setattr(band_module, "error_band_data", _refuse_band)
+    result = synthesize(load_params(), load_spec())
+    reason = "the entry boxes are not invariant under one cycle"
+    assert result.failures == () and result.gains.error_band is None
+    assert result.warnings == (band_warning(reason),)
+    assert "runtime outputs no certified T_hs band" in result.warnings[0]
+    assert "check fails error_band/discrete" in result.warnings[0]
+    out = tmp_path / "g.yaml"
+    res = CliRunner().invoke(cli.app, ["synthesize", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    line = f"warning: {band_warning(reason)}"
+    assert line in res.stderr.splitlines() and "warning: error band" not in res.stdout
+    assert "error_band" not in yaml.safe_load(out.read_text())
