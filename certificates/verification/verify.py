@@ -1307,6 +1307,26 @@ class _Evaluation:
                 return str(events[j]["mechanism"])
         return None
 
+    def progress_at_identification(self, ident: Any, T_hs: np.ndarray, rel_speed: np.ndarray) -> dict[str, Any]:
+        """How far the plant had gone into its new mode when the observer identified it: the relative speed
+        ``|omega_m / i - omega_w|`` at the transition, and leaving contact the lash opened since (``|theta_b|``
+        moved from the flank; ``k`` times it is the shaft torque the contact model still expects), entering it
+        the ``|T_hs|`` the traverse model leaves out. What a wrong-mode window costs scales with these, not with
+        its length: a slow crossing identified late has opened the lash little."""
+        t = self.run.t_s
+        k0 = min(mx.first_sample_at(t, ident.true_time_s), t.size - 1)
+        out: dict[str, Any] = {"relative_speed_at_transition_rad_s": float(abs(rel_speed[k0]))}
+        k_id = None if ident.identified_at_s is None else min(mx.first_sample_at(t, ident.identified_at_s),
+                                                               t.size - 1)
+        if ident.target == "traverse":
+            opened = None if k_id is None else float(abs(self.run.theta_b[k_id] - self.run.theta_b[k0]))
+            out["lash_opened_at_identification_rad"] = opened
+            out["lash_opened_torque_equivalent_N_m"] = (None if opened is None else
+                                                         opened * self.doc.runtime.half_shaft_stiffness_N_m_per_rad)
+        else:
+            out["T_hs_at_identification_N_m"] = None if k_id is None else float(abs(T_hs[k_id]))
+        return out
+
     def identification_summary(self, transitions: list[dict[str, Any]]) -> dict[str, Any]:
         """Per transition kind: the mechanisms that identified it, the delays against Delta and what covers it; per
         generator: the residual threshold for one false alarm per hour under the sensor noise beside the
@@ -1322,6 +1342,8 @@ class _Evaluation:
                 "delays_s": delays,
                 "max_delay_s": max((d for d in delays if d is not None), default=None),
                 "detection_delay_s": self.spec.delta_s,
+                **_largest(rows, ("lash_opened_at_identification_rad", "lash_opened_torque_equivalent_N_m",
+                                  "T_hs_at_identification_N_m", "relative_speed_at_transition_rad_s")),
                 "covered_by": idn.COVERAGE,
             }
         thresholds = idn.generator_thresholds(self.doc)
@@ -1398,6 +1420,8 @@ class _Evaluation:
         threshold = o.convergence_fraction_of_peak * peak
         transitions, conv = [], []
         events = {int(e["sample"]): e for e in run.switch_events}
+        i_wm, i_ww = self.doc.state_names.index("omega_m_rad_s"), self.doc.state_names.index("omega_w_rad_s")
+        rel_speed = run.x_true[:, i_wm] / self.doc.runtime.gear_ratio - run.x_true[:, i_ww]
         for j, ident in enumerate(self.identification):
             c = mx.convergence_time(run.t_s, err, ident.true_time_s, ident.stay_end_s, threshold)
             conv.append(c)
@@ -1412,6 +1436,7 @@ class _Evaluation:
                 "kind": idn.transition_kind(run.switch_sources[j], ident.target),
                 "mechanism": self._mechanism(events, ident.identified_at_s),
                 "covered_by": idn.COVERAGE,
+                **self.progress_at_identification(ident, T_hs, rel_speed),
             })
         worst_conv = None if any(c is None for c in conv) else max(conv, default=None)
         after = run.t_s >= o.startup_s
@@ -1445,6 +1470,16 @@ class _Evaluation:
             },
         }
         return metrics, transitions
+
+
+def _largest(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> dict[str, float | None]:
+    """``max_<key>`` over the rows that have ``key`` (None when a row has it as None, or none has it)."""
+    out: dict[str, float | None] = {}
+    for key in keys:
+        values = [r[key] for r in rows if key in r]
+        if values:
+            out[f"max_{key}"] = None if any(v is None for v in values) else max(values)
+    return out
 
 
 def _datum(record: CertificateRecord, key: str) -> Any:

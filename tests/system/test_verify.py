@@ -544,3 +544,31 @@ def test_a_perturbed_plant_is_an_assumption_not_met_naming_the_parameter():
         assert c.details["measured_verdict"] in (vf.HOLDS, vf.VIOLATED, vf.NOT_JUDGED)
     unmet = next(a for a in res.certificates[0].failed_assumptions if a.name == "plant_parameters_equal_gain_file")
     assert unmet.measured == pytest.approx(0.05)
+
+
+def test_how_far_the_plant_had_gone_when_each_transition_was_identified():
+    """Per transition: the relative speed at the transition, the lash opened (leaving contact) or |T_hs| (entering
+    it) at the identification, recomputed here from the simulated truth."""
+    res = _verified("sine", False)
+    r, m, _ = _independent("sine", False)
+    rows = sample_indices(r, TS)
+    theta = r.state("theta_b")[rows]
+    T_hs = r.signal("T_hs")[rows]
+    rel = r.state("omega_m")[rows] / 7.881 - r.state("omega_w")[rows]
+    t = np.asarray(m.columns["t_s"])
+    for tr in res.transitions:
+        k0 = int(np.searchsorted(t, tr["time_s"] - 1e-12))
+        k_id = int(np.searchsorted(t, tr["identified_at_s"] - 1e-12))
+        assert tr["relative_speed_at_transition_rad_s"] == pytest.approx(abs(rel[k0]), rel=1e-9)
+        if tr["target"] == "traverse":
+            assert tr["lash_opened_at_identification_rad"] == pytest.approx(abs(theta[k_id] - theta[k0]), rel=1e-9)
+            assert tr["lash_opened_torque_equivalent_N_m"] == pytest.approx(
+                8000.0 * tr["lash_opened_at_identification_rad"])
+        else:
+            assert tr["T_hs_at_identification_N_m"] == pytest.approx(abs(T_hs[k_id]), rel=1e-9, abs=1e-12)
+    first = res.transitions[0]  # the sine's slow first crossing: the lash opens at a few mrad/s
+    assert first["target"] == "traverse" and first["relative_speed_at_transition_rad_s"] < 0.01
+    per_kind = res.metrics["identification"]["per_kind"]
+    assert per_kind["contact -> traverse"]["max_lash_opened_at_identification_rad"] == max(
+        tr["lash_opened_at_identification_rad"] for tr in res.transitions if tr["target"] == "traverse")
+    assert "max_T_hs_at_identification_N_m" in per_kind["traverse -> contact"]
