@@ -29,18 +29,18 @@ and the re-run's steady samples are not scheduled (as the runtime). ``HYBRIDCERT
 1 then, and 0 for gain files without ``G_loaded``, whose generated code has neither ``ME_LOADED`` nor the schedule
 (``#if``).
 
-The motor inertia identified in the traverse (the gain file's ``motor_inertia``, ``packed.inertia``) is emitted only
-for such a file (``HYBRIDCERT_MOTOR_INERTIA`` 1 in the header; without the section the generated files are what they
-were, byte for byte): ``inertia_sample`` on every traverse sample before the update (the trapezoidal integral of the
-measured ``T_m - b_m omega_m``, a delay line of ``trim_end + 1`` samples, the six running sums), ``inertia_fit`` in
-``switch_to`` out of the traverse, before the back-dated re-run (least squares for ``1 / J_m``, the residual gate,
-the information-weighted combination with the earlier estimate, the clip), and ``inertia_models``, which forms the
-estimator matrices of the estimate in the state (``me_now``, ``me_entry_now``, ``me_loaded_now``: the packed ones
-plus ``s`` times ``DME_LOW`` or ``DME_HIGH``, element by element as numpy) at a fit only, not per sample. The
-estimator of the file's own model runs beside it (``ven`` and its history ``hist_n``: the same gain schedule and
-``lam``, the same resets, its own re-run from the packed matrices); the band output is that estimator's band
-(``band_and_std`` on its T_hs^) plus ``|T_hs^ - T_hs^_nominal|``, and the estimate's ``J_m_hat_kg_m2`` is ``1 /
-jm_theta``. The samples in the sums (``jm_n``, the fit's n) are a ``long``, not saturated.
+The motor inertia identified in the traverse (the gain file's ``motor_inertia``, ``packed.inertia``) is emitted only for
+such a file (``HYBRIDCERT_MOTOR_INERTIA`` 1 in the header; the estimator update and the back-dated re-run are one block
+each, its inertia lines kept or dropped, :func:`_variant`): ``inertia_sample`` on every traverse sample before the
+update (the trapezoidal integral of the measured ``T_m - b_m omega_m``, a delay line of ``trim_end + 1`` samples, the
+six running sums), ``inertia_fit`` in ``switch_to`` out of the traverse, before the back-dated re-run (least squares for
+``1 / J_m``, the residual gate, the information-weighted combination with the earlier estimate, the clip), and
+``inertia_models``, which forms the estimator matrices of the estimate in the state (``me_now``, ``me_entry_now``,
+``me_loaded_now``: the packed ones plus ``s`` times ``DME_LOW`` or ``DME_HIGH``, element by element as numpy) at a fit
+only, not per sample. The estimator of the file's own model runs beside it (``ven`` and its history ``hist_n``: the same
+gain schedule and ``lam``, the same resets, its own re-run from the packed matrices); the band output is that
+estimator's band (``band_and_std`` on its T_hs^) plus ``|T_hs^ - T_hs^_nominal|``, and the estimate's ``J_m_hat_kg_m2``
+is ``1 / jm_theta``. The samples in the sums (``jm_n``, the fit's n) are a ``long``, not saturated.
 
 The constant matrices and options are ``static const`` arrays and scalars (the entry schedule is padded to the
 longest mode's, with its length per mode); all state is in the caller's ``hybridcert_observer_state`` (no dynamic
@@ -563,72 +563,151 @@ ${update}    for (r = 0; r < NX; ++r) s->ve[r] = tmp[r];
 }
 """)
 
+# The estimator's back-dated re-run and its update, for a gain file with or without ``motor_inertia``: each line of
+# these blocks starts with a tag and "|" (:func:`_variant`): " " in both, "+" only with the identified motor inertia
+# (the estimators of J_m^, the nominal-model estimator ``ven`` beside them, the fit's sample), "-" only without it.
+
 _RERUN_FROM = """\
-static void rerun_from(hybridcert_observer_state *s, int back)
-{
-    hc_real v[NVE], tmp[NX];
-    int j = s->hi - back, a, r, c;
-    j = j < 0 ? j + HIST_N : j;
-    for (c = 0; c < NVE; ++c) v[c] = s->hist[j][c];
-    v[I_HS] = impact_torque(v);
-    for (a = 0; a < back; ++a) {
-        const hc_real (*me)[NVE] = a < ENTRY_LEN[s->mode] ? ME_ENTRY[s->mode][a] : ME[s->mode];
-        for (c = NX; c < NVE; ++c) v[c] = s->hist[j][c]; /* that sample's inputs (and the 1) */
-        for (r = 0; r < NX; ++r) {
-            hc_real acc = 0;
-            for (c = 0; c < NVE; ++c) acc += me[r][c] * v[c];
-            tmp[r] = acc;
-        }
-        for (r = 0; r < NX; ++r) v[r] = tmp[r];
-        j = j + 1 < HIST_N ? j + 1 : 0;
-    }
-    for (r = 0; r < NX; ++r) s->ve[r] = v[r];
-    s->age = back;
-}
+ |static void rerun_from(hybridcert_observer_state *s, int back)
+ |{
+ |    hc_real v[NVE], tmp[NX];
++|    int run, j, a, r, c;
++|    /* run 0: the estimator of J_m^ (its matrices now); run 1: the nominal model's, from its own stored x~ */
++|    for (run = 0; run < 2; ++run) {
++|        hc_real *target = run ? s->ven : s->ve;
+-|    int j, a, r, c;
+-|    {
+-|        hc_real *target = s->ve;
+ |        j = s->hi - back;
+ |        j = j < 0 ? j + HIST_N : j;
+ |        for (c = 0; c < NVE; ++c) v[c] = s->hist[j][c];
++|        if (run)
++|            for (c = 0; c < NX; ++c) v[c] = s->hist_n[j][c];
+ |        v[I_HS] = impact_torque(v);
+ |        for (a = 0; a < back; ++a) {
+ |            const int steady = a >= ENTRY_LEN[s->mode];
++|            const hc_real (*me)[NVE] = run ? (steady ? ME[s->mode] : ME_ENTRY[s->mode][a])
++|                                           : (const hc_real (*)[NVE])(steady ? s->me_now[s->mode]
++|                                                                            : s->me_entry_now[s->mode][a]);
+-|            const hc_real (*me)[NVE] = steady ? ME[s->mode] : ME_ENTRY[s->mode][a];
+ |            for (c = NX; c < NVE; ++c) v[c] = s->hist[j][c]; /* that sample's inputs (and the 1) */
+ |            for (r = 0; r < NX; ++r) {
+ |                hc_real acc = 0;
+ |                for (c = 0; c < NVE; ++c) acc += me[r][c] * v[c];
+ |                tmp[r] = acc;
+ |            }
+ |            for (r = 0; r < NX; ++r) v[r] = tmp[r];
+ |            j = j + 1 < HIST_N ? j + 1 : 0;
+ |        }
+ |        for (r = 0; r < NX; ++r) target[r] = v[r];
+ |    }
+ |    s->age = back;
+ |}
 """
-"""``rerun_from`` of a gain file without ``motor_inertia``."""
+"""``rerun_from`` (tagged, :func:`_variant`): the back-dated re-run of the estimator, and of the nominal-model one."""
 
 _UPDATE = """\
-    {
-        const int i = s->hi;
-        const int age = s->age;
-        const hc_real (*me)[NVE] = age < ENTRY_LEN[s->mode] ? ME_ENTRY[s->mode][age] : ME[s->mode];
-#if HYBRIDCERT_LOAD_SCHEDULE
-        hc_real blend[NX][NVE];
-        if (age >= ENTRY_LEN[s->mode]) {
-            /* the steady gain's tyre-load schedule on the estimate before this update: G below |T_load^| =
-             * LOAD_LO, G_loaded from LOAD_LO + LOAD_WIDTH on, M + lam (M_loaded - M) in between */
-            const hc_real load = s->ve[I_LOAD];
-            const hc_real lam = ((load >= 0 ? load : -load) * S_LOAD - LOAD_LO) / LOAD_WIDTH;
-            s->lam = lam >= (hc_real)1.0 ? (hc_real)1.0 : (lam > 0 ? lam : (hc_real)0.0);
-            if (lam >= (hc_real)1.0) {
-                me = ME_LOADED[s->mode];
-            } else if (lam > 0) {
-                const hc_real (*ml)[NVE] = ME_LOADED[s->mode];
-                for (r = 0; r < NX; ++r)
-                    for (c = 0; c < NVE; ++c) blend[r][c] = me[r][c] + lam * (ml[r][c] - me[r][c]);
-                me = (const hc_real (*)[NVE])blend;
-            }
-        }
-#endif
-        /* [x^ before this sample's update, this sample's inputs]: for back-dating an entry */
-        for (c = 0; c < NVE; ++c) s->hist[i][c] = s->ve[c];
-        s->hi = i + 1 < HIST_N ? i + 1 : 0;
-        for (r = 0; r < NX; ++r) {
-            hc_real acc = 0;
-            for (c = 0; c < NVE; ++c) acc += me[r][c] * s->ve[c];
-            tmp[r] = acc;
-        }
-        if (age < AGE_MAX) s->age = age + 1; /* saturates: from NE on every mode uses its steady gain */
-    }
+ |    {
+ |        const int i = s->hi;
+ |        const int age = s->age;
+ |        const int mode = s->mode;
++|        hc_real tmp_n[NX];
++|        /* the estimator of J_m^ (the matrices inertia_models formed at the last fit) and the nominal model's */
++|        const hc_real (*me)[NVE] = (const hc_real (*)[NVE])(age < ENTRY_LEN[mode] ? s->me_entry_now[mode][age]
++|                                                                                  : s->me_now[mode]);
++|        const hc_real (*mn)[NVE] = age < ENTRY_LEN[mode] ? ME_ENTRY[mode][age] : ME[mode];
+-|        const hc_real (*me)[NVE] = age < ENTRY_LEN[mode] ? ME_ENTRY[mode][age] : ME[mode];
+ |#if HYBRIDCERT_LOAD_SCHEDULE
++|        hc_real blend[NX][NVE], blend_n[NX][NVE];
+-|        hc_real blend[NX][NVE];
+ |        if (age >= ENTRY_LEN[mode]) {
+ |            /* the steady gain's tyre-load schedule on the estimate before this update: G below |T_load^| =
++|             * LOAD_LO, G_loaded from LOAD_LO + LOAD_WIDTH on, M + lam (M_loaded - M) in between; the same lam
++|             * (of the J_m^ estimate, as runtime.py) for the nominal model's */
+-|             * LOAD_LO, G_loaded from LOAD_LO + LOAD_WIDTH on, M + lam (M_loaded - M) in between */
+ |            const hc_real load = s->ve[I_LOAD];
+ |            const hc_real lam = ((load >= 0 ? load : -load) * S_LOAD - LOAD_LO) / LOAD_WIDTH;
+ |            s->lam = lam >= (hc_real)1.0 ? (hc_real)1.0 : (lam > 0 ? lam : (hc_real)0.0);
+ |            if (lam >= (hc_real)1.0) {
++|                me = (const hc_real (*)[NVE])s->me_loaded_now[mode];
++|                mn = ME_LOADED[mode];
+-|                me = ME_LOADED[mode];
+ |            } else if (lam > 0) {
++|                const hc_real (*ml)[NVE] = (const hc_real (*)[NVE])s->me_loaded_now[mode];
++|                const hc_real (*mln)[NVE] = ME_LOADED[mode];
+-|                const hc_real (*ml)[NVE] = ME_LOADED[mode];
+ |                for (r = 0; r < NX; ++r)
+ |                    for (c = 0; c < NVE; ++c) {
+ |                        blend[r][c] = me[r][c] + lam * (ml[r][c] - me[r][c]);
++|                        blend_n[r][c] = mn[r][c] + lam * (mln[r][c] - mn[r][c]);
+ |                    }
+ |                me = (const hc_real (*)[NVE])blend;
++|                mn = (const hc_real (*)[NVE])blend_n;
+ |            }
+ |        }
+ |#endif
++|        /* [x^ before this sample's update, this sample's inputs], and the nominal model's x^: for back-dating */
+-|        /* [x^ before this sample's update, this sample's inputs]: for back-dating an entry */
+ |        for (c = 0; c < NVE; ++c) s->hist[i][c] = s->ve[c];
++|        for (c = 0; c < NX; ++c) s->hist_n[i][c] = s->ven[c];
+ |        s->hi = i + 1 < HIST_N ? i + 1 : 0;
++|        if (mode == TRAV) inertia_sample(s); /* the inertia's fit: this traverse sample's T_m and omega_m */
++|        for (c = NX; c < NVE; ++c) s->ven[c] = s->ve[c]; /* the nominal model's update, on the same inputs */
++|        for (r = 0; r < NX; ++r) {
++|            hc_real acc = 0;
++|            for (c = 0; c < NVE; ++c) acc += mn[r][c] * s->ven[c];
++|            tmp_n[r] = acc;
++|        }
++|        for (r = 0; r < NX; ++r) s->ven[r] = tmp_n[r];
+ |        for (r = 0; r < NX; ++r) {
+ |            hc_real acc = 0;
+ |            for (c = 0; c < NVE; ++c) acc += me[r][c] * s->ve[c];
+ |            tmp[r] = acc;
+ |        }
+ |        if (age < AGE_MAX) s->age = age + 1; /* saturates: from NE on every mode uses its steady gain */
+ |    }
 """
-"""The step's estimator update (the ``$update`` block) of a gain file without ``motor_inertia``."""
+"""The step's estimator update (the ``$update`` block; tagged, :func:`_variant`): the gain schedule, the history
+row, the estimator's product, and with the motor inertia the fit's sample and the nominal-model estimator's
+update."""
+
+
+def _variant(block: str, inertia: bool) -> str:
+    """One variant of a tagged C block (:data:`_RERUN_FROM`, :data:`_UPDATE`).
+
+    Parameters
+    ----------
+    block : str
+        Lines of the form ``tag|C line``: tag ``" "`` in both variants, ``"+"`` only with the motor inertia,
+        ``"-"`` only without it.
+    inertia : bool
+        Whether the packed observer identifies the motor inertia (``motor_inertia``).
+
+    Returns
+    -------
+    str
+        The C lines of that variant, tags removed, each ending in a newline.
+
+    Raises
+    ------
+    ValueError
+        A line without a known tag (the block is malformed).
+    """
+    keep = " +" if inertia else " -"
+    lines = []
+    for line in block.splitlines():
+        if line[1:2] != "|" or line[:1] not in " +-":
+            raise ValueError(f"untagged line in a C block: {line!r}")
+        if line[0] in keep:
+            lines.append(line[2:] + "\n")
+    return "".join(lines)
+
 
 _BAND_OUT = "    band_and_std(s, out->T_hs_N_m, &out->T_hs_band_N_m, &out->T_hs_std_N_m);"
 
 # ---------------------------------------------------------------------------------------------------------------
 # the motor inertia identified in the traverse (``motor_inertia``): emitted only for a packed observer with
-# ``inertia``, so the C of a gain file without the section is what it was
+# ``inertia`` (its lines in the estimator update and the re-run are the "+" lines of _UPDATE and _RERUN_FROM)
 
 _INERTIA_DEFINES = Template("""\
 #define HYBRIDCERT_MOTOR_INERTIA 1 /* the motor inertia is identified in the traverse (motor_inertia) */
@@ -853,96 +932,6 @@ _INERTIA_BAND_OUT = """\
     }
     out->J_m_hat_kg_m2 = (hc_real)1.0 / s->jm_theta;"""
 
-_INERTIA_RERUN_FROM = """\
-static void rerun_from(hybridcert_observer_state *s, int back)
-{
-    hc_real v[NVE], tmp[NX];
-    int run, j, a, r, c;
-    /* run 0: the estimator of J_m^ (its matrices now); run 1: the nominal model's, from its own stored x~ */
-    for (run = 0; run < 2; ++run) {
-        hc_real *target = run ? s->ven : s->ve;
-        j = s->hi - back;
-        j = j < 0 ? j + HIST_N : j;
-        for (c = 0; c < NVE; ++c) v[c] = s->hist[j][c];
-        if (run)
-            for (c = 0; c < NX; ++c) v[c] = s->hist_n[j][c];
-        v[I_HS] = impact_torque(v);
-        for (a = 0; a < back; ++a) {
-            const int steady = a >= ENTRY_LEN[s->mode];
-            const hc_real (*me)[NVE] = run ? (steady ? ME[s->mode] : ME_ENTRY[s->mode][a])
-                                           : (const hc_real (*)[NVE])(steady ? s->me_now[s->mode]
-                                                                            : s->me_entry_now[s->mode][a]);
-            for (c = NX; c < NVE; ++c) v[c] = s->hist[j][c]; /* that sample's inputs (and the 1) */
-            for (r = 0; r < NX; ++r) {
-                hc_real acc = 0;
-                for (c = 0; c < NVE; ++c) acc += me[r][c] * v[c];
-                tmp[r] = acc;
-            }
-            for (r = 0; r < NX; ++r) v[r] = tmp[r];
-            j = j + 1 < HIST_N ? j + 1 : 0;
-        }
-        for (r = 0; r < NX; ++r) target[r] = v[r];
-    }
-    s->age = back;
-}
-"""
-
-_INERTIA_UPDATE = """\
-    {
-        const int i = s->hi;
-        const int age = s->age;
-        const int mode = s->mode;
-        hc_real tmp_n[NX];
-        /* the estimator of J_m^ (the matrices inertia_models formed at the last fit) and the nominal model's */
-        const hc_real (*me)[NVE] = (const hc_real (*)[NVE])(age < ENTRY_LEN[mode] ? s->me_entry_now[mode][age]
-                                                                                  : s->me_now[mode]);
-        const hc_real (*mn)[NVE] = age < ENTRY_LEN[mode] ? ME_ENTRY[mode][age] : ME[mode];
-#if HYBRIDCERT_LOAD_SCHEDULE
-        hc_real blend[NX][NVE], blend_n[NX][NVE];
-        if (age >= ENTRY_LEN[mode]) {
-            /* the steady gain's tyre-load schedule on the estimate before this update: G below |T_load^| =
-             * LOAD_LO, G_loaded from LOAD_LO + LOAD_WIDTH on, M + lam (M_loaded - M) in between; the same lam
-             * (of the J_m^ estimate, as runtime.py) for the nominal model's */
-            const hc_real load = s->ve[I_LOAD];
-            const hc_real lam = ((load >= 0 ? load : -load) * S_LOAD - LOAD_LO) / LOAD_WIDTH;
-            s->lam = lam >= (hc_real)1.0 ? (hc_real)1.0 : (lam > 0 ? lam : (hc_real)0.0);
-            if (lam >= (hc_real)1.0) {
-                me = (const hc_real (*)[NVE])s->me_loaded_now[mode];
-                mn = ME_LOADED[mode];
-            } else if (lam > 0) {
-                const hc_real (*ml)[NVE] = (const hc_real (*)[NVE])s->me_loaded_now[mode];
-                const hc_real (*mln)[NVE] = ME_LOADED[mode];
-                for (r = 0; r < NX; ++r)
-                    for (c = 0; c < NVE; ++c) {
-                        blend[r][c] = me[r][c] + lam * (ml[r][c] - me[r][c]);
-                        blend_n[r][c] = mn[r][c] + lam * (mln[r][c] - mn[r][c]);
-                    }
-                me = (const hc_real (*)[NVE])blend;
-                mn = (const hc_real (*)[NVE])blend_n;
-            }
-        }
-#endif
-        /* [x^ before this sample's update, this sample's inputs], and the nominal model's x^: for back-dating */
-        for (c = 0; c < NVE; ++c) s->hist[i][c] = s->ve[c];
-        for (c = 0; c < NX; ++c) s->hist_n[i][c] = s->ven[c];
-        s->hi = i + 1 < HIST_N ? i + 1 : 0;
-        if (mode == TRAV) inertia_sample(s); /* the inertia's fit: this traverse sample's T_m and omega_m */
-        for (c = NX; c < NVE; ++c) s->ven[c] = s->ve[c]; /* the nominal model's update, on the same inputs */
-        for (r = 0; r < NX; ++r) {
-            hc_real acc = 0;
-            for (c = 0; c < NVE; ++c) acc += mn[r][c] * s->ven[c];
-            tmp_n[r] = acc;
-        }
-        for (r = 0; r < NX; ++r) s->ven[r] = tmp_n[r];
-        for (r = 0; r < NX; ++r) {
-            hc_real acc = 0;
-            for (c = 0; c < NVE; ++c) acc += me[r][c] * s->ve[c];
-            tmp[r] = acc;
-        }
-        if (age < AGE_MAX) s->age = age + 1; /* saturates: from NE on every mode uses its steady gain */
-    }
-"""
-
 
 def _real_or_inf(value: float) -> str:
     """:func:`_num`, and ``(hc_real)INFINITY`` for +inf (the prior's information of a zero-width interval)."""
@@ -950,14 +939,13 @@ def _real_or_inf(value: float) -> str:
 
 
 def _inertia_values(packed: PackedObserver, ne_dim: int) -> dict[str, str]:
-    """The template values of the motor inertia's identification: empty (and the plain estimator update, re-run
-    and band) without ``motor_inertia``, so that gain file's C is unchanged."""
+    """The template values of the motor inertia's identification: empty (and the plain band output) without
+    ``motor_inertia`` (the estimator update and re-run are :func:`_variant`'s, in :func:`generate`)."""
     c = packed.inertia
     if c is None:
         return {"inertia_defines": "", "inertia_state": "", "inertia_estimate": "", "inertia_constants": "",
                 "inertia_functions": "", "inertia_init": "", "inertia_start": "", "inertia_gap": "",
-                "inertia_impact": "", "inertia_switch": "", "band_out": _BAND_OUT, "rerun_from": _RERUN_FROM,
-                "update": _UPDATE}
+                "inertia_impact": "", "inertia_switch": "", "band_out": _BAND_OUT}
     loaded = packed.load_schedule is not None
     return {
         "inertia_defines": _INERTIA_DEFINES.substitute(ne_dim=ne_dim, fifo=c.trim_end + 1),
@@ -973,7 +961,6 @@ def _inertia_values(packed: PackedObserver, ne_dim: int) -> dict[str, str]:
         "inertia_functions": _INERTIA_FUNCTIONS.substitute(loaded_models=_INERTIA_LOADED_MODELS if loaded else ""),
         "inertia_init": _INERTIA_INIT, "inertia_start": _INERTIA_START, "inertia_gap": _INERTIA_GAP,
         "inertia_impact": _INERTIA_IMPACT, "inertia_switch": _INERTIA_SWITCH, "band_out": _INERTIA_BAND_OUT,
-        "rerun_from": _INERTIA_RERUN_FROM, "update": _INERTIA_UPDATE,
     }
 
 _HARNESS = r"""/* Test/benchmark harness: stdin = n x 5 doubles [T_m_ref, T_m, omega_m, omega_w, p_FW] (native binary),
@@ -1214,6 +1201,7 @@ def generate(packed: PackedObserver, real: str = "double") -> dict[str, str]:
     entry_max = max(entry_len)
     ne_dim = max(1, entry_max)
     alpha = packed.backlash_half_gap_rad
+    inertia = packed.inertia is not None
     values = {
         "source": Path(packed.source).name.replace("*/", "* /"),
         "real": real, "sqrt": "sqrt" if real == "double" else "sqrtf", "pow": "pow" if real == "double" else "powf",
@@ -1246,6 +1234,7 @@ def generate(packed: PackedObserver, real: str = "double") -> dict[str, str]:
         "impact_ev": _num(packed.impact_evidence), "alpha_impact": _num(alpha - packed.impact_window_rad),
         "impact_timeout": packed.impact_timeout_samples, "impact_backdate": packed.impact_backdate_samples,
         "hist_n": packed.history_rows, "age_max": packed.age_cap,
+        "rerun_from": _variant(_RERUN_FROM, inertia), "update": _variant(_UPDATE, inertia),
         **_band_values(packed), **_inertia_values(packed, ne_dim),
     }
     return {HEADER_FILE: _HEADER.substitute(values), SOURCE_FILE: _SOURCE.substitute(values)}

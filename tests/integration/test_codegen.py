@@ -72,7 +72,12 @@ def _no_offset(doc: dict) -> None:
     doc["runtime"]["load_rate_offset_N_m_per_s"] = 0.0
 
 
-VARIANTS = {"unscheduled": _without_schedule, "scheduled": _scheduled, "no_offset": _no_offset}
+def _without_inertia(doc: dict) -> None:
+    doc.pop("motor_inertia", None)
+
+
+VARIANTS = {"unscheduled": _without_schedule, "scheduled": _scheduled, "no_offset": _no_offset,
+            "no_identification": _without_inertia}
 
 
 @functools.cache
@@ -200,6 +205,19 @@ def test_float_build(gain_file, exe_float, scenario, seed):
     _assert_float_close(run_c(exe_float, data), run_numpy(gain_file, data))
 
 
+def _recorded_reruns(monkeypatch) -> list[int]:
+    """The length of every back-dated re-run the numpy observer makes from now on (in the test's monkeypatch)."""
+    reruns: list[int] = []
+    rerun_from = HybridStateObserver._rerun_from
+
+    def counted(self, back):
+        reruns.append(back)
+        rerun_from(self, back)
+
+    monkeypatch.setattr(HybridStateObserver, "_rerun_from", counted)
+    return reruns
+
+
 @pytest.mark.parametrize(("name", "options", "scenario"), [
     ("guard", ObserverOptions(confirm_samples=3, guard_filter_samples=7, retro_date_theta_b=False,
                               guard_theta_margin_rad=0.0, guard_noise_time_constant_samples=50.0), "sine"),
@@ -215,14 +233,7 @@ def test_double_build_with_other_options(gain_file, workdir, monkeypatch, name, 
     """The options are generated constants: non-default ones still reproduce step()."""
     exe = build(gain_file, workdir / f"options-{name}", "double", options)
     data = _measured(scenario)
-    reruns = []
-    rerun_from = HybridStateObserver._rerun_from
-
-    def counted(self, back):
-        reruns.append(back)
-        rerun_from(self, back)
-
-    monkeypatch.setattr(HybridStateObserver, "_rerun_from", counted)
+    reruns = _recorded_reruns(monkeypatch)
     ref = run_numpy(gain_file, data, options=options)
     got = run_c(exe, data)
     np.testing.assert_array_equal(got[:, 0], ref[:, 0])
@@ -324,6 +335,26 @@ def test_load_schedule(workdir, monkeypatch):
     got = run_c(exe, data)
     np.testing.assert_array_equal(got[:, 0], plain[:, 0])
     np.testing.assert_allclose(got[:, 1:3], plain[:, 1:3], rtol=1e-9, atol=1e-9)
+
+
+def test_without_motor_inertia(workdir, monkeypatch):
+    """A gain file without ``motor_inertia``: the same generator writes the estimator update and the back-dated
+    re-run without the identification or the nominal-model estimator, and the double and float builds follow the
+    numpy observer on the tip-in-out (with back-dated entries into contact)."""
+    gain_file = _variant_gain_file(str(workdir), "no_identification")
+    assert read_gain_document(gain_file).motor_inertia is None
+    data = _measured("tip-in-out")
+    reruns = _recorded_reruns(monkeypatch)
+    ref = run_numpy(gain_file, data)
+    assert reruns
+    exe = build(gain_file, workdir / "no-inertia-double", "double")
+    text = (workdir / "no-inertia-double" / SOURCE_FILE).read_text()
+    assert "inertia" not in text.lower() and "ven[" not in text and "static void rerun_from(" in text
+    got = run_c(exe, data)
+    np.testing.assert_array_equal(got[:, 0], ref[:, 0])
+    np.testing.assert_allclose(got[:, 1:3], ref[:, 1:3], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(got[:, 3:], ref[:, 3:], rtol=1e-9, atol=1e-12)
+    _assert_float_close(run_c(build(gain_file, workdir / "no-inertia-float", "float"), data), ref)
 
 
 def test_codegen_command(gain_file, workdir):
