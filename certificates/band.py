@@ -28,6 +28,22 @@ the plant has left; the plant's T_hs jump at an impact), and the runtime's reset
 evidence, or no reset after the timeout). The start is an entry into contact with the error box of the start-up
 (the measured states' noise, the envelope's T_hs and T_load).
 
+The margin. The iteration ``B := max(cycle(B), B)`` settles to about 1e-13; the settled boxes are then inflated by a
+margin, and the certificate is the check ``cycle(B) <= B`` on the inflated boxes, in floating point (a box entry
+with no forcing of its own is a fixed point of a homogeneous map, which only a margin on the others makes strict).
+The margin is first uniform: 1e-9 of each entry and of the largest entry of all boxes. One cycle multiplies it by
+the cycle's box gain (the cycle without forcing of an all-ones box, infinity norm): 0.448 on the default file, but
+3.58 on the undamped single-shaft van (its short stay exits before the transient has decayed, into a window whose
+mismatch reaches the next traverse entry's T_load), where the grown margin exceeds that entry's own and the check
+fails although the cycle contracts over two cycles. Only then is the margin shaped: the same 1e-9 of the largest
+entry times ``v = (I - M)^-1 1 = 1 + M 1 + M^2 1 + ...`` (between 1 and 11.2 on the van), with ``M >= 0`` the
+cycle's linear bound on the 15 stacked box entries (the entrywise largest of its branches' matrices, so that
+``cycle(B + d) <= cycle(B) + M d`` for ``d >= 0``; its spectral radius must be below 1). As ``M v = v - 1``, one
+cycle returns a margin ``eps v`` (``eps`` that 1e-9 of the largest entry) as at most ``eps (v - 1)``: ``eps`` below
+itself in every entry, room for the settled boxes' residue. The check is the same and still decides. A file whose
+uniform margin passes (the default) keeps its band bit for bit, and which margin is used depends on the gain file
+alone, so that ``check`` rebuilds the boxes synthesis stored.
+
 What the runtime outputs, per sample (``T_hs_band_N_m``):
 
 - in contact, ``band[mode][age]`` (the last entry for every later age); when the plant may have lost contact in
@@ -45,7 +61,7 @@ with the tyre-load schedule it is blended like the gain. It is a calibrated stat
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -64,12 +80,16 @@ TABLE_SETTLED_RTOL = 1e-3
 """A table ends once its transient is below this fraction of its steady value."""
 FIXED_POINT_ITERATIONS = 200
 FIXED_POINT_INFLATION = 1e-9
-"""The entry boxes are inflated by this fraction before the invariance check ``cycle(B) <= B``."""
+"""The entry boxes are inflated by this fraction (of themselves and of their largest entry, uniform or shaped:
+module docstring, "The margin") before the invariance check ``cycle(B) <= B``."""
 BAND_RTOL = 1e-9
 """``check`` compares a stored band with the rebuilt one to this relative tolerance (rounding of the sums)."""
 
 CONTACT_LABELS = ("negative_contact", "positive_contact")
 TRAVERSE = "traverse"
+
+Boxes = dict[str, np.ndarray]
+"""Per mode, the box of the scaled error ``|e| <= b`` (componentwise) at the observer's entry into it."""
 
 
 class BandError(ValueError):
@@ -557,32 +577,157 @@ def _cycle(b: dict[str, np.ndarray], stays: dict[str, StayBounds], windows: dict
 
 
 def _fixed_point(stays, windows, inp: BandInputs, forcing: dict[str, float], start: np.ndarray
-                 ) -> tuple[dict[str, np.ndarray], int]:
+                 ) -> tuple[Boxes, int]:
     """The least box ``B`` above every entry after the start (``cycle^k(start)``, k >= 1) with ``cycle(B) <= B``:
     the boxes at every entry of every run that starts in contact within ``start``."""
     n = len(inp.S_x)
     b = {c: start.copy() for c in CONTACT_LABELS}
     b[TRAVERSE] = np.zeros(n)
-    b = _cycle(b, stays, windows, inp, forcing)
-    iterations = 0
-    for _ in range(FIXED_POINT_ITERATIONS):
-        iterations += 1
-        nb = _cycle(b, stays, windows, inp, forcing)
+    zero = dict.fromkeys(TERMS, 0.0)
+
+    def cycle(boxes: Boxes) -> Boxes:
+        return _cycle(boxes, stays, windows, inp, forcing)
+
+    def linear(boxes: Boxes) -> Boxes:
+        return _cycle(boxes, stays, windows, inp, zero)
+
+    settled, iterations = settle(cycle, cycle(b))
+    return invariant_boxes(cycle, linear, settled), iterations
+
+
+def settle(cycle: Callable[[Boxes], Boxes], b: Boxes) -> tuple[Boxes, int]:
+    """Iterate ``b := max(cycle(b), b)`` until no entry grows by more than 1e-13 of itself.
+
+    Parameters
+    ----------
+    cycle : callable
+        One cycle of the entry boxes (monotone).
+    b : dict of str to numpy.ndarray
+        The first boxes (the boxes one cycle after the start).
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        The settled boxes, in the order of ``b``'s keys.
+    int
+        The iterations taken.
+
+    Raises
+    ------
+    BandError
+        The boxes did not settle in :data:`FIXED_POINT_ITERATIONS` cycles.
+    """
+    for iterations in range(1, FIXED_POINT_ITERATIONS + 1):
+        nb = cycle(b)
         nb = {k: np.maximum(nb[k], b[k]) for k in b}
         done = all(np.all(nb[k] <= b[k] * (1 + 1e-13)) for k in b)
         b = nb
         if done:
-            break
-    else:
-        raise BandError(f"the entry boxes did not settle in {FIXED_POINT_ITERATIONS} cycles")
-    # inflated by a fraction of itself and of its largest entry: a component with no forcing of its own is a
-    # fixed point of a homogeneous map, which only a margin on the others makes strict
+            return b, iterations
+    raise BandError(f"the entry boxes did not settle in {FIXED_POINT_ITERATIONS} cycles")
+
+
+def is_invariant(cycle: Callable[[Boxes], Boxes], b: Boxes) -> bool:
+    """``cycle(b) <= b`` in every entry of every box: the certificate of the entry boxes."""
+    nb = cycle(b)
+    return all(bool(np.all(nb[k] <= b[k])) for k in b)
+
+
+def uniform_margin(b: Boxes) -> Boxes:
+    """The settled boxes inflated by :data:`FIXED_POINT_INFLATION` of themselves and of their largest entry."""
     top = max(float(np.max(v)) for v in b.values())
-    b = {k: v * (1 + FIXED_POINT_INFLATION) + FIXED_POINT_INFLATION * top for k, v in b.items()}
-    nb = _cycle(b, stays, windows, inp, forcing)
-    if not all(np.all(nb[k] <= b[k]) for k in b):
-        raise BandError("the entry boxes are not invariant under one cycle")
-    return b, iterations
+    return {k: v * (1 + FIXED_POINT_INFLATION) + FIXED_POINT_INFLATION * top for k, v in b.items()}
+
+
+def cycle_matrix(linear: Callable[[Boxes], Boxes], b: Boxes) -> np.ndarray:
+    """The nonnegative linear bound ``M`` of a cycle on the boxes stacked in the order of ``b``'s keys.
+
+    Parameters
+    ----------
+    linear : callable
+        The cycle without its forcing: ``b -> max_r L_r b`` entrywise over its branches ``r`` (a stay's exit, the
+        window, a reset or none), each ``L_r >= 0``.
+    b : dict of str to numpy.ndarray
+        Boxes whose keys and sizes give the stacking.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(m, m)``, ``m`` the number of box entries: column ``j`` is ``linear`` of the ``j``-th unit box, which is
+        column ``j`` of the entrywise largest ``L_r``. So ``cycle(b + d) <= cycle(b) + M d`` for every ``d >= 0``.
+    """
+    keys = list(b)
+    sizes = [len(b[k]) for k in keys]
+    starts = np.cumsum([0, *sizes[:-1]])
+    unit = np.eye(sum(sizes))
+
+    def boxes(x: np.ndarray) -> Boxes:
+        return {k: x[a:a + m] for k, a, m in zip(keys, starts, sizes, strict=True)}
+
+    return np.column_stack([np.concatenate([out[k] for k in keys])
+                            for out in (linear(boxes(col)) for col in unit)])
+
+
+def margin_shape(M: np.ndarray) -> np.ndarray:
+    """``v = (I - M)^-1 1 = 1 + M + M^2 + ...``: the margin direction that one cycle does not outgrow.
+
+    ``M v = v - 1``, so a margin ``eps v`` comes back from one cycle as at most ``eps (v - 1)``, leaving ``eps`` of
+    room in every entry for the settled boxes' residue. ``v >= 1``.
+
+    Raises
+    ------
+    BandError
+        ``M``'s spectral radius is not below 1 (the series diverges: no margin shape exists).
+    """
+    radius = float(max(abs(np.linalg.eigvals(M))))
+    if not radius < 1.0:
+        raise BandError(f"the entry boxes are not invariant under one cycle (the cycle's linear bound does not "
+                        f"contract: spectral radius {radius:.4g} >= 1)")
+    return np.linalg.solve(np.eye(M.shape[0]) - M, np.ones(M.shape[0]))
+
+
+def shaped_margin(linear: Callable[[Boxes], Boxes], b: Boxes) -> Boxes:
+    """The settled boxes inflated by :data:`FIXED_POINT_INFLATION` of themselves and of their largest entry times
+    :func:`margin_shape` of the cycle's linear bound (:func:`cycle_matrix`), entry by entry."""
+    v = margin_shape(cycle_matrix(linear, b))
+    top = max(float(np.max(x)) for x in b.values())
+    out: Boxes = {}
+    a = 0
+    for k, x in b.items():
+        out[k] = x * (1 + FIXED_POINT_INFLATION) + FIXED_POINT_INFLATION * top * v[a:a + len(x)]
+        a += len(x)
+    return out
+
+
+def invariant_boxes(cycle: Callable[[Boxes], Boxes], linear: Callable[[Boxes], Boxes], b: Boxes) -> Boxes:
+    """The settled boxes with a margin, verified invariant: ``cycle(B) <= B`` (module docstring, "The margin").
+
+    Parameters
+    ----------
+    cycle : callable
+        One cycle of the entry boxes.
+    linear : callable
+        The same cycle without its forcing (:func:`cycle_matrix`).
+    b : dict of str to numpy.ndarray
+        The settled boxes (:func:`settle`).
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        :func:`uniform_margin` of ``b`` if it is invariant, else :func:`shaped_margin` of ``b`` if that is.
+
+    Raises
+    ------
+    BandError
+        Neither is invariant under one cycle.
+    """
+    boxes = uniform_margin(b)
+    if is_invariant(cycle, boxes):
+        return boxes
+    boxes = shaped_margin(linear, b)
+    if is_invariant(cycle, boxes):
+        return boxes
+    raise BandError("the entry boxes are not invariant under one cycle")
 
 
 def _same_plant(a: ModeSystem, b: ModeSystem) -> bool:

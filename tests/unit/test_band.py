@@ -276,3 +276,118 @@ def test_the_parameter_term_makes_a_robust_band_above_the_nominal_one(inputs, ba
     assert contact[-1] == pytest.approx(total, rel=0.02)  # additive, as the nominal terms are
     zero = B.error_band(with_param(np.zeros_like(h))).robust
     assert zero["band_N_m"] == band.band_N_m
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# the margin before the invariance check
+
+
+def _synthetic_cycle() -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Two branches ``e+ = A_r e + w``, ``|w| <= c_r``, on boxes ``{"x": 2 entries, "y": 1}`` stacked: entry 0
+    forced and slow, entry 1 fed by it with gain 3 (its row of ``|A_0|`` sums to 3.1), entry 2 fed by both."""
+    A = [np.array([[0.1, 0.0, 0.0], [3.0, -0.1, 0.0], [0.2, 0.1, 0.3]]),
+         np.array([[-0.05, 0.02, 0.0], [1.0, 0.2, 0.0], [0.0, -0.3, 0.2]])]
+    c = [np.array([1.0, 0.01, 0.0]), np.array([0.5, 0.0, 0.02])]
+    return A, c
+
+
+def _stacked(b: dict[str, np.ndarray]) -> np.ndarray:
+    return np.concatenate([b["x"], b["y"]])
+
+
+def _boxes(x: np.ndarray) -> dict[str, np.ndarray]:
+    return {"x": x[:2], "y": x[2:]}
+
+
+def test_the_shaped_margin_certifies_where_the_uniform_one_fails():
+    """A cycle whose gain into one entry exceeds 1 (3.1) while it contracts: the uniform margin grows past that
+    entry's own under one cycle, the shaped one does not; the boxes returned are invariant for the error dynamics
+    themselves (every corner of the box, every branch, every corner of the forcing: the worst case of a convex
+    function), not only for the box map."""
+    A, c = _synthetic_cycle()
+
+    def cycle(b):
+        x = _stacked(b)
+        return _boxes(np.maximum.reduce([np.abs(Ar) @ x + cr for Ar, cr in zip(A, c, strict=True)]))
+
+    def linear(b):
+        x = _stacked(b)
+        return _boxes(np.maximum.reduce([np.abs(Ar) @ x for Ar in A]))
+
+    np.testing.assert_array_equal(B.cycle_matrix(linear, _boxes(np.zeros(3))), np.maximum(*map(np.abs, A)))
+    settled, _ = B.settle(cycle, cycle(_boxes(np.zeros(3))))
+    assert not B.is_invariant(cycle, B.uniform_margin(settled))
+    boxes = B.invariant_boxes(cycle, linear, settled)
+    shaped = B.shaped_margin(linear, settled)
+    assert all(np.array_equal(boxes[k], shaped[k]) for k in boxes)
+    assert np.all(_stacked(boxes) >= _stacked(B.uniform_margin(settled)))
+    bound = _stacked(boxes)
+    for signs in itertools.product([-1.0, 1.0], repeat=3):
+        e = np.array(signs) * bound
+        for Ar, cr in zip(A, c, strict=True):
+            for w_signs in itertools.product([-1.0, 1.0], repeat=3):
+                assert np.all(np.abs(Ar @ e + np.array(w_signs) * cr) <= bound)
+    # and the margin is small: 1e-9 of the largest entry times v = (I - M)^-1 1
+    np.testing.assert_allclose(bound, _stacked(settled), rtol=1e-7)
+
+
+def test_no_margin_shape_without_a_contracting_linear_bound():
+    with pytest.raises(B.BandError, match=r"not invariant under one cycle.*does not contract"):
+        B.margin_shape(np.array([[0.5, 0.6], [0.6, 0.5]]))
+    v = B.margin_shape(np.array([[0.1, 0.0], [3.0, 0.1]]))
+    np.testing.assert_allclose(v, [1 / 0.9, (1 + 3 / 0.9) / 0.9])
+
+
+def test_boxes_that_no_margin_makes_invariant_are_refused():
+    """Boxes below the fixed point (not settled): neither margin passes the check, which stays the certificate."""
+    A, c = _synthetic_cycle()
+
+    def cycle(b):
+        return _boxes(np.abs(A[0]) @ _stacked(b) + c[0])
+
+    def linear(b):
+        return _boxes(np.abs(A[0]) @ _stacked(b))
+
+    with pytest.raises(B.BandError, match=r"^the entry boxes are not invariant under one cycle$"):
+        B.invariant_boxes(cycle, linear, _boxes(np.array([1.0, 3.0, 1.0])))
+
+
+def test_the_default_band_keeps_the_uniform_margin_bit_for_bit(monkeypatch):
+    """The default file's band, rebuilt with the shaped margin forbidden, is the stored section exactly: every
+    fixed point of it (the band's, each term's) passes with the uniform margin."""
+    def forbid(linear, b):
+        raise AssertionError("the shaped margin was used")
+
+    monkeypatch.setattr(B, "shaped_margin", forbid)
+    monkeypatch.setattr(B, "_CACHE", {})
+    doc = default_gain_document()
+    assert B.error_band_data(doc).to_dict() == doc.error_band.to_dict()
+
+
+@pytest.mark.slow
+def test_the_undamped_van_gets_a_band_that_check_holds(tmp_path, monkeypatch):
+    """The held-out van (one undamped shaft, its box gain 3.58): synthesize --params writes a band, with the
+    shaped margin (the uniform one is refused), and check holds it."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from hybridcert.observer.gainfile import read_gain_document
+
+    car = Path(__file__).resolve().parents[2] / "examples" / "cars" / "van_undamped_single_shaft.yaml"
+    gains = tmp_path / "van.yaml"
+    res = subprocess.run([sys.executable, "-m", "hybridcert", "synthesize", "--params", str(car), "-o", str(gains)],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert "warning: error band" not in res.stderr, res.stderr
+    doc = read_gain_document(gains)
+    assert doc.error_band is not None
+    assert check_error_band(doc).holds
+    contact = doc.error_band.band_N_m["positive_contact"]
+    assert max(contact) == pytest.approx(2968.0, rel=0.01)
+    assert contact[-1] == pytest.approx(155.2, rel=0.01)
+    assert doc.error_band.traverse_window_N_m == pytest.approx(82.8, rel=0.01)
+    monkeypatch.setattr(B, "shaped_margin", lambda linear, b: B.uniform_margin(b))
+    monkeypatch.setattr(B, "_CACHE", {})
+    with pytest.raises(B.BandError, match="not invariant under one cycle"):
+        B.error_band_data(doc)
