@@ -18,16 +18,13 @@ CAR_NAMES = ["city_car_large_lash", "heavy_suv_stiff_shafts", "van_undamped_sing
 TARGET_PERCENT = 3.0
 MISSES = {  # (car, scenario): the measured figure it misses the target by (docs/own-powertrain.md)
     ("heavy_suv_stiff_shafts", "sine"): "3.97 %: the first, slow lash crossing is identified 15.8 ms late",
-    ("van_undamped_single_shaft", "tip-out"): "8.83 %: no Kalman design certifies (rebound stays, D = 8 ms)",
+    ("van_undamped_single_shaft", "tip-out"): "9.15 %: no Kalman design certifies (rebound stays, D = 8 ms)",
     ("van_undamped_single_shaft", "sine"): "14.2 %: the least-gain fallback's T_hs^ is noisy",
 }
-CHECK_MISSES = {  # car: (the one check that fails, the reason its note and synthesize's warning give, the figure)
-    "van_undamped_single_shaft": (
-        "error_band/discrete", "the entry boxes are not invariant under one cycle",
-        "error_band/discrete: the band's entry boxes are not invariant under one cycle (its box gain 3.58 in the "
-        "scaled infinity norm, 2.58 of it from a contact entry's omega_m to the next traverse entry's T_load: the "
-        "least-gain design's stay exits after D - Delta = 3 ms); the runtime outputs no band"),
-}
+CHECK_MISSES: dict[str, tuple[str, str, str]] = {}
+"""car: (the one check that fails, the reason its note and synthesize's warning give, the figure); none today (the
+van's error band, once refused by the uniform margin before its invariance check, is certified with the shaped
+one)."""
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
