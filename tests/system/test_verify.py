@@ -572,3 +572,19 @@ def test_how_far_the_plant_had_gone_when_each_transition_was_identified():
     assert per_kind["contact -> traverse"]["max_lash_opened_at_identification_rad"] == max(
         tr["lash_opened_at_identification_rad"] for tr in res.transitions if tr["target"] == "traverse")
     assert "max_T_hs_at_identification_N_m" in per_kind["traverse -> contact"]
+
+
+def test_a_dwell_time_bound_below_the_measured_error_is_violated_by_the_judge():
+    """The dwell-time judge fails a record whose ultimate bound the measured error exceeds (no re-check here): the
+    verdict follows the measurement, it is not kept by default."""
+    bad = _doc()
+    rec = next(r for r in bad["certificates"] if r["id"] == "dwell_time/discrete")
+    doc = vf.observer_gains_for(bad, load_params())
+    run = _run_of(doc, "tip-out", 3.5)
+    good = next(c for c in vf.evaluate(doc, run)[0] if c.id == rec["id"])
+    assert good.verdict == vf.HOLDS and 0 < good.measured < good.bound
+    rec["data"]["ultimate_bound"] = 0.5 * good.measured
+    doc = vf.observer_gains_for(bad, load_params())
+    judged = next(c for c in vf.evaluate(doc, run)[0] if c.id == rec["id"])
+    assert judged.verdict == vf.VIOLATED
+    assert judged.measured == pytest.approx(good.measured) and judged.bound == pytest.approx(0.5 * good.measured)
