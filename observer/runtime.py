@@ -319,6 +319,11 @@ class HybridStateObserver:
         ``contact_generator`` and ``traverse_generator`` the deviation generators' ``z``. Writing into a view
         changes the observer: verification follows the difference of two copies of one observer through them
         (:mod:`hybridcert.certificates.verification.twin`).
+
+        Returns
+        -------
+        dict of str to array
+            The four views, by name.
         """
         nx, nc, ng = self._nx, self._nc, self._ng
         ven = self._ve if self._ven is None else self._ven
