@@ -955,8 +955,16 @@ class _Evaluation:
         worst_r = max((f["contraction_per_sample"] for f in measured), default=None)
         worst_rate = min((f["rate_per_s"] for f in measured), default=None)
         fit_kept = fit_judged and worst_r is not None and allowed is not None and worst_r <= allowed
-        judged = fit_judged or twin["twin_judged"]
-        kept = judged and (fit_kept or not fit_judged) and (twin.get("twin_kept", False) or not twin["twin_judged"])
+        fit_verdict = _verdict(fit_kept, assumptions, fit_judged)
+        if twin["twin_judged"]:
+            # a matrix property of what runs, measured exactly: only that the runtime runs the record's matrices is
+            # assumed; the fit (the plant's error, which needs the noise, the load rate and the plant) is reported
+            judged, kept = True, bool(twin.get("twin_kept", False))
+            fit_assumptions = [a.to_dict() for a in assumptions]
+            assumptions = [a for a in assumptions if a.name == "runtime_runs_record"]
+            details.update(plant_independent=True, fit_verdict=fit_verdict, fit_assumptions=fit_assumptions)
+        else:
+            judged, kept = fit_judged, fit_kept
         fitted = ", ".join(f"{f['rate_per_s']:.4g}/s ({f['samples']} samples from {f['peak_time_s']:.4g} s)"
                            for f in measured) or "none"
         r_text = "n/a" if contraction is None else f"{contraction:.6g}"
@@ -1112,6 +1120,7 @@ class _Evaluation:
                    f"of the two observer copies' difference {summary.get('twin_worst_ratio') or float('nan'):.6g} "
                    f"over {summary['twin_steps']} steady steps vs certified r = {r:.6g} per sample")
         assumptions: list[Assumption] = []  # the section and its P: the re-check (motor_inertia/...)
+        summary["plant_independent"] = True
         return CertificateVerdict(
             id=f"motor_inertia/decay/{mode}", kind="decay", time=VERIFIED_TIME, mode=mode, certified=True,
             verdict=_verdict(kept, assumptions, judged), measured=_num(summary.get("twin_worst_rate_per_s")),
@@ -1657,7 +1666,9 @@ def apply_preconditions(verdict: CertificateVerdict, pre: Preconditions,
     ``details["measured_verdict"]`` and stays at the end of the note. Measured-only entries are returned as they are.
     ``plant_parameters_in_box`` holds when every parameter in which the plant differs from the gain file's is inside
     the file's parameter box (the re-check's ``parameter_box/parameters``, which is not counted among the
-    consistency checks); ``plant_parameters_equal_gain_file`` keeps its meaning.
+    consistency checks); ``plant_parameters_equal_gain_file`` keeps its meaning. A verdict on the observer alone
+    (``details["plant_independent"]``: a decay record measured on the two observer copies) assumes only the
+    re-check and the gain file's consistency with itself (:func:`_plant_independent`).
     """
     if not verdict.certified:
         return verdict
@@ -1667,6 +1678,8 @@ def apply_preconditions(verdict: CertificateVerdict, pre: Preconditions,
                         None if failure is None else failure[1],
                         "hybridcert check recomputes the record from the same gain file"
                         + ("" if failure is None else f": {failure[2]}"))]
+    if verdict.details.get("plant_independent"):
+        return _plant_independent(verdict, failure, extra, pre)
     box_failure = next((f for f in pre.global_failures if f["id"] == "parameter_box/parameters"), None)
     consistency = tuple(f for f in pre.global_failures if f["id"] != "parameter_box/parameters")
     failed_ids = ", ".join(f["id"] for f in consistency)
@@ -1709,6 +1722,40 @@ def apply_preconditions(verdict: CertificateVerdict, pre: Preconditions,
     details = {**verdict.details, "measured_verdict": verdict.verdict}
     return CertificateVerdict(**{**verdict.__dict__, "verdict": ASSUMPTION_NOT_MET,
                                  "assumptions": (*verdict.assumptions, *extra), "note": note, "details": details})
+
+
+def is_plant_check(check_id: str) -> bool:
+    """Whether a re-check compares the gain file with the simulated plant's parameters (the models' closed form,
+    the runtime constants, the parameter box), rather than the file with itself."""
+    if check_id.startswith("model_consistency/sampled/"):
+        return False
+    return check_id.startswith(("model_consistency/", "runtime_constants/", "parameter_box/parameters"))
+
+
+def _plant_independent(verdict: CertificateVerdict, failure: tuple[float, float, str] | None,
+                       extra: list[Assumption], pre: Preconditions) -> CertificateVerdict:
+    """A verdict on a property of the observer alone (a decay record measured on the two observer copies): the
+    re-check of the record and the gain file's consistency with itself are assumed; the plant's parameters are not
+    (they do not enter). When the plant is the gain file's own, every failed check is the file's with itself; when
+    it is another, the checks against its parameters (:func:`is_plant_check`) are left out."""
+    internal = tuple(f for f in pre.global_failures
+                     if not (pre.parameter_differences and is_plant_check(str(f["id"]))))
+    extra.append(Assumption(
+        "gain_file_consistency", not internal, len(internal), 0,
+        "checks of the gain file against itself (its sampled models, runtime arrays, record set); the plant's "
+        "parameters do not enter a property of the observer alone" + ("; failed: " + "; ".join(
+            f"{f['id']}: {f['note']}" for f in internal) if internal else "")))
+    failed = [a for a in extra if not a.holds]
+    if not failed:
+        return CertificateVerdict(**{**verdict.__dict__, "assumptions": (*verdict.assumptions, *extra)})
+    reasons = ([f"the re-check of this record fails: {failure[2]}"] if failure is not None else []) + (
+        [f"the gain file is not consistent with itself ({', '.join(str(f['id']) for f in internal)})"]
+        if internal else [])
+    note = (f"assumption not met ({'; '.join(reasons)}); measured, for information: {verdict.verdict}: "
+            f"{verdict.note}")
+    return CertificateVerdict(**{**verdict.__dict__, "verdict": ASSUMPTION_NOT_MET,
+                                 "assumptions": (*verdict.assumptions, *extra), "note": note,
+                                 "details": {**verdict.details, "measured_verdict": verdict.verdict}})
 
 
 def observer_gains_for(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams) -> GainDocument:

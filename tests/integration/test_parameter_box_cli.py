@@ -76,7 +76,12 @@ def test_verify_outside_the_box_names_the_parameter(gain_file, tmp_path):
     assert result.exit_code == 0, result.output
     doc = json.loads((tmp_path / "v" / "verification.json").read_text())
     certified = [c for c in doc["certificates"] if c["certified"]]
-    for c in certified:
+    independent = [c for c in certified if c["details"].get("plant_independent")]
+    for c in independent:  # the observer's own recursions, measured on its two copies: the plant does not enter
+        assert c["verdict"] in ("holds", "not judged") and "plant_parameters_in_box" not in {
+            x["name"] for x in c["assumptions"]}
+    assert independent and len(independent) < len(certified)
+    for c in (c for c in certified if not c["details"].get("plant_independent")):
         assert c["verdict"] == "assumption not met"
         a = {x["name"]: x for x in c["assumptions"]}
         assert not a["plant_parameters_in_box"]["holds"] and a["plant_parameters_in_box"]["measured"] == \
@@ -87,7 +92,7 @@ def test_verify_outside_the_box_names_the_parameter(gain_file, tmp_path):
                   "--set", "motor.inertia_kg_m2=0.054", "-o", str(tmp_path / "w"))
     assert inside.exit_code == 0, inside.output
     doc = json.loads((tmp_path / "w" / "verification.json").read_text())
-    for c in (c for c in doc["certificates"] if c["certified"]):
+    for c in (c for c in doc["certificates"] if c["certified"] and not c["details"].get("plant_independent")):
         a = {x["name"]: x for x in c["assumptions"]}
         assert a["plant_parameters_in_box"]["holds"] and not a["plant_parameters_equal_gain_file"]["holds"]
         assert "outside the certified box" not in c["note"]

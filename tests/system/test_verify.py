@@ -427,7 +427,11 @@ def test_nominal_tip_out_records_hold_or_are_not_judged():
     assert res.preconditions["global_failures"] == [] and res.preconditions["record_failures"] == []
     for c in certified:
         names = [a.name for a in c.assumptions]
-        assert {"recheck", "model_and_runtime_consistency", "plant_parameters_equal_gain_file"} <= set(names)
+        if c.details.get("plant_independent"):  # a decay measured on the two observer copies: the observer alone
+            assert {"recheck", "gain_file_consistency"} <= set(names)
+            assert not {"plant_parameters_equal_gain_file", "noise_radius"} & set(names)
+        else:
+            assert {"recheck", "model_and_runtime_consistency", "plant_parameters_equal_gain_file"} <= set(names)
 
 
 def test_decay_fit_on_the_nominal_tip_out_recovers_at_least_the_certified_rate():
@@ -518,7 +522,10 @@ def test_shaft_damping_times_ten_in_the_runtime_constants_is_an_assumption_not_m
     assert all(c.verdict == vf.ASSUMPTION_NOT_MET for c in certified)
     ids = [f["id"] for f in res.preconditions["global_failures"]]
     assert "runtime_constants/runtime.half_shaft_damping_N_m_s_per_rad" in ids
-    assert "model_and_runtime_consistency" in [a.name for a in certified[0].failed_assumptions]
+    for c in certified:  # the plant is the file's: the runtime constant is the file's inconsistency with itself
+        failed = [a.name for a in c.failed_assumptions]
+        assert ("gain_file_consistency" if c.details.get("plant_independent")
+                else "model_and_runtime_consistency") in failed, c.id
 
 
 def test_shaft_damping_times_ten_in_the_gain_files_parameters_is_an_assumption_not_met():
@@ -528,6 +535,12 @@ def test_shaft_damping_times_ten_in_the_gain_files_parameters_is_an_assumption_n
 
     res = _broken(damp)  # the simulated plant is the nominal one: its parameters are not the file's
     for c in (c for c in res.certificates if c.certified):
+        if c.details.get("plant_independent"):  # the observer's own recursion: the plant is not blamed
+            assert "plant parameters differ" not in c.note, c.id
+            # the file is not consistent with itself (its motor inertia section was built for the other damping)
+            assert c.verdict == vf.ASSUMPTION_NOT_MET and "motor_inertia/models" in c.note, c.id
+            assert [a.name for a in c.failed_assumptions] == ["gain_file_consistency"]
+            continue
         assert c.verdict == vf.ASSUMPTION_NOT_MET
         assert "driveline.half_shaft_damping_N_m_s_per_rad 300 -> 30 (-90 %)" in c.note
         assert "measured_verdict" in c.details
@@ -538,11 +551,19 @@ def test_a_perturbed_plant_is_an_assumption_not_met_naming_the_parameter():
     res = vf.verify(_doc(), params, get_scenario("tip-out", duration_s=3.5), noise=False, seed=0)
     assert not res.parameters_match
     assert [d["name"] for d in res.preconditions["plant_parameter_differences"]] == ["wheel.inertia_kg_m2"]
-    for c in (c for c in res.certificates if c.certified):
+    independent = [c for c in res.certificates if c.certified and c.details.get("plant_independent")]
+    assert {c.id for c in independent} >= {"decay/detection/discrete/positive_contact",
+                                            "motor_inertia/decay/positive_contact"}
+    for c in independent:  # the decay of the observer's own recursions, measured on its two copies: no plant in it
+        assert c.verdict in (vf.HOLDS, vf.NOT_JUDGED), c.id
+        assert "plant_parameters_equal_gain_file" not in [a.name for a in c.assumptions]
+    assert sum(c.verdict == vf.HOLDS for c in independent) >= 4
+    for c in (c for c in res.certificates if c.certified and not c.details.get("plant_independent")):
         assert c.verdict == vf.ASSUMPTION_NOT_MET, c.id
         assert "plant parameters differ from the gain file's: wheel.inertia_kg_m2" in c.note and "(+5 %)" in c.note
         assert c.details["measured_verdict"] in (vf.HOLDS, vf.VIOLATED, vf.NOT_JUDGED)
-    unmet = next(a for a in res.certificates[0].failed_assumptions if a.name == "plant_parameters_equal_gain_file")
+    dwell = res.verdict("dwell_time/discrete")
+    unmet = next(a for a in dwell.failed_assumptions if a.name == "plant_parameters_equal_gain_file")
     assert unmet.measured == pytest.approx(0.05)
 
 
