@@ -15,9 +15,10 @@ sample and per recursion, the difference's vector before and after the step and 
 records speak of (:class:`TwinSteps`). The differences are kept small (``scale`` times the size of the estimate)
 so that both copies take the same decisions, and are started again (a fresh random ``delta``) when they have
 decayed to ``floor`` times that size, so that rounding never dominates; when the copies' decisions differ, the
-second copy is replaced by a copy of the first and a new ``delta``. A step at a switch of either copy, at a
-restart, or whose gain is a fractional tyre-load blend (the blend depends on the estimate, so the difference's
-step is then not the record's linear map) is marked not comparable.
+second copy is replaced by a copy of the first and a new ``delta`` (a step after a restart starts from the new
+difference, so it counts). An estimator's step at an identified switch of either copy (its reset and back-dated
+re-run), or whose gain is a fractional tyre-load blend (the blend depends on the estimate, so the difference's step
+is then not the record's linear map), is marked not comparable; the generators' steps are all comparable.
 
 numpy only.
 """
@@ -63,8 +64,8 @@ class TwinSteps:
         step ``k`` and leaving it.
     comparable : dict of str to (N,) bool array
         Per recursion, whether step ``k`` is the recursion's own linear step in both copies: for the generators
-        every step but a restart; for the estimators no identified switch in either copy, no restart, and the
-        same update in both (:attr:`update`).
+        every step but the first sample's; for the estimators no identified switch in either copy, and the same
+        update in both: the same mode and gain, and a tyre-load blend of exactly 0 or 1.
     mode : (N,) object array
         The mode of step ``k``'s estimator update (the first copy's; where comparable, the second's too).
     entry : (N,) bool array
