@@ -152,7 +152,33 @@ def check_detection_delay(data: dict, tol: float) -> tuple[float, float, str]:
     return lhs, float(data["sigma"]), "lhs: bound on ||delta_i|| after Delta in mode i; rhs: sigma"
 
 
+class DwellTimeNotCertified(ValueError):
+    """A dwell-time record's data do not certify (a failed inequality, not malformed data)."""
+
+
 def check_dwell_time(data: dict, tol: float) -> tuple[float, float, str]:
+    try:
+        rho, Z = dwell_time_rho_Z(data)
+    except DwellTimeNotCertified as err:
+        return math.inf, float(data["rho_required"]), str(err)
+    stored_Z = float(data.get("ultimate_bound", math.inf))
+    if not math.isfinite(Z) or Z > stored_Z * (1 + 1e-9) + 1e-12:
+        return math.inf, float(data["rho_required"]), f"ultimate bound Z = {Z:.6g} exceeds the stored {stored_Z:.6g}"
+    return rho, float(data["rho_required"]), f"lhs: rho = sqrt(mu) decay(D - Delta) growth(Delta); Z = {Z:.6g}"
+
+
+def dwell_time_rho_Z(data: dict) -> tuple[float, float]:
+    """(rho, Z) of a dwell-time record's data, recomputed from its matrices at its ``dwell_s`` and ``delay_s``
+    (``verify`` also evaluates it at a run's own minimum dwell and identification delay).
+
+    Raises
+    ------
+    DwellTimeNotCertified
+        The data do not certify (a block's common-P decay fails, the entry schedule or the impact cycle cannot be
+        bounded), with the reason.
+    ValueError
+        P is not symmetric positive definite.
+    """
     P = matrix(data, "P")
     _positive_definite(P)
     time, rate = data["time"], _rate(data)
@@ -166,7 +192,7 @@ def check_dwell_time(data: dict, tol: float) -> tuple[float, float, str]:
         for G in family:
             ok, _ = _decay_ok(sub, A_o, C_o, G, Po, 0.0)
             if not ok:
-                return math.inf, float(data["rho_required"]), f"the common-P decay of {block['mode']} does not hold"
+                raise DwellTimeNotCertified(f"the common-P decay of {block['mode']} does not hold")
             # the observer's closed loop on the whole space: nothing moves off the mode's subspace
             vertices.append(W @ (A_o - G @ C_o) @ W.T)
             vertex_gains.append(W @ G)
@@ -189,29 +215,26 @@ def check_dwell_time(data: dict, tol: float) -> tuple[float, float, str]:
     entry = None
     if any(sched for sched, _ in entry_closed):
         if time != "discrete":
-            return math.inf, float(data["rho_required"]), "an entry gain schedule is a discrete-time construct"
+            raise DwellTimeNotCertified("an entry gain schedule is a discrete-time construct")
         n_right = bounds.right_mode_samples(float(data["dwell_s"]), float(data["delay_s"]),
                                             float(data["sample_time_s"]))
         try:
             entry = bounds.worst_entry_schedule_terms(P, entry_closed, closed, n_bar, F, float(data["load_rate_bound"]),
                                                       W_P, rate, n_right, steady_varies=scheduled)
         except ValueError as err:
-            return math.inf, float(data["rho_required"]), f"entry schedule: {err}"
+            raise DwellTimeNotCertified(f"entry schedule: {err}") from None
     impact = None
     if "impact_resets" in data:
         try:
             impact = _impact_cycle(data, P, rate, closed, vertices, entry_closed, scheduled, W_P, entry)
         except ValueError as err:
-            return math.inf, float(data["rho_required"]), f"impact cycle: {err}"
+            raise DwellTimeNotCertified(f"impact cycle: {err}") from None
     rho, Z = bounds.dwell_time_bound(
         time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=float(data["dwell_s"]),
         delay_s=float(data["delay_s"]), sample_time_s=float(data["sample_time_s"]), V_P=V_P, W_P=W_P, J_P=J_P,
         P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)), entry=entry, impact=impact,
     )
-    stored_Z = float(data.get("ultimate_bound", math.inf))
-    if not math.isfinite(Z) or Z > stored_Z * (1 + 1e-9) + 1e-12:
-        return math.inf, float(data["rho_required"]), f"ultimate bound Z = {Z:.6g} exceeds the stored {stored_Z:.6g}"
-    return rho, float(data["rho_required"]), f"lhs: rho = sqrt(mu) decay(D - Delta) growth(Delta); Z = {Z:.6g}"
+    return float(rho), float(Z)
 
 
 def _impact_cycle(data: dict, P: np.ndarray, rate: float, closed: list[np.ndarray], vertices: list[np.ndarray],

@@ -1017,19 +1017,58 @@ class _Evaluation:
             _num(worst), self.spec.delta_s,
             f"largest identification delay of the {len(delays)} true transitions"
             + (f" ({missed} never identified)" if missed else ""))
+        wrong_s, longest = self.wrong_mode_outside(self.spec.delta_s)
+        early = self.options.early_tolerance_samples
+        spurious = Assumption("estimated_mode_right_outside_delta", bool(wrong_s == 0), wrong_s, 0.0,
+                              f"time with a wrong estimated mode outside [t_j - {early} T_s, t_j + Delta) of the "
+                              f"entries (longest stretch {longest * 1e3:.3f} ms)")
+        return [ident, spurious]
+
+    def wrong_mode_outside(self, delta_s: float) -> tuple[float, float]:
+        """(time with a wrong estimated mode outside ``[t_j - early T_s, t_j + delta_s)`` of the entries, its longest
+        stretch) [s]."""
         allowed = np.zeros(self.run.t_s.size, dtype=bool)
-        steps = math.ceil(self.spec.delta_s / self.Ts - 1e-9)
+        steps = math.ceil(delta_s / self.Ts - 1e-9)
         early = self.options.early_tolerance_samples
         for e in self.entries:
             k0 = mx.first_sample_at(self.run.t_s, e.time_s)
             allowed[max(0, k0 - early):k0 + steps] = True
         wrong = (self.run.mode_hat != self.run.mode_true) & ~allowed
-        wrong_s = float(np.sum(wrong)) * self.Ts
-        longest = mx.longest_run(wrong) * self.Ts
-        spurious = Assumption("estimated_mode_right_outside_delta", bool(wrong_s == 0), wrong_s, 0.0,
-                              f"time with a wrong estimated mode outside [t_j - {early} T_s, t_j + Delta) of the "
-                              f"entries (longest stretch {longest * 1e3:.3f} ms)")
-        return [ident, spurious]
+        return float(np.sum(wrong)) * self.Ts, mx.longest_run(wrong) * self.Ts
+
+    def dwell_instance_for_run(self, record: CertificateRecord, worst: float | None) -> dict[str, Any] | None:
+        """The dwell-time certificate recomputed from the record's matrices at this run's own shortest dwell and
+        largest identification delay (:func:`~hybridcert.certificates.check.dwell_time_rho_Z`; both in whole
+        samples, the dwell rounded down, the delay up), for a run that does not meet the record's D or Delta: a
+        certificate of the same theorem for the run as it was. None when every transition was identified within
+        the record's Delta at least D apart, or a transition was never identified."""
+        from hybridcert.certificates.check import dwell_time_rho_Z
+
+        delays = [i.delay_s for i in self.identification]
+        if not delays or any(d is None for d in delays) or not math.isfinite(self.min_dwell):
+            return None
+        if max(delays) <= self.spec.delta_s and self.min_dwell >= self.spec.dwell_s:
+            return None
+        Ts = self.Ts
+        delta = max(1, math.ceil(max(delays) / Ts - 1e-9)) * Ts
+        dwell = math.floor(self.min_dwell / Ts + 1e-9) * Ts
+        out: dict[str, Any] = {"dwell_s": dwell, "delay_s": delta, "rho": None, "ultimate_bound": None,
+                               "certifies": False}
+        wrong_s, _ = self.wrong_mode_outside(delta)
+        out["wrong_mode_outside_s"] = wrong_s
+        if not delta < dwell:
+            out["note"] = f"the run's largest delay {delta * 1e3:.4g} ms is not below its shortest dwell"
+            return out
+        try:
+            rho, Z = dwell_time_rho_Z({**record.data, "time": record.time, "dwell_s": dwell, "delay_s": delta})
+        except (ValueError, KeyError, TypeError) as err:
+            out["note"] = str(err)
+            return out
+        certifies = rho < 1.0 and math.isfinite(Z)
+        out.update(rho=rho, ultimate_bound=Z if certifies else None, certifies=certifies,
+                   covers_run=certifies and wrong_s == 0.0,
+                   promise_kept=None if not certifies or worst is None else bool(worst <= Z))
+        return out
 
     def estimation_fits(self, mode: str | None = None) -> list[dict[str, Any]]:
         fits = []
@@ -1053,11 +1092,19 @@ class _Evaluation:
         fits = self.estimation_fits()
         rates = [f.get("rate_per_s") for f in fits]
         contraction = _num(data.get("contraction"))
+        instance = self.dwell_instance_for_run(record, worst)
         promise = (f"max ||S^-1 (x - x^)|| after {self.options.startup_s:g} s start-up: "
                    f"{'n/a' if worst is None else f'{worst:.4g}'} vs Z {'n/a' if Z is None else f'{Z:.4g}'}; "
                    f"decay after transitions "
                    + (", ".join("n/a" if r is None else f"{r:.4g}/s" for r in rates) or "n/a")
                    + f" (requested {self.spec.convergence_rate_per_s:g}/s, report only)")
+        if instance is not None and instance["certifies"]:
+            promise += (f"; the same certificate at this run's D = {instance['dwell_s'] * 1e3:.4g} ms and Delta = "
+                        f"{instance['delay_s'] * 1e3:.4g} ms: rho = {instance['rho']:.4g}, Z = "
+                        f"{instance['ultimate_bound']:.4g}"
+                        + ("" if instance["covers_run"] else
+                           f" (but {instance['wrong_mode_outside_s'] * 1e3:.4g} ms of wrong mode outside those "
+                           f"windows)"))
         return CertificateVerdict(
             id=record.id, kind="dwell_time", time=VERIFIED_TIME, mode=None, certified=True,
             verdict=_verdict(kept, assumptions, judged), measured=worst, bound=Z, assumptions=tuple(assumptions),
@@ -1072,7 +1119,7 @@ class _Evaluation:
                      "certified_observer_rate_per_s": (-math.log(contraction) / self.Ts
                                                        if contraction and 0 < contraction < 1 else None),
                      "rho": _num(self.doc.estimation[VERIFIED_TIME].rho),
-                     "decay_fits": fits},
+                     "decay_fits": fits, "instance_for_run": instance},
         )
 
     def estimation_decay(self, record: CertificateRecord) -> CertificateVerdict:

@@ -609,3 +609,25 @@ def test_a_dwell_time_bound_below_the_measured_error_is_violated_by_the_judge():
     judged = next(c for c in vf.evaluate(doc, run)[0] if c.id == rec["id"])
     assert judged.verdict == vf.VIOLATED
     assert judged.measured == pytest.approx(good.measured) and judged.bound == pytest.approx(0.5 * good.measured)
+
+
+def test_a_run_outside_the_records_delta_gets_the_certificate_recomputed_at_its_own_dwell_and_delay():
+    """The noisy sine's first opening is identified 19.3 ms late (Delta = 10 ms): the record's assumption is not
+    met, and verify recomputes the same certificate at the run's shortest dwell (48 ms) and delay (20 ms)."""
+    from hybridcert.certificates.check import dwell_time_rho_Z
+
+    res = _verified("sine", True)
+    dwell = res.verdict("dwell_time/discrete")
+    assert dwell.verdict == vf.ASSUMPTION_NOT_MET
+    assert "identified_within_delta" in [a.name for a in dwell.failed_assumptions]
+    inst = dwell.details["instance_for_run"]
+    assert (inst["dwell_s"], inst["delay_s"]) == (pytest.approx(0.048), pytest.approx(0.020))
+    assert inst["certifies"] and inst["covers_run"] and inst["promise_kept"]
+    assert inst["rho"] < 1 and dwell.measured <= inst["ultimate_bound"]
+    rec = next(r for r in _doc()["certificates"] if r["id"] == "dwell_time/discrete")
+    rho, Z = dwell_time_rho_Z({**rec["data"], "time": "discrete"})  # at the record's own D and Delta: its numbers
+    assert rho == pytest.approx(_doc()["estimation"]["discrete"]["rho"], rel=1e-9)
+    assert Z == pytest.approx(rec["data"]["ultimate_bound"], rel=1e-8)  # stored with check's 1e-9 margin
+    assert inst["ultimate_bound"] > Z  # a longer window forces more
+    assert "the same certificate at this run's D = 48 ms and Delta = 20 ms" in dwell.note
+    assert _verified("tip-out", True).verdict("dwell_time/discrete").details["instance_for_run"] is None
