@@ -272,6 +272,9 @@ class Design:
         The synthesis's wall time [s] (None for a design read from a file).
     document : GainDocument
         The typed gain file itself.
+    warnings : tuple of str
+        What the synthesis warned about (e.g. a fallback design, a T_hs band it could not certify); empty for a
+        design read from a file.
     """
 
     modes: Mapping[str, ModeGains]
@@ -280,10 +283,11 @@ class Design:
     failures: tuple[str, ...]
     wall_time_s: float | None
     document: GainDocument = field(repr=False)
+    warnings: tuple[str, ...] = ()
 
     @classmethod
     def from_document(cls, document: GainDocument | Mapping[str, Any], *, failures: Sequence[str] = (),
-                      wall_time_s: float | None = None) -> Design:
+                      wall_time_s: float | None = None, warnings: Sequence[str] = ()) -> Design:
         """The design of a gain document.
 
         Parameters
@@ -294,6 +298,8 @@ class Design:
             The synthesis's failure explanations, if any.
         wall_time_s : float, optional
             The synthesis's wall time [s].
+        warnings : sequence of str, default ()
+            The synthesis's warnings, if any.
 
         Returns
         -------
@@ -311,7 +317,8 @@ class Design:
                     for t in TIMES}
         return cls(modes=families["discrete"], modes_continuous=families["continuous"],
                    certificates=tuple(doc.certificates), failures=tuple(failures),
-                   wall_time_s=None if wall_time_s is None else float(wall_time_s), document=doc)
+                   wall_time_s=None if wall_time_s is None else float(wall_time_s), document=doc,
+                   warnings=tuple(warnings))
 
     @classmethod
     def read(cls, path: PathLike) -> Design:
@@ -462,7 +469,8 @@ def synthesize(params: PathLike | Mapping[str, Any] | PowertrainParams | None = 
     result = run_synthesis(resolved_params, resolved_spec, params_file=params_file, spec_file=spec_file)
     if result.failures and strict:
         raise SynthesisError("spec infeasible: " + " | ".join(result.failures))
-    return Design.from_document(result.gains, failures=result.failures, wall_time_s=result.wall_time_s)
+    return Design.from_document(result.gains, failures=result.failures, wall_time_s=result.wall_time_s,
+                                warnings=result.warnings)
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -298,3 +298,8 @@ def test_a_band_that_cannot_be_certified_is_a_warning(monkeypatch, tmp_path):
     line = f"warning: {band_warning(reason)}"
     assert line in res.stderr.splitlines() and "warning: error band" not in res.stdout
     assert "error_band" not in yaml.safe_load(out.read_text())
+    from hybridcert import api
+
+    design = api.synthesize()  # the Python API passes the warning on
+    assert design.warnings == (band_warning(reason),) and design.document.error_band is None
+    assert api.Design.read(out).warnings == ()  # a design read from a file has none
