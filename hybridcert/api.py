@@ -273,8 +273,9 @@ class Design:
     document : GainDocument
         The typed gain file itself.
     warnings : tuple of str
-        What the synthesis warned about (e.g. a fallback design, a T_hs band it could not certify); empty for a
-        design read from a file.
+        What the written file lacks although every inequality holds (a T_hs band the synthesis could not
+        certify), one line each as ``hybridcert synthesize`` prints them on stderr; empty for a design read from a
+        file.
     """
 
     modes: Mapping[str, ModeGains]
