@@ -154,7 +154,9 @@ def twin_steps(observer: Any, columns: Mapping[str, Sequence[float]], *, seed: i
     restarts = divergences = 0
     rows = data.tolist()
     second = None
-    shared = first.recursion_states()["nominal_estimate"] is first.recursion_states()["estimate"]
+    views = first.recursion_states()
+    # without the motor inertia identified, the nominal estimate is the estimate itself (one state, two names)
+    shared = bool(np.shares_memory(views["nominal_estimate"], views["estimate"]))
     for k, row in enumerate(rows):
         if second is None:
             first.step(*row)

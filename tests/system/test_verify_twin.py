@@ -143,3 +143,21 @@ def test_recursion_states_are_views_and_last_update_names_the_gain():
     views = obs.recursion_states()
     views["estimate"][0] += 1.0
     assert obs.x[0] == views["estimate"][0]
+
+
+def test_without_the_motor_inertia_the_estimate_and_its_nominal_are_one_state():
+    """A file without the motor inertia section: one estimator, followed under both names, its difference the
+    file's own steady loop ``A - G C``."""
+    d = default_gain_dict()
+    d.pop("motor_inertia")
+    d["spec"]["motor_inertia_identification"] = False
+    doc = as_gain_document(d)
+    twin = tw.twin_steps(HybridStateObserver(doc), _columns("sine", True),
+                         bases={label: doc.modes[label].W for label in doc.modes})
+    assert np.array_equal(twin.before["estimate"], twin.before["nominal_estimate"])
+    e = doc.modes["positive_contact"].estimation_discrete
+    use = twin.comparable["estimate"] & (twin.mode == "positive_contact") & ~twin.entry & (twin.blend == 0.0)
+    assert use.sum() > 1000
+    before, after = twin.before["estimate"][use], twin.after["estimate"][use]
+    predicted = before @ (e.A - e.G @ e.C).T
+    assert np.max(np.linalg.norm(predicted - after, axis=1) / np.linalg.norm(before, axis=1)) < 1e-7
