@@ -54,9 +54,8 @@ def test_the_copies_generator_difference_follows_the_certified_recursion_exactly
 
 
 def test_the_copies_estimator_difference_is_the_steady_loop_where_comparable():
-    """At the comparable steady steps (blend 0) of a contact mode, the output estimator's difference follows
-    ``A - G C`` of the model the runtime runs (the identified inertia's model: a blend of the section's end models);
-    its distance from the file's own model shows the identification moved it."""
+    """At the comparable steady steps (blend 0) of a contact mode, the difference of the estimator of the file's own
+    model (run beside the output one, which runs the identified inertia's model) follows the file's ``A - G C``."""
     doc = default_gain_document()
     twin = _twin("sine", True)
     label = "positive_contact"
