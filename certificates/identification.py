@@ -18,7 +18,6 @@ rate, so the threshold is safe).
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any
 
@@ -121,21 +120,9 @@ def false_alarm_threshold(covariance: np.ndarray, per_sample: float) -> float:
     return hi
 
 
-THRESHOLD_CACHE_SIZE = 8
-"""Gain files whose generator thresholds are kept (per process; a Monte Carlo run of one file reuses one entry)."""
-
-_Frozen = tuple[tuple[int, ...], bytes]
-_GeneratorKey = tuple[str, float, _Frozen, _Frozen, _Frozen]
-_Rows = tuple[tuple[str, tuple[tuple[str, float], ...]], ...]
-
-
 def generator_thresholds(doc: Any, false_alarms_per_hour: float = 1.0) -> dict[str, dict[str, float]]:
     """Per generator (``contact``, ``traverse``): its certified sigma, the standard deviation of its residual norm
     under the sensor noise, and the threshold for ``false_alarms_per_hour`` at the gain file's sample time.
-
-    The result depends only on the generators' ``A``, ``C``, ``L`` and ``sigma``, the sensor-noise covariance, the
-    sample time and the rate; it is cached on exactly those values (:data:`THRESHOLD_CACHE_SIZE` entries), so
-    repeated calls for one gain file (each Monte Carlo run rebuilds its document) do the search once.
 
     Parameters
     ----------
@@ -148,49 +135,17 @@ def generator_thresholds(doc: Any, false_alarms_per_hour: float = 1.0) -> dict[s
     -------
     dict
         ``{"contact": {...}, "traverse": {...}}``, each with ``sigma``, ``residual_rms``, ``threshold`` and
-        ``false_alarms_per_hour``; a new dict on every call (the caller may change it).
+        ``false_alarms_per_hour``.
     """
     from hybridcert.certificates.band import sensor_noise_covariance
 
-    generators = tuple(_generator_key(key, doc.modes[label].detection_discrete)
-                       for key, label in (("contact", "positive_contact"), ("traverse", "traverse")))
-    rows = _thresholds(generators, _freeze(sensor_noise_covariance(doc)), float(doc.sample_time_s),
-                       float(false_alarms_per_hour))
-    return {key: dict(row) for key, row in rows}
-
-
-def clear_threshold_cache() -> None:
-    """Forget the cached generator thresholds (:func:`generator_thresholds`)."""
-    _thresholds.cache_clear()
-
-
-def _freeze(array: np.ndarray) -> _Frozen:
-    """An array as a hashable ``(shape, float64 bytes)``."""
-    a = np.ascontiguousarray(array, dtype=float)
-    return a.shape, a.tobytes()
-
-
-def _thaw(frozen: _Frozen) -> np.ndarray:
-    """The array of :func:`_freeze` (read-only)."""
-    shape, data = frozen
-    return np.frombuffer(data, dtype=float).reshape(shape)
-
-
-def _generator_key(key: str, g: Any) -> _GeneratorKey:
-    """What :func:`generator_thresholds` reads of one generator: its sigma and ``A``, ``C``, ``L``."""
-    return key, float(g.sigma), _freeze(g.A), _freeze(g.C), _freeze(g.L)
-
-
-@functools.lru_cache(maxsize=THRESHOLD_CACHE_SIZE)
-def _thresholds(generators: tuple[_GeneratorKey, ...], R: _Frozen, sample_time_s: float,
-                false_alarms_per_hour: float) -> _Rows:
-    """The rows of :func:`generator_thresholds` from its frozen inputs (immutable, so a cached value stays as is)."""
-    R_cov = _thaw(R)
-    per_sample = false_alarms_per_hour * sample_time_s / 3600.0
-    rows = []
-    for key, sigma, A, C, L in generators:
-        cov = residual_covariance(_thaw(A), _thaw(C), _thaw(L), R_cov)
-        rows.append((key, (("sigma", sigma), ("residual_rms", float(math.sqrt(np.trace(cov)))),
-                           ("threshold", float(false_alarm_threshold(cov, per_sample))),
-                           ("false_alarms_per_hour", false_alarms_per_hour))))
-    return tuple(rows)
+    R = sensor_noise_covariance(doc)
+    per_sample = false_alarms_per_hour * doc.sample_time_s / 3600.0
+    out = {}
+    for key, label in (("contact", "positive_contact"), ("traverse", "traverse")):
+        g = doc.modes[label].detection_discrete
+        cov = residual_covariance(g.A, g.C, g.L, R)
+        out[key] = {"sigma": float(g.sigma), "residual_rms": float(math.sqrt(np.trace(cov))),
+                    "threshold": float(false_alarm_threshold(cov, per_sample)),
+                    "false_alarms_per_hour": float(false_alarms_per_hour)}
+    return out

@@ -7,11 +7,9 @@ import math
 from dataclasses import replace
 
 import numpy as np
-import pytest
 from scipy import stats
 
 from hybridcert.certificates import identification as idn
-from hybridcert.observer.gainfile import GainDocument
 from tests.support import cached_simulation, default_gain_document
 
 
@@ -49,33 +47,7 @@ def test_chernoff_bound_on_the_grid_matches_the_bound_theta_by_theta():
         assert math.isclose(idn.chernoff_log_tail(lam, t), direct, rel_tol=1e-12)
 
 
-@pytest.fixture
-def counted_searches(monkeypatch):
-    """A cold threshold cache, and a count of the threshold searches (one per generator computed)."""
-    calls = []
-    search = idn.false_alarm_threshold
-
-    def counting(covariance, per_sample):
-        calls.append(per_sample)
-        return search(covariance, per_sample)
-
-    idn.clear_threshold_cache()
-    monkeypatch.setattr(idn, "false_alarm_threshold", counting)
-    yield calls
-    idn.clear_threshold_cache()  # nothing computed through the counter stays behind
-
-
-def test_thresholds_are_cached_on_the_generator_data_not_the_document(counted_searches):
-    doc = default_gain_document()
-    first = idn.generator_thresholds(doc)
-    assert len(counted_searches) == 2
-    rebuilt = GainDocument.from_dict(doc.to_dict())  # a Monte Carlo worker's own copy of the same file
-    assert idn.generator_thresholds(rebuilt) == first
-    assert idn.generator_thresholds(doc) == first
-    assert len(counted_searches) == 2  # no search repeated
-
-
-def test_thresholds_cache_sees_a_changed_gain_noise_and_rate(counted_searches):
+def test_thresholds_follow_the_gain_the_noise_and_the_rate():
     doc = default_gain_document()
     first = idn.generator_thresholds(doc)
     mode = doc.modes["traverse"]
@@ -83,30 +55,15 @@ def test_thresholds_cache_sees_a_changed_gain_noise_and_rate(counted_searches):
     changed = replace(doc, modes={**doc.modes,
                                   "traverse": replace(mode, detection_discrete=replace(det, L=0.9 * det.L))})
     other = idn.generator_thresholds(changed)
-    assert len(counted_searches) == 4
     assert other["contact"] == first["contact"]
     assert other["traverse"]["residual_rms"] != first["traverse"]["residual_rms"]
     assert other["traverse"]["threshold"] != first["traverse"]["threshold"]
     sensors = dict(doc.parameters.sensors)
     sensors["omega_m_noise_std_rad_s"] *= 2.0
     noisier = idn.generator_thresholds(replace(doc, parameters=replace(doc.parameters, sensors=sensors)))
-    assert len(counted_searches) == 6
     assert all(noisier[k]["threshold"] > first[k]["threshold"] for k in ("contact", "traverse"))
     rarer = idn.generator_thresholds(doc, false_alarms_per_hour=0.1)
-    assert len(counted_searches) == 8
     assert all(rarer[k]["threshold"] > first[k]["threshold"] for k in ("contact", "traverse"))
-
-
-def test_thresholds_returned_are_the_callers_own(counted_searches):
-    doc = default_gain_document()
-    first = idn.generator_thresholds(doc)
-    expected = {k: dict(v) for k, v in first.items()}
-    first["contact"]["threshold"] = -1.0
-    first["traverse"].clear()
-    del first["contact"]["sigma"]
-    first["extra"] = {}
-    assert idn.generator_thresholds(doc) == expected
-    assert len(counted_searches) == 2
 
 
 def test_runtime_records_the_mechanism_of_each_switch():
