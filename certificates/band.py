@@ -11,8 +11,10 @@ The estimation error of the runtime estimator, ``e = x - x^`` in the scaled coor
 with ``F_k = A - G_k C`` the closed loop the runtime uses (the entry schedule ``G_entry[age]``, then a blend
 ``(1 - lambda) G + lambda G_loaded`` with ``lambda`` in [0, 1] chosen by the runtime on every sample), the sensor
 noise ``|v_c| <= n_c`` per channel (``noise_sigmas`` standard deviations plus half a quantum), the load-rate
-residual ``|d - d0| <= d_bar`` and, only while the observer runs mode i and the plant is in mode j (at most the
-detection delay), the mismatch with ``x, u`` in the envelope boxes. Every entry of ``e_k`` is then a sum of terms
+residual ``|d - d0| <= d_bar`` and, only while the observer runs mode i and the plant is in mode j, the mismatch:
+entering contact (at most the detection delay) with ``x, u`` in the envelope boxes; leaving it (for any time, until
+the loss is identified) in the form :func:`loss_window_bounds` gives it, bounded by the contact law's torque at the
+plant's motion. Every entry of ``e_k`` is then a sum of terms
 ``c^T Pi X w`` over products ``Pi`` of closed loops; each is multi-affine in the blends, so its largest magnitude
 over every blend sequence is attained at a sequence of vertices (``lambda`` 0 or 1). For up to ``head`` samples of
 lag the vertex sequences are enumerated exactly; beyond, the product is bounded in the real modal coordinates of
@@ -22,11 +24,13 @@ the infinite sums is then a geometric series of matrices).
 
 Per mode this gives, for every age ``tau`` after the observer's entry, a bound ``|e(tau)| <= T(tau) b0 + h(tau)``
 with ``b0`` the box of the error at the entry. The boxes at the entries are the least fixed point of one cycle:
-the stay (of at least ``D - Delta``), the wrong-mode window (at most ``Delta``: the observer still runs the mode
-the plant has left; the plant's T_hs jump at an impact), and the runtime's reset at the observer's switch
-(``T_hs^ := 0`` into the traverse; into contact ``T_hs^ := c (omega_m^ / i - omega_w^)`` after the impact's
-evidence, or no reset after the timeout). The start is an entry into contact with the error box of the start-up
-(the measured states' noise, the envelope's T_hs and T_load).
+the stay (of at least ``D - Delta`` after the observer's switch: a loss of contact identified late must leave the
+traverse that much), the wrong-mode window (leaving contact, of any length: the contact stay goes on, forced by
+the contact law's torque ``|s| <= loss_window_torque_N_m``; entering it, at most ``Delta`` with the plant's T_hs
+jump at the impact), and the runtime's reset at the observer's switch (``T_hs^ := 0`` into the traverse; into
+contact ``T_hs^ := c (omega_m^ / i - omega_w^)`` after the impact's evidence, or no reset after the timeout). The
+start is an entry into contact with the error box of the start-up (the measured states' noise, the envelope's T_hs
+and T_load).
 
 The margin. The iteration ``B := max(cycle(B), B)`` settles to about 1e-13; the settled boxes are then inflated by a
 margin, and the certificate is the check ``cycle(B) <= B`` on the inflated boxes, in floating point (a box entry
@@ -46,10 +50,11 @@ alone, so that ``check`` rebuilds the boxes synthesis stored.
 
 What the runtime outputs, per sample (``T_hs_band_N_m``):
 
-- in contact, ``band[mode][age]`` (the last entry for every later age); when the plant may have lost contact in
-  the last ``window_samples`` (an age of at least ``switch_possible_after_samples`` and ``side T_hs^`` within the
-  band plus ``loss_step_N_m``, the most T_hs falls in one sample as contact is lost), at least ``|T_hs^|``: the
-  plant's T_hs is then 0;
+- in contact, ``band[mode][age]`` (the last entry for every later age); from a sample at which the plant may have
+  lost contact (an age of at least ``switch_possible_after_samples`` and ``side T_hs^`` within the band plus
+  ``loss_step_N_m``, the most T_hs is at the last sample in contact), and for as long as ``side T_hs^`` stays
+  within the band plus ``loss_margin_N_m`` (what the plant in the gap, not yet identified, allows), at least
+  ``|T_hs^|``: the plant's T_hs is then 0;
 - in the traverse, 0 (T_hs = 0 in the gap) until ``switch_possible_after_samples``, then the window's bound
   ``traverse_window_N_m`` (the plant may have hit the flank and not yet been identified).
 
@@ -76,6 +81,8 @@ BLOCK_SAMPLES = 16
 """Length of the block whose elementwise worst product bounds longer products in modal coordinates."""
 TABLE_SAMPLES_MAX = 400
 """The longest band table per mode [samples]: after it, its last entry holds for every later age."""
+LOSS_WINDOW_LAGS = TABLE_SAMPLES_MAX
+"""Lags of the loss window's response summed one by one; the rest by the block bound's geometric tail."""
 TABLE_SETTLED_RTOL = 1e-3
 """A table ends once its transient is below this fraction of its steady value."""
 FIXED_POINT_ITERATIONS = 200
@@ -487,6 +494,93 @@ def window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPolytope,
     return WindowBounds(T, mismatch, noise, load, jump_b, param)
 
 
+def loss_window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPolytope, loss_torque: float,
+                       forcing: tuple[np.ndarray, np.ndarray], n_lags: int) -> WindowBounds:
+    """Bounds of the error a loss of contact adds until the observer identifies it, for a window of any length.
+
+    While the plant is in the gap and the observer still in contact, the plant's state with its T_hs replaced by
+    ``s``, the torque the contact law gives at the plant's motion (``k`` times the lash opened plus ``c`` times its
+    opening speed; 0 at the loss, and before it), obeys the contact model exactly in continuous time, forced by
+    ``-A_c e_hs s(t)``; over a sample that is ``-int_0^T e^(A_c (T - t)) A_c e_hs s(t) dt``, inside
+    :func:`loss_forcing`'s directions and box times ``|s| <= loss_torque``. Its error to the observer is the
+    contact stay's error (the stay's bounds, for any length) plus the response to this forcing, summed over every
+    lag: finite whatever the window's length. The error itself differs from it by ``e_hs s`` only, which the reset
+    into the traverse (``T_hs^ := 0``) removes. ``T`` is the identity: the stay's exit box is already the box at
+    the identification."""
+    n = observer.A.shape[0]
+    directions, box = forcing
+    items: list[tuple[list[np.ndarray], np.ndarray]] = [([directions[:, [j]]], np.array([loss_torque]))
+                                                         for j in range(directions.shape[1])]
+    items.append(([np.diag(box)], np.full(n, loss_torque)))
+    items += [(list(Xs), w) for Xs, w in plant.param_items]
+    res = poly.lag_bounds_many(items, n_lags)
+
+    def total(k: int) -> np.ndarray:
+        R, tail = res[k]
+        return R.sum(axis=0) + tail
+
+    q = directions.shape[1] + 1
+    mismatch = sum((total(k) for k in range(q)), np.zeros(n))
+    param = sum((total(q + j) for j in range(len(plant.param_items))), np.zeros(n))
+    zero = np.zeros(n)
+    return WindowBounds(np.eye(n), mismatch, zero, zero, zero, param)
+
+
+LOSS_FORCING_PIECES = 16
+"""Sub-intervals of a sample over which the loss window's forcing is split (its directions)."""
+
+
+def loss_forcing(A_c: np.ndarray, i_hs: int, sample_time_s: float, pieces: int = LOSS_FORCING_PIECES
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The loss window's forcing per sample, ``-int_0^T g(t) s(t) dt`` with ``g(t) = e^(A_c (T - t)) A_c e_hs``
+    per unit ``|s|``: on each of ``pieces`` sub-intervals of length ``h``, ``g`` at its midpoint times ``h`` is a
+    direction, and ``|g(t) - g(mid)| <= |A_c| e^(|A_c| T) |A_c e_hs| h / 2`` (entrywise, as ``|e^(A t)| <=
+    e^(|A| t)``) gives the box ``T h / 2 |A_c| e^(|A_c| T) |A_c e_hs|``. Returns (directions ``(n, pieces)``, box
+    ``(n,)``), scaled, both per unit (scaled) torque."""
+    T = sample_time_s
+    h = T / pieces
+    col = A_c[:, i_hs]
+    half, step = bounds.expm(A_c * (h / 2.0)), bounds.expm(A_c * h)
+    dirs = np.empty((A_c.shape[0], pieces))
+    g = half @ col * h  # the last piece's midpoint, T - h / 2 before the sample's end: e^(A h / 2) A e_hs h
+    for j in range(pieces - 1, -1, -1):
+        dirs[:, j] = -g
+        g = step @ g
+    absA = np.abs(A_c)
+    box = T * h / 2.0 * (absA @ expm_nonnegative_upper(absA * T) @ np.abs(col))
+    # the directions' rounding (relative 1e-12 of each, far above double precision's) goes into the box
+    return dirs, box + 1e-12 * np.abs(dirs).sum(axis=1)
+
+
+def _scaling(M: np.ndarray) -> tuple[np.ndarray, int]:
+    """``M / 2^s`` with infinity norm at most 1/2, and ``s``."""
+    norm = float(np.max(np.abs(M).sum(axis=1))) if M.size else 0.0
+    s = max(0, math.ceil(math.log2(norm)) + 1) if norm > 0.5 else 0
+    return M / 2.0**s, s
+
+
+TAYLOR_TERMS = 20
+"""Terms of the Taylor series of the scaled exponential in :func:`expm_nonnegative_upper` (norm at most 1/2)."""
+
+
+def expm_nonnegative_upper(M: np.ndarray) -> np.ndarray:
+    """An entrywise upper bound on ``e^M`` for ``M >= 0``: the Taylor series of the scaled ``N = M / 2^s`` plus its
+    tail ``sum_(k > K) ||N||^k / k!`` on every entry (an entry of ``N^k >= 0`` is at most ``||N||_inf^k``), then
+    squared ``s`` times (monotone for nonnegative matrices)."""
+    N, s = _scaling(M)
+    n = M.shape[0]
+    norm = float(np.max(N.sum(axis=1))) if N.size else 0.0
+    out, term = np.eye(n), np.eye(n)
+    for k in range(1, TAYLOR_TERMS + 1):
+        term = term @ N / k
+        out = out + term
+    tail = norm ** (TAYLOR_TERMS + 1) / math.factorial(TAYLOR_TERMS + 1) * 2.0  # the rest of the series, doubled
+    out = (out + tail) * (1.0 + 1e-12)  # rounding of the sums and of each squaring
+    for _ in range(s):
+        out = out @ out
+    return out
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # the whole band
 
@@ -515,9 +609,11 @@ class BandInputs:
     R_impact: np.ndarray
     impact_forcing: float  # scaled |T_hs - h x| at the impact reset
     start_box: np.ndarray  # scaled
-    window_samples: int
-    right_samples: int
-    loss_step_N_m: float
+    window_samples: int  # entering contact: the impact identified within Delta
+    right_samples: int  # samples of a stay after its identification that the cycle counts (D - Delta)
+    loss_torque: float  # scaled bound on the contact law's torque at the plant's motion until a loss is identified
+    loss_forcing: dict[str, tuple[np.ndarray, np.ndarray]]  # per contact mode, :func:`loss_forcing` (scaled)
+    loss_step_N_m: float  # the most |T_hs| is at the last sample before contact is lost
     R_cov: np.ndarray  # sensor-noise covariance (scaled)
     Q_cov: dict[str, np.ndarray]  # per mode, free and loaded process noise (scaled, per sample)
     Q_cov_loaded: dict[str, np.ndarray | None]
@@ -532,7 +628,7 @@ class ErrorBand:
     std_N_m: dict[str, tuple[float, ...]]
     std_loaded_N_m: dict[str, float]
     traverse_window_N_m: float
-    window_samples: int
+    loss_margin_N_m: float
     switch_possible_after_samples: int
     loss_step_N_m: float
     terms_N_m: dict[str, dict[str, float]]  # term -> {"contact_steady", "contact_entry", "traverse_window"}
@@ -850,6 +946,16 @@ def error_band(inp: BandInputs) -> ErrorBand:
     return hit
 
 
+def _loss_margin(windows: dict[tuple[str, str], WindowBounds], inp: BandInputs) -> float:
+    """How far ``|T_hs^|`` can be above the contact band while the plant is in the gap and the observer has not
+    identified it [N m]: the T_hs component of the loss window's response plus the contact law's torque itself
+    (``T_hs^ = s - e_v,hs``, :func:`loss_window_bounds`). Once a sample may have been the last in contact, the
+    runtime includes ``|T_hs^|`` in the band for as long as ``side T_hs^`` stays within the band plus this."""
+    S_hs = inp.S_x[inp.i_T_hs]
+    return float(max(windows[(c, TRAVERSE)].mismatch[inp.i_T_hs] for c in CONTACT_LABELS) * S_hs
+                 + inp.loss_torque * S_hs)
+
+
 def _error_band(inp: BandInputs) -> ErrorBand:
     """The band tables, their terms, the entry boxes and the std tables (see the module docstring).
 
@@ -876,8 +982,6 @@ def _error_band(inp: BandInputs) -> ErrorBand:
     jump = e_hs * (inp.jump_N_m / S_hs)
     windows: dict[tuple[str, str], WindowBounds] = {}
     for c in CONTACT_LABELS:
-        t_box = inp.x_box.copy()
-        t_box[3] = 0.0  # T_hs = 0 in the gap (envelope coordinates: T_hs is the 4th)
         # the two contact modes usually share their models and estimator: their windows are then the same
         twin = next((o for o in CONTACT_LABELS if o != c and (o, TRAVERSE) in windows
                      and polys[o] is polys[c] and _same_plant(inp.modes[o], inp.modes[c])), None)
@@ -885,8 +989,8 @@ def _error_band(inp: BandInputs) -> ErrorBand:
             windows[(c, TRAVERSE)] = windows[(twin, TRAVERSE)]
             windows[(TRAVERSE, c)] = windows[(TRAVERSE, twin)]
             continue
-        windows[(c, TRAVERSE)] = window_bounds(inp.modes[c], inp.modes[TRAVERSE], polys[c], inp.E, t_box,
-                                               inp.u_box, inp.n_bar, inp.d_bar, inp.window_samples, None)
+        windows[(c, TRAVERSE)] = loss_window_bounds(inp.modes[c], inp.modes[TRAVERSE], polys[c], inp.loss_torque,
+                                                    inp.loss_forcing[c], LOSS_WINDOW_LAGS)
         windows[(TRAVERSE, c)] = window_bounds(inp.modes[TRAVERSE], inp.modes[c], polys[TRAVERSE], inp.E,
                                                inp.x_box, inp.u_box, inp.n_bar, inp.d_bar, inp.window_samples,
                                                jump)
@@ -898,7 +1002,8 @@ def _error_band(inp: BandInputs) -> ErrorBand:
     std, std_loaded = std_tables(inp, lengths)
     return ErrorBand(
         band_N_m=band, std_N_m=std, std_loaded_N_m=std_loaded, traverse_window_N_m=t_window,
-        window_samples=inp.window_samples, switch_possible_after_samples=inp.right_samples,
+        loss_margin_N_m=_loss_margin(windows, inp),
+        switch_possible_after_samples=inp.right_samples,
         loss_step_N_m=float(inp.loss_step_N_m), terms_N_m=terms,
         entry_box={k: tuple(float(x) for x in v) for k, v in boxes.items()},
         block_radius={k: p.block_radius for k, p in polys.items()}, iterations=iterations, robust=robust,
@@ -1039,11 +1144,15 @@ def band_inputs(doc: Any) -> BandInputs:
     start[i_hs] = env["T_hs_N_m"] / S_x[i_hs]
     start[names.index("T_load_N_m")] = env["T_load_N_m"] / S_x[names.index("T_load_N_m")]
     W_samples = math.ceil(spec.detection_delay_s / Ts - 1e-9)
+    # the loss of contact's window: the contact law's torque at the plant's motion drives the contact model
+    loss_torque = float(env["loss_window_torque_N_m"]) / S_x[i_hs]
+    forcing_loss = {c: loss_forcing(models[c]["continuous"]["A"], i_hs, Ts) for c in CONTACT_LABELS}
     return BandInputs(
         modes=modes, S_x=S_x, i_T_hs=i_hs, n_bar=n_bar, d_bar=float(spec.load_rate_bound_N_m_per_s),
         E=_envelope_map(doc), x_box=x_box, u_box=u_box, jump_N_m=float(env["T_hs_jump_N_m"]), R_impact=R_imp,
         impact_forcing=float(forcing), start_box=start, window_samples=W_samples,
         right_samples=bounds.right_mode_samples(spec.min_dwell_s, spec.detection_delay_s, Ts),
+        loss_torque=loss_torque, loss_forcing=forcing_loss,
         loss_step_N_m=float(env["T_hs_loss_rate_N_m_per_s"]) * Ts, R_cov=R_cov, Q_cov=Q_cov, Q_cov_loaded=Q_loaded,
         entry_cov=np.diag(entry_std**2),
     )
@@ -1057,7 +1166,7 @@ def error_band_data(doc: Any) -> Any:
     eb = error_band(band_inputs(doc))
     return ErrorBandData(
         band_N_m=eb.band_N_m, std_N_m=eb.std_N_m, std_loaded_N_m=eb.std_loaded_N_m,
-        traverse_window_N_m=eb.traverse_window_N_m, window_samples=eb.window_samples,
+        traverse_window_N_m=eb.traverse_window_N_m, loss_margin_N_m=eb.loss_margin_N_m,
         switch_possible_after_samples=eb.switch_possible_after_samples, loss_step_N_m=eb.loss_step_N_m,
         terms_N_m=eb.terms_N_m, entry_box=eb.entry_box,
     )

@@ -1054,10 +1054,20 @@ class ImpactCycle:
     mu: float
 
 
+def loss_forcing_P_norm(P: np.ndarray, directions: np.ndarray, box: np.ndarray, torque: float) -> float:
+    """``sup ||w||_P`` of a loss of contact's forcing per sample, ``w = D s + b`` with ``|s_j| <= torque`` and
+    ``|b| <= box torque`` entrywise (:func:`~hybridcert.certificates.band.loss_forcing`): ``torque (sum_j
+    ||P^1/2 d_j|| + sum_i box_i ||P^1/2 e_i||)``."""
+    Ph = sqrtm_psd(P)
+    return float(torque) * (float(np.sum(np.linalg.norm(Ph @ directions, axis=0)))
+                            + float(np.asarray(box) @ np.linalg.norm(Ph, axis=0)))
+
+
 def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_forcing: float, mu: float,
                      dwell_s: float, delay_s: float, sample_time_s: float, V_P: float, W_P: float, J_P: float,
                      P_inv_sqrt_norm: float, entry: tuple[float, float] | None = None,
-                     impact: ImpactCycle | None = None) -> tuple[float, float]:
+                     impact: ImpactCycle | None = None, loss: tuple[float, float] | None = None
+                     ) -> tuple[float, float]:
     r"""(rho, Z) of the dwell-time ultimate bound (docs/design.md §5, the rigorous form of Eqs. 30-35).
 
     Over one cycle between identified switches the P-norm of the error contracts by ``decay(D - Delta)`` while the
@@ -1087,6 +1097,15 @@ def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_for
 
     ``entry``: the ``(contract, accumulation)`` of a gain schedule at the start of each stay
     (:func:`entry_schedule_terms`), replacing ``d(D - Delta)`` and ``W_P u``.
+
+    ``loss`` (discrete family): ``(V_S, V_P_into_contact)``, a loss of contact identified at any time. A contact
+    stay then ends in a window of any length in which the contact stay goes on (its steady loops contract by r, so
+    the window's growth is at most 1), forced by the contact law's torque at the plant's motion, ``V_S`` per sample
+    (:func:`loss_forcing_P_norm`), at most ``V_S / (1 - r)`` in all; the reset into the traverse removes the rest
+    of the error (T_hs). Only a traverse ends in a window of at most Delta, into contact, with the growth g, the
+    jump and the mismatch ``V_P_into_contact`` of the traverse observer. So a contact cycle gives ``rho_c =
+    sqrt(mu) d(D - Delta)`` (impact: ``contract_i``) and ``sigma_c + V_S / (1 - r)`` (impact: plus ``K_i``), a
+    traverse cycle ``sqrt(mu) d(D - Delta) g`` and ``g (J_P + sigma) + (V_P_into_contact + W_P) f``.
     """
     if time == "continuous":
         contract = math.exp(-rate * (dwell_s - delay_s))
@@ -1097,6 +1116,24 @@ def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_for
     stay_noise = W_P * ultimate
     if entry is not None:
         contract, stay_noise = entry
+    if loss is not None:
+        if time != "discrete" or not 0.0 <= rate < 1.0:
+            raise ValueError("a loss window of any length needs discrete time and a contraction r < 1")
+        V_S, V_into = loss
+        out_of_contact = V_S / (1.0 - rate)
+        rho = math.sqrt(mu) * contract * max(window_growth, 1.0)
+        per_cycle = max(stay_noise + out_of_contact,
+                        window_growth * (J_P + stay_noise) + (V_into + W_P) * window_forcing)
+        mu_star, after_reset = mu, 0.0
+        if impact is not None:
+            rho = max(rho, impact.contract)
+            per_cycle = max(per_cycle, impact.noise_sum + impact.forcing_gain * impact.forcing_magnitude
+                            + out_of_contact)
+            mu_star = max(mu, impact.mu)
+            after_reset = impact.reset_gain * impact.forcing_magnitude
+        if rho >= 1.0:
+            return rho, math.inf
+        return rho, P_inv_sqrt_norm * (math.sqrt(mu_star) * per_cycle / (1.0 - rho) + after_reset)
     rho = math.sqrt(mu) * contract * window_growth
     window = (V_P + W_P) * window_forcing
     per_cycle = window_growth * (J_P + stay_noise) + window

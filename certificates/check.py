@@ -229,10 +229,18 @@ def dwell_time_rho_Z(data: dict) -> tuple[float, float]:
             impact = _impact_cycle(data, P, rate, closed, vertices, entry_closed, scheduled, W_P, entry)
         except ValueError as err:
             raise DwellTimeNotCertified(f"impact cycle: {err}") from None
+    loss = None
+    if "loss_torque" in data:  # discrete: a loss of contact identified at any time (bounds.dwell_time_bound)
+        torque = float(data["loss_torque"])
+        V_S = max(bounds.loss_forcing_P_norm(P, matrix(f, "directions"), np.asarray(f["box"], dtype=float), torque)
+                  for f in data["loss_forcing"])
+        into = data["mismatches"][MODE_LABELS.index("traverse")]
+        loss = (V_S, bounds.mismatch_forcing_P_norm(
+            P, [{k: np.asarray(v, dtype=float) if k != "plant_mode" else v for k, v in m.items()} for m in into]))
     rho, Z = bounds.dwell_time_bound(
         time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=float(data["dwell_s"]),
         delay_s=float(data["delay_s"]), sample_time_s=float(data["sample_time_s"]), V_P=V_P, W_P=W_P, J_P=J_P,
-        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)), entry=entry, impact=impact,
+        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)), entry=entry, impact=impact, loss=loss,
     )
     return float(rho), float(Z)
 
@@ -630,6 +638,12 @@ def rebuild_record(doc: GainDocument, expected: ExpectedRecord, stored: Certific
             if math.isfinite(summary.ultimate_bound) else math.inf}
     if time == "discrete":
         data.update(_impact_rebuilt(doc, n))
+        from hybridcert.certificates.band import loss_forcing
+
+        Ts = doc.sample_time_s
+        data["loss_torque"] = spec.envelope["loss_window_torque_N_m"] / doc.scaling.states["T_hs_N_m"]
+        data["loss_forcing"] = [dict(zip(("directions", "box"), loss_forcing(models[m]["continuous"]["A"], i_hs, Ts),
+                                         strict=True), mode=m) for m in MODE_LABELS if m != "traverse"]
     del stored  # the claim is the summary's, not the record's copy (which must equal it)
     return data, rec.dwell_assumptions(spec.min_dwell_s, spec.detection_delay_s, spec.convergence_rate_per_s,
                                        spec.envelope, n_bar, d_bar)

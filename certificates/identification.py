@@ -33,9 +33,15 @@ MECHANISMS = {
 }
 """The runtime's mechanisms per kind (the names :attr:`HybridStateObserver.switch_events` records)."""
 
-COVERAGE = ("no certificate: identification within Delta is an assumption of dwell_time/discrete and "
-            "error_band/discrete, measured on every run (identified_within_delta)")
-"""What covers a transition's identification today."""
+COVERAGE = {
+    "contact -> traverse": ("not the identification itself (no certificate bounds when the guard fires); "
+                            "error_band/discrete and dwell_time/discrete cover it identified at any time, with "
+                            "envelope.loss_window_torque_N_m and the traverse lasting D - Delta after it "
+                            "(traverse_left_after_loss_identification_s), measured on every run"),
+    "traverse -> contact": ("no certificate: identification within Delta is an assumption of dwell_time/discrete "
+                            "and error_band/discrete, measured on every run (contact_identified_within_delta)"),
+}
+"""Per transition kind, what covers its identification."""
 
 
 def transition_kind(source: str, target: str) -> str:

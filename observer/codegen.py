@@ -144,7 +144,7 @@ typedef struct {
     hybridcert_real hist[HYBRIDCERT_HIST_N][HYBRIDCERT_NX + 6]; /* ring of ve before each sample's update */
     int hi; /* the next hist row to write (the oldest) */
     hybridcert_real lam; /* the tyre-load blend of the last steady update (the std's blend) */
-    int since_possible; /* samples since the plant may last have lost contact in this stay (2^30: never) */
+    int loss_possible; /* the plant may have lost contact since a sample of this stay, not yet identified */
 ${inertia_state}} hybridcert_observer_state;
 
 typedef struct {
@@ -249,8 +249,8 @@ static const hc_real STD_LOADED[3] = {$std_loaded};
 static const int STEADY_AGE[3] = {$steady_age};
 static const hc_real BAND_TRAVERSE_WINDOW = $band_window; /* the traverse's band once the plant may hit a flank */
 static const int BAND_AFTER = $band_after; /* the age from which the plant may have left the identified mode */
-static const int BAND_WINDOW_N = $band_window_n; /* the detection delay in samples */
 static const hc_real BAND_LOSS_STEP = $band_loss_step; /* the most |T_hs| is at the last sample in contact */
+static const hc_real BAND_LOSS_MARGIN = $band_loss_margin; /* side T_hs^ above the band the gap allows, unidentified */
 ${inertia_constants}
 const char *hybridcert_mode_name(int mode)
 {
@@ -287,7 +287,7 @@ void hybridcert_observer_init(hybridcert_observer_state *s, int initial_mode)
     s->theta_b = 0;
     s->age = 0; /* the entry gain schedule's clock */
     s->lam = 0;
-    s->since_possible = 1 << 30;
+    s->loss_possible = 0;
     s->relax = 0;
     s->ev1 = s->ev2 = 0;
     s->flank_count = 0;
@@ -410,16 +410,16 @@ ${inertia_switch}    back = (target != TRAV && s->backdate > 0) ? (s->backdate <
     s->backdate = -1;
     s->mode = target;
     s->age = 0;
-    s->since_possible = 1 << 30;
+    s->loss_possible = 0;
     s->pending = -1;
     s->pending_count = 0;
     if (back > 0) rerun_from(s, back);
 }
 
 /* The certified T_hs error band and the filter's T_hs standard deviation at this sample (runtime.py _band): the
- * tables at the age since the identified switch; in contact at least |T_hs^| for the detection delay after a
- * sample at which the plant may have lost contact; in the traverse the window's bound once the plant may have
- * hit a flank. */
+ * tables at the age since the identified switch; in contact at least |T_hs^| from a sample at which the plant may
+ * have lost contact, while side T_hs^ is within what the plant in the gap allows; in the traverse the window's
+ * bound once the plant may have hit a flank. */
 static void band_and_std(hybridcert_observer_state *s, hc_real T_hs_hat, hc_real *band_out, hc_real *std_out)
 {
 #if HAS_BAND
@@ -431,9 +431,9 @@ static void band_and_std(hybridcert_observer_state *s, hc_real T_hs_hat, hc_real
     } else {
         const hc_real side_T = mode == POS ? T_hs_hat : -T_hs_hat;
         if (age >= STEADY_AGE[mode] && s->lam > 0) std += s->lam * (STD_LOADED[mode] - STD[mode][BAND_LEN[mode] - 1]);
-        if (age >= BAND_AFTER && side_T <= band + BAND_LOSS_STEP) s->since_possible = 0;
-        else if (s->since_possible < (1 << 30)) s->since_possible += 1;
-        if (s->since_possible <= BAND_WINDOW_N) {
+        if (age >= BAND_AFTER && side_T <= band + BAND_LOSS_STEP) s->loss_possible = 1;
+        else if (side_T > band + BAND_LOSS_MARGIN) s->loss_possible = 0;
+        if (s->loss_possible) {
             const hc_real a = T_hs_hat >= 0 ? T_hs_hat : -T_hs_hat;
             if (a > band) band = a;
         }
@@ -1151,7 +1151,7 @@ def _band_values(packed: PackedObserver) -> dict[str, Any]:
         zeros = ", ".join("{0}" for _ in MODE_LABELS)
         return {"has_band": 0, "band_n": 1, "band_len": "1, 1, 1", "band": zeros, "std": zeros,
                 "std_loaded": "0, 0, 0", "steady_age": "0, 0, 0", "band_window": "0", "band_after": 0,
-                "band_window_n": 0, "band_loss_step": "0"}
+                "band_loss_step": "0", "band_loss_margin": "0"}
     n = max(max(len(b.band[k]), len(b.std[k])) for k in MODE_LABELS)
 
     def padded(tables: dict[str, tuple[float, ...]]) -> str:
@@ -1169,7 +1169,7 @@ def _band_values(packed: PackedObserver) -> dict[str, Any]:
             "std_loaded": ", ".join(_num(b.std_loaded[k]) for k in MODE_LABELS),
             "steady_age": ", ".join(str(b.steady_age[k]) for k in MODE_LABELS),
             "band_window": _num(b.traverse_window_N_m), "band_after": b.after_samples,
-            "band_window_n": b.window_samples, "band_loss_step": _num(b.loss_step_N_m)}
+            "band_loss_step": _num(b.loss_step_N_m), "band_loss_margin": _num(b.loss_margin_N_m)}
 
 
 def generate(packed: PackedObserver, real: str = "double") -> dict[str, str]:

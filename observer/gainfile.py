@@ -548,6 +548,11 @@ class LmiBounds(_Record):
     estimation_gain_norm_max: float | None
 
 
+ENVELOPE_KEYS = ("T_m_N_m", "omega_m_rad_s", "twist_rate_rad_s", "T_hs_N_m", "T_load_N_m", "T_m_ref_N_m", "T_hb_N_m",
+                 "T_hs_jump_N_m", "T_hs_loss_rate_N_m_per_s", "loss_window_torque_N_m")
+"""The envelope's bounds that the certificates and ``check`` read (the spec's ``envelope``)."""
+
+
 @dataclass(frozen=True, eq=False)
 class Spec(_Record):
     """The design spec the gains were synthesized and certified for."""
@@ -574,6 +579,9 @@ class Spec(_Record):
     def _validate(self, path: str) -> None:
         if self.load_model not in ("tyre", "constant"):
             raise _Invalid(_join(path, "load_model"), f"expected 'tyre' or 'constant', got '{self.load_model}'")
+        missing = [k for k in ENVELOPE_KEYS if k not in self.envelope]
+        if missing:
+            raise _Invalid(_join(path, "envelope"), f"missing {', '.join(missing)}")
 
     @property
     def tyre_speed_m_s(self) -> float | None:
@@ -816,9 +824,10 @@ class ErrorBandData(_Record):
 
     ``band_N_m[mode][age]``: the bound on ``|T_hs - T_hs^|`` [N m] at ``age`` samples after the observer's entry
     into ``mode`` (the last entry for every later age; the start is an entry into contact). In contact the runtime
-    raises it to ``|T_hs^|`` for ``window_samples`` after a sample at which the plant may have lost contact (an
-    age of at least ``switch_possible_after_samples - 1`` and ``side T_hs^ <= band + loss_step_N_m``); in the
-    traverse the band is 0 before ``switch_possible_after_samples - 1`` and ``traverse_window_N_m`` after.
+    raises it to ``|T_hs^|`` from a sample at which the plant may have lost contact (an age of at least
+    ``switch_possible_after_samples - 1`` and ``side T_hs^ <= band + loss_step_N_m``) for as long as ``side
+    T_hs^ <= band + loss_margin_N_m`` (what the plant in the gap, not yet identified, allows); in the traverse the
+    band is 0 before ``switch_possible_after_samples - 1`` and ``traverse_window_N_m`` after.
     ``std_N_m[mode][age]``: the filter's own T_hs error standard deviation; with a tyre-load schedule the steady
     part blends towards ``std_loaded_N_m[mode]`` like the gain. ``terms_N_m`` splits the band by its sources
     (noise, load rate, mismatch, impact, start) at the steady contact, the contact entry and the traverse window.
@@ -829,7 +838,7 @@ class ErrorBandData(_Record):
     std_N_m: dict[str, tuple[float, ...]]
     std_loaded_N_m: dict[str, float]
     traverse_window_N_m: float
-    window_samples: int
+    loss_margin_N_m: float
     switch_possible_after_samples: int
     loss_step_N_m: float
     terms_N_m: dict[str, dict[str, float]]
@@ -843,10 +852,10 @@ class ErrorBandData(_Record):
             for label, table in tables.items():
                 if not table or any(not v >= 0 for v in table):
                     raise _Invalid(_join(_join(path, key), label), "expected a list of numbers >= 0")
-        if self.window_samples < 0 or self.switch_possible_after_samples < 1:
-            raise _Invalid(path, "expected window_samples >= 0 and switch_possible_after_samples >= 1")
-        if not (self.traverse_window_N_m >= 0 and self.loss_step_N_m >= 0):
-            raise _Invalid(path, "expected traverse_window_N_m and loss_step_N_m >= 0")
+        if self.switch_possible_after_samples < 1:
+            raise _Invalid(path, "expected switch_possible_after_samples >= 1")
+        if not (self.traverse_window_N_m >= 0 and self.loss_step_N_m >= 0 and self.loss_margin_N_m >= 0):
+            raise _Invalid(path, "expected traverse_window_N_m, loss_step_N_m and loss_margin_N_m >= 0")
 
 
 @dataclass(frozen=True, eq=False)

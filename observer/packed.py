@@ -116,10 +116,11 @@ class BandConstants:
         The band in the traverse once the plant may have hit a flank.
     after_samples : int
         ``switch_possible_after_samples - 1``: the age from which the plant may have left the identified mode.
-    window_samples : int
-        The detection delay in samples: how long after a possible loss of contact ``|T_hs^|`` bounds the error.
     loss_step_N_m : float
         The most ``|T_hs|`` can be at the last sample before contact is lost.
+    loss_margin_N_m : float
+        How far ``side T_hs^`` can be above the band while the plant is in the gap, not yet identified: after a
+        possible loss, ``|T_hs^|`` bounds the error while ``side T_hs^`` is within the band plus this.
     length : int
         The longest table.
     """
@@ -130,8 +131,8 @@ class BandConstants:
     steady_age: dict[str, int]
     traverse_window_N_m: float
     after_samples: int
-    window_samples: int
     loss_step_N_m: float
+    loss_margin_N_m: float
     length: int
 
 
@@ -205,8 +206,8 @@ def _band_constants(document: GainDocument, entry_lengths: dict[str, int]) -> Ba
         band={k: tuple(float(v) for v in eb.band_N_m[k]) for k in MODE_LABELS},
         std={k: tuple(float(v) for v in eb.std_N_m[k]) for k in MODE_LABELS}, std_loaded=std_loaded,
         steady_age=dict(entry_lengths), traverse_window_N_m=float(eb.traverse_window_N_m),
-        after_samples=max(0, int(eb.switch_possible_after_samples) - 1), window_samples=int(eb.window_samples),
-        loss_step_N_m=float(eb.loss_step_N_m),
+        after_samples=max(0, int(eb.switch_possible_after_samples) - 1), loss_step_N_m=float(eb.loss_step_N_m),
+        loss_margin_N_m=float(eb.loss_margin_N_m),
         length=max(max(len(eb.band_N_m[k]), len(eb.std_N_m[k])) for k in MODE_LABELS),
     )
 

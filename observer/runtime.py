@@ -39,7 +39,6 @@ from hybridcert.observer.packed import PackedObserver, pack
 
 CONTACT, TRAVERSE = "contact", "traverse"
 _INV_SQRT6 = 1.0 / math.sqrt(6.0)
-_NEVER = 1 << 30
 
 
 @dataclass(frozen=True)
@@ -300,7 +299,7 @@ class HybridStateObserver:
         self._why = ""  # the mechanism behind the pending or coming switch
         self._guard_why = ""
         self.switch_events: list[dict[str, object]] = []  # every identified switch: sample, from, to, mechanism
-        self._since_possible = _NEVER  # samples since the plant may last have lost contact (this stay)
+        self._loss_possible = False  # the plant may have lost contact since a sample of this stay, unidentified
         self._guard_reset()
         self._inertia_reset()
         if y is not None:
@@ -433,8 +432,9 @@ class HybridStateObserver:
     def _band(self, T_hs_hat_N_m: float) -> tuple[float, float]:
         """The certified T_hs error band and the filter's T_hs standard deviation at this sample [N m]
         (:mod:`hybridcert.certificates.band`): the gain file's tables at the age since the identified switch; in
-        contact at least ``|T_hs^|`` for the detection delay after a sample at which the plant may have lost
-        contact (its T_hs is then 0); in the traverse the window's bound once the plant may have hit a flank."""
+        contact at least ``|T_hs^|`` from a sample at which the plant may have lost contact (its T_hs is then 0)
+        for as long as ``side T_hs^`` is within what the plant in the gap allows; in the traverse the window's
+        bound once the plant may have hit a flank."""
         b = self._bandc
         if b is None:
             return math.inf, math.nan
@@ -451,10 +451,10 @@ class HybridStateObserver:
             std += self._lam * (b.std_loaded[mode] - stds[-1])
         side_T = T_hs_hat_N_m if mode == "positive_contact" else -T_hs_hat_N_m
         if age >= b.after_samples and side_T <= band + b.loss_step_N_m:
-            self._since_possible = 0
-        elif self._since_possible < _NEVER:
-            self._since_possible += 1
-        if self._since_possible <= b.window_samples:
+            self._loss_possible = True
+        elif side_T > band + b.loss_margin_N_m:
+            self._loss_possible = False  # the plant in the gap, unidentified, cannot give this T_hs^
+        if self._loss_possible:
             a = T_hs_hat_N_m if T_hs_hat_N_m >= 0.0 else -T_hs_hat_N_m
             if a > band:
                 band = a
@@ -668,7 +668,7 @@ class HybridStateObserver:
         self._backdate = -1
         self.mode = target
         self._age = 0
-        self._since_possible = _NEVER
+        self._loss_possible = False
         self._pending, self._pending_count = None, 0
         if back > 0:
             self._rerun_from(back)

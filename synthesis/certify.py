@@ -152,6 +152,16 @@ def _estimation_decay_statement(est: EstimationDesign, mode: str, what: str, lhs
             f"across switches, {cycle_claim(est.rho, est.rho_required)} (dwell_time/{t})")
 
 
+def _loss_data(est: EstimationDesign) -> dict:
+    """The discrete dwell record's loss of contact window: the contact law's torque bound (scaled) and its forcing
+    per contact mode (directions and box per unit torque); empty for the continuous family."""
+    if est.loss_torque is None:
+        return {}
+    return {"loss_torque": est.loss_torque,
+            "loss_forcing": [{"mode": m.label, "directions": d, "box": b} for m, (d, b) in est.loss_forcing.items()],
+            "V_S": est.loss[0], "V_P_into_contact": est.loss[1]}
+
+
 def _impact_data(est: EstimationDesign, modes) -> dict:
     """The dwell record's impact cycle (discrete family): the runtime settings it covers, the reset into each
     contact mode and its terms (:func:`hybridcert.synthesis.design.impact_cycle`)."""
@@ -239,6 +249,6 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
               "ultimate_bound": est.Z * (1 + ULTIMATE_BOUND_SLACK) if math.isfinite(est.Z) else math.inf,
               "V_P": est.V_P, "W_P": est.W_P, "J_P": est.J_P, "method": est.method,
               **({"entry_contract": est.entry[0], "entry_noise_sum": est.entry[1]} if est.entry else {}),
-              **_impact_data(est, modes)},
+              **_impact_data(est, modes), **_loss_data(est)},
     ))
     return out

@@ -82,6 +82,9 @@ class Envelope(_Group):
     # how fast |T_hs| falls as contact is lost: the most it can be at the last sample before the lash opens is this
     # times T_s (the T_hs error band's test for "the plant may have left contact")
     T_hs_loss_rate_N_m_per_s: NonNegative = 10000.0
+    # until a loss of contact is identified: the most torque the contact law gives at the plant's motion, k times
+    # the lash opened plus c times its opening speed (the window out of contact may then last any time)
+    loss_window_torque_N_m: Positive = 60.0
 
 
 class ErrorScale(_Group):

@@ -74,6 +74,7 @@ from hybridcert.certificates.records import plain
 from hybridcert.certificates.verification import metrics as mx
 from hybridcert.certificates.verification.twin import ROUNDING_ALLOWANCE, TwinSteps, twin_steps
 from hybridcert.models.automaton import Mode, contact_side
+from hybridcert.models.equations import Constants, contact_shaft_torque
 from hybridcert.models.parameters import PowertrainParams
 from hybridcert.observer.gainfile import (
     MODE_LABELS,
@@ -433,6 +434,7 @@ class SampledRun:
     theta_b: np.ndarray
     theta_b_hat: np.ndarray
     T_hs_hat: np.ndarray
+    contact_law_N_m: np.ndarray  # per contact side (-1, +1): the shaft torque the contact law gives at the motion
     T_hs_band: np.ndarray  # the runtime's certified bound on |T_hs - T_hs^| [N m]
     T_hs_std: np.ndarray  # the runtime's T_hs error standard deviation [N m]
     residuals: dict[str, np.ndarray]  # runtime: "contact", "traverse"
@@ -493,6 +495,16 @@ def envelope_measurements(result: SimulationResult, params: PowertrainParams) ->
     }
 
 
+def contact_law_torques(result: SimulationResult, params: PowertrainParams, rows: np.ndarray) -> np.ndarray:
+    """``(N, 2)``: at each sample row, the shaft torque the contact law on the negative and on the positive flank
+    gives at the plant's motion, ``k (theta_d - side alpha) + c (omega_m / i - omega_w)`` (per shaft): in the gap,
+    the torque the contact model still expects, ``k`` times the lash opened plus ``c`` times its opening speed."""
+    K = Constants.from_params(params)
+    thd, om, ow = (result.state(k)[rows] for k in ("theta_d", "omega_m", "omega_w"))
+    return np.column_stack([np.asarray(contact_shaft_torque(thd, om, ow, side, K), dtype=float)
+                            for side in (-1, 1)])
+
+
 def run_observer(doc: GainDocument, columns: dict[str, np.ndarray], engine: CObserverEngine | None = None
                  ) -> tuple[dict[str, np.ndarray], np.ndarray, dict[str, Any]]:
     """The runtime observer over a whole log, run once: its ``run`` outputs, the full estimate ``x^`` per sample
@@ -541,6 +553,7 @@ def sample_run(result: SimulationResult, measurements: Any, params: PowertrainPa
         x_true=x_true, x_hat=np.asarray(x_hat, dtype=float), y_true=x_true[:, out_index], y_meas=y_meas, u=u,
         theta_b=result.state("theta_b")[rows], theta_b_hat=np.asarray(observed["theta_b_hat_rad"], dtype=float),
         T_hs_hat=np.asarray(observed["T_hs_hat_N_m"], dtype=float),
+        contact_law_N_m=contact_law_torques(result, params, rows),
         T_hs_band=np.asarray(observed.get("T_hs_band_N_m", np.full(t_s.size, np.inf)), dtype=float),
         T_hs_std=np.asarray(observed.get("T_hs_std_N_m", np.full(t_s.size, np.nan)), dtype=float),
         residuals={"contact": np.asarray(observed["residual_contact"], dtype=float),
@@ -656,6 +669,11 @@ def _entries(run: SampledRun) -> list[_Entry]:
             for j, (t, m, e) in enumerate(zip(times, modes, ends, strict=True))]
 
 
+LOSS_WINDOW_KEYS = ("loss_window_torque_N_m",)
+"""The envelope's bound on a loss of contact's window, which the records that cover a loss identified at any time
+assume (the band, the discrete dwell time); measured from the runtime's identification, not from the plant alone."""
+
+
 def _assume(name: str, measured: float | None, bound: float, how: str, *, at_least: bool = False) -> Assumption:
     """``measured <= bound`` (``at_least``: ``>=``); a missing measurement does not hold."""
     m = _num(measured)
@@ -716,6 +734,9 @@ class _Evaluation:
         self.min_dwell = float(np.min(gaps)) if gaps.size else math.inf
         self.identification = mx.identify_transitions(run.t_s, run.mode_hat, run.switch_times_s,
                                                       run.switch_targets, run.end_s)
+        self.losses = self.loss_windows()
+        self.envelope_measured = {**run.envelope_measured, "loss_window_torque_N_m": max(
+            (w["torque_N_m"] for w in self.losses), default=0.0)}
         # the generators, recomputed from the runtime's matrices (start: measured states at the first
         # measurement, the others at zero, as the runtime starts them)
         self.recomputed: dict[str, np.ndarray] = {}
@@ -744,9 +765,12 @@ class _Evaluation:
                    "T_m_ref_N_m": "max |T_m_ref| after the motor's torque limit (the observer's input)",
                    "T_hb_N_m": "max |T_hb| applied to the wheel",
                    "T_hs_loss_rate_N_m_per_s": "max over the losses of contact of |T_hs| at the last sample before "
-                                               "the loss, over the time to the loss"
+                                               "the loss, over the time to the loss",
+                   "loss_window_torque_N_m": "max over the losses of contact, from the loss to its identification, of "
+                                             "|k (theta_d - side alpha) + c (omega_m / i - omega_w)| (the contact "
+                                             "law's torque at the plant's motion)"
                    }.get(key, f"max |{key}| over the simulated truth")
-            out.append(_assume(f"envelope.{key}", self.run.envelope_measured[key], self.spec.envelope[key], how))
+            out.append(_assume(f"envelope.{key}", self.envelope_measured[key], self.spec.envelope[key], how))
         return out
 
     def noise(self) -> Assumption:
@@ -1024,15 +1048,79 @@ class _Evaluation:
                               f"entries (longest stretch {longest * 1e3:.3f} ms)")
         return [ident, spurious]
 
-    def wrong_mode_outside(self, delta_s: float) -> tuple[float, float]:
+    def band_identification(self) -> list[Assumption]:
+        """What the band assumes of the identification: every entry into contact identified within Delta; every
+        loss of contact identified while the traverse still lasts at least the ``D - Delta`` the band counts for
+        a stay; no wrong estimated mode outside those windows (a loss may be identified at any time before that:
+        its cost is bounded by the contact law's torque, ``envelope.loss_window_torque_N_m``)."""
+        into = [i for i in self.identification if i.target != "traverse"]
+        delays = [i.delay_s for i in into]
+        missed = sum(1 for d in delays if d is None)
+        worst = None if missed else max((d for d in delays if d is not None), default=0.0)
+        entry = Assumption(
+            "contact_identified_within_delta", bool(missed == 0 and (worst is None or worst <= self.spec.delta_s)),
+            _num(worst), self.spec.delta_s,
+            f"largest identification delay of the {len(delays)} entries into contact"
+            + (f" ({missed} never identified)" if missed else ""))
+        n_left = bounds.right_mode_samples(self.spec.dwell_s, self.spec.delta_s, self.Ts)
+        lefts = [w["traverse_left_s"] for w in self.losses]
+        never = sum(1 for v in lefts if v is None)
+        left = Assumption(
+            "traverse_left_after_loss_identification_s",
+            bool(never == 0 and all(v >= n_left * self.Ts - 1e-12 for v in lefts if v is not None)),
+            None if never or not lefts else _num(min(lefts)), n_left * self.Ts,
+            f"shortest time the plant's traverse lasted after the observer identified the loss of contact, of "
+            f"{len(lefts)} losses" + (f" ({never} never identified)" if never else "")
+            + f"; a stay counts {n_left} samples after its identification (D - Delta)")
+        wrong_s, longest = self.wrong_mode_outside(self.spec.delta_s, losses_until_identified=True)
+        early = self.options.early_tolerance_samples
+        spurious = Assumption("estimated_mode_right_outside_windows", bool(wrong_s == 0), wrong_s, 0.0,
+                              f"time with a wrong estimated mode outside [t_j - {early} T_s, t_j + Delta) of the "
+                              f"entries into contact and [t_j - {early} T_s, identified) of the losses (longest "
+                              f"stretch {longest * 1e3:.3f} ms)")
+        return [entry, left, spurious]
+
+    def loss_windows(self) -> list[dict[str, Any]]:
+        """Per loss of contact, what the band's window out of contact assumes, measured: the largest ``|s|``, the
+        contact law's torque at the plant's motion on the flank left (``k`` times the lash opened plus ``c`` times
+        its opening speed), over the samples from the loss to its identification (to the traverse's end if never
+        identified); the fraction of the lash ``2 alpha`` opened at the identification; and the time the traverse
+        still lasted after it."""
+        run, t = self.run, self.run.t_s
+        alpha = float(self.doc.parameters.driveline["backlash_half_gap_rad"])
+        out = []
+        for j, ident in enumerate(self.identification):
+            if ident.target != "traverse":
+                continue
+            side = 1 if run.switch_sources[j] == "positive_contact" else -1
+            k0 = min(mx.first_sample_at(t, ident.true_time_s), t.size - 1)
+            end_s = ident.identified_at_s if ident.identified_at_s is not None else ident.stay_end_s
+            k1 = min(mx.first_sample_at(t, end_s), t.size - 1)
+            law = run.contact_law_N_m[:, 1 if side > 0 else 0]
+            out.append({
+                "time_s": float(ident.true_time_s),
+                "torque_N_m": float(np.max(np.abs(law[k0:k1 + 1]))),
+                "lash_fraction": (None if ident.identified_at_s is None
+                                  else float(abs(run.theta_b[k1] - side * alpha) / (2.0 * alpha))),
+                "traverse_left_s": (None if ident.identified_at_s is None
+                                    else float(ident.stay_end_s - ident.identified_at_s)),
+            })
+        return out
+
+    def wrong_mode_outside(self, delta_s: float, losses_until_identified: bool = False) -> tuple[float, float]:
         """(time with a wrong estimated mode outside ``[t_j - early T_s, t_j + delta_s)`` of the entries, its longest
-        stretch) [s]."""
+        stretch) [s]; ``losses_until_identified``: a loss of contact's window lasts until its identification."""
         allowed = np.zeros(self.run.t_s.size, dtype=bool)
         steps = math.ceil(delta_s / self.Ts - 1e-9)
         early = self.options.early_tolerance_samples
+        identified = {round(i.true_time_s, 12): i.identified_at_s for i in self.identification}
         for e in self.entries:
             k0 = mx.first_sample_at(self.run.t_s, e.time_s)
-            allowed[max(0, k0 - early):k0 + steps] = True
+            k1 = k0 + steps
+            end = identified.get(round(e.time_s, 12))
+            if losses_until_identified and e.mode == "traverse" and end is not None:
+                k1 = max(k1, mx.first_sample_at(self.run.t_s, end))
+            allowed[max(0, k0 - early):k1] = True
         wrong = (self.run.mode_hat != self.run.mode_true) & ~allowed
         return float(np.sum(wrong)) * self.Ts, mx.longest_run(wrong) * self.Ts
 
@@ -1040,11 +1128,14 @@ class _Evaluation:
         """The dwell-time certificate recomputed from the record's matrices at this run's own shortest dwell and
         largest identification delay (:func:`~hybridcert.certificates.check.dwell_time_rho_Z`; both in whole
         samples, the dwell rounded down, the delay up), for a run that does not meet the record's D or Delta: a
-        certificate of the same theorem for the run as it was. None when every transition was identified within
-        the record's Delta at least D apart, or a transition was never identified."""
+        certificate of the same theorem for the run as it was. A record that covers a loss of contact identified
+        at any time (``loss_torque`` in its data) has a time window only entering contact: only those delays count.
+        None when every transition was identified within the record's Delta at least D apart, or a transition was
+        never identified."""
         from hybridcert.certificates.check import dwell_time_rho_Z
 
-        delays = [i.delay_s for i in self.identification]
+        any_time = "loss_torque" in record.data  # only the entries into contact have a time window
+        delays = [i.delay_s for i in self.identification if not (any_time and i.target == "traverse")]
         if not delays or any(d is None for d in delays) or not math.isfinite(self.min_dwell):
             return None
         if max(delays) <= self.spec.delta_s and self.min_dwell >= self.spec.dwell_s:
@@ -1054,7 +1145,7 @@ class _Evaluation:
         dwell = math.floor(self.min_dwell / Ts + 1e-9) * Ts
         out: dict[str, Any] = {"dwell_s": dwell, "delay_s": delta, "rho": None, "ultimate_bound": None,
                                "certifies": False}
-        wrong_s, _ = self.wrong_mode_outside(delta)
+        wrong_s, _ = self.wrong_mode_outside(delta, losses_until_identified=any_time)
         out["wrong_mode_outside_s"] = wrong_s
         if not delta < dwell:
             out["note"] = f"the run's largest delay {delta * 1e3:.4g} ms is not below its shortest dwell"
@@ -1085,7 +1176,9 @@ class _Evaluation:
         Z = _num(_datum(record, "ultimate_bound"))
         after = self.run.t_s >= self.options.startup_s
         p, worst = mx.percentile_and_max(self.zeta_norm[after], self.options.residual_percentile)
-        assumptions = [self.dwell(), *self.identified_within_delta(), *self.envelope(tuple(self.spec.envelope)),
+        any_time = "loss_torque" in record.data  # a loss of contact identified at any time is covered
+        assumptions = [self.dwell(), *(self.band_identification() if any_time else self.identified_within_delta()),
+                       *self.envelope(tuple(k for k in self.spec.envelope if any_time or k not in LOSS_WINDOW_KEYS)),
                        self.noise(), self.load_rate_assumption(), self.estimator_matches(record)]
         judged = worst is not None
         kept = worst is not None and Z is not None and worst <= Z
@@ -1275,7 +1368,7 @@ class _Evaluation:
         after = run.t_s >= self.options.startup_s
         certified = max([eb.traverse_window_N_m] + [max(v) for v in eb.band_N_m.values()])
         worst = float(np.max(err[after])) if np.any(after) else None
-        assumptions = [self.dwell(), *self.identified_within_delta(), *self.envelope(tuple(self.spec.envelope)),
+        assumptions = [self.dwell(), *self.band_identification(), *self.envelope(tuple(self.spec.envelope)),
                        self.noise_box(), self.load_rate_assumption()]
         judged = run.t_s.size > 0
         kept = bool(np.all(inside))
@@ -1400,8 +1493,14 @@ class _Evaluation:
                 "detection_delay_s": self.spec.delta_s,
                 **_largest(rows, ("lash_opened_at_identification_rad", "lash_opened_torque_equivalent_N_m",
                                   "T_hs_at_identification_N_m", "relative_speed_at_transition_rad_s")),
-                "covered_by": idn.COVERAGE,
+                "covered_by": idn.COVERAGE[kind],
             }
+        lefts = [w["traverse_left_s"] for w in self.losses if w["traverse_left_s"] is not None]
+        per_kind["contact -> traverse"].update(
+            max_loss_window_torque_N_m=max((w["torque_N_m"] for w in self.losses), default=None),
+            loss_window_torque_N_m=float(self.spec.envelope["loss_window_torque_N_m"]),
+            min_traverse_left_after_identification_s=min(lefts, default=None),
+            loss_windows=self.losses)
         thresholds = idn.generator_thresholds(self.doc)
         residual_bank: dict[str, Any] = {}
         t_after = self.run.t_s >= self.options.startup_s
@@ -1491,7 +1590,7 @@ class _Evaluation:
                 "estimation_error_decay_rate_per_s": None if fit is None else fit.rate_per_s,
                 "kind": idn.transition_kind(run.switch_sources[j], ident.target),
                 "mechanism": self._mechanism(events, ident.identified_at_s),
-                "covered_by": idn.COVERAGE,
+                "covered_by": idn.COVERAGE[idn.transition_kind(run.switch_sources[j], ident.target)],
                 **self.progress_at_identification(ident, T_hs, rel_speed),
             })
         worst_conv = None if any(c is None for c in conv) else max(conv, default=None)
@@ -1514,7 +1613,7 @@ class _Evaluation:
             "load_rate_max_N_m_per_s": self.load_rate_total,
             "load_rate_unknown_max_N_m_per_s": self.load_rate,
             "min_dwell_s": self.min_dwell if math.isfinite(self.min_dwell) else None,
-            "envelope_measured": dict(run.envelope_measured),
+            "envelope_measured": dict(self.envelope_measured),
             "identification": self.identification_summary(transitions),
             "excluded_windows": {
                 "startup_s": [0.0, o.startup_s],

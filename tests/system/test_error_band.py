@@ -48,11 +48,19 @@ def test_every_sample_is_inside_the_band(scenario):
     cov = d["coverage"]
     assert cov["std3_fraction_inside"] >= 0.995
     assert cov["std3_median_N_m"] <= 2.0 * cov["abs_error_p99_7_N_m"]
-    # the tip-out meets every assumption; the noisy sine's first lash opening is identified after Delta
-    failed = {a.name for a in band.assumptions if not a.holds}
-    assert band.verdict == ("holds" if scenario == "tip-out" else "assumption not met")
-    assert failed == (set() if scenario == "tip-out" else {"identified_within_delta",
-                                                           "estimated_mode_right_outside_delta"})
+    # every assumption is met: the noisy sine's first lash opening, identified after Delta (19.3 ms), is covered by
+    # the loss window, whose torque stays far below the envelope's and whose traverse lasts long after it
+    assert band.verdict == "holds", [a for a in band.assumptions if not a.holds]
+    by_name = {a.name: a for a in band.assumptions}
+    delays = [t["identification_delay_s"] for t in res.transitions if t["kind"] == "contact -> traverse"]
+    late = max(delays) > default_gain_document().spec.detection_delay_s
+    assert late == (scenario == "sine")
+    torque = by_name["envelope.loss_window_torque_N_m"]
+    assert 0.0 < torque.measured < 0.5 * torque.bound
+    left = by_name["traverse_left_after_loss_identification_s"]
+    assert left.measured >= 2.0 * left.bound
+    dwell = res.verdict("dwell_time/discrete")
+    assert dwell.verdict == "holds", [a for a in dwell.assumptions if not a.holds]
     # the mechanism of each identified transition is named
     assert all(t["mechanism"] for t in res.transitions)
 

@@ -185,11 +185,16 @@ def test_tip_out_metrics_by_hand():
     assert m["T_hs_max_error_fraction_of_peak"] == pytest.approx(np.max(err[keep]) / np.max(np.abs(T_hs)), rel=1e-12)
     assert m["T_hs_rms_error_N_m"] == pytest.approx(np.sqrt(np.mean(err[keep] ** 2)), rel=1e-12)
     assert m["excluded_windows"]["startup_s"] == [0.0, 0.5]
-    # dwell-time verdict follows from the identification delays against Delta
+    # dwell-time verdict: the entries into contact against Delta; the losses at any time, with the traverse lasting
+    # D - Delta after their identification
     dwell = res.verdict("dwell_time/discrete")
-    late = any(d is None or d > DELTA_S for d in m["detection_delays_s"])
-    ident = next(a for a in dwell.assumptions if a.name == "identified_within_delta")
-    assert ident.holds == (not late)
+    entering = [t["identification_delay_s"] for t in res.transitions if t["kind"] == "traverse -> contact"]
+    late = any(d is None or d > DELTA_S for d in entering)
+    ident = next(a for a in dwell.assumptions if a.name == "contact_identified_within_delta")
+    assert ident.holds == (not late) and ident.measured == pytest.approx(max(entering))
+    left = next(a for a in dwell.assumptions if a.name == "traverse_left_after_loss_identification_s")
+    losses = [t for t in res.transitions if t["kind"] == "contact -> traverse"]
+    assert left.measured == pytest.approx(min(t["stay_end_s"] - t["identified_at_s"] for t in losses))
     assert dwell.measured <= dwell.bound  # the ultimate bound Z is far above what simulation shows
 
 
@@ -612,22 +617,35 @@ def test_a_dwell_time_bound_below_the_measured_error_is_violated_by_the_judge():
 
 
 def test_a_run_outside_the_records_delta_gets_the_certificate_recomputed_at_its_own_dwell_and_delay():
-    """The noisy sine's first opening is identified 19.3 ms late (Delta = 10 ms): the record's assumption is not
-    met, and verify recomputes the same certificate at the run's shortest dwell (48 ms) and delay (20 ms)."""
+    """The noisy sine's first opening, identified 19.3 ms late (Delta = 10 ms), is a loss of contact: the discrete
+    record covers it at any delay, holds, and needs no recomputation. Against a spec whose Delta (3 ms) the run's
+    entries into contact miss (up to 7.96 ms), verify recomputes the same certificate at the run's shortest dwell
+    (48 ms) and largest delay into contact (8 ms, whole samples)."""
+    from dataclasses import replace
+
     from hybridcert.certificates.check import dwell_time_rho_Z
+    from hybridcert.observer.gainfile import GainDocument
 
     res = _verified("sine", True)
     dwell = res.verdict("dwell_time/discrete")
-    assert dwell.verdict == vf.ASSUMPTION_NOT_MET
-    assert "identified_within_delta" in [a.name for a in dwell.failed_assumptions]
-    inst = dwell.details["instance_for_run"]
-    assert (inst["dwell_s"], inst["delay_s"]) == (pytest.approx(0.048), pytest.approx(0.020))
+    assert dwell.verdict == vf.HOLDS, dwell.failed_assumptions
+    assert dwell.details["instance_for_run"] is None
+    late = [t for t in res.transitions if t["identification_delay_s"] > 0.010]
+    assert late and all(t["kind"] == "contact -> traverse" for t in late)
+    doc = GainDocument.from_dict(_doc())
+    r, m, _ = _independent("sine", True)
+    observed, x_hat, _ = vf.run_observer(doc, m.columns)
+    run = vf.sample_run(r, m, load_params(), doc, observed, x_hat)
+    tight = replace(doc, spec=replace(doc.spec, detection_delay_s=0.003))
+    ev = vf._Evaluation(tight, run, vf.VerifyOptions())
+    record = next(c for c in doc.certificates if c.id == "dwell_time/discrete")
+    inst = ev.dwell_instance_for_run(record, dwell.measured)
+    assert (inst["dwell_s"], inst["delay_s"]) == (pytest.approx(0.048), pytest.approx(0.008))
     assert inst["certifies"] and inst["covers_run"] and inst["promise_kept"]
     assert inst["rho"] < 1 and dwell.measured <= inst["ultimate_bound"]
     rec = next(r for r in _doc()["certificates"] if r["id"] == "dwell_time/discrete")
     rho, Z = dwell_time_rho_Z({**rec["data"], "time": "discrete"})  # at the record's own D and Delta: its numbers
     assert rho == pytest.approx(_doc()["estimation"]["discrete"]["rho"], rel=1e-9)
     assert Z == pytest.approx(rec["data"]["ultimate_bound"], rel=1e-8)  # stored with check's 1e-9 margin
-    assert inst["ultimate_bound"] > Z  # a longer window forces more
-    assert "the same certificate at this run's D = 48 ms and Delta = 20 ms" in dwell.note
+    assert inst["ultimate_bound"] != Z
     assert _verified("tip-out", True).verdict("dwell_time/discrete").details["instance_for_run"] is None

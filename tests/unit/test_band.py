@@ -4,10 +4,12 @@
   block bound beyond it is never below a response on random blend sequences (continuous blends included);
 - with one vertex the band is the closed-form l1 sum of the impulse response;
 - the band of the default gain file holds for the error recursion of the runtime estimator itself, simulated over
-  many cycles (stays of random length, worst-case-like noise and load rate, the wrong-mode window with the
-  mismatch, the plant's jump, the resets), and the entry boxes hold at every simulated entry;
+  many cycles (stays of random length, worst-case-like noise and load rate, a loss of contact's window of any
+  length forced by the contact law's torque, the wrong-mode window into contact with the mismatch, the plant's
+  jump, the resets), and the entry boxes hold at every simulated entry;
 - a band computed without the window's mismatch, or without the impact reset's forcing, is broken by that
-  simulation (the plant's T_hs jump is not such a term: the mismatch's T_hs box covers it).
+  simulation (the plant's T_hs jump is not such a term: the mismatch's T_hs box covers it); the loss window's
+  bound is attained to a good part by a worst sequence of the contact law's torque.
 """
 
 from __future__ import annotations
@@ -129,10 +131,28 @@ def _extreme(bound: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return signs * scale * bound
 
 
+def _loss_steps(mode_A_continuous: np.ndarray, i_hs: int, Ts: float, pieces: int) -> np.ndarray:
+    """``(pieces, n)``: the exact forcing per unit ``s`` held on each sub-interval of a sample,
+    ``-int e^(A (T - t)) A e_hs dt = (e^(A (T - b)) - e^(A (T - a))) e_hs`` over ``[a, b]`` (independent of the
+    band's midpoint directions and their box)."""
+    from scipy.linalg import expm
+
+    h = Ts / pieces
+    E = [expm(mode_A_continuous * (Ts - j * h))[:, i_hs] for j in range(pieces + 1)]
+    return np.array([E[j + 1] - E[j] for j in range(pieces)])
+
+
 def _simulate_cycles(inp: B.BandInputs, eb: B.ErrorBand, rng: np.random.Generator, cycles: int,
-                     jump: bool = True, mismatch: bool = True) -> tuple[float, float]:
+                     jump: bool = True, mismatch: bool = True, loss_steps: np.ndarray | None = None
+                     ) -> tuple[float, float]:
     """The error recursion of the runtime estimator over ``cycles`` stays; returns the worst ratios
-    ``|e_T_hs| / band`` over the samples and ``|e| / entry box`` over the entries."""
+    ``|e_T_hs| / band`` over the samples (in a loss of contact's window, ``|T_hs^| / (band + loss margin)``: the
+    latch that keeps ``|T_hs^|`` in the band must stay on) and ``|e| / entry box`` over the entries.
+
+    A loss of contact's window lasts 0 to 200 samples: the plant's state with T_hs replaced by ``s`` (the contact
+    law's torque at its motion) follows the contact model forced by ``-A_c e_hs s(t)``, with ``s`` held on each of
+    ``loss_steps``' sub-intervals at a random value within ``envelope.loss_window_torque_N_m``; ``T_hs^ = s -
+    e_v,hs`` as the plant's T_hs is 0. Entering contact, the window is at most Delta with the envelope's mismatch."""
     i_hs = inp.i_T_hs
     S_hs = inp.S_x[i_hs]
     label = "positive_contact"
@@ -158,17 +178,26 @@ def _simulate_cycles(inp: B.BandInputs, eb: B.ErrorBand, rng: np.random.Generato
             v = _extreme(inp.n_bar, rng)
             d = _extreme(np.array([inp.d_bar]), rng)[0]
             e = F @ e - G @ v + mode.f * d
-        # the window: the plant is in the next mode, the observer still runs this one (steady, blended)
         nxt = "traverse" if label != "traverse" else str(rng.choice(B.CONTACT_LABELS))
+        if nxt == "traverse" and loss_steps is not None:
+            # the loss of contact's window, of any length: e is e_v here (the plant's state with T_hs := s)
+            s_last = 0.0
+            for w in range(int(rng.integers(0, 201))):
+                b = table[min(stay + w, len(table) - 1)]
+                s_pieces = _extreme(np.full(loss_steps.shape[0], inp.loss_torque), rng)
+                s_last = float(s_pieces[-1])
+                F, G = _closed(mode, 10**6, lam)
+                e = F @ e - G @ _extreme(inp.n_bar, rng) + mode.f * _extreme(np.array([inp.d_bar]), rng)[0] \
+                    + loss_steps.T @ s_pieces
+                worst_band = max(worst_band, abs(s_last - e[i_hs]) * S_hs / (b + eb.loss_margin_N_m))
+            e[i_hs] -= s_last  # the error itself: T_hs is 0 in the gap (the reset below clears it)
+        # the window into contact: the plant is in contact, the observer still in the traverse (steady, blended)
         plant = inp.modes[nxt]
-        x_box = inp.x_box.copy()
-        if nxt == "traverse":
-            x_box[3] = 0.0
         if label == "traverse" and jump:
             e[i_hs] += rng.choice([-1.0, 1.0]) * inp.jump_N_m / S_hs
-        for _w in range(int(rng.integers(0, inp.window_samples + 1))):
+        for _w in range(int(rng.integers(0, inp.window_samples + 1)) if label == "traverse" else 0):
             F, G = _closed(mode, 10**6, lam)
-            xi = _extreme(x_box, rng)
+            xi = _extreme(inp.x_box, rng)
             u = _extreme(inp.u_box, rng)
             forcing = (plant.plant_A - mode.plant_A) @ inp.E @ xi + (plant.plant_B - mode.plant_B) @ u
             e = F @ e - G @ _extreme(inp.n_bar, rng) + mode.f * _extreme(np.array([inp.d_bar]), rng)[0] \
@@ -183,25 +212,74 @@ def _simulate_cycles(inp: B.BandInputs, eb: B.ErrorBand, rng: np.random.Generato
     return worst_band, worst_box
 
 
-def test_band_holds_on_the_runtime_error_recursion(inputs, band):
+@pytest.fixture(scope="module")
+def loss_steps(inputs) -> np.ndarray:
+    from hybridcert.certificates.check import scaled_models
+
+    A_c = scaled_models(default_gain_document())["positive_contact"]["continuous"]["A"]
+    return _loss_steps(A_c, inputs.i_T_hs, default_gain_document().sample_time_s, 16)
+
+
+def test_band_holds_on_the_runtime_error_recursion(inputs, band, loss_steps):
     """From the start-up box, and from a zero start (so that the cycles' own terms decide the boxes): every
-    simulated sample within the band and every entry within its box, and the simulated worst case reaches a good
-    part of the bound (it is not vacuous)."""
-    worst_band, worst_box = _simulate_cycles(inputs, band, np.random.default_rng(5), cycles=60)
+    simulated sample within the band (in a loss window, ``|T_hs^|`` within the band plus the loss margin) and every
+    entry within its box, and the simulated worst case reaches a good part of the bound (it is not vacuous)."""
+    worst_band, worst_box = _simulate_cycles(inputs, band, np.random.default_rng(5), cycles=60,
+                                             loss_steps=loss_steps)
     assert worst_band <= 1.0 and worst_box <= 1.0
     zero = replace(inputs, start_box=np.zeros_like(inputs.start_box))
     for seed in (6, 7):
-        worst_band, worst_box = _simulate_cycles(zero, B.error_band(zero), np.random.default_rng(seed), cycles=40)
+        worst_band, worst_box = _simulate_cycles(zero, B.error_band(zero), np.random.default_rng(seed), cycles=40,
+                                                 loss_steps=loss_steps)
         assert 0.4 < worst_band <= 1.0 and 0.4 < worst_box <= 1.0
 
 
+def test_the_loss_forcing_directions_sum_to_the_held_forcing(inputs, loss_steps):
+    """The band's midpoint directions of the loss forcing against the exact sub-interval integrals: they sum to
+    the same ``-(Phi_c - I) e_hs`` (a constant s), and each differs from its exact integral by less than the
+    box the band adds for it."""
+    dirs, box = inputs.loss_forcing["positive_contact"]
+    Phi = inputs.modes["positive_contact"].plant_A
+    n = Phi.shape[0]
+    held = -(Phi - np.eye(n))[:, inputs.i_T_hs]
+    assert np.allclose(loss_steps.sum(axis=0), held, rtol=0, atol=1e-12)
+    assert np.allclose(dirs.sum(axis=1), held, rtol=1e-4, atol=1e-9)
+    assert np.all(np.abs(dirs.T - loss_steps).sum(axis=0) <= box + 1e-15)
+
+
+def test_the_loss_window_bound_holds_and_is_attained_by_a_worst_torque_sequence(inputs, band, loss_steps):
+    """The loss window's T_hs response to the contact law's torque, for one steady gain and the worst signs of ``s``
+    (held per sample) over 300 samples, by the exact sub-interval forcing: below the band's bound, and a good part
+    of it (the bound covers every blend sequence, this is one); the runtime's loss margin is that bound plus the
+    torque itself, and a band without the torque has none."""
+    c = inputs.modes["positive_contact"]
+    i = inputs.i_T_hs
+    S_hs = inputs.S_x[i]
+    step = loss_steps.sum(axis=0)
+    F = c.A - c.G @ c.C
+    N = 300
+    responses = []
+    z = step.copy()
+    for _ in range(N):
+        responses.append(z[i])
+        z = F @ z
+    achieved = inputs.loss_torque * float(np.sum(np.abs(responses))) * S_hs
+    poly = B.SteadyPolytope.build(c.steady_vertices, n_psi=B.TABLE_SAMPLES_MAX + 2 * B.BLOCK_SAMPLES)
+    bound = B.loss_window_bounds(c, inputs.modes["traverse"], poly, inputs.loss_torque,
+                                 inputs.loss_forcing["positive_contact"], B.LOSS_WINDOW_LAGS).mismatch[i] * S_hs
+    assert 0.25 * bound < achieved <= bound
+    assert band.loss_margin_N_m == pytest.approx(bound + inputs.loss_torque * S_hs, rel=1e-9)
+    assert B.error_band(replace(inputs, loss_torque=0.0)).loss_margin_N_m == 0.0
+
+
 @pytest.mark.parametrize("mutant", ["no window mismatch", "no impact forcing"])
-def test_a_band_without_a_term_is_broken_by_the_recursion(inputs, mutant):
+def test_a_band_without_a_term_is_broken_by_the_recursion(inputs, loss_steps, mutant):
     """Mutants of the band's inputs that drop a forcing the runtime meets: the simulated recursion exceeds them."""
     zero = replace(inputs, start_box=np.zeros_like(inputs.start_box))
-    changed = (replace(zero, x_box=0.0 * zero.x_box, u_box=0.0 * zero.u_box) if mutant == "no window mismatch"
-               else replace(zero, impact_forcing=0.0))
-    worst = max(max(_simulate_cycles(zero, B.error_band(changed), np.random.default_rng(seed), cycles=40))
+    changed = {"no window mismatch": replace(zero, x_box=0.0 * zero.x_box, u_box=0.0 * zero.u_box),
+               "no impact forcing": replace(zero, impact_forcing=0.0)}[mutant]
+    worst = max(max(_simulate_cycles(zero, B.error_band(changed), np.random.default_rng(seed), cycles=40,
+                                     loss_steps=loss_steps))
                 for seed in (6, 7))
     assert worst > 1.05
 
@@ -384,10 +462,23 @@ def test_the_undamped_van_gets_a_band_that_check_holds(tmp_path, monkeypatch):
     assert doc.error_band is not None
     assert check_error_band(doc).holds
     contact = doc.error_band.band_N_m["positive_contact"]
-    assert max(contact) == pytest.approx(2968.0, rel=0.01)
+    assert max(contact) == pytest.approx(2860.0, rel=0.01)
     assert contact[-1] == pytest.approx(155.2, rel=0.01)
     assert doc.error_band.traverse_window_N_m == pytest.approx(82.8, rel=0.01)
     monkeypatch.setattr(B, "shaped_margin", lambda linear, b: B.uniform_margin(b))
     monkeypatch.setattr(B, "_CACHE", {})
     with pytest.raises(B.BandError, match="not invariant under one cycle"):
         B.error_band_data(doc)
+
+
+def test_the_nonnegative_exponential_bound_against_scipy():
+    """The band's numpy-only upper bound on ``e^M`` for ``M >= 0`` (check runs without scipy): never below scipy's
+    value and at most 1e-9 above it, over norms from 0.01 to 30."""
+    from scipy.linalg import expm
+
+    rng = np.random.default_rng(3)
+    for scale in (0.01, 0.3, 1.0, 3.0, 30.0):
+        for _ in range(10):
+            N = np.abs(rng.normal(size=(5, 5)) * scale)
+            ratio = B.expm_nonnegative_upper(N) / expm(N)
+            assert 1.0 <= ratio.min() and ratio.max() <= 1.0 + 1e-9
