@@ -81,8 +81,8 @@ BLOCK_SAMPLES = 16
 """Length of the block whose elementwise worst product bounds longer products in modal coordinates."""
 TABLE_SAMPLES_MAX = 400
 """The longest band table per mode [samples]: after it, its last entry holds for every later age."""
-LOSS_WINDOW_LAGS = TABLE_SAMPLES_MAX
-"""Lags of the loss window's response summed one by one; the rest by the block bound's geometric tail."""
+WINDOW_LAGS = TABLE_SAMPLES_MAX
+"""Lags of a window's response summed one by one; the rest by the block bound's geometric tail."""
 TABLE_SETTLED_RTOL = 1e-3
 """A table ends once its transient is below this fraction of its steady value."""
 FIXED_POINT_ITERATIONS = 200
@@ -456,8 +456,9 @@ def stay_bounds(mode: ModeSystem, poly: SteadyPolytope, n_bar: np.ndarray, d_bar
 
 @dataclass(frozen=True)
 class WindowBounds:
-    """The wrong-mode window (observer in mode i, plant in j, at most ``W`` samples): the elementwise largest
-    ``|e(w)| <= T b_exit + mismatch + noise + load + jump`` over ``w = 0..W``."""
+    """A wrong-mode window (observer in mode i, plant in j, for any time until the observer identifies j): at the
+    identification ``|e_v| <= T b_exit + mismatch + noise + load + jump + param`` for the error ``e_v`` to the
+    plant's state with its T_hs replaced by what mode i's model takes it to be, and ``|e - e_v| <= offset``."""
 
     T: np.ndarray
     mismatch: np.ndarray
@@ -465,53 +466,29 @@ class WindowBounds:
     load: np.ndarray
     jump: np.ndarray
     param: np.ndarray  # the plant's (mode j's) parameter error
+    offset: np.ndarray  # the T_hs the error differs by (the torque bound on e_hs)
 
 
-def window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPolytope, E: np.ndarray,
-                  x_box: np.ndarray, u_box: np.ndarray, n_bar: np.ndarray, d_bar: float, W: int,
-                  jump: np.ndarray | None) -> WindowBounds:
-    """Bounds of the error over the wrong-mode window: the observer's steady closed loops, forced by the
-    mismatch ``(A_j - A_i) E xi + (B_j - B_i) u`` (``|xi| <= x_box``, ``|u| <= u_box``), the noise, the load rate and
-    (into contact) the plant's T_hs jump at the impact, ``jump`` (a direction times its bound) at the window's
-    start."""
-    n = observer.A.shape[0]
-    lags = W + 2
-    X = np.hstack([(plant.plant_A - observer.plant_A) @ E, plant.plant_B - observer.plant_B])
-    items: list[tuple[list[np.ndarray], np.ndarray]] = [([np.eye(n)[:, [j]]], np.ones(1)) for j in range(n)]
-    items += [([X], np.concatenate([x_box, u_box])), (observer.steady_gains, n_bar),
-              ([observer.f[:, None]], np.array([d_bar]))]
-    items.append(([jump[:, None]] if jump is not None else [np.zeros((n, 1))], np.ones(1)))
-    items += [(list(Xs), w) for Xs, w in plant.param_items]
-    res = poly.lag_bounds_many(items, lags)
-    T = np.column_stack([res[j][0][: W + 1].max(axis=0) for j in range(n)])
+def torque_window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPolytope, i_hs: int, torque: float,
+                         forcing: tuple[np.ndarray, np.ndarray], n_lags: int) -> WindowBounds:
+    """Bounds of the error a wrong-mode window adds until the observer identifies the plant's mode, for a window
+    of any length (the observer's stay goes on: the stay's own bounds hold for any length).
 
-    def summed(R: np.ndarray) -> np.ndarray:
-        return np.cumsum(R, axis=0)[:W].max(axis=0) if W > 0 else np.zeros(n)
-
-    mismatch, noise, load = (summed(res[n + k][0]) for k in range(3))
-    jump_b = res[n + 3][0][: W + 1].max(axis=0) if jump is not None else np.zeros(n)
-    param = sum((summed(res[n + 4 + j][0]) for j in range(len(plant.param_items))), np.zeros(n))
-    return WindowBounds(T, mismatch, noise, load, jump_b, param)
-
-
-def loss_window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPolytope, loss_torque: float,
-                       forcing: tuple[np.ndarray, np.ndarray], n_lags: int) -> WindowBounds:
-    """Bounds of the error a loss of contact adds until the observer identifies it, for a window of any length.
-
-    While the plant is in the gap and the observer still in contact, the plant's state with its T_hs replaced by
-    ``s``, the torque the contact law gives at the plant's motion (``k`` times the lash opened plus ``c`` times its
-    opening speed; 0 at the loss, and before it), obeys the contact model exactly in continuous time, forced by
-    ``-A_c e_hs s(t)``; over a sample that is ``-int_0^T e^(A_c (T - t)) A_c e_hs s(t) dt``, inside
-    :func:`loss_forcing`'s directions and box times ``|s| <= loss_torque``. Its error to the observer is the
-    contact stay's error (the stay's bounds, for any length) plus the response to this forcing, summed over every
-    lag: finite whatever the window's length. The error itself differs from it by ``e_hs s`` only, which the reset
-    into the traverse (``T_hs^ := 0``) removes. ``T`` is the identity: the stay's exit box is already the box at
-    the identification."""
+    Leaving contact (observer in contact, plant in the gap): the plant's state with its T_hs (0) replaced by ``s``,
+    the torque the contact law gives at the plant's motion (``k`` times the lash opened plus ``c`` times its opening
+    speed; 0 at the loss), obeys the contact model exactly in continuous time, forced by ``-A_c e_hs s(t)``.
+    Entering contact (observer in the traverse, plant in contact): the plant's state with its T_hs replaced by 0
+    obeys the traverse model, forced by ``g T_hs(t)``, ``g`` the contact model's T_hs column on the other states.
+    Either forcing is, over a sample, inside :func:`window_forcing`'s directions and box times ``|torque|``; the
+    response is summed over every lag (finite whatever the window's length) and the error differs from ``e_v`` by
+    the torque on T_hs (``offset``): the reset into the traverse removes it, the impact reset replaces T_hs^, after
+    the flank timeout it stays. ``T`` is the identity: the stay's exit box is already the box at the
+    identification."""
     n = observer.A.shape[0]
     directions, box = forcing
-    items: list[tuple[list[np.ndarray], np.ndarray]] = [([directions[:, [j]]], np.array([loss_torque]))
+    items: list[tuple[list[np.ndarray], np.ndarray]] = [([directions[:, [j]]], np.array([torque]))
                                                          for j in range(directions.shape[1])]
-    items.append(([np.diag(box)], np.full(n, loss_torque)))
+    items.append(([np.diag(box)], np.full(n, torque)))
     items += [(list(Xs), w) for Xs, w in plant.param_items]
     res = poly.lag_bounds_many(items, n_lags)
 
@@ -523,33 +500,50 @@ def loss_window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPoly
     mismatch = sum((total(k) for k in range(q)), np.zeros(n))
     param = sum((total(q + j) for j in range(len(plant.param_items))), np.zeros(n))
     zero = np.zeros(n)
-    return WindowBounds(np.eye(n), mismatch, zero, zero, zero, param)
+    return WindowBounds(np.eye(n), mismatch, zero, zero, zero, param, np.eye(n)[i_hs] * torque)
 
 
-LOSS_FORCING_PIECES = 16
-"""Sub-intervals of a sample over which the loss window's forcing is split (its directions)."""
+WINDOW_FORCING_PIECES = 16
+"""Sub-intervals of a sample over which a window's forcing is split (its directions)."""
 
 
-def loss_forcing(A_c: np.ndarray, i_hs: int, sample_time_s: float, pieces: int = LOSS_FORCING_PIECES
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """The loss window's forcing per sample, ``-int_0^T g(t) s(t) dt`` with ``g(t) = e^(A_c (T - t)) A_c e_hs``
-    per unit ``|s|``: on each of ``pieces`` sub-intervals of length ``h``, ``g`` at its midpoint times ``h`` is a
-    direction, and ``|g(t) - g(mid)| <= |A_c| e^(|A_c| T) |A_c e_hs| h / 2`` (entrywise, as ``|e^(A t)| <=
-    e^(|A| t)``) gives the box ``T h / 2 |A_c| e^(|A_c| T) |A_c e_hs|``. Returns (directions ``(n, pieces)``, box
-    ``(n,)``), scaled, both per unit (scaled) torque."""
+def window_forcing(A: np.ndarray, column: np.ndarray, sample_time_s: float, pieces: int = WINDOW_FORCING_PIECES
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """A window's forcing per sample, ``int_0^T g(t) s(t) dt`` with ``g(t) = e^(A (T - t)) column`` per unit
+    ``|s|``: on each of ``pieces`` sub-intervals of length ``h``, ``g`` at its midpoint times ``h`` is a direction,
+    and ``|g(t) - g(mid)| <= |A| e^(|A| T) |column| h / 2`` (entrywise, as ``|e^(A t)| <= e^(|A| t)``) gives the
+    box ``T h / 2 |A| e^(|A| T) |column|``. Returns (directions ``(n, pieces)``, box ``(n,)``), scaled, both per
+    unit (scaled) torque."""
     T = sample_time_s
     h = T / pieces
-    col = A_c[:, i_hs]
-    half, step = bounds.expm(A_c * (h / 2.0)), bounds.expm(A_c * h)
-    dirs = np.empty((A_c.shape[0], pieces))
-    g = half @ col * h  # the last piece's midpoint, T - h / 2 before the sample's end: e^(A h / 2) A e_hs h
+    col = np.asarray(column, dtype=float)
+    half, step = bounds.expm(A * (h / 2.0)), bounds.expm(A * h)
+    dirs = np.empty((A.shape[0], pieces))
+    g = half @ col * h  # the last piece's midpoint, h / 2 before the sample's end
     for j in range(pieces - 1, -1, -1):
-        dirs[:, j] = -g
+        dirs[:, j] = g
         g = step @ g
-    absA = np.abs(A_c)
+    absA = np.abs(A)
     box = T * h / 2.0 * (absA @ expm_nonnegative_upper(absA * T) @ np.abs(col))
     # the directions' rounding (relative 1e-12 of each, far above double precision's) goes into the box
     return dirs, box + 1e-12 * np.abs(dirs).sum(axis=1)
+
+
+def loss_forcing(A_c: np.ndarray, i_hs: int, sample_time_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The loss of contact's forcing per sample and unit torque: :func:`window_forcing` of the contact model with
+    ``-A_c e_hs``."""
+    return window_forcing(A_c, -A_c[:, i_hs], sample_time_s)
+
+
+def entry_forcing(A_t: np.ndarray, A_c: np.ndarray, i_hs: int, sample_time_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The late entry into contact's forcing per sample and unit torque: :func:`window_forcing` of the traverse
+    model with ``g``, the contact model's T_hs column on the other states (``T_hs`` acts on them only in contact;
+    the traverse model's T_hs column is 0)."""
+    if np.any(A_t[:, i_hs]):
+        raise ValueError("the traverse model's T_hs column is not 0")
+    g = A_c[:, i_hs].copy()
+    g[i_hs] = 0.0
+    return window_forcing(A_t, g, sample_time_s)
 
 
 def _scaling(M: np.ndarray) -> tuple[np.ndarray, int]:
@@ -605,14 +599,14 @@ class BandInputs:
     E: np.ndarray
     x_box: np.ndarray  # envelope box (contact); T_hs is 0 in the traverse
     u_box: np.ndarray
-    jump_N_m: float
     R_impact: np.ndarray
     impact_forcing: float  # scaled |T_hs - h x| at the impact reset
     start_box: np.ndarray  # scaled
-    window_samples: int  # entering contact: the impact identified within Delta
     right_samples: int  # samples of a stay after its identification that the cycle counts (D - Delta)
     loss_torque: float  # scaled bound on the contact law's torque at the plant's motion until a loss is identified
     loss_forcing: dict[str, tuple[np.ndarray, np.ndarray]]  # per contact mode, :func:`loss_forcing` (scaled)
+    entry_torque: float  # scaled bound on the plant's |T_hs| from an impact until it is identified
+    entry_forcing: dict[str, tuple[np.ndarray, np.ndarray]]  # per contact mode, :func:`entry_forcing` (scaled)
     loss_step_N_m: float  # the most |T_hs| is at the last sample before contact is lost
     R_cov: np.ndarray  # sensor-noise covariance (scaled)
     Q_cov: dict[str, np.ndarray]  # per mode, free and loaded process noise (scaled, per sample)
@@ -666,9 +660,11 @@ def _cycle(b: dict[str, np.ndarray], stays: dict[str, StayBounds], windows: dict
     out[TRAVERSE] = np.maximum(*into_t)
     t_exit = exit_box(TRAVERSE)
     for c in CONTACT_LABELS:
-        v = through(windows[(TRAVERSE, c)], t_exit)
-        impact = np.abs(inp.R_impact) @ v + e_hs * (fi * inp.impact_forcing)
-        out[c] = np.maximum(impact, v)  # an entry after the impact's evidence, or after the timeout
+        win = windows[(TRAVERSE, c)]
+        v = through(win, t_exit)
+        impact = np.abs(inp.R_impact) @ v + e_hs * (fi * inp.impact_forcing)  # R_impact drops v's T_hs
+        timeout = v + fi * win.offset  # no reset: the plant's T_hs is the error's T_hs beyond e_v's
+        out[c] = np.maximum(impact, timeout)  # an entry after the impact's evidence, or after the timeout
     return out
 
 
@@ -876,7 +872,7 @@ def _tables(stays: dict[str, StayBounds], windows: dict[tuple[str, str], WindowB
         exit_ = st.T_sup @ b0[TRAVERSE] + f["noise"] * st.noise_sup + f["load_rate"] * st.load_sup \
             + f["parameter"] * st.param_sup
         return max(float((w.T @ exit_ + f["mismatch"] * w.mismatch + f["noise"] * w.noise + f["load_rate"] * w.load
-                          + f["impact"] * w.jump + f["parameter"] * w.param)[inp.i_T_hs] * S_hs)
+                          + f["impact"] * (w.jump + w.offset) + f["parameter"] * w.param)[inp.i_T_hs] * S_hs)
                    for w in (windows[(TRAVERSE, c)] for c in CONTACT_LABELS))
 
     band = {label: tuple(float(v) for v in table(label, boxes, on)) for label in inp.modes}
@@ -949,11 +945,11 @@ def error_band(inp: BandInputs) -> ErrorBand:
 def _loss_margin(windows: dict[tuple[str, str], WindowBounds], inp: BandInputs) -> float:
     """How far ``|T_hs^|`` can be above the contact band while the plant is in the gap and the observer has not
     identified it [N m]: the T_hs component of the loss window's response plus the contact law's torque itself
-    (``T_hs^ = s - e_v,hs``, :func:`loss_window_bounds`). Once a sample may have been the last in contact, the
+    (``T_hs^ = s - e_v,hs``, :func:`torque_window_bounds`). Once a sample may have been the last in contact, the
     runtime includes ``|T_hs^|`` in the band for as long as ``side T_hs^`` stays within the band plus this."""
     S_hs = inp.S_x[inp.i_T_hs]
-    return float(max(windows[(c, TRAVERSE)].mismatch[inp.i_T_hs] for c in CONTACT_LABELS) * S_hs
-                 + inp.loss_torque * S_hs)
+    return float(max((w.mismatch + w.offset)[inp.i_T_hs] for w in (windows[(c, TRAVERSE)] for c in CONTACT_LABELS))
+                 * S_hs)
 
 
 def _error_band(inp: BandInputs) -> ErrorBand:
@@ -966,7 +962,6 @@ def _error_band(inp: BandInputs) -> ErrorBand:
     """
     polys: dict[str, SteadyPolytope] = {}
     stays: dict[str, StayBounds] = {}
-    S_hs = inp.S_x[inp.i_T_hs]
     lengths = {}
     for label, mode in inp.modes.items():
         same = next((o for o in polys if _same_estimator(inp.modes[o], mode)), None)
@@ -977,9 +972,6 @@ def _error_band(inp: BandInputs) -> ErrorBand:
         polys[label] = poly
         lengths[label] = _table_length(poly, mode)
         stays[label] = stay_bounds(mode, poly, inp.n_bar, inp.d_bar, lengths[label], inp.right_samples)
-    n = len(inp.S_x)
-    e_hs = np.eye(n)[:, inp.i_T_hs]
-    jump = e_hs * (inp.jump_N_m / S_hs)
     windows: dict[tuple[str, str], WindowBounds] = {}
     for c in CONTACT_LABELS:
         # the two contact modes usually share their models and estimator: their windows are then the same
@@ -989,11 +981,11 @@ def _error_band(inp: BandInputs) -> ErrorBand:
             windows[(c, TRAVERSE)] = windows[(twin, TRAVERSE)]
             windows[(TRAVERSE, c)] = windows[(TRAVERSE, twin)]
             continue
-        windows[(c, TRAVERSE)] = loss_window_bounds(inp.modes[c], inp.modes[TRAVERSE], polys[c], inp.loss_torque,
-                                                    inp.loss_forcing[c], LOSS_WINDOW_LAGS)
-        windows[(TRAVERSE, c)] = window_bounds(inp.modes[TRAVERSE], inp.modes[c], polys[TRAVERSE], inp.E,
-                                               inp.x_box, inp.u_box, inp.n_bar, inp.d_bar, inp.window_samples,
-                                               jump)
+        windows[(c, TRAVERSE)] = torque_window_bounds(inp.modes[c], inp.modes[TRAVERSE], polys[c], inp.i_T_hs,
+                                                      inp.loss_torque, inp.loss_forcing[c], WINDOW_LAGS)
+        windows[(TRAVERSE, c)] = torque_window_bounds(inp.modes[TRAVERSE], inp.modes[c], polys[TRAVERSE],
+                                                      inp.i_T_hs, inp.entry_torque, inp.entry_forcing[c],
+                                                      WINDOW_LAGS)
     band, t_window, terms, boxes, iterations = _tables(stays, windows, inp, NOMINAL_TERMS)
     robust = None
     if any(m.param_items for m in inp.modes.values()):
@@ -1131,28 +1123,30 @@ def band_inputs(doc: Any) -> BandInputs:
                                     damping_N_m_s_per_rad=rt.half_shaft_damping_N_m_s_per_rad,
                                     gear_ratio=rt.gear_ratio, S_T_hs=S_x[i_hs], S_omega_m=S_x[i_wm],
                                     S_omega_w=S_x[i_ww], shaft_torque=rt.impact_shaft_torque)
-    forcing = bounds.impact_forcing_magnitude(T_hs_jump_N_m=env["T_hs_jump_N_m"],
+    forcing = bounds.impact_forcing_magnitude(entry_torque_N_m=env["entry_window_torque_N_m"],
                                               twist_rate_rad_s=env["twist_rate_rad_s"],
                                               damping_N_m_s_per_rad=rt.half_shaft_damping_N_m_s_per_rad,
                                               S_T_hs=S_x[i_hs], shaft_torque=rt.impact_shaft_torque,
-                                              stiffness_N_m_per_rad=rt.half_shaft_stiffness_N_m_per_rad,
-                                              delay_s=spec.detection_delay_s, T_hs_max_N_m=env["T_hs_N_m"])
+                                              T_hs_max_N_m=env["T_hs_N_m"])
     start = np.zeros(len(names))
     for k, name in enumerate(names):
         if name in doc.output_names:
             start[k] = n_bar[doc.output_names.index(name)]
     start[i_hs] = env["T_hs_N_m"] / S_x[i_hs]
     start[names.index("T_load_N_m")] = env["T_load_N_m"] / S_x[names.index("T_load_N_m")]
-    W_samples = math.ceil(spec.detection_delay_s / Ts - 1e-9)
-    # the loss of contact's window: the contact law's torque at the plant's motion drives the contact model
+    # the windows: leaving contact, the contact law's torque at the plant's motion drives the contact model;
+    # entering it, the plant's T_hs drives the traverse model
     loss_torque = float(env["loss_window_torque_N_m"]) / S_x[i_hs]
     forcing_loss = {c: loss_forcing(models[c]["continuous"]["A"], i_hs, Ts) for c in CONTACT_LABELS}
+    entry_torque = float(env["entry_window_torque_N_m"]) / S_x[i_hs]
+    A_t = models[TRAVERSE]["continuous"]["A"]
+    forcing_entry = {c: entry_forcing(A_t, models[c]["continuous"]["A"], i_hs, Ts) for c in CONTACT_LABELS}
     return BandInputs(
         modes=modes, S_x=S_x, i_T_hs=i_hs, n_bar=n_bar, d_bar=float(spec.load_rate_bound_N_m_per_s),
-        E=_envelope_map(doc), x_box=x_box, u_box=u_box, jump_N_m=float(env["T_hs_jump_N_m"]), R_impact=R_imp,
-        impact_forcing=float(forcing), start_box=start, window_samples=W_samples,
+        E=_envelope_map(doc), x_box=x_box, u_box=u_box, R_impact=R_imp, impact_forcing=float(forcing),
+        start_box=start,
         right_samples=bounds.right_mode_samples(spec.min_dwell_s, spec.detection_delay_s, Ts),
-        loss_torque=loss_torque, loss_forcing=forcing_loss,
+        loss_torque=loss_torque, loss_forcing=forcing_loss, entry_torque=entry_torque, entry_forcing=forcing_entry,
         loss_step_N_m=float(env["T_hs_loss_rate_N_m_per_s"]) * Ts, R_cov=R_cov, Q_cov=Q_cov, Q_cov_loaded=Q_loaded,
         entry_cov=np.diag(entry_std**2),
     )

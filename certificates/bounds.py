@@ -946,25 +946,19 @@ def impact_reset_map(n: int, i_T_hs: int, i_omega_m: int, i_omega_w: int, *, dam
     return R
 
 
-def impact_forcing_magnitude(*, T_hs_jump_N_m: float, twist_rate_rad_s: float, damping_N_m_s_per_rad: float,
-                             S_T_hs: float, shaft_torque: bool, stiffness_N_m_per_rad: float, delay_s: float,
-                             T_hs_max_N_m: float) -> float:
+def impact_forcing_magnitude(*, entry_torque_N_m: float, twist_rate_rad_s: float, damping_N_m_s_per_rad: float,
+                             S_T_hs: float, shaft_torque: bool, T_hs_max_N_m: float) -> float:
     """Bound on the scaled forcing ``|T_hs - h x|`` of :func:`impact_reset_map` at the reset (or re-run) sample.
 
-    The reset is applied within the detection delay Delta of the impact (the identification assumption; the
-    back-dated re-run moves it earlier, at most to the sample before the impact). Before the impact ``T_hs = 0``
-    and ``|c omega_rel| <= c twist_rate``; at the impact the twist is 0, so ``T_hs - c omega_rel = k twist`` with
-    the twist grown by at most ``twist_rate Delta`` since: ``|T_hs - c omega_rel| <= max(c twist_rate,
-    k twist_rate Delta)``, and never more than ``T_hs_max + c twist_rate`` (the envelope). With
-    ``impact_shaft_torque`` off (``T_hs^ := 0``) the forcing is ``|T_hs| <= min(T_hs_max, T_hs_jump + k twist_rate
-    Delta)``. Scaled by ``S_T_hs``.
+    The reset comes when the impact is identified, at any time, while the plant's ``|T_hs|`` stays within
+    ``entry_torque_N_m`` (the window into contact's assumption; the back-dated re-run moves it earlier, at most to
+    the sample before the impact, where ``T_hs = 0``): ``|T_hs - c omega_rel| <= entry_torque + c twist_rate``,
+    never more than ``T_hs_max + c twist_rate`` (the envelope). With ``impact_shaft_torque`` off (``T_hs^ := 0``)
+    the forcing is ``|T_hs| <= min(entry_torque, T_hs_max)``. Scaled by ``S_T_hs``.
     """
-    c, k, w = float(damping_N_m_s_per_rad), float(stiffness_N_m_per_rad), float(twist_rate_rad_s)
-    spring = k * w * float(delay_s)
-    if shaft_torque:
-        value = min(max(c * w, spring), float(T_hs_max_N_m) + c * w)
-    else:
-        value = min(float(T_hs_max_N_m), float(T_hs_jump_N_m) + spring)
+    c, w = float(damping_N_m_s_per_rad), float(twist_rate_rad_s)
+    torque = min(float(entry_torque_N_m), float(T_hs_max_N_m))
+    value = torque + c * w if shaft_torque else torque
     return value / float(S_T_hs)
 
 
@@ -1063,10 +1057,17 @@ def loss_forcing_P_norm(P: np.ndarray, directions: np.ndarray, box: np.ndarray, 
                             + float(np.asarray(box) @ np.linalg.norm(Ph, axis=0)))
 
 
+def one_step_growth(P: np.ndarray, vertices: Sequence[np.ndarray]) -> float:
+    """``g1 = max_v ||P^1/2 M_v P^-1/2||``: the largest one-step P-norm of the steady closed loops on the whole
+    space (:func:`dwell_time_bound`'s windows of any length)."""
+    S, R = sqrtm_psd(P), inv_sqrtm_psd(P)
+    return float(max(spectral_norms(S @ np.stack(list(vertices)) @ R)))
+
+
 def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_forcing: float, mu: float,
                      dwell_s: float, delay_s: float, sample_time_s: float, V_P: float, W_P: float, J_P: float,
                      P_inv_sqrt_norm: float, entry: tuple[float, float] | None = None,
-                     impact: ImpactCycle | None = None, loss: tuple[float, float] | None = None
+                     impact: ImpactCycle | None = None, windows: tuple[float, float, float, float] | None = None
                      ) -> tuple[float, float]:
     r"""(rho, Z) of the dwell-time ultimate bound (docs/design.md §5, the rigorous form of Eqs. 30-35).
 
@@ -1098,14 +1099,18 @@ def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_for
     ``entry``: the ``(contract, accumulation)`` of a gain schedule at the start of each stay
     (:func:`entry_schedule_terms`), replacing ``d(D - Delta)`` and ``W_P u``.
 
-    ``loss`` (discrete family): ``(V_S, V_P_into_contact)``, a loss of contact identified at any time. A contact
-    stay then ends in a window of any length in which the contact stay goes on (its steady loops contract by r, so
-    the window's growth is at most 1), forced by the contact law's torque at the plant's motion, ``V_S`` per sample
-    (:func:`loss_forcing_P_norm`), at most ``V_S / (1 - r)`` in all; the reset into the traverse removes the rest
-    of the error (T_hs). Only a traverse ends in a window of at most Delta, into contact, with the growth g, the
-    jump and the mismatch ``V_P_into_contact`` of the traverse observer. So a contact cycle gives ``rho_c =
-    sqrt(mu) d(D - Delta)`` (impact: ``contract_i``) and ``sigma_c + V_S / (1 - r)`` (impact: plus ``K_i``), a
-    traverse cycle ``sqrt(mu) d(D - Delta) g`` and ``g (J_P + sigma) + (V_P_into_contact + W_P) f``.
+    ``windows`` (discrete family): ``(V_S, V_W, J_W, g1)``, every switch identified at any time (each window
+    bounded by a torque instead of Delta; each stay lasting D - Delta after its identification). A stay then ends
+    in a window of any length in which the observer's stay goes on. Its steady loops ``M = W M_o W^T`` contract by
+    r on their mode's subspace, where they map everything, so ``||M_k ... M_1||_P <= r^(k-1) g1`` with ``g1`` the
+    largest one-step P-norm of a steady vertex on the whole space: the window's growth is at most ``G = max(1,
+    g1)`` and a forcing ``w`` adds at most ``||w||_P (1 + g1 / (1 - r))`` over any length. The forcing per sample is
+    the contact law's torque at the plant's motion out of contact, ``V_S``, or the plant's T_hs into contact,
+    ``V_W`` (:func:`loss_forcing_P_norm`); the error differs from the window's by the torque on T_hs: the reset
+    into the traverse removes it, into contact it adds ``J_W`` (the impact reset replaces T_hs^ instead: its forcing
+    ``K_i``). So ``rho = G max(sqrt(mu) d(D - Delta), contract_i)``, and the per-cycle forcing is the largest of a
+    contact stay's ``G sigma + V_S (1 + g1 / (1 - r))`` (impact: ``G (sigma_i + K_i)``), and a traverse's ``G sigma +
+    V_W (1 + g1 / (1 - r)) + J_W``; g, f, J_P and V_P are not used.
     """
     if time == "continuous":
         contract = math.exp(-rate * (dwell_s - delay_s))
@@ -1116,19 +1121,18 @@ def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_for
     stay_noise = W_P * ultimate
     if entry is not None:
         contract, stay_noise = entry
-    if loss is not None:
+    if windows is not None:
         if time != "discrete" or not 0.0 <= rate < 1.0:
-            raise ValueError("a loss window of any length needs discrete time and a contraction r < 1")
-        V_S, V_into = loss
-        out_of_contact = V_S / (1.0 - rate)
-        rho = math.sqrt(mu) * contract * max(window_growth, 1.0)
-        per_cycle = max(stay_noise + out_of_contact,
-                        window_growth * (J_P + stay_noise) + (V_into + W_P) * window_forcing)
+            raise ValueError("windows of any length need discrete time and a contraction r < 1")
+        V_S, V_W, J_W, g1 = windows
+        G, summed = max(1.0, g1), 1.0 + g1 / (1.0 - rate)
+        rho = math.sqrt(mu) * contract * G
+        per_cycle = max(G * stay_noise + V_S * summed, G * stay_noise + V_W * summed + J_W)
         mu_star, after_reset = mu, 0.0
         if impact is not None:
-            rho = max(rho, impact.contract)
-            per_cycle = max(per_cycle, impact.noise_sum + impact.forcing_gain * impact.forcing_magnitude
-                            + out_of_contact)
+            rho = max(rho, G * impact.contract)
+            per_cycle = max(per_cycle, G * (impact.noise_sum + impact.forcing_gain * impact.forcing_magnitude)
+                            + V_S * summed)
             mu_star = max(mu, impact.mu)
             after_reset = impact.reset_gain * impact.forcing_magnitude
         if rho >= 1.0:

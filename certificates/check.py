@@ -229,18 +229,22 @@ def dwell_time_rho_Z(data: dict) -> tuple[float, float]:
             impact = _impact_cycle(data, P, rate, closed, vertices, entry_closed, scheduled, W_P, entry)
         except ValueError as err:
             raise DwellTimeNotCertified(f"impact cycle: {err}") from None
-    loss = None
-    if "loss_torque" in data:  # discrete: a loss of contact identified at any time (bounds.dwell_time_bound)
-        torque = float(data["loss_torque"])
-        V_S = max(bounds.loss_forcing_P_norm(P, matrix(f, "directions"), np.asarray(f["box"], dtype=float), torque)
-                  for f in data["loss_forcing"])
-        into = data["mismatches"][MODE_LABELS.index("traverse")]
-        loss = (V_S, bounds.mismatch_forcing_P_norm(
-            P, [{k: np.asarray(v, dtype=float) if k != "plant_mode" else v for k, v in m.items()} for m in into]))
+    windows = None
+    if "loss_torque" in data:  # discrete: every switch identified at any time (bounds.dwell_time_bound)
+
+        def worst(key: str, torque: float) -> float:
+            return max(bounds.loss_forcing_P_norm(P, matrix(f, "directions"), np.asarray(f["box"], dtype=float),
+                                                  torque) for f in data[key])
+
+        entry_torque = float(data["entry_torque"])
+        i_hs = int(np.flatnonzero(matrix(data, "jump_direction")[:, 0])[0])
+        windows = (worst("loss_forcing", float(data["loss_torque"])), worst("entry_forcing", entry_torque),
+                   bounds.ball_forcing_P_norm(P, np.eye(P.shape[0])[:, [i_hs]], entry_torque),
+                   bounds.one_step_growth(P, vertices))
     rho, Z = bounds.dwell_time_bound(
         time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=float(data["dwell_s"]),
         delay_s=float(data["delay_s"]), sample_time_s=float(data["sample_time_s"]), V_P=V_P, W_P=W_P, J_P=J_P,
-        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)), entry=entry, impact=impact, loss=loss,
+        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)), entry=entry, impact=impact, windows=windows,
     )
     return float(rho), float(Z)
 
@@ -638,12 +642,18 @@ def rebuild_record(doc: GainDocument, expected: ExpectedRecord, stored: Certific
             if math.isfinite(summary.ultimate_bound) else math.inf}
     if time == "discrete":
         data.update(_impact_rebuilt(doc, n))
-        from hybridcert.certificates.band import loss_forcing
+        from hybridcert.certificates.band import entry_forcing, loss_forcing
 
-        Ts = doc.sample_time_s
-        data["loss_torque"] = spec.envelope["loss_window_torque_N_m"] / doc.scaling.states["T_hs_N_m"]
+        Ts, S_hs = doc.sample_time_s, doc.scaling.states["T_hs_N_m"]
+        contact = [m for m in MODE_LABELS if m != "traverse"]
+        A_t = models["traverse"]["continuous"]["A"]
+        data["loss_torque"] = spec.envelope["loss_window_torque_N_m"] / S_hs
         data["loss_forcing"] = [dict(zip(("directions", "box"), loss_forcing(models[m]["continuous"]["A"], i_hs, Ts),
-                                         strict=True), mode=m) for m in MODE_LABELS if m != "traverse"]
+                                         strict=True), mode=m) for m in contact]
+        data["entry_torque"] = spec.envelope["entry_window_torque_N_m"] / S_hs
+        data["entry_forcing"] = [dict(zip(("directions", "box"),
+                                          entry_forcing(A_t, models[m]["continuous"]["A"], i_hs, Ts), strict=True),
+                                      mode=m) for m in contact]
     del stored  # the claim is the summary's, not the record's copy (which must equal it)
     return data, rec.dwell_assumptions(spec.min_dwell_s, spec.detection_delay_s, spec.convergence_rate_per_s,
                                        spec.envelope, n_bar, d_bar)
@@ -664,10 +674,9 @@ def _impact_rebuilt(doc: GainDocument, n: int) -> dict[str, Any]:
     return {"impact_shaft_torque": rt.impact_shaft_torque, "impact_backdate_samples": rt.impact_backdate_samples,
             "impact_resets": [{"to": a, "from": frm, "R": R} for a, m in enumerate(MODE_LABELS) if m != "traverse"],
             "impact_forcing_magnitude": bounds.impact_forcing_magnitude(
-                T_hs_jump_N_m=env["T_hs_jump_N_m"], twist_rate_rad_s=env["twist_rate_rad_s"],
+                entry_torque_N_m=env["entry_window_torque_N_m"], twist_rate_rad_s=env["twist_rate_rad_s"],
                 damping_N_m_s_per_rad=rt.half_shaft_damping_N_m_s_per_rad, S_T_hs=S["T_hs_N_m"],
-                shaft_torque=rt.impact_shaft_torque, stiffness_N_m_per_rad=rt.half_shaft_stiffness_N_m_per_rad,
-                delay_s=doc.spec.detection_delay_s, T_hs_max_N_m=env["T_hs_N_m"])}
+                shaft_torque=rt.impact_shaft_torque, T_hs_max_N_m=env["T_hs_N_m"])}
 
 
 def _result(rid: str, kind: str, time: str, mode: str | None, problems: list[str], what: str) -> CheckResult:

@@ -37,9 +37,11 @@ COVERAGE = {
     "contact -> traverse": ("not the identification itself (no certificate bounds when the guard fires); "
                             "error_band/discrete and dwell_time/discrete cover it identified at any time, with "
                             "envelope.loss_window_torque_N_m and the traverse lasting D - Delta after it "
-                            "(traverse_left_after_loss_identification_s), measured on every run"),
-    "traverse -> contact": ("no certificate: identification within Delta is an assumption of dwell_time/discrete "
-                            "and error_band/discrete, measured on every run (contact_identified_within_delta)"),
+                            "(stay_left_after_identification_s), measured on every run"),
+    "traverse -> contact": ("not the identification itself (no certificate bounds when the flank is reached or the "
+                            "impact's evidence rises); error_band/discrete and dwell_time/discrete cover it "
+                            "identified at any time, with envelope.entry_window_torque_N_m and the contact lasting "
+                            "D - Delta after it (stay_left_after_identification_s), measured on every run"),
 }
 """Per transition kind, what covers its identification."""
 

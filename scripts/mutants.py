@@ -14,7 +14,8 @@ nothing.
 Mutants:
 
 ``Z_without_jump``
-    the dwell-time ultimate bound leaves out the plant's T_hs jump at contact entry (``J_P = 0``);
+    the dwell-time ultimate bound leaves out the plant's T_hs at contact entry (``J_P = 0``; with windows of any
+    length ``J_W = 0``);
 ``check_skips_loaded_decay``
     ``check`` holds every ``decay/estimation_loaded`` record without recomputing it;
 ``dwell_verdict_always_kept``
@@ -47,7 +48,8 @@ def _z_without_jump() -> None:
     original = bounds.dwell_time_bound
 
     def mutant(**kw):
-        return original(**{**kw, "J_P": 0.0})
+        windows = kw.get("windows")  # windows of any length: the plant's T_hs at the identification into contact
+        return original(**{**kw, "J_P": 0.0, "windows": None if windows is None else (*windows[:2], 0.0, windows[3])})
 
     bounds.dwell_time_bound = mutant
 

@@ -153,13 +153,19 @@ def _estimation_decay_statement(est: EstimationDesign, mode: str, what: str, lhs
 
 
 def _loss_data(est: EstimationDesign) -> dict:
-    """The discrete dwell record's loss of contact window: the contact law's torque bound (scaled) and its forcing
-    per contact mode (directions and box per unit torque); empty for the continuous family."""
-    if est.loss_torque is None:
+    """The discrete dwell record's windows of any length: out of contact the contact law's torque bound, into it
+    the plant's T_hs bound (scaled), each with its forcing per contact mode (directions and box per unit torque);
+    empty for the continuous family."""
+    if est.windows is None:
         return {}
-    return {"loss_torque": est.loss_torque,
-            "loss_forcing": [{"mode": m.label, "directions": d, "box": b} for m, (d, b) in est.loss_forcing.items()],
-            "V_S": est.loss[0], "V_P_into_contact": est.loss[1]}
+    (loss_t, entry_t), (loss_f, entry_f) = est.window_torques, est.window_forcings
+
+    def listed(forcing: dict) -> list[dict]:
+        return [{"mode": m.label, "directions": d, "box": b} for m, (d, b) in forcing.items()]
+
+    return {"loss_torque": loss_t, "loss_forcing": listed(loss_f), "entry_torque": entry_t,
+            "entry_forcing": listed(entry_f), "V_S": est.windows[0], "V_W": est.windows[1], "J_W": est.windows[2],
+            "one_step_growth": est.windows[3]}
 
 
 def _impact_data(est: EstimationDesign, modes) -> dict:

@@ -39,6 +39,7 @@ envelope:
   T_hs_jump_N_m: 150.0            # c x twist rate at an impact
   T_hs_loss_rate_N_m_per_s: 10000.0  # |dT_hs/dt| as contact is lost (the default scenarios: at most 2 400)
   loss_window_torque_N_m: 60.0    # until a loss of contact is identified: k x lash opened + c x its opening speed
+  entry_window_torque_N_m: 150.0  # from an impact until it is identified: the plant's |T_hs|
 error_scale:
   T_m_N_m: 0.5                    # the torque signal's noise level
   omega_m_rad_s: 0.05             # the resolver speed's noise level

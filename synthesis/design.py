@@ -327,11 +327,12 @@ class EstimationDesign:
     impact_reset: np.ndarray | None = None  # R_imp (bounds.impact_reset_map)
     impact_shaft_torque: bool = DEFAULT_IMPACT_SHAFT_TORQUE  # the runtime options it was certified for
     impact_backdate_samples: int = DEFAULT_IMPACT_BACKDATE_SAMPLES
-    # discrete: a loss of contact identified at any time, its forcing by the contact law's torque (scaled) per
-    # contact mode, (directions, box) per unit torque (certificates.band.loss_forcing), and (V_S, V_P into contact)
-    loss_torque: float | None = None
-    loss_forcing: dict[Mode, tuple[np.ndarray, np.ndarray]] | None = None
-    loss: tuple[float, float] | None = None
+    # discrete: every switch identified at any time, each window bounded by a torque (scaled): out of contact, into
+    # contact; their forcings per contact mode, (directions, box) per unit torque (certificates.band.loss_forcing,
+    # entry_forcing); and (V_S, V_W, J_W) of bounds.dwell_time_bound
+    window_torques: tuple[float, float] | None = None
+    window_forcings: tuple[dict[Mode, tuple[np.ndarray, np.ndarray]], ...] | None = None
+    windows: tuple[float, float, float] | None = None
 
 
 def measurement_noise_covariance(params: PowertrainParams, scaling: Scaling) -> np.ndarray:
@@ -669,27 +670,32 @@ def certify_dwell_time(params: PowertrainParams, spec: DesignSpec, modes: dict[M
     if time == "discrete" and (impact_shaft_torque or impact_backdate_samples > 0):
         R_imp, impact = impact_cycle(params, spec, modes, scaling, family, W_P, entry, impact_shaft_torque,
                                      impact_backdate_samples)
-    loss_torque, loss_forcing, loss = None, None, None
+    windows = None
     if time == "discrete":
-        from hybridcert.certificates.band import loss_forcing as band_loss_forcing
+        from hybridcert.certificates.band import entry_forcing, loss_forcing
 
-        loss_torque = spec.envelope.loss_window_torque_N_m / scaling.S_x[i_hs, i_hs]
-        loss_forcing = {m: band_loss_forcing(modes[m].A, i_hs, spec.sample_time_s) for m in MODES
-                        if contact_side(m) != 0}
-        V_S = max(bounds.loss_forcing_P_norm(P, d, b, loss_torque) for d, b in loss_forcing.values())
-        loss = (V_S, bounds.mismatch_forcing_P_norm(P, list(mism[Mode.TRAVERSE])))
+        S_hs, Ts = scaling.S_x[i_hs, i_hs], spec.sample_time_s
+        contact = [m for m in MODES if contact_side(m) != 0]
+        torques = (spec.envelope.loss_window_torque_N_m / S_hs, spec.envelope.entry_window_torque_N_m / S_hs)
+        forcings = ({m: loss_forcing(modes[m].A, i_hs, Ts) for m in contact},
+                    {m: entry_forcing(modes[Mode.TRAVERSE].A, modes[m].A, i_hs, Ts) for m in contact})
+        V_S, V_W = (max(bounds.loss_forcing_P_norm(P, d, b, t) for d, b in f.values())
+                    for t, f in zip(torques, forcings, strict=True))
+        windows = (V_S, V_W, bounds.ball_forcing_P_norm(P, eye[:, [i_hs]], torques[1]),
+                   bounds.one_step_growth(P, vertices))
     rho, Z = bounds.dwell_time_bound(
         time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=spec.min_dwell_s,
         delay_s=spec.detection_delay_s, sample_time_s=spec.sample_time_s, V_P=V_P, W_P=W_P, J_P=J_P,
-        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)), entry=entry, impact=impact, loss=loss,
+        P_inv_sqrt_norm=bounds.spectral_norm(bounds.inv_sqrtm_psd(P)), entry=entry, impact=impact, windows=windows,
     )
     rho_required = math.exp(-spec.convergence_rate_per_s * spec.min_dwell_s)
     return EstimationDesign(time, P, gains, closed, rate, mu, growth, V_P, W_P, J_P, rho, Z, rho_required,
                             tuple(resets), mism, family.lmi, family.decoupled, family.method,
                             entry_gains if entry is not None else None, entry, loaded_gains=loaded,
                             impact=impact, impact_reset=R_imp, impact_shaft_torque=impact_shaft_torque,
-                            impact_backdate_samples=impact_backdate_samples, loss_torque=loss_torque,
-                            loss_forcing=loss_forcing, loss=loss)
+                            impact_backdate_samples=impact_backdate_samples,
+                            window_torques=torques if windows else None,
+                            window_forcings=forcings if windows else None, windows=windows)
 
 
 def impact_cycle(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, ScaledMode], scaling: Scaling,
@@ -735,9 +741,8 @@ def impact_cycle(params: PowertrainParams, spec: DesignSpec, modes: dict[Mode, S
                                               n_right, backdate, loaded is not None))
     noise = entry[1] if entry is not None else W_P * bounds.ultimate_factor("discrete", rate)
     magnitude = bounds.impact_forcing_magnitude(
-        T_hs_jump_N_m=spec.envelope.T_hs_jump_N_m, twist_rate_rad_s=spec.envelope.twist_rate_rad_s,
+        entry_torque_N_m=spec.envelope.entry_window_torque_N_m, twist_rate_rad_s=spec.envelope.twist_rate_rad_s,
         damping_N_m_s_per_rad=d.half_shaft_damping_N_m_s_per_rad, S_T_hs=S[i_hs], shaft_torque=shaft_torque,
-        stiffness_N_m_per_rad=d.half_shaft_stiffness_N_m_per_rad, delay_s=spec.detection_delay_s,
         T_hs_max_N_m=spec.envelope.T_hs_N_m)
     cycle = bounds.ImpactCycle(
         contract=max(t[0] for t in terms), noise_sum=noise, forcing_gain=max(t[1] for t in terms),

@@ -85,6 +85,8 @@ class Envelope(_Group):
     # until a loss of contact is identified: the most torque the contact law gives at the plant's motion, k times
     # the lash opened plus c times its opening speed (the window out of contact may then last any time)
     loss_window_torque_N_m: Positive = 60.0
+    # from an impact until it is identified: the most |T_hs| of the plant (the window into contact, any time)
+    entry_window_torque_N_m: Positive = 150.0
 
 
 class ErrorScale(_Group):

@@ -669,9 +669,10 @@ def _entries(run: SampledRun) -> list[_Entry]:
             for j, (t, m, e) in enumerate(zip(times, modes, ends, strict=True))]
 
 
-LOSS_WINDOW_KEYS = ("loss_window_torque_N_m",)
-"""The envelope's bound on a loss of contact's window, which the records that cover a loss identified at any time
-assume (the band, the discrete dwell time); measured from the runtime's identification, not from the plant alone."""
+LOSS_WINDOW_KEYS = ("loss_window_torque_N_m", "entry_window_torque_N_m")
+"""The envelope's bounds on the windows of any length, which the records that cover a switch identified at any
+time assume (the band, the discrete dwell time); measured up to the runtime's identification, not from the plant
+alone."""
 
 
 def _assume(name: str, measured: float | None, bound: float, how: str, *, at_least: bool = False) -> Assumption:
@@ -734,9 +735,11 @@ class _Evaluation:
         self.min_dwell = float(np.min(gaps)) if gaps.size else math.inf
         self.identification = mx.identify_transitions(run.t_s, run.mode_hat, run.switch_times_s,
                                                       run.switch_targets, run.end_s)
-        self.losses = self.loss_windows()
-        self.envelope_measured = {**run.envelope_measured, "loss_window_torque_N_m": max(
-            (w["torque_N_m"] for w in self.losses), default=0.0)}
+        self.windows = self.window_measurements()
+        self.envelope_measured = {**run.envelope_measured, **{
+            key: max((w["torque_N_m"] for w in self.windows if w["kind"] == kind), default=0.0)
+            for key, kind in (("loss_window_torque_N_m", "contact -> traverse"),
+                              ("entry_window_torque_N_m", "traverse -> contact"))}}
         # the generators, recomputed from the runtime's matrices (start: measured states at the first
         # measurement, the others at zero, as the runtime starts them)
         self.recomputed: dict[str, np.ndarray] = {}
@@ -768,7 +771,9 @@ class _Evaluation:
                                                "the loss, over the time to the loss",
                    "loss_window_torque_N_m": "max over the losses of contact, from the loss to its identification, of "
                                              "|k (theta_d - side alpha) + c (omega_m / i - omega_w)| (the contact "
-                                             "law's torque at the plant's motion)"
+                                             "law's torque at the plant's motion)",
+                   "entry_window_torque_N_m": "max over the entries into contact, from the impact to its "
+                                              "identification, of the plant's |T_hs|"
                    }.get(key, f"max |{key}| over the simulated truth")
             out.append(_assume(f"envelope.{key}", self.envelope_measured[key], self.spec.envelope[key], how))
         return out
@@ -1049,67 +1054,67 @@ class _Evaluation:
         return [ident, spurious]
 
     def band_identification(self) -> list[Assumption]:
-        """What the band assumes of the identification: every entry into contact identified within Delta; every
-        loss of contact identified while the traverse still lasts at least the ``D - Delta`` the band counts for
-        a stay; no wrong estimated mode outside those windows (a loss may be identified at any time before that:
-        its cost is bounded by the contact law's torque, ``envelope.loss_window_torque_N_m``)."""
-        into = [i for i in self.identification if i.target != "traverse"]
-        delays = [i.delay_s for i in into]
-        missed = sum(1 for d in delays if d is None)
-        worst = None if missed else max((d for d in delays if d is not None), default=0.0)
-        entry = Assumption(
-            "contact_identified_within_delta", bool(missed == 0 and (worst is None or worst <= self.spec.delta_s)),
-            _num(worst), self.spec.delta_s,
-            f"largest identification delay of the {len(delays)} entries into contact"
-            + (f" ({missed} never identified)" if missed else ""))
+        """What the records that cover a switch identified at any time (the band, the discrete dwell time) assume
+        of the identification: every transition identified while the plant's new stay still lasts at least the
+        ``D - Delta`` a stay counts after its identification, and no wrong estimated mode outside the windows from
+        each transition to its identification. The windows' torques (``envelope.loss_window_torque_N_m``,
+        ``envelope.entry_window_torque_N_m``) are judged with the envelope."""
         n_left = bounds.right_mode_samples(self.spec.dwell_s, self.spec.delta_s, self.Ts)
-        lefts = [w["traverse_left_s"] for w in self.losses]
+        lefts = [w["stay_left_s"] for w in self.windows]
         never = sum(1 for v in lefts if v is None)
+        last = self.windows[-1]["stay_left_s"] if self.windows else None
+        # the run's last stay may end with the run, not with the plant: only a stay the plant ended is judged
+        judged = [v for w, v in zip(self.windows, lefts, strict=True) if v is not None and not w["last"]]
         left = Assumption(
-            "traverse_left_after_loss_identification_s",
-            bool(never == 0 and all(v >= n_left * self.Ts - 1e-12 for v in lefts if v is not None)),
-            None if never or not lefts else _num(min(lefts)), n_left * self.Ts,
-            f"shortest time the plant's traverse lasted after the observer identified the loss of contact, of "
-            f"{len(lefts)} losses" + (f" ({never} never identified)" if never else "")
-            + f"; a stay counts {n_left} samples after its identification (D - Delta)")
-        wrong_s, longest = self.wrong_mode_outside(self.spec.delta_s, losses_until_identified=True)
+            "stay_left_after_identification_s",
+            bool(never == 0 and all(v >= n_left * self.Ts - 1e-12 for v in judged)),
+            None if never or not judged else _num(min(judged)), n_left * self.Ts,
+            f"shortest time the plant's new stay lasted after the observer identified it, of {len(judged)} "
+            f"transitions ending before the run" + (f" ({never} never identified)" if never else "")
+            + f"; a stay counts {n_left} samples after its identification (D - Delta)"
+            + ("" if last is None else f"; the last, {last * 1e3:.4g} ms to the run's end, is not judged"))
+        wrong_s, longest = self.wrong_mode_outside(0.0, until_identified=True)
         early = self.options.early_tolerance_samples
         spurious = Assumption("estimated_mode_right_outside_windows", bool(wrong_s == 0), wrong_s, 0.0,
-                              f"time with a wrong estimated mode outside [t_j - {early} T_s, t_j + Delta) of the "
-                              f"entries into contact and [t_j - {early} T_s, identified) of the losses (longest "
-                              f"stretch {longest * 1e3:.3f} ms)")
-        return [entry, left, spurious]
+                              f"time with a wrong estimated mode outside [t_j - {early} T_s, identified) of the "
+                              f"transitions (longest stretch {longest * 1e3:.3f} ms)")
+        return [left, spurious]
 
-    def loss_windows(self) -> list[dict[str, Any]]:
-        """Per loss of contact, what the band's window out of contact assumes, measured: the largest ``|s|``, the
-        contact law's torque at the plant's motion on the flank left (``k`` times the lash opened plus ``c`` times
-        its opening speed), over the samples from the loss to its identification (to the traverse's end if never
-        identified); the fraction of the lash ``2 alpha`` opened at the identification; and the time the traverse
-        still lasted after it."""
+    def window_measurements(self) -> list[dict[str, Any]]:
+        """Per transition, what a window of any length assumes, measured from the transition to its
+        identification (to the stay's end if never identified): leaving contact, the largest ``|s|``, the contact
+        law's torque at the plant's motion on the flank left (``k`` times the lash opened plus ``c`` times its
+        opening speed), and the fraction of the lash ``2 alpha`` opened at the identification; entering it, the
+        largest ``|T_hs|`` of the plant; and the time the plant's new stay still lasted after the identification
+        (``last``: the stay the run ends in)."""
         run, t = self.run, self.run.t_s
         alpha = float(self.doc.parameters.driveline["backlash_half_gap_rad"])
+        T_hs = np.abs(run.x_true[:, self.doc.state_index("T_hs_N_m")])
         out = []
         for j, ident in enumerate(self.identification):
-            if ident.target != "traverse":
-                continue
-            side = 1 if run.switch_sources[j] == "positive_contact" else -1
             k0 = min(mx.first_sample_at(t, ident.true_time_s), t.size - 1)
             end_s = ident.identified_at_s if ident.identified_at_s is not None else ident.stay_end_s
-            k1 = min(mx.first_sample_at(t, end_s), t.size - 1)
-            law = run.contact_law_N_m[:, 1 if side > 0 else 0]
-            out.append({
-                "time_s": float(ident.true_time_s),
-                "torque_N_m": float(np.max(np.abs(law[k0:k1 + 1]))),
-                "lash_fraction": (None if ident.identified_at_s is None
-                                  else float(abs(run.theta_b[k1] - side * alpha) / (2.0 * alpha))),
-                "traverse_left_s": (None if ident.identified_at_s is None
-                                    else float(ident.stay_end_s - ident.identified_at_s)),
-            })
+            k1 = max(min(mx.first_sample_at(t, end_s), t.size - 1), k0)
+            row: dict[str, Any] = {
+                "time_s": float(ident.true_time_s), "kind": idn.transition_kind(run.switch_sources[j], ident.target),
+                "stay_left_s": (None if ident.identified_at_s is None
+                                else float(ident.stay_end_s - max(ident.identified_at_s, ident.true_time_s))),
+                "last": j == len(self.identification) - 1,
+            }
+            if ident.target == "traverse":
+                side = 1 if run.switch_sources[j] == "positive_contact" else -1
+                law = run.contact_law_N_m[:, 1 if side > 0 else 0]
+                row["torque_N_m"] = float(np.max(np.abs(law[k0:k1 + 1])))
+                row["lash_fraction"] = (None if ident.identified_at_s is None
+                                        else float(abs(run.theta_b[k1] - side * alpha) / (2.0 * alpha)))
+            else:
+                row["torque_N_m"] = float(np.max(T_hs[k0:k1 + 1]))
+            out.append(row)
         return out
 
-    def wrong_mode_outside(self, delta_s: float, losses_until_identified: bool = False) -> tuple[float, float]:
+    def wrong_mode_outside(self, delta_s: float, until_identified: bool = False) -> tuple[float, float]:
         """(time with a wrong estimated mode outside ``[t_j - early T_s, t_j + delta_s)`` of the entries, its longest
-        stretch) [s]; ``losses_until_identified``: a loss of contact's window lasts until its identification."""
+        stretch) [s]; ``until_identified``: each window lasts until its identification (at least ``delta_s``)."""
         allowed = np.zeros(self.run.t_s.size, dtype=bool)
         steps = math.ceil(delta_s / self.Ts - 1e-9)
         early = self.options.early_tolerance_samples
@@ -1118,48 +1123,11 @@ class _Evaluation:
             k0 = mx.first_sample_at(self.run.t_s, e.time_s)
             k1 = k0 + steps
             end = identified.get(round(e.time_s, 12))
-            if losses_until_identified and e.mode == "traverse" and end is not None:
+            if until_identified and end is not None:
                 k1 = max(k1, mx.first_sample_at(self.run.t_s, end))
             allowed[max(0, k0 - early):k1] = True
         wrong = (self.run.mode_hat != self.run.mode_true) & ~allowed
         return float(np.sum(wrong)) * self.Ts, mx.longest_run(wrong) * self.Ts
-
-    def dwell_instance_for_run(self, record: CertificateRecord, worst: float | None) -> dict[str, Any] | None:
-        """The dwell-time certificate recomputed from the record's matrices at this run's own shortest dwell and
-        largest identification delay (:func:`~hybridcert.certificates.check.dwell_time_rho_Z`; both in whole
-        samples, the dwell rounded down, the delay up), for a run that does not meet the record's D or Delta: a
-        certificate of the same theorem for the run as it was. A record that covers a loss of contact identified
-        at any time (``loss_torque`` in its data) has a time window only entering contact: only those delays count.
-        None when every transition was identified within the record's Delta at least D apart, or a transition was
-        never identified."""
-        from hybridcert.certificates.check import dwell_time_rho_Z
-
-        any_time = "loss_torque" in record.data  # only the entries into contact have a time window
-        delays = [i.delay_s for i in self.identification if not (any_time and i.target == "traverse")]
-        if not delays or any(d is None for d in delays) or not math.isfinite(self.min_dwell):
-            return None
-        if max(delays) <= self.spec.delta_s and self.min_dwell >= self.spec.dwell_s:
-            return None
-        Ts = self.Ts
-        delta = max(1, math.ceil(max(delays) / Ts - 1e-9)) * Ts
-        dwell = math.floor(self.min_dwell / Ts + 1e-9) * Ts
-        out: dict[str, Any] = {"dwell_s": dwell, "delay_s": delta, "rho": None, "ultimate_bound": None,
-                               "certifies": False}
-        wrong_s, _ = self.wrong_mode_outside(delta, losses_until_identified=any_time)
-        out["wrong_mode_outside_s"] = wrong_s
-        if not delta < dwell:
-            out["note"] = f"the run's largest delay {delta * 1e3:.4g} ms is not below its shortest dwell"
-            return out
-        try:
-            rho, Z = dwell_time_rho_Z({**record.data, "time": record.time, "dwell_s": dwell, "delay_s": delta})
-        except (ValueError, KeyError, TypeError) as err:
-            out["note"] = str(err)
-            return out
-        certifies = rho < 1.0 and math.isfinite(Z)
-        out.update(rho=rho, ultimate_bound=Z if certifies else None, certifies=certifies,
-                   covers_run=certifies and wrong_s == 0.0,
-                   promise_kept=None if not certifies or worst is None else bool(worst <= Z))
-        return out
 
     def estimation_fits(self, mode: str | None = None) -> list[dict[str, Any]]:
         fits = []
@@ -1176,7 +1144,9 @@ class _Evaluation:
         Z = _num(_datum(record, "ultimate_bound"))
         after = self.run.t_s >= self.options.startup_s
         p, worst = mx.percentile_and_max(self.zeta_norm[after], self.options.residual_percentile)
-        any_time = "loss_torque" in record.data  # a loss of contact identified at any time is covered
+        # every switch identified at any time (the windows bounded by torques); a record from before that is
+        # judged by its own assumption, identification within Delta (its re-check fails: a data key is missing)
+        any_time = "loss_torque" in record.data
         assumptions = [self.dwell(), *(self.band_identification() if any_time else self.identified_within_delta()),
                        *self.envelope(tuple(k for k in self.spec.envelope if any_time or k not in LOSS_WINDOW_KEYS)),
                        self.noise(), self.load_rate_assumption(), self.estimator_matches(record)]
@@ -1185,19 +1155,11 @@ class _Evaluation:
         fits = self.estimation_fits()
         rates = [f.get("rate_per_s") for f in fits]
         contraction = _num(data.get("contraction"))
-        instance = self.dwell_instance_for_run(record, worst)
         promise = (f"max ||S^-1 (x - x^)|| after {self.options.startup_s:g} s start-up: "
                    f"{'n/a' if worst is None else f'{worst:.4g}'} vs Z {'n/a' if Z is None else f'{Z:.4g}'}; "
                    f"decay after transitions "
                    + (", ".join("n/a" if r is None else f"{r:.4g}/s" for r in rates) or "n/a")
                    + f" (requested {self.spec.convergence_rate_per_s:g}/s, report only)")
-        if instance is not None and instance["certifies"]:
-            promise += (f"; the same certificate at this run's D = {instance['dwell_s'] * 1e3:.4g} ms and Delta = "
-                        f"{instance['delay_s'] * 1e3:.4g} ms: rho = {instance['rho']:.4g}, Z = "
-                        f"{instance['ultimate_bound']:.4g}"
-                        + ("" if instance["covers_run"] else
-                           f" (but {instance['wrong_mode_outside_s'] * 1e3:.4g} ms of wrong mode outside those "
-                           f"windows)"))
         return CertificateVerdict(
             id=record.id, kind="dwell_time", time=VERIFIED_TIME, mode=None, certified=True,
             verdict=_verdict(kept, assumptions, judged), measured=worst, bound=Z, assumptions=tuple(assumptions),
@@ -1212,7 +1174,7 @@ class _Evaluation:
                      "certified_observer_rate_per_s": (-math.log(contraction) / self.Ts
                                                        if contraction and 0 < contraction < 1 else None),
                      "rho": _num(self.doc.estimation[VERIFIED_TIME].rho),
-                     "decay_fits": fits, "instance_for_run": instance},
+                     "decay_fits": fits},
         )
 
     def estimation_decay(self, record: CertificateRecord) -> CertificateVerdict:
@@ -1495,12 +1457,14 @@ class _Evaluation:
                                   "T_hs_at_identification_N_m", "relative_speed_at_transition_rad_s")),
                 "covered_by": idn.COVERAGE[kind],
             }
-        lefts = [w["traverse_left_s"] for w in self.losses if w["traverse_left_s"] is not None]
-        per_kind["contact -> traverse"].update(
-            max_loss_window_torque_N_m=max((w["torque_N_m"] for w in self.losses), default=None),
-            loss_window_torque_N_m=float(self.spec.envelope["loss_window_torque_N_m"]),
-            min_traverse_left_after_identification_s=min(lefts, default=None),
-            loss_windows=self.losses)
+        for kind, key in (("contact -> traverse", "loss_window_torque_N_m"),
+                          ("traverse -> contact", "entry_window_torque_N_m")):
+            rows = [w for w in self.windows if w["kind"] == kind]
+            lefts = [w["stay_left_s"] for w in rows if w["stay_left_s"] is not None and not w["last"]]
+            per_kind[kind].update({
+                "max_window_torque_N_m": max((w["torque_N_m"] for w in rows), default=None),
+                key: float(self.spec.envelope[key]),
+                "min_stay_left_after_identification_s": min(lefts, default=None), "windows": rows})
         thresholds = idn.generator_thresholds(self.doc)
         residual_bank: dict[str, Any] = {}
         t_after = self.run.t_s >= self.options.startup_s

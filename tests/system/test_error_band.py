@@ -57,7 +57,7 @@ def test_every_sample_is_inside_the_band(scenario):
     assert late == (scenario == "sine")
     torque = by_name["envelope.loss_window_torque_N_m"]
     assert 0.0 < torque.measured < 0.5 * torque.bound
-    left = by_name["traverse_left_after_loss_identification_s"]
+    left = by_name["stay_left_after_identification_s"]
     assert left.measured >= 2.0 * left.bound
     dwell = res.verdict("dwell_time/discrete")
     assert dwell.verdict == "holds", [a for a in dwell.assumptions if not a.holds]

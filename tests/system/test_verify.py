@@ -185,16 +185,19 @@ def test_tip_out_metrics_by_hand():
     assert m["T_hs_max_error_fraction_of_peak"] == pytest.approx(np.max(err[keep]) / np.max(np.abs(T_hs)), rel=1e-12)
     assert m["T_hs_rms_error_N_m"] == pytest.approx(np.sqrt(np.mean(err[keep] ** 2)), rel=1e-12)
     assert m["excluded_windows"]["startup_s"] == [0.0, 0.5]
-    # dwell-time verdict: the entries into contact against Delta; the losses at any time, with the traverse lasting
-    # D - Delta after their identification
+    # dwell-time verdict: every switch identified at any time, the new stay lasting D - Delta after it (the run's
+    # last stay, ended by the run, is not judged), the windows' torques within the envelope's
     dwell = res.verdict("dwell_time/discrete")
-    entering = [t["identification_delay_s"] for t in res.transitions if t["kind"] == "traverse -> contact"]
-    late = any(d is None or d > DELTA_S for d in entering)
-    ident = next(a for a in dwell.assumptions if a.name == "contact_identified_within_delta")
-    assert ident.holds == (not late) and ident.measured == pytest.approx(max(entering))
-    left = next(a for a in dwell.assumptions if a.name == "traverse_left_after_loss_identification_s")
-    losses = [t for t in res.transitions if t["kind"] == "contact -> traverse"]
-    assert left.measured == pytest.approx(min(t["stay_end_s"] - t["identified_at_s"] for t in losses))
+    left = next(a for a in dwell.assumptions if a.name == "stay_left_after_identification_s")
+    ended = res.transitions[:-1]
+    assert left.measured == pytest.approx(min(t["stay_end_s"] - max(t["identified_at_s"], t["time_s"])
+                                              for t in ended))
+    assert left.holds == (left.measured >= 0.010 - 1e-12)
+    i_hs = list(r.signal("T_hs")[sample_indices(r, TS)])
+    impact = next(t for t in res.transitions if t["kind"] == "traverse -> contact")
+    k0, k1 = int(np.searchsorted(t, impact["time_s"])), int(np.searchsorted(t, impact["identified_at_s"]))
+    torque = next(a for a in dwell.assumptions if a.name == "envelope.entry_window_torque_N_m")
+    assert torque.measured == pytest.approx(max(abs(v) for v in i_hs[k0:k1 + 1]), rel=1e-12)
     assert dwell.measured <= dwell.bound  # the ultimate bound Z is far above what simulation shows
 
 
@@ -616,36 +619,19 @@ def test_a_dwell_time_bound_below_the_measured_error_is_violated_by_the_judge():
     assert judged.measured == pytest.approx(good.measured) and judged.bound == pytest.approx(0.5 * good.measured)
 
 
-def test_a_run_outside_the_records_delta_gets_the_certificate_recomputed_at_its_own_dwell_and_delay():
-    """The noisy sine's first opening, identified 19.3 ms late (Delta = 10 ms), is a loss of contact: the discrete
-    record covers it at any delay, holds, and needs no recomputation. Against a spec whose Delta (3 ms) the run's
-    entries into contact miss (up to 7.96 ms), verify recomputes the same certificate at the run's shortest dwell
-    (48 ms) and largest delay into contact (8 ms, whole samples)."""
-    from dataclasses import replace
-
-    from hybridcert.certificates.check import dwell_time_rho_Z
-    from hybridcert.observer.gainfile import GainDocument
-
+def test_a_switch_identified_after_delta_is_covered_by_its_window_torque():
+    """The noisy sine's first opening, identified 19.3 ms late (Delta = 10 ms): the discrete dwell-time record
+    covers every switch identified at any time, and holds; its assumptions name the windows' torques and the stay
+    left after each identification, not the delay."""
     res = _verified("sine", True)
     dwell = res.verdict("dwell_time/discrete")
     assert dwell.verdict == vf.HOLDS, dwell.failed_assumptions
-    assert dwell.details["instance_for_run"] is None
-    late = [t for t in res.transitions if t["identification_delay_s"] > 0.010]
+    late = [t for t in res.transitions if t["identification_delay_s"] > DELTA_S]
     assert late and all(t["kind"] == "contact -> traverse" for t in late)
-    doc = GainDocument.from_dict(_doc())
-    r, m, _ = _independent("sine", True)
-    observed, x_hat, _ = vf.run_observer(doc, m.columns)
-    run = vf.sample_run(r, m, load_params(), doc, observed, x_hat)
-    tight = replace(doc, spec=replace(doc.spec, detection_delay_s=0.003))
-    ev = vf._Evaluation(tight, run, vf.VerifyOptions())
-    record = next(c for c in doc.certificates if c.id == "dwell_time/discrete")
-    inst = ev.dwell_instance_for_run(record, dwell.measured)
-    assert (inst["dwell_s"], inst["delay_s"]) == (pytest.approx(0.048), pytest.approx(0.008))
-    assert inst["certifies"] and inst["covers_run"] and inst["promise_kept"]
-    assert inst["rho"] < 1 and dwell.measured <= inst["ultimate_bound"]
-    rec = next(r for r in _doc()["certificates"] if r["id"] == "dwell_time/discrete")
-    rho, Z = dwell_time_rho_Z({**rec["data"], "time": "discrete"})  # at the record's own D and Delta: its numbers
-    assert rho == pytest.approx(_doc()["estimation"]["discrete"]["rho"], rel=1e-9)
-    assert Z == pytest.approx(rec["data"]["ultimate_bound"], rel=1e-8)  # stored with check's 1e-9 margin
-    assert inst["ultimate_bound"] != Z
-    assert _verified("tip-out", True).verdict("dwell_time/discrete").details["instance_for_run"] is None
+    names = {a.name for a in dwell.assumptions}
+    assert {"stay_left_after_identification_s", "envelope.loss_window_torque_N_m",
+            "envelope.entry_window_torque_N_m"} <= names
+    assert "identified_within_delta" not in names
+    per_kind = res.metrics["identification"]["per_kind"]
+    assert per_kind["contact -> traverse"]["max_window_torque_N_m"] < 0.5 * 60.0
+    assert per_kind["traverse -> contact"]["max_window_torque_N_m"] < 0.5 * 150.0

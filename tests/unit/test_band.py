@@ -131,28 +131,36 @@ def _extreme(bound: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return signs * scale * bound
 
 
-def _loss_steps(mode_A_continuous: np.ndarray, i_hs: int, Ts: float, pieces: int) -> np.ndarray:
-    """``(pieces, n)``: the exact forcing per unit ``s`` held on each sub-interval of a sample,
-    ``-int e^(A (T - t)) A e_hs dt = (e^(A (T - b)) - e^(A (T - a))) e_hs`` over ``[a, b]`` (independent of the
-    band's midpoint directions and their box)."""
+def _window_steps(A: np.ndarray, column: np.ndarray, Ts: float, pieces: int) -> np.ndarray:
+    """``(pieces, n)``: the exact forcing per unit torque held on each sub-interval of a sample,
+    ``int e^(A (T - t)) column dt = (e^(A (T - a)) - e^(A (T - b))) A^-1 column`` over ``[a, b]``, by the augmented
+    exponential (independent of the band's midpoint directions and their box)."""
     from scipy.linalg import expm
 
+    n = A.shape[0]
     h = Ts / pieces
-    E = [expm(mode_A_continuous * (Ts - j * h))[:, i_hs] for j in range(pieces + 1)]
-    return np.array([E[j + 1] - E[j] for j in range(pieces)])
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n], aug[:n, n] = A, column
+    piece = expm(aug * h)  # [e^(A h), int_0^h e^(A t) dt column]
+    out = []
+    for j in range(pieces):
+        out.append(expm(A * (Ts - (j + 1) * h)) @ piece[:n, n])
+    return np.array(out)
 
 
 def _simulate_cycles(inp: B.BandInputs, eb: B.ErrorBand, rng: np.random.Generator, cycles: int,
-                     jump: bool = True, mismatch: bool = True, loss_steps: np.ndarray | None = None
-                     ) -> tuple[float, float]:
+                     loss_steps: np.ndarray, entry_steps: np.ndarray) -> tuple[float, float]:
     """The error recursion of the runtime estimator over ``cycles`` stays; returns the worst ratios
-    ``|e_T_hs| / band`` over the samples (in a loss of contact's window, ``|T_hs^| / (band + loss margin)``: the
-    latch that keeps ``|T_hs^|`` in the band must stay on) and ``|e| / entry box`` over the entries.
+    ``|e_T_hs| / band`` over the samples (in a window, against what the runtime outputs there) and ``|e| / entry
+    box`` over the entries.
 
-    A loss of contact's window lasts 0 to 200 samples: the plant's state with T_hs replaced by ``s`` (the contact
-    law's torque at its motion) follows the contact model forced by ``-A_c e_hs s(t)``, with ``s`` held on each of
-    ``loss_steps``' sub-intervals at a random value within ``envelope.loss_window_torque_N_m``; ``T_hs^ = s -
-    e_v,hs`` as the plant's T_hs is 0. Entering contact, the window is at most Delta with the envelope's mismatch."""
+    Each window lasts 0 to 200 samples, the observer's stay going on: leaving contact, the plant's state with T_hs
+    replaced by ``s`` (the contact law's torque at its motion) follows the contact model forced by ``-A_c e_hs
+    s(t)``, and ``T_hs^ = s - e_v,hs`` (the plant's T_hs is 0), which must stay within the band plus the loss
+    margin (the latch that keeps ``|T_hs^|`` in the band); entering contact, the plant's state with T_hs replaced by
+    0 follows the traverse model forced by ``g T_hs(t)``, and the error ``e_w,hs + T_hs`` must stay within the
+    traverse window's band. ``s`` and ``T_hs`` are held on each sub-interval of ``loss_steps`` and ``entry_steps``
+    (the exact forcing per unit torque) at a random value within the envelope's torque bounds."""
     i_hs = inp.i_T_hs
     S_hs = inp.S_x[i_hs]
     label = "positive_contact"
@@ -179,35 +187,28 @@ def _simulate_cycles(inp: B.BandInputs, eb: B.ErrorBand, rng: np.random.Generato
             d = _extreme(np.array([inp.d_bar]), rng)[0]
             e = F @ e - G @ v + mode.f * d
         nxt = "traverse" if label != "traverse" else str(rng.choice(B.CONTACT_LABELS))
-        if nxt == "traverse" and loss_steps is not None:
-            # the loss of contact's window, of any length: e is e_v here (the plant's state with T_hs := s)
-            s_last = 0.0
-            for w in range(int(rng.integers(0, 201))):
-                b = table[min(stay + w, len(table) - 1)]
-                s_pieces = _extreme(np.full(loss_steps.shape[0], inp.loss_torque), rng)
-                s_last = float(s_pieces[-1])
-                F, G = _closed(mode, 10**6, lam)
-                e = F @ e - G @ _extreme(inp.n_bar, rng) + mode.f * _extreme(np.array([inp.d_bar]), rng)[0] \
-                    + loss_steps.T @ s_pieces
-                worst_band = max(worst_band, abs(s_last - e[i_hs]) * S_hs / (b + eb.loss_margin_N_m))
-            e[i_hs] -= s_last  # the error itself: T_hs is 0 in the gap (the reset below clears it)
-        # the window into contact: the plant is in contact, the observer still in the traverse (steady, blended)
-        plant = inp.modes[nxt]
-        if label == "traverse" and jump:
-            e[i_hs] += rng.choice([-1.0, 1.0]) * inp.jump_N_m / S_hs
-        for _w in range(int(rng.integers(0, inp.window_samples + 1)) if label == "traverse" else 0):
+        # the window, of any length: e is e_v here (the plant's state with T_hs := what the observer's model has)
+        steps, torque = (loss_steps, inp.loss_torque) if nxt == "traverse" else (entry_steps, inp.entry_torque)
+        last = 0.0
+        for w in range(int(rng.integers(0, 201))):
+            pieces = _extreme(np.full(steps.shape[0], torque), rng)
+            last = float(pieces[-1])
             F, G = _closed(mode, 10**6, lam)
-            xi = _extreme(inp.x_box, rng)
-            u = _extreme(inp.u_box, rng)
-            forcing = (plant.plant_A - mode.plant_A) @ inp.E @ xi + (plant.plant_B - mode.plant_B) @ u
             e = F @ e - G @ _extreme(inp.n_bar, rng) + mode.f * _extreme(np.array([inp.d_bar]), rng)[0] \
-                + (forcing if mismatch else 0.0)
+                + steps.T @ pieces
+            if nxt == "traverse":
+                b = table[min(stay + w, len(table) - 1)]
+                worst_band = max(worst_band, abs(last - e[i_hs]) * S_hs / (b + eb.loss_margin_N_m))
+            else:
+                worst_band = max(worst_band, abs(e[i_hs] + last) * S_hs / max(eb.traverse_window_N_m, 1e-300))
         # the observer's switch and its reset
         if nxt == "traverse":
-            e[i_hs] = 0.0
-        elif rng.uniform() < 0.5:  # the impact's evidence: T_hs^ := c (omega_m^ / i - omega_w^)
-            e = inp.R_impact @ e
-            e[i_hs] += rng.choice([-1.0, 1.0]) * inp.impact_forcing
+            e[i_hs] = 0.0  # T_hs^ := 0, and the plant's T_hs is 0 in the gap
+        else:
+            e[i_hs] += last  # the error itself: the plant's T_hs beyond e_w
+            if rng.uniform() < 0.5:  # the impact's evidence: T_hs^ := c (omega_m^ / i - omega_w^)
+                e = inp.R_impact @ e
+                e[i_hs] += rng.choice([-1.0, 1.0]) * inp.impact_forcing
         label = nxt
     return worst_band, worst_box
 
@@ -217,20 +218,30 @@ def loss_steps(inputs) -> np.ndarray:
     from hybridcert.certificates.check import scaled_models
 
     A_c = scaled_models(default_gain_document())["positive_contact"]["continuous"]["A"]
-    return _loss_steps(A_c, inputs.i_T_hs, default_gain_document().sample_time_s, 16)
+    return _window_steps(A_c, -A_c[:, inputs.i_T_hs], default_gain_document().sample_time_s, 16)
 
 
-def test_band_holds_on_the_runtime_error_recursion(inputs, band, loss_steps):
+@pytest.fixture(scope="module")
+def entry_steps(inputs) -> np.ndarray:
+    from hybridcert.certificates.check import scaled_models
+
+    models = scaled_models(default_gain_document())
+    A_c, A_t = models["positive_contact"]["continuous"]["A"], models["traverse"]["continuous"]["A"]
+    g = A_c[:, inputs.i_T_hs].copy()
+    g[inputs.i_T_hs] = 0.0
+    return _window_steps(A_t, g, default_gain_document().sample_time_s, 16)
+
+
+def test_band_holds_on_the_runtime_error_recursion(inputs, band, loss_steps, entry_steps):
     """From the start-up box, and from a zero start (so that the cycles' own terms decide the boxes): every
-    simulated sample within the band (in a loss window, ``|T_hs^|`` within the band plus the loss margin) and every
-    entry within its box, and the simulated worst case reaches a good part of the bound (it is not vacuous)."""
-    worst_band, worst_box = _simulate_cycles(inputs, band, np.random.default_rng(5), cycles=60,
-                                             loss_steps=loss_steps)
+    simulated sample within the band (in a window, within what the runtime outputs there) and every entry within
+    its box, and the simulated worst case reaches a good part of the bound (it is not vacuous)."""
+    worst_band, worst_box = _simulate_cycles(inputs, band, np.random.default_rng(5), 60, loss_steps, entry_steps)
     assert worst_band <= 1.0 and worst_box <= 1.0
     zero = replace(inputs, start_box=np.zeros_like(inputs.start_box))
     for seed in (6, 7):
-        worst_band, worst_box = _simulate_cycles(zero, B.error_band(zero), np.random.default_rng(seed), cycles=40,
-                                                 loss_steps=loss_steps)
+        worst_band, worst_box = _simulate_cycles(zero, B.error_band(zero), np.random.default_rng(seed), 40,
+                                                 loss_steps, entry_steps)
         assert 0.4 < worst_band <= 1.0 and 0.4 < worst_box <= 1.0
 
 
@@ -265,21 +276,21 @@ def test_the_loss_window_bound_holds_and_is_attained_by_a_worst_torque_sequence(
         z = F @ z
     achieved = inputs.loss_torque * float(np.sum(np.abs(responses))) * S_hs
     poly = B.SteadyPolytope.build(c.steady_vertices, n_psi=B.TABLE_SAMPLES_MAX + 2 * B.BLOCK_SAMPLES)
-    bound = B.loss_window_bounds(c, inputs.modes["traverse"], poly, inputs.loss_torque,
-                                 inputs.loss_forcing["positive_contact"], B.LOSS_WINDOW_LAGS).mismatch[i] * S_hs
+    bound = B.torque_window_bounds(c, inputs.modes["traverse"], poly, i, inputs.loss_torque,
+                                   inputs.loss_forcing["positive_contact"], B.WINDOW_LAGS).mismatch[i] * S_hs
     assert 0.25 * bound < achieved <= bound
     assert band.loss_margin_N_m == pytest.approx(bound + inputs.loss_torque * S_hs, rel=1e-9)
     assert B.error_band(replace(inputs, loss_torque=0.0)).loss_margin_N_m == 0.0
 
 
-@pytest.mark.parametrize("mutant", ["no window mismatch", "no impact forcing"])
-def test_a_band_without_a_term_is_broken_by_the_recursion(inputs, loss_steps, mutant):
+@pytest.mark.parametrize("mutant", ["no entry forcing", "no impact forcing"])
+def test_a_band_without_a_term_is_broken_by_the_recursion(inputs, loss_steps, entry_steps, mutant):
     """Mutants of the band's inputs that drop a forcing the runtime meets: the simulated recursion exceeds them."""
     zero = replace(inputs, start_box=np.zeros_like(inputs.start_box))
-    changed = {"no window mismatch": replace(zero, x_box=0.0 * zero.x_box, u_box=0.0 * zero.u_box),
+    changed = {"no entry forcing": replace(zero, entry_torque=0.0),
                "no impact forcing": replace(zero, impact_forcing=0.0)}[mutant]
-    worst = max(max(_simulate_cycles(zero, B.error_band(changed), np.random.default_rng(seed), cycles=40,
-                                     loss_steps=loss_steps))
+    worst = max(max(_simulate_cycles(zero, B.error_band(changed), np.random.default_rng(seed), 40, loss_steps,
+                                     entry_steps))
                 for seed in (6, 7))
     assert worst > 1.05
 
@@ -462,9 +473,9 @@ def test_the_undamped_van_gets_a_band_that_check_holds(tmp_path, monkeypatch):
     assert doc.error_band is not None
     assert check_error_band(doc).holds
     contact = doc.error_band.band_N_m["positive_contact"]
-    assert max(contact) == pytest.approx(2860.0, rel=0.01)
+    assert max(contact) == pytest.approx(1715.0, rel=0.01)
     assert contact[-1] == pytest.approx(155.2, rel=0.01)
-    assert doc.error_band.traverse_window_N_m == pytest.approx(82.8, rel=0.01)
+    assert doc.error_band.traverse_window_N_m == pytest.approx(150.0, rel=0.01)  # the window torque bound
     monkeypatch.setattr(B, "shaped_margin", lambda linear, b: B.uniform_margin(b))
     monkeypatch.setattr(B, "_CACHE", {})
     with pytest.raises(B.BandError, match="not invariant under one cycle"):

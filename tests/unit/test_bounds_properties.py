@@ -353,11 +353,12 @@ def switched_system(seed: int, n: int, p: int, m: int, reset_kind: int, schedule
     return P, modes, resets, mism, F, jump
 
 
-def certified_dwell(P, modes, resets, mism, F, jump, n_bar, d_bar, jump_mag, D, N_delta, scheduled, loss=None):
+def certified_dwell(P, modes, resets, mism, F, jump, n_bar, d_bar, jump_mag, D, N_delta, scheduled, windows=None):
     """(rho, Z, per-cycle forcing, r) composed from the library functions as check_dwell_time composes them.
 
-    ``loss``: ``(directions, box, torque)``, mode 0's exits are losses of contact identified at any time (two
-    modes): the forcing per sample ``directions s + b``, ``|s| <= torque``, ``|b| <= box torque``."""
+    ``windows``: ``((directions, box, torque) out of mode 0, the same into it)``, two modes whose every switch is
+    identified at any time: the forcing per sample ``directions s + b``, ``|s| <= torque``, ``|b| <= box torque``;
+    into mode 0 the error also differs by ``jump`` times the torque at the identification."""
     dwell_s, delay_s = D * TS, N_delta * TS
     vertices, vertex_gains, steady = [], [], []
     for md in modes:
@@ -380,14 +381,15 @@ def certified_dwell(P, modes, resets, mism, F, jump, n_bar, d_bar, jump_mag, D, 
         entry = bounds.worst_entry_schedule_terms(P, schedules, steady, n_bar, F, d_bar, W_P, rate, n_right,
                                                   steady_varies=scheduled)
     p_inv = bounds.spectral_norm(bounds.inv_sqrtm_psd(P))
-    loss_terms = None
-    if loss is not None:
-        directions, box, torque = loss
-        loss_terms = (bounds.loss_forcing_P_norm(P, directions, box, torque),
-                      bounds.box_forcing_P_norm(P, *mism[(1, 0)]))
+    window_terms = None
+    if windows is not None:
+        (d_out, b_out, t_out), (d_in, b_in, t_in) = windows
+        window_terms = (bounds.loss_forcing_P_norm(P, d_out, b_out, t_out),
+                        bounds.loss_forcing_P_norm(P, d_in, b_in, t_in), bounds.ball_forcing_P_norm(P, jump, t_in),
+                        bounds.one_step_growth(P, vertices))
     rho, Z = bounds.dwell_time_bound(time="discrete", rate=rate, window_growth=growth, window_forcing=forcing, mu=mu,
                                      dwell_s=dwell_s, delay_s=delay_s, sample_time_s=TS, V_P=V_P, W_P=W_P, J_P=J_P,
-                                     P_inv_sqrt_norm=p_inv, entry=entry, loss=loss_terms)
+                                     P_inv_sqrt_norm=p_inv, entry=entry, windows=window_terms)
     per_cycle = Z * (1 - rho) / p_inv if math.isfinite(Z) else math.inf
     return rho, Z, per_cycle, rate
 
@@ -417,13 +419,14 @@ class Adversary:
 
 
 def simulate_switched(P, modes, resets, mism, F, jump, n_bar, d_bar, jump_mag, D, N_delta, scheduled, e0, cycles,
-                      rng, greedy, max_delay, min_stays, loss=None):
+                      rng, greedy, max_delay, min_stays, windows=None):
     """The switched error recursion; returns (P-norms at each identification, just after the reset; every sample's
     Euclidean norm). The run starts just after an identification of mode 0.
 
-    ``loss``: mode 0's exits (two modes) are losses of contact: no jump, a window of 0 to 4 D samples (``max_delay``:
-    4 D) forced by ``directions s + b`` (adversarial or random within the torque), and the next stay lasts at least
-    D - Delta after the identification; the jump comes only entering mode 0."""
+    ``windows``: two modes whose every switch is identified at any time: a window of 0 to 4 D samples
+    (``max_delay``: 4 D) forced by ``directions s + b`` (adversarial or random within its torque), then the next
+    stay lasts at least D - Delta after the identification; into mode 0 the error also differs by ``jump`` times
+    the last torque at the identification (the plant's T_hs), before the reset."""
     m = len(modes)
     adv = Adversary(rng, P, greedy)
     e = np.array(e0, dtype=float)
@@ -457,18 +460,21 @@ def simulate_switched(P, modes, resets, mism, F, jump, n_bar, d_bar, jump_mag, D
         # the plant switches to another mode: the impact jump, then the wrong (previous) observer for the window
         nxt = int(rng.integers(0, m - 1))
         nxt = nxt if nxt < mode else nxt + 1
-        if loss is not None and mode == 0:
-            directions, box, torque = loss
+        if windows is not None:
+            directions, box, torque = windows[0] if mode == 0 else windows[1]
             window = 4 * D if max_delay else int(rng.integers(0, 4 * D + 1))
+            last = 0.0
             for _ in range(window):
                 e = step(e, md, gain(md))
-                e = e + directions @ adv.box(e, directions, np.full(directions.shape[1], torque))
-                e = e + adv.box(e, np.eye(len(e)), box * torque)
+                s = adv.box(e, directions, np.full(directions.shape[1], torque))
+                e = e + directions @ s + adv.box(e, np.eye(len(e)), box * torque)
+                last = float(s[-1])
                 samples.append(float(np.linalg.norm(e)))
+            if nxt == 0:  # the plant's T_hs beyond the window's error, at the identification
+                e = e + jump[:, 0] * (adv.box(e, jump, np.array([torque]))[0] if window else last)
             window = N_delta  # the next stay lasts at least D - Delta after the identification
         else:
-            if loss is None or nxt == 0:
-                e = e + jump @ adv.ball(e, jump, jump_mag)
+            e = e + jump @ adv.ball(e, jump, jump_mag)
             samples.append(float(np.linalg.norm(e)))
             window = N_delta if max_delay else int(rng.integers(0, N_delta + 1))
             for _ in range(window):
@@ -482,16 +488,16 @@ def simulate_switched(P, modes, resets, mism, F, jump, n_bar, d_bar, jump_mag, D
 
 
 def run_switched(seed, n, p, m, reset_kind, scheduled, entry_len, entry_scale, D_extra, N_delta, forcing, jump_mag,
-                 greedy, max_delay, min_stays, start, loss_torque=None):
+                 greedy, max_delay, min_stays, start, window_torques=None):
     D = N_delta + max(entry_len, 1) + D_extra  # n_right = D - N_delta >= the entry schedule
     P, modes, resets, mism, F, jump = switched_system(seed, n, p, m, reset_kind, scheduled, entry_len, entry_scale)
     n_bar, d_bar = forcing
-    loss = None
-    if loss_torque is not None:  # two modes; mode 0's exits are losses of contact
+    windows = None
+    if window_torques is not None:  # two modes, every switch identified at any time
         lr = _rng(seed + 11)
-        loss = (lr.standard_normal((n, 3)) * 0.3, lr.uniform(0.0, 0.05, n), float(loss_torque))
+        windows = tuple((lr.standard_normal((n, 3)) * 0.3, lr.uniform(0.0, 0.05, n), float(t)) for t in window_torques)
     rho, Z, per_cycle, _ = certified_dwell(P, modes, resets, mism, F, jump, n_bar, d_bar, jump_mag, D, N_delta,
-                                           scheduled, loss)
+                                           scheduled, windows)
     if not rho < 1.0:
         assert Z == math.inf
         return None
@@ -504,7 +510,7 @@ def run_switched(seed, n, p, m, reset_kind, scheduled, entry_len, entry_scale, D
         e0 = 30.0 * z_P * (Pih @ _unit(rng.standard_normal(n)))
     cycles = 12
     ident, samples = simulate_switched(P, modes, resets, mism, F, jump, n_bar, d_bar, jump_mag, D, N_delta,
-                                       scheduled, e0, cycles, rng, greedy, max_delay, min_stays, loss)
+                                       scheduled, e0, cycles, rng, greedy, max_delay, min_stays, windows)
     return rho, Z, per_cycle, z_P, ident, samples
 
 
@@ -556,12 +562,12 @@ def test_dwell_cycle_contraction(kw):
 
 
 loss_draw = switched_draw.map(lambda kw: {**kw, "m": 2}).flatmap(
-    lambda kw: st.floats(0.0, 3.0).map(lambda t: {**kw, "loss_torque": t}))
+    lambda kw: st.tuples(st.floats(0.0, 3.0), st.floats(0.0, 3.0)).map(lambda t: {**kw, "window_torques": t}))
 
 
 def check_loss_window(kw):
-    """A loss of contact identified at any time (windows of 0 to 4 D samples forced by the contact law's torque):
-    per cycle zeta_{k+1} <= rho zeta_k + forcing from far outside, and from e = 0 every identification within Z."""
+    """Every switch identified at any time (windows of 0 to 4 D samples forced by a torque): per cycle
+    zeta_{k+1} <= rho zeta_k + forcing from far outside, and from e = 0 every identification within Z."""
     out = run_switched(**kw, start="far")
     if out is not None:
         rho, _, per_cycle, _, ident, _ = out
@@ -588,20 +594,21 @@ def test_dwell_bound_with_a_loss_window_of_any_length_many(kw):
 
 
 def test_a_dwell_bound_without_the_loss_forcing_is_broken():
-    """The loss window's forcing left out of the bound (torque 0 in the certificate, 3 in the run): the greedy
-    run's identifications exceed the per-cycle bound for some system (the term is needed)."""
+    """The window out of mode 0's forcing left out of the bound (torque 0 in the certificate, 3 in the run): the
+    greedy run's identifications exceed Z for some system (the term is needed)."""
     broken = 0
     D = 7  # samples; Delta = 1 sample, no noise, load rate, jump or entry schedule: the loss window alone forces
     for seed in range(40):
         P, modes, resets, mism, F, jump = switched_system(seed, 3, 1, 2, 0, False, 0, 0.0)
         lr = _rng(seed + 11)
         loss = (lr.standard_normal((3, 3)) * 0.3, lr.uniform(0.0, 0.05, 3), 3.0)
+        entry = (lr.standard_normal((3, 3)) * 0.3, lr.uniform(0.0, 0.05, 3), 0.0)
         rho, Z, _, _ = certified_dwell(P, modes, resets, mism, F, jump, 0.0, 0.0, 0.0, D, 1, False,
-                                       (loss[0], loss[1], 0.0))
+                                       ((loss[0], loss[1], 0.0), entry))
         if not rho < 1.0:
             continue
         ident, _ = simulate_switched(P, modes, resets, mism, F, jump, 0.0, 0.0, 0.0, D, 1, False, np.zeros(3), 6,
-                                     _rng(seed), True, True, True, loss)
+                                     _rng(seed), True, True, True, (loss, entry))
         broken += bool(np.max(ident) > Z / float(np.linalg.norm(_sqrt_pair(P)[1], 2)) * 1.01)
     assert broken > 0
 
