@@ -17,7 +17,7 @@ CARS = Path(__file__).resolve().parents[2] / "examples" / "cars"
 CAR_NAMES = ["city_car_large_lash", "heavy_suv_stiff_shafts", "van_undamped_single_shaft"]
 TARGET_PERCENT = 3.0
 MISSES = {  # (car, scenario): the measured figure it misses the target by (docs/own-powertrain.md)
-    ("heavy_suv_stiff_shafts", "sine"): "3.97 %: the first, slow lash crossing is identified 15.8 ms late",
+    ("heavy_suv_stiff_shafts", "sine"): "3.97 %: the largest error, 22 ms after the entry into negative contact",
     ("van_undamped_single_shaft", "tip-out"): "9.15 %: no Kalman design certifies (rebound stays, D = 8 ms)",
     ("van_undamped_single_shaft", "sine"): "14.2 %: the least-gain fallback's T_hs^ is noisy",
 }
