@@ -596,9 +596,6 @@ class BandInputs:
     i_T_hs: int
     n_bar: np.ndarray  # (p,) scaled per-channel noise bounds
     d_bar: float
-    E: np.ndarray
-    x_box: np.ndarray  # envelope box (contact); T_hs is 0 in the traverse
-    u_box: np.ndarray
     R_impact: np.ndarray
     impact_forcing: float  # scaled |T_hs - h x| at the impact reset
     start_box: np.ndarray  # scaled
@@ -1081,7 +1078,7 @@ def sensor_noise_covariance(doc: Any) -> np.ndarray:
 
 def band_inputs(doc: Any) -> BandInputs:
     """The band's inputs from a gain document: the runtime arrays, the parameters and the spec."""
-    from hybridcert.certificates.check import ENVELOPE_COORDINATES, _envelope_map, scaled_models
+    from hybridcert.certificates.check import scaled_models
 
     models = scaled_models(doc)
     S_x = np.array([doc.scaling.states[n] for n in doc.state_names], dtype=float)
@@ -1116,8 +1113,6 @@ def band_inputs(doc: Any) -> BandInputs:
             Q_cov[label] = np.zeros((len(names), len(names)))
             Q_loaded[label] = None
     entry_std = (np.array([kal.entry_std[n] for n in names]) / S_x) if kal is not None else np.zeros(len(names))
-    x_box = np.array([env[k] for k in ENVELOPE_COORDINATES], dtype=float)
-    u_box = np.array([env["T_m_ref_N_m"], env["T_hb_N_m"]], dtype=float)
     rt = doc.runtime
     R_imp = bounds.impact_reset_map(len(names), i_hs, i_wm, i_ww,
                                     damping_N_m_s_per_rad=rt.half_shaft_damping_N_m_s_per_rad,
@@ -1143,7 +1138,7 @@ def band_inputs(doc: Any) -> BandInputs:
     forcing_entry = {c: entry_forcing(A_t, models[c]["continuous"]["A"], i_hs, Ts) for c in CONTACT_LABELS}
     return BandInputs(
         modes=modes, S_x=S_x, i_T_hs=i_hs, n_bar=n_bar, d_bar=float(spec.load_rate_bound_N_m_per_s),
-        E=_envelope_map(doc), x_box=x_box, u_box=u_box, R_impact=R_imp, impact_forcing=float(forcing),
+        R_impact=R_imp, impact_forcing=float(forcing),
         start_box=start,
         right_samples=bounds.right_mode_samples(spec.min_dwell_s, spec.detection_delay_s, Ts),
         loss_torque=loss_torque, loss_forcing=forcing_loss, entry_torque=entry_torque, entry_forcing=forcing_entry,

@@ -669,7 +669,7 @@ def _entries(run: SampledRun) -> list[_Entry]:
             for j, (t, m, e) in enumerate(zip(times, modes, ends, strict=True))]
 
 
-LOSS_WINDOW_KEYS = ("loss_window_torque_N_m", "entry_window_torque_N_m")
+WINDOW_TORQUE_KEYS = ("loss_window_torque_N_m", "entry_window_torque_N_m")
 """The envelope's bounds on the windows of any length, which the records that cover a switch identified at any
 time assume (the band, the discrete dwell time); measured up to the runtime's identification, not from the plant
 alone."""
@@ -1053,7 +1053,7 @@ class _Evaluation:
                               f"entries (longest stretch {longest * 1e3:.3f} ms)")
         return [ident, spurious]
 
-    def band_identification(self) -> list[Assumption]:
+    def window_assumptions(self) -> list[Assumption]:
         """What the records that cover a switch identified at any time (the band, the discrete dwell time) assume
         of the identification: every transition identified while the plant's new stay still lasts at least the
         ``D - Delta`` a stay counts after its identification, and no wrong estimated mode outside the windows from
@@ -1147,8 +1147,8 @@ class _Evaluation:
         # every switch identified at any time (the windows bounded by torques); a record from before that is
         # judged by its own assumption, identification within Delta (its re-check fails: a data key is missing)
         any_time = "loss_torque" in record.data
-        assumptions = [self.dwell(), *(self.band_identification() if any_time else self.identified_within_delta()),
-                       *self.envelope(tuple(k for k in self.spec.envelope if any_time or k not in LOSS_WINDOW_KEYS)),
+        assumptions = [self.dwell(), *(self.window_assumptions() if any_time else self.identified_within_delta()),
+                       *self.envelope(tuple(k for k in self.spec.envelope if any_time or k not in WINDOW_TORQUE_KEYS)),
                        self.noise(), self.load_rate_assumption(), self.estimator_matches(record)]
         judged = worst is not None
         kept = worst is not None and Z is not None and worst <= Z
@@ -1330,7 +1330,7 @@ class _Evaluation:
         after = run.t_s >= self.options.startup_s
         certified = max([eb.traverse_window_N_m] + [max(v) for v in eb.band_N_m.values()])
         worst = float(np.max(err[after])) if np.any(after) else None
-        assumptions = [self.dwell(), *self.band_identification(), *self.envelope(tuple(self.spec.envelope)),
+        assumptions = [self.dwell(), *self.window_assumptions(), *self.envelope(tuple(self.spec.envelope)),
                        self.noise_box(), self.load_rate_assumption()]
         judged = run.t_s.size > 0
         kept = bool(np.all(inside))
