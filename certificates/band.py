@@ -457,14 +457,11 @@ def stay_bounds(mode: ModeSystem, poly: SteadyPolytope, n_bar: np.ndarray, d_bar
 @dataclass(frozen=True)
 class WindowBounds:
     """A wrong-mode window (observer in mode i, plant in j, for any time until the observer identifies j): at the
-    identification ``|e_v| <= T b_exit + mismatch + noise + load + jump + param`` for the error ``e_v`` to the
-    plant's state with its T_hs replaced by what mode i's model takes it to be, and ``|e - e_v| <= offset``."""
+    identification ``|e_v| <= b_exit + mismatch + param`` for the error ``e_v`` to the plant's state with its T_hs
+    replaced by what mode i's model takes it to be (the stay's exit box already holds for any length, noise and
+    load rate included), and ``|e - e_v| <= offset``."""
 
-    T: np.ndarray
-    mismatch: np.ndarray
-    noise: np.ndarray
-    load: np.ndarray
-    jump: np.ndarray
+    mismatch: np.ndarray  # the response to the window's torque forcing, summed over every lag
     param: np.ndarray  # the plant's (mode j's) parameter error
     offset: np.ndarray  # the T_hs the error differs by (the torque bound on e_hs)
 
@@ -482,8 +479,7 @@ def torque_window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPo
     Either forcing is, over a sample, inside :func:`window_forcing`'s directions and box times ``|torque|``; the
     response is summed over every lag (finite whatever the window's length) and the error differs from ``e_v`` by
     the torque on T_hs (``offset``): the reset into the traverse removes it, the impact reset replaces T_hs^, after
-    the flank timeout it stays. ``T`` is the identity: the stay's exit box is already the box at the
-    identification."""
+    the flank timeout it stays."""
     n = observer.A.shape[0]
     directions, box = forcing
     items: list[tuple[list[np.ndarray], np.ndarray]] = [([directions[:, [j]]], np.array([torque]))
@@ -499,8 +495,7 @@ def torque_window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPo
     q = directions.shape[1] + 1
     mismatch = sum((total(k) for k in range(q)), np.zeros(n))
     param = sum((total(q + j) for j in range(len(plant.param_items))), np.zeros(n))
-    zero = np.zeros(n)
-    return WindowBounds(np.eye(n), mismatch, zero, zero, zero, param, np.eye(n)[i_hs] * torque)
+    return WindowBounds(mismatch, param, np.eye(n)[i_hs] * torque)
 
 
 WINDOW_FORCING_PIECES = 16
@@ -649,7 +644,7 @@ def _cycle(b: dict[str, np.ndarray], stays: dict[str, StayBounds], windows: dict
         return s.T_sup @ b[label] + fn * s.noise_sup + fl * s.load_sup + fp * s.param_sup
 
     def through(win: WindowBounds, exit_: np.ndarray) -> np.ndarray:
-        return win.T @ exit_ + fm * win.mismatch + fn * win.noise + fl * win.load + fi * win.jump + fp * win.param
+        return exit_ + fm * win.mismatch + fp * win.param
 
     keep = np.ones(n) - e_hs  # into the traverse: T_hs^ := 0, and T_hs = 0 in the gap
     out: dict[str, np.ndarray] = {}
@@ -868,8 +863,8 @@ def _tables(stays: dict[str, StayBounds], windows: dict[tuple[str, str], WindowB
         st = stays[TRAVERSE]
         exit_ = st.T_sup @ b0[TRAVERSE] + f["noise"] * st.noise_sup + f["load_rate"] * st.load_sup \
             + f["parameter"] * st.param_sup
-        return max(float((w.T @ exit_ + f["mismatch"] * w.mismatch + f["noise"] * w.noise + f["load_rate"] * w.load
-                          + f["impact"] * (w.jump + w.offset) + f["parameter"] * w.param)[inp.i_T_hs] * S_hs)
+        return max(float((exit_ + f["mismatch"] * w.mismatch + f["impact"] * w.offset
+                          + f["parameter"] * w.param)[inp.i_T_hs] * S_hs)
                    for w in (windows[(TRAVERSE, c)] for c in CONTACT_LABELS))
 
     band = {label: tuple(float(v) for v in table(label, boxes, on)) for label in inp.modes}

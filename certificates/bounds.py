@@ -1048,13 +1048,25 @@ class ImpactCycle:
     mu: float
 
 
-def loss_forcing_P_norm(P: np.ndarray, directions: np.ndarray, box: np.ndarray, torque: float) -> float:
-    """``sup ||w||_P`` of a loss of contact's forcing per sample, ``w = D s + b`` with ``|s_j| <= torque`` and
-    ``|b| <= box torque`` entrywise (:func:`~hybridcert.certificates.band.loss_forcing`): ``torque (sum_j
-    ||P^1/2 d_j|| + sum_i box_i ||P^1/2 e_i||)``."""
+def window_forcing_P_norm(P: np.ndarray, directions: np.ndarray, box: np.ndarray, torque: float) -> float:
+    """``sup ||w||_P`` of a window's forcing per sample, ``w = D s + b`` with ``|s_j| <= torque`` and ``|b| <= box
+    torque`` entrywise (:func:`~hybridcert.certificates.band.window_forcing`): ``torque (sum_j ||P^1/2 d_j|| +
+    sum_i box_i ||P^1/2 e_i||)``."""
     Ph = sqrtm_psd(P)
     return float(torque) * (float(np.sum(np.linalg.norm(Ph @ directions, axis=0)))
                             + float(np.asarray(box) @ np.linalg.norm(Ph, axis=0)))
+
+
+def any_time_windows(P: np.ndarray, vertices: Sequence[np.ndarray], i_T_hs: int,
+                     loss: tuple[Sequence[tuple[np.ndarray, np.ndarray]], float],
+                     entry: tuple[Sequence[tuple[np.ndarray, np.ndarray]], float]) -> tuple[float, float, float, float]:
+    """:func:`dwell_time_bound`'s ``windows = (V_S, V_W, J_W, g1)`` from the per-mode ``(directions, box)`` forcings
+    and the torque bound of the window out of contact (``loss``) and into it (``entry``), all scaled."""
+    (loss_f, loss_t), (entry_f, entry_t) = loss, entry
+    V_S = max(window_forcing_P_norm(P, d, b, loss_t) for d, b in loss_f)
+    V_W = max(window_forcing_P_norm(P, d, b, entry_t) for d, b in entry_f)
+    J_W = ball_forcing_P_norm(P, np.eye(P.shape[0])[:, [i_T_hs]], entry_t)
+    return V_S, V_W, J_W, one_step_growth(P, vertices)
 
 
 def one_step_growth(P: np.ndarray, vertices: Sequence[np.ndarray]) -> float:
@@ -1106,7 +1118,7 @@ def dwell_time_bound(*, time: str, rate: float, window_growth: float, window_for
     largest one-step P-norm of a steady vertex on the whole space: the window's growth is at most ``G = max(1,
     g1)`` and a forcing ``w`` adds at most ``||w||_P (1 + g1 / (1 - r))`` over any length. The forcing per sample is
     the contact law's torque at the plant's motion out of contact, ``V_S``, or the plant's T_hs into contact,
-    ``V_W`` (:func:`loss_forcing_P_norm`); the error differs from the window's by the torque on T_hs: the reset
+    ``V_W`` (:func:`window_forcing_P_norm`); the error differs from the window's by the torque on T_hs: the reset
     into the traverse removes it, into contact it adds ``J_W`` (the impact reset replaces T_hs^ instead: its forcing
     ``K_i``). So ``rho = G max(sqrt(mu) d(D - Delta), contract_i)``, and the per-cycle forcing is the largest of a
     contact stay's ``G sigma + V_S (1 + g1 / (1 - r))`` (impact: ``G (sigma_i + K_i)``), and a traverse's ``G sigma +

@@ -169,7 +169,7 @@ def check_dwell_time(data: dict, tol: float) -> tuple[float, float, str]:
 
 def dwell_time_rho_Z(data: dict) -> tuple[float, float]:
     """(rho, Z) of a dwell-time record's data, recomputed from its matrices at its ``dwell_s`` and ``delay_s``
-    (``verify`` also evaluates it at a run's own minimum dwell and identification delay).
+    (discrete: with its windows of any length, ``loss_torque`` and ``entry_torque``).
 
     Raises
     ------
@@ -232,15 +232,12 @@ def dwell_time_rho_Z(data: dict) -> tuple[float, float]:
     windows = None
     if "loss_torque" in data:  # discrete: every switch identified at any time (bounds.dwell_time_bound)
 
-        def worst(key: str, torque: float) -> float:
-            return max(bounds.loss_forcing_P_norm(P, matrix(f, "directions"), np.asarray(f["box"], dtype=float),
-                                                  torque) for f in data[key])
+        def forcings(key: str) -> list[tuple[np.ndarray, np.ndarray]]:
+            return [(matrix(f, "directions"), np.asarray(f["box"], dtype=float)) for f in data[key]]
 
-        entry_torque = float(data["entry_torque"])
         i_hs = int(np.flatnonzero(matrix(data, "jump_direction")[:, 0])[0])
-        windows = (worst("loss_forcing", float(data["loss_torque"])), worst("entry_forcing", entry_torque),
-                   bounds.ball_forcing_P_norm(P, np.eye(P.shape[0])[:, [i_hs]], entry_torque),
-                   bounds.one_step_growth(P, vertices))
+        windows = bounds.any_time_windows(P, vertices, i_hs, (forcings("loss_forcing"), float(data["loss_torque"])),
+                                          (forcings("entry_forcing"), float(data["entry_torque"])))
     rho, Z = bounds.dwell_time_bound(
         time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=float(data["dwell_s"]),
         delay_s=float(data["delay_s"]), sample_time_s=float(data["sample_time_s"]), V_P=V_P, W_P=W_P, J_P=J_P,

@@ -152,7 +152,7 @@ def _estimation_decay_statement(est: EstimationDesign, mode: str, what: str, lhs
             f"across switches, {cycle_claim(est.rho, est.rho_required)} (dwell_time/{t})")
 
 
-def _loss_data(est: EstimationDesign) -> dict:
+def _window_data(est: EstimationDesign) -> dict:
     """The discrete dwell record's windows of any length: out of contact the contact law's torque bound, into it
     the plant's T_hs bound (scaled), each with its forcing per contact mode (directions and box per unit torque);
     empty for the continuous family."""
@@ -255,6 +255,6 @@ def estimation_records(est: EstimationDesign, modes, scaling, spec, n_bar: float
               "ultimate_bound": est.Z * (1 + ULTIMATE_BOUND_SLACK) if math.isfinite(est.Z) else math.inf,
               "V_P": est.V_P, "W_P": est.W_P, "J_P": est.J_P, "method": est.method,
               **({"entry_contract": est.entry[0], "entry_noise_sum": est.entry[1]} if est.entry else {}),
-              **_impact_data(est, modes), **_loss_data(est)},
+              **_impact_data(est, modes), **_window_data(est)},
     ))
     return out

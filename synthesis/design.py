@@ -329,10 +329,10 @@ class EstimationDesign:
     impact_backdate_samples: int = DEFAULT_IMPACT_BACKDATE_SAMPLES
     # discrete: every switch identified at any time, each window bounded by a torque (scaled): out of contact, into
     # contact; their forcings per contact mode, (directions, box) per unit torque (certificates.band.loss_forcing,
-    # entry_forcing); and (V_S, V_W, J_W) of bounds.dwell_time_bound
+    # entry_forcing); and (V_S, V_W, J_W, g1) of bounds.dwell_time_bound
     window_torques: tuple[float, float] | None = None
     window_forcings: tuple[dict[Mode, tuple[np.ndarray, np.ndarray]], ...] | None = None
-    windows: tuple[float, float, float] | None = None
+    windows: tuple[float, float, float, float] | None = None
 
 
 def measurement_noise_covariance(params: PowertrainParams, scaling: Scaling) -> np.ndarray:
@@ -679,10 +679,8 @@ def certify_dwell_time(params: PowertrainParams, spec: DesignSpec, modes: dict[M
         torques = (spec.envelope.loss_window_torque_N_m / S_hs, spec.envelope.entry_window_torque_N_m / S_hs)
         forcings = ({m: loss_forcing(modes[m].A, i_hs, Ts) for m in contact},
                     {m: entry_forcing(modes[Mode.TRAVERSE].A, modes[m].A, i_hs, Ts) for m in contact})
-        V_S, V_W = (max(bounds.loss_forcing_P_norm(P, d, b, t) for d, b in f.values())
-                    for t, f in zip(torques, forcings, strict=True))
-        windows = (V_S, V_W, bounds.ball_forcing_P_norm(P, eye[:, [i_hs]], torques[1]),
-                   bounds.one_step_growth(P, vertices))
+        windows = bounds.any_time_windows(P, vertices, i_hs, (list(forcings[0].values()), torques[0]),
+                                          (list(forcings[1].values()), torques[1]))
     rho, Z = bounds.dwell_time_bound(
         time=time, rate=rate, window_growth=growth, window_forcing=forcing, mu=mu, dwell_s=spec.min_dwell_s,
         delay_s=spec.detection_delay_s, sample_time_s=spec.sample_time_s, V_P=V_P, W_P=W_P, J_P=J_P,

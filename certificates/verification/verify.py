@@ -669,10 +669,11 @@ def _entries(run: SampledRun) -> list[_Entry]:
             for j, (t, m, e) in enumerate(zip(times, modes, ends, strict=True))]
 
 
-WINDOW_TORQUE_KEYS = ("loss_window_torque_N_m", "entry_window_torque_N_m")
-"""The envelope's bounds on the windows of any length, which the records that cover a switch identified at any
-time assume (the band, the discrete dwell time); measured up to the runtime's identification, not from the plant
-alone."""
+WINDOW_TORQUE_KEYS = {"contact -> traverse": "loss_window_torque_N_m",
+                      "traverse -> contact": "entry_window_torque_N_m"}
+"""Per transition kind, the envelope's bound on its window of any length, which the records that cover a switch
+identified at any time assume (the band, the discrete dwell time); measured up to the runtime's identification, not
+from the plant alone."""
 
 
 def _assume(name: str, measured: float | None, bound: float, how: str, *, at_least: bool = False) -> Assumption:
@@ -738,8 +739,7 @@ class _Evaluation:
         self.windows = self.window_measurements()
         self.envelope_measured = {**run.envelope_measured, **{
             key: max((w["torque_N_m"] for w in self.windows if w["kind"] == kind), default=0.0)
-            for key, kind in (("loss_window_torque_N_m", "contact -> traverse"),
-                              ("entry_window_torque_N_m", "traverse -> contact"))}}
+            for kind, key in WINDOW_TORQUE_KEYS.items()}}
         # the generators, recomputed from the runtime's matrices (start: measured states at the first
         # measurement, the others at zero, as the runtime starts them)
         self.recomputed: dict[str, np.ndarray] = {}
@@ -1148,7 +1148,8 @@ class _Evaluation:
         # judged by its own assumption, identification within Delta (its re-check fails: a data key is missing)
         any_time = "loss_torque" in record.data
         assumptions = [self.dwell(), *(self.window_assumptions() if any_time else self.identified_within_delta()),
-                       *self.envelope(tuple(k for k in self.spec.envelope if any_time or k not in WINDOW_TORQUE_KEYS)),
+                       *self.envelope(tuple(k for k in self.spec.envelope
+                                            if any_time or k not in WINDOW_TORQUE_KEYS.values())),
                        self.noise(), self.load_rate_assumption(), self.estimator_matches(record)]
         judged = worst is not None
         kept = worst is not None and Z is not None and worst <= Z
@@ -1457,8 +1458,7 @@ class _Evaluation:
                                   "T_hs_at_identification_N_m", "relative_speed_at_transition_rad_s")),
                 "covered_by": idn.COVERAGE[kind],
             }
-        for kind, key in (("contact -> traverse", "loss_window_torque_N_m"),
-                          ("traverse -> contact", "entry_window_torque_N_m")):
+        for kind, key in WINDOW_TORQUE_KEYS.items():
             rows = [w for w in self.windows if w["kind"] == kind]
             lefts = [w["stay_left_s"] for w in rows if w["stay_left_s"] is not None and not w["last"]]
             per_kind[kind].update({

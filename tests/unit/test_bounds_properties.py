@@ -384,8 +384,8 @@ def certified_dwell(P, modes, resets, mism, F, jump, n_bar, d_bar, jump_mag, D, 
     window_terms = None
     if windows is not None:
         (d_out, b_out, t_out), (d_in, b_in, t_in) = windows
-        window_terms = (bounds.loss_forcing_P_norm(P, d_out, b_out, t_out),
-                        bounds.loss_forcing_P_norm(P, d_in, b_in, t_in), bounds.ball_forcing_P_norm(P, jump, t_in),
+        window_terms = (bounds.window_forcing_P_norm(P, d_out, b_out, t_out),
+                        bounds.window_forcing_P_norm(P, d_in, b_in, t_in), bounds.ball_forcing_P_norm(P, jump, t_in),
                         bounds.one_step_growth(P, vertices))
     rho, Z = bounds.dwell_time_bound(time="discrete", rate=rate, window_growth=growth, window_forcing=forcing, mu=mu,
                                      dwell_s=dwell_s, delay_s=delay_s, sample_time_s=TS, V_P=V_P, W_P=W_P, J_P=J_P,
