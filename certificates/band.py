@@ -67,12 +67,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
 
-from hybridcert.certificates import bounds, closed_form
+from hybridcert.certificates import bounds, closed_form, parameter_box
+from hybridcert.certificates.parameter_forcing import channel_forcing, channel_items, forcing_data
 
 HEAD_SAMPLES = 12
 """Lags enumerated exactly over every blend sequence (2^12 vertex sequences; 14 tightens the steady band by 7 %
@@ -459,14 +460,14 @@ class WindowBounds:
     """A wrong-mode window (observer in mode i, plant in j, for any time until the observer identifies j): at the
     identification ``|e_v| <= b_exit + mismatch + param`` for the error ``e_v`` to the plant's state with its T_hs
     replaced by what mode i's model takes it to be (the stay's exit box already holds for any length, noise and
-    load rate included), and ``|e - e_v| <= offset``."""
+    load rate included, and the plant's parameter error inside a box: :mod:`~hybridcert.certificates.
+    parameter_forcing`, "The windows"), and ``|e - e_v| <= offset``."""
 
     mismatch: np.ndarray  # the response to the window's torque forcing, summed over every lag
-    param: np.ndarray  # the plant's (mode j's) parameter error
     offset: np.ndarray  # the T_hs the error differs by (the torque bound on e_hs)
 
 
-def torque_window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPolytope, i_hs: int, torque: float,
+def torque_window_bounds(observer: ModeSystem, poly: SteadyPolytope, i_hs: int, torque: float,
                          forcing: tuple[np.ndarray, np.ndarray], n_lags: int) -> WindowBounds:
     """Bounds of the error a wrong-mode window adds until the observer identifies the plant's mode, for a window
     of any length (the observer's stay goes on: the stay's own bounds hold for any length).
@@ -485,17 +486,14 @@ def torque_window_bounds(observer: ModeSystem, plant: ModeSystem, poly: SteadyPo
     items: list[tuple[list[np.ndarray], np.ndarray]] = [([directions[:, [j]]], np.array([torque]))
                                                          for j in range(directions.shape[1])]
     items.append(([np.diag(box)], np.full(n, torque)))
-    items += [(list(Xs), w) for Xs, w in plant.param_items]
     res = poly.lag_bounds_many(items, n_lags)
 
     def total(k: int) -> np.ndarray:
         R, tail = res[k]
         return R.sum(axis=0) + tail
 
-    q = directions.shape[1] + 1
-    mismatch = sum((total(k) for k in range(q)), np.zeros(n))
-    param = sum((total(q + j) for j in range(len(plant.param_items))), np.zeros(n))
-    return WindowBounds(mismatch, param, np.eye(n)[i_hs] * torque)
+    mismatch = sum((total(k) for k in range(len(items))), np.zeros(n))
+    return WindowBounds(mismatch, np.eye(n)[i_hs] * torque)
 
 
 WINDOW_FORCING_PIECES = 16
@@ -604,6 +602,10 @@ class BandInputs:
     Q_cov: dict[str, np.ndarray]  # per mode, free and loaded process noise (scaled, per sample)
     Q_cov_loaded: dict[str, np.ndarray | None]
     entry_cov: np.ndarray
+    # the plant's parameter error inside the gain file's box (its coefficients' deviations and the channels'
+    # amplitudes, :mod:`~hybridcert.certificates.parameter_forcing`; the injections are the modes' param_items);
+    # None: no box, no robust band
+    parameter_forcing: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -621,7 +623,7 @@ class ErrorBand:
     entry_box: dict[str, tuple[float, ...]]  # scaled, per mode
     block_radius: dict[str, float]
     iterations: int
-    robust: dict[str, Any] | None = None  # the same over the parameter box (band_N_m, traverse_window_N_m, terms_N_m)
+    robust: dict[str, Any] | None = None  # the same over the parameter box (:func:`_error_band`)
 
     @property
     def certified_N_m(self) -> float:
@@ -644,7 +646,7 @@ def _cycle(b: dict[str, np.ndarray], stays: dict[str, StayBounds], windows: dict
         return s.T_sup @ b[label] + fn * s.noise_sup + fl * s.load_sup + fp * s.param_sup
 
     def through(win: WindowBounds, exit_: np.ndarray) -> np.ndarray:
-        return exit_ + fm * win.mismatch + fp * win.param
+        return exit_ + fm * win.mismatch
 
     keep = np.ones(n) - e_hs  # into the traverse: T_hs^ := 0, and T_hs = 0 in the gap
     out: dict[str, np.ndarray] = {}
@@ -863,8 +865,7 @@ def _tables(stays: dict[str, StayBounds], windows: dict[tuple[str, str], WindowB
         st = stays[TRAVERSE]
         exit_ = st.T_sup @ b0[TRAVERSE] + f["noise"] * st.noise_sup + f["load_rate"] * st.load_sup \
             + f["parameter"] * st.param_sup
-        return max(float((exit_ + f["mismatch"] * w.mismatch + f["impact"] * w.offset
-                          + f["parameter"] * w.param)[inp.i_T_hs] * S_hs)
+        return max(float((exit_ + f["mismatch"] * w.mismatch + f["impact"] * w.offset)[inp.i_T_hs] * S_hs)
                    for w in (windows[(TRAVERSE, c)] for c in CONTACT_LABELS))
 
     band = {label: tuple(float(v) for v in table(label, boxes, on)) for label in inp.modes}
@@ -973,20 +974,26 @@ def _error_band(inp: BandInputs) -> ErrorBand:
             windows[(c, TRAVERSE)] = windows[(twin, TRAVERSE)]
             windows[(TRAVERSE, c)] = windows[(TRAVERSE, twin)]
             continue
-        windows[(c, TRAVERSE)] = torque_window_bounds(inp.modes[c], inp.modes[TRAVERSE], polys[c], inp.i_T_hs,
+        windows[(c, TRAVERSE)] = torque_window_bounds(inp.modes[c], polys[c], inp.i_T_hs,
                                                       inp.loss_torque, inp.loss_forcing[c], WINDOW_LAGS)
-        windows[(TRAVERSE, c)] = torque_window_bounds(inp.modes[TRAVERSE], inp.modes[c], polys[TRAVERSE],
+        windows[(TRAVERSE, c)] = torque_window_bounds(inp.modes[TRAVERSE], polys[TRAVERSE],
                                                       inp.i_T_hs, inp.entry_torque, inp.entry_forcing[c],
                                                       WINDOW_LAGS)
     band, t_window, terms, boxes, iterations = _tables(stays, windows, inp, NOMINAL_TERMS)
+    loss_margin = _loss_margin(windows, inp)
     robust = None
     if any(m.param_items for m in inp.modes.values()):
-        r_band, r_window, r_terms, _, _ = _tables(stays, windows, inp, TERMS)
-        robust = {"band_N_m": r_band, "traverse_window_N_m": r_window, "terms_N_m": r_terms}
+        # the same cycle with the parameter term on: the windows carry none of their own, and the loss margin (how
+        # far T_hs^ can be above the band in the gap) is the nominal one
+        r_band, r_window, r_terms, r_boxes, _ = _tables(stays, windows, inp, TERMS)
+        robust = {"band_N_m": r_band, "traverse_window_N_m": r_window, "loss_margin_N_m": loss_margin,
+                  "terms_N_m": r_terms,
+                  "entry_box": {k: tuple(float(x) for x in v) for k, v in r_boxes.items()},
+                  "parameter_forcing": inp.parameter_forcing}
     std, std_loaded = std_tables(inp, lengths)
     return ErrorBand(
         band_N_m=band, std_N_m=std, std_loaded_N_m=std_loaded, traverse_window_N_m=t_window,
-        loss_margin_N_m=_loss_margin(windows, inp),
+        loss_margin_N_m=loss_margin,
         switch_possible_after_samples=inp.right_samples,
         loss_step_N_m=float(inp.loss_step_N_m), terms_N_m=terms,
         entry_box={k: tuple(float(x) for x in v) for k, v in boxes.items()},
@@ -1131,6 +1138,13 @@ def band_inputs(doc: Any) -> BandInputs:
     entry_torque = float(env["entry_window_torque_N_m"]) / S_x[i_hs]
     A_t = models[TRAVERSE]["continuous"]["A"]
     forcing_entry = {c: entry_forcing(A_t, models[c]["continuous"]["A"], i_hs, Ts) for c in CONTACT_LABELS}
+    parameter_forcing = None
+    box = parameter_box.stored_box(doc)
+    if box:
+        pf = channel_forcing(doc.parameters.to_dict(), box, env, spec.tyre_speed_m_s, names, tuple(modes))
+        modes = {label: replace(m, param_items=channel_items(pf, label, models[label]["continuous"]["A"], S_x, Ts))
+                 for label, m in modes.items()}
+        parameter_forcing = forcing_data(pf)
     return BandInputs(
         modes=modes, S_x=S_x, i_T_hs=i_hs, n_bar=n_bar, d_bar=float(spec.load_rate_bound_N_m_per_s),
         R_impact=R_imp, impact_forcing=float(forcing),
@@ -1138,7 +1152,7 @@ def band_inputs(doc: Any) -> BandInputs:
         right_samples=bounds.right_mode_samples(spec.min_dwell_s, spec.detection_delay_s, Ts),
         loss_torque=loss_torque, loss_forcing=forcing_loss, entry_torque=entry_torque, entry_forcing=forcing_entry,
         loss_step_N_m=float(env["T_hs_loss_rate_N_m_per_s"]) * Ts, R_cov=R_cov, Q_cov=Q_cov, Q_cov_loaded=Q_loaded,
-        entry_cov=np.diag(entry_std**2),
+        entry_cov=np.diag(entry_std**2), parameter_forcing=parameter_forcing,
     )
 
 
@@ -1152,5 +1166,5 @@ def error_band_data(doc: Any) -> Any:
         band_N_m=eb.band_N_m, std_N_m=eb.std_N_m, std_loaded_N_m=eb.std_loaded_N_m,
         traverse_window_N_m=eb.traverse_window_N_m, loss_margin_N_m=eb.loss_margin_N_m,
         switch_possible_after_samples=eb.switch_possible_after_samples, loss_step_N_m=eb.loss_step_N_m,
-        terms_N_m=eb.terms_N_m, entry_box=eb.entry_box,
+        terms_N_m=eb.terms_N_m, entry_box=eb.entry_box, robust=eb.robust,
     )

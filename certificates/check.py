@@ -979,42 +979,78 @@ def check_runtime_options(doc: GainDocument, runtime_options: Any) -> CheckResul
 
 
 ERROR_BAND_ID = "error_band/discrete"
-"""The check of the gain file's ``error_band`` section (the T_hs error band the runtime outputs)."""
+ROBUST_BAND_ID = "error_band/robust"
 
 
 def check_error_band(doc: GainDocument) -> CheckResult:
     """``error_band``: rebuilt from the runtime arrays, the parameters and the spec (:mod:`certificates.band`), it
     must equal the stored section (to :data:`~hybridcert.certificates.band.BAND_RTOL`); lhs is the number of
-    differing entries, rhs 0.
+    differing entries, rhs 0. The band over the parameter box (``error_band.robust``) is
+    :func:`check_robust_band`'s.
 
     A missing section is rebuilt all the same, so that the note says why: the band cannot be certified for this
     file (the rebuild's reason), or it can and the section was removed or never written. Both fail (lhs 1): a
     file without its band is not a file whose every runtime output is certified."""
+    return _band_results(doc)[0]
+
+
+def check_robust_band(doc: GainDocument) -> CheckResult | None:
+    """``error_band.robust``, the band over the gain file's parameter box: rebuilt from the box, the envelope and
+    the same inputs as the band, it must equal the stored one (None: neither the file nor the rebuild has one)."""
+    return _band_results(doc)[1]
+
+
+def _band_results(doc: GainDocument) -> tuple[CheckResult, CheckResult | None]:
     from hybridcert.certificates import band as band_module
 
     what = "the T_hs error band the runtime outputs (per mode and age)"
     stored = doc.error_band
+    robust_what = "the T_hs error band over the parameter box (error_band.robust)"
+
+    def robust_result(diffs: list[str] | None, note: str | None = None) -> CheckResult:
+        if diffs is None:
+            return CheckResult(ROBUST_BAND_ID, "error_band", "discrete", None, 1.0, 0.0, False, None,
+                               f"{robust_what}: {note}")
+        return CheckResult(ROBUST_BAND_ID, "error_band", "discrete", None, float(len(diffs)), 0.0, not diffs, None,
+                           f"{robust_what}: equal to the rebuilt band" if not diffs else
+                           f"{robust_what}: differs from the band rebuilt from the gain file at "
+                           + ", ".join(diffs[:5]) + (f" and {len(diffs) - 5} more" if len(diffs) > 5 else ""))
+
     try:
         rebuilt = band_module.error_band_data(doc)
     except band_module.BandError as err:
         outputs = "the runtime outputs no band" if stored is None else "the stored band is not certified"
-        return CheckResult(ERROR_BAND_ID, "error_band", "discrete", None, 1.0, 0.0, False, None,
-                           f"error_band: not certified for this gain file: {err} ({outputs})")
+        nominal = CheckResult(ERROR_BAND_ID, "error_band", "discrete", None, 1.0, 0.0, False, None,
+                              f"error_band: not certified for this gain file: {err} ({outputs})")
+        return nominal, (robust_result(None, f"not certified for this gain file: {err}")
+                         if stored is not None and stored.robust is not None else None)
     if stored is None:  # red all the same: a file without its band is not certified in every output
-        return CheckResult(ERROR_BAND_ID, "error_band", "discrete", None, 1.0, 0.0, False, None,
-                           "error_band: missing, although a band can be certified for this gain file (removed from "
-                           "it or never written; synthesize writes it)")
+        note = ("missing, although a band can be certified for this gain file (removed from it or never written; "
+                "synthesize writes it)")
+        return (CheckResult(ERROR_BAND_ID, "error_band", "discrete", None, 1.0, 0.0, False, None,
+                            f"error_band: {note}"),
+                robust_result(None, note) if rebuilt.robust is not None else None)
     diffs = _differences(stored.to_dict(), rebuilt.to_dict(), "error_band", rtol=band_module.BAND_RTOL,
                          atol_rel=band_module.BAND_RTOL)
     for key in ("band_N_m", "std_N_m"):  # the tables' lengths are part of the band
         for label, table in getattr(rebuilt, key).items():
             if len(getattr(stored, key).get(label, ())) != len(table):
                 diffs.append(f"error_band.{key}.{label} (length)")
+    robust_diffs = [d for d in diffs if d.startswith("error_band.robust")]
+    diffs = [d for d in diffs if not d.startswith("error_band.robust")]
     note = (f"{what}: equal to the rebuilt band" if not diffs
             else f"{what}: differs from the band rebuilt from the gain file at " + ", ".join(diffs[:5])
             + (f" and {len(diffs) - 5} more" if len(diffs) > 5 else ""))
-    return CheckResult(ERROR_BAND_ID, "error_band", "discrete", None, float(len(diffs)), 0.0, not diffs, None,
-                       note)
+    nominal = CheckResult(ERROR_BAND_ID, "error_band", "discrete", None, float(len(diffs)), 0.0, not diffs, None,
+                          note)
+    if stored.robust is None and rebuilt.robust is None:
+        return nominal, None
+    if stored.robust is None:
+        return nominal, robust_result(None, "missing, although the gain file has a parameter box (removed from the "
+                                            "file or never written)")
+    if rebuilt.robust is None:
+        return nominal, robust_result(None, "stored, but the gain file has no parameter box to rebuild it from")
+    return nominal, robust_result(robust_diffs)
 
 
 def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict | None = None,
@@ -1052,7 +1088,7 @@ def check_gain_file(gain_file: GainDocument | dict[str, Any], parameters: dict |
     expected = expected_records(doc)
     for record in doc.certificates:
         results.append(check_document_record(doc, record, expected, models))
-    results.append(check_error_band(doc))
+    results += [r for r in _band_results(doc) if r is not None]
     results += parameter_box.check_parameter_box(doc, parameters)
     from hybridcert.certificates.motor_inertia import check_motor_inertia
 

@@ -468,6 +468,16 @@ def _monte_carlo(stdout: Console, doc: GainDocument, params: Any, scenario: Any,
             f"{_fmt(cov['std3_median_N_m'])} N m against the 99.7th percentile of |error| "
             f"{_fmt(cov['abs_error_p99_7_N_m'])} N m ({'calibrated' if cov['std3_calibrated'] else 'not calibrated'})",
             markup=False, soft_wrap=True)
+        rb = band.get("robust")
+        if rb:
+            rbt = rb["bounds"]["T_hs_error_N_m"]
+            verdicts = ", ".join(f"{k} {v}" for k, v in sorted(rb["verdicts"].items()))
+            r_ratio = "-" if rbt["ratio"] is None else f"{rbt['ratio']:.1f}"
+            stdout.print(
+                f"T_hs error band over the parameter box: certified {rbt['certified']:.4g} N m against the worst error "
+                f"{rbt['measured_max']:.4g} N m of {rb['runs']} runs (ratio {r_ratio}); {rb['runs_all_inside']} of "
+                f"{rb['runs']} runs entirely inside it; {rb['runs_inside_box']} runs "
+                f"inside the box; error_band/robust: {verdicts}", markup=False, soft_wrap=True)
     if req_rows:
         rt = Table(title="requirements over the runs")
         for column, justify in (("requirement", "left"), ("runs met", "right"), ("share", "right")):

@@ -549,7 +549,8 @@ class LmiBounds(_Record):
 
 
 ENVELOPE_KEYS = ("T_m_N_m", "omega_m_rad_s", "twist_rate_rad_s", "T_hs_N_m", "T_load_N_m", "T_m_ref_N_m", "T_hb_N_m",
-                 "T_hs_jump_N_m", "T_hs_loss_rate_N_m_per_s", "loss_window_torque_N_m", "entry_window_torque_N_m")
+                 "T_hs_jump_N_m", "T_hs_loss_rate_N_m_per_s", "loss_window_torque_N_m", "entry_window_torque_N_m",
+                 "T_m_lag_N_m", "motor_acceleration_rad_s2", "wheel_acceleration_rad_s2")
 """The envelope's bounds that the certificates and ``check`` read (the spec's ``envelope``)."""
 
 
@@ -843,6 +844,10 @@ class ErrorBandData(_Record):
     loss_step_N_m: float
     terms_N_m: dict[str, dict[str, float]]
     entry_box: dict[str, tuple[float, ...]]
+    # the band over the gain file's parameter box (a plant anywhere in it): band_N_m, traverse_window_N_m,
+    # loss_margin_N_m, terms_N_m (with the parameter term), entry_box and parameter_forcing (the coefficients'
+    # deviations over the box and the forcing channels' amplitudes); absent without a box
+    robust: dict[str, Any] | None = field(default=None, metadata=_OPTIONAL)
 
     def _validate(self, path: str) -> None:
         for key in ("band_N_m", "std_N_m"):

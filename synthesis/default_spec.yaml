@@ -40,6 +40,9 @@ envelope:
   T_hs_loss_rate_N_m_per_s: 10000.0  # |dT_hs/dt| as contact is lost (the default scenarios: at most 2 400)
   loss_window_torque_N_m: 60.0    # until a loss of contact is identified: k x lash opened + c x its opening speed
   entry_window_torque_N_m: 150.0  # from an impact until it is identified: the plant's |T_hs|
+  T_m_lag_N_m: 144.0              # |T_m_ref - T_m|: a step of the whole torque limit (the default scenarios: 50)
+  motor_acceleration_rad_s2: 1500.0  # |domega_m/dt| (the default scenarios: at most 751, the tip-in)
+  wheel_acceleration_rad_s2: 150.0   # |domega_w/dt| (the default scenarios: at most 66)
 error_scale:
   T_m_N_m: 0.5                    # the torque signal's noise level
   omega_m_rad_s: 0.05             # the resolver speed's noise level

@@ -321,7 +321,9 @@ def _document(params, spec, modes, scaling, models, detection, estimation, recor
             inertia["P"] = {k: v["P"] for k, v in decay.items()}
             inertia["contraction"] = {k: v["contraction"] for k, v in decay.items()}
         extra["motor_inertia"] = inertia
-    band, warnings = _error_band(doc)  # none: the runtime outputs no band, check names the reason too
+    # the band over the box too (the parameter box's section is read for it)
+    band, warnings = _error_band(GainDocument.from_dict({**doc.to_dict(), **extra}, "synthesized gain file")
+                                 if "parameter_box" in extra else doc)  # none: the runtime outputs no band
     if band is not None:
         extra = {"error_band": band, **extra}
     if not extra:

@@ -87,6 +87,11 @@ class Envelope(_Group):
     loss_window_torque_N_m: Positive = 60.0
     # from an impact until it is identified: the most |T_hs| of the plant (the window into contact, any time)
     entry_window_torque_N_m: Positive = 150.0
+    # what the plant's parameter error inside the box acts through (the robust band): |T_m_ref - T_m|, the
+    # motor's and the wheel's accelerations
+    T_m_lag_N_m: Positive = 144.0
+    motor_acceleration_rad_s2: Positive = 1500.0
+    wheel_acceleration_rad_s2: Positive = 150.0
 
 
 class ErrorScale(_Group):

@@ -240,6 +240,11 @@ def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: st
         # pooled over the runs by summarise (then dropped): |error| and 3 std per sample after the start-up
         samples = {"_abs_error": err.astype(np.float32),
                    "_std3": (3.0 * np.asarray(s["T_hs_std_N_m"], dtype=float)[after]).astype(np.float32)}
+    robust = next((c for c in result.certificates if c.id == "error_band/robust"), None)
+    robust_summary = None if robust is None else {
+        "verdict": robust.verdict, "fraction_inside": robust.details["coverage"]["band_fraction_inside"],
+        "certified_N_m": robust.details["bounds"]["T_hs_error_N_m"]["certified"],
+        "measured_max_N_m": robust.details["bounds"]["T_hs_error_N_m"]["measured_max"]}
     wrong_side = sum(int(t.get("wrong_side_samples") or 0) for t in result.transitions
                      if t.get("source") == "traverse")  # contact entered after a traverse: the side matters
     return {
@@ -259,6 +264,7 @@ def run_one(gain_doc: GainDocument, base_dict: dict[str, Any], scenario_name: st
         "mode_sequence_exact": m.get("mode_sequence_true") == m.get("mode_sequence_estimated"),
         "wrong_side_samples": wrong_side,
         "error_band": band_summary,
+        "robust_error_band": robust_summary,
         **samples,
     }
 
@@ -358,8 +364,19 @@ def pooled_error_band(runs: list[dict[str, Any]]) -> dict[str, Any]:
     std_inside = float(np.mean(err[finite] <= std3[finite])) if np.any(finite) else None
     median3 = float(np.median(std3[finite])) if np.any(finite) else None
     verdicts = Counter(r["error_band"]["verdict"] for r in with_band)
+    with_robust = [r for r in with_band if r.get("robust_error_band") is not None]
+    robust = None
+    if with_robust:
+        rb = [r["robust_error_band"] for r in with_robust]
+        r_cert = max(float(b["certified_N_m"]) for b in rb)
+        r_meas = max((b["measured_max_N_m"] or 0.0) for b in rb)
+        robust = {"runs": len(rb), "verdicts": dict(Counter(b["verdict"] for b in rb)),
+                  "runs_inside_box": sum(1 for r in with_robust if r.get("inside_box")),
+                  "runs_all_inside": sum(1 for b in rb if b["fraction_inside"] == 1.0),
+                  "bounds": {"T_hs_error_N_m": {"certified": r_cert, "measured_max": r_meas,
+                                                "ratio": r_cert / r_meas if r_meas else None}}}
     return {
-        "runs": len(with_band), "verdicts": dict(verdicts),
+        "runs": len(with_band), "verdicts": dict(verdicts), "robust": robust,
         "bounds": {"T_hs_error_N_m": {"certified": certified, "measured_max": measured,
                                       "ratio": certified / measured if measured else None}},
         "coverage": {"band_fraction_inside": float(np.mean(inside)), "runs_all_inside": sum(1 for v in inside

@@ -61,7 +61,7 @@ import json
 import math
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -70,11 +70,12 @@ import numpy as np
 from hybridcert.base import HybridcertInputError, atomic_write, missing_folders, remove_folders
 from hybridcert.certificates import bounds
 from hybridcert.certificates import identification as idn
+from hybridcert.certificates.closed_form import observer_mode_matrices, tyre_load_rate_offset
 from hybridcert.certificates.records import plain
 from hybridcert.certificates.verification import metrics as mx
 from hybridcert.certificates.verification.twin import ROUNDING_ALLOWANCE, TwinSteps, twin_steps
 from hybridcert.models.automaton import Mode, contact_side
-from hybridcert.models.equations import Constants, contact_shaft_torque
+from hybridcert.models.equations import Constants, contact_shaft_torque, motor_acceleration, wheel_acceleration
 from hybridcert.models.parameters import PowertrainParams
 from hybridcert.observer.gainfile import (
     MODE_LABELS,
@@ -446,6 +447,11 @@ class SampledRun:
     T_hs_hat_clean: np.ndarray | None = None  # the same run's T_hs^ on the noise-free measurements (noisy runs)
     switch_events: tuple[dict[str, Any], ...] = ()  # the runtime's identified switches and their mechanisms
     twin: TwinSteps | None = None  # two copies of the observer on the same measurements (:mod:`.twin`)
+    # the band over the parameter box the same runtime outputs with the file's robust tables (None: no box)
+    T_hs_band_robust: np.ndarray | None = None
+    # the load rate the plant's own model does not explain (its load row and offset, not the gain file's), per
+    # step as load_rate_residuals: what the robust band assumes
+    load_rate_own_steps: np.ndarray | None = None
 
 
 TRUTH_OF_STATE = {
@@ -463,11 +469,17 @@ def envelope_measurements(result: SimulationResult, params: PowertrainParams) ->
 
     ``twist_rate_rad_s`` is ``|omega_m / i - omega_w|``; ``T_m_ref_N_m`` the command after the motor's torque limit
     (the observer's input); ``T_hb_N_m`` the brake torque applied to the wheel; ``T_hs_jump_N_m`` the shaft
-    torque's jump at each impact, ``c |omega_m / i - omega_w|`` at the switching instant into contact.
+    torque's jump at each impact, ``c |omega_m / i - omega_w|`` at the switching instant into contact;
+    ``T_m_lag_N_m`` is ``|T_m_ref - T_m|``; the accelerations are the motor's and the wheel's equations at the
+    plant's states (exact: both are linear in the plant).
     """
     i = params.driveline.gear_ratio
     twist = result.state("omega_m") / i - result.state("omega_w")
     c = params.driveline.half_shaft_damping_N_m_s_per_rad
+    K = Constants.from_params(params)
+    motor_acc = motor_acceleration(result.state("T_m"), result.state("omega_m"), result.signal("T_hs"), K)
+    wheel_acc = wheel_acceleration(result.signal("T_hs"), result.state("omega_w"), result.signal("T_hb"),
+                                   result.signal("T_load"), K)
     jumps = [0.0]
     loss_rates = [0.0]
     T_hs_all = result.signal("T_hs")
@@ -492,6 +504,9 @@ def envelope_measurements(result: SimulationResult, params: PowertrainParams) ->
         "T_hb_N_m": float(np.max(np.abs(result.signal("T_hb")))),
         "T_hs_jump_N_m": float(max(jumps)),
         "T_hs_loss_rate_N_m_per_s": float(max(loss_rates)),
+        "T_m_lag_N_m": float(np.max(np.abs(result.signal("T_m_ref_limited") - result.state("T_m")))),
+        "motor_acceleration_rad_s2": float(np.max(np.abs(motor_acc))),
+        "wheel_acceleration_rad_s2": float(np.max(np.abs(wheel_acc))),
     }
 
 
@@ -503,6 +518,18 @@ def contact_law_torques(result: SimulationResult, params: PowertrainParams, rows
     thd, om, ow = (result.state(k)[rows] for k in ("theta_d", "omega_m", "omega_w"))
     return np.column_stack([np.asarray(contact_shaft_torque(thd, om, ow, side, K), dtype=float)
                             for side in (-1, 1)])
+
+
+def robust_band_document(doc: GainDocument) -> GainDocument | None:
+    """The gain file with its band tables replaced by the band over the parameter box (``error_band.robust``):
+    the runtime run on it outputs the robust band (None: the file has none)."""
+    eb = doc.error_band
+    if eb is None or eb.robust is None:
+        return None
+    r = eb.robust
+    band = {k: tuple(float(x) for x in v) for k, v in r["band_N_m"].items()}
+    return replace(doc, error_band=replace(eb, band_N_m=band, traverse_window_N_m=float(r["traverse_window_N_m"]),
+                                           loss_margin_N_m=float(r["loss_margin_N_m"])))
 
 
 def run_observer(doc: GainDocument, columns: dict[str, np.ndarray], engine: CObserverEngine | None = None
@@ -546,7 +573,7 @@ def sample_run(result: SimulationResult, measurements: Any, params: PowertrainPa
     u = np.column_stack([np.asarray(cols["T_m_ref_N_m"], dtype=float),
                          doc.runtime.T_hb_N_m_per_Pa * np.asarray(cols["p_FW_Pa"], dtype=float)])
     switches = result.switches
-    return SampledRun(
+    run = SampledRun(
         t_s=t_s,
         mode_true=np.array([Mode(int(m)).label for m in result.mode[rows]], dtype=object),
         mode_hat=np.asarray(observed["mode_hat"], dtype=object),
@@ -564,6 +591,15 @@ def sample_run(result: SimulationResult, measurements: Any, params: PowertrainPa
         envelope_measured=envelope_measurements(result, params),
         end_s=float(t_s[-1]) + doc.sample_time_s,
     )
+    i_load = doc.state_index("T_load_N_m")
+    speed = doc.spec.tyre_speed_m_s
+    own = observer_mode_matrices(params.to_dict(), speed)
+    rows_own = {label: (own[label]["A"][i_load], own[label]["B"][i_load]) for label in doc.modes}
+    # with the brake torque the plant applies (its own brake gain), not the one the runtime computes
+    u_own = np.column_stack([u[:, 0], result.signal("T_hb")[rows]])
+    steps = load_rate_residuals(replace(run, u=u_own), rows_own, tyre_load_rate_offset(params.to_dict(), speed),
+                                i_load, doc.sample_time_s)
+    return replace(run, load_rate_own_steps=steps)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -1323,22 +1359,58 @@ class _Evaluation:
         eb = self.doc.error_band
         if eb is None:
             return None
+        return self._band_verdict("error_band/discrete", self.run.T_hs_band, eb.band_N_m, eb.traverse_window_N_m,
+                                  eb.terms_N_m, self.load_rate_assumption(), "the runtime's T_hs_band_N_m", {})
+
+    def robust_error_band(self) -> CertificateVerdict | None:
+        """error_band/robust: every sample's T_hs error within the band over the parameter box (the runtime's band
+        output with the file's robust tables, run on the same measurements), for a plant anywhere in the box: the
+        same assumptions as the nominal band, the envelope's acceleration and torque-lag keys among them, and the
+        load rate that the plant's own model (not the file's) leaves unexplained. That the plant is inside the box
+        is one of its preconditions (:func:`apply_preconditions`)."""
+        eb = self.doc.error_band
+        robust = eb.robust if eb is not None else None
+        if robust is None or self.run.T_hs_band_robust is None:
+            return None
+        box = self.doc.parameter_box.box if self.doc.parameter_box is not None else {}
+        return self._band_verdict(
+            "error_band/robust", self.run.T_hs_band_robust, robust["band_N_m"], float(robust["traverse_window_N_m"]),
+            robust["terms_N_m"], self.load_rate_own_assumption(),
+            "the band over the parameter box (the runtime's band output with the robust tables)",
+            {"robust": True, "box": {k: list(v) for k, v in box.items()},
+             "parameter_forcing": robust.get("parameter_forcing")})
+
+    def load_rate_own_assumption(self) -> Assumption:
+        """The load rate the plant's own model leaves unexplained (its load row and offset) within the bound."""
+        steps = self.run.load_rate_own_steps
+        finite = np.isfinite(steps) if steps is not None else np.zeros(0, dtype=bool)
+        value = float(np.max(steps[finite])) if np.any(finite) else 0.0
+        return _assume("load_rate_bound_N_m_per_s", value, self.spec.load_rate_bound,
+                       "max over samples of |d| against the plant's own model: (T_load[k+1] - T_load[k]) / T_s less "
+                       "the load row and load-rate offset of the model at the plant's parameters (the parameter "
+                       "term carries the difference to the gain file's), in the true mode; samples with a plant "
+                       "switch inside are the mismatch and jump terms'")
+
+    def _band_verdict(self, record_id: str, band: np.ndarray, tables: dict[str, Sequence[float]],
+                      traverse_window: float, t: dict[str, dict[str, float]], load_rate: Assumption,
+                      band_name: str, extra_details: dict[str, Any]) -> CertificateVerdict:
+        """A band record's verdict: the error against ``band`` at every sample, the certified largest value against
+        the largest error after the start-up, and each term against its measured counterpart."""
         run = self.run
         i_hs = self.doc.state_index("T_hs_N_m")
         err = np.abs(run.x_true[:, i_hs] - run.T_hs_hat)
-        band = run.T_hs_band
         inside = err <= band
         after = run.t_s >= self.options.startup_s
-        certified = max([eb.traverse_window_N_m] + [max(v) for v in eb.band_N_m.values()])
+        certified = max([traverse_window] + [max(v) for v in tables.values()])
         worst = float(np.max(err[after])) if np.any(after) else None
         assumptions = [self.dwell(), *self.window_assumptions(), *self.envelope(tuple(self.spec.envelope)),
-                       self.noise_box(), self.load_rate_assumption()]
+                       self.noise_box(), load_rate]
         judged = run.t_s.size > 0
         kept = bool(np.all(inside))
         k_out = int(np.argmax(err - band)) if judged else 0
         age = self.stay_age()
         contact = np.array([m != "traverse" for m in run.mode_hat], dtype=bool)
-        table_end = min(len(eb.band_N_m[m]) for m in MODE_LABELS if m != "traverse")
+        table_end = min(len(tables[m]) for m in MODE_LABELS if m != "traverse")
         right = run.mode_hat == run.mode_true
         steady = contact & right & (age >= table_end) & after
         start_stay = (np.arange(run.t_s.size) - age) == 0
@@ -1350,7 +1422,6 @@ class _Evaluation:
         def mx_(values: np.ndarray | None, sel: np.ndarray) -> float | None:
             return float(np.max(values[sel])) if values is not None and np.any(sel) else None
 
-        t = eb.terms_N_m
         terms = [
             {"term": "noise (steady contact)", "certified_N_m": t["noise"]["contact_steady"],
              "measured_N_m": mx_(np.abs(run.T_hs_hat - clean) if clean is not None else None, steady),
@@ -1359,13 +1430,18 @@ class _Evaluation:
             {"term": "load rate (steady contact)", "certified_N_m": t["load_rate"]["contact_steady"],
              "measured_N_m": mx_(err_clean if clean is not None else err, steady),
              "measured_how": "max |T_hs - T_hs^| without noise in the right contact mode, after the table"},
+            *([{"term": "load rate and parameter error (steady contact)",
+                "certified_N_m": t["load_rate"]["contact_steady"] + t["parameter"]["contact_steady"],
+                "measured_N_m": mx_(err_clean if clean is not None else err, steady),
+                "measured_how": "max |T_hs - T_hs^| without noise in the right contact mode, after the table (the "
+                                "plant's parameters anywhere in the box)"}] if "parameter" in t else []),
             {"term": "mismatch and impact (contact entry)",
-             "certified_N_m": max(eb.band_N_m["positive_contact"]),
+             "certified_N_m": max(tables["positive_contact"]),
              "measured_N_m": mx_(err, entry),
              "measured_how": "max |T_hs - T_hs^| in the right contact mode within the table's ages after an "
                              "identified entry"},
             {"term": "traverse window (plant at the flank, not yet identified)",
-             "certified_N_m": eb.traverse_window_N_m, "measured_N_m": mx_(err, traverse),
+             "certified_N_m": traverse_window, "measured_N_m": mx_(err, traverse),
              "measured_how": "max |T_hs - T_hs^| while the observer is in the traverse"},
         ]
         for row in terms:
@@ -1379,15 +1455,16 @@ class _Evaluation:
             "terms": terms,
             "certified_terms_N_m": t,
             "first_outside_s": None if kept or not judged else float(run.t_s[k_out]),
+            **extra_details,
         }
-        promise = (f"|T_hs - T_hs^| within the runtime's T_hs_band_N_m at every sample: "
+        promise = (f"|T_hs - T_hs^| within {band_name} at every sample: "
                    f"{float(np.mean(inside)) * 100 if judged else 0:.3f} % inside"
                    + ("" if kept or not judged else
                       f", first outside at {run.t_s[k_out]:.4f} s ({err[k_out]:.4g} > {band[k_out]:.4g} N m)")
                    + f"; certified {certified:.4g} N m against the largest error "
                    + ("n/a" if worst is None else f"{worst:.4g} N m after the start-up"))
         return CertificateVerdict(
-            id="error_band/discrete", kind="error_band", time=VERIFIED_TIME, mode=None, certified=True,
+            id=record_id, kind="error_band", time=VERIFIED_TIME, mode=None, certified=True,
             verdict=_verdict(kept, assumptions, judged), measured=worst, bound=certified,
             assumptions=tuple(assumptions), note=_assumption_note(kept, assumptions, promise, judged, "no sample"),
             details=details)
@@ -1679,12 +1756,17 @@ def evaluate(doc: GainDocument, run: SampledRun, options: VerifyOptions | None =
     band = ev.error_band()
     if band is not None:
         verdicts.append(band)
+    robust = ev.robust_error_band()
+    if robust is not None:
+        verdicts.append(robust)
     for label in MODE_LABELS:
         verdicts.append(ev.distinguishability(label))
     metrics, transitions = ev.metrics()
     if band is not None:
         metrics["bounds"] = band.details["bounds"]
         metrics["coverage"] = band.details["coverage"]
+    if robust is not None:
+        metrics["robust_bounds"] = robust.details["bounds"]
     return tuple(verdicts), tuple(skipped), tuple(transitions), metrics, dict(ev.recursion_diff)
 
 
@@ -1741,6 +1823,8 @@ def preconditions(doc: GainDocument, params: PowertrainParams, options: VerifyOp
 
     options = options or VerifyOptions()
     record_ids = {r.id for r in doc.certificates} | ({"error_band/discrete"} if doc.error_band is not None else set())
+    if doc.error_band is not None and doc.error_band.robust is not None:
+        record_ids.add("error_band/robust")
     if doc.motor_inertia is not None and doc.motor_inertia.P is not None:  # judged as verdicts of their own
         record_ids |= {f"motor_inertia/decay/{label}" for label in doc.motor_inertia.P}
     record_failures: dict[str, tuple[float, float, str]] = {}
@@ -1790,7 +1874,8 @@ def apply_preconditions(verdict: CertificateVerdict, pre: Preconditions,
                         + ("" if failure is None else f": {failure[2]}"))]
     if verdict.details.get("plant_independent"):
         return _plant_independent(verdict, failure, extra, pre)
-    box_failure = next((f for f in pre.global_failures if f["id"] == "parameter_box/parameters"), None)
+    if verdict.details.get("robust"):
+        return _within_box(verdict, failure, extra, pre)
     consistency = tuple(f for f in pre.global_failures if f["id"] != "parameter_box/parameters")
     failed_ids = ", ".join(f["id"] for f in consistency)
     extra.append(Assumption(
@@ -1805,16 +1890,8 @@ def apply_preconditions(verdict: CertificateVerdict, pre: Preconditions,
         "plant_parameters_equal_gain_file", not diffs, _num(worst), options.parameter_rtol,
         "largest relative difference of the simulated plant's parameters from the gain file's (the certificates are "
         "for the gain file's parameters only)" + (f": {_differences_text(diffs)}" if diffs else "")))
-    box_unknown = any(f["id"] == "recheck" for f in consistency)  # the re-check did not run: the box is not known
-    in_box = not diffs if box_unknown else box_failure is None
-    outside = (box_failure["note"].split("outside the certified box: ", 1)[-1] if box_failure is not None
-               else _differences_text(diffs))
-    extra.append(Assumption(
-        "plant_parameters_in_box", in_box, None if box_failure is None else box_failure["lhs"],
-        None if box_failure is None else box_failure["rhs"],
-        "largest |p - center| / half-width over the parameters in which the simulated plant differs from the gain "
-        "file's, against 1 (the gain file's parameter_box; a parameter the box does not hold is outside)"
-        + ("" if in_box else f": {outside}")))
+    in_box, outside = _in_box(pre)
+    extra.append(_in_box_assumption(pre))
     failed = [a for a in extra if not a.holds]
     if not failed:
         return CertificateVerdict(**{**verdict.__dict__, "assumptions": (*verdict.assumptions, *extra)})
@@ -1843,7 +1920,9 @@ def is_plant_check(check_id: str) -> bool:
 
 
 def _plant_independent(verdict: CertificateVerdict, failure: tuple[float, float, str] | None,
-                       extra: list[Assumption], pre: Preconditions) -> CertificateVerdict:
+                       extra: list[Assumption], pre: Preconditions,
+                       plant_note: str = "the plant's parameters do not enter a property of the observer alone",
+                       more_reasons: Sequence[str] = ()) -> CertificateVerdict:
     """A verdict on a property of the observer alone (a decay record measured on the two observer copies): the
     re-check of the record and the gain file's consistency with itself are assumed; the plant's parameters are not
     (they do not enter). When the plant is the gain file's own, every failed check is the file's with itself; when
@@ -1852,20 +1931,54 @@ def _plant_independent(verdict: CertificateVerdict, failure: tuple[float, float,
                      if not (pre.parameter_differences and is_plant_check(str(f["id"]))))
     extra.append(Assumption(
         "gain_file_consistency", not internal, len(internal), 0,
-        "checks of the gain file against itself (its sampled models, runtime arrays, record set); the plant's "
-        "parameters do not enter a property of the observer alone" + ("; failed: " + "; ".join(
+        f"checks of the gain file against itself (its sampled models, runtime arrays, record set); {plant_note}"
+        + ("; failed: " + "; ".join(
             f"{f['id']}: {f['note']}" for f in internal) if internal else "")))
     failed = [a for a in extra if not a.holds]
     if not failed:
         return CertificateVerdict(**{**verdict.__dict__, "assumptions": (*verdict.assumptions, *extra)})
     reasons = ([f"the re-check of this record fails: {failure[2]}"] if failure is not None else []) + (
         [f"the gain file is not consistent with itself ({', '.join(str(f['id']) for f in internal)})"]
-        if internal else [])
+        if internal else []) + list(more_reasons)
     note = (f"assumption not met ({'; '.join(reasons)}); measured, for information: {verdict.verdict}: "
             f"{verdict.note}")
     return CertificateVerdict(**{**verdict.__dict__, "verdict": ASSUMPTION_NOT_MET,
                                  "assumptions": (*verdict.assumptions, *extra), "note": note,
                                  "details": {**verdict.details, "measured_verdict": verdict.verdict}})
+
+
+def _within_box(verdict: CertificateVerdict, failure: tuple[float, float, str] | None, extra: list[Assumption],
+                pre: Preconditions) -> CertificateVerdict:
+    """A verdict for a plant anywhere in the gain file's parameter box (``details["robust"]``): the re-check of the
+    record, the gain file's consistency with itself (the checks against the plant's parameters are left out: the
+    box is what covers them) and the plant inside the box (``parameter_box/parameters``, a parameter the box does
+    not hold is outside) are assumed."""
+    in_box, outside = _in_box(pre)
+    extra.append(_in_box_assumption(pre))
+    return _plant_independent(verdict, failure, extra, pre, "the plant's parameters enter through the box",
+                              [] if in_box else [f"parameter {outside} outside the certified box"])
+
+
+def _in_box(pre: Preconditions) -> tuple[bool, str]:
+    """Whether the plant is inside the gain file's parameter box (the re-check's ``parameter_box/parameters``;
+    when the re-check did not run, only the file's own parameters are), and the text naming what is outside."""
+    box_failure = next((f for f in pre.global_failures if f["id"] == "parameter_box/parameters"), None)
+    box_unknown = any(f["id"] == "recheck" for f in pre.global_failures)
+    in_box = (not pre.parameter_differences) if box_unknown else box_failure is None
+    outside = (box_failure["note"].split("outside the certified box: ", 1)[-1] if box_failure is not None
+               else _differences_text(pre.parameter_differences))
+    return in_box, outside
+
+
+def _in_box_assumption(pre: Preconditions) -> Assumption:
+    box_failure = next((f for f in pre.global_failures if f["id"] == "parameter_box/parameters"), None)
+    in_box, outside = _in_box(pre)
+    return Assumption(
+        "plant_parameters_in_box", in_box, None if box_failure is None else box_failure["lhs"],
+        None if box_failure is None else box_failure["rhs"],
+        "largest |p - center| / half-width over the parameters in which the simulated plant differs from the gain "
+        "file's, against 1 (the gain file's parameter_box; a parameter the box does not hold is outside)"
+        + ("" if in_box else f": {outside}"))
 
 
 def observer_gains_for(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams) -> GainDocument:
@@ -1938,7 +2051,6 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
     CEngineError
         ``engine="c"`` and the C engine cannot be built here.
     """
-    from dataclasses import replace
 
     from hybridcert.models.plant import build_plant
     from hybridcert.models.sensors import measure
@@ -1959,6 +2071,10 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
     run = replace(run, switch_events=tuple(observer_info.get("switch_events", ())),
                   twin=twin_steps(HybridStateObserver(doc), measurements.columns, seed=seed,
                                   bases={label: doc.modes[label].W for label in doc.modes}))
+    robust = robust_band_document(doc)
+    if robust is not None:  # the band over the box: the same runtime with the robust tables, on the same log
+        run = replace(run, T_hs_band_robust=np.asarray(
+            run_observer(robust, measurements.columns)[0]["T_hs_band_N_m"], dtype=float))
     if noise:  # the same truth without noise: the band's noise term against what noise does to T_hs^
         clean, _, _ = run_observer(doc, measure(result, params.sensors, seed=seed, noise=False).columns, c_engine)
         run = replace(run, T_hs_hat_clean=np.asarray(clean["T_hs_hat_N_m"], dtype=float))

@@ -55,6 +55,31 @@ def test_check_shows_the_box_and_fails_on_a_tampered_interval(gain_file, tmp_pat
     assert "FAILED parameter_box/vertices" in red.stdout and "parameter_box.box.motor.inertia_kg_m2" in red.stdout
 
 
+@pytest.mark.parametrize("edit, also", [
+    (lambda d: d["error_band"]["robust"]["band_N_m"]["positive_contact"].__setitem__(-1, 0.9 * d["error_band"][
+        "robust"]["band_N_m"]["positive_contact"][-1]), ()),
+    (lambda d: d["error_band"]["robust"]["parameter_forcing"]["amplitudes"].__setitem__("wheel", 1.0), ()),
+    (lambda d: d["spec"]["envelope"].__setitem__("motor_acceleration_rad_s2", 750.0), None),
+    (lambda d: d["parameter_box"]["box"]["wheel.inertia_kg_m2"].__setitem__(1, 1.2), ("parameter_box/vertices",)),
+    (lambda d: d["error_band"].pop("robust"), ()),
+], ids=["band entry", "amplitude", "envelope", "box", "removed"])
+def test_check_holds_the_robust_band_against_the_box_and_the_envelope(gain_file, tmp_path, edit, also):
+    """The band over the box is rebuilt from the stored box and the envelope: an edit of it, of an envelope key
+    it reads, or of the box turns its own record red, and the nominal band stays green (a changed envelope is the
+    spec every record states: theirs go red too)."""
+    d = yaml.load(gain_file.read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    edit(d)
+    bad = tmp_path / "tampered.yaml"
+    write_gain_file(bad, d)
+    red = _run("check", str(bad), "--json")
+    assert red.exit_code == 1
+    failed = {r["id"] for r in json.loads(red.stdout)["results"] if not r["holds"]}
+    if also is None:
+        assert "error_band/robust" in failed and "error_band/discrete" not in failed
+    else:
+        assert failed == {"error_band/robust", *also}
+
+
 def test_check_params_says_whether_the_other_car_is_in_the_box(gain_file, tmp_path):
     inside = tmp_path / "inside.yaml"
     inside.write_text("motor:\n  inertia_kg_m2: 0.054\n")
@@ -81,7 +106,14 @@ def test_verify_outside_the_box_names_the_parameter(gain_file, tmp_path):
         assert c["verdict"] in ("holds", "not judged") and "plant_parameters_in_box" not in {
             x["name"] for x in c["assumptions"]}
     assert independent and len(independent) < len(certified)
-    for c in (c for c in certified if not c["details"].get("plant_independent")):
+    robust = next(c for c in certified if c["id"] == "error_band/robust")
+    a = {x["name"]: x for x in robust["assumptions"]}
+    # the band over the box: the plant's parameters may differ from the file's, but not leave the box
+    assert robust["verdict"] == "assumption not met" and "plant_parameters_equal_gain_file" not in a
+    assert not a["plant_parameters_in_box"]["holds"] and a["gain_file_consistency"]["holds"]
+    assert "parameter motor.inertia_kg_m2 = 0.06 not in [0.045, 0.055] outside the certified box" in robust["note"]
+    assert robust["details"]["measured_verdict"] == "holds"
+    for c in (c for c in certified if not c["details"].get("plant_independent") and c is not robust):
         assert c["verdict"] == "assumption not met"
         a = {x["name"]: x for x in c["assumptions"]}
         assert not a["plant_parameters_in_box"]["holds"] and a["plant_parameters_in_box"]["measured"] == \
@@ -92,7 +124,10 @@ def test_verify_outside_the_box_names_the_parameter(gain_file, tmp_path):
                   "--set", "motor.inertia_kg_m2=0.054", "-o", str(tmp_path / "w"))
     assert inside.exit_code == 0, inside.output
     doc = json.loads((tmp_path / "w" / "verification.json").read_text())
-    for c in (c for c in doc["certificates"] if c["certified"] and not c["details"].get("plant_independent")):
+    robust = next(c for c in doc["certificates"] if c["id"] == "error_band/robust")
+    assert robust["verdict"] == "holds", robust["note"]  # a plant inside the box is covered
+    for c in (c for c in doc["certificates"] if c["certified"] and not c["details"].get("plant_independent")
+              and c["id"] != "error_band/robust"):
         a = {x["name"]: x for x in c["assumptions"]}
         assert a["plant_parameters_in_box"]["holds"] and not a["plant_parameters_equal_gain_file"]["holds"]
         assert "outside the certified box" not in c["note"]
@@ -116,9 +151,11 @@ def test_monte_carlo_inside_and_outside_the_box(gain_file, tmp_path):
             assert r["box_excursion"] == pytest.approx(1.5)
             assert "plant_parameters_in_box" in unmet
             assert all("plant_parameters_in_box" in names for names in r["assumptions_not_met"].values())
+            assert r["verdicts"]["error_band/robust"] == "assumption not met"
         else:
             assert r["inside_box"] and r["outside_parameters"] == [] and r["drawn_outside"] is None
             assert r["box_excursion"] <= 1 and "plant_parameters_in_box" not in unmet
+            assert r["verdicts"]["error_band/robust"] == "holds"  # covered, every other record is not
     assert box["outside"]["assumptions_not_met_runs"]["plant_parameters_in_box"] == 2
     assert "plant_parameters_in_box" not in box["inside"]["assumptions_not_met_runs"]
     text = " ".join(result.stdout.split())

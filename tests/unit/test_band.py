@@ -276,7 +276,7 @@ def test_the_loss_window_bound_holds_and_is_attained_by_a_worst_torque_sequence(
         z = F @ z
     achieved = inputs.loss_torque * float(np.sum(np.abs(responses))) * S_hs
     poly = B.SteadyPolytope.build(c.steady_vertices, n_psi=B.TABLE_SAMPLES_MAX + 2 * B.BLOCK_SAMPLES)
-    bound = B.torque_window_bounds(c, inputs.modes["traverse"], poly, i, inputs.loss_torque,
+    bound = B.torque_window_bounds(c, poly, i, inputs.loss_torque,
                                    inputs.loss_forcing["positive_contact"], B.WINDOW_LAGS).mismatch[i] * S_hs
     assert 0.25 * bound < achieved <= bound
     assert band.loss_margin_N_m == pytest.approx(bound + inputs.loss_torque * S_hs, rel=1e-9)
