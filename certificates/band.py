@@ -58,6 +58,10 @@ What the runtime outputs, per sample (``T_hs_band_N_m``):
 - in the traverse, 0 (T_hs = 0 in the gap) until ``switch_possible_after_samples``, then the window's bound
   ``traverse_window_N_m`` (the plant may have hit the flank and not yet been identified).
 
+With a parameter box (``parameter_box``), the same cycle with the parameter error's forcing on every sample
+(:mod:`~hybridcert.certificates.parameter_forcing`) gives the band over the box (``robust``), which the runtime then
+outputs in place of the nominal tables (same loss margin and latch).
+
 ``T_hs_std_N_m`` is the standard deviation of the T_hs error of the filter's own error covariance (its process
 and sensor noise), propagated through the entry schedule from the entry covariance and the resets, steady after;
 with the tyre-load schedule it is blended like the gain. It is a calibrated statistic, not a bound.

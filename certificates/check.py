@@ -1003,9 +1003,11 @@ def check_robust_band(doc: GainDocument) -> CheckResult | None:
 def _band_results(doc: GainDocument) -> tuple[CheckResult, CheckResult | None]:
     from hybridcert.certificates import band as band_module
 
-    what = "the T_hs error band the runtime outputs (per mode and age)"
+    what = ("the T_hs error band for the file's parameters (per mode and age)"
+            if doc.error_band is not None and doc.error_band.robust is not None
+            else "the T_hs error band the runtime outputs (per mode and age)")
     stored = doc.error_band
-    robust_what = "the T_hs error band over the parameter box (error_band.robust)"
+    robust_what = "the T_hs error band over the parameter box that the runtime outputs (error_band.robust)"
 
     def robust_result(diffs: list[str] | None, note: str | None = None) -> CheckResult:
         if diffs is None:

@@ -153,7 +153,8 @@ typedef struct {
     hybridcert_real theta_b_rad;
     hybridcert_real residual_contact;
     hybridcert_real residual_traverse;
-    hybridcert_real T_hs_band_N_m; /* the certified bound on |T_hs - T_hs^| (INFINITY: the gain file has none) */
+    hybridcert_real T_hs_band_N_m; /* the certified bound on |T_hs - T_hs^|, over the parameter box when the gain file
+                                    * has one (INFINITY: the gain file has no band) */
     hybridcert_real T_hs_std_N_m; /* the filter's standard deviation of the T_hs error (NAN: none) */
 ${inertia_estimate}    hybridcert_real x_hat[HYBRIDCERT_NX]; /* physical: $state_names */
 } hybridcert_observer_estimate;

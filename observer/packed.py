@@ -198,17 +198,23 @@ def _inertia_constants(document: GainDocument) -> InertiaConstants | None:
 
 
 def _band_constants(document: GainDocument, entry_lengths: dict[str, int]) -> BandConstants | None:
+    """The band the step outputs: over the gain file's parameter box when the file has one (``error_band.robust``:
+    it holds for a plant anywhere in the box, which the real car is, not for the file's parameters alone), else the
+    nominal band."""
     eb = document.error_band
     if eb is None:
         return None
+    r = eb.robust
+    band = r["band_N_m"] if r is not None else eb.band_N_m
     std_loaded = {label: float(eb.std_loaded_N_m.get(label, eb.std_N_m[label][-1])) for label in MODE_LABELS}
     return BandConstants(
-        band={k: tuple(float(v) for v in eb.band_N_m[k]) for k in MODE_LABELS},
+        band={k: tuple(float(v) for v in band[k]) for k in MODE_LABELS},
         std={k: tuple(float(v) for v in eb.std_N_m[k]) for k in MODE_LABELS}, std_loaded=std_loaded,
-        steady_age=dict(entry_lengths), traverse_window_N_m=float(eb.traverse_window_N_m),
+        steady_age=dict(entry_lengths),
+        traverse_window_N_m=float(r["traverse_window_N_m"] if r is not None else eb.traverse_window_N_m),
         after_samples=max(0, int(eb.switch_possible_after_samples) - 1), loss_step_N_m=float(eb.loss_step_N_m),
-        loss_margin_N_m=float(eb.loss_margin_N_m),
-        length=max(max(len(eb.band_N_m[k]), len(eb.std_N_m[k])) for k in MODE_LABELS),
+        loss_margin_N_m=float(r["loss_margin_N_m"] if r is not None else eb.loss_margin_N_m),
+        length=max(max(len(band[k]), len(eb.std_N_m[k])) for k in MODE_LABELS),
     )
 
 

@@ -133,7 +133,8 @@ class Estimate:
     theta_b_rad: float
     residuals: dict[str, float]
     x_hat: np.ndarray  # the full state estimate, physical units, in the gain file's state order
-    T_hs_band_N_m: float = math.inf  # the certified bound on |T_hs - T_hs^| at this sample (inf: no band)
+    T_hs_band_N_m: float = math.inf  # the certified bound on |T_hs - T_hs^| at this sample, over the gain file's
+    # parameter box when it has one (inf: no band)
     T_hs_std_N_m: float = math.nan  # the filter's standard deviation of the T_hs error at this sample
     J_m_hat_kg_m2: float = math.nan  # the motor inertia the estimators run (nan: the file identifies none)
 

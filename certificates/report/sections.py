@@ -163,11 +163,14 @@ def band_summary(summary: Mapping[str, Any]) -> dict[str, Any] | None:
     the share of samples inside the band and within 3 std, the std's calibration and the band's terms (None: the
     verification has no ``error_band`` entry, an older file)."""
     m = summary.get("metrics") or {}
-    entry = next((c for c in summary.get("certificates") or []
-                  if isinstance(c, Mapping) and str(c.get("id", "")).startswith("error_band/")), None)
+    bands = {str(c.get("id")): c for c in summary.get("certificates") or []
+             if isinstance(c, Mapping) and str(c.get("id", "")).startswith("error_band/")}
+    # the band the runtime output (and the figures draw): over the parameter box when the file has one
+    entry = bands.get("error_band/robust") or bands.get("error_band/discrete") or next(iter(bands.values()), None)
+    robust = entry is not None and entry.get("id") == "error_band/robust"
     details = (entry or {}).get("details") or {}
-    bound = (m.get("bounds") or {}).get("T_hs_error_N_m") or (details.get("bounds") or {}).get("T_hs_error_N_m")
-    coverage = m.get("coverage") or details.get("coverage") or {}
+    bound = (details.get("bounds") or {}).get("T_hs_error_N_m") or (m.get("bounds") or {}).get("T_hs_error_N_m")
+    coverage = {**(m.get("coverage") or {}), **(details.get("coverage") or {})}
     if entry is None and not bound:
         return None
     bound = bound or {}
@@ -183,6 +186,9 @@ def band_summary(summary: Mapping[str, Any]) -> dict[str, Any] | None:
         "std3_inside": fmt_share(coverage.get("std3_fraction_inside")),
         "calibration": _calibration_text(coverage.get("std3_median_N_m"), coverage.get("abs_error_p99_7_N_m")),
         "first_outside": None if first_outside is None else fmt_number(first_outside, 6), "terms": terms,
+        "scope": "over the parameter box" if robust else "for the gain file's parameters",
+        "nominal": (fmt_number(((bands["error_band/discrete"].get("details") or {}).get("bounds") or {}).get(
+            "T_hs_error_N_m", {}).get("certified")) if robust and "error_band/discrete" in bands else None),
     }
 
 
@@ -594,7 +600,21 @@ def _pooled_band(band: Any) -> dict[str, Any] | None:
         "calibration": _calibration_text(coverage.get("std3_median_N_m"), coverage.get("abs_error_p99_7_N_m")),
         "calibrated": None if calibrated is None else bool(calibrated),
         "rule": prose(coverage.get("calibration")),
+        "robust": _pooled_robust(band.get("robust")),
     }
+
+
+def _pooled_robust(robust: Any) -> dict[str, Any] | None:
+    """The band over the parameter box pooled over the Monte Carlo runs (None: the gain file has none)."""
+    if not isinstance(robust, Mapping):
+        return None
+    bound = (robust.get("bounds") or {}).get("T_hs_error_N_m") or {}
+    verdicts = robust.get("verdicts") or {}
+    return {"runs": fmt_number(robust.get("runs")), "runs_inside_box": fmt_number(robust.get("runs_inside_box")),
+            "runs_all_inside": fmt_number(robust.get("runs_all_inside")),
+            "verdicts": ", ".join(f"{n} {v}" for v, n in verdicts.items()) or "-",
+            "certified": fmt_number(bound.get("certified")), "measured": fmt_number(bound.get("measured_max")),
+            "ratio": fmt_ratio(bound.get("ratio"))}
 
 
 def compare_figure(table: Mapping[str, Any]) -> dict[str, Any]:

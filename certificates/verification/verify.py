@@ -447,8 +447,9 @@ class SampledRun:
     T_hs_hat_clean: np.ndarray | None = None  # the same run's T_hs^ on the noise-free measurements (noisy runs)
     switch_events: tuple[dict[str, Any], ...] = ()  # the runtime's identified switches and their mechanisms
     twin: TwinSteps | None = None  # two copies of the observer on the same measurements (:mod:`.twin`)
-    # the band over the parameter box the same runtime outputs with the file's robust tables (None: no box)
-    T_hs_band_robust: np.ndarray | None = None
+    # with a parameter box the runtime outputs the band over the box in T_hs_band; this is then the nominal band
+    # the same runtime outputs without the box's tables, on the same measurements (None: no box)
+    T_hs_band_nominal: np.ndarray | None = None
     # the load rate the plant's own model does not explain (its load row and offset, not the gain file's), per
     # step as load_rate_residuals: what the robust band assumes
     load_rate_own_steps: np.ndarray | None = None
@@ -520,16 +521,14 @@ def contact_law_torques(result: SimulationResult, params: PowertrainParams, rows
                             for side in (-1, 1)])
 
 
-def robust_band_document(doc: GainDocument) -> GainDocument | None:
-    """The gain file with its band tables replaced by the band over the parameter box (``error_band.robust``):
-    the runtime run on it outputs the robust band (None: the file has none)."""
+def nominal_band_document(doc: GainDocument) -> GainDocument | None:
+    """The gain file without its band over the parameter box: the runtime run on it outputs the nominal band (the
+    file's parameters only) where it otherwise outputs the robust one (None: the file has no robust band, its
+    runtime already outputs the nominal one)."""
     eb = doc.error_band
     if eb is None or eb.robust is None:
         return None
-    r = eb.robust
-    band = {k: tuple(float(x) for x in v) for k, v in r["band_N_m"].items()}
-    return replace(doc, error_band=replace(eb, band_N_m=band, traverse_window_N_m=float(r["traverse_window_N_m"]),
-                                           loss_margin_N_m=float(r["loss_margin_N_m"])))
+    return replace(doc, error_band=replace(eb, robust=None))
 
 
 def run_observer(doc: GainDocument, columns: dict[str, np.ndarray], engine: CObserverEngine | None = None
@@ -1353,30 +1352,34 @@ class _Evaluation:
         return age
 
     def error_band(self) -> CertificateVerdict | None:
-        """error_band/discrete: every sample's T_hs error within the band the runtime output, under the band's
-        assumptions (noise per channel, load rate, envelope, dwell time, identification within Delta); beside it
-        the certified bound against the largest error, and each term against its measured counterpart."""
+        """error_band/discrete: every sample's T_hs error within the nominal band (the runtime's output; with a
+        parameter box, the same runtime's output without the box's band), under the band's assumptions (noise per
+        channel, load rate, envelope, dwell time, the windows); beside it the certified bound against the largest
+        error, and each term against its measured counterpart."""
         eb = self.doc.error_band
         if eb is None:
             return None
-        return self._band_verdict("error_band/discrete", self.run.T_hs_band, eb.band_N_m, eb.traverse_window_N_m,
-                                  eb.terms_N_m, self.load_rate_assumption(), "the runtime's T_hs_band_N_m", {})
+        name = ("the runtime's T_hs_band_N_m" if eb.robust is None
+                else "the nominal band (the runtime's band output without the parameter box's tables)")
+        band = self.run.T_hs_band if self.run.T_hs_band_nominal is None else self.run.T_hs_band_nominal
+        return self._band_verdict("error_band/discrete", band, eb.band_N_m, eb.traverse_window_N_m,
+                                  eb.terms_N_m, self.load_rate_assumption(), name, {})
 
     def robust_error_band(self) -> CertificateVerdict | None:
-        """error_band/robust: every sample's T_hs error within the band over the parameter box (the runtime's band
-        output with the file's robust tables, run on the same measurements), for a plant anywhere in the box: the
+        """error_band/robust: every sample's T_hs error within the band over the parameter box (the runtime's
+        ``T_hs_band_N_m`` when the file has a box), for a plant anywhere in the box: the
         same assumptions as the nominal band, the envelope's acceleration and torque-lag keys among them, and the
         load rate that the plant's own model (not the file's) leaves unexplained. That the plant is inside the box
         is one of its preconditions (:func:`apply_preconditions`)."""
         eb = self.doc.error_band
         robust = eb.robust if eb is not None else None
-        if robust is None or self.run.T_hs_band_robust is None:
+        if robust is None:
             return None
         box = self.doc.parameter_box.box if self.doc.parameter_box is not None else {}
         return self._band_verdict(
-            "error_band/robust", self.run.T_hs_band_robust, robust["band_N_m"], float(robust["traverse_window_N_m"]),
+            "error_band/robust", self.run.T_hs_band, robust["band_N_m"], float(robust["traverse_window_N_m"]),
             robust["terms_N_m"], self.load_rate_own_assumption(),
-            "the band over the parameter box (the runtime's band output with the robust tables)",
+            "the runtime's T_hs_band_N_m (the band over the parameter box)",
             {"robust": True, "box": {k: list(v) for k, v in box.items()},
              "parameter_forcing": robust.get("parameter_forcing")})
 
@@ -2071,10 +2074,10 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
     run = replace(run, switch_events=tuple(observer_info.get("switch_events", ())),
                   twin=twin_steps(HybridStateObserver(doc), measurements.columns, seed=seed,
                                   bases={label: doc.modes[label].W for label in doc.modes}))
-    robust = robust_band_document(doc)
-    if robust is not None:  # the band over the box: the same runtime with the robust tables, on the same log
-        run = replace(run, T_hs_band_robust=np.asarray(
-            run_observer(robust, measurements.columns)[0]["T_hs_band_N_m"], dtype=float))
+    nominal = nominal_band_document(doc)
+    if nominal is not None:  # the runtime outputs the band over the box; the nominal one from the same runtime
+        run = replace(run, T_hs_band_nominal=np.asarray(
+            run_observer(nominal, measurements.columns)[0]["T_hs_band_N_m"], dtype=float))
     if noise:  # the same truth without noise: the band's noise term against what noise does to T_hs^
         clean, _, _ = run_observer(doc, measure(result, params.sensors, seed=seed, noise=False).columns, c_engine)
         run = replace(run, T_hs_hat_clean=np.asarray(clean["T_hs_hat_N_m"], dtype=float))

@@ -222,7 +222,8 @@ def test_continuous_records_are_listed_not_verified():
     assert sorted(s["id"] for s in res.not_verified) == sorted(continuous)
     discrete = {r["id"] for r in _doc()["certificates"] if r["time"] == "discrete"}
     inertia = {f"motor_inertia/decay/{label}" for label in _doc()["motor_inertia"]["P"]}  # the section's decay
-    assert {c.id for c in res.certificates if c.certified} == discrete | {"error_band/discrete"} | inertia
+    bands = {"error_band/discrete", "error_band/robust"}  # the band for the file's parameters, and over the box
+    assert {c.id for c in res.certificates if c.certified} == discrete | bands | inertia
 
 
 # --------------------------------------------------------------------------------------------- broken gain files
@@ -438,6 +439,9 @@ def test_nominal_tip_out_records_hold_or_are_not_judged():
         if c.details.get("plant_independent"):  # a decay measured on the two observer copies: the observer alone
             assert {"recheck", "gain_file_consistency"} <= set(names)
             assert not {"plant_parameters_equal_gain_file", "noise_radius"} & set(names)
+        elif c.details.get("robust"):  # the band over the box: any plant inside it
+            assert {"recheck", "gain_file_consistency", "plant_parameters_in_box"} <= set(names)
+            assert "plant_parameters_equal_gain_file" not in names
         else:
             assert {"recheck", "model_and_runtime_consistency", "plant_parameters_equal_gain_file"} <= set(names)
 
@@ -532,7 +536,7 @@ def test_shaft_damping_times_ten_in_the_runtime_constants_is_an_assumption_not_m
     assert "runtime_constants/runtime.half_shaft_damping_N_m_s_per_rad" in ids
     for c in certified:  # the plant is the file's: the runtime constant is the file's inconsistency with itself
         failed = [a.name for a in c.failed_assumptions]
-        assert ("gain_file_consistency" if c.details.get("plant_independent")
+        assert ("gain_file_consistency" if c.details.get("plant_independent") or c.details.get("robust")
                 else "model_and_runtime_consistency") in failed, c.id
 
 
@@ -550,6 +554,10 @@ def test_shaft_damping_times_ten_in_the_gain_files_parameters_is_an_assumption_n
             assert [a.name for a in c.failed_assumptions] == ["gain_file_consistency"]
             continue
         assert c.verdict == vf.ASSUMPTION_NOT_MET
+        if c.details.get("robust"):  # its band and the box were built for the other damping: the file is wrong
+            assert {a.name for a in c.failed_assumptions} == {"recheck", "gain_file_consistency"}, c.note
+            assert "parameter_box/vertices" in c.note and "plant parameters differ" not in c.note
+            continue
         assert "driveline.half_shaft_damping_N_m_s_per_rad 300 -> 30 (-90 %)" in c.note
         assert "measured_verdict" in c.details
 
@@ -566,7 +574,11 @@ def test_a_perturbed_plant_is_an_assumption_not_met_naming_the_parameter():
         assert c.verdict in (vf.HOLDS, vf.NOT_JUDGED), c.id
         assert "plant_parameters_equal_gain_file" not in [a.name for a in c.assumptions]
     assert sum(c.verdict == vf.HOLDS for c in independent) >= 4
-    for c in (c for c in res.certificates if c.certified and not c.details.get("plant_independent")):
+    robust = res.verdict("error_band/robust")  # the plant is inside the box: the band over it is judged
+    assert robust.verdict == vf.HOLDS and "plant_parameters_equal_gain_file" not in [a.name for a in
+                                                                                     robust.assumptions]
+    for c in (c for c in res.certificates if c.certified and not c.details.get("plant_independent")
+              and c is not robust):
         assert c.verdict == vf.ASSUMPTION_NOT_MET, c.id
         assert "plant parameters differ from the gain file's: wheel.inertia_kg_m2" in c.note and "(+5 %)" in c.note
         assert c.details["measured_verdict"] in (vf.HOLDS, vf.VIOLATED, vf.NOT_JUDGED)
