@@ -356,8 +356,9 @@ class ModeSystem:
     f: np.ndarray  # (n,) load-rate input per (N m/s)
     plant_A: np.ndarray
     plant_B: np.ndarray
-    # the plant's parameter error inside a box, per sample: additive injections (directions at the box's vertices,
-    # amplitude bounds); empty for the nominal plant
+    # the plant's parameter error inside a box, per sample: additive injections (matrices whose columns are the
+    # forcing channels' sampled directions, and their amplitude bounds: parameter_forcing.channel_items); empty
+    # for the nominal plant
     param_items: tuple[tuple[tuple[np.ndarray, ...], np.ndarray], ...] = ()
 
     @property
@@ -462,7 +463,7 @@ def stay_bounds(mode: ModeSystem, poly: SteadyPolytope, n_bar: np.ndarray, d_bar
 @dataclass(frozen=True)
 class WindowBounds:
     """A wrong-mode window (observer in mode i, plant in j, for any time until the observer identifies j): at the
-    identification ``|e_v| <= b_exit + mismatch + param`` for the error ``e_v`` to the plant's state with its T_hs
+    identification ``|e_v| <= b_exit + mismatch`` for the error ``e_v`` to the plant's state with its T_hs
     replaced by what mode i's model takes it to be (the stay's exit box already holds for any length, noise and
     load rate included, and the plant's parameter error inside a box: :mod:`~hybridcert.certificates.
     parameter_forcing`, "The windows"), and ``|e - e_v| <= offset``."""

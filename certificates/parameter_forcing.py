@@ -196,13 +196,14 @@ def channel_forcing(parameters: Mapping[str, Any], box: Sequence[Any], envelope:
 
 def channel_items(forcing: ChannelForcing, mode: str, A_scaled: np.ndarray, S_x: np.ndarray, sample_time_s: float,
                   pieces: int = PIECES) -> tuple[tuple[tuple[np.ndarray, ...], np.ndarray], ...]:
-    """The band's injections of one mode (``ModeSystem.param_items``): per channel its :data:`PIECES` sampled
-    directions times the amplitude, and one box for every channel's variation inside the sub-intervals (scaled
-    coordinates, ``A_scaled`` the mode's continuous model in them)."""
+    """The band's injection of one mode (``ModeSystem.param_items``, one item): per channel its :data:`PIECES`
+    sampled directions times the amplitude, and one box for every channel's variation inside the sub-intervals
+    (scaled coordinates, ``A_scaled`` the mode's continuous model in them)."""
     from hybridcert.certificates.band import window_forcing  # the band imports this module
 
     n = len(S_x)
-    items: list[tuple[tuple[np.ndarray, ...], np.ndarray]] = []
+    columns: list[np.ndarray] = []
+    weights: list[np.ndarray] = []
     box = np.zeros(n)
     for name in CHANNELS:
         direction = forcing.directions[mode][name]
@@ -210,11 +211,13 @@ def channel_items(forcing: ChannelForcing, mode: str, A_scaled: np.ndarray, S_x:
         if direction is None or amplitude == 0.0:
             continue
         dirs, bx = window_forcing(A_scaled, direction / S_x, sample_time_s, pieces)
-        items += [((dirs[:, [j]],), np.array([amplitude])) for j in range(dirs.shape[1])]
+        columns.append(dirs)
+        weights.append(np.full(dirs.shape[1], amplitude))
         box += bx * amplitude
-    if np.any(box):
-        items.append(((np.eye(n),), box))
-    return tuple(items)
+    if not columns:
+        return ()
+    # one injection of every column: its bound |Pi X| w is the sum of the columns' |Pi x_j| w_j
+    return (((np.hstack([*columns, np.eye(n)]),), np.concatenate([*weights, box])),)
 
 
 def forcing_data(forcing: ChannelForcing) -> dict[str, Any]:

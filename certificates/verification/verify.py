@@ -551,7 +551,8 @@ def run_observer(doc: GainDocument, columns: dict[str, np.ndarray], engine: CObs
 
 def sample_run(result: SimulationResult, measurements: Any, params: PowertrainParams, doc: GainDocument,
                observed: dict[str, np.ndarray], x_hat: np.ndarray) -> SampledRun:
-    """Collect truth, measurements and estimates at the observer's samples."""
+    """Collect truth, measurements and estimates at the observer's samples (with a parameter box, also the nominal
+    band: the same runtime on the same measurements without the box's tables)."""
     from hybridcert.models.sensors import sample_indices
 
     rows = sample_indices(result, doc.sample_time_s)
@@ -598,7 +599,11 @@ def sample_run(result: SimulationResult, measurements: Any, params: PowertrainPa
     u_own = np.column_stack([u[:, 0], result.signal("T_hb")[rows]])
     steps = load_rate_residuals(replace(run, u=u_own), rows_own, tyre_load_rate_offset(params.to_dict(), speed),
                                 i_load, doc.sample_time_s)
-    return replace(run, load_rate_own_steps=steps)
+    nominal = nominal_band_document(doc)
+    band_nominal = None
+    if nominal is not None:  # the runtime outputs the band over the box; the nominal one from the same runtime
+        band_nominal = np.asarray(run_observer(nominal, cols)[0]["T_hs_band_N_m"], dtype=float)
+    return replace(run, load_rate_own_steps=steps, T_hs_band_nominal=band_nominal)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -2074,10 +2079,6 @@ def verify(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams, sc
     run = replace(run, switch_events=tuple(observer_info.get("switch_events", ())),
                   twin=twin_steps(HybridStateObserver(doc), measurements.columns, seed=seed,
                                   bases={label: doc.modes[label].W for label in doc.modes}))
-    nominal = nominal_band_document(doc)
-    if nominal is not None:  # the runtime outputs the band over the box; the nominal one from the same runtime
-        run = replace(run, T_hs_band_nominal=np.asarray(
-            run_observer(nominal, measurements.columns)[0]["T_hs_band_N_m"], dtype=float))
     if noise:  # the same truth without noise: the band's noise term against what noise does to T_hs^
         clean, _, _ = run_observer(doc, measure(result, params.sensors, seed=seed, noise=False).columns, c_engine)
         run = replace(run, T_hs_hat_clean=np.asarray(clean["T_hs_hat_N_m"], dtype=float))

@@ -76,11 +76,17 @@ def test_a_band_too_narrow_is_violated_where_it_fails():
     verdicts, *_ = vf.evaluate(doc, run)
     ok = next(v for v in verdicts if v.id == "error_band/discrete")
     assert ok.verdict == "holds"
-    narrow = replace(run, T_hs_band=run.T_hs_band * 0.01)
-    verdicts, *_ = vf.evaluate(doc, narrow)
-    bad = next(v for v in verdicts if v.id == "error_band/discrete")
-    assert bad.verdict == "violated"
+    assert next(v for v in verdicts if v.id == "error_band/robust").verdict == "holds"
     err = np.abs(run.x_true[:, doc.state_index("T_hs_N_m")] - run.T_hs_hat)
-    k = int(np.argmax(err - narrow.T_hs_band))
-    assert bad.details["first_outside_s"] == pytest.approx(float(run.t_s[k]))
-    assert bad.details["coverage"]["band_fraction_inside"] < 1.0
+    # the runtime outputs the band over the box; the nominal band is the same runtime's without the box's tables
+    assert np.all(run.T_hs_band >= run.T_hs_band_nominal) and np.max(run.T_hs_band - run.T_hs_band_nominal) > 100
+    for record, key in (("error_band/discrete", "T_hs_band_nominal"), ("error_band/robust", "T_hs_band")):
+        narrow = replace(run, **{key: getattr(run, key) * 0.01})
+        verdicts, *_ = vf.evaluate(doc, narrow)
+        bad = next(v for v in verdicts if v.id == record)
+        assert bad.verdict == "violated", record
+        k = int(np.argmax(err - getattr(narrow, key)))
+        assert bad.details["first_outside_s"] == pytest.approx(float(run.t_s[k]))
+        assert bad.details["coverage"]["band_fraction_inside"] < 1.0
+        other = next(v for v in verdicts if v.id != record and v.id.startswith("error_band/"))
+        assert other.verdict == "holds"  # each record reads its own band

@@ -64,11 +64,13 @@ def _scalars(p0, p, x, T_ref, T_hb_plant, speed, contact):
     }, T_hb_obs, a_m, a_w
 
 
-@pytest.mark.parametrize("mode", ["positive_contact", "traverse"])
-def test_the_channels_sum_to_the_models_mismatch(setup, mode):
-    params, box, _, forcing = setup
+@pytest.mark.parametrize("load_model", ["tyre", "constant"])
+@pytest.mark.parametrize("mode", PB.MODE_LABELS)
+def test_the_channels_sum_to_the_models_mismatch(setup, mode, load_model):
+    params, box, env, _ = setup
     rng = np.random.default_rng(7)
-    speed = default_gain_document().spec.tyre_speed_m_s
+    speed = default_gain_document().spec.tyre_speed_m_s if load_model == "tyre" else None
+    forcing = PF.channel_forcing(params, box, env, speed, STATES, PB.MODE_LABELS)
     M0 = observer_mode_matrices(params, speed)[mode]
     contact = mode != "traverse"
     worst = 0.0
@@ -79,7 +81,9 @@ def test_the_channels_sum_to_the_models_mismatch(setup, mode):
         if not contact:
             x[3] = 0.0  # T_hs = 0 in the gap
         T_ref, T_hb = rng.normal() * 100.0, abs(rng.normal()) * 1000.0
-        s, T_hb_obs, _, _ = _scalars(params, p, x, T_ref, T_hb, speed, contact)
+        s, _, _, _ = _scalars(params, p, x, T_ref, T_hb, speed, contact)
+        # the observer's brake torque is the file's brake gain times the measured pressure
+        T_hb_obs = brake_gain(params) * T_hb / brake_gain(p)
         exact = (M["A"] - M0["A"]) @ x + M["B"] @ np.array([T_ref, T_hb]) - M0["B"] @ np.array([T_ref, T_hb_obs])
         total = sum(forcing.directions[mode][k] * s[k] for k in PF.CHANNELS if forcing.directions[mode][k] is not None)
         scale = np.abs(M["A"]) @ np.abs(x) + np.abs(M["B"]) @ np.array([abs(T_ref), T_hb]) + 1.0
