@@ -1146,7 +1146,7 @@ def band_inputs(doc: Any) -> BandInputs:
     parameter_forcing = None
     box = parameter_box.stored_box(doc)
     if box:
-        pf = channel_forcing(doc.parameters.to_dict(), box, env, spec.tyre_speed_m_s, names, tuple(modes))
+        pf = channel_forcing(doc.parameters.to_dict(), box, env, spec.tyre_speed_m_s, names, tuple(modes), Ts)
         modes = {label: replace(m, param_items=channel_items(pf, label, models[label]["continuous"]["A"], S_x, Ts))
                  for label, m in modes.items()}
         parameter_forcing = forcing_data(pf)

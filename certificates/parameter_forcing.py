@@ -35,6 +35,12 @@ the contact model is ``k`` times the twist rate plus ``c / i`` times the motor r
 so the motor's and the wheel's mismatches reach T_hs through ``c0``; the tyre row is ``d_t`` times the wheel row
 less ``r_t T_load``, so the wheel's reaches T_load through ``d_t0``.
 
+**The held inputs.** The runtime holds its inputs over a sample (``T_m_ref`` and the brake pressure at the sample's
+start), the plant does not: the motor lag's scalar gains ``(T_m_ref(t) - T_m_ref[k]) / tau0``, at most
+``T_m_ref_rate_N_m_per_s T / tau0``, and the wheel's ``g0 (p[k] - p(t)) / J_w0``, at most ``g0 p_FW_rate_Pa_per_s
+T / J_w0`` (envelope keys; the brake torque's direction factor ``tanh(w_w / 0.5 rad/s)`` is taken as 1, the wheel
+turning).
+
 **The amplitudes.** Each coefficient (``1/tau``, ``J_m``, ``b_m``, ``n/(eta i)``, ``k``, ``c``, ``J_w``, ``b_w``,
 the brake gain, ``d_t``, ``r_t``, ``d0``) is monotone in each parameter of the box, so its largest deviation from
 the nominal value is at one of two corners, found by moving each parameter to the end that raises (or lowers) it;
@@ -69,7 +75,8 @@ from hybridcert.certificates.closed_form import brake_gain, tyre_load_rate_offse
 
 CHANNELS: tuple[str, ...] = ("motor_lag", "motor", "wheel", "shaft", "tyre")
 """The channels of the parameter error's forcing (module docstring)."""
-ENVELOPE_KEYS: tuple[str, ...] = ("T_m_lag_N_m", "motor_acceleration_rad_s2", "wheel_acceleration_rad_s2")
+ENVELOPE_KEYS: tuple[str, ...] = ("T_m_lag_N_m", "motor_acceleration_rad_s2", "wheel_acceleration_rad_s2",
+                                  "T_m_ref_rate_N_m_per_s", "p_FW_rate_Pa_per_s")
 """The envelope keys only the parameter error's forcing reads."""
 PIECES = 4
 """Sub-intervals of a sample per channel direction (the band's window forcing)."""
@@ -153,8 +160,8 @@ class ChannelForcing:
 
 
 def channel_forcing(parameters: Mapping[str, Any], box: Sequence[Any], envelope: Mapping[str, float],
-                    tyre_speed_m_s: float | None, state_names: Sequence[str], modes: Sequence[str]
-                    ) -> ChannelForcing:
+                    tyre_speed_m_s: float | None, state_names: Sequence[str], modes: Sequence[str],
+                    sample_time_s: float) -> ChannelForcing:
     """The channels' amplitudes and directions of the module docstring for the box around ``parameters``."""
     dev = coefficient_deviations(parameters, box, tyre_speed_m_s)
     c0 = coefficients(parameters, tyre_speed_m_s)
@@ -162,11 +169,13 @@ def channel_forcing(parameters: Mapping[str, Any], box: Sequence[Any], envelope:
     env = {k: float(v) for k, v in envelope.items()}
     a_m, a_w = env["motor_acceleration_rad_s2"], env["wheel_acceleration_rad_s2"]
     omega_w = env["omega_m_rad_s"] / i + env["twist_rate_rad_s"]
+    T = float(sample_time_s)
     amplitudes = {
-        "motor_lag": dev["inv_tau"] * env["T_m_lag_N_m"],
+        "motor_lag": dev["inv_tau"] * env["T_m_lag_N_m"] + c0["inv_tau"] * env["T_m_ref_rate_N_m_per_s"] * T,
         "motor": dev["J_m"] * a_m + (dev["b_m"] * env["omega_m_rad_s"] + dev["shaft_ratio"] * env["T_hs_N_m"])
         / c0["J_m"],
-        "wheel": dev["J_w"] * a_w + (dev["b_w"] * omega_w + dev["brake_gain"] * env["T_hb_N_m"]) / c0["J_w"],
+        "wheel": dev["J_w"] * a_w + (dev["b_w"] * omega_w + dev["brake_gain"] * env["T_hb_N_m"]
+                                     + c0["brake_gain"] * env["p_FW_rate_Pa_per_s"] * T) / c0["J_w"],
         "shaft": dev["k"] * env["twist_rate_rad_s"] + dev["c"] * (a_m / i + a_w),
         "tyre": dev["slip_damping"] * a_w + dev["relaxation"] * env["T_load_N_m"] + dev["load_rate_offset"],
     }

@@ -550,7 +550,8 @@ class LmiBounds(_Record):
 
 ENVELOPE_KEYS = ("T_m_N_m", "omega_m_rad_s", "twist_rate_rad_s", "T_hs_N_m", "T_load_N_m", "T_m_ref_N_m", "T_hb_N_m",
                  "T_hs_jump_N_m", "T_hs_loss_rate_N_m_per_s", "loss_window_torque_N_m", "entry_window_torque_N_m",
-                 "T_m_lag_N_m", "motor_acceleration_rad_s2", "wheel_acceleration_rad_s2")
+                 "T_m_lag_N_m", "motor_acceleration_rad_s2", "wheel_acceleration_rad_s2", "T_m_ref_rate_N_m_per_s",
+                 "p_FW_rate_Pa_per_s")
 """The envelope's bounds that the certificates and ``check`` read (the spec's ``envelope``)."""
 
 

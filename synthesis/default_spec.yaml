@@ -43,6 +43,8 @@ envelope:
   T_m_lag_N_m: 144.0              # |T_m_ref - T_m|: a step of the whole torque limit (the default scenarios: 50)
   motor_acceleration_rad_s2: 1500.0  # |domega_m/dt| (the default scenarios: at most 751, the tip-in)
   wheel_acceleration_rad_s2: 150.0   # |domega_w/dt| (the default scenarios: at most 66)
+  T_m_ref_rate_N_m_per_s: 3000.0  # |dT_m_ref/dt| within a sample (the default scenarios: at most 1 500)
+  p_FW_rate_Pa_per_s: 2.0e7       # |dp_FW/dt| within a sample (the default scenarios: at most 1.0e7)
 error_scale:
   T_m_N_m: 0.5                    # the torque signal's noise level
   omega_m_rad_s: 0.05             # the resolver speed's noise level

@@ -48,7 +48,8 @@ ENVELOPE_MARGIN = 1.5
 brake torque of a car that never brakes, gets :data:`ENVELOPE_FLOOR` instead)."""
 ENVELOPE_FLOOR = {"T_m_N_m": 1.0, "omega_m_rad_s": 1.0, "twist_rate_rad_s": 0.01, "T_hs_N_m": 1.0,
                   "T_load_N_m": 1.0, "T_m_ref_N_m": 1.0, "T_hb_N_m": 1.0, "T_hs_jump_N_m": 0.0, "T_m_lag_N_m": 1.0,
-                  "motor_acceleration_rad_s2": 1.0, "wheel_acceleration_rad_s2": 0.1}
+                  "motor_acceleration_rad_s2": 1.0, "wheel_acceleration_rad_s2": 0.1, "T_m_ref_rate_N_m_per_s": 0.0,
+                  "p_FW_rate_Pa_per_s": 0.0}
 LOAD_RATE_MARGIN = 2.0
 """Load-rate bound = 2 x the largest measured unknown load rate (with the brake-noise term)."""
 DWELL_MARGIN = 2.0
@@ -255,7 +256,8 @@ def _given(partial: dict[str, Any], *keys: str) -> Any:
 
 ENVELOPE_UNITS = {"T_m_N_m": "N m", "omega_m_rad_s": "rad/s", "twist_rate_rad_s": "rad/s", "T_hs_N_m": "N m",
                   "T_load_N_m": "N m", "T_m_ref_N_m": "N m", "T_hb_N_m": "N m", "T_hs_jump_N_m": "N m",
-                  "T_m_lag_N_m": "N m", "motor_acceleration_rad_s2": "rad/s^2", "wheel_acceleration_rad_s2": "rad/s^2"}
+                  "T_m_lag_N_m": "N m", "motor_acceleration_rad_s2": "rad/s^2", "wheel_acceleration_rad_s2": "rad/s^2",
+                  "T_m_ref_rate_N_m_per_s": "N m/s", "p_FW_rate_Pa_per_s": "Pa/s"}
 
 
 def derive_spec(params: PowertrainParams, given: dict[str, Any] | None = None, *, given_source: str = "--spec",

@@ -92,6 +92,9 @@ class Envelope(_Group):
     T_m_lag_N_m: Positive = 144.0
     motor_acceleration_rad_s2: Positive = 1500.0
     wheel_acceleration_rad_s2: Positive = 150.0
+    # how fast the inputs the runtime holds over a sample move (the robust band's held-input terms)
+    T_m_ref_rate_N_m_per_s: NonNegative = 3000.0
+    p_FW_rate_Pa_per_s: NonNegative = 2.0e7
 
 
 class ErrorScale(_Group):

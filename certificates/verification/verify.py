@@ -472,7 +472,8 @@ def envelope_measurements(result: SimulationResult, params: PowertrainParams) ->
     (the observer's input); ``T_hb_N_m`` the brake torque applied to the wheel; ``T_hs_jump_N_m`` the shaft
     torque's jump at each impact, ``c |omega_m / i - omega_w|`` at the switching instant into contact;
     ``T_m_lag_N_m`` is ``|T_m_ref - T_m|``; the accelerations are the motor's and the wheel's equations at the
-    plant's states (exact: both are linear in the plant).
+    plant's states (exact: both are linear in the plant); the rates of the command and the wheel pressure are
+    taken between consecutive simulated rows (the inputs the runtime holds over a sample).
     """
     i = params.driveline.gear_ratio
     twist = result.state("omega_m") / i - result.state("omega_w")
@@ -508,7 +509,16 @@ def envelope_measurements(result: SimulationResult, params: PowertrainParams) ->
         "T_m_lag_N_m": float(np.max(np.abs(result.signal("T_m_ref_limited") - result.state("T_m")))),
         "motor_acceleration_rad_s2": float(np.max(np.abs(motor_acc))),
         "wheel_acceleration_rad_s2": float(np.max(np.abs(wheel_acc))),
+        "T_m_ref_rate_N_m_per_s": _largest_rate(result.t_s, result.signal("T_m_ref_limited")),
+        "p_FW_rate_Pa_per_s": _largest_rate(result.t_s, result.state("p_FW")),
     }
+
+
+def _largest_rate(t_s: np.ndarray, values: np.ndarray) -> float:
+    """The largest ``|dv/dt|`` between consecutive simulated rows (0 for fewer than two)."""
+    dt = np.diff(t_s)
+    keep = dt > 0
+    return float(np.max(np.abs(np.diff(values)[keep] / dt[keep]))) if np.any(keep) else 0.0
 
 
 def contact_law_torques(result: SimulationResult, params: PowertrainParams, rows: np.ndarray) -> np.ndarray:

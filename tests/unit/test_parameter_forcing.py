@@ -3,8 +3,8 @@
 - the five channels are exact: for random plants in the box and random states and inputs, the directions times
   the scalars (computed from the plant's own accelerations) sum to ``(A_th - A0) x + B_th u_plant - B0 u_observer``
   of the closed-form models, in contact and in the traverse;
-- each scalar is within its amplitude whenever the quantities it is made of are within the envelope, and the
-  amplitudes are reached to a good part (the corners are the box's);
+- each scalar, with the inputs the runtime holds over a sample moving within their rates, is within its amplitude
+  whenever the quantities it is made of are within the envelope, and the amplitudes are reached to a good part;
 - the coefficients' deviations equal the brute force over every corner of the box and bound random interior points;
 - a channel's per-sample injection bounds the exact integral of ``e^(A0 (T - t)) direction s(t)`` for arbitrary
   ``|s(t)| <= amplitude`` (fine quadrature);
@@ -37,7 +37,8 @@ def setup(doc):
     params = doc.parameters.to_dict()
     box = PB.stored_box(doc)
     env = dict(doc.spec.envelope)
-    forcing = PF.channel_forcing(params, box, env, doc.spec.tyre_speed_m_s, STATES, PB.MODE_LABELS)
+    forcing = PF.channel_forcing(params, box, env, doc.spec.tyre_speed_m_s, STATES, PB.MODE_LABELS,
+                                 doc.sample_time_s)
     return params, box, env, forcing
 
 
@@ -70,7 +71,7 @@ def test_the_channels_sum_to_the_models_mismatch(setup, mode, load_model):
     params, box, env, _ = setup
     rng = np.random.default_rng(7)
     speed = default_gain_document().spec.tyre_speed_m_s if load_model == "tyre" else None
-    forcing = PF.channel_forcing(params, box, env, speed, STATES, PB.MODE_LABELS)
+    forcing = PF.channel_forcing(params, box, env, speed, STATES, PB.MODE_LABELS, 1e-3)
     M0 = observer_mode_matrices(params, speed)[mode]
     contact = mode != "traverse"
     worst = 0.0
@@ -95,6 +96,7 @@ def test_the_scalars_stay_within_their_amplitudes_inside_the_envelope(setup):
     params, box, env, forcing = setup
     rng = np.random.default_rng(11)
     speed = default_gain_document().spec.tyre_speed_m_s
+    T = default_gain_document().sample_time_s
     i = params["driveline"]["gear_ratio"]
     reached = dict.fromkeys(PF.CHANNELS, 0.0)
     kept = 0
@@ -112,6 +114,10 @@ def test_the_scalars_stay_within_their_amplitudes_inside_the_envelope(setup):
         if abs(a_m) > env["motor_acceleration_rad_s2"] or abs(a_w) > env["wheel_acceleration_rad_s2"]:
             continue  # outside the envelope: not covered
         kept += 1
+        # the inputs the runtime holds over the sample: the command and the pressure moved since its start
+        c0 = PF.coefficients(params, speed)
+        s["motor_lag"] += c0["inv_tau"] * rng.uniform(-1, 1) * env["T_m_ref_rate_N_m_per_s"] * T
+        s["wheel"] += c0["brake_gain"] * rng.uniform(-1, 1) * env["p_FW_rate_Pa_per_s"] * T / c0["J_w"]
         for name in PF.CHANNELS:
             bound = forcing.amplitudes[name] - (forcing.deviations["load_rate_offset"] if name == "tyre" else 0.0)
             assert abs(s[name]) <= bound * (1 + 1e-12) + 1e-9, name
