@@ -404,7 +404,8 @@ def test_the_first_screen(made):
     html = made["html"]
     glance = html[html.index('id="summary"'):html.index('<nav class="toc">')]
     head = rp.headline(rp.scenario_from_result(_verified()))
-    band = _verified().metrics["bounds"]["T_hs_error_N_m"]
+    # the band the runtime output and the figures draw: over the parameter box
+    band = _verified().metrics["robust_bounds"]["T_hs_error_N_m"]
     coverage = _verified().metrics["coverage"]
     n = len(_doc()["certificates"])
     for text in (f"{n} / {n} hold", "none stated", rp.fmt_percent(head.T_hs_max_error_fraction_of_peak),
