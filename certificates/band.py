@@ -505,12 +505,15 @@ WINDOW_FORCING_PIECES = 16
 """Sub-intervals of a sample over which a window's forcing is split (its directions)."""
 
 
-def window_forcing(A: np.ndarray, column: np.ndarray, sample_time_s: float, pieces: int = WINDOW_FORCING_PIECES
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def window_forcing(A: np.ndarray, column: np.ndarray, sample_time_s: float, pieces: int = WINDOW_FORCING_PIECES,
+                   derivative_grid: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """A window's forcing per sample, ``int_0^T g(t) s(t) dt`` with ``g(t) = e^(A (T - t)) column`` per unit
     ``|s|``: on each of ``pieces`` sub-intervals of length ``h``, ``g`` at its midpoint times ``h`` is a direction,
-    and ``|g(t) - g(mid)| <= |A| e^(|A| T) |column| h / 2`` (entrywise, as ``|e^(A t)| <= e^(|A| t)``) gives the
-    box ``T h / 2 |A| e^(|A| T) |column|``. Returns (directions ``(n, pieces)``, box ``(n,)``), scaled, both per
+    and ``|g(t) - g(mid)| <= D h / 2`` entrywise, ``D`` a bound on ``|g'| = |A e^(A (T - t)) column|``, gives the
+    box ``T h / 2 D``. Without ``derivative_grid``, ``D = |A| e^(|A| T) |column|`` (as ``|e^(A t)| <= e^(|A| t)``);
+    with it, ``D`` is the largest ``|A e^(A u) column|`` over ``derivative_grid + 1`` points ``u`` spaced ``d`` in
+    ``[0, T]``, plus ``d / 2 |A|^2 e^(|A| T) |column|`` for the points between (the same bound on ``g''``), which
+    keeps the cancellations of a stiff model. Returns (directions ``(n, pieces)``, box ``(n,)``), scaled, both per
     unit (scaled) torque."""
     T = sample_time_s
     h = T / pieces
@@ -522,7 +525,19 @@ def window_forcing(A: np.ndarray, column: np.ndarray, sample_time_s: float, piec
         dirs[:, j] = g
         g = step @ g
     absA = np.abs(A)
-    box = T * h / 2.0 * (absA @ expm_nonnegative_upper(absA * T) @ np.abs(col))
+    growth = expm_nonnegative_upper(absA * T) @ np.abs(col)
+    if derivative_grid is None:
+        slope = absA @ growth
+    else:
+        d = T / derivative_grid
+        grid_step = bounds.expm(A * d)
+        v = col.copy()
+        slope = np.abs(A @ v)
+        for _ in range(derivative_grid):
+            v = grid_step @ v
+            slope = np.maximum(slope, np.abs(A @ v))
+        slope = slope * (1.0 + 1e-12) + d / 2.0 * (absA @ absA @ growth)
+    box = T * h / 2.0 * slope
     # the directions' rounding (relative 1e-12 of each, far above double precision's) goes into the box
     return dirs, box + 1e-12 * np.abs(dirs).sum(axis=1)
 

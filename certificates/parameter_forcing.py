@@ -80,6 +80,8 @@ ENVELOPE_KEYS: tuple[str, ...] = ("T_m_lag_N_m", "motor_acceleration_rad_s2", "w
 """The envelope keys only the parameter error's forcing reads."""
 PIECES = 4
 """Sub-intervals of a sample per channel direction (the band's window forcing)."""
+DERIVATIVE_GRID = 64
+"""Points on which the window forcing bounds its direction's variation inside a sub-interval."""
 COEFFICIENTS: tuple[str, ...] = ("inv_tau", "J_m", "b_m", "shaft_ratio", "k", "c", "J_w", "b_w", "brake_gain",
                                  "slip_damping", "relaxation", "load_rate_offset")
 """The model coefficients the box moves (``shaft_ratio`` = ``n / (eta i)``)."""
@@ -219,7 +221,7 @@ def channel_items(forcing: ChannelForcing, mode: str, A_scaled: np.ndarray, S_x:
         amplitude = forcing.amplitudes[name]
         if direction is None or amplitude == 0.0:
             continue
-        dirs, bx = window_forcing(A_scaled, direction / S_x, sample_time_s, pieces)
+        dirs, bx = window_forcing(A_scaled, direction / S_x, sample_time_s, pieces, DERIVATIVE_GRID)
         columns.append(dirs)
         weights.append(np.full(dirs.shape[1], amplitude))
         box += bx * amplitude

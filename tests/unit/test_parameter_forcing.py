@@ -199,3 +199,31 @@ def test_the_robust_band_adds_the_parameter_term_and_check_rebuilds_it(doc):
     from hybridcert.certificates.check import check_error_band
 
     assert check_error_band(doc).holds
+
+
+@pytest.mark.parametrize("grid", [None, PF.DERIVATIVE_GRID])
+def test_the_window_forcings_box_bounds_the_variation_inside_each_piece(doc, setup, grid):
+    """``|e^(A (T - t)) g - e^(A (T - mid)) g| <= box / T`` on a fine grid of every sub-interval, for each channel's
+    direction in the stiff contact model; the derivative grid's box is the tighter, the exponential one the looser."""
+    from hybridcert.certificates.check import scaled_models
+
+    _, _, _, forcing = setup
+    S_x = np.diag(doc.S_x)
+    A = scaled_models(doc)["positive_contact"]["continuous"]["A"]
+    T, pieces = doc.sample_time_s, PF.PIECES
+    h = T / pieces
+    for name in PF.CHANNELS:
+        g = forcing.directions["positive_contact"][name] / S_x
+        dirs, box = B.window_forcing(A, g, T, pieces, grid)
+        loose = B.window_forcing(A, g, T, pieces)[1]
+        assert np.all(box <= loose * (1 + 1e-9))
+        worst = np.zeros_like(box)
+        for j in range(pieces):
+            mid = B.bounds.expm(A * (T - (j + 0.5) * h)) @ g
+            np.testing.assert_allclose(dirs[:, j], mid * h, rtol=1e-9, atol=1e-15)
+            for t in np.linspace(j * h, (j + 1) * h, 41):
+                worst = np.maximum(worst, np.abs(B.bounds.expm(A * (T - t)) @ g - mid))
+        assert np.all(worst <= box / T + 1e-15), name
+        if grid is not None:
+            big = box > 1e-9 * box.max()
+            assert np.all(worst[big] >= 0.5 * box[big] / T), name  # tight to a factor of 2
