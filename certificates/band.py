@@ -50,13 +50,19 @@ alone, so that ``check`` rebuilds the boxes synthesis stored.
 
 What the runtime outputs, per sample (``T_hs_band_N_m``):
 
-- in contact, ``band[mode][age]`` (the last entry for every later age); from a sample at which the plant may have
-  lost contact (an age of at least ``switch_possible_after_samples`` and ``side T_hs^`` within the band plus
-  ``loss_step_N_m``, the most T_hs is at the last sample in contact), and for as long as ``side T_hs^`` stays
-  within the band plus ``loss_margin_N_m`` (what the plant in the gap, not yet identified, allows), at least
-  ``|T_hs^|``: the plant's T_hs is then 0;
-- in the traverse, 0 (T_hs = 0 in the gap) until ``switch_possible_after_samples``, then the window's bound
-  ``traverse_window_N_m`` (the plant may have hit the flank and not yet been identified).
+- in contact, ``band[mode][age]`` (the last entry for every later age); from a sample at which the plant may be in
+  the gap (``side T_hs^`` within the band plus ``loss_step_N_m``, the most T_hs is at the last sample in contact),
+  and for as long as ``side T_hs^`` stays within the band plus ``loss_margin_N_m`` (what the plant in the gap, not
+  identified, allows), at least ``|T_hs^|``: the plant's T_hs is then 0;
+- in the traverse, at least the window's bound ``traverse_window_N_m`` (the plant may be at a flank, not yet
+  identified, or never have left it).
+
+Any sequence of identified modes. The runtime holds each identified mode for ``switch_possible_after_samples``
+(D - Delta) after each switch, so every observer stay lasts at least that long, as the cycle counts. Within a stay
+the plant may be in either mode at any sample: the windows' forcings are summed over every lag, which bounds a
+forcing on any set of samples, and the band above covers the T_hs the plant has then. So the band assumes nothing of
+the identification (its delay, an early or a wrong switch, the plant's dwell), only that the windows' torques stay
+within their bounds on every sample with a wrong estimated mode (``verify`` measures them there).
 
 With a parameter box (``parameter_box``), the same cycle with the parameter error's forcing on every sample
 (:mod:`~hybridcert.certificates.parameter_forcing`) gives the band over the box (``robust``), which the runtime then

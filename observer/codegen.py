@@ -249,7 +249,7 @@ static const hc_real STD[3][BAND_N] = {$std};
 static const hc_real STD_LOADED[3] = {$std_loaded};
 static const int STEADY_AGE[3] = {$steady_age};
 static const hc_real BAND_TRAVERSE_WINDOW = $band_window; /* the traverse's band once the plant may hit a flank */
-static const int BAND_AFTER = $band_after; /* the age from which the plant may have left the identified mode */
+static const int HOLD = $hold; /* no switch at an age below this: the band's D - Delta (0: no band) */
 static const hc_real BAND_LOSS_STEP = $band_loss_step; /* the most |T_hs| is at the last sample in contact */
 static const hc_real BAND_LOSS_MARGIN = $band_loss_margin; /* side T_hs^ above the band the gap allows, unidentified */
 ${inertia_constants}
@@ -419,8 +419,8 @@ ${inertia_switch}    back = (target != TRAV && s->backdate > 0) ? (s->backdate <
 
 /* The certified T_hs error band and the filter's T_hs standard deviation at this sample (runtime.py _band): the
  * tables at the age since the identified switch; in contact at least |T_hs^| from a sample at which the plant may
- * have lost contact, while side T_hs^ is within what the plant in the gap allows; in the traverse the window's
- * bound once the plant may have hit a flank. */
+ * be in the gap, while side T_hs^ is within what the plant in the gap allows; in the traverse at least the window's
+ * bound (the plant may be at a flank). */
 static void band_and_std(hybridcert_observer_state *s, hc_real T_hs_hat, hc_real *band_out, hc_real *std_out)
 {
 #if HAS_BAND
@@ -428,11 +428,11 @@ static void band_and_std(hybridcert_observer_state *s, hc_real T_hs_hat, hc_real
     const int k = age < BAND_LEN[mode] ? age : BAND_LEN[mode] - 1;
     hc_real band = BAND[mode][k], std = STD[mode][k];
     if (mode == TRAV) {
-        if (age >= BAND_AFTER && band < BAND_TRAVERSE_WINDOW) band = BAND_TRAVERSE_WINDOW;
+        if (band < BAND_TRAVERSE_WINDOW) band = BAND_TRAVERSE_WINDOW; /* a flank from the first sample */
     } else {
         const hc_real side_T = mode == POS ? T_hs_hat : -T_hs_hat;
         if (age >= STEADY_AGE[mode] && s->lam > 0) std += s->lam * (STD_LOADED[mode] - STD[mode][BAND_LEN[mode] - 1]);
-        if (age >= BAND_AFTER && side_T <= band + BAND_LOSS_STEP) s->loss_possible = 1;
+        if (side_T <= band + BAND_LOSS_STEP) s->loss_possible = 1; /* from the first sample */
         else if (side_T > band + BAND_LOSS_MARGIN) s->loss_possible = 0;
         if (s->loss_possible) {
             const hc_real a = T_hs_hat >= 0 ? T_hs_hat : -T_hs_hat;
@@ -484,6 +484,10 @@ static void decide(hybridcert_observer_state *s, hc_real r_c, hc_real r_t)
     } else {
         const int g = guard(s, s->mode - 1);
         if (g || (phi_t && !phi_c)) target = TRAV;
+    }
+    if (target >= 0 && s->age < HOLD) { /* no switch within D - Delta of the last identified one */
+        target = -1;
+        s->backdate = -1;
     }
     if (target < 0) {
         s->pending = -1;
@@ -1151,8 +1155,8 @@ def _band_values(packed: PackedObserver) -> dict[str, Any]:
     if b is None:
         zeros = ", ".join("{0}" for _ in MODE_LABELS)
         return {"has_band": 0, "band_n": 1, "band_len": "1, 1, 1", "band": zeros, "std": zeros,
-                "std_loaded": "0, 0, 0", "steady_age": "0, 0, 0", "band_window": "0", "band_after": 0,
-                "band_loss_step": "0", "band_loss_margin": "0"}
+                "std_loaded": "0, 0, 0", "steady_age": "0, 0, 0", "band_window": "0",
+                "hold": 0, "band_loss_step": "0", "band_loss_margin": "0"}
     n = max(max(len(b.band[k]), len(b.std[k])) for k in MODE_LABELS)
 
     def padded(tables: dict[str, tuple[float, ...]]) -> str:
@@ -1169,7 +1173,7 @@ def _band_values(packed: PackedObserver) -> dict[str, Any]:
             "band": padded(b.band), "std": padded(b.std),
             "std_loaded": ", ".join(_num(b.std_loaded[k]) for k in MODE_LABELS),
             "steady_age": ", ".join(str(b.steady_age[k]) for k in MODE_LABELS),
-            "band_window": _num(b.traverse_window_N_m), "band_after": b.after_samples,
+            "band_window": _num(b.traverse_window_N_m), "hold": b.after_samples + 1,
             "band_loss_step": _num(b.loss_step_N_m), "band_loss_margin": _num(b.loss_margin_N_m)}
 
 

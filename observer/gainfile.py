@@ -826,10 +826,10 @@ class ErrorBandData(_Record):
 
     ``band_N_m[mode][age]``: the bound on ``|T_hs - T_hs^|`` [N m] at ``age`` samples after the observer's entry
     into ``mode`` (the last entry for every later age; the start is an entry into contact). In contact the runtime
-    raises it to ``|T_hs^|`` from a sample at which the plant may have lost contact (an age of at least
-    ``switch_possible_after_samples - 1`` and ``side T_hs^ <= band + loss_step_N_m``) for as long as ``side
-    T_hs^ <= band + loss_margin_N_m`` (what the plant in the gap, not yet identified, allows); in the traverse the
-    band is 0 before ``switch_possible_after_samples - 1`` and ``traverse_window_N_m`` after.
+    raises it to ``|T_hs^|`` from a sample at which the plant may be in the gap (``side T_hs^ <= band +
+    loss_step_N_m``) for as long as ``side T_hs^ <= band + loss_margin_N_m`` (what the plant in the gap, not yet
+    identified, allows); in the traverse it is at least ``traverse_window_N_m``. The runtime holds each identified
+    mode for ``switch_possible_after_samples`` after a switch (D - Delta: the band's stays last that long).
     ``std_N_m[mode][age]``: the filter's own T_hs error standard deviation; with a tyre-load schedule the steady
     part blends towards ``std_loaded_N_m[mode]`` like the gain. ``terms_N_m`` splits the band by its sources
     (noise, load rate, mismatch, impact, start) at the steady contact, the contact entry and the traverse window.

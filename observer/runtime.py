@@ -232,6 +232,8 @@ class HybridStateObserver:
         self._impact_c = packed.impact_c
         self._H = packed.history_rows
         self._age_cap = packed.age_cap
+        # the identified mode is held for the band's D - Delta after each switch (0 without a band)
+        self._hold = packed.band.after_samples + 1 if packed.band is not None else 0
         self._gN = packed.guard.filter_samples
         self._gconst = packed.guard.as_tuple()
         self._bandc = packed.band
@@ -433,9 +435,9 @@ class HybridStateObserver:
     def _band(self, T_hs_hat_N_m: float) -> tuple[float, float]:
         """The certified T_hs error band and the filter's T_hs standard deviation at this sample [N m]
         (:mod:`hybridcert.certificates.band`): the gain file's tables at the age since the identified switch; in
-        contact at least ``|T_hs^|`` from a sample at which the plant may have lost contact (its T_hs is then 0)
-        for as long as ``side T_hs^`` is within what the plant in the gap allows; in the traverse the window's
-        bound once the plant may have hit a flank."""
+        contact at least ``|T_hs^|`` from a sample at which the plant may be in the gap (its T_hs is then 0) for as
+        long as ``side T_hs^`` is within what the plant in the gap allows; in the traverse at least the window's
+        bound (the plant may be at a flank, not yet identified, or never have left it)."""
         b = self._bandc
         if b is None:
             return math.inf, math.nan
@@ -444,14 +446,14 @@ class HybridStateObserver:
         band = table[age] if age < len(table) else table[-1]
         stds = b.std[mode]
         std = stds[age] if age < len(stds) else stds[-1]
-        if mode == "traverse":
-            if age >= b.after_samples and band < b.traverse_window_N_m:
+        if mode == "traverse":  # the plant may be at a flank from the first sample (a wrong loss identified)
+            if band < b.traverse_window_N_m:
                 band = b.traverse_window_N_m
             return band, std
         if age >= b.steady_age[mode] and self._lam > 0.0:
             std += self._lam * (b.std_loaded[mode] - stds[-1])
         side_T = T_hs_hat_N_m if mode == "positive_contact" else -T_hs_hat_N_m
-        if age >= b.after_samples and side_T <= band + b.loss_step_N_m:
+        if side_T <= band + b.loss_step_N_m:  # from the first sample: a wrong entry leaves the plant in the gap
             self._loss_possible = True
         elif side_T > band + b.loss_margin_N_m:
             self._loss_possible = False  # the plant in the gap, unidentified, cannot give this T_hs^
@@ -546,6 +548,10 @@ class HybridStateObserver:
             elif phi_t and not phi_c:
                 target = "traverse"
                 why = "residual indicators"
+        if target is not None and self._age < self._hold:
+            # no switch within D - Delta of the last identified one (the band's stays last at least that long: a
+            # true transition cannot come sooner, so only a wrong one is held back)
+            target, self._backdate = None, -1
         if target is None:
             self._pending, self._pending_count = None, 0
             return

@@ -787,8 +787,9 @@ class _Evaluation:
         self.identification = mx.identify_transitions(run.t_s, run.mode_hat, run.switch_times_s,
                                                       run.switch_targets, run.end_s)
         self.windows = self.window_measurements()
+        wrong = self.wrong_mode_torques()
         self.envelope_measured = {**run.envelope_measured, **{
-            key: max((w["torque_N_m"] for w in self.windows if w["kind"] == kind), default=0.0)
+            key: max([w["torque_N_m"] for w in self.windows if w["kind"] == kind] + [wrong[kind]])
             for kind, key in WINDOW_TORQUE_KEYS.items()}}
         # the generators, recomputed from the runtime's matrices (start: measured states at the first
         # measurement, the others at zero, as the runtime starts them)
@@ -819,11 +820,13 @@ class _Evaluation:
                    "T_hb_N_m": "max |T_hb| applied to the wheel",
                    "T_hs_loss_rate_N_m_per_s": "max over the losses of contact of |T_hs| at the last sample before "
                                                "the loss, over the time to the loss",
-                   "loss_window_torque_N_m": "max over the losses of contact, from the loss to its identification, of "
-                                             "|k (theta_d - side alpha) + c (omega_m / i - omega_w)| (the contact "
-                                             "law's torque at the plant's motion)",
-                   "entry_window_torque_N_m": "max over the entries into contact, from the impact to its "
-                                              "identification, of the plant's |T_hs|"
+                   "loss_window_torque_N_m": "max over every sample with the observer in contact and the plant in "
+                                             "the gap (a loss not yet identified, a wrong entry), and the next, of "
+                                             "|k (theta_d - side alpha) + c (omega_m / i - omega_w)| on the "
+                                             "observer's flank (the contact law's torque at the plant's motion)",
+                   "entry_window_torque_N_m": "max over every sample with the observer in the traverse and the plant "
+                                              "in contact (an impact not yet identified, a wrong loss), and the "
+                                              "next, of the plant's |T_hs|"
                    }.get(key, f"max |{key}| over the simulated truth")
             out.append(_assume(f"envelope.{key}", self.envelope_measured[key], self.spec.envelope[key], how))
         return out
@@ -1162,6 +1165,26 @@ class _Evaluation:
             out.append(row)
         return out
 
+    def wrong_mode_torques(self) -> dict[str, float]:
+        """Over every sample with a wrong estimated mode, and the sample after it (the identification's), the
+        windows' torques whatever the cause (a late, an early or a spurious switch): observer in contact and plant
+        in the gap, the largest ``|s|`` of the contact law on the observer's flank; observer in the traverse and
+        plant in contact, the plant's largest ``|T_hs|`` (0 where there is none)."""
+        run = self.run
+        hat_contact = np.array([m != "traverse" for m in run.mode_hat], dtype=bool)
+        true_contact = np.array([m != "traverse" for m in run.mode_true], dtype=bool)
+        T_hs = np.abs(run.x_true[:, self.doc.state_index("T_hs_N_m")])
+        n = run.t_s.size
+        out = dict.fromkeys(WINDOW_TORQUE_KEYS, 0.0)
+        for k in np.flatnonzero(hat_contact & ~true_contact):
+            law = run.contact_law_N_m[k:min(k + 2, n), 1 if run.mode_hat[k] == "positive_contact" else 0]
+            out["contact -> traverse"] = max(out["contact -> traverse"], float(np.max(np.abs(law))))
+        entry = np.flatnonzero(~hat_contact & true_contact)
+        if entry.size:
+            rows = np.unique(np.concatenate([entry, np.minimum(entry + 1, n - 1)]))
+            out["traverse -> contact"] = float(np.max(T_hs[rows]))
+        return out
+
     def wrong_mode_outside(self, delta_s: float, until_identified: bool = False) -> tuple[float, float]:
         """(time with a wrong estimated mode outside ``[t_j - early T_s, t_j + delta_s)`` of the entries, its longest
         stretch) [s]; ``until_identified``: each window lasts until its identification (at least ``delta_s``)."""
@@ -1421,8 +1444,9 @@ class _Evaluation:
         after = run.t_s >= self.options.startup_s
         certified = max([traverse_window] + [max(v) for v in tables.values()])
         worst = float(np.max(err[after])) if np.any(after) else None
-        assumptions = [self.dwell(), *self.window_assumptions(), *self.envelope(tuple(self.spec.envelope)),
-                       self.noise_box(), load_rate]
+        # any sequence of true and estimated modes: the runtime holds each identified mode for D - Delta, and every
+        # wrong-mode sample is a window bounded by its torque (envelope), whatever the identification did
+        assumptions = [*self.envelope(tuple(self.spec.envelope)), self.noise_box(), load_rate]
         judged = run.t_s.size > 0
         kept = bool(np.all(inside))
         k_out = int(np.argmax(err - band)) if judged else 0

@@ -57,9 +57,12 @@ def test_every_sample_is_inside_the_band(scenario):
     assert late == (scenario == "sine")
     torque = by_name["envelope.loss_window_torque_N_m"]
     assert 0.0 < torque.measured < 0.5 * torque.bound
-    left = by_name["stay_left_after_identification_s"]
-    assert left.measured >= 2.0 * left.bound
+    # the runtime holds each identified mode for D - Delta: the band assumes nothing of the identification
+    assert not {"stay_left_after_identification_s", "estimated_mode_right_outside_windows", "min_dwell_s"} & set(
+        by_name)
     dwell = res.verdict("dwell_time/discrete")
+    left = next(a for a in dwell.assumptions if a.name == "stay_left_after_identification_s")
+    assert left.measured >= 2.0 * left.bound
     assert dwell.verdict == "holds", [a for a in dwell.assumptions if not a.holds]
     # the mechanism of each identified transition is named
     assert all(t["mechanism"] for t in res.transitions)
@@ -90,3 +93,87 @@ def test_a_band_too_narrow_is_violated_where_it_fails():
         assert bad.details["coverage"]["band_fraction_inside"] < 1.0
         other = next(v for v in verdicts if v.id != record and v.id.startswith("error_band/"))
         assert other.verdict == "holds"  # each record reads its own band
+
+
+# two cars of the box Monte Carlo (verify GAINS --scenario sine --monte-carlo 200 --seed 0: runs 153 and 6)
+WRONG_SWITCH_CAR = (407211472, {
+    "motor": {"time_constant_s": 0.04809222962066387, "inertia_kg_m2": 0.053481530795489056,
+              "viscous_friction_N_m_s_per_rad": 0.004528916897357172},
+    "driveline": {"backlash_half_gap_rad": 0.01871257655183254,
+                  "half_shaft_stiffness_N_m_per_rad": 7732.457020235693,
+                  "half_shaft_damping_N_m_s_per_rad": 28.523397885958932},
+    "wheel": {"inertia_kg_m2": 0.9060520164534515, "viscous_friction_N_m_s_per_rad": 0.10433715646896054},
+    "vehicle": {"mass_kg": 1406.6546381233773}, "tyre": {"B": 9.222720981166798, "D": 0.9253481920055605},
+    "brake": {"pad_friction_coefficient": 0.32157958929981184}})
+QUICK_REENTRY_CAR = (326390753, {
+    "motor": {"time_constant_s": 0.046153728634515445, "inertia_kg_m2": 0.04880876133422907,
+              "viscous_friction_N_m_s_per_rad": 0.004753368808100639},
+    "driveline": {"backlash_half_gap_rad": 0.01839238026884701,
+                  "half_shaft_stiffness_N_m_per_rad": 8776.744954355174,
+                  "half_shaft_damping_N_m_s_per_rad": 31.385372720416118},
+    "wheel": {"inertia_kg_m2": 0.980221640385587, "viscous_friction_N_m_s_per_rad": 0.09732041550578277},
+    "vehicle": {"mass_kg": 1373.6237439982146}, "tyre": {"B": 9.625949741926693, "D": 0.9507323860786345},
+    "brake": {"pad_friction_coefficient": 0.3407293071675016}})
+
+
+def test_a_wrong_switch_stays_inside_the_band():
+    """A car in the box whose observer leaves contact while the plant still carries torque (a wrong estimated mode
+    outside any late window, which the dwell-time record does not cover): the band holds at every sample, because
+    the traverse's band is the window's torque from the first sample. With the band of 0 that the traverse had
+    before D - Delta, those samples would be outside."""
+    seed, overrides = WRONG_SWITCH_CAR
+    doc = default_gain_document()
+    res = vf.verify(doc, load_params().with_overrides(overrides), get_scenario("sine"), noise=True, seed=seed)
+    dwell = res.verdict("dwell_time/discrete")
+    assert "estimated_mode_right_outside_windows" in {a.name for a in dwell.failed_assumptions}
+    robust = res.verdict("error_band/robust")
+    assert robust.verdict == vf.HOLDS, robust.failed_assumptions
+    assert robust.details["coverage"]["band_fraction_inside"] == 1.0
+    s = res.series
+    err = np.abs(s["T_hs_N_m"] - s["T_hs_hat_N_m"])
+    mode = np.asarray(s["mode_hat"])
+    age = np.zeros(mode.size, dtype=int)
+    for k in range(1, mode.size):
+        age[k] = 0 if mode[k] != mode[k - 1] else age[k - 1] + 1
+    early = (mode == "traverse") & (age < doc.error_band.switch_possible_after_samples - 1)
+    table = np.asarray(doc.error_band.robust["band_N_m"]["traverse"])
+    old = table[np.minimum(age[early], table.size - 1)]  # the traverse's band before D - Delta, without the window
+    assert np.max(err[early] - old) > 0.1  # the plant's T_hs while the observer is already in the traverse
+    assert np.all(s["T_hs_band_N_m"][early] >= doc.error_band.robust["traverse_window_N_m"])
+
+
+def test_the_runtime_holds_each_identified_mode_for_d_minus_delta():
+    """On a car in the box whose observer would re-enter contact 1 ms after identifying a loss (the plant is in the
+    gap), the hold of D - Delta keeps it in the traverse: the mode sequence is exact with it and not without it, and
+    no two identified switches are closer than the hold, in numpy and in the generated C step."""
+    from hybridcert.observer.c_engine import choose_engine
+    from hybridcert.observer.runtime import HybridStateObserver
+
+    seed, overrides = QUICK_REENTRY_CAR
+    doc = default_gain_document()
+    params = load_params().with_overrides(overrides)
+    result = simulate(_plant(params), get_scenario("sine"))
+    columns = measure(result, params.sensors, seed=seed, noise=True).columns
+    hold = doc.error_band.switch_possible_after_samples
+
+    def switches(mode_hat: np.ndarray) -> np.ndarray:
+        return np.flatnonzero(np.asarray(mode_hat[1:]) != np.asarray(mode_hat[:-1])) + 1
+
+    held = HybridStateObserver(doc).run(columns)["mode_hat"]
+    free = HybridStateObserver(doc)
+    free._hold = 0
+    unheld = free.run(columns)["mode_hat"]
+    k_held, k_free = switches(held), switches(unheld)
+    assert np.min(np.diff(k_held)) >= hold
+    assert np.min(np.diff(k_free)) < hold  # the quick re-entry the hold keeps out
+    assert len(k_held) == len(result.switches) and len(k_free) > len(k_held)
+    engine, _ = choose_engine(doc, "auto")
+    if engine is not None:
+        c = vf.run_observer(doc, columns, engine)[0]["mode_hat"]
+        assert list(c) == list(held)
+
+
+def _plant(params):
+    from hybridcert.models.plant import build_plant
+
+    return build_plant(params)
