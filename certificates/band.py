@@ -421,10 +421,16 @@ def stay_bounds(mode: ModeSystem, poly: SteadyPolytope, n_bar: np.ndarray, d_bar
             items += [([Ps @ mode.G_entry[s]], n_bar), ([Ps @ f], np.array([d_bar]))]
         items += [(mode.steady_gains, n_bar), ([f], np.array([d_bar]))]
         n_base = len(items)
-        for s in range(m):  # the parameter error injected in the schedule, then in the steady part
+        # the parameter error injected in the schedule, carried to its end as one box (|Pi Ps X| w <= |Pi| |Ps X|
+        # w), then in the steady part
+        sched_box = np.zeros(n)
+        for s in range(m):
             Ps = phi(m, s + 1)
-            items += [([Ps @ X for X in Xs], w) for Xs, w in mode.param_items]
-        items += [(list(Xs), w) for Xs, w in mode.param_items]
+            for Xs, w in mode.param_items:
+                sched_box += np.max([np.abs(Ps @ X) @ w for X in Xs], axis=0)
+        param_items = ([([np.eye(n)], sched_box)] if mode.param_items else []) + [
+            (list(Xs), w) for Xs, w in mode.param_items]
+        items += param_items
         res = poly.lag_bounds_many(items, n_lags)
         # the transient; the last entry bounds every age >= N - 1 by the last lag and the tail sum
         for j in range(n):
@@ -450,14 +456,11 @@ def stay_bounds(mode: ModeSystem, poly: SteadyPolytope, n_bar: np.ndarray, d_bar
         load[N - 1] = np.maximum(load[N - 1], last_load)
         q = len(mode.param_items)
         if q:
-            last_param = np.zeros(n)
-            for s in range(m):
-                for j in range(q):
-                    R, t = res[n_base + s * q + j]
-                    param[m + 1:] += R[1:]
-                    last_param += R[-1] + t
+            R, t = res[n_base]  # the schedule's injections, from its end (tau = m + L, L >= 1)
+            param[m + 1:] += R[1:]
+            last_param = R[-1] + t
             for j in range(q):
-                R, t = res[n_base + m * q + j]
+                R, t = res[n_base + 1 + j]
                 param[m + 1:] += np.cumsum(R, axis=0)[: N - m - 1]
                 last_param += R.sum(axis=0) + t
             param[N - 1] = np.maximum(param[N - 1], last_param)
