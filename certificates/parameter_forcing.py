@@ -72,6 +72,7 @@ from typing import Any
 import numpy as np
 
 from hybridcert.certificates.closed_form import brake_gain, tyre_load_rate_offset, tyre_slip_damping
+from hybridcert.certificates.parameter_box import _with
 
 CHANNELS: tuple[str, ...] = ("motor_lag", "motor", "wheel", "shaft", "tyre")
 """The channels of the parameter error's forcing (module docstring)."""
@@ -117,14 +118,6 @@ def _deviation(name: str, value: float, nominal: float) -> float:
     if name in INVERSE_RATIO_COEFFICIENTS:
         return abs(nominal / value - 1.0)
     return abs(value - nominal)
-
-
-def _with(parameters: Mapping[str, Any], values: Mapping[str, float]) -> dict[str, dict[str, Any]]:
-    out = {g: dict(v) for g, v in parameters.items() if isinstance(v, Mapping)}
-    for name, value in values.items():
-        group, key = name.split(".", 1)
-        out[group][key] = value
-    return out
 
 
 def coefficient_deviations(parameters: Mapping[str, Any], box: Sequence[Any], tyre_speed_m_s: float | None
