@@ -875,9 +875,10 @@ def _table_length(poly: SteadyPolytope, mode: ModeSystem) -> int:
 
 
 def _tables(stays: dict[str, StayBounds], windows: dict[tuple[str, str], WindowBounds], inp: BandInputs,
-            sources: tuple[str, ...]) -> tuple[dict[str, tuple[float, ...]], float, dict[str, dict[str, float]],
-                                               dict[str, np.ndarray], int]:
-    """The band tables, the traverse window, the terms and the entry boxes with the given sources on."""
+            sources: tuple[str, ...], known_terms: dict[str, dict[str, float]] | None = None
+            ) -> tuple[dict[str, tuple[float, ...]], float, dict[str, dict[str, float]], dict[str, np.ndarray], int]:
+    """The band tables, the traverse window, the terms and the entry boxes with the given sources on; a term in
+    ``known_terms`` is taken from it (each term is its source alone, whatever the others)."""
     n = len(inp.S_x)
     S_hs = inp.S_x[inp.i_T_hs]
     on = {t: (1.0 if t in sources else 0.0) for t in TERMS}
@@ -902,6 +903,9 @@ def _tables(stays: dict[str, StayBounds], windows: dict[tuple[str, str], WindowB
     # the terms, by linearity: each source alone (the start's box alone is the start term)
     terms: dict[str, dict[str, float]] = {}
     for term in sources:
+        if known_terms is not None and term in known_terms:
+            terms[term] = known_terms[term]
+            continue
         only = {t: (1.0 if t == term else 0.0) for t in TERMS}
         start = inp.start_box if term == "start" else np.zeros(n)
         tb, _ = _fixed_point(stays, windows, inp, only, start)
@@ -1014,7 +1018,7 @@ def _error_band(inp: BandInputs) -> ErrorBand:
     if any(m.param_items for m in inp.modes.values()):
         # the same cycle with the parameter term on: the windows carry none of their own, and the loss margin (how
         # far T_hs^ can be above the band in the gap) is the nominal one
-        r_band, r_window, r_terms, r_boxes, _ = _tables(stays, windows, inp, TERMS)
+        r_band, r_window, r_terms, r_boxes, _ = _tables(stays, windows, inp, TERMS, known_terms=terms)
         robust = {"band_N_m": r_band, "traverse_window_N_m": r_window, "loss_margin_N_m": loss_margin,
                   "terms_N_m": r_terms,
                   "entry_box": {k: tuple(float(x) for x in v) for k, v in r_boxes.items()},

@@ -158,6 +158,11 @@ def _calibration_text(std3_median: Any, p99_7: Any) -> str:
     return f"{fmt_number(std3_median, 3)} vs {fmt_number(p99_7, 3)} N m ({fmt_ratio(ratio)})"
 
 
+def _certified(entry: Mapping[str, Any]) -> Any:
+    """A band record's certified bound (``details.bounds.T_hs_error_N_m.certified``), None where it has none."""
+    return (((entry.get("details") or {}).get("bounds") or {}).get("T_hs_error_N_m") or {}).get("certified")
+
+
 def band_summary(summary: Mapping[str, Any]) -> dict[str, Any] | None:
     """The T_hs error band of one verification: its verdict, the certified bound against the largest measured error,
     the share of samples inside the band and within 3 std, the std's calibration and the band's terms (None: the
@@ -187,8 +192,8 @@ def band_summary(summary: Mapping[str, Any]) -> dict[str, Any] | None:
         "calibration": _calibration_text(coverage.get("std3_median_N_m"), coverage.get("abs_error_p99_7_N_m")),
         "first_outside": None if first_outside is None else fmt_number(first_outside, 6), "terms": terms,
         "scope": "over the parameter box" if robust else "for the gain file's parameters",
-        "nominal": (fmt_number(((bands["error_band/discrete"].get("details") or {}).get("bounds") or {}).get(
-            "T_hs_error_N_m", {}).get("certified")) if robust and "error_band/discrete" in bands else None),
+        "nominal": (fmt_number(_certified(bands["error_band/discrete"]))
+                    if robust and "error_band/discrete" in bands else None),
     }
 
 

@@ -1932,8 +1932,8 @@ def apply_preconditions(verdict: CertificateVerdict, pre: Preconditions,
         "plant_parameters_equal_gain_file", not diffs, _num(worst), options.parameter_rtol,
         "largest relative difference of the simulated plant's parameters from the gain file's (the certificates are "
         "for the gain file's parameters only)" + (f": {_differences_text(diffs)}" if diffs else "")))
-    in_box, outside = _in_box(pre)
-    extra.append(_in_box_assumption(pre))
+    box, outside = _in_box(pre)
+    extra.append(box)
     failed = [a for a in extra if not a.holds]
     if not failed:
         return CertificateVerdict(**{**verdict.__dict__, "assumptions": (*verdict.assumptions, *extra)})
@@ -1944,7 +1944,7 @@ def apply_preconditions(verdict: CertificateVerdict, pre: Preconditions,
         reasons.append(f"the gain file is not consistent with the simulated plant or its runtime ({failed_ids})")
     if diffs:
         reasons.append(f"plant parameters differ from the gain file's: {_differences_text(diffs)}")
-    if not in_box:
+    if not box.holds:
         reasons.append(f"parameter {outside} outside the certified box")
     note = (f"assumption not met ({'; '.join(reasons)}); measured, for information: {verdict.verdict}: "
             f"{verdict.note}")
@@ -1995,32 +1995,27 @@ def _within_box(verdict: CertificateVerdict, failure: tuple[float, float, str] |
     record, the gain file's consistency with itself (the checks against the plant's parameters are left out: the
     box is what covers them) and the plant inside the box (``parameter_box/parameters``, a parameter the box does
     not hold is outside) are assumed."""
-    in_box, outside = _in_box(pre)
-    extra.append(_in_box_assumption(pre))
+    box, outside = _in_box(pre)
+    extra.append(box)
     return _plant_independent(verdict, failure, extra, pre, "the plant's parameters enter through the box",
-                              [] if in_box else [f"parameter {outside} outside the certified box"])
+                              [] if box.holds else [f"parameter {outside} outside the certified box"])
 
 
-def _in_box(pre: Preconditions) -> tuple[bool, str]:
-    """Whether the plant is inside the gain file's parameter box (the re-check's ``parameter_box/parameters``;
-    when the re-check did not run, only the file's own parameters are), and the text naming what is outside."""
+def _in_box(pre: Preconditions) -> tuple[Assumption, str]:
+    """``plant_parameters_in_box``: whether the plant is inside the gain file's parameter box (the re-check's
+    ``parameter_box/parameters``; when the re-check did not run, only the file's own parameters are), and the text
+    naming what is outside."""
     box_failure = next((f for f in pre.global_failures if f["id"] == "parameter_box/parameters"), None)
     box_unknown = any(f["id"] == "recheck" for f in pre.global_failures)
     in_box = (not pre.parameter_differences) if box_unknown else box_failure is None
     outside = (box_failure["note"].split("outside the certified box: ", 1)[-1] if box_failure is not None
                else _differences_text(pre.parameter_differences))
-    return in_box, outside
-
-
-def _in_box_assumption(pre: Preconditions) -> Assumption:
-    box_failure = next((f for f in pre.global_failures if f["id"] == "parameter_box/parameters"), None)
-    in_box, outside = _in_box(pre)
     return Assumption(
         "plant_parameters_in_box", in_box, None if box_failure is None else box_failure["lhs"],
         None if box_failure is None else box_failure["rhs"],
         "largest |p - center| / half-width over the parameters in which the simulated plant differs from the gain "
         "file's, against 1 (the gain file's parameter_box; a parameter the box does not hold is outside)"
-        + ("" if in_box else f": {outside}"))
+        + ("" if in_box else f": {outside}")), outside
 
 
 def observer_gains_for(gain_doc: GainDocument | dict[str, Any], params: PowertrainParams) -> GainDocument:
